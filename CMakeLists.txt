@@ -1,0 +1,66 @@
+cmake_minimum_required(VERSION 3.18)
+project(dpmt VERSION 0.1.0 LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+option(DPMT_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(DPMT_TSAN "Build with ThreadSanitizer" OFF)
+option(DPMT_BUILD_BENCH "Build the Google Benchmark harness" ON)
+option(DPMT_BUILD_TESTS "Build the GoogleTest suite" ON)
+
+if(DPMT_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+if(DPMT_TSAN)
+  add_compile_options(-fsanitize=thread -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=thread)
+endif()
+add_compile_options(-Wall -Wextra)
+
+find_package(FlatBuffers REQUIRED)
+find_program(FLATC flatc REQUIRED)
+find_package(PkgConfig REQUIRED)
+
+# FlatBuffers C++ code is generated at build time, never committed.
+set(DPMT_GEN_DIR ${CMAKE_BINARY_DIR}/generated)
+add_custom_command(
+  OUTPUT ${DPMT_GEN_DIR}/dpmt_generated.h
+  COMMAND ${FLATC} --cpp -o ${DPMT_GEN_DIR} ${CMAKE_SOURCE_DIR}/schema/dpmt.fbs
+  DEPENDS ${CMAKE_SOURCE_DIR}/schema/dpmt.fbs
+  COMMENT "flatc: generating dpmt_generated.h")
+add_custom_target(dpmt_schema DEPENDS ${DPMT_GEN_DIR}/dpmt_generated.h)
+
+# Kernels: plain references and AVX-512 variants (dispatched at run time).
+add_library(dpmt_kernels OBJECT kernels/reference.cpp kernels/avx512.cpp)
+target_include_directories(dpmt_kernels PUBLIC ${CMAKE_SOURCE_DIR} ${CMAKE_SOURCE_DIR}/include)
+set_source_files_properties(kernels/avx512.cpp PROPERTIES COMPILE_OPTIONS
+  "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;-Wno-maybe-uninitialized")
+
+set(DPMT_ENGINE_SOURCES engine/model.cpp engine/session.cpp engine/c_api.cpp)
+add_library(dpmt SHARED ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)
+add_library(dpmt_static STATIC ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)
+foreach(t dpmt dpmt_static)
+  add_dependencies(${t} dpmt_schema)
+  target_include_directories(${t} PUBLIC ${CMAKE_SOURCE_DIR}/include PRIVATE ${CMAKE_SOURCE_DIR} ${DPMT_GEN_DIR})
+  target_link_libraries(${t} PRIVATE flatbuffers::flatbuffers_shared)
+endforeach()
+set_target_properties(dpmt PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+
+add_executable(dpmt_cli cli/dpmt_main.cpp cli/track.cpp)
+set_target_properties(dpmt_cli PROPERTIES OUTPUT_NAME dpmt)
+target_link_libraries(dpmt_cli PRIVATE dpmt_static)
+target_include_directories(dpmt_cli PRIVATE ${CMAKE_SOURCE_DIR})
+
+enable_testing()
+if(DPMT_BUILD_TESTS AND EXISTS ${CMAKE_SOURCE_DIR}/tests/CMakeLists.txt)
+  add_subdirectory(tests)
+endif()
+if(DPMT_BUILD_BENCH AND EXISTS ${CMAKE_SOURCE_DIR}/bench/CMakeLists.txt)
+  add_subdirectory(bench)
+endif()

@@ -1,0 +1,354 @@
+// The C boundary: handles, status codes, messages. No exception leaves this file.
+#include <cmath>
+#include <cstdarg>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <fstream>
+#include <memory>
+#include <new>
+#include <vector>
+
+#include "dpmt/dpmt.h"
+#include "engine/model.h"
+#include "engine/session.h"
+
+using dpmt::engine::Error;
+using dpmt::engine::Model;
+using dpmt::engine::Session;
+using dpmt::engine::SessionPlan;
+
+struct dpmt_model {
+  static constexpr uint64_t kMagic = 0x44504d544d4f444cull;  // "DPMTMODL"
+  uint64_t magic = kMagic;
+  std::unique_ptr<Model> impl;
+};
+
+namespace {
+
+thread_local char g_error[1024];
+
+dpmt_status set_error(dpmt_status st, const char* fmt, ...) {
+  va_list ap;
+  va_start(ap, fmt);
+  std::vsnprintf(g_error, sizeof g_error, fmt, ap);
+  va_end(ap);
+  return st;
+}
+
+const Model* model_of(const dpmt_model* m) {
+  return (m && m->magic == dpmt_model::kMagic && m->impl) ? m->impl.get() : nullptr;
+}
+
+Session* session_of(dpmt_session* s) {
+  Session* p = reinterpret_cast<Session*>(s);
+  return (p && p->magic == Session::kMagic) ? p : nullptr;
+}
+
+template <typename F>
+dpmt_status guarded(F&& f) {
+  try {
+    return f();
+  } catch (const Error& e) {
+    return set_error(e.status, "%s", e.what());
+  } catch (const std::bad_alloc&) {
+    return set_error(DPMT_ERR_OUT_OF_MEMORY, "out of memory");
+  } catch (const std::exception& e) {
+    return set_error(DPMT_ERR_INTERNAL, "internal error: %s", e.what());
+  } catch (...) {
+    return set_error(DPMT_ERR_INTERNAL, "internal error");
+  }
+}
+
+dpmt_status load_into(std::unique_ptr<Model> impl, dpmt_model** out) {
+  auto* m = new dpmt_model();
+  m->impl = std::move(impl);
+  *out = m;
+  return DPMT_OK;
+}
+
+}  // namespace
+
+extern "C" {
+
+const char* dpmt_status_name(dpmt_status s) {
+  switch (s) {
+    case DPMT_OK: return "DPMT_OK";
+    case DPMT_ERR_INVALID_ARGUMENT: return "DPMT_ERR_INVALID_ARGUMENT";
+    case DPMT_ERR_IO: return "DPMT_ERR_IO";
+    case DPMT_ERR_BAD_MODEL: return "DPMT_ERR_BAD_MODEL";
+    case DPMT_ERR_UNSUPPORTED: return "DPMT_ERR_UNSUPPORTED";
+    case DPMT_ERR_OUT_OF_MEMORY: return "DPMT_ERR_OUT_OF_MEMORY";
+    case DPMT_ERR_BAD_INPUT: return "DPMT_ERR_BAD_INPUT";
+    case DPMT_ERR_STATE: return "DPMT_ERR_STATE";
+    case DPMT_ERR_SELF_TEST: return "DPMT_ERR_SELF_TEST";
+    case DPMT_ERR_INTERNAL: return "DPMT_ERR_INTERNAL";
+  }
+  return "DPMT_ERR_UNKNOWN";
+}
+
+const char* dpmt_last_error(void) { return g_error; }
+
+const char* dpmt_version(void) { return "0.1.0"; }
+
+dpmt_status dpmt_model_load_buffer(const void* data, size_t size, dpmt_model** out) {
+  if (!out) return set_error(DPMT_ERR_INVALID_ARGUMENT, "out_model is null");
+  *out = nullptr;
+  if (!data) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model data is null");
+  return guarded([&] {
+    return load_into(Model::load(static_cast<const uint8_t*>(data), size), out);
+  });
+}
+
+dpmt_status dpmt_model_load_file(const char* path, dpmt_model** out) {
+  if (!out) return set_error(DPMT_ERR_INVALID_ARGUMENT, "out_model is null");
+  *out = nullptr;
+  if (!path) return set_error(DPMT_ERR_INVALID_ARGUMENT, "path is null");
+  return guarded([&]() -> dpmt_status {
+    std::FILE* f = std::fopen(path, "rb");
+    if (!f) return set_error(DPMT_ERR_IO, "cannot open model file '%s': %s", path, std::strerror(errno));
+    std::unique_ptr<std::FILE, int (*)(std::FILE*)> guard(f, std::fclose);
+    if (std::fseek(f, 0, SEEK_END) != 0)
+      return set_error(DPMT_ERR_IO, "cannot read model file '%s'", path);
+    const long len = std::ftell(f);
+    if (len < 0) return set_error(DPMT_ERR_IO, "cannot read model file '%s' (not a regular file?)", path);
+    if (size_t(len) > dpmt::engine::Limits::kMaxFileBytes)
+      return set_error(DPMT_ERR_BAD_MODEL, "model file '%s' is larger than 2 GiB", path);
+    std::fseek(f, 0, SEEK_SET);
+    std::vector<uint8_t> buf(static_cast<size_t>(len));
+    if (len > 0 && std::fread(buf.data(), 1, buf.size(), f) != buf.size())
+      return set_error(DPMT_ERR_IO, "cannot read model file '%s'", path);
+    try {
+      return load_into(Model::load(buf.data(), buf.size()), out);
+    } catch (const Error& e) {
+      return set_error(e.status, "%s: %s", path, e.what());
+    }
+  });
+}
+
+dpmt_status dpmt_model_destroy(dpmt_model** model) {
+  if (!model || !*model) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null");
+  const Model* m = model_of(*model);
+  if (!m) return set_error(DPMT_ERR_STATE, "not a live model handle");
+  const int live = m->live_sessions.load();
+  if (live > 0)
+    return set_error(DPMT_ERR_STATE, "model still has %d session(s); destroy them first", live);
+  (*model)->magic = 0;
+  delete *model;
+  *model = nullptr;
+  return DPMT_OK;
+}
+
+dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info) {
+  const Model* m = model_of(model);
+  if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
+  if (!info) return set_error(DPMT_ERR_INVALID_ARGUMENT, "info is null");
+  info->input_size = m->input_size;
+  info->field_of_view_mm = m->fov_mm;
+  info->num_blocks = int(m->blocks.size());
+  info->feature_size = m->feature_size;
+  info->hidden_size = m->hidden();
+  info->gate_hard_sigmoid = m->encoder.gate == dpmt::kernels::Gate::hard_sigmoid;
+  info->split_heads = m->enc_heads.split;
+  info->training_window = m->training_window;
+  info->num_self_tests = int(m->self_tests.size());
+  info->parameters = m->parameters;
+  info->conv_macs_per_slice = m->conv_macs();
+  info->encoder_step_macs = m->encoder_step_macs();
+  info->decoder_step_macs = m->decoder_step_macs();
+  info->kernels = m->avx512 ? "avx512" : "reference";
+  return DPMT_OK;
+}
+
+dpmt_status dpmt_model_get_block(const dpmt_model* model, int index, dpmt_block_info* info) {
+  const Model* m = model_of(model);
+  if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
+  if (!info) return set_error(DPMT_ERR_INVALID_ARGUMENT, "info is null");
+  if (index < 0 || index >= int(m->blocks.size()))
+    return set_error(DPMT_ERR_INVALID_ARGUMENT, "block index %d out of range [0, %d)", index,
+                     int(m->blocks.size()));
+  const auto& b = m->blocks[size_t(index)];
+  info->kernel = b.shape.kernel;
+  info->stride = b.shape.stride;
+  info->pad_top = b.shape.pad_top;
+  info->pad_bottom = b.pad_bottom;
+  info->pad_left = b.shape.pad_left;
+  info->pad_right = b.pad_right;
+  info->in_channels = b.shape.in_channels;
+  info->out_channels = b.shape.out_channels;
+  info->in_size = b.shape.in_h;
+  info->conv_size = b.shape.out_h;
+  info->out_size = b.out_h;
+  info->pool = b.pool;
+  info->bn_epsilon = b.bn_epsilon;
+  info->macs = b.macs();
+  return DPMT_OK;
+}
+
+dpmt_status dpmt_model_get_provenance(const dpmt_model* model, const char* key, const char** value) {
+  const Model* m = model_of(model);
+  if (!m || !key || !value) return set_error(DPMT_ERR_INVALID_ARGUMENT, "null argument");
+  auto it = m->provenance.find(key);
+  if (it == m->provenance.end())
+    return set_error(DPMT_ERR_INVALID_ARGUMENT, "no provenance entry '%s'", key);
+  *value = it->second.c_str();
+  return DPMT_OK;
+}
+
+dpmt_status dpmt_session_memory_size(const dpmt_model* model, const dpmt_session_config* config,
+                                     size_t* bytes, size_t* alignment) {
+  const Model* m = model_of(model);
+  if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
+  if (!config || !bytes) return set_error(DPMT_ERR_INVALID_ARGUMENT, "config or bytes is null");
+  return guarded([&] {
+    SessionPlan p = dpmt::engine::plan_session(*m, config->window, config->horizon, config->threads);
+    *bytes = p.total_bytes;
+    if (alignment) *alignment = dpmt::engine::kArenaAlignment;
+    return DPMT_OK;
+  });
+}
+
+dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_config* config,
+                                void* memory, size_t memory_size, dpmt_session** out) {
+  if (!out) return set_error(DPMT_ERR_INVALID_ARGUMENT, "out session is null");
+  *out = nullptr;
+  const Model* m = model_of(model);
+  if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
+  if (!config) return set_error(DPMT_ERR_INVALID_ARGUMENT, "config is null");
+  return guarded([&]() -> dpmt_status {
+    SessionPlan p = dpmt::engine::plan_session(*m, config->window, config->horizon, config->threads);
+    void* owned = nullptr;
+    if (memory) {
+      if (memory_size < p.total_bytes)
+        return set_error(DPMT_ERR_INVALID_ARGUMENT, "session memory is %zu bytes, needs %zu",
+                         memory_size, p.total_bytes);
+      if (reinterpret_cast<uintptr_t>(memory) % dpmt::engine::kArenaAlignment)
+        return set_error(DPMT_ERR_INVALID_ARGUMENT, "session memory must be %zu-byte aligned",
+                         dpmt::engine::kArenaAlignment);
+    } else {
+      owned = std::aligned_alloc(dpmt::engine::kArenaAlignment, p.total_bytes);
+      if (!owned) return set_error(DPMT_ERR_OUT_OF_MEMORY, "cannot allocate %zu bytes", p.total_bytes);
+      memory = owned;
+    }
+    Session* s = Session::create_in(*m, p, memory);
+    s->owned_memory = owned;
+    m->live_sessions.fetch_add(1);
+    // Warm up at create, not on the first slice: one lost-slice pass touches every weight
+    // and buffer, then the session starts empty.
+    s->push_canvas(nullptr, p.horizon, nullptr);
+    s->reset();
+    *out = reinterpret_cast<dpmt_session*>(s);
+    return DPMT_OK;
+  });
+}
+
+dpmt_status dpmt_session_destroy(dpmt_session** session) {
+  if (!session || !*session) return set_error(DPMT_ERR_INVALID_ARGUMENT, "session is null");
+  Session* s = session_of(*session);
+  if (!s) return set_error(DPMT_ERR_STATE, "not a live session handle (destroyed already?)");
+  s->model->live_sessions.fetch_sub(1);
+  s->magic = 0;
+  void* owned = s->owned_memory;
+  s->~Session();
+  std::free(owned);
+  *session = nullptr;
+  return DPMT_OK;
+}
+
+dpmt_status dpmt_session_reset(dpmt_session* session) {
+  Session* s = session_of(session);
+  if (!s) return set_error(DPMT_ERR_STATE, "session is null or not a live session handle");
+  s->reset();
+  return DPMT_OK;
+}
+
+dpmt_status dpmt_session_push(dpmt_session* session, const dpmt_slice* slice, dpmt_result* result) {
+  Session* s = session_of(session);
+  if (!s) return set_error(DPMT_ERR_STATE, "session is null or not a live session handle");
+  if (!slice) return set_error(DPMT_ERR_INVALID_ARGUMENT, "slice is null");
+  bool lost = false;
+  const dpmt_status st = dpmt::engine::preprocess_slice(*s->model, *slice, s->canvas, &lost,
+                                                        g_error, sizeof g_error);
+  if (st != DPMT_OK) return st;
+  return s->push_canvas(lost ? nullptr : s->canvas, s->plan.horizon, result);
+}
+
+dpmt_status dpmt_session_push_lost(dpmt_session* session, dpmt_result* result) {
+  Session* s = session_of(session);
+  if (!s) return set_error(DPMT_ERR_STATE, "session is null or not a live session handle");
+  return s->push_canvas(nullptr, s->plan.horizon, result);
+}
+
+dpmt_status dpmt_session_advance(dpmt_session* session) {
+  Session* s = session_of(session);
+  if (!s) return set_error(DPMT_ERR_STATE, "session is null or not a live session handle");
+  s->advance_prefix();
+  return DPMT_OK;
+}
+
+dpmt_status dpmt_session_run_window(dpmt_session* session, const float* slices, int n, int horizon,
+                                    float* estimates, float* predictions) {
+  Session* s = session_of(session);
+  if (!s) return set_error(DPMT_ERR_STATE, "session is null or not a live session handle");
+  if (!slices || !estimates || (horizon > 0 && !predictions))
+    return set_error(DPMT_ERR_INVALID_ARGUMENT, "null buffer");
+  if (n < 1 || n > s->plan.window)
+    return set_error(DPMT_ERR_INVALID_ARGUMENT, "window of %d slices; this session holds 1..%d", n,
+                     s->plan.window);
+  if (horizon < 0 || horizon > s->plan.horizon)
+    return set_error(DPMT_ERR_INVALID_ARGUMENT, "horizon %d; this session predicts 0..%d", horizon,
+                     s->plan.horizon);
+  const size_t S2 = size_t(s->model->input_size) * s->model->input_size;
+  for (size_t i = 0; i < size_t(n) * S2; ++i)
+    if (!std::isfinite(slices[i]))
+      return set_error(DPMT_ERR_BAD_INPUT, "input slice %zu has a non-finite value", i / S2);
+  s->reset();
+  dpmt_result r{};
+  for (int t = 0; t < n; ++t) s->push_canvas(slices + size_t(t) * S2, t == n - 1 ? horizon : 0, &r);
+  std::memcpy(estimates, r.estimates, size_t(n) * DPMT_POSE_SIZE * sizeof(float));
+  if (horizon > 0) std::memcpy(predictions, r.predictions, size_t(horizon) * DPMT_POSE_SIZE * sizeof(float));
+  return DPMT_OK;
+}
+
+dpmt_status dpmt_model_preprocess(const dpmt_model* model, const dpmt_slice* slice, float* canvas,
+                                  int* is_lost) {
+  const Model* m = model_of(model);
+  if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
+  if (!slice || !canvas) return set_error(DPMT_ERR_INVALID_ARGUMENT, "null argument");
+  bool lost = false;
+  const dpmt_status st = dpmt::engine::preprocess_slice(*m, *slice, canvas, &lost, g_error, sizeof g_error);
+  if (is_lost) *is_lost = lost;
+  return st;
+}
+
+dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index, dpmt_self_test_result* res) {
+  const Model* m = model_of(model);
+  if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
+  if (!res) return set_error(DPMT_ERR_INVALID_ARGUMENT, "result is null");
+  if (index < 0 || index >= int(m->self_tests.size()))
+    return set_error(DPMT_ERR_INVALID_ARGUMENT, "self-test %d out of range [0, %d)", index,
+                     int(m->self_tests.size()));
+  const auto& t = m->self_tests[size_t(index)];
+  dpmt_session_config cfg{t.window, t.horizon, 1};
+  dpmt_session* s = nullptr;
+  dpmt_status st = dpmt_session_create(model, &cfg, nullptr, 0, &s);
+  if (st != DPMT_OK) return st;
+  std::vector<float> est(size_t(t.window) * DPMT_POSE_SIZE), pred(size_t(t.horizon) * DPMT_POSE_SIZE);
+  st = dpmt_session_run_window(s, t.slices.data(), t.window, t.horizon, est.data(), pred.data());
+  dpmt_session_destroy(&s);
+  if (st != DPMT_OK) return st;
+  float e1 = 0.f, e2 = 0.f;
+  for (size_t i = 0; i < est.size(); ++i) e1 = std::fmax(e1, std::fabs(est[i] - t.estimates[i]));
+  for (size_t i = 0; i < pred.size(); ++i) e2 = std::fmax(e2, std::fabs(pred[i] - t.predictions[i]));
+  res->window = t.window;
+  res->horizon = t.horizon;
+  res->max_abs_error_estimates = e1;
+  res->max_abs_error_predictions = e2;
+  res->tolerance = t.tolerance;
+  res->passed = std::isfinite(e1) && std::isfinite(e2) && e1 <= t.tolerance && e2 <= t.tolerance;
+  return res->passed ? DPMT_OK
+                     : set_error(DPMT_ERR_SELF_TEST, "self-test %d: max error %g / %g above tolerance %g",
+                                 index, double(e1), double(e2), double(t.tolerance));
+}
+
+}  // extern "C"

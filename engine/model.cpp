@@ -1,0 +1,355 @@
+// Model loading: FlatBuffers verifier first, then semantic checks that bound every size,
+// then batch-norm folding and weight packing. Nothing here runs on the push path.
+#include "engine/model.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <sstream>
+
+#include "dpmt_generated.h"
+
+namespace dpmt::engine {
+
+namespace {
+
+constexpr uint32_t kSchemaVersion = 1;
+
+[[noreturn]] void bad(const std::string& msg) { throw Error(DPMT_ERR_BAD_MODEL, msg); }
+
+void check_range(const char* what, int64_t v, int64_t lo, int64_t hi) {
+  if (v < lo || v > hi) {
+    std::ostringstream os;
+    os << what << " is " << v << ", must be in [" << lo << ", " << hi << "]";
+    bad(os.str());
+  }
+}
+
+std::string shape_str(const std::vector<int64_t>& s) {
+  std::ostringstream os;
+  os << "[";
+  for (size_t i = 0; i < s.size(); ++i) os << (i ? ", " : "") << s[i];
+  os << "]";
+  return os.str();
+}
+
+class TensorTable {
+ public:
+  explicit TensorTable(const flatbuffers::Vector<flatbuffers::Offset<fb::Tensor>>* tensors) {
+    if (!tensors) bad("the file has no tensors");
+    for (const fb::Tensor* t : *tensors) {
+      if (!t->name()) bad("a tensor has no name");
+      std::string name = t->name()->str();
+      if (!map_.emplace(name, t).second) bad("tensor '" + name + "' appears twice");
+    }
+  }
+
+  // Returns the tensor as float32 after checking its shape, dtype, size and values.
+  std::vector<float> get(const std::string& name, const std::vector<int64_t>& shape) {
+    auto it = map_.find(name);
+    if (it == map_.end()) bad("missing tensor '" + name + "' (expected shape " + shape_str(shape) + ")");
+    const fb::Tensor* t = it->second;
+    used_++;
+    std::vector<int64_t> got;
+    if (t->shape()) got.assign(t->shape()->begin(), t->shape()->end());
+    if (got != shape)
+      bad("tensor '" + name + "' has shape " + shape_str(got) + ", the architecture needs " +
+          shape_str(shape));
+    if (t->dtype() != fb::DType_float32)
+      throw Error(DPMT_ERR_UNSUPPORTED, "tensor '" + name + "' has dtype " +
+                                            std::string(fb::EnumNameDType(t->dtype())) +
+                                            "; this engine reads float32 weights");
+    size_t n = 1;
+    for (int64_t d : shape) n *= static_cast<size_t>(d);
+    const size_t bytes = t->data() ? t->data()->size() : 0;
+    if (bytes != n * sizeof(float)) {
+      std::ostringstream os;
+      os << "tensor '" << name << "' holds " << bytes << " bytes, its shape needs " << n * 4;
+      bad(os.str());
+    }
+    std::vector<float> v(n);
+    if (n) std::memcpy(v.data(), t->data()->data(), bytes);
+    for (size_t i = 0; i < n; ++i)
+      if (!std::isfinite(v[i])) bad("tensor '" + name + "' contains NaN or infinite values");
+    return v;
+  }
+
+  void check_all_used() const {
+    if (used_ == map_.size()) return;
+    std::ostringstream os;
+    os << "the file has " << map_.size() - used_ << " tensor(s) this architecture does not use";
+    bad(os.str());
+  }
+
+ private:
+  std::map<std::string, const fb::Tensor*> map_;
+  size_t used_ = 0;
+};
+
+kernels::Gate read_gate(const fb::Lstm* l, const char* which) {
+  if (l->gate_activation() == fb::GateActivation_sigmoid) return kernels::Gate::sigmoid;
+  if (l->gate_activation() == fb::GateActivation_hard_sigmoid) return kernels::Gate::hard_sigmoid;
+  throw Error(DPMT_ERR_UNSUPPORTED, std::string(which) + " LSTM has an unknown gate activation");
+}
+
+LstmW read_lstm(TensorTable& tt, const std::string& prefix, int input, int hidden, kernels::Gate g) {
+  LstmW l;
+  l.input = input;
+  l.hidden = hidden;
+  l.gate = g;
+  const int64_t H4 = 4 * int64_t(hidden);
+  l.w_ih = tt.get(prefix + ".weight_ih", {H4, input});
+  l.w_hh = tt.get(prefix + ".weight_hh", {H4, hidden});
+  std::vector<float> bih = tt.get(prefix + ".bias_ih", {H4});
+  std::vector<float> bhh = tt.get(prefix + ".bias_hh", {H4});
+  l.bias.resize(H4);
+  for (int64_t i = 0; i < H4; ++i) l.bias[i] = bih[i] + bhh[i];
+  return l;
+}
+
+HeadsW read_heads(TensorTable& tt, const std::string& p, bool split, int H) {
+  HeadsW h;
+  h.split = split;
+  if (split) {
+    std::vector<float> w1 = tt.get(p + ".rot_xy_hidden.weight", {H, H});
+    std::vector<float> b1 = tt.get(p + ".rot_xy_hidden.bias", {H});
+    std::vector<float> w2 = tt.get(p + ".rot_z_hidden.weight", {H, H});
+    std::vector<float> b2 = tt.get(p + ".rot_z_hidden.bias", {H});
+    h.hidden_w = w1;
+    h.hidden_w.insert(h.hidden_w.end(), w2.begin(), w2.end());
+    h.hidden_b = b1;
+    h.hidden_b.insert(h.hidden_b.end(), b2.begin(), b2.end());
+    h.xy_w = tt.get(p + ".rot_xy_out.weight", {2, H});
+    h.xy_b = tt.get(p + ".rot_xy_out.bias", {2});
+    h.z_w = tt.get(p + ".rot_z_out.weight", {1, H});
+    h.z_b = tt.get(p + ".rot_z_out.bias", {1});
+  } else {
+    h.rot_w = tt.get(p + ".rot.weight", {3, H});
+    h.rot_b = tt.get(p + ".rot.bias", {3});
+  }
+  h.pos_w = tt.get(p + ".pos_z.weight", {1, H});
+  h.pos_b = tt.get(p + ".pos_z.bias", {1});
+  return h;
+}
+
+template <typename T>
+size_t vec_size(const flatbuffers::Vector<T>* v) { return v ? v->size() : 0; }
+
+}  // namespace
+
+std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
+  if (!data) throw Error(DPMT_ERR_INVALID_ARGUMENT, "model buffer is null");
+  if (nbytes < 8) bad("file is too small to be a dpmt model (" + std::to_string(nbytes) + " bytes)");
+  if (nbytes > Limits::kMaxFileBytes) bad("file is larger than 2 GiB");
+  if (!fb::ModelBufferHasIdentifier(data)) {
+    char id[5] = {0};
+    std::memcpy(id, data + 4, 4);
+    for (char& c : id)
+      if (c && (c < 32 || c > 126)) c = '?';
+    bad(std::string("not a dpmt model file (file identifier '") + id + "', expected 'DPMT')");
+  }
+  flatbuffers::Verifier verifier(data, nbytes, 64, 1000000);
+  if (!fb::VerifyModelBuffer(verifier))
+    bad("the model file is corrupt or truncated (FlatBuffers verification failed)");
+  const fb::Model* m = fb::GetModel(data);
+  if (m->schema_version() != kSchemaVersion) {
+    throw Error(m->schema_version() > kSchemaVersion ? DPMT_ERR_UNSUPPORTED : DPMT_ERR_BAD_MODEL,
+                "model file has schema version " + std::to_string(m->schema_version()) +
+                    ", this engine reads version " + std::to_string(kSchemaVersion));
+  }
+  const fb::Architecture* a = m->architecture();
+  if (!a) bad("the file has no architecture");
+  auto model = std::make_unique<Model>();
+  check_range("input size", a->input_size(), 4, Limits::kMaxInputSize);
+  model->input_size = a->input_size();
+  if (!std::isfinite(a->field_of_view_mm()) || a->field_of_view_mm() <= 0.f ||
+      a->field_of_view_mm() > 1000.f)
+    bad("field of view must be a positive number of mm");
+  model->fov_mm = a->field_of_view_mm();
+  check_range("training window", a->training_window(), 1, Limits::kMaxWindow);
+  model->training_window = a->training_window();
+  check_range("pose size", a->pose_size(), DPMT_POSE_SIZE, DPMT_POSE_SIZE);
+  check_range("number of conv blocks", int64_t(vec_size(a->blocks())), 1, Limits::kMaxBlocks);
+  if (a->head_variant() != fb::HeadVariant_split && a->head_variant() != fb::HeadVariant_single)
+    throw Error(DPMT_ERR_UNSUPPORTED, "unknown head variant");
+
+  TensorTable tt(m->tensors());
+  int size = model->input_size, cin = 1;
+  for (size_t i = 0; i < a->blocks()->size(); ++i) {
+    const fb::ConvBlock* b = a->blocks()->Get(i);
+    const std::string p = "cnn." + std::to_string(i) + ".";
+    const std::string where = "block " + std::to_string(i) + ": ";
+    check_range((where + "kernel").c_str(), b->kernel(), 1, Limits::kMaxKernel);
+    check_range((where + "stride").c_str(), b->stride(), 1, Limits::kMaxStride);
+    for (int pad : {b->pad_top(), b->pad_bottom(), b->pad_left(), b->pad_right()})
+      check_range((where + "padding").c_str(), pad, 0, b->kernel() - 1);
+    check_range((where + "out channels").c_str(), b->out_channels(), 1, Limits::kMaxChannels);
+    if (b->in_channels() != cin)
+      bad(where + "in channels is " + std::to_string(b->in_channels()) + ", the previous block gives " +
+          std::to_string(cin));
+    if (!(b->bn_epsilon() > 0.f) || !std::isfinite(b->bn_epsilon()))
+      bad(where + "batch-norm epsilon must be positive");
+    ConvBlockW w;
+    w.shape.in_channels = cin;
+    w.shape.in_h = w.shape.in_w = size;
+    w.shape.out_channels = b->out_channels();
+    w.shape.kernel = b->kernel();
+    w.shape.stride = b->stride();
+    w.shape.pad_top = b->pad_top();
+    w.shape.pad_left = b->pad_left();
+    w.pad_bottom = b->pad_bottom();
+    w.pad_right = b->pad_right();
+    const int oh = (size + b->pad_top() + b->pad_bottom() - b->kernel()) / b->stride() + 1;
+    const int ow = (size + b->pad_left() + b->pad_right() - b->kernel()) / b->stride() + 1;
+    if (size + b->pad_top() + b->pad_bottom() < b->kernel() || oh < 1 || ow < 1)
+      bad(where + "the convolution output is empty for input size " + std::to_string(size));
+    if (oh != ow) bad(where + "padding makes the output non-square");
+    w.shape.out_h = oh;
+    w.shape.out_w = ow;
+    w.pool = b->pool();
+    w.out_h = w.pool ? oh / 2 : oh;
+    w.out_w = w.pool ? ow / 2 : ow;
+    if (w.out_h < 1) bad(where + "pooling leaves an empty output");
+    w.bn_epsilon = b->bn_epsilon();
+    const int O = w.shape.out_channels, k = w.shape.kernel;
+    std::vector<float> cw = tt.get(p + "conv.weight", {O, cin, k, k});
+    std::vector<float> cb = tt.get(p + "conv.bias", {O});
+    std::vector<float> g = tt.get(p + "bn.weight", {O});
+    std::vector<float> be = tt.get(p + "bn.bias", {O});
+    std::vector<float> mu = tt.get(p + "bn.running_mean", {O});
+    std::vector<float> var = tt.get(p + "bn.running_var", {O});
+    w.slope = tt.get(p + "prelu.weight", {O});
+    // Fold batch norm (inference statistics) into the convolution, in double precision.
+    const size_t K = size_t(w.shape.K());
+    w.weight.resize(cw.size());
+    w.bias.resize(O);
+    for (int n = 0; n < O; ++n) {
+      if (var[n] < 0.f) bad(p + "bn.running_var has a negative variance");
+      const double scale = double(g[n]) / std::sqrt(double(var[n]) + double(w.bn_epsilon));
+      for (size_t j = 0; j < K; ++j) w.weight[n * K + j] = float(double(cw[n * K + j]) * scale);
+      w.bias[n] = float((double(cb[n]) - double(mu[n])) * scale + double(be[n]));
+    }
+    model->blocks.push_back(std::move(w));
+    size = model->blocks.back().out_h;
+    cin = O;
+  }
+  const int64_t feat = int64_t(cin) * size * size;
+  if (feat > Limits::kMaxFeature) bad("feature size " + std::to_string(feat) + " is too large");
+  if (a->feature_size() != feat)
+    bad("feature size is " + std::to_string(a->feature_size()) + ", the conv blocks give " +
+        std::to_string(feat));
+  model->feature_size = int(feat);
+
+  const fb::Lstm* enc = a->encoder();
+  const fb::Lstm* dec = a->decoder();
+  if (!enc || !dec) bad("the architecture lacks an encoder or decoder LSTM");
+  check_range("encoder hidden size", enc->hidden_size(), 1, Limits::kMaxHidden);
+  if (enc->input_size() != feat)
+    bad("encoder LSTM input size is " + std::to_string(enc->input_size()) +
+        ", the feature size is " + std::to_string(feat));
+  if (dec->hidden_size() != enc->hidden_size())
+    bad("decoder hidden size " + std::to_string(dec->hidden_size()) +
+        " differs from the encoder's " + std::to_string(enc->hidden_size()));
+  if (dec->input_size() != DPMT_POSE_SIZE)
+    bad("decoder LSTM input size is " + std::to_string(dec->input_size()) + ", must be 4 (a pose)");
+  const int H = enc->hidden_size();
+  model->encoder = read_lstm(tt, "encoder", int(feat), H, read_gate(enc, "encoder"));
+  model->decoder = read_lstm(tt, "decoder", DPMT_POSE_SIZE, H, read_gate(dec, "decoder"));
+  const bool split = a->head_variant() == fb::HeadVariant_split;
+  model->enc_heads = read_heads(tt, "enc_heads", split, H);
+  model->dec_heads = read_heads(tt, "dec_heads", split, H);
+  tt.check_all_used();
+
+  if (const fb::Provenance* pv = m->provenance()) {
+    auto put = [&](const char* key, const flatbuffers::String* s) {
+      model->provenance[key] = s ? s->str() : "";
+    };
+    put("converter_version", pv->converter_version());
+    put("source_file", pv->source_file());
+    put("source_sha256", pv->source_sha256());
+    put("training_config", pv->training_config());
+    put("created_utc", pv->created_utc());
+    put("notes", pv->notes());
+  }
+
+  if (const auto* tests = m->self_tests()) {
+    const size_t S2 = size_t(model->input_size) * model->input_size;
+    for (size_t i = 0; i < tests->size(); ++i) {
+      const fb::SelfTest* t = tests->Get(i);
+      const std::string where = "self-test " + std::to_string(i) + ": ";
+      check_range((where + "window").c_str(), t->window(), 1, Limits::kMaxWindow);
+      check_range((where + "horizon").c_str(), t->horizon(), 0, Limits::kMaxHorizon);
+      if (vec_size(t->slices()) != size_t(t->window()) * S2 ||
+          vec_size(t->estimates()) != size_t(t->window()) * DPMT_POSE_SIZE ||
+          vec_size(t->predictions()) != size_t(t->horizon()) * DPMT_POSE_SIZE)
+        bad(where + "vector sizes do not match its window and horizon");
+      if (!(t->tolerance() > 0.f) || !std::isfinite(t->tolerance()))
+        bad(where + "tolerance must be positive");
+      SelfTestData d;
+      d.window = t->window();
+      d.horizon = t->horizon();
+      d.tolerance = t->tolerance();
+      d.slices.assign(t->slices()->begin(), t->slices()->end());
+      d.estimates.assign(t->estimates()->begin(), t->estimates()->end());
+      d.predictions.assign(t->predictions()->begin(), t->predictions()->end());
+      if (t->lost_slices()) d.lost.assign(t->lost_slices()->begin(), t->lost_slices()->end());
+      for (int l : d.lost) check_range((where + "lost slice index").c_str(), l, 0, d.window - 1);
+      for (float v : d.slices)
+        if (!std::isfinite(v)) bad(where + "input contains non-finite values");
+      model->self_tests.push_back(std::move(d));
+    }
+  }
+
+  int64_t params = 0;
+  for (const ConvBlockW& b : model->blocks) params += int64_t(b.weight.size()) + 6 * int64_t(b.bias.size());
+  for (const LstmW* l : {&model->encoder, &model->decoder})
+    params += int64_t(l->w_ih.size() + l->w_hh.size() + 2 * l->bias.size());
+  for (const HeadsW* h : {&model->enc_heads, &model->dec_heads})
+    params += int64_t(h->hidden_w.size() + h->hidden_b.size() + h->xy_w.size() + h->xy_b.size() +
+                      h->z_w.size() + h->z_b.size() + h->rot_w.size() + h->rot_b.size() +
+                      h->pos_w.size() + h->pos_b.size());
+  model->parameters = params;
+
+  const char* force = std::getenv("DPMT_KERNELS");
+  model->avx512 = kernels::cpu_has_avx512() && !(force && std::strcmp(force, "reference") == 0);
+  if (model->avx512) {
+    for (ConvBlockW& b : model->blocks) {
+      b.packed.resize(kernels::conv2d_packed_weight_floats(b.shape));
+      kernels::conv2d_pack_weights(b.shape, b.weight.data(), b.packed.data());
+    }
+  }
+  return model;
+}
+
+int64_t Model::conv_macs() const {
+  int64_t s = 0;
+  for (const ConvBlockW& b : blocks) s += b.macs();
+  return s;
+}
+
+int64_t Model::encoder_step_macs() const {
+  const int64_t H = hidden();
+  return 4 * H * (encoder.input + H) + enc_heads.macs(int(H));
+}
+
+int64_t Model::decoder_step_macs() const {
+  const int64_t H = hidden();
+  return 4 * H * (decoder.input + H) + dec_heads.macs(int(H));
+}
+
+size_t Model::max_activation_floats() const {
+  size_t m = size_t(input_size) * input_size;
+  for (const ConvBlockW& b : blocks)
+    m = std::max(m, size_t(b.shape.out_channels) * b.shape.out_h * b.shape.out_w);
+  return m;
+}
+
+size_t Model::conv_scratch_floats() const {
+  size_t m = 0;
+  for (const ConvBlockW& b : blocks)
+    m = std::max(m, kernels::conv2d_f32_avx512_scratch_floats(b.shape));
+  return m;
+}
+
+}  // namespace dpmt::engine

@@ -1,0 +1,101 @@
+// Loaded, verified model: architecture, folded and packed weights, self-test vectors.
+// Read-only after load; any number of sessions share it.
+#pragma once
+
+#include <atomic>
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "dpmt/dpmt.h"
+#include "kernels/kernels.h"
+
+namespace dpmt::engine {
+
+// Thrown only while loading or creating (never on the push path); turned into a status at the
+// C boundary.
+struct Error : std::runtime_error {
+  dpmt_status status;
+  Error(dpmt_status s, const std::string& msg) : std::runtime_error(msg), status(s) {}
+};
+
+// Limits that bound every size read from a file before anything is allocated.
+struct Limits {
+  static constexpr int kMaxInputSize = 1024;
+  static constexpr int kMaxBlocks = 16;
+  static constexpr int kMaxKernel = 15;
+  static constexpr int kMaxStride = 4;
+  static constexpr int kMaxChannels = 4096;
+  static constexpr int kMaxHidden = 4096;
+  static constexpr int kMaxFeature = 1 << 20;
+  static constexpr int kMaxWindow = 4096;
+  static constexpr int kMaxHorizon = 1024;
+  static constexpr size_t kMaxFileBytes = size_t(2) << 30;
+};
+
+struct ConvBlockW {
+  kernels::ConvShape shape;
+  int pad_bottom, pad_right;
+  bool pool;
+  float bn_epsilon;
+  int out_h, out_w;         // after the optional pool
+  std::vector<float> weight;  // folded, [out][in][k][k]
+  std::vector<float> packed;  // for the optimised kernel
+  std::vector<float> bias;    // folded
+  std::vector<float> slope;   // PReLU
+  int64_t macs() const { return int64_t(shape.K()) * shape.out_channels * shape.P(); }
+};
+
+struct LstmW {
+  int input, hidden;
+  kernels::Gate gate;
+  std::vector<float> w_ih;  // [4H][input]
+  std::vector<float> w_hh;  // [4H][H]
+  std::vector<float> bias;  // b_ih + b_hh, [4H]
+};
+
+struct HeadsW {
+  bool split;
+  // split: both hidden layers stacked, one matrix-vector pass: rows [0,H) rot_xy, [H,2H) rot_z
+  std::vector<float> hidden_w, hidden_b;  // [2H][H], [2H]
+  std::vector<float> xy_w, xy_b;          // [2][H]
+  std::vector<float> z_w, z_b;            // [1][H]
+  std::vector<float> rot_w, rot_b;        // single variant: [3][H]
+  std::vector<float> pos_w, pos_b;        // [1][H]
+  int64_t macs(int H) const { return split ? int64_t(2) * H * H + 4 * H : int64_t(4) * H; }
+};
+
+struct SelfTestData {
+  int window, horizon;
+  std::vector<float> slices, estimates, predictions;
+  std::vector<int> lost;
+  float tolerance;
+};
+
+struct Model {
+  int input_size = 0;
+  float fov_mm = 128.f;
+  int feature_size = 0;
+  int training_window = 10;
+  std::vector<ConvBlockW> blocks;
+  LstmW encoder, decoder;
+  HeadsW enc_heads, dec_heads;
+  std::vector<SelfTestData> self_tests;
+  std::map<std::string, std::string> provenance;
+  int64_t parameters = 0;
+  bool avx512 = false;
+  mutable std::atomic<int> live_sessions{0};
+
+  static std::unique_ptr<Model> load(const uint8_t* data, size_t size);  // throws Error
+  int hidden() const { return encoder.hidden; }
+  int64_t conv_macs() const;
+  int64_t encoder_step_macs() const;
+  int64_t decoder_step_macs() const;
+  size_t max_activation_floats() const;
+  size_t conv_scratch_floats() const;
+};
+
+}  // namespace dpmt::engine

@@ -1,0 +1,305 @@
+#include "engine/session.h"
+
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <new>
+
+namespace dpmt::engine {
+
+namespace {
+
+constexpr float kPi = 3.14159265358979323846f;
+
+size_t align_floats(size_t n) {
+  const size_t a = kArenaAlignment / sizeof(float);
+  return (n + a - 1) / a * a;
+}
+
+void matvec(const Model& m, const float* W, int cols, const float* x, const float* bias, float* y,
+            int rows) {
+  if (m.avx512)
+    kernels::matvec_f32_avx512(W, cols, x, bias, y, 0, rows);
+  else
+    kernels::matvec_f32_ref(W, cols, x, bias, y, 0, rows);
+}
+
+}  // namespace
+
+SessionPlan plan_session(const Model& model, int window, int horizon, int threads) {
+  if (window == 0) window = model.training_window;
+  if (window < 1 || window > Limits::kMaxWindow)
+    throw Error(DPMT_ERR_INVALID_ARGUMENT, "window must be in [1, " +
+                                               std::to_string(Limits::kMaxWindow) + "], got " +
+                                               std::to_string(window));
+  if (horizon < 0 || horizon > Limits::kMaxHorizon)
+    throw Error(DPMT_ERR_INVALID_ARGUMENT, "horizon must be in [0, " +
+                                               std::to_string(Limits::kMaxHorizon) + "], got " +
+                                               std::to_string(horizon));
+  if (threads < 0 || threads > 64)
+    throw Error(DPMT_ERR_INVALID_ARGUMENT, "threads must be in [0, 64]");
+  if (threads > 1)
+    throw Error(DPMT_ERR_UNSUPPORTED, "this build runs a session on the calling thread only "
+                                      "(threads 0 or 1); run sessions in parallel instead");
+  SessionPlan p;
+  p.window = window;
+  p.horizon = horizon;
+  p.threads = 1;
+  const size_t S2 = size_t(model.input_size) * model.input_size;
+  const size_t H = size_t(model.hidden()), F = size_t(model.feature_size);
+  const size_t act = model.max_activation_floats();
+  size_t off = 0;
+  auto take = [&](size_t n) {
+    size_t at = off;
+    off += align_floats(n);
+    return at;
+  };
+  p.canvas = take(S2);
+  p.act0 = take(act);
+  p.act1 = take(act);
+  p.scratch = take(model.conv_scratch_floats());
+  p.features = take(size_t(window) * F);
+  p.xproj = take(size_t(window) * 4 * H);
+  p.enc_h = take(H);
+  p.enc_c = take(H);
+  p.gates = take(4 * H);
+  p.prefix_h = take(H);
+  p.prefix_c = take(H);
+  p.prefix_est = take(size_t(window) * DPMT_POSE_SIZE);
+  p.est = take(size_t(window) * DPMT_POSE_SIZE);
+  p.pred = take(size_t(horizon) * DPMT_POSE_SIZE);
+  p.dec_h = take(H);
+  p.dec_c = take(H);
+  p.dec_x = take(DPMT_POSE_SIZE);
+  p.head_tmp = take(2 * H);
+  p.buffer_floats = off;
+  p.header_bytes = (sizeof(Session) + kArenaAlignment - 1) / kArenaAlignment * kArenaAlignment;
+  p.total_bytes = p.header_bytes + off * sizeof(float);
+  return p;
+}
+
+Session* Session::create_in(const Model& model, const SessionPlan& plan, void* memory) {
+  Session* s = new (memory) Session();
+  s->magic = kMagic;
+  s->model = &model;
+  s->plan = plan;
+  s->owned_memory = nullptr;
+  float* base = reinterpret_cast<float*>(static_cast<char*>(memory) + plan.header_bytes);
+  std::memset(base, 0, plan.buffer_floats * sizeof(float));  // touch every page now, not on push
+  s->canvas = base + plan.canvas;
+  s->act0 = base + plan.act0;
+  s->act1 = base + plan.act1;
+  s->scratch = base + plan.scratch;
+  s->features = base + plan.features;
+  s->xproj = base + plan.xproj;
+  s->enc_h = base + plan.enc_h;
+  s->enc_c = base + plan.enc_c;
+  s->gates = base + plan.gates;
+  s->prefix_h = base + plan.prefix_h;
+  s->prefix_c = base + plan.prefix_c;
+  s->prefix_est = base + plan.prefix_est;
+  s->est = base + plan.est;
+  s->pred = base + plan.pred;
+  s->dec_h = base + plan.dec_h;
+  s->dec_c = base + plan.dec_c;
+  s->dec_x = base + plan.dec_x;
+  s->head_tmp = base + plan.head_tmp;
+  s->reset();
+  return s;
+}
+
+void Session::reset() {
+  pushed = 0;
+  prefix_ready = true;  // the empty prefix: zero state
+  const size_t H = size_t(model->hidden());
+  std::memset(prefix_h, 0, H * sizeof(float));
+  std::memset(prefix_c, 0, H * sizeof(float));
+}
+
+void Session::encode_slice(const float* input, int slot) {
+  const Model& m = *model;
+  const float* cur = input;
+  for (const ConvBlockW& b : m.blocks) {
+    float* dst = (cur == act0) ? act1 : act0;
+    if (m.avx512) {
+      kernels::conv2d_f32_avx512(b.shape, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst,
+                                 scratch, 0, kernels::conv2d_f32_avx512_work_items(b.shape));
+    } else {
+      kernels::conv2d_f32_ref(b.shape, cur, b.weight.data(), b.bias.data(), b.slope.data(), dst);
+    }
+    cur = dst;
+    if (b.pool) {
+      float* pdst = (cur == act0) ? act1 : act0;
+      kernels::maxpool2x2_f32_ref(b.shape.out_channels, b.shape.out_h, b.shape.out_w, cur, pdst);
+      cur = pdst;
+    }
+  }
+  const size_t F = size_t(m.feature_size), H4 = 4 * size_t(m.hidden());
+  float* f = features + size_t(slot) * F;
+  std::memcpy(f, cur, F * sizeof(float));
+  // The input projection depends on the slice alone: computed once, kept with the slice.
+  matvec(m, m.encoder.w_ih.data(), int(F), f, m.encoder.bias.data(), xproj + size_t(slot) * H4,
+         int(H4));
+}
+
+void Session::encoder_step(int slot, float* h, float* c) {
+  const Model& m = *model;
+  const int H = m.hidden();
+  matvec(m, m.encoder.w_hh.data(), H, h, xproj + size_t(slot) * 4 * H, gates, 4 * H);
+  kernels::lstm_pointwise_f32_ref(H, gates, m.encoder.gate, c, h);
+}
+
+void Session::heads(const HeadsW& w, const float* h, float* out) const {
+  const Model& m = *model;
+  const int H = m.hidden();
+  if (w.split) {
+    matvec(m, w.hidden_w.data(), H, h, w.hidden_b.data(), head_tmp, 2 * H);
+    for (int j = 0; j < 2 * H; ++j) head_tmp[j] = std::tanh(head_tmp[j]);
+    matvec(m, w.xy_w.data(), H, head_tmp, w.xy_b.data(), out, 2);
+    matvec(m, w.z_w.data(), H, head_tmp + H, w.z_b.data(), out + 2, 1);
+  } else {
+    matvec(m, w.rot_w.data(), H, h, w.rot_b.data(), out, 3);
+  }
+  for (int j = 0; j < 3; ++j) out[j] = kPi * std::tanh(out[j]);
+  matvec(m, w.pos_w.data(), H, h, w.pos_b.data(), out + 3, 1);
+  out[3] = out[3] > 0.f ? out[3] : 0.f;
+}
+
+void Session::advance_prefix() {
+  if (prefix_ready) return;
+  // The next window is the newest W-1 slices, encoded again from zero state as in training.
+  const int H = model->hidden();
+  const int k = window_count() < plan.window ? window_count() : plan.window - 1;
+  std::memset(prefix_h, 0, size_t(H) * sizeof(float));
+  std::memset(prefix_c, 0, size_t(H) * sizeof(float));
+  for (int i = 0; i < k; ++i) {
+    const int64_t t = pushed - k + i;
+    encoder_step(slot_of(t), prefix_h, prefix_c);
+    heads(model->enc_heads, prefix_h, prefix_est + size_t(i) * DPMT_POSE_SIZE);
+  }
+  prefix_ready = true;
+}
+
+void Session::decode(int horizon) {
+  const Model& m = *model;
+  const int H = m.hidden();
+  std::memcpy(dec_h, enc_h, size_t(H) * sizeof(float));
+  std::memcpy(dec_c, enc_c, size_t(H) * sizeof(float));
+  const int n = window_count();
+  const float* x = est + size_t(n - 1) * DPMT_POSE_SIZE;
+  for (int k = 0; k < horizon; ++k) {
+    matvec(m, m.decoder.w_ih.data(), DPMT_POSE_SIZE, x, m.decoder.bias.data(), gates, 4 * H);
+    matvec(m, m.decoder.w_hh.data(), H, dec_h, gates, gates, 4 * H);
+    kernels::lstm_pointwise_f32_ref(H, gates, m.decoder.gate, dec_c, dec_h);
+    float* y = pred + size_t(k) * DPMT_POSE_SIZE;
+    heads(m.dec_heads, dec_h, y);
+    x = y;
+  }
+}
+
+dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* result) {
+  const int W = plan.window;
+  const int H = model->hidden();
+  advance_prefix();  // no-op when the host already called it
+  const int k = window_count() < W ? window_count() : W - 1;  // prefix length
+  const int slot = slot_of(pushed);
+  if (input) {
+    encode_slice(input, slot);
+  } else {
+    std::memset(canvas, 0, size_t(model->input_size) * model->input_size * sizeof(float));
+    encode_slice(canvas, slot);
+  }
+  std::memcpy(enc_h, prefix_h, size_t(H) * sizeof(float));
+  std::memcpy(enc_c, prefix_c, size_t(H) * sizeof(float));
+  encoder_step(slot, enc_h, enc_c);
+  std::memcpy(est, prefix_est, size_t(k) * DPMT_POSE_SIZE * sizeof(float));
+  heads(model->enc_heads, enc_h, est + size_t(k) * DPMT_POSE_SIZE);
+  ++pushed;
+  decode(horizon);
+  if (pushed < W) {
+    // The window is not full yet: the next window extends this one, so its prefix is the
+    // state just computed.
+    std::memcpy(prefix_h, enc_h, size_t(H) * sizeof(float));
+    std::memcpy(prefix_c, enc_c, size_t(H) * sizeof(float));
+    std::memcpy(prefix_est, est, size_t(k + 1) * DPMT_POSE_SIZE * sizeof(float));
+    prefix_ready = true;
+  } else {
+    prefix_ready = false;
+  }
+  if (result) {
+    result->slice_index = pushed - 1;
+    result->window_count = k + 1;
+    result->estimates = est;
+    result->newest = est + size_t(k) * DPMT_POSE_SIZE;
+    result->horizon = horizon;
+    result->predictions = pred;
+  }
+  return DPMT_OK;
+}
+
+dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* canvas, bool* lost,
+                             char* message, size_t message_size) {
+  auto fail = [&](dpmt_status st, const char* fmt, auto... args) {
+    if (message) std::snprintf(message, message_size, fmt, args...);
+    return st;
+  };
+  if (!sl.pixels) return fail(DPMT_ERR_INVALID_ARGUMENT, "slice pixels pointer is null");
+  if (sl.size_a < 1 || sl.size_b < 1 || sl.size_a > 8192 || sl.size_b > 8192)
+    return fail(DPMT_ERR_INVALID_ARGUMENT, "slice size %d x %d is out of range [1, 8192]",
+                sl.size_a, sl.size_b);
+  if (!(sl.spacing_a_mm > 0.f && sl.spacing_a_mm < 1000.f && sl.spacing_b_mm > 0.f &&
+        sl.spacing_b_mm < 1000.f))
+    return fail(DPMT_ERR_INVALID_ARGUMENT, "slice pixel spacing (%g, %g) mm must be positive",
+                double(sl.spacing_a_mm), double(sl.spacing_b_mm));
+  bool all_zero = true;
+  for (int a = 0; a < sl.size_a; ++a) {
+    for (int b = 0; b < sl.size_b; ++b) {
+      const float v = sl.pixels[a * sl.stride_a + b * sl.stride_b];
+      if (!std::isfinite(v))
+        return fail(DPMT_ERR_BAD_INPUT, "slice pixel (%d, %d) is not finite", a, b);
+      all_zero = all_zero && v == 0.f;
+    }
+  }
+  const int S = model.input_size;
+  const size_t S2 = size_t(S) * S;
+  *lost = all_zero;
+  if (all_zero) {
+    std::memset(canvas, 0, S2 * sizeof(float));
+    return DPMT_OK;
+  }
+  const float d = model.fov_mm / float(S);
+  if (sl.size_a == S && sl.size_b == S && sl.spacing_a_mm == d && sl.spacing_b_mm == d) {
+    for (int a = 0; a < S; ++a)
+      for (int b = 0; b < S; ++b) canvas[a * S + b] = sl.pixels[a * sl.stride_a + b * sl.stride_b];
+  } else {
+    // Bilinear resampling onto the canvas, both centred on the brain centre; zero outside.
+    auto px = [&](int a, int b) -> float {
+      if (a < 0 || b < 0 || a >= sl.size_a || b >= sl.size_b) return 0.f;
+      return sl.pixels[a * sl.stride_a + b * sl.stride_b];
+    };
+    for (int a = 0; a < S; ++a) {
+      const double u = (a + 0.5 - S / 2.0) * d;
+      const double fa = u / sl.spacing_a_mm + sl.size_a / 2.0 - 0.5;
+      const int a0 = int(std::floor(fa));
+      const float wa = float(fa - a0);
+      for (int b = 0; b < S; ++b) {
+        const double v = (b + 0.5 - S / 2.0) * d;
+        const double fb = v / sl.spacing_b_mm + sl.size_b / 2.0 - 0.5;
+        const int b0 = int(std::floor(fb));
+        const float wb = float(fb - b0);
+        canvas[a * S + b] = (1 - wa) * ((1 - wb) * px(a0, b0) + wb * px(a0, b0 + 1)) +
+                            wa * ((1 - wb) * px(a0 + 1, b0) + wb * px(a0 + 1, b0 + 1));
+      }
+    }
+  }
+  double sum = 0.0, sq = 0.0;
+  for (size_t i = 0; i < S2; ++i) sum += canvas[i];
+  const double mean = sum / double(S2);
+  for (size_t i = 0; i < S2; ++i) sq += (canvas[i] - mean) * (canvas[i] - mean);
+  const double sd = std::sqrt(sq / double(S2));
+  const float inv = sd > 0.0 ? float(1.0 / sd) : 0.f;
+  for (size_t i = 0; i < S2; ++i) canvas[i] = float((canvas[i] - mean) * inv);
+  return DPMT_OK;
+}
+
+}  // namespace dpmt::engine

@@ -1,0 +1,63 @@
+// A tracker session: ring buffers for the last W slices, LSTM states, outputs. All memory is
+// planned at create from (model, W, m) and lives in one arena; push never allocates, locks or
+// makes a system call.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+#include "dpmt/dpmt.h"
+#include "engine/model.h"
+
+namespace dpmt::engine {
+
+struct SessionPlan {
+  int window = 0, horizon = 0, threads = 1;
+  size_t header_bytes = 0;  // the Session object itself, rounded up
+  size_t total_bytes = 0;   // header + buffers
+  // Buffer offsets in floats from the buffer base; each 64-byte aligned.
+  size_t canvas, act0, act1, scratch, features, xproj, enc_h, enc_c, gates, prefix_h, prefix_c,
+      prefix_est, est, pred, dec_h, dec_c, dec_x, head_tmp, buffer_floats;
+};
+
+// Validates (window, horizon, threads) and lays out the arena. Throws Error.
+SessionPlan plan_session(const Model& model, int window, int horizon, int threads);
+
+constexpr size_t kArenaAlignment = 64;
+
+struct Session {
+  static constexpr uint64_t kMagic = 0x44504d5453455353ull;  // "DPMTSESS"
+  uint64_t magic;
+  const Model* model;
+  SessionPlan plan;
+  void* owned_memory;  // non-null when create allocated the arena
+  int64_t pushed;      // slices pushed since create/reset
+  bool prefix_ready;   // prefix_h/c/est describe the last min(pushed, W-1) slices
+  float *canvas, *act0, *act1, *scratch, *features, *xproj, *enc_h, *enc_c, *gates, *prefix_h,
+      *prefix_c, *prefix_est, *est, *pred, *dec_h, *dec_c, *dec_x, *head_tmp;
+
+  // Places a session at the start of `memory` (aligned, plan.total_bytes long).
+  static Session* create_in(const Model& model, const SessionPlan& plan, void* memory);
+  void reset();
+
+  // Push path (no allocation). `canvas` must already hold the preprocessed slice when
+  // `canvas_ready`; a null canvas pointer means a lost slice.
+  dpmt_status push_canvas(const float* canvas, int horizon, dpmt_result* result);
+  void advance_prefix();
+
+  int window_count() const { return int(pushed < plan.window ? pushed : plan.window); }
+  int slot_of(int64_t t) const { return int(t % plan.window); }
+
+ private:
+  void encode_slice(const float* canvas, int slot);
+  void encoder_step(int slot, float* h, float* c);
+  void heads(const HeadsW& w, const float* h, float* out) const;
+  void decode(int horizon);
+};
+
+// Resamples one acquired slice onto the model's canvas and whitens it (DESIGN section 4).
+// Returns DPMT_OK, or DPMT_ERR_INVALID_ARGUMENT / DPMT_ERR_BAD_INPUT with `message` filled.
+dpmt_status preprocess_slice(const Model& model, const dpmt_slice& slice, float* canvas,
+                             bool* lost, char* message, size_t message_size);
+
+}  // namespace dpmt::engine

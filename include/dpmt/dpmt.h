@@ -1,0 +1,170 @@
+/* dpmt: deep predictive motion tracking engine, public C API.
+ *
+ * Life cycle: load a model (verified) -> ask how much memory a session needs for a window W
+ * and a horizon m -> create the session over that memory (or let it allocate once) -> push
+ * slices -> destroy. Only create allocates; push never does. Every call returns a status;
+ * on failure dpmt_last_error() gives a message for the calling thread. No C++ exception
+ * crosses this interface.
+ *
+ * Units: rotation as angle-axis (rx, ry, rz) in radians; slice position z in mm + 64
+ * (DESIGN.md section 2). A pose is 4 floats [rx, ry, rz, z].
+ */
+#ifndef DPMT_DPMT_H
+#define DPMT_DPMT_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#if defined(_WIN32)
+#define DPMT_API __declspec(dllexport)
+#else
+#define DPMT_API __attribute__((visibility("default")))
+#endif
+
+#define DPMT_VERSION_MAJOR 0
+#define DPMT_VERSION_MINOR 1
+#define DPMT_POSE_SIZE 4
+
+typedef enum dpmt_status {
+  DPMT_OK = 0,
+  DPMT_ERR_INVALID_ARGUMENT = 1, /* null pointer, size out of range, bad option */
+  DPMT_ERR_IO = 2,               /* file cannot be opened or read */
+  DPMT_ERR_BAD_MODEL = 3,        /* corrupt, truncated, foreign or inconsistent model file */
+  DPMT_ERR_UNSUPPORTED = 4,      /* valid file, but this engine cannot run it */
+  DPMT_ERR_OUT_OF_MEMORY = 5,
+  DPMT_ERR_BAD_INPUT = 6,        /* non-finite pixels, wrong slice size */
+  DPMT_ERR_STATE = 7,            /* call out of order (e.g. destroyed handle, model in use) */
+  DPMT_ERR_SELF_TEST = 8,        /* self-test error above tolerance */
+  DPMT_ERR_INTERNAL = 9
+} dpmt_status;
+
+typedef struct dpmt_model dpmt_model;     /* read-only once loaded; shared by sessions */
+typedef struct dpmt_session dpmt_session; /* one tracked acquisition; one thread at a time */
+
+/* Name of a status code ("DPMT_ERR_BAD_MODEL"). Never NULL. */
+DPMT_API const char* dpmt_status_name(dpmt_status status);
+/* Message of the last failed call on this thread ("" if none). Valid until the next call. */
+DPMT_API const char* dpmt_last_error(void);
+DPMT_API const char* dpmt_version(void);
+
+/* ------------------------------------------------------------------ model */
+DPMT_API dpmt_status dpmt_model_load_file(const char* path, dpmt_model** out_model);
+DPMT_API dpmt_status dpmt_model_load_buffer(const void* data, size_t size, dpmt_model** out_model);
+/* Fails with DPMT_ERR_STATE while sessions of this model exist. Sets *model to NULL. */
+DPMT_API dpmt_status dpmt_model_destroy(dpmt_model** model);
+
+typedef struct dpmt_model_info {
+  int input_size;        /* S: network input is S x S */
+  float field_of_view_mm;
+  int num_blocks;
+  int feature_size;
+  int hidden_size;
+  int gate_hard_sigmoid; /* 1 if the LSTM gates use hard_sigmoid */
+  int split_heads;       /* 1 for the split-head variant */
+  int training_window;
+  int num_self_tests;
+  int64_t parameters;
+  int64_t conv_macs_per_slice;
+  int64_t encoder_step_macs; /* one LSTM step + estimation heads */
+  int64_t decoder_step_macs; /* one decoder LSTM step + prediction heads */
+  const char* kernels;       /* "avx512" or "reference" */
+} dpmt_model_info;
+DPMT_API dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info);
+
+typedef struct dpmt_block_info {
+  int kernel, stride;
+  int pad_top, pad_bottom, pad_left, pad_right;
+  int in_channels, out_channels;
+  int in_size;   /* input height = width */
+  int conv_size; /* conv output size before pooling */
+  int out_size;  /* after the optional pool */
+  int pool;
+  float bn_epsilon;
+  int64_t macs;
+} dpmt_block_info;
+DPMT_API dpmt_status dpmt_model_get_block(const dpmt_model* model, int index, dpmt_block_info* info);
+
+/* Provenance strings ("converter_version", "source_file", "source_sha256",
+ * "training_config", "created_utc", "notes"); pointer valid while the model lives. */
+DPMT_API dpmt_status dpmt_model_get_provenance(const dpmt_model* model, const char* key,
+                                               const char** value);
+
+typedef struct dpmt_self_test_result {
+  int window, horizon;
+  float max_abs_error_estimates;
+  float max_abs_error_predictions;
+  float tolerance;
+  int passed;
+} dpmt_self_test_result;
+/* Runs embedded self-test `index` (allocates a temporary session). */
+DPMT_API dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index,
+                                              dpmt_self_test_result* result);
+
+/* ------------------------------------------------------------------ session */
+typedef struct dpmt_session_config {
+  int window;  /* W: slices kept (1..training window * 8); 0 = the model's training window */
+  int horizon; /* m: predictions per push (0..1024) */
+  int threads; /* worker threads for one push; 0 or 1 = the calling thread only */
+} dpmt_session_config;
+
+/* Bytes and alignment of the memory a session needs (including the session itself). */
+DPMT_API dpmt_status dpmt_session_memory_size(const dpmt_model* model,
+                                              const dpmt_session_config* config,
+                                              size_t* bytes, size_t* alignment);
+/* memory == NULL: the session allocates `bytes` once. Otherwise memory must be aligned and at
+ * least dpmt_session_memory_size() bytes; it must outlive the session. */
+DPMT_API dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_config* config,
+                                         void* memory, size_t memory_size, dpmt_session** out);
+/* Sets *session to NULL. */
+DPMT_API dpmt_status dpmt_session_destroy(dpmt_session** session);
+/* Forgets all slices; the next push starts a new window. */
+DPMT_API dpmt_status dpmt_session_reset(dpmt_session* session);
+
+/* One acquired slice. Pixel (a, b) is pixels[a * stride_a + b * stride_b] (in floats): for a
+ * NIfTI slice data[a, b] use stride_a = 1, stride_b = size_a. The slice is centred on the
+ * brain centre; the engine resamples it to the model's canvas (128 mm, S x S) and whitens it.
+ * An all-zero slice is a lost slice. */
+typedef struct dpmt_slice {
+  const float* pixels;
+  int size_a, size_b;
+  ptrdiff_t stride_a, stride_b;
+  float spacing_a_mm, spacing_b_mm;
+} dpmt_slice;
+
+/* Results point into session memory and stay valid until the next call on the session. */
+typedef struct dpmt_result {
+  int64_t slice_index;        /* acquisitions pushed since create/reset, minus one */
+  int window_count;           /* slices in the window now (<= W) */
+  const float* estimates;     /* window_count poses, oldest first; the last is the newest slice */
+  const float* newest;        /* = estimates + 4 * (window_count - 1) */
+  int horizon;                /* m */
+  const float* predictions;   /* m poses for the next m acquisitions */
+} dpmt_result;
+
+DPMT_API dpmt_status dpmt_session_push(dpmt_session* session, const dpmt_slice* slice,
+                                       dpmt_result* result);
+DPMT_API dpmt_status dpmt_session_push_lost(dpmt_session* session, dpmt_result* result);
+/* Advances the window's prefix (everything but the next slice) so the next push only costs
+ * one spatial-encoder pass, one encoder step and the decoder. Call it while waiting for the
+ * next slice; if the host does not, the next push does it first (and takes longer). */
+DPMT_API dpmt_status dpmt_session_advance(dpmt_session* session);
+
+/* Full-window inference on network inputs (n slices of S x S, already preprocessed, row-major
+ * [t][a][b]; all-zero = lost). n <= W, horizon <= m. Resets the session first. Writes n poses
+ * to estimates and `horizon` poses to predictions. */
+DPMT_API dpmt_status dpmt_session_run_window(dpmt_session* session, const float* slices, int n,
+                                             int horizon, float* estimates, float* predictions);
+
+/* Preprocess one slice onto the model's canvas (S x S floats, row-major [a][b]) exactly as
+ * push does; for checking and for hosts that cache inputs. */
+DPMT_API dpmt_status dpmt_model_preprocess(const dpmt_model* model, const dpmt_slice* slice,
+                                           float* canvas, int* is_lost);
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* DPMT_DPMT_H */

@@ -1,0 +1,181 @@
+// AVX-512 kernels. This file is compiled with AVX-512 flags and only called after
+// cpu_has_avx512() said yes. It uses no std:: templates, so no AVX-512 instantiation can leak
+// into the rest of the program through the linker.
+#include <immintrin.h>
+
+#include <cstring>
+
+#include "kernels.h"
+
+namespace dpmt::kernels {
+
+namespace {
+inline int imin(int a, int b) { return a < b ? a : b; }
+inline int imax(int a, int b) { return a > b ? a : b; }
+inline int floor_div(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
+inline int ceil_div(int a, int b) { return -floor_div(-a, b); }
+inline int panels(const ConvShape& s) { return (s.out_channels + kConvPanelRows - 1) / kConvPanelRows; }
+inline int tiles(const ConvShape& s) { return (s.P() + kConvTilePixels - 1) / kConvTilePixels; }
+// Layers with few pixel tiles are split over output-channel chunks as well, so two
+// threads always find work.
+inline int panel_chunks(const ConvShape& s) { return tiles(s) >= 4 ? 1 : imin(panels(s), 4); }
+
+// col[k][j] = input pixel feeding output pixel p0 + j through kernel tap k (zero padded).
+void im2col_tile(const ConvShape& s, const float* x, int p0, float* col) {
+  const int kk = s.kernel, P = s.P(), K = s.K();
+  for (int k = 0; k < K; ++k) {
+    const int ci = k / (kk * kk), ky = (k / kk) % kk, kx = k % kk;
+    float* dst = col + static_cast<size_t>(k) * kConvTilePixels;
+    int j = 0, p = p0;
+    while (j < kConvTilePixels) {
+      if (p >= P) {
+        std::memset(dst + j, 0, sizeof(float) * (kConvTilePixels - j));
+        break;
+      }
+      const int oy = p / s.out_w, ox = p % s.out_w;
+      const int seg = imin(s.out_w - ox, kConvTilePixels - j);
+      const int iy = oy * s.stride - s.pad_top + ky;
+      float* d = dst + j;
+      if (iy < 0 || iy >= s.in_h) {
+        std::memset(d, 0, sizeof(float) * seg);
+      } else {
+        const float* src = x + (static_cast<size_t>(ci) * s.in_h + iy) * s.in_w;
+        const int base = ox * s.stride - s.pad_left + kx;  // input column of t = 0
+        const int lo = imin(seg, imax(0, ceil_div(-base, s.stride)));
+        const int hi = imax(lo, imin(seg, floor_div(s.in_w - 1 - base, s.stride) + 1));
+        for (int t = 0; t < lo; ++t) d[t] = 0.f;
+        if (s.stride == 1) {
+          std::memcpy(d + lo, src + base + lo, sizeof(float) * (hi - lo));
+        } else {
+          for (int t = lo; t < hi; ++t) d[t] = src[base + t * s.stride];
+        }
+        for (int t = hi; t < seg; ++t) d[t] = 0.f;
+      }
+      j += seg;
+      p += seg;
+    }
+  }
+}
+
+// 8 output channels x 32 pixels, accumulated over all K taps, then bias + PReLU and store.
+void microkernel_8x32(int K, const float* a, const float* col, int rows, const float* bias,
+                      const float* slope, float* y, int P, int p) {
+  __m512 acc[kConvPanelRows][2];
+  for (int r = 0; r < kConvPanelRows; ++r) acc[r][0] = acc[r][1] = _mm512_setzero_ps();
+  for (int k = 0; k < K; ++k) {
+    const __m512 c0 = _mm512_load_ps(col + static_cast<size_t>(k) * kConvTilePixels);
+    const __m512 c1 = _mm512_load_ps(col + static_cast<size_t>(k) * kConvTilePixels + 16);
+    const float* ak = a + static_cast<size_t>(k) * kConvPanelRows;
+#pragma GCC unroll 8
+    for (int r = 0; r < kConvPanelRows; ++r) {
+      const __m512 w = _mm512_set1_ps(ak[r]);
+      acc[r][0] = _mm512_fmadd_ps(w, c0, acc[r][0]);
+      acc[r][1] = _mm512_fmadd_ps(w, c1, acc[r][1]);
+    }
+  }
+  const int left = P - p;
+  const __mmask16 m0 = left >= 16 ? 0xFFFF : static_cast<__mmask16>((1u << (left > 0 ? left : 0)) - 1);
+  const __mmask16 m1 = left >= 32 ? 0xFFFF : static_cast<__mmask16>(left > 16 ? (1u << (left - 16)) - 1 : 0);
+  const __m512 zero = _mm512_setzero_ps();
+  for (int r = 0; r < rows; ++r) {
+    const __m512 b = _mm512_set1_ps(bias[r]);
+    const __m512 sl = _mm512_set1_ps(slope[r]);
+    float* yr = y + static_cast<size_t>(r) * P + p;
+    for (int v = 0; v < 2; ++v) {
+      __m512 o = _mm512_add_ps(acc[r][v], b);
+      const __mmask16 neg = _mm512_cmp_ps_mask(o, zero, _CMP_LT_OQ);
+      o = _mm512_mask_mul_ps(o, neg, o, sl);
+      _mm512_mask_storeu_ps(yr + 16 * v, v == 0 ? m0 : m1, o);
+    }
+  }
+}
+}  // namespace
+
+size_t conv2d_packed_weight_floats(const ConvShape& s) {
+  return static_cast<size_t>(panels(s)) * kConvPanelRows * s.K();
+}
+
+void conv2d_pack_weights(const ConvShape& s, const float* weight, float* packed) {
+  const int K = s.K();
+  for (int pn = 0; pn < panels(s); ++pn) {
+    for (int k = 0; k < K; ++k) {
+      for (int r = 0; r < kConvPanelRows; ++r) {
+        const int n = pn * kConvPanelRows + r;
+        packed[(static_cast<size_t>(pn) * K + k) * kConvPanelRows + r] =
+            n < s.out_channels ? weight[static_cast<size_t>(n) * K + k] : 0.f;
+      }
+    }
+  }
+}
+
+size_t conv2d_f32_avx512_scratch_floats(const ConvShape& s) {
+  return static_cast<size_t>(s.K()) * kConvTilePixels;
+}
+
+int conv2d_f32_avx512_work_items(const ConvShape& s) { return tiles(s) * panel_chunks(s); }
+
+void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
+                       const float* bias, const float* slope, float* y, float* scratch,
+                       int item_begin, int item_end) {
+  const int K = s.K(), P = s.P(), np = panels(s), chunks = panel_chunks(s);
+  const int per_chunk = (np + chunks - 1) / chunks;
+  for (int item = item_begin; item < item_end; ++item) {
+    const int tile = item / chunks, chunk = item % chunks;
+    const int p0 = tile * kConvTilePixels;
+    im2col_tile(s, x, p0, scratch);
+    const int pn_end = imin(np, (chunk + 1) * per_chunk);
+    for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
+      const int n0 = pn * kConvPanelRows;
+      const int rows = imin(kConvPanelRows, s.out_channels - n0);
+      const float* a = packed + static_cast<size_t>(pn) * K * kConvPanelRows;
+      for (int j = 0; j < kConvTilePixels && p0 + j < P; j += 32) {
+        microkernel_8x32(K, a, scratch + j, rows, bias + n0, slope + n0,
+                         y + static_cast<size_t>(n0) * P, P, p0 + j);
+      }
+    }
+  }
+}
+
+void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bias, float* y,
+                       int row_begin, int row_end) {
+  const int full = cols & ~15;
+  const __mmask16 tail = static_cast<__mmask16>((1u << (cols - full)) - 1);
+  int r = row_begin;
+  for (; r + 4 <= row_end; r += 4) {
+    const float* w0 = W + static_cast<size_t>(r) * cols;
+    const float* w1 = w0 + cols;
+    const float* w2 = w1 + cols;
+    const float* w3 = w2 + cols;
+    __m512 a0 = _mm512_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
+    for (int c = 0; c < full; c += 16) {
+      const __m512 xv = _mm512_loadu_ps(x + c);
+      a0 = _mm512_fmadd_ps(_mm512_loadu_ps(w0 + c), xv, a0);
+      a1 = _mm512_fmadd_ps(_mm512_loadu_ps(w1 + c), xv, a1);
+      a2 = _mm512_fmadd_ps(_mm512_loadu_ps(w2 + c), xv, a2);
+      a3 = _mm512_fmadd_ps(_mm512_loadu_ps(w3 + c), xv, a3);
+    }
+    if (tail) {
+      const __m512 xv = _mm512_maskz_loadu_ps(tail, x + full);
+      a0 = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, w0 + full), xv, a0);
+      a1 = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, w1 + full), xv, a1);
+      a2 = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, w2 + full), xv, a2);
+      a3 = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, w3 + full), xv, a3);
+    }
+    y[r] = _mm512_reduce_add_ps(a0) + (bias ? bias[r] : 0.f);
+    y[r + 1] = _mm512_reduce_add_ps(a1) + (bias ? bias[r + 1] : 0.f);
+    y[r + 2] = _mm512_reduce_add_ps(a2) + (bias ? bias[r + 2] : 0.f);
+    y[r + 3] = _mm512_reduce_add_ps(a3) + (bias ? bias[r + 3] : 0.f);
+  }
+  for (; r < row_end; ++r) {
+    const float* w0 = W + static_cast<size_t>(r) * cols;
+    __m512 a0 = _mm512_setzero_ps();
+    for (int c = 0; c < full; c += 16)
+      a0 = _mm512_fmadd_ps(_mm512_loadu_ps(w0 + c), _mm512_loadu_ps(x + c), a0);
+    if (tail)
+      a0 = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, w0 + full),
+                           _mm512_maskz_loadu_ps(tail, x + full), a0);
+    y[r] = _mm512_reduce_add_ps(a0) + (bias ? bias[r] : 0.f);
+  }
+}
+
+}  // namespace dpmt::kernels

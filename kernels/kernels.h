@@ -1,0 +1,61 @@
+// dpmt kernels: each family has a plain scalar reference and optimised variants with the
+// same signature. Kernels never allocate; every buffer comes from the caller.
+//
+// Naming: <family>_<dtype>_<variant>, e.g. conv2d_f32_ref, conv2d_f32_avx512.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+namespace dpmt::kernels {
+
+// ---------------------------------------------------------------- convolution + PReLU
+// NCHW, batch 1, square kernel, per-side zero padding. Batch norm is already folded into
+// weight/bias. y = prelu(conv(x) + bias) with one slope per output channel.
+struct ConvShape {
+  int in_channels, in_h, in_w;
+  int out_channels, out_h, out_w;
+  int kernel, stride;
+  int pad_top, pad_left;  // bottom/right padding is implied by out_h/out_w
+  int K() const { return in_channels * kernel * kernel; }
+  int P() const { return out_h * out_w; }
+};
+
+// Weights as stored: [out][in][k][k].
+void conv2d_f32_ref(const ConvShape& s, const float* x, const float* weight, const float* bias,
+                    const float* slope, float* y);
+
+// Packed variant: output-channel panels of kConvPanelRows, weights [panel][K][rows].
+constexpr int kConvPanelRows = 8;
+constexpr int kConvTilePixels = 64;  // pixels per im2col tile (multiple of 32)
+size_t conv2d_packed_weight_floats(const ConvShape& s);
+void conv2d_pack_weights(const ConvShape& s, const float* weight, float* packed);
+// Scratch for one thread: K * kConvTilePixels floats.
+size_t conv2d_f32_avx512_scratch_floats(const ConvShape& s);
+// Work items are (pixel tile) ranges so a caller can split them across threads.
+int conv2d_f32_avx512_work_items(const ConvShape& s);
+void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
+                       const float* bias, const float* slope, float* y, float* scratch,
+                       int item_begin, int item_end);
+
+// ---------------------------------------------------------------- 2x2 / stride 2 max pool
+// floor semantics: out = in / 2.
+void maxpool2x2_f32_ref(int channels, int in_h, int in_w, const float* x, float* y);
+
+// ---------------------------------------------------------------- matrix-vector
+// y[r] = bias[r] + sum_c W[r][c] x[c] for r in [row_begin, row_end); W row-major [rows][cols].
+// bias may be null.
+void matvec_f32_ref(const float* W, int cols, const float* x, const float* bias, float* y,
+                    int row_begin, int row_end);
+void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bias, float* y,
+                       int row_begin, int row_end);
+
+// ---------------------------------------------------------------- LSTM pointwise
+// gates [4H] in order i, f, g, o (pre-activation). Updates c and h in place.
+enum class Gate { sigmoid, hard_sigmoid };
+void lstm_pointwise_f32_ref(int hidden, const float* gates, Gate gate, float* c, float* h);
+
+// ---------------------------------------------------------------- dispatch
+bool cpu_has_avx512();
+
+}  // namespace dpmt::kernels

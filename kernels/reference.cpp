@@ -1,0 +1,91 @@
+// Plain scalar reference kernels: slow on purpose, the ground truth for the optimised ones.
+#include <algorithm>
+#include <cmath>
+
+#include "kernels.h"
+
+namespace dpmt::kernels {
+
+void conv2d_f32_ref(const ConvShape& s, const float* x, const float* weight, const float* bias,
+                    const float* slope, float* y) {
+  const int k = s.kernel;
+  for (int n = 0; n < s.out_channels; ++n) {
+    for (int oy = 0; oy < s.out_h; ++oy) {
+      for (int ox = 0; ox < s.out_w; ++ox) {
+        float acc = 0.f;
+        for (int ci = 0; ci < s.in_channels; ++ci) {
+          for (int ky = 0; ky < k; ++ky) {
+            const int iy = oy * s.stride - s.pad_top + ky;
+            if (iy < 0 || iy >= s.in_h) continue;
+            for (int kx = 0; kx < k; ++kx) {
+              const int ix = ox * s.stride - s.pad_left + kx;
+              if (ix < 0 || ix >= s.in_w) continue;
+              acc += weight[((n * s.in_channels + ci) * k + ky) * k + kx] *
+                     x[(ci * s.in_h + iy) * s.in_w + ix];
+            }
+          }
+        }
+        acc += bias[n];
+        y[(n * s.out_h + oy) * s.out_w + ox] = acc >= 0.f ? acc : acc * slope[n];
+      }
+    }
+  }
+}
+
+void maxpool2x2_f32_ref(int channels, int in_h, int in_w, const float* x, float* y) {
+  const int oh = in_h / 2, ow = in_w / 2;
+  for (int c = 0; c < channels; ++c) {
+    const float* xc = x + static_cast<size_t>(c) * in_h * in_w;
+    float* yc = y + static_cast<size_t>(c) * oh * ow;
+    for (int oy = 0; oy < oh; ++oy) {
+      const float* r0 = xc + (2 * oy) * in_w;
+      const float* r1 = r0 + in_w;
+      for (int ox = 0; ox < ow; ++ox) {
+        yc[oy * ow + ox] = std::max(std::max(r0[2 * ox], r0[2 * ox + 1]),
+                                    std::max(r1[2 * ox], r1[2 * ox + 1]));
+      }
+    }
+  }
+}
+
+void matvec_f32_ref(const float* W, int cols, const float* x, const float* bias, float* y,
+                    int row_begin, int row_end) {
+  for (int r = row_begin; r < row_end; ++r) {
+    const float* w = W + static_cast<size_t>(r) * cols;
+    float acc = 0.f;
+    for (int c = 0; c < cols; ++c) acc += w[c] * x[c];
+    y[r] = acc + (bias ? bias[r] : 0.f);
+  }
+}
+
+static inline float gate_fn(float v, Gate g) {
+  if (g == Gate::hard_sigmoid) return std::min(1.f, std::max(0.f, 0.2f * v + 0.5f));
+  return 1.f / (1.f + std::exp(-v));
+}
+
+void lstm_pointwise_f32_ref(int hidden, const float* gates, Gate gate, float* c, float* h) {
+  const float* gi = gates;
+  const float* gf = gates + hidden;
+  const float* gg = gates + 2 * hidden;
+  const float* go = gates + 3 * hidden;
+  for (int j = 0; j < hidden; ++j) {
+    const float i = gate_fn(gi[j], gate);
+    const float f = gate_fn(gf[j], gate);
+    const float g = std::tanh(gg[j]);
+    const float o = gate_fn(go[j], gate);
+    c[j] = f * c[j] + i * g;
+    h[j] = o * std::tanh(c[j]);
+  }
+}
+
+bool cpu_has_avx512() {
+#if defined(__x86_64__) || defined(__i386__)
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+         __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("avx512dq");
+#else
+  return false;
+#endif
+}
+
+}  // namespace dpmt::kernels

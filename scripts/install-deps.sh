@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Installs dpmt's Debian 12 dependencies. Idempotent: packages already present are
+# skipped, and apt is only touched when something is missing.
+set -euo pipefail
+
+PACKAGES=(
+  build-essential cmake pkg-config
+  libdnnl-dev libeigen3-dev libflatbuffers-dev flatbuffers-compiler
+  libbenchmark-dev libgtest-dev libnifti2-dev zlib1g-dev
+  python3-torch python3-numpy python3-scipy python3-nibabel python3-flatbuffers
+  python3-pytest python3-matplotlib libopenblas0-pthread
+  mricron-data
+)
+
+missing=()
+for p in "${PACKAGES[@]}"; do
+  if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then
+    missing+=("$p")
+  fi
+done
+
+if [ ${#missing[@]} -eq 0 ]; then
+  echo "[install-deps] all ${#PACKAGES[@]} Debian packages already installed"
+  exit 0
+fi
+
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+echo "[install-deps] installing: ${missing[*]}"
+$SUDO apt-get update -qq
+DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+echo "[install-deps] done"
