@@ -31,7 +31,7 @@ find_package(PkgConfig REQUIRED)
 set(DPMT_GEN_DIR ${CMAKE_BINARY_DIR}/generated)
 add_custom_command(
   OUTPUT ${DPMT_GEN_DIR}/dpmt_generated.h
-  COMMAND ${FLATC} --cpp -o ${DPMT_GEN_DIR} ${CMAKE_SOURCE_DIR}/schema/dpmt.fbs
+  COMMAND ${FLATC} --cpp --gen-object-api -o ${DPMT_GEN_DIR} ${CMAKE_SOURCE_DIR}/schema/dpmt.fbs
   DEPENDS ${CMAKE_SOURCE_DIR}/schema/dpmt.fbs
   COMMENT "flatc: generating dpmt_generated.h")
 add_custom_target(dpmt_schema DEPENDS ${DPMT_GEN_DIR}/dpmt_generated.h)
@@ -56,6 +56,21 @@ add_executable(dpmt_cli cli/dpmt_main.cpp cli/track.cpp)
 set_target_properties(dpmt_cli PROPERTIES OUTPUT_NAME dpmt)
 target_link_libraries(dpmt_cli PRIVATE dpmt_static)
 target_include_directories(dpmt_cli PRIVATE ${CMAKE_SOURCE_DIR})
+# `dpmt track` reads NIfTI-1/NIfTI-2 stacks (.nii, .nii.gz) with nifti_clib's nifti2 library
+# (Debian: libnifti2-dev, libznz-dev, zlib1g-dev). Its shipped NIFTIConfig.cmake points at
+# /usr/lib instead of the multiarch directory, so the pieces are found one by one.
+find_path(DPMT_NIFTI_INCLUDE_DIR nifti2_io.h PATH_SUFFIXES nifti)
+find_library(DPMT_NIFTI2_LIBRARY nifti2)
+find_library(DPMT_ZNZ_LIBRARY znz)
+find_package(ZLIB)
+if(DPMT_NIFTI_INCLUDE_DIR AND DPMT_NIFTI2_LIBRARY AND DPMT_ZNZ_LIBRARY AND ZLIB_FOUND)
+  target_include_directories(dpmt_cli SYSTEM PRIVATE ${DPMT_NIFTI_INCLUDE_DIR})
+  target_compile_definitions(dpmt_cli PRIVATE DPMT_HAVE_NIFTI=1 HAVE_ZLIB=1)
+  target_link_libraries(dpmt_cli PRIVATE ${DPMT_NIFTI2_LIBRARY} ${DPMT_ZNZ_LIBRARY} ZLIB::ZLIB m)
+else()
+  message(WARNING "nifti_clib (nifti2, znz) or zlib not found: `dpmt track` is built without NIfTI input "
+                  "(install libnifti2-dev, libznz-dev, zlib1g-dev)")
+endif()
 
 enable_testing()
 if(DPMT_BUILD_TESTS AND EXISTS ${CMAKE_SOURCE_DIR}/tests/CMakeLists.txt)

@@ -1,5 +1,704 @@
+// dpmt track: run the streaming tracker over the slices of a NIfTI stack (DESIGN.md section 6).
+//
+// The stack is read with nifti_clib (nifti2 library: NIfTI-1, NIfTI-2 and ANALYZE 7.5, plain
+// or gzipped), converted to float, and its slices are pushed one by one in acquisition order
+// through the public C API, as a scanner host would: push a slice, take its result, then
+// advance the window's prefix while "waiting" for the next slice. Results are buffered in
+// memory and written at the end through a temporary file that is renamed into place, so an
+// error never leaves a half-written CSV behind.
+#include <algorithm>
+#include <cerrno>
+#include <chrono>
+#include <cinttypes>
+#include <cmath>
+#include <cstdarg>
 #include <cstdio>
-int track_main(int, char**) {
-  std::fprintf(stderr, "dpmt track: not built yet\n");
-  return 2;
+#include <cstdlib>
+#include <cstring>
+#include <exception>
+#include <new>
+#include <string>
+#include <vector>
+
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include "dpmt/dpmt.h"
+
+#ifndef DPMT_HAVE_NIFTI
+#define DPMT_HAVE_NIFTI 0
+#endif
+#if DPMT_HAVE_NIFTI
+#include <nifti2_io.h>
+#endif
+
+namespace {
+
+const char* const kUsage =
+    "usage: dpmt track --model MODEL.dpmt --input STACK.nii[.gz] --output POSES.csv [options]\n"
+    "\n"
+    "Tracks an acquisition: pushes the slices of a 3D NIfTI stack data[a, b, slice] through the\n"
+    "streaming engine in acquisition order and writes, for every acquired slice t, the pose\n"
+    "estimate of that slice (horizon 0) and the predictions for the next acquisitions\n"
+    "(horizon 1..M) as CSV with header t,slice,horizon,rx,ry,rz,z (rotation as angle-axis in\n"
+    "radians, z = slice offset from the brain centre in mm + 64).\n"
+    "\n"
+    "required:\n"
+    "  --model PATH        .dpmt model file\n"
+    "  --input PATH        NIfTI stack (.nii or .nii.gz), 3D (or 4D with one volume); slices on\n"
+    "                      the third axis, centred on the brain centre; pixel size from the\n"
+    "                      header (resampled to the model's canvas when it differs)\n"
+    "  --output PATH       poses CSV (written atomically)\n"
+    "options:\n"
+    "  --order ORDER       acquisition order of the stack's slices:\n"
+    "                        stored       slice index order 0..N-1 (the default, unless the\n"
+    "                                     header has a slice_code)\n"
+    "                        interleaved  indices 0,2,4,... then 1,3,5,...\n"
+    "                        slice_code   the header's NIfTI slice_code (with slice_start and\n"
+    "                                     slice_end); used by default when the header sets one\n"
+    "                        FILE         text file of 0-based slice indices in acquisition\n"
+    "                                     order (separated by spaces, commas or newlines; '#'\n"
+    "                                     starts a comment); each index at most once; a subset\n"
+    "                                     of the slices is allowed\n"
+    "  --window W          slices kept in the tracking window (default 10)\n"
+    "  --horizon M         predictions per slice (default 10; 0 = estimates only)\n"
+    "  --threads N         worker threads for one push (default 1)\n"
+    "  --summary PATH      write the run summary (JSON) to PATH instead of standard output\n"
+    "  --quiet             no progress or notes on standard error\n"
+    "  -h, --help          this text\n"
+    "\n"
+    "Exit status: 0 on success, 2 for a usage error, 1 for any other error (one line on\n"
+    "standard error starting 'dpmt track: error:').\n";
+
+// An error that ends the command: message and exit status.
+struct Failure {
+  std::string message;
+  int code;
+};
+
+[[noreturn]] void fail(int code, const char* fmt, ...) __attribute__((format(printf, 2, 3)));
+[[noreturn]] void fail(int code, const char* fmt, ...) {
+  char buf[2048];
+  va_list ap;
+  va_start(ap, fmt);
+  std::vsnprintf(buf, sizeof buf, fmt, ap);
+  va_end(ap);
+  std::string msg = buf;
+  for (char& c : msg)
+    if (c == '\n' || c == '\r') c = ' ';
+  throw Failure{msg, code};
+}
+
+constexpr int kUsageError = 2;
+constexpr int kRunError = 1;
+
+std::string engine_error(dpmt_status st) {
+  std::string msg = dpmt_last_error();
+  if (msg.empty()) msg = "no details";
+  return msg + " (" + dpmt_status_name(st) + ")";
+}
+
+bool file_exists(const std::string& path) {
+  struct stat sb;
+  return ::stat(path.c_str(), &sb) == 0;
+}
+
+bool is_directory(const std::string& path) {
+  struct stat sb;
+  return ::stat(path.c_str(), &sb) == 0 && S_ISDIR(sb.st_mode);
+}
+
+// ------------------------------------------------------------------------------- options
+struct Options {
+  std::string model, input, output, summary;
+  std::string order;  // empty: not given
+  int window = 10;
+  int horizon = 10;
+  int threads = 1;
+  bool quiet = false;
+};
+
+int parse_count(const std::string& opt, const std::string& value, int lo, int hi) {
+  errno = 0;
+  char* end = nullptr;
+  const char* s = value.c_str();
+  long v = std::strtol(s, &end, 10);
+  if (value.empty() || *end || errno == ERANGE || v < lo || v > hi)
+    fail(kUsageError, "%s must be an integer in [%d, %d], got '%s'", opt.c_str(), lo, hi, s);
+  return int(v);
+}
+
+// Returns false when --help was asked for.
+bool parse_options(int argc, char** argv, Options* o) {
+  bool have_model = false, have_input = false, have_output = false;
+  for (int i = 0; i < argc; ++i) {
+    std::string arg = argv[i];
+    if (arg == "-h" || arg == "--help") return false;
+    if (arg == "--quiet" || arg == "-q") {
+      o->quiet = true;
+      continue;
+    }
+    if (arg.size() < 3 || arg.compare(0, 2, "--") != 0)
+      fail(kUsageError, "unexpected argument '%s' (see dpmt track --help)", arg.c_str());
+    std::string name = arg, value;
+    bool inline_value = false;
+    const size_t eq = arg.find('=');
+    if (eq != std::string::npos) {
+      name = arg.substr(0, eq);
+      value = arg.substr(eq + 1);
+      inline_value = true;
+    }
+    static const char* const kWithValue[] = {"--model", "--input",   "--output",  "--order",
+                                             "--window", "--horizon", "--threads", "--summary"};
+    bool known = false;
+    for (const char* k : kWithValue) known = known || name == k;
+    if (!known) fail(kUsageError, "unknown option '%s' (see dpmt track --help)", name.c_str());
+    if (!inline_value) {
+      if (i + 1 >= argc) fail(kUsageError, "option %s needs a value", name.c_str());
+      value = argv[++i];
+    }
+    if (name == "--model") {
+      o->model = value;
+      have_model = true;
+    } else if (name == "--input") {
+      o->input = value;
+      have_input = true;
+    } else if (name == "--output") {
+      o->output = value;
+      have_output = true;
+    } else if (name == "--order") {
+      if (value.empty()) fail(kUsageError, "--order needs a value");
+      o->order = value;
+    } else if (name == "--window") {
+      o->window = parse_count(name, value, 1, 100000);
+    } else if (name == "--horizon") {
+      o->horizon = parse_count(name, value, 0, 100000);
+    } else if (name == "--threads") {
+      o->threads = parse_count(name, value, 1, 1024);
+    } else if (name == "--summary") {
+      if (value.empty()) fail(kUsageError, "--summary needs a path");
+      o->summary = value;
+    }
+  }
+  std::string missing;
+  if (!have_model || o->model.empty()) missing += " --model";
+  if (!have_input || o->input.empty()) missing += " --input";
+  if (!have_output || o->output.empty()) missing += " --output";
+  if (!missing.empty())
+    fail(kUsageError, "missing required option(s):%s (see dpmt track --help)", missing.c_str());
+  return true;
+}
+
+// ------------------------------------------------------------------------------- stack
+struct Stack {
+  int64_t nx = 0, ny = 0, nz = 0;
+  std::vector<float> data;  // nx * ny * nz, a fastest (NIfTI order)
+  float spacing_a = 1.f, spacing_b = 1.f, spacing_slice = 0.f;
+  std::string datatype;
+  int slice_code = 0;
+  int64_t slice_start = 0, slice_end = 0;
+  int slice_dim = 0;
+  const float* slice(int64_t k) const { return data.data() + k * nx * ny; }
+};
+
+#if DPMT_HAVE_NIFTI
+struct NiftiImage {
+  nifti_image* p = nullptr;
+  ~NiftiImage() {
+    if (p) nifti_image_free(p);
+  }
+};
+
+double unit_scale_to_mm(int xyz_units) {
+  switch (xyz_units) {
+    case NIFTI_UNITS_METER: return 1000.0;
+    case NIFTI_UNITS_MICRON: return 0.001;
+    default: return 1.0;  // NIFTI_UNITS_MM, or unknown: millimetres
+  }
+}
+
+template <typename T>
+void convert(const void* src, int64_t n, double slope, double inter, bool scale, float* dst) {
+  const T* s = static_cast<const T*>(src);
+  if (scale) {
+    for (int64_t i = 0; i < n; ++i) dst[i] = float(double(s[i]) * slope + inter);
+  } else {
+    for (int64_t i = 0; i < n; ++i) dst[i] = float(s[i]);
+  }
+}
+
+Stack read_stack(const std::string& path) {
+  if (!file_exists(path)) fail(kRunError, "input file %s does not exist", path.c_str());
+  if (is_directory(path)) fail(kRunError, "input %s is a directory, not a NIfTI file", path.c_str());
+  if (::access(path.c_str(), R_OK) != 0)
+    fail(kRunError, "cannot read input file %s: %s", path.c_str(), std::strerror(errno));
+  nifti_set_debug_level(0);  // the library's own messages would go to stderr; we report instead
+  if (is_nifti_file(path.c_str()) < 0)
+    fail(kRunError, "input %s is not a NIfTI file (no valid NIfTI-1/NIfTI-2 header)", path.c_str());
+  NiftiImage img;
+  img.p = nifti_image_read(path.c_str(), 0);
+  if (!img.p) fail(kRunError, "input %s is not a readable NIfTI file", path.c_str());
+  const nifti_image& h = *img.p;
+
+  const int64_t ndim = h.dim[0];
+  std::string dims;
+  for (int64_t i = 1; i <= ndim && i <= 7; ++i) {
+    dims += (i > 1 ? " x " : "");
+    dims += std::to_string(h.dim[i]);
+  }
+  const bool ok_dims = (ndim == 3) || (ndim == 4 && h.dim[4] == 1);
+  if (!ok_dims) {
+    if (ndim == 4)
+      fail(kRunError, "input %s is 4D (%s) with %" PRId64 " volumes; expected a 3D stack of slices "
+           "(a 4D image must have a single volume)", path.c_str(), dims.c_str(), h.dim[4]);
+    fail(kRunError, "input %s is %" PRId64 "D (%s); expected a 3D stack of slices (a x b x slice)",
+         path.c_str(), ndim, dims.c_str());
+  }
+  for (int i = 1; i <= 3; ++i)
+    if (h.dim[i] < 1) fail(kRunError, "input %s has a bad dimension %d (%s)", path.c_str(), i, dims.c_str());
+  if (h.dim[1] > 8192 || h.dim[2] > 8192)
+    fail(kRunError, "input %s slices are %" PRId64 " x %" PRId64 " pixels; at most 8192 x 8192 are supported",
+         path.c_str(), h.dim[1], h.dim[2]);
+
+  Stack st;
+  st.nx = h.dim[1];
+  st.ny = h.dim[2];
+  st.nz = h.dim[3];
+  st.datatype = nifti_datatype_string(h.datatype);
+  const double to_mm = unit_scale_to_mm(h.xyz_units);
+  const double da = h.pixdim[1] * to_mm, db = h.pixdim[2] * to_mm;
+  if (!(std::isfinite(da) && std::isfinite(db) && da > 0 && db > 0))
+    fail(kRunError, "input %s has a bad in-plane pixel size (%g, %g) mm", path.c_str(), da, db);
+  st.spacing_a = float(da);
+  st.spacing_b = float(db);
+  st.spacing_slice = float(std::fabs(h.pixdim[3] * to_mm));
+  st.slice_code = h.slice_code;
+  st.slice_start = h.slice_start;
+  st.slice_end = h.slice_end;
+  st.slice_dim = h.slice_dim;
+
+  switch (h.datatype) {
+    case DT_UINT8: case DT_INT8: case DT_INT16: case DT_UINT16: case DT_INT32: case DT_UINT32:
+    case DT_INT64: case DT_UINT64: case DT_FLOAT32: case DT_FLOAT64: break;
+    default:
+      fail(kRunError, "input %s has datatype %s, which cannot be read as real-valued pixels",
+           path.c_str(), st.datatype.c_str());
+  }
+  if (nifti_image_load(img.p) < 0 || !img.p->data)
+    fail(kRunError, "cannot read the image data of %s (truncated or corrupt file?)", path.c_str());
+
+  const int64_t n = st.nx * st.ny * st.nz;
+  st.data.resize(size_t(n));
+  const bool scale = h.scl_slope != 0.0 && std::isfinite(h.scl_slope);
+  const double slope = h.scl_slope;
+  const double inter = std::isfinite(h.scl_inter) ? h.scl_inter : 0.0;
+  float* d = st.data.data();
+  const void* s = img.p->data;
+  switch (h.datatype) {
+    case DT_UINT8: convert<uint8_t>(s, n, slope, inter, scale, d); break;
+    case DT_INT8: convert<int8_t>(s, n, slope, inter, scale, d); break;
+    case DT_INT16: convert<int16_t>(s, n, slope, inter, scale, d); break;
+    case DT_UINT16: convert<uint16_t>(s, n, slope, inter, scale, d); break;
+    case DT_INT32: convert<int32_t>(s, n, slope, inter, scale, d); break;
+    case DT_UINT32: convert<uint32_t>(s, n, slope, inter, scale, d); break;
+    case DT_INT64: convert<int64_t>(s, n, slope, inter, scale, d); break;
+    case DT_UINT64: convert<uint64_t>(s, n, slope, inter, scale, d); break;
+    case DT_FLOAT32: convert<float>(s, n, slope, inter, scale, d); break;
+    case DT_FLOAT64: convert<double>(s, n, slope, inter, scale, d); break;
+  }
+  return st;
+}
+#else
+Stack read_stack(const std::string& path) {
+  if (!file_exists(path)) fail(kRunError, "input file %s does not exist", path.c_str());
+  fail(kRunError, "this dpmt was built without NIfTI support (libnifti2-dev, libznz-dev and zlib1g-dev "
+       "were not found at configure time); cannot read %s", path.c_str());
+}
+#endif
+
+// ------------------------------------------------------------------------------- order
+const char* slice_code_name(int code) {
+  switch (code) {
+    case 1: return "sequential increasing";
+    case 2: return "sequential decreasing";
+    case 3: return "alternating increasing";
+    case 4: return "alternating decreasing";
+    case 5: return "alternating increasing 2";
+    case 6: return "alternating decreasing 2";
+    default: return "unknown";
+  }
+}
+
+// Acquisition order from the NIfTI-1 slice timing fields (nifti1.h, NIFTI1_SLICE_ORDER).
+// Slices outside slice_start..slice_end are padding (not part of the pattern) and not tracked.
+std::vector<int> slice_code_order(const Stack& s, std::string* description) {
+  const int64_t N = s.nz;
+  if (s.slice_code < 1 || s.slice_code > 6)
+    fail(kRunError, "--order slice_code: the input header's slice_code is %d (%s); use --order "
+         "stored, interleaved or an index file", s.slice_code, s.slice_code == 0 ? "unknown" : "not a NIfTI code");
+  if (s.slice_dim != 0 && s.slice_dim != 3)
+    fail(kRunError, "--order slice_code: the input header's slice_dim is %d, so its slice_code "
+         "does not describe the stack's third axis", s.slice_dim);
+  int64_t lo = s.slice_start, hi = s.slice_end;
+  if (hi == 0) hi = N - 1;  // unset: the whole stack (as nibabel does)
+  if (lo < 0 || lo > hi || hi >= N)
+    fail(kRunError, "--order slice_code: slice_start %" PRId64 " / slice_end %" PRId64
+         " do not fit the stack's %" PRId64 " slices", s.slice_start, s.slice_end, N);
+  std::vector<int> order;
+  auto run = [&](int64_t from, int64_t to, int64_t step) {
+    for (int64_t k = from; step > 0 ? k <= to : k >= to; k += step) order.push_back(int(k));
+  };
+  switch (s.slice_code) {
+    case 1: run(lo, hi, 1); break;                           // SEQ_INC
+    case 2: run(hi, lo, -1); break;                          // SEQ_DEC
+    case 3: run(lo, hi, 2); run(lo + 1, hi, 2); break;       // ALT_INC
+    case 4: run(hi, lo, -2); run(hi - 1, lo, -2); break;     // ALT_DEC
+    case 5: run(lo + 1, hi, 2); run(lo, hi, 2); break;       // ALT_INC2
+    case 6: run(hi - 1, lo, -2); run(hi, lo, -2); break;     // ALT_DEC2
+  }
+  char buf[160];
+  std::snprintf(buf, sizeof buf, "slice_code %d (%s), slices %" PRId64 "..%" PRId64, s.slice_code,
+                slice_code_name(s.slice_code), lo, hi);
+  *description = buf;
+  return order;
+}
+
+std::vector<int> file_order(const std::string& path, int64_t N) {
+  if (is_directory(path)) fail(kUsageError, "--order %s is a directory, not an index file", path.c_str());
+  FILE* f = std::fopen(path.c_str(), "rb");
+  if (!f) fail(kRunError, "cannot read order file %s: %s", path.c_str(), std::strerror(errno));
+  std::string text;
+  char buf[4096];
+  size_t got;
+  while ((got = std::fread(buf, 1, sizeof buf, f)) > 0) text.append(buf, got);
+  const bool bad = std::ferror(f);
+  std::fclose(f);
+  if (bad) fail(kRunError, "cannot read order file %s", path.c_str());
+
+  std::vector<int> order;
+  std::vector<char> seen(size_t(N), 0);
+  int line = 1;
+  size_t i = 0;
+  while (i < text.size()) {
+    const char c = text[i];
+    if (c == '\n') {
+      ++line;
+      ++i;
+    } else if (c == ' ' || c == '\t' || c == '\r' || c == ',' || c == ';') {
+      ++i;
+    } else if (c == '#') {
+      while (i < text.size() && text[i] != '\n') ++i;
+    } else {
+      size_t j = i;
+      while (j < text.size() && !std::strchr(" \t\r\n,;#", text[j])) ++j;
+      const std::string tok = text.substr(i, j - i);
+      char* end = nullptr;
+      errno = 0;
+      const long long v = std::strtoll(tok.c_str(), &end, 10);
+      if (*end || errno == ERANGE)
+        fail(kRunError, "order file %s line %d: '%s' is not a slice index", path.c_str(), line, tok.c_str());
+      if (v < 0 || v >= N)
+        fail(kRunError, "order file %s line %d: slice index %lld is out of range (the stack has %" PRId64
+             " slices, 0..%" PRId64 ")", path.c_str(), line, v, N, N - 1);
+      if (seen[size_t(v)])
+        fail(kRunError, "order file %s line %d: slice index %lld is listed twice", path.c_str(), line, v);
+      seen[size_t(v)] = 1;
+      order.push_back(int(v));
+      i = j;
+    }
+  }
+  if (order.empty()) fail(kRunError, "order file %s lists no slice indices", path.c_str());
+  return order;
+}
+
+std::vector<int> acquisition_order(const Options& o, const Stack& s, std::string* description) {
+  const int64_t N = s.nz;
+  std::vector<int> order;
+  if (o.order.empty()) {
+    if (s.slice_code != 0 && (s.slice_dim == 0 || s.slice_dim == 3)) {
+      order = slice_code_order(s, description);
+      if (!o.quiet)
+        std::fprintf(stderr, "dpmt track: no --order given; using the header's %s\n", description->c_str());
+      return order;
+    }
+    if (s.slice_code != 0 && !o.quiet)
+      std::fprintf(stderr, "dpmt track: note: header slice_code %d refers to dimension %d, not the "
+                   "slice axis; using stored order\n", s.slice_code, s.slice_dim);
+    for (int64_t k = 0; k < N; ++k) order.push_back(int(k));
+    *description = "stored";
+  } else if (o.order == "stored") {
+    for (int64_t k = 0; k < N; ++k) order.push_back(int(k));
+    *description = "stored";
+  } else if (o.order == "interleaved") {
+    for (int64_t k = 0; k < N; k += 2) order.push_back(int(k));
+    for (int64_t k = 1; k < N; k += 2) order.push_back(int(k));
+    *description = "interleaved";
+  } else if (o.order == "slice_code") {
+    order = slice_code_order(s, description);
+  } else if (file_exists(o.order)) {
+    order = file_order(o.order, N);
+    *description = "file " + o.order;
+  } else {
+    fail(kUsageError, "unknown --order value '%s' (expected stored, interleaved, slice_code or an "
+         "existing index file)", o.order.c_str());
+  }
+  return order;
+}
+
+// ------------------------------------------------------------------------------- output
+// A file written under a temporary name and renamed into place by commit(); removed otherwise.
+class AtomicFile {
+ public:
+  explicit AtomicFile(const std::string& path) : path_(path) {
+    if (is_directory(path)) fail(kRunError, "output %s is a directory", path.c_str());
+    tmp_ = path + ".tmp." + std::to_string(::getpid());
+    f_ = std::fopen(tmp_.c_str(), "wb");
+    if (!f_) fail(kRunError, "cannot write %s: %s", path.c_str(), std::strerror(errno));
+  }
+  ~AtomicFile() {
+    if (f_) std::fclose(f_);
+    if (!committed_) std::remove(tmp_.c_str());
+  }
+  AtomicFile(const AtomicFile&) = delete;
+  AtomicFile& operator=(const AtomicFile&) = delete;
+  FILE* file() { return f_; }
+  void commit() {
+    const bool bad = std::ferror(f_) != 0;
+    const int rc = std::fclose(f_);
+    f_ = nullptr;
+    if (bad || rc != 0) fail(kRunError, "cannot write %s (disk full?)", path_.c_str());
+    if (std::rename(tmp_.c_str(), path_.c_str()) != 0)
+      fail(kRunError, "cannot rename %s to %s: %s", tmp_.c_str(), path_.c_str(), std::strerror(errno));
+    committed_ = true;
+  }
+
+ private:
+  std::string path_, tmp_;
+  FILE* f_ = nullptr;
+  bool committed_ = false;
+};
+
+std::string json_string(const std::string& s) {
+  std::string out = "\"";
+  for (unsigned char c : s) {
+    switch (c) {
+      case '"': out += "\\\""; break;
+      case '\\': out += "\\\\"; break;
+      case '\n': out += "\\n"; break;
+      case '\r': out += "\\r"; break;
+      case '\t': out += "\\t"; break;
+      default:
+        if (c < 0x20) {
+          char b[8];
+          std::snprintf(b, sizeof b, "\\u%04x", c);
+          out += b;
+        } else {
+          out += char(c);
+        }
+    }
+  }
+  return out + "\"";
+}
+
+std::string json_number(double v) {
+  if (!std::isfinite(v)) return "null";
+  char b[32];
+  std::snprintf(b, sizeof b, "%.6g", v);
+  return b;
+}
+
+struct Latency {
+  double p50 = 0, p99 = 0, max = 0, mean = 0;
+};
+
+// Nearest-rank percentiles.
+Latency latency(std::vector<double> ms) {
+  Latency l;
+  if (ms.empty()) return l;
+  std::sort(ms.begin(), ms.end());
+  auto rank = [&](double p) {
+    size_t k = size_t(std::ceil(p * double(ms.size())));
+    return ms[std::min(ms.size(), std::max<size_t>(k, 1)) - 1];
+  };
+  l.p50 = rank(0.50);
+  l.p99 = rank(0.99);
+  l.max = ms.back();
+  double sum = 0;
+  for (double v : ms) sum += v;
+  l.mean = sum / double(ms.size());
+  return l;
+}
+
+std::string latency_json(const Latency& l) {
+  return "{\"p50\": " + json_number(l.p50) + ", \"p99\": " + json_number(l.p99) +
+         ", \"max\": " + json_number(l.max) + ", \"mean\": " + json_number(l.mean) + "}";
+}
+
+struct ModelHandle {
+  dpmt_model* m = nullptr;
+  ~ModelHandle() {
+    if (m) dpmt_model_destroy(&m);
+  }
+};
+struct SessionHandle {
+  dpmt_session* s = nullptr;
+  ~SessionHandle() {
+    if (s) dpmt_session_destroy(&s);
+  }
+};
+
+bool all_zero(const float* p, int64_t n) {
+  for (int64_t i = 0; i < n; ++i)
+    if (p[i] != 0.f) return false;
+  return true;
+}
+
+int run(const Options& o) {
+  using clock = std::chrono::steady_clock;
+  // Fail early on what can be checked without work.
+  if (!file_exists(o.model)) fail(kRunError, "model file %s does not exist", o.model.c_str());
+  if (!file_exists(o.input)) fail(kRunError, "input file %s does not exist", o.input.c_str());
+
+  ModelHandle model;
+  dpmt_status st = dpmt_model_load_file(o.model.c_str(), &model.m);
+  if (st) fail(kRunError, "cannot load model %s: %s", o.model.c_str(), engine_error(st).c_str());
+  dpmt_model_info info{};
+  st = dpmt_model_get_info(model.m, &info);
+  if (st) fail(kRunError, "cannot query model %s: %s", o.model.c_str(), engine_error(st).c_str());
+
+  const Stack stack = read_stack(o.input);
+  std::string order_desc;
+  const std::vector<int> order = acquisition_order(o, stack, &order_desc);
+  const int T = int(order.size());
+  const int m = o.horizon;
+
+  dpmt_session_config cfg{o.window, o.horizon, o.threads};
+  SessionHandle session;
+  st = dpmt_session_create(model.m, &cfg, nullptr, 0, &session.s);
+  if (st)
+    fail(kUsageError, "cannot create a session with --window %d, --horizon %d: %s", o.window, o.horizon,
+         engine_error(st).c_str());
+
+  AtomicFile csv(o.output);  // opened now so that an unwritable output fails before the work
+
+  std::vector<float> newest(size_t(T) * DPMT_POSE_SIZE);
+  std::vector<float> predictions(size_t(T) * size_t(m) * DPMT_POSE_SIZE);
+  std::vector<double> push_ms, advance_ms;
+  push_ms.reserve(size_t(T));
+  advance_ms.reserve(size_t(T));
+  int lost = 0;
+  const int64_t plane = stack.nx * stack.ny;
+  for (int t = 0; t < T; ++t) {
+    const int k = order[size_t(t)];
+    dpmt_slice sl{};
+    sl.pixels = stack.slice(k);
+    sl.size_a = int(stack.nx);
+    sl.size_b = int(stack.ny);
+    sl.stride_a = 1;
+    sl.stride_b = ptrdiff_t(stack.nx);
+    sl.spacing_a_mm = stack.spacing_a;
+    sl.spacing_b_mm = stack.spacing_b;
+    if (all_zero(sl.pixels, plane)) ++lost;
+    dpmt_result r{};
+    const auto t0 = clock::now();
+    st = dpmt_session_push(session.s, &sl, &r);
+    const auto t1 = clock::now();
+    if (st == DPMT_ERR_BAD_INPUT)
+      fail(kRunError, "slice %d (acquisition %d) of %s is not valid input: %s", k, t, o.input.c_str(),
+           engine_error(st).c_str());
+    if (st)
+      fail(kRunError, "push of slice %d (acquisition %d) failed: %s", k, t, engine_error(st).c_str());
+    push_ms.push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
+    std::memcpy(&newest[size_t(t) * DPMT_POSE_SIZE], r.newest, DPMT_POSE_SIZE * sizeof(float));
+    if (m > 0)
+      std::memcpy(&predictions[size_t(t) * size_t(m) * DPMT_POSE_SIZE], r.predictions,
+                  size_t(m) * DPMT_POSE_SIZE * sizeof(float));
+    if (t + 1 < T) {  // idle time before the next slice: advance the window's prefix
+      const auto a0 = clock::now();
+      st = dpmt_session_advance(session.s);
+      const auto a1 = clock::now();
+      if (st) fail(kRunError, "advance after slice %d failed: %s", k, engine_error(st).c_str());
+      advance_ms.push_back(std::chrono::duration<double, std::milli>(a1 - a0).count());
+    }
+    if (!o.quiet && ((t + 1) % 10 == 0 || t + 1 == T)) {
+      const Latency l = latency(push_ms);
+      std::fprintf(stderr, "dpmt track: %d/%d slices, p50 %.3g ms/push\n", t + 1, T, l.p50);
+    }
+  }
+
+  FILE* f = csv.file();
+  std::fprintf(f, "t,slice,horizon,rx,ry,rz,z\n");
+  for (int t = 0; t < T; ++t) {
+    const float* p = &newest[size_t(t) * DPMT_POSE_SIZE];
+    std::fprintf(f, "%d,%d,0,%.9g,%.9g,%.9g,%.9g\n", t, order[size_t(t)], double(p[0]), double(p[1]),
+                 double(p[2]), double(p[3]));
+    for (int h = 1; h <= m; ++h) {
+      const float* q = &predictions[(size_t(t) * size_t(m) + size_t(h - 1)) * DPMT_POSE_SIZE];
+      std::fprintf(f, "%d,%d,%d,%.9g,%.9g,%.9g,%.9g\n", t, order[size_t(t)], h, double(q[0]),
+                   double(q[1]), double(q[2]), double(q[3]));
+    }
+  }
+
+  const Latency lp = latency(push_ms), la = latency(advance_ms);
+  std::string js = "{\n";
+  js += "  \"model\": " + json_string(o.model) + ",\n";
+  js += "  \"input\": " + json_string(o.input) + ",\n";
+  js += "  \"output\": " + json_string(o.output) + ",\n";
+  js += "  \"stack_size\": [" + std::to_string(stack.nx) + ", " + std::to_string(stack.ny) + ", " +
+        std::to_string(stack.nz) + "],\n";
+  js += "  \"pixel_spacing_mm\": [" + json_number(stack.spacing_a) + ", " + json_number(stack.spacing_b) +
+        "],\n";
+  js += "  \"datatype\": " + json_string(stack.datatype) + ",\n";
+  js += "  \"model_input_size\": " + std::to_string(info.input_size) + ",\n";
+  js += "  \"kernels\": " + json_string(info.kernels ? info.kernels : "") + ",\n";
+  js += "  \"slices\": " + std::to_string(T) + ",\n";
+  js += "  \"lost_slices\": " + std::to_string(lost) + ",\n";
+  js += "  \"order\": " + json_string(order_desc) + ",\n";
+  js += "  \"acquisition_order\": [";
+  for (int t = 0; t < T; ++t) js += (t ? ", " : "") + std::to_string(order[size_t(t)]);
+  js += "],\n";
+  js += "  \"window\": " + std::to_string(o.window) + ",\n";
+  js += "  \"horizon\": " + std::to_string(o.horizon) + ",\n";
+  js += "  \"threads\": " + std::to_string(o.threads) + ",\n";
+  js += "  \"rows\": " + std::to_string(int64_t(T) * (m + 1)) + ",\n";
+  js += "  \"push_latency_ms\": " + latency_json(lp) + ",\n";
+  js += "  \"advance_latency_ms\": " + latency_json(la) + "\n";
+  js += "}\n";
+
+  if (!o.summary.empty()) {
+    AtomicFile sf(o.summary);
+    std::fputs(js.c_str(), sf.file());
+    csv.commit();
+    sf.commit();
+  } else {
+    csv.commit();
+    std::fputs(js.c_str(), stdout);
+    std::fflush(stdout);
+  }
+  return 0;
+}
+
+}  // namespace
+
+int track_main(int argc, char** argv) {
+  try {
+    Options o;
+    if (!parse_options(argc, argv, &o)) {
+      std::fputs(kUsage, stdout);
+      return 0;
+    }
+    return run(o);
+  } catch (const Failure& f) {
+    std::fprintf(stderr, "dpmt track: error: %s\n", f.message.c_str());
+    return f.code;
+  } catch (const std::bad_alloc&) {
+    std::fprintf(stderr, "dpmt track: error: out of memory\n");
+    return 1;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "dpmt track: error: %s\n", e.what());
+    return 1;
+  } catch (...) {
+    std::fprintf(stderr, "dpmt track: error: unexpected failure\n");
+    return 1;
+  }
 }

@@ -7,6 +7,8 @@
 #include <fstream>
 #include <memory>
 #include <new>
+#include <type_traits>
+#include <sys/stat.h>
 #include <vector>
 
 #include "dpmt/dpmt.h"
@@ -105,6 +107,9 @@ dpmt_status dpmt_model_load_file(const char* path, dpmt_model** out) {
   *out = nullptr;
   if (!path) return set_error(DPMT_ERR_INVALID_ARGUMENT, "path is null");
   return guarded([&]() -> dpmt_status {
+    struct stat st;
+    if (::stat(path, &st) == 0 && !S_ISREG(st.st_mode))
+      return set_error(DPMT_ERR_IO, "model path '%s' is not a regular file", path);
     std::FILE* f = std::fopen(path, "rb");
     if (!f) return set_error(DPMT_ERR_IO, "cannot open model file '%s': %s", path, std::strerror(errno));
     std::unique_ptr<std::FILE, int (*)(std::FILE*)> guard(f, std::fclose);
@@ -247,9 +252,11 @@ dpmt_status dpmt_session_destroy(dpmt_session** session) {
   Session* s = session_of(*session);
   if (!s) return set_error(DPMT_ERR_STATE, "not a live session handle (destroyed already?)");
   s->model->live_sessions.fetch_sub(1);
-  s->magic = 0;
   void* owned = s->owned_memory;
-  s->~Session();
+  // Session is trivially destructible; the volatile store survives so a stale handle into
+  // caller-owned memory is recognised afterwards.
+  static_assert(std::is_trivially_destructible<Session>::value, "Session must stay trivial");
+  *reinterpret_cast<volatile uint64_t*>(&s->magic) = 0;
   std::free(owned);
   *session = nullptr;
   return DPMT_OK;

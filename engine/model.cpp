@@ -140,19 +140,24 @@ size_t vec_size(const flatbuffers::Vector<T>* v) { return v ? v->size() : 0; }
 
 std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   if (!data) throw Error(DPMT_ERR_INVALID_ARGUMENT, "model buffer is null");
-  if (nbytes < 8) bad("file is too small to be a dpmt model (" + std::to_string(nbytes) + " bytes)");
+  if (nbytes < 12) bad("file is too small to be a dpmt model (" + std::to_string(nbytes) + " bytes)");
   if (nbytes > Limits::kMaxFileBytes) bad("file is larger than 2 GiB");
-  if (!fb::ModelBufferHasIdentifier(data)) {
+  if (!fb::SizePrefixedModelBufferHasIdentifier(data)) {
     char id[5] = {0};
-    std::memcpy(id, data + 4, 4);
+    std::memcpy(id, data + 8, 4);
     for (char& c : id)
       if (c && (c < 32 || c > 126)) c = '?';
     bad(std::string("not a dpmt model file (file identifier '") + id + "', expected 'DPMT')");
   }
+  uint32_t prefix = 0;
+  std::memcpy(&prefix, data, 4);
+  if (size_t(prefix) + 4 != nbytes)
+    bad("the model file is truncated or has trailing bytes (header says " + std::to_string(size_t(prefix) + 4) +
+        " bytes, got " + std::to_string(nbytes) + ")");
   flatbuffers::Verifier verifier(data, nbytes, 64, 1000000);
-  if (!fb::VerifyModelBuffer(verifier))
-    bad("the model file is corrupt or truncated (FlatBuffers verification failed)");
-  const fb::Model* m = fb::GetModel(data);
+  if (!fb::VerifySizePrefixedModelBuffer(verifier))
+    bad("the model file is corrupt (FlatBuffers verification failed)");
+  const fb::Model* m = fb::GetSizePrefixedModel(data);
   if (m->schema_version() != kSchemaVersion) {
     throw Error(m->schema_version() > kSchemaVersion ? DPMT_ERR_UNSUPPORTED : DPMT_ERR_BAD_MODEL,
                 "model file has schema version " + std::to_string(m->schema_version()) +

@@ -63,8 +63,8 @@ void microkernel_8x32(int K, const float* a, const float* col, int rows, const f
   __m512 acc[kConvPanelRows][2];
   for (int r = 0; r < kConvPanelRows; ++r) acc[r][0] = acc[r][1] = _mm512_setzero_ps();
   for (int k = 0; k < K; ++k) {
-    const __m512 c0 = _mm512_load_ps(col + static_cast<size_t>(k) * kConvTilePixels);
-    const __m512 c1 = _mm512_load_ps(col + static_cast<size_t>(k) * kConvTilePixels + 16);
+    const __m512 c0 = _mm512_loadu_ps(col + static_cast<size_t>(k) * kConvTilePixels);
+    const __m512 c1 = _mm512_loadu_ps(col + static_cast<size_t>(k) * kConvTilePixels + 16);
     const float* ak = a + static_cast<size_t>(k) * kConvPanelRows;
 #pragma GCC unroll 8
     for (int r = 0; r < kConvPanelRows; ++r) {

@@ -252,7 +252,7 @@ def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests) -> bytes
     Model.AddProvenance(b, prov)
     Model.AddSelfTests(b, tests_vec)
     root = Model.End(b)
-    b.Finish(root, file_identifier=b"DPMT")
+    b.FinishSizePrefixed(root, file_identifier=b"DPMT")
     return bytes(b.Output())
 
 

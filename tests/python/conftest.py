@@ -8,6 +8,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "reference"))
+# the test modules share helpers (phantoms, an independent Rodrigues formula) by import
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 ATLAS_DIR = REPO.parent / "shared" / "data" / "crl-fetal-atlas"
 COLIN27 = Path("/usr/share/mricron/templates/ch2bet.nii.gz")

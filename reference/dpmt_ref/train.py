@@ -1,0 +1,253 @@
+"""Train the dpmt network on simulated acquisitions (DESIGN.md section 3).
+
+    cd reference && /usr/bin/python3 -m dpmt_ref.train --config ../models/NAME/train_config.json \
+        --out ../runs/NAME [--max-minutes 120]
+
+Resumable: the run directory holds `checkpoint.pt` (model, optimiser, RNG, progress, elapsed
+training time), written atomically every few minutes and at the end; running the same command
+again continues where it stopped. `--max-minutes` bounds one invocation (the schedule is defined
+over the whole run, so stopping and resuming does not change it).
+
+Split: training sequences come only from the atlas weeks in `train.weeks` (29-35); the
+validation weeks (`train.val_weeks`) must not overlap the held-out test weeks 26-28, 36-37.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+
+from .geometry import rotvec_geodesic_deg
+from .model import DpmtNet, ModelConfig
+from .preprocess import whiten_stack
+from .simulator import atlas_volume, draw_speed, simulate_sequence
+
+TEST_WEEKS = {26, 27, 28, 36, 37}
+
+DEFAULTS = {
+    "weeks": [29, 30, 31, 32, 33, 34, 35],
+    "val_weeks": [24, 25],
+    "val_sequences": 64,
+    "batch": 32,
+    "total_sequences": 200000,
+    "optimizer": "adam",
+    "lr": 1e-3,
+    "lr_min": 1e-5,
+    "weight_decay": 0.0,
+    "grad_clip": 5.0,
+    "n_est": 10,
+    "n_pred": 10,
+    "lost_per_sequence": 1,
+    "init_range_start_deg": 20.0,
+    "init_range_end_deg": 60.0,
+    "speed_max_start": 4,
+    "curriculum_fraction": 0.4,
+    "fast_motion_weight": 0.5,
+    "z_loss_scale_mm": 10.0,
+    "pred_loss_weight": 1.0,
+    "seed": 1,
+    "threads": 2,
+    "checkpoint_minutes": 5.0,
+    "log_every": 20,
+    "val_every_sequences": 8000,
+}
+
+
+def load_config(path: str) -> dict:
+    with open(path) as f:
+        cfg = json.load(f)
+    if "model" not in cfg:
+        raise ValueError(f"{path}: needs a 'model' section")
+    train = dict(DEFAULTS)
+    unknown = set(cfg.get("train", {})) - set(DEFAULTS)
+    if unknown:
+        raise ValueError(f"{path}: unknown train keys {sorted(unknown)}")
+    train.update(cfg.get("train", {}))
+    bad = TEST_WEEKS & (set(train["weeks"]) | set(train["val_weeks"]))
+    if bad:
+        raise ValueError(f"{path}: weeks {sorted(bad)} are held out for the final test and may "
+                         f"not be used for training or validation")
+    return {"model": ModelConfig.from_dict(cfg["model"]), "train": train}
+
+
+def curriculum(train: dict, progress: float):
+    """Initial-rotation range and fastest speed for the fraction `progress` of the run."""
+    f = min(1.0, progress / max(1e-9, train["curriculum_fraction"]))
+    init = train["init_range_start_deg"] + f * (train["init_range_end_deg"] - train["init_range_start_deg"])
+    speed_max = int(round(train["speed_max_start"] + f * (8 - train["speed_max_start"])))
+    return init, speed_max
+
+
+def make_batch(volumes, rng, n, size, train, init_range, speed_max):
+    slices, poses, speeds = [], [], []
+    for _ in range(n):
+        vol = volumes[int(rng.integers(len(volumes)))]
+        k = min(draw_speed(rng), speed_max)
+        lost = tuple(int(t) for t in rng.choice(train["n_est"], train["lost_per_sequence"], replace=False))
+        seq = simulate_sequence(vol, rng, size=size, n_est=train["n_est"], n_pred=train["n_pred"],
+                                speed=k, init_range_deg=init_range, lost=lost)
+        slices.append(seq.slices)
+        poses.append(seq.poses)
+        speeds.append(k)
+    return (whiten_stack(np.stack(slices)).astype(np.float32), np.stack(poses).astype(np.float32),
+            np.asarray(speeds))
+
+
+def pose_loss(pred, true, z_scale, weights):
+    rot = ((pred[..., :3] - true[..., :3]) ** 2).mean(dim=(-1, -2))
+    z = (((pred[..., 3] - true[..., 3]) / z_scale) ** 2).mean(dim=-1)
+    return ((rot + z) * weights).sum() / weights.sum()
+
+
+def evaluate(net, val, n_pred):
+    slices, poses = val
+    net.eval()
+    with torch.no_grad():
+        est, pred = net(torch.from_numpy(slices), horizon=n_pred)
+    net.train()
+    est, pred = est.numpy(), pred.numpy()
+    n = slices.shape[1]
+    e = rotvec_geodesic_deg(est[..., :3], poses[:, :n, :3])
+    p = rotvec_geodesic_deg(pred[..., :3], poses[:, n:, :3])
+    return {"est_deg": float(e.mean()), "osp_deg": float(p[:, 0].mean()), "msp_deg": float(p.mean()),
+            "z_mae_mm": float(np.abs(est[..., 3] - poses[:, :n, 3]).mean())}
+
+
+def lr_at(train, progress):
+    if train.get("schedule", "cosine") == "constant":
+        return train["lr"]
+    return train["lr_min"] + 0.5 * (train["lr"] - train["lr_min"]) * (1 + math.cos(math.pi * min(1.0, progress)))
+
+
+def save_checkpoint(path, state):
+    tmp = path + ".tmp"
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def run(config_path: str, out: str, max_minutes: float | None) -> int:
+    cfg = load_config(config_path)
+    mcfg, train = cfg["model"], cfg["train"]
+    os.makedirs(out, exist_ok=True)
+    torch.set_num_threads(int(train["threads"]))
+    ckpt_path = os.path.join(out, "checkpoint.pt")
+    log_path = os.path.join(out, "log.jsonl")
+    print(f"[train] loading atlas weeks {train['weeks']} (validation {train['val_weeks']})", flush=True)
+    volumes = [atlas_volume(w) for w in train["weeks"]]
+    val_volumes = [atlas_volume(w) for w in train["val_weeks"]]
+    size = mcfg.input_size
+
+    net = DpmtNet(mcfg)
+    with torch.no_grad():  # start the z heads near the mean slice position
+        for heads in (net.enc_heads, net.dec_heads):
+            heads.pos_z.bias.fill_(64.0 + 20.0)
+    opt_cls = {"adam": torch.optim.Adam, "rmsprop": torch.optim.RMSprop}[train["optimizer"]]
+    opt = opt_cls(net.parameters(), lr=train["lr"], weight_decay=train["weight_decay"])
+    state = {"seen": 0, "elapsed_s": 0.0, "best_val": None, "history": []}
+    rng = np.random.default_rng(train["seed"])
+    if os.path.exists(ckpt_path):
+        ck = torch.load(ckpt_path, map_location="cpu")
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        state = ck["state"]
+        rng.bit_generator.state = ck["rng"]
+        print(f"[train] resumed at {state['seen']} sequences, {state['elapsed_s'] / 60:.1f} min "
+              f"of training so far", flush=True)
+    vrng = np.random.default_rng(12345)
+    val = make_batch(val_volumes, vrng, train["val_sequences"], size, train,
+                     train["init_range_end_deg"], 8)[:2]
+
+    def checkpoint(final=False):
+        ck = {"config": mcfg.to_dict(), "model": net.state_dict(), "optimizer": opt.state_dict(),
+              "state": state, "rng": rng.bit_generator.state,
+              "training_config": {"train": train, "seen": state["seen"],
+                                  "training_minutes": round(state["elapsed_s"] / 60, 1)}}
+        save_checkpoint(ckpt_path, ck)
+        if final:
+            print(f"[train] checkpoint {ckpt_path} ({state['seen']} sequences)", flush=True)
+
+    total = int(train["total_sequences"])
+    t_start = time.time()
+    t_last_ckpt = t_start
+    t_seg = t_start
+    seen_seg = state["seen"]
+    step = 0
+    net.train()
+    logf = open(log_path, "a")
+    while state["seen"] < total:
+        if max_minutes is not None and time.time() - t_start > max_minutes * 60:
+            print(f"[train] stopping after {max_minutes} min for this invocation", flush=True)
+            break
+        progress = state["seen"] / total
+        init_range, speed_max = curriculum(train, progress)
+        for g in opt.param_groups:
+            g["lr"] = lr_at(train, progress)
+        t0 = time.time()
+        x, y, k = make_batch(volumes, rng, train["batch"], size, train, init_range, speed_max)
+        t_data = time.time() - t0
+        n = train["n_est"]
+        w = torch.from_numpy(1.0 + train["fast_motion_weight"] * (k - 4) / 4.0).float()
+        est, pred = net(torch.from_numpy(x), horizon=train["n_pred"])
+        yt = torch.from_numpy(y)
+        loss_e = pose_loss(est, yt[:, :n], train["z_loss_scale_mm"], w)
+        loss_p = pose_loss(pred, yt[:, n:], train["z_loss_scale_mm"], w)
+        loss = loss_e + train["pred_loss_weight"] * loss_p
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), train["grad_clip"])
+        opt.step()
+        now = time.time()
+        state["elapsed_s"] += now - t0
+        state["seen"] += train["batch"]
+        step += 1
+        if step % train["log_every"] == 0:
+            rate = (state["seen"] - seen_seg) / max(1e-9, now - t_seg)
+            eta = (total - state["seen"]) / max(rate, 1e-9) / 60
+            rec = {"seen": state["seen"], "loss_est": float(loss_e), "loss_pred": float(loss_p),
+                   "lr": opt.param_groups[0]["lr"], "init_range": init_range, "speed_max": speed_max,
+                   "seq_per_s": rate, "data_share": t_data / max(1e-9, now - t0),
+                   "minutes": state["elapsed_s"] / 60}
+            logf.write(json.dumps(rec) + "\n")
+            logf.flush()
+            print(f"[train] {state['seen']:>7}/{total} seq  loss est {float(loss_e):.4f} pred "
+                  f"{float(loss_p):.4f}  lr {rec['lr']:.2e}  init +-{init_range:.0f} K<={speed_max}  "
+                  f"{rate:.1f} seq/s  {rec['minutes']:.1f} min  ETA {eta:.0f} min", flush=True)
+        if state["seen"] // train["val_every_sequences"] != (state["seen"] - train["batch"]) // train["val_every_sequences"]:
+            m = evaluate(net, val, train["n_pred"])
+            m.update(seen=state["seen"], minutes=round(state["elapsed_s"] / 60, 1))
+            state["history"].append(m)
+            logf.write(json.dumps({"val": m}) + "\n")
+            logf.flush()
+            print(f"[train] validation (weeks {train['val_weeks']}): est {m['est_deg']:.2f} deg  "
+                  f"OSP {m['osp_deg']:.2f}  MSP {m['msp_deg']:.2f}  z {m['z_mae_mm']:.2f} mm", flush=True)
+        if now - t_last_ckpt > train["checkpoint_minutes"] * 60:
+            checkpoint()
+            t_last_ckpt = now
+    checkpoint(final=True)
+    logf.close()
+    return 0 if state["seen"] >= total else 3
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", required=True, help="training config JSON ({'model':..., 'train':...})")
+    ap.add_argument("--out", required=True, help="run directory (checkpoint.pt, log.jsonl)")
+    ap.add_argument("--max-minutes", type=float, default=None,
+                    help="stop this invocation after this many minutes (resume later)")
+    args = ap.parse_args(argv)
+    try:
+        rc = run(args.config, args.out, args.max_minutes)
+    except (ValueError, OSError) as e:
+        print(f"dpmt train: error: {e}", file=sys.stderr)
+        return 2
+    return 0 if rc in (0, 3) else rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,30 @@
+find_package(GTest REQUIRED)
+find_package(Python3 COMPONENTS Interpreter)
+set(DPMT_PYTHON /usr/bin/python3 CACHE FILEPATH "Debian python with torch/numpy (the first python3 on PATH may lack them)")
+
+# Test models are converted from freshly initialised reference models at test time.
+set(DPMT_TEST_MODELS ${CMAKE_BINARY_DIR}/test_models)
+add_test(NAME make_test_models
+  COMMAND ${CMAKE_COMMAND} -E env DPMT_OUT=${DPMT_TEST_MODELS}
+          ${DPMT_PYTHON} ${CMAKE_SOURCE_DIR}/tests/make_test_models.py ${DPMT_TEST_MODELS})
+set_tests_properties(make_test_models PROPERTIES FIXTURES_SETUP test_models)
+
+add_executable(dpmt_tests
+  cpp/test_kernels.cpp cpp/test_model_files.cpp cpp/test_session.cpp)
+target_link_libraries(dpmt_tests PRIVATE dpmt_static GTest::gtest_main Threads::Threads)
+target_include_directories(dpmt_tests PRIVATE ${CMAKE_SOURCE_DIR} ${DPMT_GEN_DIR})
+add_dependencies(dpmt_tests dpmt_schema)
+find_package(Threads REQUIRED)
+target_link_libraries(dpmt_tests PRIVATE Threads::Threads)
+target_compile_definitions(dpmt_tests PRIVATE DPMT_TEST_MODELS="${DPMT_TEST_MODELS}")
+include(GoogleTest)
+gtest_discover_tests(dpmt_tests PROPERTIES FIXTURES_REQUIRED test_models DISCOVERY_TIMEOUT 60)
+
+# Allocation counting replaces malloc, which sanitizers also do: not built with them.
+if(NOT DPMT_SANITIZE AND NOT DPMT_TSAN)
+  add_executable(dpmt_alloc_tests cpp/test_alloc.cpp cpp/alloc_counter.cpp)
+  target_link_libraries(dpmt_alloc_tests PRIVATE dpmt_static GTest::gtest_main)
+  target_include_directories(dpmt_alloc_tests PRIVATE ${CMAKE_SOURCE_DIR})
+  target_compile_definitions(dpmt_alloc_tests PRIVATE DPMT_TEST_MODELS="${DPMT_TEST_MODELS}")
+  gtest_discover_tests(dpmt_alloc_tests PROPERTIES FIXTURES_REQUIRED test_models DISCOVERY_TIMEOUT 60)
+endif()

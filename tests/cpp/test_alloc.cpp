@@ -1,0 +1,61 @@
+// No heap allocation on the push path (nor in advance / run_window), measured by counting
+// every allocation in the process while the calls run.
+#include <gtest/gtest.h>
+
+#include <vector>
+
+#include "alloc_counter.h"
+#include "test_helpers.h"
+
+TEST(AllocCounter, CountsAllocations) {
+  alloc_counter::start();
+  std::vector<int>* v = new std::vector<int>(100);
+  void* p = std::malloc(10);
+  asm volatile("" : : "g"(v), "g"(p) : "memory");  // keep the compiler from eliding them
+  const long n = alloc_counter::stop();
+  delete v;
+  std::free(p);
+  EXPECT_GE(n, 3);  // the test can fail: the counter sees allocations
+}
+
+TEST(NoAllocation, PushAdvanceRunWindow) {
+  for (const char* name : {"small", "paper"}) {
+    dpmt_model* m = load_test_model(name);
+    ASSERT_NE(m, nullptr);
+    dpmt_model_info info{};
+    dpmt_model_get_info(m, &info);
+    const int S = info.input_size;
+    dpmt_session_config cfg{10, 10, 1};
+    size_t bytes = 0, align = 0;
+    ASSERT_EQ(dpmt_session_memory_size(m, &cfg, &bytes, &align), DPMT_OK);
+    std::vector<float> px(size_t(S) * S), window(size_t(10) * S * S, 0.5f), est(40), pred(40);
+    for (size_t i = 0; i < px.size(); ++i) px[i] = float(i % 97);
+    dpmt_slice sl{px.data(), S, S, S, 1, 128.f / S, 128.f / S};
+    std::vector<float> coarse(size_t(S / 2) * (S / 2), 7.f);
+    dpmt_slice other{coarse.data(), S / 2, S / 2, S / 2, 1, 256.f / S, 256.f / S};  // resampled
+    for (int caller_memory = 0; caller_memory < 2; ++caller_memory) {
+      void* arena = caller_memory ? std::aligned_alloc(align, bytes) : nullptr;
+      dpmt_session* s = nullptr;
+      ASSERT_EQ(dpmt_session_create(m, &cfg, arena, arena ? bytes : 0, &s), DPMT_OK);
+      dpmt_result r{};
+      long total = 0;
+      for (int t = 0; t < 25; ++t) {
+        alloc_counter::start();
+        dpmt_status st = (t % 7 == 3) ? dpmt_session_push_lost(s, &r)
+                         : (t % 5 == 1) ? dpmt_session_push(s, &other, &r)
+                                        : dpmt_session_push(s, &sl, &r);
+        if (t % 2) dpmt_session_advance(s);
+        total += alloc_counter::stop();
+        ASSERT_EQ(st, DPMT_OK) << dpmt_last_error();
+      }
+      alloc_counter::start();
+      ASSERT_EQ(dpmt_session_run_window(s, window.data(), 10, 10, est.data(), pred.data()), DPMT_OK);
+      dpmt_session_reset(s);
+      total += alloc_counter::stop();
+      EXPECT_EQ(total, 0) << name << ": allocations during push/advance/run_window";
+      dpmt_session_destroy(&s);
+      std::free(arena);
+    }
+    dpmt_model_destroy(&m);
+  }
+}

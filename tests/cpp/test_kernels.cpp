@@ -1,0 +1,137 @@
+// Optimised kernels against their plain references, over the paper's shapes and odd ones.
+// Outputs are pre-filled with NaN so an unwritten element fails.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <limits>
+#include <random>
+#include <vector>
+
+#include "kernels/kernels.h"
+
+using namespace dpmt::kernels;
+
+namespace {
+
+std::vector<float> randv(size_t n, std::mt19937& g, float lo = -1.f, float hi = 1.f) {
+  std::uniform_real_distribution<float> d(lo, hi);
+  std::vector<float> v(n);
+  for (float& x : v) x = d(g);
+  return v;
+}
+
+struct ConvCase {
+  int cin, size, cout, k, stride, pt, pb;
+};
+
+ConvShape shape_of(const ConvCase& c) {
+  ConvShape s{};
+  s.in_channels = c.cin;
+  s.in_h = s.in_w = c.size;
+  s.out_channels = c.cout;
+  s.kernel = c.k;
+  s.stride = c.stride;
+  s.pad_top = s.pad_left = c.pt;
+  s.out_h = s.out_w = (c.size + c.pt + c.pb - c.k) / c.stride + 1;
+  return s;
+}
+
+// The one list that drives the conv kernel tests (and mirrors bench/ shapes).
+const ConvCase kConvCases[] = {
+    {1, 128, 32, 7, 2, 2, 3},   // paper block 1 (Keras same, stride 2)
+    {1, 128, 32, 7, 2, 3, 3},   // PyTorch-style symmetric padding
+    {32, 64, 32, 3, 1, 0, 0},   // block 2 (valid)
+    {32, 31, 64, 3, 1, 1, 1},   // block 3
+    {64, 15, 128, 3, 1, 1, 1},  // block 4
+    {128, 7, 256, 3, 1, 1, 1},  // block 5
+    {256, 3, 512, 3, 1, 1, 1},  // block 6
+    {3, 17, 5, 5, 3, 2, 1},     // odd sizes: channels not a multiple of 8, stride 3
+    {8, 9, 13, 3, 2, 0, 2},
+    {2, 5, 7, 1, 1, 0, 0},
+};
+
+}  // namespace
+
+TEST(Kernels, ConvAvx512MatchesReference) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512: only the reference kernels run here";
+  std::mt19937 g(1);
+  for (const ConvCase& c : kConvCases) {
+    const ConvShape s = shape_of(c);
+    auto x = randv(size_t(s.in_channels) * s.in_h * s.in_w, g);
+    auto w = randv(size_t(s.out_channels) * s.K(), g, -0.3f, 0.3f);
+    auto b = randv(size_t(s.out_channels), g);
+    auto sl = randv(size_t(s.out_channels), g, -0.2f, 0.5f);
+    const size_t ny = size_t(s.out_channels) * s.P();
+    std::vector<float> ref(ny, std::numeric_limits<float>::quiet_NaN()), opt = ref;
+    conv2d_f32_ref(s, x.data(), w.data(), b.data(), sl.data(), ref.data());
+    std::vector<float> packed(conv2d_packed_weight_floats(s));
+    conv2d_pack_weights(s, w.data(), packed.data());
+    std::vector<float> scratch(conv2d_f32_avx512_scratch_floats(s) + 16);
+    const int items = conv2d_f32_avx512_work_items(s);
+    // Split the work items in two, as two threads would.
+    conv2d_f32_avx512(s, x.data(), packed.data(), b.data(), sl.data(), opt.data(), scratch.data(), 0,
+                      items / 2);
+    conv2d_f32_avx512(s, x.data(), packed.data(), b.data(), sl.data(), opt.data(), scratch.data(),
+                      items / 2, items);
+    for (size_t i = 0; i < ny; ++i) {
+      ASSERT_TRUE(std::isfinite(opt[i])) << "element " << i << " not written, case cin=" << c.cin
+                                         << " size=" << c.size << " cout=" << c.cout;
+      ASSERT_NEAR(opt[i], ref[i], 1e-4f * (1.f + std::fabs(ref[i])))
+          << "first difference at element " << i << " (channel " << i / s.P() << ", pixel "
+          << i % s.P() << "), case cin=" << c.cin << " size=" << c.size << " cout=" << c.cout;
+    }
+  }
+}
+
+TEST(Kernels, ConvReferenceKnownValues) {
+  // 1 input channel 3x3 ones, 3x3 kernel of ones, pad 1: centre 9, corners 4, edges 6.
+  ConvShape s = shape_of({1, 3, 1, 3, 1, 1, 1});
+  std::vector<float> x(9, 1.f), w(9, 1.f), b{-5.f}, sl{0.5f}, y(9);
+  conv2d_f32_ref(s, x.data(), w.data(), b.data(), sl.data(), y.data());
+  EXPECT_FLOAT_EQ(y[4], 4.f);          // 9 - 5
+  EXPECT_FLOAT_EQ(y[0], -0.5f);        // (4 - 5) * 0.5, PReLU on the negative side
+  EXPECT_FLOAT_EQ(y[1], 1.f);          // 6 - 5
+}
+
+TEST(Kernels, MatvecAvx512MatchesReference) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
+  std::mt19937 g(2);
+  for (int rows : {1, 3, 4, 7, 64, 2048}) {
+    for (int cols : {1, 4, 15, 16, 17, 100, 512}) {
+      auto W = randv(size_t(rows) * cols, g), x = randv(size_t(cols), g), b = randv(size_t(rows), g);
+      std::vector<float> ref(size_t(rows), NAN), opt(size_t(rows), NAN);
+      matvec_f32_ref(W.data(), cols, x.data(), b.data(), ref.data(), 0, rows);
+      matvec_f32_avx512(W.data(), cols, x.data(), b.data(), opt.data(), 0, rows / 2);
+      matvec_f32_avx512(W.data(), cols, x.data(), b.data(), opt.data(), rows / 2, rows);
+      for (int r = 0; r < rows; ++r)
+        ASSERT_NEAR(opt[r], ref[r], 1e-4f * (1.f + std::fabs(ref[r]))) << rows << "x" << cols << " row " << r;
+    }
+  }
+}
+
+TEST(Kernels, MaxPoolFloor) {
+  // 5x5 input -> 2x2 output; the last row/column is dropped (floor).
+  std::vector<float> x(25);
+  for (int i = 0; i < 25; ++i) x[i] = float(i);
+  std::vector<float> y(4, NAN);
+  maxpool2x2_f32_ref(1, 5, 5, x.data(), y.data());
+  EXPECT_EQ(y[0], 6.f);
+  EXPECT_EQ(y[1], 8.f);
+  EXPECT_EQ(y[2], 16.f);
+  EXPECT_EQ(y[3], 18.f);
+}
+
+TEST(Kernels, LstmPointwiseGates) {
+  const int H = 3;
+  std::vector<float> gates = {0, 10, -10, /*f*/ 0, 0, 0, /*g*/ 0.5f, 0.5f, 0.5f, /*o*/ 0, 0, 0};
+  std::vector<float> c(H, 1.f), h(H, 0.f);
+  lstm_pointwise_f32_ref(H, gates.data(), Gate::hard_sigmoid, c.data(), h.data());
+  // hard_sigmoid(0) = 0.5, hard_sigmoid(10) = 1, hard_sigmoid(-10) = 0
+  EXPECT_NEAR(c[0], 0.5f * 1 + 0.5f * std::tanh(0.5f), 1e-6);
+  EXPECT_NEAR(c[1], 0.5f * 1 + 1.0f * std::tanh(0.5f), 1e-6);
+  EXPECT_NEAR(c[2], 0.5f * 1 + 0.0f, 1e-6);
+  EXPECT_NEAR(h[2], 0.5f * std::tanh(0.5f), 1e-6);
+  std::vector<float> c2(H, 1.f), h2(H, 0.f);
+  lstm_pointwise_f32_ref(H, gates.data(), Gate::sigmoid, c2.data(), h2.data());
+  EXPECT_NEAR(c2[1], 0.5f + (1.f / (1.f + std::exp(-10.f))) * std::tanh(0.5f), 1e-6);
+}

@@ -1,0 +1,226 @@
+// Every kind of bad model file gets a clear status and message, and never a crash.
+#include <gtest/gtest.h>
+
+#include <cstdio>
+#include <cstring>
+#include <random>
+
+#include "dpmt_generated.h"
+#include "test_helpers.h"
+
+namespace {
+
+struct LoadResult {
+  dpmt_status status;
+  std::string message;
+};
+
+LoadResult load_bytes(const std::vector<uint8_t>& b) {
+  dpmt_model* m = nullptr;
+  dpmt_status st = dpmt_model_load_buffer(b.empty() ? "" : (const void*)b.data(), b.size(), &m);
+  LoadResult r{st, dpmt_last_error()};
+  if (m) {
+    EXPECT_EQ(st, DPMT_OK);
+    dpmt_model_destroy(&m);
+  }
+  return r;
+}
+
+template <typename F>
+std::vector<uint8_t> mutate(const std::vector<uint8_t>& good, F&& f) {
+  auto m = dpmt::fb::UnPackSizePrefixedModel(good.data());
+  f(*m);
+  flatbuffers::FlatBufferBuilder fbb;
+  dpmt::fb::FinishSizePrefixedModelBuffer(fbb, dpmt::fb::Model::Pack(fbb, m.get()));
+  return std::vector<uint8_t>(fbb.GetBufferPointer(), fbb.GetBufferPointer() + fbb.GetSize());
+}
+
+dpmt::fb::TensorT* tensor(dpmt::fb::ModelT& m, const std::string& name) {
+  for (auto& t : m.tensors)
+    if (t->name == name) return t.get();
+  return nullptr;
+}
+
+class ModelFiles : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    good_ = read_bytes(test_model_path("small"));
+    ASSERT_GT(good_.size(), 1000u) << "missing " << test_model_path("small");
+  }
+  std::vector<uint8_t> good_;
+};
+
+#define EXPECT_LOAD_FAILS(bytes, code, substring)                                    \
+  do {                                                                               \
+    LoadResult r_ = load_bytes(bytes);                                               \
+    EXPECT_EQ(r_.status, code) << r_.message;                                        \
+    EXPECT_NE(r_.message.find(substring), std::string::npos)                         \
+        << "message '" << r_.message << "' should mention '" << substring << "'";    \
+  } while (0)
+
+}  // namespace
+
+TEST_F(ModelFiles, GoodFileLoads) {
+  LoadResult r = load_bytes(good_);
+  EXPECT_EQ(r.status, DPMT_OK) << r.message;
+  // And the mutation helper itself round-trips to a loadable file.
+  EXPECT_EQ(load_bytes(mutate(good_, [](dpmt::fb::ModelT&) {})).status, DPMT_OK);
+}
+
+TEST_F(ModelFiles, MissingFile) {
+  dpmt_model* m = nullptr;
+  EXPECT_EQ(dpmt_model_load_file("/nonexistent/dir/model.dpmt", &m), DPMT_ERR_IO);
+  EXPECT_NE(std::string(dpmt_last_error()).find("cannot open"), std::string::npos);
+  EXPECT_EQ(m, nullptr);
+  EXPECT_EQ(dpmt_model_load_file("/", &m), DPMT_ERR_IO) << dpmt_last_error();
+}
+
+TEST_F(ModelFiles, TooSmall) {
+  EXPECT_LOAD_FAILS(std::vector<uint8_t>{}, DPMT_ERR_BAD_MODEL, "too small");
+  EXPECT_LOAD_FAILS(std::vector<uint8_t>(5, 0), DPMT_ERR_BAD_MODEL, "too small");
+}
+
+TEST_F(ModelFiles, ForeignFile) {
+  std::vector<uint8_t> png = {0x89, 'P', 'N', 'G', 0x0d, 0x0a, 0x1a, 0x0a, 0, 0, 0, 13, 'I', 'H', 'D', 'R'};
+  EXPECT_LOAD_FAILS(png, DPMT_ERR_BAD_MODEL, "not a dpmt model file");
+  auto other = good_;
+  std::memcpy(other.data() + 8, "TFL3", 4);
+  EXPECT_LOAD_FAILS(other, DPMT_ERR_BAD_MODEL, "'TFL3'");
+}
+
+TEST_F(ModelFiles, TruncatedAtManyLengths) {
+  for (size_t len : {size_t(8), size_t(64), good_.size() / 3, good_.size() / 2, good_.size() - 1}) {
+    std::vector<uint8_t> t(good_.begin(), good_.begin() + long(len));
+    LoadResult r = load_bytes(t);
+    EXPECT_EQ(r.status, DPMT_ERR_BAD_MODEL) << "length " << len << ": " << r.message;
+    EXPECT_FALSE(r.message.empty());
+  }
+  std::vector<uint8_t> t(good_.begin(), good_.begin() + long(good_.size() / 2));
+  EXPECT_LOAD_FAILS(t, DPMT_ERR_BAD_MODEL, "truncated");
+  auto longer = good_;
+  longer.push_back(0);
+  EXPECT_LOAD_FAILS(longer, DPMT_ERR_BAD_MODEL, "trailing bytes");
+}
+
+TEST_F(ModelFiles, CorruptBytesNeverCrash) {
+  std::mt19937 g(3);
+  int rejected = 0;
+  for (int trial = 0; trial < 300; ++trial) {
+    auto c = good_;
+    std::uniform_int_distribution<size_t> pos(8, c.size() - 1);
+    for (int k = 0; k < 8; ++k) c[pos(g)] ^= uint8_t(1 + g() % 255);
+    LoadResult r = load_bytes(c);
+    // A flip inside weight data can leave a valid file; anything else must be rejected cleanly.
+    EXPECT_TRUE(r.status == DPMT_OK || r.status == DPMT_ERR_BAD_MODEL || r.status == DPMT_ERR_UNSUPPORTED)
+        << dpmt_status_name(r.status) << ": " << r.message;
+    rejected += r.status != DPMT_OK;
+  }
+  EXPECT_GT(rejected, 0);
+  // Corrupting the root offset is always caught.
+  auto c = good_;
+  c[4] = 0xff;
+  c[5] = 0xff;
+  c[6] = 0xff;
+  EXPECT_LOAD_FAILS(c, DPMT_ERR_BAD_MODEL, "corrupt");
+}
+
+TEST_F(ModelFiles, WrongSchemaVersion) {
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.schema_version = 2; }), DPMT_ERR_UNSUPPORTED,
+                    "schema version 2");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.schema_version = 0; }), DPMT_ERR_BAD_MODEL,
+                    "schema version 0");
+}
+
+TEST_F(ModelFiles, ShapeInconsistent) {
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { tensor(m, "cnn.2.conv.weight")->shape[1] += 1; }),
+                    DPMT_ERR_BAD_MODEL, "tensor 'cnn.2.conv.weight' has shape");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { tensor(m, "encoder.weight_hh")->data.resize(12); }),
+                    DPMT_ERR_BAD_MODEL, "'encoder.weight_hh' holds 12 bytes");
+  EXPECT_LOAD_FAILS(mutate(good_,
+                           [](auto& m) {
+                             auto& v = m.tensors;
+                             for (size_t i = 0; i < v.size(); ++i)
+                               if (v[i]->name == "dec_heads.pos_z.bias") v.erase(v.begin() + long(i));
+                           }),
+                    DPMT_ERR_BAD_MODEL, "missing tensor 'dec_heads.pos_z.bias'");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->blocks[1]->out_channels += 1; }),
+                    DPMT_ERR_BAD_MODEL, "tensor 'cnn.1.conv.weight' has shape");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->blocks[2]->in_channels += 1; }),
+                    DPMT_ERR_BAD_MODEL, "block 2: in channels");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->feature_size += 1; }),
+                    DPMT_ERR_BAD_MODEL, "feature size");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->decoder->hidden_size = 7; }),
+                    DPMT_ERR_BAD_MODEL, "decoder hidden size");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->blocks[0]->bn_epsilon = 0.f; }),
+                    DPMT_ERR_BAD_MODEL, "epsilon");
+  EXPECT_LOAD_FAILS(mutate(good_,
+                           [](auto& m) {
+                             auto* t = tensor(m, "enc_heads.pos_z.weight");
+                             float nan = NAN;
+                             std::memcpy(t->data.data(), &nan, 4);
+                           }),
+                    DPMT_ERR_BAD_MODEL, "NaN");
+  EXPECT_LOAD_FAILS(mutate(good_,
+                           [](auto& m) {
+                             auto copy = std::make_unique<dpmt::fb::TensorT>(*tensor(m, "encoder.bias_ih"));
+                             m.tensors.push_back(std::move(copy));
+                           }),
+                    DPMT_ERR_BAD_MODEL, "appears twice");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { tensor(m, "encoder.bias_ih")->dtype = dpmt::fb::DType_bfloat16; }),
+                    DPMT_ERR_UNSUPPORTED, "dtype");
+}
+
+TEST_F(ModelFiles, SizesAreBoundedBeforeAllocation) {
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->input_size = 1 << 30; }),
+                    DPMT_ERR_BAD_MODEL, "input size is 1073741824");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->blocks[0]->kernel = 1000; }),
+                    DPMT_ERR_BAD_MODEL, "kernel is 1000");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->blocks[0]->out_channels = -3; }),
+                    DPMT_ERR_BAD_MODEL, "out channels is -3");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->encoder->hidden_size = 1 << 28; }),
+                    DPMT_ERR_BAD_MODEL, "encoder hidden size");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->blocks.clear(); }),
+                    DPMT_ERR_BAD_MODEL, "number of conv blocks is 0");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture.reset(); }), DPMT_ERR_BAD_MODEL,
+                    "no architecture");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.self_tests[0]->window = 3; }), DPMT_ERR_BAD_MODEL,
+                    "self-test 0");
+}
+
+TEST(ModelApi, NullArgumentsAndDestroyWithSessions) {
+  dpmt_model* m = nullptr;
+  EXPECT_EQ(dpmt_model_load_file(nullptr, &m), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_model_load_file("x", nullptr), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_model_destroy(nullptr), DPMT_ERR_INVALID_ARGUMENT);
+  dpmt_model_info info{};
+  EXPECT_EQ(dpmt_model_get_info(nullptr, &info), DPMT_ERR_INVALID_ARGUMENT);
+  m = load_test_model("small");
+  ASSERT_NE(m, nullptr);
+  dpmt_session_config cfg{10, 5, 1};
+  dpmt_session* s = nullptr;
+  ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
+  EXPECT_EQ(dpmt_model_destroy(&m), DPMT_ERR_STATE);
+  EXPECT_NE(std::string(dpmt_last_error()).find("1 session"), std::string::npos);
+  ASSERT_NE(m, nullptr);
+  EXPECT_EQ(dpmt_session_destroy(&s), DPMT_OK);
+  EXPECT_EQ(s, nullptr);
+  EXPECT_EQ(dpmt_model_destroy(&m), DPMT_OK);
+  EXPECT_EQ(m, nullptr);
+}
+
+TEST(ModelApi, SelfTestsPass) {
+  for (const char* name : {"small", "small_hard_single", "paper"}) {
+    dpmt_model* m = load_test_model(name);
+    ASSERT_NE(m, nullptr);
+    dpmt_model_info info{};
+    ASSERT_EQ(dpmt_model_get_info(m, &info), DPMT_OK);
+    ASSERT_GT(info.num_self_tests, 0);
+    for (int i = 0; i < info.num_self_tests; ++i) {
+      dpmt_self_test_result r{};
+      EXPECT_EQ(dpmt_model_run_self_test(m, i, &r), DPMT_OK) << name << ": " << dpmt_last_error();
+      EXPECT_LE(r.max_abs_error_estimates, 1e-4f);
+      EXPECT_LE(r.max_abs_error_predictions, 1e-4f);
+    }
+    dpmt_model_destroy(&m);
+  }
+}

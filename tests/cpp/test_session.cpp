@@ -1,0 +1,279 @@
+// Session guarantees: streaming equals the full-window computation, results are bit-identical
+// across runs and sessions, concurrent sessions on one model equal sequential runs, calls out
+// of order return a status, bad pixels are rejected.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+#include <random>
+#include <thread>
+#include <vector>
+
+#include "test_helpers.h"
+
+namespace {
+
+struct Fixture {
+  dpmt_model* model = nullptr;
+  int S = 0;
+  explicit Fixture(const char* name = "small") {
+    model = load_test_model(name);
+    if (model) {
+      dpmt_model_info info{};
+      dpmt_model_get_info(model, &info);
+      S = info.input_size;
+    }
+  }
+  ~Fixture() {
+    if (model) dpmt_model_destroy(&model);
+  }
+};
+
+// Random "acquired" slices on the canvas geometry (S x S, fov/S mm pixels); some lost.
+std::vector<std::vector<float>> make_slices(int S, int n, unsigned seed, std::vector<int> lost = {}) {
+  std::mt19937 g(seed);
+  std::normal_distribution<float> d(100.f, 30.f);
+  std::vector<std::vector<float>> out(size_t(n), std::vector<float>(size_t(S) * S));
+  for (int t = 0; t < n; ++t) {
+    bool is_lost = false;
+    for (int l : lost) is_lost |= l == t;
+    for (float& v : out[size_t(t)]) v = is_lost ? 0.f : d(g);
+  }
+  return out;
+}
+
+dpmt_slice as_slice(const std::vector<float>& px, int S, float spacing) {
+  return dpmt_slice{px.data(), S, S, S, 1, spacing, spacing};
+}
+
+dpmt_session* make_session(dpmt_model* m, int W, int H) {
+  dpmt_session_config cfg{W, H, 1};
+  dpmt_session* s = nullptr;
+  EXPECT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
+  return s;
+}
+
+// Pushes every slice, returning all outputs (window estimates + predictions) concatenated.
+std::vector<float> run_stream(dpmt_session* s, const std::vector<std::vector<float>>& slices, int S,
+                              bool advance) {
+  std::vector<float> all;
+  for (const auto& px : slices) {
+    dpmt_slice sl = as_slice(px, S, 128.f / S);
+    dpmt_result r{};
+    EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_OK) << dpmt_last_error();
+    all.insert(all.end(), r.estimates, r.estimates + 4 * r.window_count);
+    all.insert(all.end(), r.predictions, r.predictions + 4 * r.horizon);
+    if (advance) EXPECT_EQ(dpmt_session_advance(s), DPMT_OK);
+  }
+  return all;
+}
+
+}  // namespace
+
+TEST(Session, StreamingEqualsFullWindow) {
+  for (const char* name : {"small", "small_hard_single"}) {
+    Fixture f(name);
+    ASSERT_NE(f.model, nullptr);
+    const int W = 10, H = 7, N = 25;
+    auto slices = make_slices(f.S, N, 11, {3, 14});
+    dpmt_session* stream = make_session(f.model, W, H);
+    dpmt_session* full = make_session(f.model, W, H);
+    for (int t = 0; t < N; ++t) {
+      dpmt_slice sl = as_slice(slices[size_t(t)], f.S, 128.f / f.S);
+      dpmt_result r{};
+      ASSERT_EQ(dpmt_session_push(stream, &sl, &r), DPMT_OK) << dpmt_last_error();
+      if (t % 2) dpmt_session_advance(stream);  // both with and without the explicit advance
+      // Full-window reference: the last min(t+1, W) slices, preprocessed, from zero state.
+      const int n = std::min(t + 1, W);
+      std::vector<float> window(size_t(n) * f.S * f.S);
+      for (int i = 0; i < n; ++i) {
+        dpmt_slice si = as_slice(slices[size_t(t - n + 1 + i)], f.S, 128.f / f.S);
+        int lost = 0;
+        ASSERT_EQ(dpmt_model_preprocess(f.model, &si, window.data() + size_t(i) * f.S * f.S, &lost), DPMT_OK);
+      }
+      std::vector<float> est(size_t(n) * 4), pred(size_t(H) * 4);
+      ASSERT_EQ(dpmt_session_run_window(full, window.data(), n, H, est.data(), pred.data()), DPMT_OK);
+      ASSERT_EQ(r.window_count, n);
+      ASSERT_EQ(r.slice_index, t);
+      for (int i = 0; i < 4 * n; ++i) ASSERT_NEAR(r.estimates[i], est[size_t(i)], 1e-5f) << name << " t=" << t;
+      for (int i = 0; i < 4 * H; ++i) ASSERT_NEAR(r.predictions[i], pred[size_t(i)], 1e-5f) << name << " t=" << t;
+      for (int i = 0; i < 4; ++i) ASSERT_EQ(r.newest[i], r.estimates[4 * (n - 1) + i]);
+    }
+    dpmt_session_destroy(&stream);
+    dpmt_session_destroy(&full);
+  }
+}
+
+TEST(Session, BitIdenticalAcrossRunsSessionsAndReset) {
+  Fixture f;
+  ASSERT_NE(f.model, nullptr);
+  auto slices = make_slices(f.S, 23, 5, {7});
+  dpmt_session* a = make_session(f.model, 10, 10);
+  dpmt_session* b = make_session(f.model, 10, 10);
+  auto ra = run_stream(a, slices, f.S, true);
+  auto rb = run_stream(b, slices, f.S, false);
+  ASSERT_EQ(dpmt_session_reset(a), DPMT_OK);
+  auto ra2 = run_stream(a, slices, f.S, false);
+  ASSERT_EQ(ra.size(), rb.size());
+  EXPECT_EQ(0, std::memcmp(ra.data(), rb.data(), ra.size() * sizeof(float)));
+  EXPECT_EQ(0, std::memcmp(ra.data(), ra2.data(), ra.size() * sizeof(float)));
+  dpmt_session_destroy(&a);
+  dpmt_session_destroy(&b);
+}
+
+TEST(Session, ConcurrentSessionsEqualSequential) {
+  Fixture f;
+  ASSERT_NE(f.model, nullptr);
+  const int kThreads = 8;
+  std::vector<std::vector<std::vector<float>>> inputs;
+  for (int i = 0; i < kThreads; ++i) inputs.push_back(make_slices(f.S, 15, 100 + unsigned(i), {i % 10}));
+  std::vector<std::vector<float>> sequential(kThreads), concurrent(kThreads);
+  for (int i = 0; i < kThreads; ++i) {
+    dpmt_session* s = make_session(f.model, 10, 10);
+    sequential[size_t(i)] = run_stream(s, inputs[size_t(i)], f.S, i % 2);
+    dpmt_session_destroy(&s);
+  }
+  std::vector<dpmt_session*> sessions(kThreads);
+  for (int i = 0; i < kThreads; ++i) sessions[size_t(i)] = make_session(f.model, 10, 10);
+  std::vector<std::thread> threads;
+  for (int i = 0; i < kThreads; ++i)
+    threads.emplace_back([&, i] { concurrent[size_t(i)] = run_stream(sessions[size_t(i)], inputs[size_t(i)], f.S, i % 2 == 0); });
+  for (auto& t : threads) t.join();
+  for (int i = 0; i < kThreads; ++i) {
+    ASSERT_EQ(sequential[size_t(i)].size(), concurrent[size_t(i)].size());
+    EXPECT_EQ(0, std::memcmp(sequential[size_t(i)].data(), concurrent[size_t(i)].data(),
+                             sequential[size_t(i)].size() * sizeof(float)))
+        << "session " << i;
+    dpmt_session_destroy(&sessions[size_t(i)]);
+  }
+}
+
+TEST(Session, CallerProvidedMemory) {
+  Fixture f;
+  ASSERT_NE(f.model, nullptr);
+  dpmt_session_config cfg{10, 10, 1};
+  size_t bytes = 0, align = 0;
+  ASSERT_EQ(dpmt_session_memory_size(f.model, &cfg, &bytes, &align), DPMT_OK);
+  ASSERT_GT(bytes, 0u);
+  ASSERT_EQ(align, 64u);
+  std::vector<uint8_t> arena(bytes + 2 * align);
+  uint8_t* base = arena.data() + (align - reinterpret_cast<uintptr_t>(arena.data()) % align);
+  dpmt_session* s = nullptr;
+  EXPECT_EQ(dpmt_session_create(f.model, &cfg, base, bytes - 1, &s), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_session_create(f.model, &cfg, base + 4, bytes, &s), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_NE(std::string(dpmt_last_error()).find("aligned"), std::string::npos);
+  ASSERT_EQ(dpmt_session_create(f.model, &cfg, base, bytes, &s), DPMT_OK) << dpmt_last_error();
+  EXPECT_EQ(reinterpret_cast<uint8_t*>(s), base);
+  auto slices = make_slices(f.S, 12, 9);
+  auto in_arena = run_stream(s, slices, f.S, true);
+  dpmt_session* owned = make_session(f.model, 10, 10);
+  auto self_alloc = run_stream(owned, slices, f.S, true);
+  EXPECT_EQ(0, std::memcmp(in_arena.data(), self_alloc.data(), in_arena.size() * sizeof(float)));
+  dpmt_session* stale = s;
+  EXPECT_EQ(dpmt_session_destroy(&s), DPMT_OK);
+  // The arena still exists, so a stale handle is detected rather than undefined.
+  dpmt_result r{};
+  EXPECT_EQ(dpmt_session_push_lost(stale, &r), DPMT_ERR_STATE);
+  EXPECT_EQ(dpmt_session_destroy(&stale), DPMT_ERR_STATE);
+  dpmt_session_destroy(&owned);
+}
+
+TEST(Session, CallsOutOfOrderReturnStatus) {
+  Fixture f;
+  ASSERT_NE(f.model, nullptr);
+  std::vector<float> px(size_t(f.S) * f.S, 1.f);
+  dpmt_slice sl = as_slice(px, f.S, 2.f);
+  dpmt_result r{};
+  EXPECT_EQ(dpmt_session_push(nullptr, &sl, &r), DPMT_ERR_STATE);  // push before create
+  EXPECT_EQ(dpmt_session_advance(nullptr), DPMT_ERR_STATE);
+  EXPECT_EQ(dpmt_session_reset(nullptr), DPMT_ERR_STATE);
+  dpmt_session* s = make_session(f.model, 10, 3);
+  ASSERT_NE(s, nullptr);
+  EXPECT_EQ(dpmt_session_destroy(&s), DPMT_OK);
+  EXPECT_EQ(s, nullptr);
+  EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_ERR_STATE);  // push after destroy
+  EXPECT_EQ(dpmt_session_destroy(&s), DPMT_ERR_INVALID_ARGUMENT);
+  dpmt_session_config bad{-1, 3, 1};
+  EXPECT_EQ(dpmt_session_create(f.model, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_NE(std::string(dpmt_last_error()).find("window"), std::string::npos);
+  bad = {10, 5000, 1};
+  EXPECT_EQ(dpmt_session_create(f.model, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_session_create(nullptr, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
+  s = make_session(f.model, 4, 3);
+  std::vector<float> window(size_t(5) * f.S * f.S, 0.f), est(20), pred(12);
+  EXPECT_EQ(dpmt_session_run_window(s, window.data(), 5, 3, est.data(), pred.data()), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_session_run_window(s, window.data(), 4, 4, est.data(), pred.data()), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_session_run_window(s, window.data(), 4, 3, est.data(), pred.data()), DPMT_OK);
+  dpmt_session_destroy(&s);
+}
+
+TEST(Session, BadPixelsAndSizes) {
+  Fixture f;
+  ASSERT_NE(f.model, nullptr);
+  dpmt_session* s = make_session(f.model, 10, 2);
+  std::vector<float> px(size_t(f.S) * f.S, 3.f);
+  px[size_t(5) * f.S + 7] = NAN;
+  dpmt_slice sl = as_slice(px, f.S, 2.f);
+  dpmt_result r{};
+  EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_ERR_BAD_INPUT);
+  EXPECT_NE(std::string(dpmt_last_error()).find("pixel (5, 7) is not finite"), std::string::npos)
+      << dpmt_last_error();
+  px[size_t(5) * f.S + 7] = INFINITY;
+  EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_ERR_BAD_INPUT);
+  sl.size_a = 0;
+  EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_ERR_INVALID_ARGUMENT);
+  sl = as_slice(px, f.S, -1.f);
+  EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_ERR_INVALID_ARGUMENT);
+  sl.pixels = nullptr;
+  EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_session_push(s, nullptr, &r), DPMT_ERR_INVALID_ARGUMENT);
+  // Rejected pushes leave the session untouched: the first good push is slice 0.
+  px[size_t(5) * f.S + 7] = 1.f;
+  sl = as_slice(px, f.S, 2.f);
+  ASSERT_EQ(dpmt_session_push(s, &sl, &r), DPMT_OK);
+  EXPECT_EQ(r.slice_index, 0);
+  EXPECT_EQ(r.window_count, 1);
+  dpmt_session_destroy(&s);
+}
+
+TEST(Preprocess, WhitenLostAndResample) {
+  Fixture f;
+  ASSERT_NE(f.model, nullptr);
+  const int S = f.S;
+  const float d = 128.f / S;
+  std::vector<float> canvas(size_t(S) * S);
+  int lost = -1;
+  // All zero: a lost slice, stays zero.
+  std::vector<float> zero(size_t(S) * S, 0.f);
+  dpmt_slice sl = as_slice(zero, S, d);
+  ASSERT_EQ(dpmt_model_preprocess(f.model, &sl, canvas.data(), &lost), DPMT_OK);
+  EXPECT_EQ(lost, 1);
+  for (float v : canvas) ASSERT_EQ(v, 0.f);
+  // Same geometry: whitened, mean 0, std 1.
+  auto px = make_slices(S, 1, 4)[0];
+  sl = as_slice(px, S, d);
+  ASSERT_EQ(dpmt_model_preprocess(f.model, &sl, canvas.data(), &lost), DPMT_OK);
+  EXPECT_EQ(lost, 0);
+  double m = 0, q = 0;
+  for (float v : canvas) m += v;
+  m /= canvas.size();
+  for (float v : canvas) q += (v - m) * (v - m);
+  EXPECT_NEAR(m, 0.0, 1e-5);
+  EXPECT_NEAR(std::sqrt(q / canvas.size()), 1.0, 1e-4);
+  // Twice the resolution (2S x 2S at d/2), each canvas pixel's 2x2 block constant: the
+  // bilinear sample at the canvas pixel centre is that constant, so the result is identical.
+  std::vector<float> fine(size_t(4) * S * S);
+  for (int a = 0; a < 2 * S; ++a)
+    for (int b = 0; b < 2 * S; ++b) fine[size_t(a) * 2 * S + b] = px[size_t(a / 2) * S + b / 2];
+  dpmt_slice fs{fine.data(), 2 * S, 2 * S, 2 * S, 1, d / 2, d / 2};
+  std::vector<float> canvas2(size_t(S) * S);
+  ASSERT_EQ(dpmt_model_preprocess(f.model, &fs, canvas2.data(), &lost), DPMT_OK);
+  for (size_t i = 0; i < canvas.size(); ++i) ASSERT_NEAR(canvas2[i], canvas[i], 1e-5f) << i;
+  // Strides: the same slice stored transposed (a fastest) gives the same canvas.
+  std::vector<float> tr(size_t(S) * S);
+  for (int a = 0; a < S; ++a)
+    for (int b = 0; b < S; ++b) tr[size_t(b) * S + a] = px[size_t(a) * S + b];
+  dpmt_slice ts{tr.data(), S, S, 1, S, d, d};
+  ASSERT_EQ(dpmt_model_preprocess(f.model, &ts, canvas2.data(), &lost), DPMT_OK);
+  EXPECT_EQ(0, std::memcmp(canvas.data(), canvas2.data(), canvas.size() * sizeof(float)));
+}

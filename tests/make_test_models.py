@@ -1,0 +1,31 @@
+#!/usr/bin/python3
+"""Creates the model files the C++ tests read: freshly initialised reference models converted
+by the real converter (so the tests also exercise it)."""
+import json
+import os
+import subprocess
+import sys
+
+here = os.path.dirname(os.path.abspath(__file__))
+repo = os.path.dirname(here)
+out = sys.argv[1]
+os.makedirs(out, exist_ok=True)
+conv = [sys.executable, os.path.join(repo, "weights_converter", "dpmt_convert.py")]
+small = {"input_size": 64, "channels": [8, 8, 16, 16, 32], "kernels": [7, 3, 3, 3, 3],
+         "strides": [2, 1, 1, 1, 1], "paddings": ["same", "valid", "same", "same", "same"],
+         "pools": [False, True, True, True, True], "hidden": 32}
+variants = {
+    "small": small,
+    "small_hard_single": dict(small, gate_activation="hard_sigmoid", head_variant="single",
+                              padding_style="torch", channels=[12, 8, 20, 16, 24], hidden=40),
+}
+jobs = [("paper", "paper")]
+for name, cfg in variants.items():
+    p = os.path.join(out, name + ".json")
+    with open(p, "w") as f:
+        json.dump(cfg, f)
+    jobs.append((name, p))
+for name, spec in jobs:
+    target = os.path.join(out, name + ".dpmt")
+    subprocess.run(conv + ["--random-init", spec, "-o", target, "--seed", "7"], check=True)
+print("test models in", out)
