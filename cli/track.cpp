@@ -227,6 +227,36 @@ void convert(const void* src, int64_t n, double slope, double inter, bool scale,
   }
 }
 
+// The voxel bytes of the (single) volume, in CPU byte order. Read here rather than with
+// nifti_image_load(), because nifti_clib's loader silently replaces NaN and infinite float
+// voxels by 0 (nifti_read_buffer), which would hide bad input or fake a lost slice; DESIGN.md
+// section 4 wants non-finite pixels reported, and the engine's push does so.
+std::vector<unsigned char> read_voxels(const nifti_image& h, int64_t nvox, const std::string& path) {
+  const int64_t nbytes = nvox * int64_t(h.nbyper);
+  if (!h.iname || h.nbyper < 1)
+    fail(kRunError, "cannot locate the image data of %s", path.c_str());
+  const bool gz = nifti_is_gzfile(h.iname) != 0;
+  int64_t offset = h.iname_offset;
+  if (offset < 0) {  // ANALYZE convention: data at the end of the file
+    const int64_t size = gz ? -1 : nifti_get_filesize(h.iname);
+    if (size < nbytes)
+      fail(kRunError, "cannot locate the image data of %s (bad vox_offset)", path.c_str());
+    offset = size - nbytes;
+  }
+  std::vector<unsigned char> raw(static_cast<size_t>(nbytes));
+  znzFile fp = znzopen(h.iname, "rb", gz ? 1 : 0);
+  if (znz_isnull(fp)) fail(kRunError, "cannot open the image data file %s", h.iname);
+  bool ok = znzseek(fp, znz_off_t(offset), SEEK_SET) >= 0;
+  size_t got = 0;
+  if (ok) got = znzread(raw.data(), 1, size_t(nbytes), fp);
+  znzclose(fp);
+  if (!ok || got != size_t(nbytes))
+    fail(kRunError, "cannot read the image data of %s: expected %" PRId64 " bytes from offset %" PRId64
+         ", got %zu (truncated or corrupt file?)", path.c_str(), nbytes, offset, got);
+  if (h.swapsize > 1 && h.byteorder != nifti_short_order()) nifti_swap_Nbytes(nvox, h.swapsize, raw.data());
+  return raw;
+}
+
 Stack read_stack(const std::string& path) {
   if (!file_exists(path)) fail(kRunError, "input file %s does not exist", path.c_str());
   if (is_directory(path)) fail(kRunError, "input %s is a directory, not a NIfTI file", path.c_str());
@@ -284,16 +314,14 @@ Stack read_stack(const std::string& path) {
       fail(kRunError, "input %s has datatype %s, which cannot be read as real-valued pixels",
            path.c_str(), st.datatype.c_str());
   }
-  if (nifti_image_load(img.p) < 0 || !img.p->data)
-    fail(kRunError, "cannot read the image data of %s (truncated or corrupt file?)", path.c_str());
-
   const int64_t n = st.nx * st.ny * st.nz;
+  const std::vector<unsigned char> raw = read_voxels(h, n, path);
   st.data.resize(size_t(n));
   const bool scale = h.scl_slope != 0.0 && std::isfinite(h.scl_slope);
   const double slope = h.scl_slope;
   const double inter = std::isfinite(h.scl_inter) ? h.scl_inter : 0.0;
   float* d = st.data.data();
-  const void* s = img.p->data;
+  const void* s = raw.data();
   switch (h.datatype) {
     case DT_UINT8: convert<uint8_t>(s, n, slope, inter, scale, d); break;
     case DT_INT8: convert<int8_t>(s, n, slope, inter, scale, d); break;
@@ -556,7 +584,6 @@ bool all_zero(const float* p, int64_t n) {
 int run(const Options& o) {
   using clock = std::chrono::steady_clock;
   // Fail early on what can be checked without work.
-  if (!file_exists(o.model)) fail(kRunError, "model file %s does not exist", o.model.c_str());
   if (!file_exists(o.input)) fail(kRunError, "input file %s does not exist", o.input.c_str());
 
   ModelHandle model;

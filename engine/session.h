@@ -48,7 +48,7 @@ struct Session {
   int window_count() const { return int(pushed < plan.window ? pushed : plan.window); }
   int slot_of(int64_t t) const { return int(t % plan.window); }
 
- private:
+  // Stages of a push, public for the per-stage benchmarks.
   void encode_slice(const float* canvas, int slot);
   void encoder_step(int slot, float* h, float* c);
   void heads(const HeadsW& w, const float* h, float* out) const;

@@ -106,7 +106,7 @@ DPMT_API dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index
 
 /* ------------------------------------------------------------------ session */
 typedef struct dpmt_session_config {
-  int window;  /* W: slices kept (1..training window * 8); 0 = the model's training window */
+  int window;  /* W: slices kept (1..4096); 0 = the model's training window */
   int horizon; /* m: predictions per push (0..1024) */
   int threads; /* worker threads for one push; 0 or 1 = the calling thread only */
 } dpmt_session_config;

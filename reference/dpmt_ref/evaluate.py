@@ -305,6 +305,7 @@ def _file_digest(path) -> str:
 def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int = 32,
              probe_per_speed: int = 8, seed: int = 7, trajectories=None, amplitude: float = 1.0,
              atlas_dir=None, batch: int = 32, n_est: int = N_EST, n_pred: int = N_PRED,
+             init_range_deg: float = INIT_RANGE_DEG, motion_range_deg: float = MOTION_RANGE_DEG,
              progress: bool = True) -> Evaluation:
     """Run the evaluation (see the module doc) and return an :class:`Evaluation`."""
     t_start = time.perf_counter()
@@ -322,11 +323,6 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
     T = n_est + n_pred
     probe_n = min(probe_per_speed, per_speed)
 
-    from . import engine  # the ctypes binding; import late so metric helpers need no library
-    model = engine.Model(str(model_path))
-    size = int(model.input_size)
-    fov = float(model.info["field_of_view_mm"])
-
     if trajectories is not None:
         trajs = _load_trajectories(trajectories, T)
         groups = [(name, None, tr, zlib.crc32(name.encode()) & 0x7FFFFFFF) for name, tr in trajs]
@@ -334,6 +330,11 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
     else:
         groups = [(str(k), k, None, k) for k in SPEEDS]
         mode_tag = 0
+
+    from . import engine  # the ctypes binding; imported late so the metric helpers need no library
+    model = engine.Model(str(model_path))
+    size = int(model.input_size)
+    fov = float(model.info["field_of_view_mm"])
 
     volumes = {}
     for w in weeks:
@@ -352,6 +353,7 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
     session = model.session(n_est, n_pred)
     specs, geo, mse, zerr = [], [], [], []
     zv_geo, zv_mse, ar_geo, ar_mse = [], [], [], []
+    oracle_zv, oracle_ar = [], []   # the baselines run on the true estimation poses
     probe = {p: ([], [], []) for p in range(n_est + 1)}   # 0 = none, p = lost at position p
     probe_lost_err = {p: [] for p in range(1, n_est + 1)}
     ex_store = []   # (est, pred, truth, zv, ar) per sequence for the example plot
@@ -368,7 +370,9 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
                 bspecs = all_specs[b0:b0 + batch]
                 t0 = time.perf_counter()
                 raw, truth = draw_batch(vol, bspecs, size=size, n_est=n_est, n_pred=n_pred,
-                                        trajectory=traj, amplitude=amplitude, fov_mm=fov)
+                                        trajectory=traj, amplitude=amplitude, fov_mm=fov,
+                                        init_range_deg=init_range_deg,
+                                        motion_range_deg=motion_range_deg)
                 inputs = whiten_stack(raw)
                 t1 = time.perf_counter()
                 t_sim += t1 - t0
@@ -384,6 +388,8 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
                     zv_geo.append(rotation_error_deg(zv, tp)), zv_mse.append(component_mse_deg2(zv, tp))
                     ar_geo.append(rotation_error_deg(ar, tp)), ar_mse.append(component_mse_deg2(ar, tp))
                     ex_store.append((est, pred, truth[j], zv, ar))
+                    oracle_zv.append(rotation_error_deg(zero_velocity_forecast(truth[j, :n_est], n_pred), tp))
+                    oracle_ar.append(rotation_error_deg(ar_forecast(truth[j, :n_est], n_pred), tp))
                     if spec.index < probe_n:
                         for k, a in enumerate((g, m_, z)):
                             probe[0][k].append(a)
@@ -464,6 +470,12 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
         "lost_slice_probe": lost_probe,
         "distribution": {"est_deg": _distribution(geo[:, :n_est].mean(1)),
                          "osp_deg": _distribution(geo[:, n_est]), "msp_deg": _distribution(msp_seq)},
+        "baselines_on_truth": {
+            "zero_velocity_osp_deg": _mean(np.asarray(oracle_zv)[:, 0]),
+            "zero_velocity_msp_deg": _mean(oracle_zv),
+            "ar_osp_deg": _mean(np.asarray(oracle_ar)[:, 0]), "ar_msp_deg": _mean(oracle_ar),
+            "note": "zero velocity and AR fed the true poses of the 10 estimation timesteps: "
+                    "how predictable the motion is, independent of the model"},
         "targets": {k: {"description": d, "met": bool(f(overall))} for k, (d, f) in TARGETS.items()},
         "msp_zero_velocity_ratio": (overall["zero_velocity_msp_deg"] / overall["msp_deg"]
                                     if overall["msp_deg"] > 0 else float("inf")),
@@ -477,8 +489,8 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
                    "trajectory_files": [g[0] for g in groups] if trajectories is not None else None,
                    "amplitude": float(amplitude), "n_est": n_est, "n_pred": n_pred,
                    "input_size": size, "field_of_view_mm": fov, "normal": NORMAL,
-                   "gap_mm": sim.DEFAULT_GAP_MM, "init_range_deg": INIT_RANGE_DEG,
-                   "motion_range_deg": MOTION_RANGE_DEG if trajectories is None else None,
+                   "gap_mm": sim.DEFAULT_GAP_MM, "init_range_deg": float(init_range_deg),
+                   "motion_range_deg": float(motion_range_deg) if trajectories is None else None,
                    "ar_order": AR_ORDER, "lost_slices_main_set": 0,
                    "seed_rule": "default_rng([seed, mode (0 synthetic, 1 recorded), week, "
                                 "K or crc32(file name), index])"},
@@ -508,7 +520,9 @@ def _report(m: dict) -> str:
              f"input {mi['input_size']} px, kernels {mi['kernels']})")
     L.append(f"- motion: {cfg['mode']}" + (f" from {', '.join(cfg['trajectory_files'])} "
                                             f"(amplitude {cfg['amplitude']})" if recorded else
-                                            " (cubic splines, speed K = 4..8)"))
+                                            f" (cubic splines, speed K = 4..8, control values "
+                                            f"+-{cfg['motion_range_deg']:g} deg)")
+             + f"; initial rotation Euler angles +-{cfg['init_range_deg']:g} deg")
     L.append(f"- held-out weeks {cfg['weeks']}, {cfg['per_speed']} sequences per "
              f"{'file' if recorded else 'speed'} per week, {m['n_sequences']} sequences; "
              f"seed {m['seed']}; {cfg['n_est']} estimation + {cfg['n_pred']} prediction steps; "
@@ -541,7 +555,12 @@ def _report(m: dict) -> str:
           f"{_f(m['zero_velocity_msp_deg'])} | {_f(m['zero_velocity_osp_mse_deg2'], 1)} | "
           f"{_f(m['zero_velocity_msp_mse_deg2'], 1)} |",
           f"| AR({cfg['ar_order']}) per component, relative to last estimate | {_f(m['ar_osp_deg'])} | {_f(m['ar_msp_deg'])} | "
-          f"{_f(m['ar_osp_mse_deg2'], 1)} | {_f(m['ar_msp_mse_deg2'], 1)} |", ""]
+          f"{_f(m['ar_osp_mse_deg2'], 1)} | {_f(m['ar_msp_mse_deg2'], 1)} |",
+          "", "For reference, the same baselines fed the *true* poses of the estimation timesteps "
+          f"(motion predictability, no model): zero velocity OSP {_f(m['baselines_on_truth']['zero_velocity_osp_deg'])}"
+          f" / MSP {_f(m['baselines_on_truth']['zero_velocity_msp_deg'])} deg, AR OSP "
+          f"{_f(m['baselines_on_truth']['ar_osp_deg'])} / MSP {_f(m['baselines_on_truth']['ar_msp_deg'])} deg.",
+          ""]
 
     def group_table(title, key, label):
         rows = ["## " + title, "",
@@ -703,6 +722,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scale of the recorded rotation vectors (with --trajectories)")
     p.add_argument("--atlas-dir", metavar="DIR", default=None,
                    help="atlas folder (default: $DPMT_ATLAS_DIR or <repo>/../shared/data/crl-fetal-atlas)")
+    p.add_argument("--init-range", type=float, default=INIT_RANGE_DEG, metavar="DEG",
+                   help="initial Euler angles uniform in +-DEG (the protocol uses 60)")
+    p.add_argument("--motion-range", type=float, default=MOTION_RANGE_DEG, metavar="DEG",
+                   help="spline control values uniform in +-DEG (synthetic motion; the protocol uses 30)")
     p.add_argument("--batch", type=int, default=32, metavar="B", help="sequences rendered per batch")
     p.add_argument("--quick", action="store_true",
                    help="tiny run for tests and smoke runs: first week only, 2 sequences per speed, "
@@ -721,7 +744,8 @@ def main(argv=None) -> int:
     try:
         ev = evaluate(args.model, weeks=weeks, per_speed=per_speed, probe_per_speed=probe,
                       seed=args.seed, trajectories=args.trajectories, amplitude=args.amplitude,
-                      atlas_dir=args.atlas_dir, batch=args.batch)
+                      atlas_dir=args.atlas_dir, batch=args.batch, init_range_deg=args.init_range,
+                      motion_range_deg=args.motion_range)
         out = write_outputs(ev, args.out)
     except (EvaluationError, FileNotFoundError, ValueError, OSError, RuntimeError) as e:
         msg = str(e).replace("\n", " ")

@@ -294,6 +294,29 @@ def test_datatypes_scaling_and_units(model, tmp_path):
     np.testing.assert_array_equal(read_csv(outs["u8"]), read_csv(outs["i32"]))
 
 
+def test_big_endian_and_file_pair(model, tmp_path):
+    """Byte-swapped data and a .hdr/.img pair read the same as a native single file."""
+    data = random_stack(5, seed=8)
+    ref = save_stack(tmp_path / "ref.nii.gz", data)
+    be_hdr = nib.Nifti1Header(endianness=">")
+    be = nib.Nifti1Image(data, np.diag([2.0, 2.0, 5.0, 1.0]), be_hdr)
+    be.header.set_xyzt_units("mm", "sec")
+    be_path = tmp_path / "be.nii"
+    nib.save(be, str(be_path))
+    assert be_path.read_bytes()[:4] == (348).to_bytes(4, "big")
+    pair = nib.Nifti1Pair(data, np.diag([2.0, 2.0, 5.0, 1.0]))
+    pair.header.set_xyzt_units("mm", "sec")
+    pair_path = tmp_path / "pair.hdr"
+    nib.save(pair, str(pair_path))
+    assert (tmp_path / "pair.img").exists()
+    outs = [tmp_path / f"{k}.csv" for k in ("ref", "be", "pair")]
+    for path, out in zip([ref, be_path, pair_path], outs):
+        track(model, path, out, "--horizon", "2", "--quiet")
+    base = read_csv(outs[0])
+    for out in outs[1:]:
+        np.testing.assert_array_equal(read_csv(out), base)
+
+
 def test_resampled_stack(model, tmp_path):
     """A 128 x 128 stack at 1 mm gives the results of the same content at 2 mm (64 x 64): the
     canvas pixel centres fall midway between four 1 mm pixels, so the engine's bilinear
@@ -406,6 +429,15 @@ def test_error_non_finite(model, tmp_path, bad):
     # in interleaved order slice 4 is acquisition 2
     expect_error(track(model, p, out, "--quiet", "--order", "interleaved", check=False), out,
                  ["slice 4 (acquisition 2)"])
+
+
+def test_error_non_finite_float64(model, tmp_path):
+    data = random_stack(4).astype(np.float64)
+    data[1, 2, 1] = np.nan
+    p = tmp_path / "d.nii.gz"
+    nib.save(nib.Nifti1Image(data, np.diag([2.0, 2.0, 5.0, 1.0])), str(p))
+    out = tmp_path / "p.csv"
+    expect_error(track(model, p, out, check=False), out, ["slice 1", "not finite"])
 
 
 def test_error_complex_datatype(model, tmp_path):

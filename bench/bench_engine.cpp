@@ -1,0 +1,224 @@
+// Google Benchmark over the model's real shapes: the full window, each conv block, one encoder
+// step, the decoder, the streaming push and the prefix advance.
+//   DPMT_BENCH_MODEL=model.dpmt build/bench/dpmt_bench
+// (bench/compare creates the paper-configuration model when none is given).
+#include <benchmark/benchmark.h>
+
+#include <cstdio>
+#include <cstdlib>
+#include <memory>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "dpmt/dpmt.h"
+#include "engine/model.h"
+#include "engine/session.h"
+
+namespace {
+
+std::string model_path() {
+  const char* p = std::getenv("DPMT_BENCH_MODEL");
+  return p ? p : "build/bench_models/paper.dpmt";
+}
+
+dpmt_model* shared_model() {
+  static dpmt_model* m = [] {
+    dpmt_model* mm = nullptr;
+    if (dpmt_model_load_file(model_path().c_str(), &mm) != DPMT_OK) {
+      std::fprintf(stderr, "dpmt_bench: %s (set DPMT_BENCH_MODEL)\n", dpmt_last_error());
+      std::exit(2);
+    }
+    return mm;
+  }();
+  return m;
+}
+
+const dpmt::engine::Model& internal_model() {
+  static std::unique_ptr<dpmt::engine::Model> m = [] {
+    std::FILE* f = std::fopen(model_path().c_str(), "rb");
+    std::vector<uint8_t> buf;
+    if (f) {
+      std::fseek(f, 0, SEEK_END);
+      buf.resize(size_t(std::ftell(f)));
+      std::fseek(f, 0, SEEK_SET);
+      if (std::fread(buf.data(), 1, buf.size(), f) != buf.size()) buf.clear();
+      std::fclose(f);
+    }
+    return dpmt::engine::Model::load(buf.data(), buf.size());
+  }();
+  return *m;
+}
+
+int input_size() {
+  dpmt_model_info i{};
+  dpmt_model_get_info(shared_model(), &i);
+  return i.input_size;
+}
+
+std::vector<float> random_slice(int S, unsigned seed) {
+  std::mt19937 g(seed);
+  std::normal_distribution<float> d(100.f, 30.f);
+  std::vector<float> v(size_t(S) * S);
+  for (float& x : v) x = d(g);
+  return v;
+}
+
+void BM_FullWindow(benchmark::State& st) {
+  const int S = input_size(), n = 10, m = 10;
+  dpmt_session_config cfg{n, m, 1};
+  dpmt_session* s = nullptr;
+  dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
+  std::vector<float> win(size_t(n) * S * S);
+  std::mt19937 g(1);
+  std::normal_distribution<float> d;
+  for (float& x : win) x = d(g);
+  std::vector<float> est(4 * n), pred(4 * m);
+  for (auto _ : st) {
+    dpmt_session_run_window(s, win.data(), n, m, est.data(), pred.data());
+    benchmark::DoNotOptimize(est.data());
+  }
+  dpmt_model_info i{};
+  dpmt_model_get_info(shared_model(), &i);
+  const double flop = 2.0 * (n * (i.conv_macs_per_slice + i.encoder_step_macs) + m * i.decoder_step_macs);
+  st.counters["GFLOP/s"] = benchmark::Counter(flop, benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
+  dpmt_session_destroy(&s);
+}
+BENCHMARK(BM_FullWindow)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+void BM_ConvBlock(benchmark::State& st) {
+  const auto& M = internal_model();
+  const size_t bi = size_t(st.range(0));
+  if (bi >= M.blocks.size()) {
+    st.SkipWithError("no such block");
+    return;
+  }
+  const auto& b = M.blocks[bi];
+  std::vector<float> x(size_t(b.shape.in_channels) * b.shape.in_h * b.shape.in_w, 0.5f);
+  std::vector<float> y(size_t(b.shape.out_channels) * b.shape.P());
+  std::vector<float> pooled(y.size());
+  std::vector<float> scratch(dpmt::kernels::conv2d_f32_avx512_scratch_floats(b.shape) + 16);
+  for (auto _ : st) {
+    if (M.avx512)
+      dpmt::kernels::conv2d_f32_avx512(b.shape, x.data(), b.packed.data(), b.bias.data(), b.slope.data(),
+                                       y.data(), scratch.data(), 0,
+                                       dpmt::kernels::conv2d_f32_avx512_work_items(b.shape));
+    else
+      dpmt::kernels::conv2d_f32_ref(b.shape, x.data(), b.weight.data(), b.bias.data(), b.slope.data(), y.data());
+    if (b.pool) dpmt::kernels::maxpool2x2_f32_ref(b.shape.out_channels, b.shape.out_h, b.shape.out_w, y.data(), pooled.data());
+    benchmark::DoNotOptimize(y.data());
+  }
+  st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(b.macs()), benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
+  st.SetLabel("block " + std::to_string(bi + 1));
+}
+BENCHMARK(BM_ConvBlock)->DenseRange(0, 5)->Unit(benchmark::kMicrosecond)->UseRealTime();
+
+// Encoder step: recurrent matrix-vector (4H x H) + gates + estimation heads, via the session:
+// pushes into a window of 1 isolate CNN + step + heads; the difference to BM_ConvBlock sums is
+// the step. Reported directly: a lost-slice push with horizon 0.
+void BM_PushNoDecoder(benchmark::State& st) {
+  dpmt_session_config cfg{10, 0, 1};
+  dpmt_session* s = nullptr;
+  dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
+  dpmt_result r{};
+  for (auto _ : st) {
+    st.PauseTiming();
+    dpmt_session_advance(s);
+    st.ResumeTiming();
+    dpmt_session_push_lost(s, &r);
+  }
+  dpmt_session_destroy(&s);
+}
+BENCHMARK(BM_PushNoDecoder)->Unit(benchmark::kMicrosecond)->UseRealTime();
+
+void BM_StreamPush(benchmark::State& st) {
+  const int S = input_size();
+  const int m = int(st.range(0));
+  dpmt_session_config cfg{10, m, 1};
+  dpmt_session* s = nullptr;
+  dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
+  std::vector<std::vector<float>> slices;
+  for (unsigned i = 0; i < 16; ++i) slices.push_back(random_slice(S, i));
+  dpmt_result r{};
+  for (int i = 0; i < 12; ++i) {  // fill the window
+    dpmt_slice sl{slices[size_t(i) % 16].data(), S, S, S, 1, 128.f / S, 128.f / S};
+    dpmt_session_push(s, &sl, &r);
+  }
+  size_t k = 0;
+  for (auto _ : st) {
+    st.PauseTiming();
+    dpmt_session_advance(s);  // off the critical path, as a host does between slices
+    dpmt_slice sl{slices[k++ % 16].data(), S, S, S, 1, 128.f / S, 128.f / S};
+    st.ResumeTiming();
+    dpmt_session_push(s, &sl, &r);
+    benchmark::DoNotOptimize(r.predictions);
+  }
+  dpmt_session_destroy(&s);
+}
+BENCHMARK(BM_StreamPush)->Arg(10)->Unit(benchmark::kMicrosecond)->UseRealTime();
+
+void BM_PrefixAdvance(benchmark::State& st) {
+  dpmt_session_config cfg{10, 10, 1};
+  dpmt_session* s = nullptr;
+  dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
+  dpmt_result r{};
+  for (int i = 0; i < 12; ++i) dpmt_session_push_lost(s, &r);
+  for (auto _ : st) {
+    st.PauseTiming();
+    dpmt_session_push_lost(s, &r);  // makes the prefix stale again
+    st.ResumeTiming();
+    dpmt_session_advance(s);
+  }
+  dpmt_session_destroy(&s);
+}
+BENCHMARK(BM_PrefixAdvance)->Unit(benchmark::kMicrosecond)->UseRealTime();
+
+// Per-stage timings on a session built through the internal API.
+struct StageSession {
+  std::vector<uint8_t> arena;
+  dpmt::engine::Session* s;
+  StageSession() {
+    const auto& M = internal_model();
+    auto plan = dpmt::engine::plan_session(M, 10, 10, 1);
+    arena.resize(plan.total_bytes + 64);
+    void* base = arena.data() + (64 - reinterpret_cast<uintptr_t>(arena.data()) % 64) % 64;
+    s = dpmt::engine::Session::create_in(M, plan, base);
+    for (int i = 0; i < 10; ++i) s->push_canvas(nullptr, 10, nullptr);
+  }
+};
+
+void BM_SpatialEncoder(benchmark::State& st) {
+  StageSession ss;
+  for (auto _ : st) ss.s->encode_slice(ss.s->canvas, 0);
+  st.SetLabel("all conv blocks + pools + input projection");
+}
+BENCHMARK(BM_SpatialEncoder)->Unit(benchmark::kMicrosecond)->UseRealTime();
+
+void BM_EncoderStep(benchmark::State& st) {
+  StageSession ss;
+  for (auto _ : st) ss.s->encoder_step(0, ss.s->enc_h, ss.s->enc_c);
+  st.SetLabel("recurrent matvec + gates");
+}
+BENCHMARK(BM_EncoderStep)->Unit(benchmark::kMicrosecond)->UseRealTime();
+
+void BM_Heads(benchmark::State& st) {
+  StageSession ss;
+  float out[4];
+  for (auto _ : st) {
+    ss.s->heads(internal_model().enc_heads, ss.s->enc_h, out);
+    benchmark::DoNotOptimize(out);
+  }
+}
+BENCHMARK(BM_Heads)->Unit(benchmark::kMicrosecond)->UseRealTime();
+
+void BM_Decoder(benchmark::State& st) {
+  StageSession ss;
+  const int m = int(st.range(0));
+  for (auto _ : st) ss.s->decode(m);
+  st.SetLabel(std::to_string(m) + " steps with heads");
+}
+BENCHMARK(BM_Decoder)->Arg(10)->Unit(benchmark::kMicrosecond)->UseRealTime();
+
+}  // namespace
+
+BENCHMARK_MAIN();

@@ -1,0 +1,175 @@
+// Latency measurements behind bench/compare, printed as one JSON object:
+// full-window and streaming-push percentiles, the first push after create, allocations per
+// push, and oneDNN's sgemm rate (the practical fp32 peak of this machine on these threads).
+//   dpmt_latency --model M [--pushes 2000] [--full-runs 300] [--horizon 10] [--window 10]
+// Thread count for sgemm: OMP_NUM_THREADS (the engine runs a session on the calling thread).
+#include <oneapi/dnnl/dnnl.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cinttypes>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "alloc_counter.h"
+#include "dpmt/dpmt.h"
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double ms_since(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+double pct(std::vector<double> v, double p) {
+  std::sort(v.begin(), v.end());
+  const size_t i = std::min(v.size() - 1, size_t(p / 100.0 * double(v.size() - 1) + 0.5));
+  return v[i];
+}
+
+double sgemm_gflops(int n, int reps) {
+  std::vector<float> A(size_t(n) * n, 0.5f), B(size_t(n) * n, 0.25f), C(size_t(n) * n);
+  std::vector<double> t;
+  for (int r = 0; r < reps + 2; ++r) {
+    auto t0 = Clock::now();
+    dnnl_sgemm('N', 'N', n, n, n, 1.f, A.data(), n, B.data(), n, 0.f, C.data(), n);
+    if (r >= 2) t.push_back(ms_since(t0));
+  }
+  return 2.0 * double(n) * n * n / (pct(t, 50) * 1e-3) / 1e9;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string model_path;
+  int pushes = 2000, full_runs = 300, horizon = 10, window = 10;
+  for (int i = 1; i < argc; ++i) {
+    auto next = [&](int* v) {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "dpmt_latency: %s needs a value\n", argv[i]);
+        std::exit(2);
+      }
+      *v = std::atoi(argv[++i]);
+    };
+    if (!std::strcmp(argv[i], "--model") && i + 1 < argc) model_path = argv[++i];
+    else if (!std::strcmp(argv[i], "--pushes")) next(&pushes);
+    else if (!std::strcmp(argv[i], "--full-runs")) next(&full_runs);
+    else if (!std::strcmp(argv[i], "--horizon")) next(&horizon);
+    else if (!std::strcmp(argv[i], "--window")) next(&window);
+    else {
+      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W]\n");
+      return 2;
+    }
+  }
+  if (model_path.empty() || pushes < 10 || full_runs < 5 || window < 1) {
+    std::fprintf(stderr, "dpmt_latency: need --model, pushes >= 10, full-runs >= 5\n");
+    return 2;
+  }
+  dpmt_model* m = nullptr;
+  if (dpmt_model_load_file(model_path.c_str(), &m) != DPMT_OK) {
+    std::fprintf(stderr, "dpmt_latency: %s\n", dpmt_last_error());
+    return 2;
+  }
+  dpmt_model_info info{};
+  dpmt_model_get_info(m, &info);
+  const int S = info.input_size;
+  std::mt19937 g(1);
+  std::normal_distribution<float> d(100.f, 30.f);
+  std::vector<std::vector<float>> raw(32, std::vector<float>(size_t(S) * S));
+  for (auto& s : raw)
+    for (float& v : s) v = d(g);
+
+  // Full window: network inputs, run_window (resets and recomputes everything).
+  dpmt_session_config cfg{window, horizon, 1};
+  dpmt_session* s = nullptr;
+  if (dpmt_session_create(m, &cfg, nullptr, 0, &s) != DPMT_OK) {
+    std::fprintf(stderr, "dpmt_latency: %s\n", dpmt_last_error());
+    return 2;
+  }
+  std::vector<float> win(size_t(window) * S * S);
+  for (float& v : win) v = d(g) / 30.f;
+  std::vector<float> est(size_t(4) * window), pred(size_t(4) * std::max(1, horizon));
+  std::vector<double> full;
+  for (int i = 0; i < full_runs + 5; ++i) {
+    auto t0 = Clock::now();
+    dpmt_session_run_window(s, win.data(), window, horizon, est.data(), pred.data());
+    if (i >= 5) full.push_back(ms_since(t0));
+  }
+  dpmt_session_destroy(&s);
+
+  // First push after create (create warms up; the first push should not be slow).
+  std::vector<double> first;
+  for (int i = 0; i < 20; ++i) {
+    dpmt_session_create(m, &cfg, nullptr, 0, &s);
+    dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
+    dpmt_result r{};
+    auto t0 = Clock::now();
+    dpmt_session_push(s, &sl, &r);
+    first.push_back(ms_since(t0));
+    dpmt_session_destroy(&s);
+  }
+
+  // Streaming: window full, the host advances the prefix between slices (not timed).
+  dpmt_session_create(m, &cfg, nullptr, 0, &s);
+  dpmt_result r{};
+  for (int i = 0; i < window + 2; ++i) {
+    dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
+    dpmt_session_push(s, &sl, &r);
+    dpmt_session_advance(s);
+  }
+  std::vector<double> stream, advance, no_advance;
+  long allocs = 0;
+  for (int i = 0; i < pushes; ++i) {
+    dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
+    alloc_counter::start();
+    auto t0 = Clock::now();
+    dpmt_session_push(s, &sl, &r);
+    const double t = ms_since(t0);
+    allocs += alloc_counter::stop();
+    stream.push_back(t);
+    auto t1 = Clock::now();
+    dpmt_session_advance(s);
+    advance.push_back(ms_since(t1));
+  }
+  // Without the explicit advance: the push does it first.
+  for (int i = 0; i < std::min(pushes, 500); ++i) {
+    dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
+    auto t0 = Clock::now();
+    dpmt_session_push(s, &sl, &r);
+    no_advance.push_back(ms_since(t0));
+  }
+  dpmt_session_destroy(&s);
+  dpmt_model_destroy(&m);
+
+  const double peak = sgemm_gflops(1024, 20);
+  const double full_gflop =
+      2.0 * (double(window) * double(info.conv_macs_per_slice + info.encoder_step_macs) +
+             double(horizon) * double(info.decoder_step_macs)) / 1e9;
+  const double stream_gflop = 2.0 * (double(info.conv_macs_per_slice + info.encoder_step_macs) +
+                                     double(horizon) * double(info.decoder_step_macs)) / 1e9;
+  const char* omp = std::getenv("OMP_NUM_THREADS");
+  std::printf("{\n");
+  std::printf("  \"engine_threads\": 1,\n  \"sgemm_threads\": %s,\n", omp ? omp : "null");
+  std::printf("  \"kernels\": \"%s\",\n", info.kernels);
+  std::printf("  \"window\": %d, \"horizon\": %d,\n", window, horizon);
+  std::printf("  \"engine_full_p50_ms\": %.4f,\n  \"engine_full_p99_ms\": %.4f,\n  \"engine_full_runs\": %zu,\n",
+              pct(full, 50), pct(full, 99), full.size());
+  std::printf("  \"engine_stream_p50_ms\": %.4f,\n  \"engine_stream_p99_ms\": %.4f,\n  \"engine_stream_max_ms\": %.4f,\n",
+              pct(stream, 50), pct(stream, 99), *std::max_element(stream.begin(), stream.end()));
+  std::printf("  \"engine_stream_pushes\": %zu,\n", stream.size());
+  std::printf("  \"engine_advance_p50_ms\": %.4f,\n  \"engine_push_without_advance_p50_ms\": %.4f,\n",
+              pct(advance, 50), pct(no_advance, 50));
+  std::printf("  \"engine_first_push_p50_ms\": %.4f,\n  \"engine_first_push_max_ms\": %.4f,\n", pct(first, 50),
+              *std::max_element(first.begin(), first.end()));
+  std::printf("  \"allocations_per_push\": %.4f,\n", double(allocs) / double(pushes));
+  std::printf("  \"peak_gflops\": %.2f,\n", peak);
+  std::printf("  \"full_gflop\": %.6f,\n  \"stream_gflop\": %.6f,\n", full_gflop, stream_gflop);
+  std::printf("  \"roofline_full_ms\": %.4f,\n  \"roofline_stream_ms\": %.4f\n}\n", full_gflop / peak * 1e3,
+              stream_gflop / peak * 1e3);
+  return 0;
+}

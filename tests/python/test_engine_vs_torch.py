@@ -1,0 +1,126 @@
+"""The C engine against the PyTorch reference model on random weights (non-trivial batch-norm
+statistics and PReLU slopes): every estimate and prediction within 1e-4."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.join(REPO, "weights_converter"))
+
+import dpmt_convert  # noqa: E402
+from dpmt_ref.model import DpmtNet, ModelConfig, randomize_for_test, small_config  # noqa: E402
+
+LIB = os.environ.get("DPMT_LIB", os.path.join(REPO, "build", "libdpmt.so"))
+pytestmark = pytest.mark.skipif(not os.path.exists(LIB), reason=f"engine library {LIB} not built "
+                                "(run scripts/build.sh)")
+
+CONFIGS = {
+    "paper": lambda: ModelConfig.paper(),
+    "small": lambda: small_config(),
+    # Keras-style asymmetric padding is the default; this one pads symmetrically (PyTorch),
+    # with hard_sigmoid gates and the single-head variant.
+    "small_torchpad_hard_single": lambda: small_config(padding_style="torch", gate_activation="hard_sigmoid",
+                                                       head_variant="single", channels=(12, 8, 20, 16, 24),
+                                                       hidden=40),
+    "small_96px_keras": lambda: small_config(input_size=96, channels=(8, 8, 8, 16, 16, 32),
+                                             kernels=(7, 3, 3, 3, 3, 3), strides=(2, 1, 1, 1, 1, 1),
+                                             paddings=("same", "valid", "same", "same", "same", "same"),
+                                             pools=(False, True, True, True, True, True), hidden=24),
+}
+
+
+def make_model(tmp_path, name, seed=3):
+    cfg = CONFIGS[name]()
+    torch.manual_seed(seed)
+    net = randomize_for_test(DpmtNet(cfg), seed)
+    ck = tmp_path / f"{name}.pt"
+    torch.save({"config": cfg.to_dict(), "model": net.state_dict()}, ck)
+    out = tmp_path / f"{name}.dpmt"
+    dpmt_convert.convert(str(ck), str(out))
+    return net, out
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_engine_matches_pytorch(tmp_path, name):
+    from dpmt_ref.engine import Model
+    net, path = make_model(tmp_path, name)
+    eng = Model(str(path))
+    s = net.config.input_size
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for n in (1, 5, 10):
+        for lost in ([None] if n == 1 else [int(rng.integers(0, n))]) + ([0] if n == 1 else []):
+            x = rng.standard_normal((n, s, s)).astype(np.float32)
+            if lost is not None:
+                x[lost] = 0.0
+            for m in (1, 10, 15):
+                with torch.no_grad():
+                    est_t, pred_t = net(torch.from_numpy(x)[None], horizon=m)
+                est_e, pred_e = eng.run_window(x, m)
+                err_e = np.abs(est_e - est_t[0].numpy()).max()
+                err_p = np.abs(pred_e - pred_t[0].numpy()).max()
+                assert err_e <= 1e-4, f"{name} n={n} m={m} lost={lost}: estimate error {err_e}"
+                assert err_p <= 1e-4, f"{name} n={n} m={m} lost={lost}: prediction error {err_p}"
+                worst = max(worst, err_e, err_p)
+    # The outputs are not trivially constant (the comparison would then prove little).
+    assert np.ptp(est_e[:, :3]) > 1e-3
+    print(f"{name}: worst max-abs error {worst:.2e}")
+
+
+def test_streaming_session_matches_pytorch(tmp_path):
+    """Raw slices pushed one by one (with whitening in the engine) equal PyTorch on the
+    whitened window."""
+    from dpmt_ref.engine import Model
+    from dpmt_ref.preprocess import whiten_stack
+    net, path = make_model(tmp_path, "small")
+    eng = Model(str(path))
+    s = net.config.input_size
+    rng = np.random.default_rng(8)
+    raw = (rng.random((14, s, s)) * 200).astype(np.float32)
+    raw[4] = 0.0
+    with eng.session(10, 10) as sess:
+        for t in range(14):
+            est, pred = sess.push(raw[t], spacing_mm=(128 / s, 128 / s))
+            win = raw[max(0, t - 9):t + 1]
+            with torch.no_grad():
+                et, pt = net(torch.from_numpy(whiten_stack(win))[None], horizon=10)
+            assert np.abs(est - et[0].numpy()).max() <= 1e-4
+            assert np.abs(pred - pt[0].numpy()).max() <= 1e-4
+            if t % 3 == 0:
+                sess.advance()
+
+
+def test_converter_names_shape_problems(tmp_path):
+    cfg = small_config()
+    sd = DpmtNet(cfg).state_dict()
+    sd["cnn.1.conv.weight"] = torch.zeros(9, 8, 3, 3)
+    del sd["dec_heads.pos_z.bias"]
+    sd["extra.weight"] = torch.zeros(3)
+    with pytest.raises(dpmt_convert.ConversionError) as e:
+        dpmt_convert.check_state_dict(sd, cfg)
+    msg = str(e.value)
+    assert "tensor 'cnn.1.conv.weight' has shape [9, 8, 3, 3], the architecture needs [8, 8, 3, 3]" in msg
+    assert "missing tensor 'dec_heads.pos_z.bias'" in msg
+    assert "unexpected tensor 'extra.weight'" in msg
+
+
+def test_converter_cli_errors(tmp_path):
+    conv = [sys.executable, os.path.join(REPO, "weights_converter", "dpmt_convert.py")]
+    sd_path = tmp_path / "plain.pt"
+    torch.save(DpmtNet(small_config()).state_dict(), sd_path)
+    r = subprocess.run(conv + [str(sd_path), "-o", str(tmp_path / "x.dpmt")], capture_output=True, text=True)
+    assert r.returncode == 1 and "--config" in r.stderr
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    r = subprocess.run(conv + [str(tmp_path / "junk.pt"), "-o", str(tmp_path / "y.dpmt")], capture_output=True, text=True)
+    assert r.returncode == 1 and "cannot be read" in r.stderr
+    assert not (tmp_path / "y.dpmt").exists()
+    cfg_path = tmp_path / "cfg.json"
+    cfg_path.write_text(small_config().to_json())
+    r = subprocess.run(conv + [str(sd_path), "--config", str(cfg_path), "-o", str(tmp_path / "z.dpmt")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "z.dpmt").stat().st_size > 1000
