@@ -63,7 +63,9 @@ std::vector<float> run_stream(dpmt_session* s, const std::vector<std::vector<flo
     EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_OK) << dpmt_last_error();
     all.insert(all.end(), r.estimates, r.estimates + 4 * r.window_count);
     all.insert(all.end(), r.predictions, r.predictions + 4 * r.horizon);
-    if (advance) EXPECT_EQ(dpmt_session_advance(s), DPMT_OK);
+    if (advance) {
+      EXPECT_EQ(dpmt_session_advance(s), DPMT_OK);
+    }
   }
   return all;
 }

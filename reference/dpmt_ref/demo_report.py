@@ -1,0 +1,92 @@
+"""Compares `dpmt track` output with the simulator's truth and prints the demo report.
+
+    /usr/bin/python3 -m dpmt_ref.demo_report --poses poses.csv --truth truth.csv --plot demo.png \
+        [--anatomy "Colin27 adult template (not seen in training)"]
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+
+import numpy as np
+
+from .geometry import rotvec_geodesic_deg
+
+
+def read_csv(path, cols):
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows or any(c not in rows[0] for c in cols):
+        raise ValueError(f"{path}: expected columns {cols}")
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--poses", required=True)
+    ap.add_argument("--truth", required=True)
+    ap.add_argument("--plot", required=True)
+    ap.add_argument("--anatomy", default="")
+    args = ap.parse_args(argv)
+    try:
+        poses = read_csv(args.poses, ["t", "slice", "horizon", "rx", "ry", "rz", "z"])
+        truth_rows = read_csv(args.truth, ["t", "rx", "ry", "rz", "z"])
+    except (OSError, ValueError) as e:
+        print(f"demo: error: {e}", file=sys.stderr)
+        return 1
+    truth = np.array([[float(r[k]) for k in ("rx", "ry", "rz", "z")] for r in truth_rows])
+    T = len(truth)
+    est = {}
+    pred = {}
+    for r in poses:
+        t, h = int(r["t"]), int(r["horizon"])
+        v = np.array([float(r[k]) for k in ("rx", "ry", "rz", "z")])
+        (est if h == 0 else pred)[(t, h) if h else t] = v
+    n = len(est)
+    print(f"\nanatomy: {args.anatomy}" if args.anatomy else "")
+    print(f"{'t':>3} {'est err deg':>11} {'z err mm':>9} {'1-step pred err deg':>20}")
+    est_err, osp_err = [], []
+    for t in range(n):
+        e = float(rotvec_geodesic_deg(est[t][:3], truth[t, :3]))
+        ze = abs(est[t][3] - truth[t, 3])
+        est_err.append(e)
+        line = f"{t:>3} {e:>11.2f} {ze:>9.2f}"
+        if (t, 1) in pred and t + 1 < T:
+            o = float(rotvec_geodesic_deg(pred[(t, 1)][:3], truth[t + 1, :3]))
+            osp_err.append(o)
+            line += f" {o:>20.2f}"
+        print(line)
+    last = n - 1
+    msp = [float(rotvec_geodesic_deg(pred[(last, h)][:3], truth[last + h, :3]))
+           for h in range(1, T - last) if (last, h) in pred]
+    # zero velocity: hold the last estimate
+    zv = [float(rotvec_geodesic_deg(est[last][:3], truth[last + h, :3])) for h in range(1, len(msp) + 1)]
+    print(f"\nsummary over {n} slices: estimation {np.mean(est_err):.2f} deg (mean geodesic), "
+          f"one-step prediction {np.mean(osp_err) if osp_err else float('nan'):.2f} deg")
+    if msp:
+        print(f"predictions after the last slice ({len(msp)} steps): mean {np.mean(msp):.2f} deg; "
+              f"holding the last estimate (zero velocity) would give {np.mean(zv):.2f} deg")
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3.4))
+    names = ["rx (deg)", "ry (deg)", "rz (deg)", "z (mm)"]
+    for i, ax in enumerate(axes):
+        sc = 1.0 if i == 3 else 180 / np.pi
+        ax.plot(range(T), truth[:, i] * sc, "k-", label="truth")
+        ax.plot(range(n), [est[t][i] * sc for t in range(n)], "o-", color="tab:blue", label="estimate")
+        ph = [h for h in range(1, T - last) if (last, h) in pred]
+        ax.plot([last + h for h in ph], [pred[(last, h)][i] * sc for h in ph], "s--", color="tab:orange",
+                label="prediction")
+        ax.set_title(names[i])
+        ax.set_xlabel("acquisition")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(args.plot, dpi=90)
+    print(f"plot: {args.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
