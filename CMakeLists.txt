@@ -79,3 +79,12 @@ endif()
 if(DPMT_BUILD_BENCH AND EXISTS ${CMAKE_SOURCE_DIR}/bench/CMakeLists.txt)
   add_subdirectory(bench)
 endif()
+
+# Example host program: C only, against the shared library.
+add_executable(dpmt_example_host examples/host.c)
+set_target_properties(dpmt_example_host PROPERTIES C_STANDARD 11)
+target_link_libraries(dpmt_example_host PRIVATE dpmt m)
+if(DPMT_BUILD_TESTS)
+  add_test(NAME example_host COMMAND dpmt_example_host ${CMAKE_BINARY_DIR}/test_models/small.dpmt 15)
+  set_tests_properties(example_host PROPERTIES FIXTURES_REQUIRED test_models PASS_REGULAR_EXPRESSION "ok\n")
+endif()

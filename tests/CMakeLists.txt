@@ -28,3 +28,8 @@ if(NOT DPMT_SANITIZE AND NOT DPMT_TSAN)
   target_compile_definitions(dpmt_alloc_tests PRIVATE DPMT_TEST_MODELS="${DPMT_TEST_MODELS}")
   gtest_discover_tests(dpmt_alloc_tests PROPERTIES FIXTURES_REQUIRED test_models DISCOVERY_TIMEOUT 60)
 endif()
+
+# No locks: the engine library imports no lock or wait primitive at all (the push path is
+# additionally checked for system calls under seccomp in dpmt_alloc_tests).
+add_test(NAME engine_imports_no_locks
+  COMMAND sh -c "! nm -D --undefined-only $<TARGET_FILE:dpmt> | grep -E 'pthread_(mutex|cond|rwlock|spin)|sem_(wait|timedwait)|futex|mtx_lock'")

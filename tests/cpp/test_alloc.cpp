@@ -59,3 +59,51 @@ TEST(NoAllocation, PushAdvanceRunWindow) {
     dpmt_model_destroy(&m);
   }
 }
+
+// No system calls on the push path: a child process enters seccomp strict mode (only read,
+// write, exit and sigreturn allowed; anything else kills it with SIGKILL) and then pushes.
+// A lock that had to wait (futex), an allocation that maps memory (mmap/brk), a clock read
+// through a syscall or file I/O would all kill the child.
+#include <sys/prctl.h>
+#include <sys/syscall.h>
+#include <sys/wait.h>
+#include <linux/seccomp.h>
+#include <unistd.h>
+
+TEST(NoSystemCalls, PushUnderSeccompStrict) {
+  dpmt_model* m = load_test_model("small");
+  ASSERT_NE(m, nullptr);
+  dpmt_session_config cfg{10, 10, 1};
+  dpmt_session* s = nullptr;
+  ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);
+  std::vector<float> px(64 * 64);
+  for (size_t i = 0; i < px.size(); ++i) px[i] = float(i % 31);
+  dpmt_slice sl{px.data(), 64, 64, 64, 1, 2.f, 2.f};
+  std::vector<float> coarse(32 * 32, 3.f);
+  dpmt_slice other{coarse.data(), 32, 32, 32, 1, 4.f, 4.f};
+  const pid_t pid = fork();
+  ASSERT_GE(pid, 0);
+  if (pid == 0) {
+    if (prctl(PR_SET_SECCOMP, SECCOMP_MODE_STRICT) != 0) syscall(SYS_exit, 3);
+    dpmt_result r{};
+    for (int t = 0; t < 30; ++t) {
+      dpmt_status st = (t % 4 == 0) ? dpmt_session_push(s, &other, &r)
+                       : (t % 5 == 0) ? dpmt_session_push_lost(s, &r)
+                                      : dpmt_session_push(s, &sl, &r);
+      if (st != DPMT_OK) syscall(SYS_exit, 1);
+      if (t % 2) dpmt_session_advance(s);
+    }
+    // DPMT_PROVE_SECCOMP=1 makes one deliberate system call: the test must then fail.
+    if (getenv("DPMT_PROVE_SECCOMP")) (void)getpid();
+    syscall(SYS_exit, 0);  // exit_group (std::exit) is not allowed in strict mode
+  }
+  int status = 0;
+  ASSERT_EQ(waitpid(pid, &status, 0), pid);
+  EXPECT_TRUE(WIFEXITED(status)) << "the child was killed (signal " << (WIFSIGNALED(status) ? WTERMSIG(status) : 0)
+                                 << "): push or advance made a system call";
+  if (WIFEXITED(status)) {
+    EXPECT_EQ(WEXITSTATUS(status), 0) << "3 = seccomp unavailable, 1 = push failed";
+  }
+  dpmt_session_destroy(&s);
+  dpmt_model_destroy(&m);
+}
