@@ -26,6 +26,7 @@ add_compile_options(-Wall -Wextra)
 find_package(FlatBuffers REQUIRED)
 find_program(FLATC flatc REQUIRED)
 find_package(PkgConfig REQUIRED)
+find_package(Threads REQUIRED)
 
 # FlatBuffers C++ code is generated at build time, never committed.
 set(DPMT_GEN_DIR ${CMAKE_BINARY_DIR}/generated)
@@ -42,13 +43,13 @@ target_include_directories(dpmt_kernels PUBLIC ${CMAKE_SOURCE_DIR} ${CMAKE_SOURC
 set_source_files_properties(kernels/avx512.cpp PROPERTIES COMPILE_OPTIONS
   "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;-Wno-maybe-uninitialized")
 
-set(DPMT_ENGINE_SOURCES engine/model.cpp engine/session.cpp engine/c_api.cpp)
+set(DPMT_ENGINE_SOURCES engine/model.cpp engine/session.cpp engine/thread_pool.cpp engine/c_api.cpp)
 add_library(dpmt SHARED ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)
 add_library(dpmt_static STATIC ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)
 foreach(t dpmt dpmt_static)
   add_dependencies(${t} dpmt_schema)
   target_include_directories(${t} PUBLIC ${CMAKE_SOURCE_DIR}/include PRIVATE ${CMAKE_SOURCE_DIR} ${DPMT_GEN_DIR})
-  target_link_libraries(${t} PRIVATE flatbuffers::flatbuffers_shared)
+  target_link_libraries(${t} PRIVATE flatbuffers::flatbuffers_shared PUBLIC Threads::Threads)
 endforeach()
 set_target_properties(dpmt PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
 

@@ -2,7 +2,7 @@
 // full-window and streaming-push percentiles, the first push after create, allocations per
 // push, and oneDNN's sgemm rate (the practical fp32 peak of this machine on these threads).
 //   dpmt_latency --model M [--pushes 2000] [--full-runs 300] [--horizon 10] [--window 10]
-// Thread count for sgemm: OMP_NUM_THREADS (the engine runs a session on the calling thread).
+// --threads: threads of one session (spin pool); sgemm uses OMP_NUM_THREADS.
 #include <oneapi/dnnl/dnnl.h>
 
 #include <algorithm>
@@ -47,7 +47,7 @@ double sgemm_gflops(int n, int reps) {
 
 int main(int argc, char** argv) {
   std::string model_path;
-  int pushes = 2000, full_runs = 300, horizon = 10, window = 10;
+  int pushes = 2000, full_runs = 300, horizon = 10, window = 10, threads = 1;
   for (int i = 1; i < argc; ++i) {
     auto next = [&](int* v) {
       if (i + 1 >= argc) {
@@ -61,8 +61,9 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--full-runs")) next(&full_runs);
     else if (!std::strcmp(argv[i], "--horizon")) next(&horizon);
     else if (!std::strcmp(argv[i], "--window")) next(&window);
+    else if (!std::strcmp(argv[i], "--threads")) next(&threads);
     else {
-      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W]\n");
+      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W] [--threads T]\n");
       return 2;
     }
   }
@@ -85,7 +86,7 @@ int main(int argc, char** argv) {
     for (float& v : s) v = d(g);
 
   // Full window: network inputs, run_window (resets and recomputes everything).
-  dpmt_session_config cfg{window, horizon, 1};
+  dpmt_session_config cfg{window, horizon, threads};
   dpmt_session* s = nullptr;
   if (dpmt_session_create(m, &cfg, nullptr, 0, &s) != DPMT_OK) {
     std::fprintf(stderr, "dpmt_latency: %s\n", dpmt_last_error());
@@ -154,7 +155,7 @@ int main(int argc, char** argv) {
                                      double(horizon) * double(info.decoder_step_macs)) / 1e9;
   const char* omp = std::getenv("OMP_NUM_THREADS");
   std::printf("{\n");
-  std::printf("  \"engine_threads\": 1,\n  \"sgemm_threads\": %s,\n", omp ? omp : "null");
+  std::printf("  \"engine_threads\": %d,\n  \"sgemm_threads\": %s,\n", threads, omp ? omp : "null");
   std::printf("  \"kernels\": \"%s\",\n", info.kernels);
   std::printf("  \"window\": %d, \"horizon\": %d,\n", window, horizon);
   std::printf("  \"engine_full_p50_ms\": %.4f,\n  \"engine_full_p99_ms\": %.4f,\n  \"engine_full_runs\": %zu,\n",

@@ -237,6 +237,14 @@ dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_conf
     }
     Session* s = Session::create_in(*m, p, memory);
     s->owned_memory = owned;
+    if (p.threads > 1) {
+      try {
+        s->pool = new dpmt::engine::SpinPool(p.threads);
+      } catch (...) {
+        std::free(owned);
+        throw;
+      }
+    }
     m->live_sessions.fetch_add(1);
     // Warm up at create, not on the first slice: one lost-slice pass touches every weight
     // and buffer, then the session starts empty.
@@ -253,6 +261,8 @@ dpmt_status dpmt_session_destroy(dpmt_session** session) {
   if (!s) return set_error(DPMT_ERR_STATE, "not a live session handle (destroyed already?)");
   s->model->live_sessions.fetch_sub(1);
   void* owned = s->owned_memory;
+  delete s->pool;  // joins the workers
+  s->pool = nullptr;
   // Session is trivially destructible; the volatile store survives so a stale handle into
   // caller-owned memory is recognised afterwards.
   static_assert(std::is_trivially_destructible<Session>::value, "Session must stay trivial");

@@ -24,6 +24,20 @@ void matvec(const Model& m, const float* W, int cols, const float* x, const floa
     kernels::matvec_f32_ref(W, cols, x, bias, y, 0, rows);
 }
 
+void lstm_pointwise(const Model& m, int H, const float* gates, kernels::Gate g, float* c, float* h) {
+  if (m.avx512)
+    kernels::lstm_pointwise_f32_avx512(H, gates, g, c, h);
+  else
+    kernels::lstm_pointwise_f32_ref(H, gates, g, c, h);
+}
+
+void tanh_inplace(const Model& m, float* x, int n) {
+  if (m.avx512)
+    kernels::tanh_f32_avx512(x, n);
+  else
+    kernels::tanh_f32_ref(x, n);
+}
+
 }  // namespace
 
 SessionPlan plan_session(const Model& model, int window, int horizon, int threads) {
@@ -38,13 +52,10 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
                                                std::to_string(horizon));
   if (threads < 0 || threads > 64)
     throw Error(DPMT_ERR_INVALID_ARGUMENT, "threads must be in [0, 64]");
-  if (threads > 1)
-    throw Error(DPMT_ERR_UNSUPPORTED, "this build runs a session on the calling thread only "
-                                      "(threads 0 or 1); run sessions in parallel instead");
   SessionPlan p;
   p.window = window;
   p.horizon = horizon;
-  p.threads = 1;
+  p.threads = threads < 1 ? 1 : threads;
   const size_t S2 = size_t(model.input_size) * model.input_size;
   const size_t H = size_t(model.hidden()), F = size_t(model.feature_size);
   const size_t act = model.max_activation_floats();
@@ -57,7 +68,7 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   p.canvas = take(S2);
   p.act0 = take(act);
   p.act1 = take(act);
-  p.scratch = take(model.conv_scratch_floats());
+  p.scratch = take(model.conv_scratch_floats() * size_t(p.threads));  // one im2col tile per thread
   p.features = take(size_t(window) * F);
   p.xproj = take(size_t(window) * 4 * H);
   p.enc_h = take(H);
@@ -84,6 +95,7 @@ Session* Session::create_in(const Model& model, const SessionPlan& plan, void* m
   s->model = &model;
   s->plan = plan;
   s->owned_memory = nullptr;
+  s->pool = nullptr;
   float* base = reinterpret_cast<float*>(static_cast<char*>(memory) + plan.header_bytes);
   std::memset(base, 0, plan.buffer_floats * sizeof(float));  // touch every page now, not on push
   s->canvas = base + plan.canvas;
@@ -122,8 +134,17 @@ void Session::encode_slice(const float* input, int slot) {
   for (const ConvBlockW& b : m.blocks) {
     float* dst = (cur == act0) ? act1 : act0;
     if (m.avx512) {
-      kernels::conv2d_f32_avx512(b.shape, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst,
-                                 scratch, 0, kernels::conv2d_f32_avx512_work_items(b.shape));
+      const int items = kernels::conv2d_f32_avx512_work_items(b.shape);
+      if (pool) {
+        const size_t per_thread = m.conv_scratch_floats();
+        pool->parallel_for(items, [&](int i0, int i1, int t) {
+          kernels::conv2d_f32_avx512(b.shape, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst,
+                                     scratch + size_t(t) * per_thread, i0, i1);
+        });
+      } else {
+        kernels::conv2d_f32_avx512(b.shape, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst,
+                                   scratch, 0, items);
+      }
     } else {
       kernels::conv2d_f32_ref(b.shape, cur, b.weight.data(), b.bias.data(), b.slope.data(), dst);
     }
@@ -138,30 +159,44 @@ void Session::encode_slice(const float* input, int slot) {
   float* f = features + size_t(slot) * F;
   std::memcpy(f, cur, F * sizeof(float));
   // The input projection depends on the slice alone: computed once, kept with the slice.
-  matvec(m, m.encoder.w_ih.data(), int(F), f, m.encoder.bias.data(), xproj + size_t(slot) * H4,
+  mv(m.encoder.w_ih.data(), int(F), f, m.encoder.bias.data(), xproj + size_t(slot) * H4,
          int(H4));
+}
+
+void Session::mv(const float* W, int cols, const float* x, const float* bias, float* y, int rows) const {
+  // Below ~64k multiply-adds the hand-off costs more than it saves.
+  if (pool && int64_t(rows) * cols >= 65536) {
+    pool->parallel_for(rows, [&](int r0, int r1, int) {
+      if (model->avx512)
+        kernels::matvec_f32_avx512(W, cols, x, bias, y, r0, r1);
+      else
+        kernels::matvec_f32_ref(W, cols, x, bias, y, r0, r1);
+    });
+  } else {
+    matvec(*model, W, cols, x, bias, y, rows);
+  }
 }
 
 void Session::encoder_step(int slot, float* h, float* c) {
   const Model& m = *model;
   const int H = m.hidden();
-  matvec(m, m.encoder.w_hh.data(), H, h, xproj + size_t(slot) * 4 * H, gates, 4 * H);
-  kernels::lstm_pointwise_f32_ref(H, gates, m.encoder.gate, c, h);
+  mv(m.encoder.w_hh.data(), H, h, xproj + size_t(slot) * 4 * H, gates, 4 * H);
+  lstm_pointwise(m, H, gates, m.encoder.gate, c, h);
 }
 
 void Session::heads(const HeadsW& w, const float* h, float* out) const {
   const Model& m = *model;
   const int H = m.hidden();
   if (w.split) {
-    matvec(m, w.hidden_w.data(), H, h, w.hidden_b.data(), head_tmp, 2 * H);
-    for (int j = 0; j < 2 * H; ++j) head_tmp[j] = std::tanh(head_tmp[j]);
-    matvec(m, w.xy_w.data(), H, head_tmp, w.xy_b.data(), out, 2);
-    matvec(m, w.z_w.data(), H, head_tmp + H, w.z_b.data(), out + 2, 1);
+    mv(w.hidden_w.data(), H, h, w.hidden_b.data(), head_tmp, 2 * H);
+    tanh_inplace(m, head_tmp, 2 * H);
+    mv(w.xy_w.data(), H, head_tmp, w.xy_b.data(), out, 2);
+    mv(w.z_w.data(), H, head_tmp + H, w.z_b.data(), out + 2, 1);
   } else {
-    matvec(m, w.rot_w.data(), H, h, w.rot_b.data(), out, 3);
+    mv(w.rot_w.data(), H, h, w.rot_b.data(), out, 3);
   }
   for (int j = 0; j < 3; ++j) out[j] = kPi * std::tanh(out[j]);
-  matvec(m, w.pos_w.data(), H, h, w.pos_b.data(), out + 3, 1);
+  mv(w.pos_w.data(), H, h, w.pos_b.data(), out + 3, 1);
   out[3] = out[3] > 0.f ? out[3] : 0.f;
 }
 
@@ -188,9 +223,9 @@ void Session::decode(int horizon) {
   const int n = window_count();
   const float* x = est + size_t(n - 1) * DPMT_POSE_SIZE;
   for (int k = 0; k < horizon; ++k) {
-    matvec(m, m.decoder.w_ih.data(), DPMT_POSE_SIZE, x, m.decoder.bias.data(), gates, 4 * H);
-    matvec(m, m.decoder.w_hh.data(), H, dec_h, gates, gates, 4 * H);
-    kernels::lstm_pointwise_f32_ref(H, gates, m.decoder.gate, dec_c, dec_h);
+    mv(m.decoder.w_ih.data(), DPMT_POSE_SIZE, x, m.decoder.bias.data(), gates, 4 * H);
+    mv(m.decoder.w_hh.data(), H, dec_h, gates, gates, 4 * H);
+    lstm_pointwise(m, H, gates, m.decoder.gate, dec_c, dec_h);
     float* y = pred + size_t(k) * DPMT_POSE_SIZE;
     heads(m.dec_heads, dec_h, y);
     x = y;

@@ -8,6 +8,7 @@
 
 #include "dpmt/dpmt.h"
 #include "engine/model.h"
+#include "engine/thread_pool.h"
 
 namespace dpmt::engine {
 
@@ -31,6 +32,7 @@ struct Session {
   const Model* model;
   SessionPlan plan;
   void* owned_memory;  // non-null when create allocated the arena
+  SpinPool* pool;      // non-null when threads > 1 (owned; started at create)
   int64_t pushed;      // slices pushed since create/reset
   bool prefix_ready;   // prefix_h/c/est describe the last min(pushed, W-1) slices
   float *canvas, *act0, *act1, *scratch, *features, *xproj, *enc_h, *enc_c, *gates, *prefix_h,
@@ -52,6 +54,8 @@ struct Session {
   void encode_slice(const float* canvas, int slot);
   void encoder_step(int slot, float* h, float* c);
   void heads(const HeadsW& w, const float* h, float* out) const;
+  // y = W x + bias over `rows`, split across the pool's threads when it is worth it.
+  void mv(const float* W, int cols, const float* x, const float* bias, float* y, int rows) const;
   void decode(int horizon);
 };
 

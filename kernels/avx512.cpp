@@ -89,7 +89,73 @@ void microkernel_8x32(int K, const float* a, const float* col, int rows, const f
     }
   }
 }
+// exp(x) = 2^n * e^r, n = round(x / ln 2), |r| <= ln2 / 2; degree-7 Taylor polynomial for e^r
+// (relative error below 1e-7 on that interval), 2^n applied exactly by vscalefps.
+inline __m512 exp_ps(__m512 x) {
+  x = _mm512_max_ps(_mm512_min_ps(x, _mm512_set1_ps(88.0f)), _mm512_set1_ps(-88.0f));
+  const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
+                                        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693359375f), x);  // ln2 split hi/lo
+  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.12194440e-4f), r);
+  __m512 p = _mm512_set1_ps(1.f / 5040.f);
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.f / 720.f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.f / 120.f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.f / 24.f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.f / 6.f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(0.5f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.f));
+  return _mm512_scalef_ps(p, n);
+}
+
+inline __m512 sigmoid_ps(__m512 x) {
+  const __m512 one = _mm512_set1_ps(1.f);
+  return _mm512_div_ps(one, _mm512_add_ps(one, exp_ps(_mm512_sub_ps(_mm512_setzero_ps(), x))));
+}
+
+// tanh(x) = sign(x) * (1 - e) / (1 + e), e = exp(-2|x|): no cancellation for large |x|, and
+// for small |x| the absolute error stays near 1e-7.
+inline __m512 tanh_ps(__m512 x) {
+  const __m512 ax = _mm512_abs_ps(x);
+  const __m512 e = exp_ps(_mm512_mul_ps(ax, _mm512_set1_ps(-2.f)));
+  const __m512 one = _mm512_set1_ps(1.f);
+  const __m512 t = _mm512_div_ps(_mm512_sub_ps(one, e), _mm512_add_ps(one, e));
+  const __mmask16 neg = _mm512_cmp_ps_mask(x, _mm512_setzero_ps(), _CMP_LT_OQ);
+  return _mm512_mask_sub_ps(t, neg, _mm512_setzero_ps(), t);
+}
+
+inline __m512 gate_ps(__m512 x, Gate g) {
+  if (g == Gate::hard_sigmoid)
+    return _mm512_min_ps(_mm512_set1_ps(1.f),
+                         _mm512_max_ps(_mm512_setzero_ps(),
+                                       _mm512_fmadd_ps(x, _mm512_set1_ps(0.2f), _mm512_set1_ps(0.5f))));
+  return sigmoid_ps(x);
+}
+
+inline __mmask16 tail_mask(int left) {
+  return left >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << left) - 1);
+}
 }  // namespace
+
+void lstm_pointwise_f32_avx512(int hidden, const float* gates, Gate gate, float* c, float* h) {
+  for (int j = 0; j < hidden; j += 16) {
+    const __mmask16 m = tail_mask(hidden - j);
+    const __m512 i = gate_ps(_mm512_maskz_loadu_ps(m, gates + j), gate);
+    const __m512 f = gate_ps(_mm512_maskz_loadu_ps(m, gates + hidden + j), gate);
+    const __m512 g = tanh_ps(_mm512_maskz_loadu_ps(m, gates + 2 * hidden + j));
+    const __m512 o = gate_ps(_mm512_maskz_loadu_ps(m, gates + 3 * hidden + j), gate);
+    const __m512 cn = _mm512_fmadd_ps(f, _mm512_maskz_loadu_ps(m, c + j), _mm512_mul_ps(i, g));
+    _mm512_mask_storeu_ps(c + j, m, cn);
+    _mm512_mask_storeu_ps(h + j, m, _mm512_mul_ps(o, tanh_ps(cn)));
+  }
+}
+
+void tanh_f32_avx512(float* x, int n) {
+  for (int j = 0; j < n; j += 16) {
+    const __mmask16 m = tail_mask(n - j);
+    _mm512_mask_storeu_ps(x + j, m, tanh_ps(_mm512_maskz_loadu_ps(m, x + j)));
+  }
+}
 
 size_t conv2d_packed_weight_floats(const ConvShape& s) {
   return static_cast<size_t>(panels(s)) * kConvPanelRows * s.K();

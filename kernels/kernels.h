@@ -54,6 +54,12 @@ void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bi
 // gates [4H] in order i, f, g, o (pre-activation). Updates c and h in place.
 enum class Gate { sigmoid, hard_sigmoid };
 void lstm_pointwise_f32_ref(int hidden, const float* gates, Gate gate, float* c, float* h);
+// Vectorised exp-based sigmoid/tanh (polynomial exp, relative error ~2e-7).
+void lstm_pointwise_f32_avx512(int hidden, const float* gates, Gate gate, float* c, float* h);
+
+// ---------------------------------------------------------------- tanh in place
+void tanh_f32_ref(float* x, int n);
+void tanh_f32_avx512(float* x, int n);
 
 // ---------------------------------------------------------------- dispatch
 bool cpu_has_avx512();

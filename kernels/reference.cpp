@@ -78,6 +78,10 @@ void lstm_pointwise_f32_ref(int hidden, const float* gates, Gate gate, float* c,
   }
 }
 
+void tanh_f32_ref(float* x, int n) {
+  for (int i = 0; i < n; ++i) x[i] = std::tanh(x[i]);
+}
+
 bool cpu_has_avx512() {
 #if defined(__x86_64__) || defined(__i386__)
   __builtin_cpu_init();

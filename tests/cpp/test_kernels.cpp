@@ -135,3 +135,31 @@ TEST(Kernels, LstmPointwiseGates) {
   lstm_pointwise_f32_ref(H, gates.data(), Gate::sigmoid, c2.data(), h2.data());
   EXPECT_NEAR(c2[1], 0.5f + (1.f / (1.f + std::exp(-10.f))) * std::tanh(0.5f), 1e-6);
 }
+
+TEST(Kernels, PointwiseAvx512MatchesReference) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
+  std::mt19937 g(4);
+  for (int H : {1, 15, 16, 33, 512}) {
+    for (Gate gate : {Gate::sigmoid, Gate::hard_sigmoid}) {
+      auto gates = randv(size_t(4 * H), g, -12.f, 12.f);
+      gates[0] = 0.f;
+      if (H > 1) gates[1] = -100.f;
+      auto c0 = randv(size_t(H), g, -3.f, 3.f);
+      std::vector<float> c1 = c0, c2 = c0, h1(size_t(H), NAN), h2(size_t(H), NAN);
+      lstm_pointwise_f32_ref(H, gates.data(), gate, c1.data(), h1.data());
+      lstm_pointwise_f32_avx512(H, gates.data(), gate, c2.data(), h2.data());
+      for (int j = 0; j < H; ++j) {
+        ASSERT_NEAR(c2[j], c1[j], 1e-6f * (1 + std::fabs(c1[j]))) << "H=" << H << " j=" << j;
+        ASSERT_NEAR(h2[j], h1[j], 1e-6f) << "H=" << H << " j=" << j;
+      }
+    }
+  }
+  std::vector<float> x;
+  for (float v = -20.f; v <= 20.f; v += 0.01f) x.push_back(v);
+  x.push_back(1e-8f);
+  x.push_back(-90.f);
+  std::vector<float> a = x, b = x;
+  tanh_f32_ref(a.data(), int(a.size()));
+  tanh_f32_avx512(b.data(), int(b.size()));
+  for (size_t i = 0; i < x.size(); ++i) ASSERT_NEAR(b[i], a[i], 2e-7f) << "x=" << x[i];
+}

@@ -279,3 +279,45 @@ TEST(Preprocess, WhitenLostAndResample) {
   ASSERT_EQ(dpmt_model_preprocess(f.model, &ts, canvas2.data(), &lost), DPMT_OK);
   EXPECT_EQ(0, std::memcmp(canvas.data(), canvas2.data(), canvas.size() * sizeof(float)));
 }
+
+TEST(Session, TwoThreadsBitIdenticalToOne) {
+  for (const char* name : {"small", "paper"}) {
+    Fixture f(name);
+    ASSERT_NE(f.model, nullptr);
+    auto slices = make_slices(f.S, 13, 21, {2});
+    std::vector<float> out[2];
+    for (int threads = 1; threads <= 2; ++threads) {
+      dpmt_session_config cfg{10, 10, threads};
+      dpmt_session* s = nullptr;
+      ASSERT_EQ(dpmt_session_create(f.model, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
+      out[threads - 1] = run_stream(s, slices, f.S, threads == 2);
+      dpmt_session_destroy(&s);
+    }
+    ASSERT_EQ(out[0].size(), out[1].size());
+    EXPECT_EQ(0, std::memcmp(out[0].data(), out[1].data(), out[0].size() * sizeof(float))) << name;
+  }
+}
+
+TEST(Session, ConcurrentTwoThreadSessions) {
+  Fixture f;
+  ASSERT_NE(f.model, nullptr);
+  auto slices = make_slices(f.S, 12, 33, {5});
+  dpmt_session* ref = make_session(f.model, 10, 10);
+  auto expected = run_stream(ref, slices, f.S, false);
+  dpmt_session_destroy(&ref);
+  std::vector<std::vector<float>> got(3);
+  std::vector<std::thread> th;
+  for (int i = 0; i < 3; ++i)
+    th.emplace_back([&, i] {
+      dpmt_session_config cfg{10, 10, 2};
+      dpmt_session* s = nullptr;
+      if (dpmt_session_create(f.model, &cfg, nullptr, 0, &s) != DPMT_OK) return;
+      got[size_t(i)] = run_stream(s, slices, f.S, true);
+      dpmt_session_destroy(&s);
+    });
+  for (auto& t : th) t.join();
+  for (int i = 0; i < 3; ++i) {
+    ASSERT_EQ(got[size_t(i)].size(), expected.size());
+    EXPECT_EQ(0, std::memcmp(got[size_t(i)].data(), expected.data(), expected.size() * sizeof(float)));
+  }
+}
