@@ -98,8 +98,13 @@ void BM_ConvBlock(benchmark::State& st) {
   std::vector<float> y(size_t(b.shape.out_channels) * b.shape.P());
   std::vector<float> pooled(y.size());
   std::vector<float> scratch(dpmt::kernels::conv2d_f32_avx512_scratch_floats(b.shape) + 16);
+  std::vector<float> col(dpmt::kernels::conv2d_cm_col_floats(b.shape));
   for (auto _ : st) {
-    if (M.avx512)
+    if (M.avx512 && b.channel_major) {
+      dpmt::kernels::conv2d_cm_im2col(b.shape, x.data(), col.data());
+      dpmt::kernels::conv2d_cm_f32_avx512(b.shape, col.data(), b.packed.data(), b.bias.data(), b.slope.data(),
+                                          y.data(), 0, dpmt::kernels::conv2d_cm_f32_avx512_work_items(b.shape));
+    } else if (M.avx512)
       dpmt::kernels::conv2d_f32_avx512(b.shape, x.data(), b.packed.data(), b.bias.data(), b.slope.data(),
                                        y.data(), scratch.data(), 0,
                                        dpmt::kernels::conv2d_f32_avx512_work_items(b.shape));
@@ -109,7 +114,7 @@ void BM_ConvBlock(benchmark::State& st) {
     benchmark::DoNotOptimize(y.data());
   }
   st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(b.macs()), benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
-  st.SetLabel("block " + std::to_string(bi + 1));
+  st.SetLabel("block " + std::to_string(bi + 1) + (b.channel_major ? " channel-major" : " pixel-tiles"));
 }
 BENCHMARK(BM_ConvBlock)->DenseRange(0, 5)->Unit(benchmark::kMicrosecond)->UseRealTime();
 

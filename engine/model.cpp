@@ -319,9 +319,16 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   const char* force = std::getenv("DPMT_KERNELS");
   model->avx512 = kernels::cpu_has_avx512() && !(force && std::strcmp(force, "reference") == 0);
   if (model->avx512) {
+    const bool allow_cm = !(force && std::strcmp(force, "pixel-tiles") == 0);
     for (ConvBlockW& b : model->blocks) {
-      b.packed.resize(kernels::conv2d_packed_weight_floats(b.shape));
-      kernels::conv2d_pack_weights(b.shape, b.weight.data(), b.packed.data());
+      b.channel_major = allow_cm && kernels::conv2d_cm_applicable(b.shape);
+      if (b.channel_major) {
+        b.packed.resize(kernels::conv2d_cm_packed_weight_floats(b.shape));
+        kernels::conv2d_cm_pack_weights(b.shape, b.weight.data(), b.packed.data());
+      } else {
+        b.packed.resize(kernels::conv2d_packed_weight_floats(b.shape));
+        kernels::conv2d_pack_weights(b.shape, b.weight.data(), b.packed.data());
+      }
     }
   }
   return model;
@@ -353,7 +360,14 @@ size_t Model::max_activation_floats() const {
 size_t Model::conv_scratch_floats() const {
   size_t m = 0;
   for (const ConvBlockW& b : blocks)
-    m = std::max(m, kernels::conv2d_f32_avx512_scratch_floats(b.shape));
+    if (!b.channel_major) m = std::max(m, kernels::conv2d_f32_avx512_scratch_floats(b.shape));
+  return m;
+}
+
+size_t Model::conv_col_floats() const {
+  size_t m = 0;
+  for (const ConvBlockW& b : blocks)
+    if (b.channel_major) m = std::max(m, kernels::conv2d_cm_col_floats(b.shape));
   return m;
 }
 

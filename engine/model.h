@@ -44,6 +44,7 @@ struct ConvBlockW {
   int out_h, out_w;         // after the optional pool
   std::vector<float> weight;  // folded, [out][in][k][k]
   std::vector<float> packed;  // for the optimised kernel
+  bool channel_major = false;  // packed for conv2d_cm (few pixels, many channels)
   std::vector<float> bias;    // folded
   std::vector<float> slope;   // PReLU
   int64_t macs() const { return int64_t(shape.K()) * shape.out_channels * shape.P(); }
@@ -95,7 +96,8 @@ struct Model {
   int64_t encoder_step_macs() const;
   int64_t decoder_step_macs() const;
   size_t max_activation_floats() const;
-  size_t conv_scratch_floats() const;
+  size_t conv_scratch_floats() const;  // per thread, pixel-tile path
+  size_t conv_col_floats() const;      // shared, channel-major path
 };
 
 }  // namespace dpmt::engine

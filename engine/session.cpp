@@ -69,6 +69,7 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   p.act0 = take(act);
   p.act1 = take(act);
   p.scratch = take(model.conv_scratch_floats() * size_t(p.threads));  // one im2col tile per thread
+  p.col = take(model.conv_col_floats());
   p.features = take(size_t(window) * F);
   p.xproj = take(size_t(window) * 4 * H);
   p.enc_h = take(H);
@@ -102,6 +103,7 @@ Session* Session::create_in(const Model& model, const SessionPlan& plan, void* m
   s->act0 = base + plan.act0;
   s->act1 = base + plan.act1;
   s->scratch = base + plan.scratch;
+  s->col = base + plan.col;
   s->features = base + plan.features;
   s->xproj = base + plan.xproj;
   s->enc_h = base + plan.enc_h;
@@ -133,7 +135,17 @@ void Session::encode_slice(const float* input, int slot) {
   const float* cur = input;
   for (const ConvBlockW& b : m.blocks) {
     float* dst = (cur == act0) ? act1 : act0;
-    if (m.avx512) {
+    if (m.avx512 && b.channel_major) {
+      kernels::conv2d_cm_im2col(b.shape, cur, col);
+      const int items = kernels::conv2d_cm_f32_avx512_work_items(b.shape);
+      auto run = [&](int i0, int i1, int) {
+        kernels::conv2d_cm_f32_avx512(b.shape, col, b.packed.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
+      };
+      if (pool)
+        pool->parallel_for(items, run);
+      else
+        run(0, items, 0);
+    } else if (m.avx512) {
       const int items = kernels::conv2d_f32_avx512_work_items(b.shape);
       if (pool) {
         const size_t per_thread = m.conv_scratch_floats();

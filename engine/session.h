@@ -17,7 +17,7 @@ struct SessionPlan {
   size_t header_bytes = 0;  // the Session object itself, rounded up
   size_t total_bytes = 0;   // header + buffers
   // Buffer offsets in floats from the buffer base; each 64-byte aligned.
-  size_t canvas, act0, act1, scratch, features, xproj, enc_h, enc_c, gates, prefix_h, prefix_c,
+  size_t canvas, act0, act1, scratch, col, features, xproj, enc_h, enc_c, gates, prefix_h, prefix_c,
       prefix_est, est, pred, dec_h, dec_c, dec_x, head_tmp, buffer_floats;
 };
 
@@ -35,7 +35,7 @@ struct Session {
   SpinPool* pool;      // non-null when threads > 1 (owned; started at create)
   int64_t pushed;      // slices pushed since create/reset
   bool prefix_ready;   // prefix_h/c/est describe the last min(pushed, W-1) slices
-  float *canvas, *act0, *act1, *scratch, *features, *xproj, *enc_h, *enc_c, *gates, *prefix_h,
+  float *canvas, *act0, *act1, *scratch, *col, *features, *xproj, *enc_h, *enc_c, *gates, *prefix_h,
       *prefix_c, *prefix_est, *est, *pred, *dec_h, *dec_c, *dec_x, *head_tmp;
 
   // Places a session at the start of `memory` (aligned, plan.total_bytes long).

@@ -38,6 +38,20 @@ void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
                        const float* bias, const float* slope, float* y, float* scratch,
                        int item_begin, int item_end);
 
+// Channel-vectorised variant for layers with few pixels (the deep blocks, P <= 64): a
+// pixel-major im2col of the whole layer, then tiles of up to 12 pixels x 32 output channels.
+// Weights [panel of 32 channels][K][32]; requires out_channels % 16 == 0.
+constexpr int kConvCmChannels = 32;
+constexpr int kConvCmMaxPixels = 64;
+bool conv2d_cm_applicable(const ConvShape& s);
+size_t conv2d_cm_packed_weight_floats(const ConvShape& s);
+void conv2d_cm_pack_weights(const ConvShape& s, const float* weight, float* packed);
+size_t conv2d_cm_col_floats(const ConvShape& s);  // P * K
+void conv2d_cm_im2col(const ConvShape& s, const float* x, float* col);
+int conv2d_cm_f32_avx512_work_items(const ConvShape& s);  // channel panels
+void conv2d_cm_f32_avx512(const ConvShape& s, const float* col, const float* packed, const float* bias,
+                          const float* slope, float* y, int item_begin, int item_end);
+
 // ---------------------------------------------------------------- 2x2 / stride 2 max pool
 // floor semantics: out = in / 2.
 void maxpool2x2_f32_ref(int channels, int in_h, int in_w, const float* x, float* y);

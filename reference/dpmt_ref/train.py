@@ -56,6 +56,7 @@ DEFAULTS = {
     "checkpoint_minutes": 5.0,
     "log_every": 20,
     "val_every_sequences": 8000,
+    "data_workers": 0,
 }
 
 
@@ -99,19 +100,34 @@ def make_batch(volumes, rng, n, size, train, init_range, speed_max):
             np.asarray(speeds))
 
 
+_WORKER = {}
+
+
+def _worker_init(weeks, size, train):
+    _WORKER.update(volumes=[atlas_volume(w) for w in weeks], size=size, train=train)
+
+
+def _worker_batch(job):
+    """Batch `index` of the run, from its own seed: independent of which worker makes it."""
+    index, init_range, speed_max = job
+    w = _WORKER
+    rng = np.random.default_rng([w["train"]["seed"], index])
+    return make_batch(w["volumes"], rng, w["train"]["batch"], w["size"], w["train"], init_range, speed_max)
+
+
 def pose_loss(pred, true, z_scale, weights):
     rot = ((pred[..., :3] - true[..., :3]) ** 2).mean(dim=(-1, -2))
     z = (((pred[..., 3] - true[..., 3]) / z_scale) ** 2).mean(dim=-1)
     return ((rot + z) * weights).sum() / weights.sum()
 
 
-def evaluate(net, val, n_pred):
+def evaluate(net, val, n_pred, device="cpu"):
     slices, poses = val
     net.eval()
     with torch.no_grad():
-        est, pred = net(torch.from_numpy(slices), horizon=n_pred)
+        est, pred = net(torch.from_numpy(slices).to(device), horizon=n_pred)
     net.train()
-    est, pred = est.numpy(), pred.numpy()
+    est, pred = est.cpu().numpy(), pred.cpu().numpy()
     n = slices.shape[1]
     e = rotvec_geodesic_deg(est[..., :3], poses[:, :n, :3])
     p = rotvec_geodesic_deg(pred[..., :3], poses[:, n:, :3])
@@ -131,7 +147,7 @@ def save_checkpoint(path, state):
     os.replace(tmp, path)
 
 
-def run(config_path: str, out: str, max_minutes: float | None) -> int:
+def run(config_path: str, out: str, max_minutes: float | None, device: str = "cpu") -> int:
     cfg = load_config(config_path)
     mcfg, train = cfg["model"], cfg["train"]
     os.makedirs(out, exist_ok=True)
@@ -147,12 +163,13 @@ def run(config_path: str, out: str, max_minutes: float | None) -> int:
     with torch.no_grad():  # start the z heads near the mean slice position
         for heads in (net.enc_heads, net.dec_heads):
             heads.pos_z.bias.fill_(64.0 + 20.0)
+    net.to(device)
     opt_cls = {"adam": torch.optim.Adam, "rmsprop": torch.optim.RMSprop}[train["optimizer"]]
     opt = opt_cls(net.parameters(), lr=train["lr"], weight_decay=train["weight_decay"])
     state = {"seen": 0, "elapsed_s": 0.0, "best_val": None, "history": []}
     rng = np.random.default_rng(train["seed"])
     if os.path.exists(ckpt_path):
-        ck = torch.load(ckpt_path, map_location="cpu")
+        ck = torch.load(ckpt_path, map_location=device)
         net.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         state = ck["state"]
@@ -164,7 +181,8 @@ def run(config_path: str, out: str, max_minutes: float | None) -> int:
                      train["init_range_end_deg"], 8)[:2]
 
     def checkpoint(final=False):
-        ck = {"config": mcfg.to_dict(), "model": net.state_dict(), "optimizer": opt.state_dict(),
+        ck = {"config": mcfg.to_dict(), "model": {k: v.cpu() for k, v in net.state_dict().items()},
+              "optimizer": opt.state_dict(),
               "state": state, "rng": rng.bit_generator.state,
               "training_config": {"train": train, "seen": state["seen"],
                                   "training_minutes": round(state["elapsed_s"] / 60, 1)}}
@@ -180,6 +198,12 @@ def run(config_path: str, out: str, max_minutes: float | None) -> int:
     step = 0
     net.train()
     logf = open(log_path, "a")
+    pool, pending = None, []
+    if train["data_workers"] > 0:
+        # Simulation is the bottleneck next to a GPU: worker processes make batches ahead.
+        import multiprocessing as mp
+        pool = mp.get_context("fork").Pool(train["data_workers"], _worker_init,
+                                            (train["weeks"], size, train))
     while state["seen"] < total:
         if max_minutes is not None and time.time() - t_start > max_minutes * 60:
             print(f"[train] stopping after {max_minutes} min for this invocation", flush=True)
@@ -189,12 +213,20 @@ def run(config_path: str, out: str, max_minutes: float | None) -> int:
         for g in opt.param_groups:
             g["lr"] = lr_at(train, progress)
         t0 = time.time()
-        x, y, k = make_batch(volumes, rng, train["batch"], size, train, init_range, speed_max)
+        if pool is None:
+            x, y, k = make_batch(volumes, rng, train["batch"], size, train, init_range, speed_max)
+        else:
+            index = state["seen"] // train["batch"]
+            while len(pending) < 2 * train["data_workers"]:
+                ahead = index + len(pending)
+                p_ahead = ahead * train["batch"] / total
+                pending.append(pool.apply_async(_worker_batch, ((ahead,) + curriculum(train, p_ahead),)))
+            x, y, k = pending.pop(0).get()
         t_data = time.time() - t0
         n = train["n_est"]
-        w = torch.from_numpy(1.0 + train["fast_motion_weight"] * (k - 4) / 4.0).float()
-        est, pred = net(torch.from_numpy(x), horizon=train["n_pred"])
-        yt = torch.from_numpy(y)
+        w = torch.from_numpy(1.0 + train["fast_motion_weight"] * (k - 4) / 4.0).float().to(device)
+        est, pred = net(torch.from_numpy(x).to(device), horizon=train["n_pred"])
+        yt = torch.from_numpy(y).to(device)
         loss_e = pose_loss(est, yt[:, :n], train["z_loss_scale_mm"], w)
         loss_p = pose_loss(pred, yt[:, n:], train["z_loss_scale_mm"], w)
         loss = loss_e + train["pred_loss_weight"] * loss_p
@@ -219,7 +251,7 @@ def run(config_path: str, out: str, max_minutes: float | None) -> int:
                   f"{float(loss_p):.4f}  lr {rec['lr']:.2e}  init +-{init_range:.0f} K<={speed_max}  "
                   f"{rate:.1f} seq/s  {rec['minutes']:.1f} min  ETA {eta:.0f} min", flush=True)
         if state["seen"] // train["val_every_sequences"] != (state["seen"] - train["batch"]) // train["val_every_sequences"]:
-            m = evaluate(net, val, train["n_pred"])
+            m = evaluate(net, val, train["n_pred"], device)
             m.update(seen=state["seen"], minutes=round(state["elapsed_s"] / 60, 1))
             state["history"].append(m)
             logf.write(json.dumps({"val": m}) + "\n")
@@ -231,6 +263,8 @@ def run(config_path: str, out: str, max_minutes: float | None) -> int:
             t_last_ckpt = now
     checkpoint(final=True)
     logf.close()
+    if pool is not None:
+        pool.terminate()
     return 0 if state["seen"] >= total else 3
 
 
@@ -240,9 +274,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True, help="run directory (checkpoint.pt, log.jsonl)")
     ap.add_argument("--max-minutes", type=float, default=None,
                     help="stop this invocation after this many minutes (resume later)")
+    ap.add_argument("--device", default="cpu", help="torch device (cpu, cuda); data is simulated on the CPU")
     args = ap.parse_args(argv)
     try:
-        rc = run(args.config, args.out, args.max_minutes)
+        rc = run(args.config, args.out, args.max_minutes, args.device)
     except (ValueError, OSError) as e:
         print(f"dpmt train: error: {e}", file=sys.stderr)
         return 2

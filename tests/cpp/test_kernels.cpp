@@ -83,6 +83,37 @@ TEST(Kernels, ConvAvx512MatchesReference) {
   }
 }
 
+TEST(Kernels, ConvChannelMajorAvx512MatchesReference) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
+  std::mt19937 g(6);
+  int covered = 0;
+  const ConvCase extra[] = {{16, 5, 48, 3, 1, 1, 1}, {8, 11, 16, 3, 1, 0, 0}, {4, 2, 32, 3, 1, 1, 1}};
+  std::vector<ConvCase> cases(std::begin(kConvCases), std::end(kConvCases));
+  cases.insert(cases.end(), std::begin(extra), std::end(extra));
+  for (const ConvCase& c : cases) {
+    const ConvShape s = shape_of(c);
+    if (!conv2d_cm_applicable(s)) continue;
+    ++covered;
+    auto x = randv(size_t(s.in_channels) * s.in_h * s.in_w, g);
+    auto w = randv(size_t(s.out_channels) * s.K(), g, -0.3f, 0.3f);
+    auto b = randv(size_t(s.out_channels), g);
+    auto sl = randv(size_t(s.out_channels), g, -0.2f, 0.5f);
+    const size_t ny = size_t(s.out_channels) * s.P();
+    std::vector<float> ref(ny, NAN), opt(ny, NAN);
+    conv2d_f32_ref(s, x.data(), w.data(), b.data(), sl.data(), ref.data());
+    std::vector<float> packed(conv2d_cm_packed_weight_floats(s)), col(conv2d_cm_col_floats(s));
+    conv2d_cm_pack_weights(s, w.data(), packed.data());
+    conv2d_cm_im2col(s, x.data(), col.data());
+    const int items = conv2d_cm_f32_avx512_work_items(s);
+    conv2d_cm_f32_avx512(s, col.data(), packed.data(), b.data(), sl.data(), opt.data(), 0, items / 2);
+    conv2d_cm_f32_avx512(s, col.data(), packed.data(), b.data(), sl.data(), opt.data(), items / 2, items);
+    for (size_t i = 0; i < ny; ++i)
+      ASSERT_NEAR(opt[i], ref[i], 1e-4f * (1.f + std::fabs(ref[i])))
+          << "first difference at element " << i << ", case cin=" << c.cin << " size=" << c.size << " cout=" << c.cout;
+  }
+  EXPECT_GE(covered, 4);  // blocks 5, 6 of the paper and the extra cases
+}
+
 TEST(Kernels, ConvReferenceKnownValues) {
   // 1 input channel 3x3 ones, 3x3 kernel of ones, pad 1: centre 9, corners 4, edges 6.
   ConvShape s = shape_of({1, 3, 1, 3, 1, 1, 1});
