@@ -18,7 +18,7 @@ $PYTHON -m pytest -q tests/python
 
 echo "[test] 3/4 ctest under ASan + UBSan"
 cmake -S . -B build-asan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DDPMT_SANITIZE=ON -DDPMT_BUILD_BENCH=OFF >/dev/null
-cmake --build build-asan -j"$jobs" --target dpmt_tests dpmt_cli
+cmake --build build-asan -j"$jobs" --target dpmt_tests dpmt_cli dpmt_example_host
 (cd build-asan && ASAN_OPTIONS=detect_leaks=1 UBSAN_OPTIONS=print_stacktrace=1 ctest --output-on-failure -j"$jobs")
 
 echo "[test] 4/4 concurrent sessions under TSan"
