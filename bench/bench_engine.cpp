@@ -66,7 +66,7 @@ std::vector<float> random_slice(int S, unsigned seed) {
 
 void BM_FullWindow(benchmark::State& st) {
   const int S = input_size(), n = 10, m = 10;
-  dpmt_session_config cfg{n, m, 1};
+  dpmt_session_config cfg{n, m, 1, DPMT_PRECISION_FP32};
   dpmt_session* s = nullptr;
   dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
   std::vector<float> win(size_t(n) * S * S);
@@ -122,7 +122,7 @@ BENCHMARK(BM_ConvBlock)->DenseRange(0, 5)->Unit(benchmark::kMicrosecond)->UseRea
 // pushes into a window of 1 isolate CNN + step + heads; the difference to BM_ConvBlock sums is
 // the step. Reported directly: a lost-slice push with horizon 0.
 void BM_PushNoDecoder(benchmark::State& st) {
-  dpmt_session_config cfg{10, 0, 1};
+  dpmt_session_config cfg{10, 0, 1, DPMT_PRECISION_FP32};
   dpmt_session* s = nullptr;
   dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
   dpmt_result r{};
@@ -139,7 +139,7 @@ BENCHMARK(BM_PushNoDecoder)->Unit(benchmark::kMicrosecond)->UseRealTime();
 void BM_StreamPush(benchmark::State& st) {
   const int S = input_size();
   const int m = int(st.range(0));
-  dpmt_session_config cfg{10, m, 1};
+  dpmt_session_config cfg{10, m, 1, DPMT_PRECISION_FP32};
   dpmt_session* s = nullptr;
   dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
   std::vector<std::vector<float>> slices;
@@ -163,7 +163,7 @@ void BM_StreamPush(benchmark::State& st) {
 BENCHMARK(BM_StreamPush)->Arg(10)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 void BM_PrefixAdvance(benchmark::State& st) {
-  dpmt_session_config cfg{10, 10, 1};
+  dpmt_session_config cfg{10, 10, 1, DPMT_PRECISION_FP32};
   dpmt_session* s = nullptr;
   dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
   dpmt_result r{};

@@ -47,7 +47,7 @@ double sgemm_gflops(int n, int reps) {
 
 int main(int argc, char** argv) {
   std::string model_path;
-  int pushes = 2000, full_runs = 300, horizon = 10, window = 10, threads = 1;
+  int pushes = 2000, full_runs = 300, horizon = 10, window = 10, threads = 1, precision = 0;
   for (int i = 1; i < argc; ++i) {
     auto next = [&](int* v) {
       if (i + 1 >= argc) {
@@ -62,8 +62,9 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--horizon")) next(&horizon);
     else if (!std::strcmp(argv[i], "--window")) next(&window);
     else if (!std::strcmp(argv[i], "--threads")) next(&threads);
+    else if (!std::strcmp(argv[i], "--bf16")) precision = DPMT_PRECISION_BF16;
     else {
-      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W] [--threads T]\n");
+      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W] [--threads T] [--bf16]\n");
       return 2;
     }
   }
@@ -86,9 +87,9 @@ int main(int argc, char** argv) {
     for (float& v : s) v = d(g);
 
   // Full window: network inputs, run_window (resets and recomputes everything).
-  dpmt_session_config cfg{window, horizon, threads};
+  dpmt_session_config cfg{window, horizon, threads, precision};
   dpmt_session* s = nullptr;
-  if (dpmt_session_create(m, &cfg, nullptr, 0, &s) != DPMT_OK) {
+  if (dpmt_session_create(m, &cfg, nullptr, 0, &s) != DPMT_OK) {  // also refuses bf16 without AVX512-BF16
     std::fprintf(stderr, "dpmt_latency: %s\n", dpmt_last_error());
     return 2;
   }
@@ -156,7 +157,8 @@ int main(int argc, char** argv) {
   const char* omp = std::getenv("OMP_NUM_THREADS");
   std::printf("{\n");
   std::printf("  \"engine_threads\": %d,\n  \"sgemm_threads\": %s,\n", threads, omp ? omp : "null");
-  std::printf("  \"kernels\": \"%s\",\n", info.kernels);
+  std::printf("  \"kernels\": \"%s\",\n  \"precision\": \"%s\",\n", info.kernels,
+              precision == DPMT_PRECISION_BF16 ? "bf16" : "fp32");
   std::printf("  \"window\": %d, \"horizon\": %d,\n", window, horizon);
   std::printf("  \"engine_full_p50_ms\": %.4f,\n  \"engine_full_p99_ms\": %.4f,\n  \"engine_full_runs\": %zu,\n",
               pct(full, 50), pct(full, 99), full.size());

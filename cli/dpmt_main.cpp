@@ -92,7 +92,7 @@ int info_main(int argc, char** argv) {
               double(per_window) / 1e9, window, horizon);
   std::printf("MACs per push    %" PRId64 " (critical path: 1 CNN pass, 1 encoder step, %d decoder steps)\n",
               per_push, horizon);
-  dpmt_session_config cfg{window, horizon, 1};
+  dpmt_session_config cfg{window, horizon, 1, DPMT_PRECISION_FP32};
   size_t bytes = 0, align = 0;
   st = dpmt_session_memory_size(m, &cfg, &bytes, &align);
   if (st) return fail("memory plan", st);

@@ -63,6 +63,7 @@ const char* const kUsage =
     "  --window W          slices kept in the tracking window (default 10)\n"
     "  --horizon M         predictions per slice (default 10; 0 = estimates only)\n"
     "  --threads N         worker threads for one push (default 1)\n"
+    "  --precision P       fp32 (default) or bf16 (needs AVX512-BF16)\n"
     "  --summary PATH      write the run summary (JSON) to PATH instead of standard output\n"
     "  --quiet             no progress or notes on standard error\n"
     "  -h, --help          this text\n"
@@ -115,6 +116,7 @@ struct Options {
   int window = 10;
   int horizon = 10;
   int threads = 1;
+  int precision = DPMT_PRECISION_FP32;
   bool quiet = false;
 };
 
@@ -149,7 +151,7 @@ bool parse_options(int argc, char** argv, Options* o) {
       inline_value = true;
     }
     static const char* const kWithValue[] = {"--model", "--input",   "--output",  "--order",
-                                             "--window", "--horizon", "--threads", "--summary"};
+                                             "--window", "--horizon", "--threads", "--precision", "--summary"};
     bool known = false;
     for (const char* k : kWithValue) known = known || name == k;
     if (!known) fail(kUsageError, "unknown option '%s' (see dpmt track --help)", name.c_str());
@@ -175,6 +177,10 @@ bool parse_options(int argc, char** argv, Options* o) {
       o->horizon = parse_count(name, value, 0, 100000);
     } else if (name == "--threads") {
       o->threads = parse_count(name, value, 1, 1024);
+    } else if (name == "--precision") {
+      if (value == "fp32") o->precision = DPMT_PRECISION_FP32;
+      else if (value == "bf16") o->precision = DPMT_PRECISION_BF16;
+      else fail(kUsageError, "--precision must be fp32 or bf16, not '%s'", value.c_str());
     } else if (name == "--summary") {
       if (value.empty()) fail(kUsageError, "--summary needs a path");
       o->summary = value;
@@ -599,7 +605,7 @@ int run(const Options& o) {
   const int T = int(order.size());
   const int m = o.horizon;
 
-  dpmt_session_config cfg{o.window, o.horizon, o.threads};
+  dpmt_session_config cfg{o.window, o.horizon, o.threads, o.precision};
   SessionHandle session;
   st = dpmt_session_create(model.m, &cfg, nullptr, 0, &session.s);
   if (st)
@@ -687,6 +693,7 @@ int run(const Options& o) {
   js += "  \"window\": " + std::to_string(o.window) + ",\n";
   js += "  \"horizon\": " + std::to_string(o.horizon) + ",\n";
   js += "  \"threads\": " + std::to_string(o.threads) + ",\n";
+  js += std::string("  \"precision\": \"") + (o.precision == DPMT_PRECISION_BF16 ? "bf16" : "fp32") + "\",\n";
   js += "  \"rows\": " + std::to_string(int64_t(T) * (m + 1)) + ",\n";
   js += "  \"push_latency_ms\": " + latency_json(lp) + ",\n";
   js += "  \"advance_latency_ms\": " + latency_json(la) + "\n";

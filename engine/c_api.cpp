@@ -162,6 +162,7 @@ dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info) 
   info->encoder_step_macs = m->encoder_step_macs();
   info->decoder_step_macs = m->decoder_step_macs();
   info->kernels = m->avx512 ? "avx512" : "reference";
+  info->bf16_available = m->bf16;
   return DPMT_OK;
 }
 
@@ -206,7 +207,7 @@ dpmt_status dpmt_session_memory_size(const dpmt_model* model, const dpmt_session
   if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
   if (!config || !bytes) return set_error(DPMT_ERR_INVALID_ARGUMENT, "config or bytes is null");
   return guarded([&] {
-    SessionPlan p = dpmt::engine::plan_session(*m, config->window, config->horizon, config->threads);
+    SessionPlan p = dpmt::engine::plan_session(*m, config->window, config->horizon, config->threads, config->precision);
     *bytes = p.total_bytes;
     if (alignment) *alignment = dpmt::engine::kArenaAlignment;
     return DPMT_OK;
@@ -221,7 +222,7 @@ dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_conf
   if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
   if (!config) return set_error(DPMT_ERR_INVALID_ARGUMENT, "config is null");
   return guarded([&]() -> dpmt_status {
-    SessionPlan p = dpmt::engine::plan_session(*m, config->window, config->horizon, config->threads);
+    SessionPlan p = dpmt::engine::plan_session(*m, config->window, config->horizon, config->threads, config->precision);
     void* owned = nullptr;
     if (memory) {
       if (memory_size < p.total_bytes)
@@ -346,7 +347,7 @@ dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index, dpmt_se
     return set_error(DPMT_ERR_INVALID_ARGUMENT, "self-test %d out of range [0, %d)", index,
                      int(m->self_tests.size()));
   const auto& t = m->self_tests[size_t(index)];
-  dpmt_session_config cfg{t.window, t.horizon, 1};
+  dpmt_session_config cfg{t.window, t.horizon, 1, DPMT_PRECISION_FP32};
   dpmt_session* s = nullptr;
   dpmt_status st = dpmt_session_create(model, &cfg, nullptr, 0, &s);
   if (st != DPMT_OK) return st;

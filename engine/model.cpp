@@ -331,6 +331,28 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
       }
     }
   }
+  model->bf16 = model->avx512 && kernels::cpu_has_avx512_bf16();
+  if (model->bf16) {
+    auto pack = [](const std::vector<float>& W, int rows, int cols, std::vector<uint32_t>& out) {
+      out.resize(size_t(rows) * kernels::matvec_bf16_row_words(cols));
+      kernels::matvec_bf16_pack(W.data(), rows, cols, out.data());
+    };
+    for (ConvBlockW& b : model->blocks) {
+      if (b.channel_major) {
+        b.packed_bf16.resize(kernels::conv2d_cm_bf16_packed_weight_words(b.shape));
+        kernels::conv2d_cm_bf16_pack_weights(b.shape, b.weight.data(), b.packed_bf16.data());
+      } else {
+        b.packed_bf16.resize(kernels::conv2d_bf16_packed_weight_words(b.shape));
+        kernels::conv2d_bf16_pack_weights(b.shape, b.weight.data(), b.packed_bf16.data());
+      }
+    }
+    for (LstmW* l : {&model->encoder, &model->decoder}) {
+      if (l->input >= 64) pack(l->w_ih, 4 * l->hidden, l->input, l->w_ih_bf16);
+      pack(l->w_hh, 4 * l->hidden, l->hidden, l->w_hh_bf16);
+    }
+    for (HeadsW* h : {&model->enc_heads, &model->dec_heads})
+      if (h->split) pack(h->hidden_w, 2 * H, H, h->hidden_w_bf16);
+  }
   return model;
 }
 
@@ -361,6 +383,20 @@ size_t Model::conv_scratch_floats() const {
   size_t m = 0;
   for (const ConvBlockW& b : blocks)
     if (!b.channel_major) m = std::max(m, kernels::conv2d_f32_avx512_scratch_floats(b.shape));
+  return m;
+}
+
+size_t Model::conv_bf16_scratch_floats() const {
+  size_t m = 0;
+  for (const ConvBlockW& b : blocks)
+    if (!b.channel_major) m = std::max(m, kernels::conv2d_bf16_scratch_floats(b.shape));
+  return m;
+}
+
+size_t Model::conv_bf16_col_words() const {
+  size_t m = 0;
+  for (const ConvBlockW& b : blocks)
+    if (b.channel_major) m = std::max(m, kernels::conv2d_cm_bf16_col_words(b.shape));
   return m;
 }
 

@@ -45,6 +45,7 @@ struct ConvBlockW {
   std::vector<float> weight;  // folded, [out][in][k][k]
   std::vector<float> packed;  // for the optimised kernel
   bool channel_major = false;  // packed for conv2d_cm (few pixels, many channels)
+  std::vector<uint32_t> packed_bf16;  // the same layout in bf16 pairs (when bf16 is available)
   std::vector<float> bias;    // folded
   std::vector<float> slope;   // PReLU
   int64_t macs() const { return int64_t(shape.K()) * shape.out_channels * shape.P(); }
@@ -56,6 +57,7 @@ struct LstmW {
   std::vector<float> w_ih;  // [4H][input]
   std::vector<float> w_hh;  // [4H][H]
   std::vector<float> bias;  // b_ih + b_hh, [4H]
+  std::vector<uint32_t> w_ih_bf16, w_hh_bf16;  // bf16 pairs (w_ih only when input >= 64)
 };
 
 struct HeadsW {
@@ -66,6 +68,7 @@ struct HeadsW {
   std::vector<float> z_w, z_b;            // [1][H]
   std::vector<float> rot_w, rot_b;        // single variant: [3][H]
   std::vector<float> pos_w, pos_b;        // [1][H]
+  std::vector<uint32_t> hidden_w_bf16;    // bf16 pairs of hidden_w
   int64_t macs(int H) const { return split ? int64_t(2) * H * H + 4 * H : int64_t(4) * H; }
 };
 
@@ -88,6 +91,7 @@ struct Model {
   std::map<std::string, std::string> provenance;
   int64_t parameters = 0;
   bool avx512 = false;
+  bool bf16 = false;  // bf16 weights packed; sessions may choose DPMT_PRECISION_BF16
   mutable std::atomic<int> live_sessions{0};
 
   static std::unique_ptr<Model> load(const uint8_t* data, size_t size);  // throws Error
@@ -98,6 +102,8 @@ struct Model {
   size_t max_activation_floats() const;
   size_t conv_scratch_floats() const;  // per thread, pixel-tile path
   size_t conv_col_floats() const;      // shared, channel-major path
+  size_t conv_bf16_scratch_floats() const;  // per thread, bf16 pixel-tile path
+  size_t conv_bf16_col_words() const;       // shared, bf16 channel-major path
 };
 
 }  // namespace dpmt::engine

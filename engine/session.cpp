@@ -40,7 +40,7 @@ void tanh_inplace(const Model& m, float* x, int n) {
 
 }  // namespace
 
-SessionPlan plan_session(const Model& model, int window, int horizon, int threads) {
+SessionPlan plan_session(const Model& model, int window, int horizon, int threads, int precision) {
   if (window == 0) window = model.training_window;
   if (window < 1 || window > Limits::kMaxWindow)
     throw Error(DPMT_ERR_INVALID_ARGUMENT, "window must be in [1, " +
@@ -52,7 +52,12 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
                                                std::to_string(horizon));
   if (threads < 0 || threads > 64)
     throw Error(DPMT_ERR_INVALID_ARGUMENT, "threads must be in [0, 64]");
+  if (precision != DPMT_PRECISION_FP32 && precision != DPMT_PRECISION_BF16)
+    throw Error(DPMT_ERR_INVALID_ARGUMENT, "precision must be DPMT_PRECISION_FP32 (0) or DPMT_PRECISION_BF16 (1)");
+  if (precision == DPMT_PRECISION_BF16 && !model.bf16)
+    throw Error(DPMT_ERR_UNSUPPORTED, "bf16 precision needs a CPU with AVX512-BF16 (and the optimised kernels)");
   SessionPlan p;
+  p.bf16 = precision == DPMT_PRECISION_BF16;
   p.window = window;
   p.horizon = horizon;
   p.threads = threads < 1 ? 1 : threads;
@@ -68,8 +73,13 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   p.canvas = take(S2);
   p.act0 = take(act);
   p.act1 = take(act);
-  p.scratch = take(model.conv_scratch_floats() * size_t(p.threads));  // one im2col tile per thread
+  // one im2col tile per thread
+  p.scratch_per_thread = align_floats(p.bf16 ? std::max(model.conv_scratch_floats(), model.conv_bf16_scratch_floats())
+                                             : model.conv_scratch_floats());
+  p.scratch = take(p.scratch_per_thread * size_t(p.threads));
   p.col = take(model.conv_col_floats());
+  p.colb = take(p.bf16 ? model.conv_bf16_col_words() : 0);
+  p.xb = take(p.bf16 ? size_t(std::max(model.feature_size, 2 * model.hidden())) / 2 + 16 : 0);
   p.features = take(size_t(window) * F);
   p.xproj = take(size_t(window) * 4 * H);
   p.enc_h = take(H);
@@ -104,6 +114,8 @@ Session* Session::create_in(const Model& model, const SessionPlan& plan, void* m
   s->act1 = base + plan.act1;
   s->scratch = base + plan.scratch;
   s->col = base + plan.col;
+  s->colb = reinterpret_cast<uint32_t*>(base + plan.colb);
+  s->xb = reinterpret_cast<uint32_t*>(base + plan.xb);
   s->features = base + plan.features;
   s->xproj = base + plan.xproj;
   s->enc_h = base + plan.enc_h;
@@ -135,7 +147,28 @@ void Session::encode_slice(const float* input, int slot) {
   const float* cur = input;
   for (const ConvBlockW& b : m.blocks) {
     float* dst = (cur == act0) ? act1 : act0;
-    if (m.avx512 && b.channel_major) {
+    if (plan.bf16 && b.channel_major) {
+      kernels::conv2d_cm_im2col(b.shape, cur, col);
+      kernels::conv2d_cm_bf16_convert_col(b.shape, col, colb);
+      auto run = [&](int i0, int i1, int) {
+        kernels::conv2d_cm_bf16_avx512(b.shape, colb, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
+      };
+      const int items = kernels::conv2d_cm_f32_avx512_work_items(b.shape);
+      if (pool)
+        pool->parallel_for(items, run);
+      else
+        run(0, items, 0);
+    } else if (plan.bf16) {
+      auto run = [&](int i0, int i1, int t) {
+        kernels::conv2d_bf16_avx512(b.shape, cur, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst,
+                                    scratch + size_t(t) * plan.scratch_per_thread, i0, i1);
+      };
+      const int items = kernels::conv2d_f32_avx512_work_items(b.shape);
+      if (pool)
+        pool->parallel_for(items, run);
+      else
+        run(0, items, 0);
+    } else if (m.avx512 && b.channel_major) {
       kernels::conv2d_cm_im2col(b.shape, cur, col);
       const int items = kernels::conv2d_cm_f32_avx512_work_items(b.shape);
       auto run = [&](int i0, int i1, int) {
@@ -148,7 +181,7 @@ void Session::encode_slice(const float* input, int slot) {
     } else if (m.avx512) {
       const int items = kernels::conv2d_f32_avx512_work_items(b.shape);
       if (pool) {
-        const size_t per_thread = m.conv_scratch_floats();
+        const size_t per_thread = plan.scratch_per_thread;
         pool->parallel_for(items, [&](int i0, int i1, int t) {
           kernels::conv2d_f32_avx512(b.shape, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst,
                                      scratch + size_t(t) * per_thread, i0, i1);
@@ -171,7 +204,7 @@ void Session::encode_slice(const float* input, int slot) {
   float* f = features + size_t(slot) * F;
   std::memcpy(f, cur, F * sizeof(float));
   // The input projection depends on the slice alone: computed once, kept with the slice.
-  mv(m.encoder.w_ih.data(), int(F), f, m.encoder.bias.data(), xproj + size_t(slot) * H4,
+  mvb(m.encoder.w_ih_bf16, m.encoder.w_ih.data(), int(F), f, m.encoder.bias.data(), xproj + size_t(slot) * H4,
          int(H4));
 }
 
@@ -189,10 +222,22 @@ void Session::mv(const float* W, int cols, const float* x, const float* bias, fl
   }
 }
 
+void Session::mvb(const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x, const float* bias,
+                  float* y, int rows) const {
+  if (!plan.bf16 || Wb.empty()) return mv(W, cols, x, bias, y, rows);
+  kernels::matvec_bf16_convert_x(x, cols, xb);
+  const uint32_t* wb = Wb.data();
+  auto run = [&](int r0, int r1, int) { kernels::matvec_bf16_avx512(wb, cols, xb, bias, y, r0, r1); };
+  if (pool && int64_t(rows) * cols >= 65536)
+    pool->parallel_for(rows, run);
+  else
+    run(0, rows, 0);
+}
+
 void Session::encoder_step(int slot, float* h, float* c) {
   const Model& m = *model;
   const int H = m.hidden();
-  mv(m.encoder.w_hh.data(), H, h, xproj + size_t(slot) * 4 * H, gates, 4 * H);
+  mvb(m.encoder.w_hh_bf16, m.encoder.w_hh.data(), H, h, xproj + size_t(slot) * 4 * H, gates, 4 * H);
   lstm_pointwise(m, H, gates, m.encoder.gate, c, h);
 }
 
@@ -200,7 +245,7 @@ void Session::heads(const HeadsW& w, const float* h, float* out) const {
   const Model& m = *model;
   const int H = m.hidden();
   if (w.split) {
-    mv(w.hidden_w.data(), H, h, w.hidden_b.data(), head_tmp, 2 * H);
+    mvb(w.hidden_w_bf16, w.hidden_w.data(), H, h, w.hidden_b.data(), head_tmp, 2 * H);
     tanh_inplace(m, head_tmp, 2 * H);
     mv(w.xy_w.data(), H, head_tmp, w.xy_b.data(), out, 2);
     mv(w.z_w.data(), H, head_tmp + H, w.z_b.data(), out + 2, 1);
@@ -236,7 +281,7 @@ void Session::decode(int horizon) {
   const float* x = est + size_t(n - 1) * DPMT_POSE_SIZE;
   for (int k = 0; k < horizon; ++k) {
     mv(m.decoder.w_ih.data(), DPMT_POSE_SIZE, x, m.decoder.bias.data(), gates, 4 * H);
-    mv(m.decoder.w_hh.data(), H, dec_h, gates, gates, 4 * H);
+    mvb(m.decoder.w_hh_bf16, m.decoder.w_hh.data(), H, dec_h, gates, gates, 4 * H);
     lstm_pointwise(m, H, gates, m.decoder.gate, dec_c, dec_h);
     float* y = pred + size_t(k) * DPMT_POSE_SIZE;
     heads(m.dec_heads, dec_h, y);

@@ -14,15 +14,17 @@ namespace dpmt::engine {
 
 struct SessionPlan {
   int window = 0, horizon = 0, threads = 1;
+  bool bf16 = false;
   size_t header_bytes = 0;  // the Session object itself, rounded up
   size_t total_bytes = 0;   // header + buffers
   // Buffer offsets in floats from the buffer base; each 64-byte aligned.
-  size_t canvas, act0, act1, scratch, col, features, xproj, enc_h, enc_c, gates, prefix_h, prefix_c,
+  size_t canvas, act0, act1, scratch, scratch_per_thread, col, colb, xb, features, xproj, enc_h, enc_c, gates, prefix_h, prefix_c,
       prefix_est, est, pred, dec_h, dec_c, dec_x, head_tmp, buffer_floats;
 };
 
 // Validates (window, horizon, threads) and lays out the arena. Throws Error.
-SessionPlan plan_session(const Model& model, int window, int horizon, int threads);
+SessionPlan plan_session(const Model& model, int window, int horizon, int threads,
+                         int precision = DPMT_PRECISION_FP32);
 
 constexpr size_t kArenaAlignment = 64;
 
@@ -35,6 +37,7 @@ struct Session {
   SpinPool* pool;      // non-null when threads > 1 (owned; started at create)
   int64_t pushed;      // slices pushed since create/reset
   bool prefix_ready;   // prefix_h/c/est describe the last min(pushed, W-1) slices
+  uint32_t *colb, *xb;  // bf16 pairs: channel-major im2col, matrix-vector input
   float *canvas, *act0, *act1, *scratch, *col, *features, *xproj, *enc_h, *enc_c, *gates, *prefix_h,
       *prefix_c, *prefix_est, *est, *pred, *dec_h, *dec_c, *dec_x, *head_tmp;
 
@@ -56,6 +59,9 @@ struct Session {
   void heads(const HeadsW& w, const float* h, float* out) const;
   // y = W x + bias over `rows`, split across the pool's threads when it is worth it.
   void mv(const float* W, int cols, const float* x, const float* bias, float* y, int rows) const;
+  // The same in bf16 when this session runs bf16 and Wb is packed, else fp32 with W.
+  void mvb(const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x, const float* bias,
+           float* y, int rows) const;
   void decode(int horizon);
 };
 

@@ -20,8 +20,10 @@ inline int tiles(const ConvShape& s) { return (s.P() + kConvTilePixels - 1) / kC
 // threads always find work.
 inline int panel_chunks(const ConvShape& s) { return tiles(s) >= 4 ? 1 : imin(panels(s), 4); }
 
+}  // namespace
+
 // col[k][j] = input pixel feeding output pixel p0 + j through kernel tap k (zero padded).
-void im2col_tile(const ConvShape& s, const float* x, int p0, float* col) {
+void conv2d_f32_im2col_tile(const ConvShape& s, const float* x, int p0, float* col) {
   const int kk = s.kernel, P = s.P(), K = s.K();
   for (int k = 0; k < K; ++k) {
     const int ci = k / (kk * kk), ky = (k / kk) % kk, kx = k % kk;
@@ -56,6 +58,8 @@ void im2col_tile(const ConvShape& s, const float* x, int p0, float* col) {
     }
   }
 }
+
+namespace {
 
 // 8 output channels x 32 pixels, accumulated over all K taps, then bias + PReLU and store.
 void microkernel_8x32(int K, const float* a, const float* col, int rows, const float* bias,
@@ -294,7 +298,7 @@ void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
   for (int item = item_begin; item < item_end; ++item) {
     const int tile = item / chunks, chunk = item % chunks;
     const int p0 = tile * kConvTilePixels;
-    im2col_tile(s, x, p0, scratch);
+    conv2d_f32_im2col_tile(s, x, p0, scratch);
     const int pn_end = imin(np, (chunk + 1) * per_chunk);
     for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
       const int n0 = pn * kConvPanelRows;

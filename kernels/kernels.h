@@ -52,6 +52,29 @@ int conv2d_cm_f32_avx512_work_items(const ConvShape& s);  // channel panels
 void conv2d_cm_f32_avx512(const ConvShape& s, const float* col, const float* packed, const float* bias,
                           const float* slope, float* y, int item_begin, int item_end);
 
+// The fp32 im2col of one pixel tile: col[k][j], kConvTilePixels wide (shared by the bf16 path).
+void conv2d_f32_im2col_tile(const ConvShape& s, const float* x, int p0, float* col);
+
+// ---------------------------------------------------------------- bf16 variants
+// Weights as bf16 pairs along K (one uint32 = elements k, k+1); activations rounded to bf16
+// before each dot product; fp32 accumulation, bias and PReLU. Same work items as fp32.
+size_t conv2d_bf16_packed_weight_words(const ConvShape& s);
+void conv2d_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
+size_t conv2d_bf16_scratch_floats(const ConvShape& s);  // per thread
+void conv2d_bf16_avx512(const ConvShape& s, const float* x, const uint32_t* packed, const float* bias,
+                        const float* slope, float* y, float* scratch, int item_begin, int item_end);
+size_t conv2d_cm_bf16_packed_weight_words(const ConvShape& s);
+void conv2d_cm_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
+size_t conv2d_cm_bf16_col_words(const ConvShape& s);
+void conv2d_cm_bf16_convert_col(const ConvShape& s, const float* col, uint32_t* colb);
+void conv2d_cm_bf16_avx512(const ConvShape& s, const uint32_t* colb, const uint32_t* packed, const float* bias,
+                           const float* slope, float* y, int item_begin, int item_end);
+size_t matvec_bf16_row_words(int cols);
+void matvec_bf16_pack(const float* W, int rows, int cols, uint32_t* packed);
+void matvec_bf16_convert_x(const float* x, int cols, uint32_t* xb);
+void matvec_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* xb, const float* bias, float* y,
+                        int row_begin, int row_end);
+
 // ---------------------------------------------------------------- 2x2 / stride 2 max pool
 // floor semantics: out = in / 2.
 void maxpool2x2_f32_ref(int channels, int in_h, int in_w, const float* x, float* y);
@@ -77,5 +100,6 @@ void tanh_f32_avx512(float* x, int n);
 
 // ---------------------------------------------------------------- dispatch
 bool cpu_has_avx512();
+bool cpu_has_avx512_bf16();
 
 }  // namespace dpmt::kernels

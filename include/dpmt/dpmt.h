@@ -72,6 +72,7 @@ typedef struct dpmt_model_info {
   int64_t encoder_step_macs; /* one LSTM step + estimation heads */
   int64_t decoder_step_macs; /* one decoder LSTM step + prediction heads */
   const char* kernels;       /* "avx512" or "reference" */
+  int bf16_available;        /* 1 if sessions may use DPMT_PRECISION_BF16 */
 } dpmt_model_info;
 DPMT_API dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info);
 
@@ -105,10 +106,19 @@ DPMT_API dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index
                                               dpmt_self_test_result* result);
 
 /* ------------------------------------------------------------------ session */
+typedef enum dpmt_precision {
+  DPMT_PRECISION_FP32 = 0,
+  /* bf16 weights and activations in the convolutions and large matrix-vector products, fp32
+   * accumulation and state (needs AVX512-BF16; DPMT_ERR_UNSUPPORTED otherwise). */
+  DPMT_PRECISION_BF16 = 1
+} dpmt_precision;
+
 typedef struct dpmt_session_config {
-  int window;  /* W: slices kept (1..4096); 0 = the model's training window */
-  int horizon; /* m: predictions per push (0..1024) */
-  int threads; /* worker threads for one push; 0 or 1 = the calling thread only */
+  int window;    /* W: slices kept (1..4096); 0 = the model's training window */
+  int horizon;   /* m: predictions per push (0..1024) */
+  int threads;   /* threads for one push; 0 or 1 = the calling thread only. More start
+                    spin-waiting workers at create, each keeping a core busy. */
+  int precision; /* dpmt_precision; 0 = fp32 */
 } dpmt_session_config;
 
 /* Bytes and alignment of the memory a session needs (including the session itself). */

@@ -49,8 +49,9 @@ class Model {
     check(dpmt_model_get_provenance(m_, key, &v));
     return v;
   }
-  size_t session_bytes(int window, int horizon, int threads = 1) const {
-    dpmt_session_config c{window, horizon, threads};
+  size_t session_bytes(int window, int horizon, int threads = 1,
+                       dpmt_precision precision = DPMT_PRECISION_FP32) const {
+    dpmt_session_config c{window, horizon, threads, precision};
     size_t b = 0;
     check(dpmt_session_memory_size(m_, &c, &b, nullptr));
     return b;
@@ -63,8 +64,8 @@ class Model {
 class Session {
  public:
   Session(const Model& model, int window, int horizon, int threads = 1, void* memory = nullptr,
-          size_t memory_size = 0) {
-    dpmt_session_config c{window, horizon, threads};
+          size_t memory_size = 0, dpmt_precision precision = DPMT_PRECISION_FP32) {
+    dpmt_session_config c{window, horizon, threads, precision};
     check(dpmt_session_create(model.get(), &c, memory, memory_size, &s_));
   }
   ~Session() {

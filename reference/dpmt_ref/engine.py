@@ -27,11 +27,11 @@ class _Info(C.Structure):
                 ("split_heads", C.c_int), ("training_window", C.c_int), ("num_self_tests", C.c_int),
                 ("parameters", C.c_int64), ("conv_macs_per_slice", C.c_int64),
                 ("encoder_step_macs", C.c_int64), ("decoder_step_macs", C.c_int64),
-                ("kernels", C.c_char_p)]
+                ("kernels", C.c_char_p), ("bf16_available", C.c_int)]
 
 
 class _Config(C.Structure):
-    _fields_ = [("window", C.c_int), ("horizon", C.c_int), ("threads", C.c_int)]
+    _fields_ = [("window", C.c_int), ("horizon", C.c_int), ("threads", C.c_int), ("precision", C.c_int)]
 
 
 class _Slice(C.Structure):
@@ -47,6 +47,7 @@ class _Result(C.Structure):
 
 
 _lib = None
+PRECISIONS = {"fp32": 0, "bf16": 1}
 
 
 def library(path: str | None = None):
@@ -117,13 +118,13 @@ class Model:
         except Exception:
             pass
 
-    def session(self, window: int = 0, horizon: int = 10) -> "Session":
-        return Session(self, window, horizon)
+    def session(self, window: int = 0, horizon: int = 10, precision: str = "fp32", threads: int = 1) -> "Session":
+        return Session(self, window, horizon, precision, threads)
 
-    def run_window(self, slices: np.ndarray, horizon: int = 10):
+    def run_window(self, slices: np.ndarray, horizon: int = 10, precision: str = "fp32"):
         """slices (n, S, S) network inputs -> (estimates (n, 4), predictions (horizon, 4))."""
         s = np.ascontiguousarray(slices, dtype=np.float32)
-        with self.session(max(1, s.shape[0]), horizon) as sess:
+        with self.session(max(1, s.shape[0]), horizon, precision) as sess:
             return sess.run_window(s, horizon)
 
     def preprocess(self, pixels: np.ndarray, spacing_mm=(1.0, 1.0)):
@@ -136,11 +137,14 @@ class Model:
 
 
 class Session:
-    def __init__(self, model: Model, window: int = 0, horizon: int = 10):
+    def __init__(self, model: Model, window: int = 0, horizon: int = 10, precision: str = "fp32",
+                 threads: int = 1):
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {sorted(PRECISIONS)}")
         self._lib = model._lib
         self.model = model  # keeps the model alive
         self._h = C.c_void_p()
-        cfg = _Config(window, horizon, 1)
+        cfg = _Config(window, horizon, threads, PRECISIONS[precision])
         _check(self._lib.dpmt_session_create(model._h, C.byref(cfg), None, 0, C.byref(self._h)))
         self.horizon = horizon
 

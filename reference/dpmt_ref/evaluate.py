@@ -306,7 +306,7 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
              probe_per_speed: int = 8, seed: int = 7, trajectories=None, amplitude: float = 1.0,
              atlas_dir=None, batch: int = 32, n_est: int = N_EST, n_pred: int = N_PRED,
              init_range_deg: float = INIT_RANGE_DEG, motion_range_deg: float = MOTION_RANGE_DEG,
-             progress: bool = True) -> Evaluation:
+             progress: bool = True, precision: str = "fp32") -> Evaluation:
     """Run the evaluation (see the module doc) and return an :class:`Evaluation`."""
     t_start = time.perf_counter()
     model_path = Path(model_path)
@@ -350,7 +350,7 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
                   f"{'files' if trajectories is not None else 'speeds'} x {per_speed})"
                   f" + lost-slice probe on {probe_n} per group")
 
-    session = model.session(n_est, n_pred)
+    session = model.session(n_est, n_pred, precision)
     specs, geo, mse, zerr = [], [], [], []
     zv_geo, zv_mse, ar_geo, ar_mse = [], [], [], []
     oracle_zv, oracle_ar = [], []   # the baselines run on the true estimation poses
@@ -727,6 +727,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motion-range", type=float, default=MOTION_RANGE_DEG, metavar="DEG",
                    help="spline control values uniform in +-DEG (synthetic motion; the protocol uses 30)")
     p.add_argument("--batch", type=int, default=32, metavar="B", help="sequences rendered per batch")
+    p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
+                   help="engine arithmetic (bf16 needs AVX512-BF16)")
     p.add_argument("--quick", action="store_true",
                    help="tiny run for tests and smoke runs: first week only, 2 sequences per speed, "
                         "probe on 1")
@@ -745,7 +747,7 @@ def main(argv=None) -> int:
         ev = evaluate(args.model, weeks=weeks, per_speed=per_speed, probe_per_speed=probe,
                       seed=args.seed, trajectories=args.trajectories, amplitude=args.amplitude,
                       atlas_dir=args.atlas_dir, batch=args.batch, init_range_deg=args.init_range,
-                      motion_range_deg=args.motion_range)
+                      motion_range_deg=args.motion_range, precision=args.precision)
         out = write_outputs(ev, args.out)
     except (EvaluationError, FileNotFoundError, ValueError, OSError, RuntimeError) as e:
         msg = str(e).replace("\n", " ")

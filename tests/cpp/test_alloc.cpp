@@ -19,13 +19,18 @@ TEST(AllocCounter, CountsAllocations) {
 }
 
 TEST(NoAllocation, PushAdvanceRunWindow) {
-  for (const char* name : {"small", "paper"}) {
-    dpmt_model* m = load_test_model(name);
+  for (const char* name : {"small", "paper", "paper-bf16"}) {
+    const bool bf16 = std::string(name) == "paper-bf16";
+    dpmt_model* m = load_test_model(bf16 ? "paper" : name);
     ASSERT_NE(m, nullptr);
     dpmt_model_info info{};
     dpmt_model_get_info(m, &info);
     const int S = info.input_size;
-    dpmt_session_config cfg{10, 10, 1};
+    if (bf16 && !info.bf16_available) {
+      dpmt_model_destroy(&m);
+      continue;
+    }
+    dpmt_session_config cfg{10, 10, 1, bf16 ? DPMT_PRECISION_BF16 : DPMT_PRECISION_FP32};
     size_t bytes = 0, align = 0;
     ASSERT_EQ(dpmt_session_memory_size(m, &cfg, &bytes, &align), DPMT_OK);
     std::vector<float> px(size_t(S) * S), window(size_t(10) * S * S, 0.5f), est(40), pred(40);
@@ -73,7 +78,7 @@ TEST(NoAllocation, PushAdvanceRunWindow) {
 TEST(NoSystemCalls, PushUnderSeccompStrict) {
   dpmt_model* m = load_test_model("small");
   ASSERT_NE(m, nullptr);
-  dpmt_session_config cfg{10, 10, 1};
+  dpmt_session_config cfg{10, 10, 1, DPMT_PRECISION_FP32};
   dpmt_session* s = nullptr;
   ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);
   std::vector<float> px(64 * 64);

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <random>
 #include <vector>
@@ -193,4 +194,73 @@ TEST(Kernels, PointwiseAvx512MatchesReference) {
   tanh_f32_ref(a.data(), int(a.size()));
   tanh_f32_avx512(b.data(), int(b.size()));
   for (size_t i = 0; i < x.size(); ++i) ASSERT_NEAR(b[i], a[i], 2e-7f) << "x=" << x[i];
+}
+
+namespace {
+float round_bf16(float f) {  // round to nearest even, as the engine packs weights
+  uint32_t u;
+  std::memcpy(&u, &f, 4);
+  u += 0x7fffu + ((u >> 16) & 1u);
+  u &= 0xffff0000u;
+  float r;
+  std::memcpy(&r, &u, 4);
+  return r;
+}
+}  // namespace
+
+// bf16 kernels against the fp32 reference run on bf16-rounded weights and inputs: only the
+// summation order may differ, so the tolerance stays tight and a wrong pairing fails.
+TEST(Kernels, Bf16ConvAndMatvecMatchRoundedReference) {
+  if (!cpu_has_avx512_bf16()) GTEST_SKIP() << "CPU has no AVX512-BF16";
+  std::mt19937 g(7);
+  int cm_cases = 0;
+  for (const ConvCase& c : kConvCases) {
+    const ConvShape s = shape_of(c);
+    auto x = randv(size_t(s.in_channels) * s.in_h * s.in_w, g);
+    auto w = randv(size_t(s.out_channels) * s.K(), g, -0.3f, 0.3f);
+    auto b = randv(size_t(s.out_channels), g);
+    auto sl = randv(size_t(s.out_channels), g, -0.2f, 0.5f);
+    std::vector<float> xr = x, wr = w;
+    for (float& v : xr) v = round_bf16(v);
+    for (float& v : wr) v = round_bf16(v);
+    const size_t ny = size_t(s.out_channels) * s.P();
+    std::vector<float> ref(ny, NAN), opt(ny, NAN);
+    conv2d_f32_ref(s, xr.data(), wr.data(), b.data(), sl.data(), ref.data());
+    std::vector<uint32_t> packed(conv2d_bf16_packed_weight_words(s));
+    conv2d_bf16_pack_weights(s, w.data(), packed.data());
+    std::vector<float> scratch(conv2d_bf16_scratch_floats(s));
+    const int items = conv2d_f32_avx512_work_items(s);
+    conv2d_bf16_avx512(s, x.data(), packed.data(), b.data(), sl.data(), opt.data(), scratch.data(), 0, items);
+    for (size_t i = 0; i < ny; ++i)
+      ASSERT_NEAR(opt[i], ref[i], 1e-4f * (1.f + std::fabs(ref[i]))) << "pixel-tile bf16, element " << i
+                                                                       << ", case cin=" << c.cin << " cout=" << c.cout;
+    if (!conv2d_cm_applicable(s)) continue;
+    ++cm_cases;
+    std::vector<uint32_t> cmp(conv2d_cm_bf16_packed_weight_words(s)), colb(conv2d_cm_bf16_col_words(s));
+    std::vector<float> col(conv2d_cm_col_floats(s)), opt2(ny, NAN);
+    conv2d_cm_bf16_pack_weights(s, w.data(), cmp.data());
+    conv2d_cm_im2col(s, x.data(), col.data());
+    conv2d_cm_bf16_convert_col(s, col.data(), colb.data());
+    conv2d_cm_bf16_avx512(s, colb.data(), cmp.data(), b.data(), sl.data(), opt2.data(), 0,
+                          conv2d_cm_f32_avx512_work_items(s));
+    for (size_t i = 0; i < ny; ++i)
+      ASSERT_NEAR(opt2[i], ref[i], 1e-4f * (1.f + std::fabs(ref[i]))) << "channel-major bf16, element " << i;
+  }
+  EXPECT_GE(cm_cases, 2);
+  for (int rows : {1, 5, 64, 2048}) {
+    for (int cols : {1, 4, 31, 32, 33, 512}) {
+      auto W = randv(size_t(rows) * cols, g), x = randv(size_t(cols), g), b = randv(size_t(rows), g);
+      std::vector<float> Wr = W, xr = x;
+      for (float& v : Wr) v = round_bf16(v);
+      for (float& v : xr) v = round_bf16(v);
+      std::vector<float> ref(size_t(rows), NAN), opt(size_t(rows), NAN);
+      matvec_f32_ref(Wr.data(), cols, xr.data(), b.data(), ref.data(), 0, rows);
+      std::vector<uint32_t> Wb(size_t(rows) * matvec_bf16_row_words(cols)), xb(matvec_bf16_row_words(cols) + 16);
+      matvec_bf16_pack(W.data(), rows, cols, Wb.data());
+      matvec_bf16_convert_x(x.data(), cols, xb.data());
+      matvec_bf16_avx512(Wb.data(), cols, xb.data(), b.data(), opt.data(), 0, rows);
+      for (int r = 0; r < rows; ++r)
+        ASSERT_NEAR(opt[r], ref[r], 1e-4f * (1.f + std::fabs(ref[r]))) << rows << "x" << cols << " row " << r;
+    }
+  }
 }

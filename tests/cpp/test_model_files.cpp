@@ -196,7 +196,7 @@ TEST(ModelApi, NullArgumentsAndDestroyWithSessions) {
   EXPECT_EQ(dpmt_model_get_info(nullptr, &info), DPMT_ERR_INVALID_ARGUMENT);
   m = load_test_model("small");
   ASSERT_NE(m, nullptr);
-  dpmt_session_config cfg{10, 5, 1};
+  dpmt_session_config cfg{10, 5, 1, DPMT_PRECISION_FP32};
   dpmt_session* s = nullptr;
   ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
   EXPECT_EQ(dpmt_model_destroy(&m), DPMT_ERR_STATE);

@@ -47,7 +47,7 @@ dpmt_slice as_slice(const std::vector<float>& px, int S, float spacing) {
 }
 
 dpmt_session* make_session(dpmt_model* m, int W, int H) {
-  dpmt_session_config cfg{W, H, 1};
+  dpmt_session_config cfg{W, H, 1, DPMT_PRECISION_FP32};
   dpmt_session* s = nullptr;
   EXPECT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
   return s;
@@ -153,7 +153,7 @@ TEST(Session, ConcurrentSessionsEqualSequential) {
 TEST(Session, CallerProvidedMemory) {
   Fixture f;
   ASSERT_NE(f.model, nullptr);
-  dpmt_session_config cfg{10, 10, 1};
+  dpmt_session_config cfg{10, 10, 1, DPMT_PRECISION_FP32};
   size_t bytes = 0, align = 0;
   ASSERT_EQ(dpmt_session_memory_size(f.model, &cfg, &bytes, &align), DPMT_OK);
   ASSERT_GT(bytes, 0u);
@@ -195,10 +195,10 @@ TEST(Session, CallsOutOfOrderReturnStatus) {
   EXPECT_EQ(s, nullptr);
   EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_ERR_STATE);  // push after destroy
   EXPECT_EQ(dpmt_session_destroy(&s), DPMT_ERR_INVALID_ARGUMENT);
-  dpmt_session_config bad{-1, 3, 1};
+  dpmt_session_config bad{-1, 3, 1, DPMT_PRECISION_FP32};
   EXPECT_EQ(dpmt_session_create(f.model, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
   EXPECT_NE(std::string(dpmt_last_error()).find("window"), std::string::npos);
-  bad = {10, 5000, 1};
+  bad = {10, 5000, 1, DPMT_PRECISION_FP32};
   EXPECT_EQ(dpmt_session_create(f.model, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
   EXPECT_EQ(dpmt_session_create(nullptr, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
   s = make_session(f.model, 4, 3);
@@ -287,7 +287,7 @@ TEST(Session, TwoThreadsBitIdenticalToOne) {
     auto slices = make_slices(f.S, 13, 21, {2});
     std::vector<float> out[2];
     for (int threads = 1; threads <= 2; ++threads) {
-      dpmt_session_config cfg{10, 10, threads};
+      dpmt_session_config cfg{10, 10, threads, DPMT_PRECISION_FP32};
       dpmt_session* s = nullptr;
       ASSERT_EQ(dpmt_session_create(f.model, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
       out[threads - 1] = run_stream(s, slices, f.S, threads == 2);
@@ -309,7 +309,7 @@ TEST(Session, ConcurrentTwoThreadSessions) {
   std::vector<std::thread> th;
   for (int i = 0; i < 3; ++i)
     th.emplace_back([&, i] {
-      dpmt_session_config cfg{10, 10, 2};
+      dpmt_session_config cfg{10, 10, 2, DPMT_PRECISION_FP32};
       dpmt_session* s = nullptr;
       if (dpmt_session_create(f.model, &cfg, nullptr, 0, &s) != DPMT_OK) return;
       got[size_t(i)] = run_stream(s, slices, f.S, true);
@@ -320,4 +320,36 @@ TEST(Session, ConcurrentTwoThreadSessions) {
     ASSERT_EQ(got[size_t(i)].size(), expected.size());
     EXPECT_EQ(0, std::memcmp(got[size_t(i)].data(), expected.data(), expected.size() * sizeof(float)));
   }
+}
+
+TEST(Session, Bf16StreamingExactAndCloseToFp32) {
+  Fixture f("paper");
+  ASSERT_NE(f.model, nullptr);
+  dpmt_model_info info{};
+  dpmt_model_get_info(f.model, &info);
+  dpmt_session_config bad{10, 10, 1, 7};
+  dpmt_session* s = nullptr;
+  EXPECT_EQ(dpmt_session_create(f.model, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
+  if (!info.bf16_available) {
+    dpmt_session_config b{10, 10, 1, DPMT_PRECISION_BF16};
+    EXPECT_EQ(dpmt_session_create(f.model, &b, nullptr, 0, &s), DPMT_ERR_UNSUPPORTED);
+    GTEST_SKIP() << "CPU has no AVX512-BF16: bf16 sessions are refused with DPMT_ERR_UNSUPPORTED";
+  }
+  auto slices = make_slices(f.S, 12, 44, {3});
+  std::vector<float> out[3];
+  const int threads[3] = {1, 2, 1};
+  const int prec[3] = {DPMT_PRECISION_BF16, DPMT_PRECISION_BF16, DPMT_PRECISION_FP32};
+  for (int i = 0; i < 3; ++i) {
+    dpmt_session_config cfg{10, 10, threads[i], prec[i]};
+    ASSERT_EQ(dpmt_session_create(f.model, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
+    out[i] = run_stream(s, slices, f.S, i == 1);
+    dpmt_session_destroy(&s);
+  }
+  EXPECT_EQ(0, std::memcmp(out[0].data(), out[1].data(), out[0].size() * sizeof(float)))
+      << "bf16 with 2 threads differs from 1 thread";
+  float worst = 0.f;
+  for (size_t i = 0; i < out[0].size(); ++i) worst = std::max(worst, std::fabs(out[0][i] - out[2][i]));
+  EXPECT_GT(worst, 0.f) << "bf16 gave exactly the fp32 results: it did not run";
+  EXPECT_LT(worst, 0.5f) << "bf16 far from fp32 on the paper configuration";
+  std::printf("paper config, random weights: max |bf16 - fp32| over all outputs %.4g\n", double(worst));
 }
