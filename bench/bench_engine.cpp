@@ -86,37 +86,6 @@ void BM_FullWindow(benchmark::State& st) {
 }
 BENCHMARK(BM_FullWindow)->Unit(benchmark::kMillisecond)->UseRealTime();
 
-void BM_ConvBlock(benchmark::State& st) {
-  const auto& M = internal_model();
-  const size_t bi = size_t(st.range(0));
-  if (bi >= M.blocks.size()) {
-    st.SkipWithError("no such block");
-    return;
-  }
-  const auto& b = M.blocks[bi];
-  std::vector<float> x(size_t(b.shape.in_channels) * b.shape.in_h * b.shape.in_w, 0.5f);
-  std::vector<float> y(size_t(b.shape.out_channels) * b.shape.P());
-  std::vector<float> pooled(y.size());
-  std::vector<float> scratch(dpmt::kernels::conv2d_f32_avx512_scratch_floats(b.shape) + 16);
-  std::vector<float> col(dpmt::kernels::conv2d_cm_col_floats(b.shape));
-  for (auto _ : st) {
-    if (M.avx512 && b.channel_major) {
-      dpmt::kernels::conv2d_cm_im2col(b.shape, x.data(), col.data());
-      dpmt::kernels::conv2d_cm_f32_avx512(b.shape, col.data(), b.packed.data(), b.bias.data(), b.slope.data(),
-                                          y.data(), 0, dpmt::kernels::conv2d_cm_f32_avx512_work_items(b.shape));
-    } else if (M.avx512)
-      dpmt::kernels::conv2d_f32_avx512(b.shape, x.data(), b.packed.data(), b.bias.data(), b.slope.data(),
-                                       y.data(), scratch.data(), 0,
-                                       dpmt::kernels::conv2d_f32_avx512_work_items(b.shape));
-    else
-      dpmt::kernels::conv2d_f32_ref(b.shape, x.data(), b.weight.data(), b.bias.data(), b.slope.data(), y.data());
-    if (b.pool) dpmt::kernels::maxpool2x2_f32_ref(b.shape.out_channels, b.shape.out_h, b.shape.out_w, y.data(), pooled.data());
-    benchmark::DoNotOptimize(y.data());
-  }
-  st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(b.macs()), benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
-  st.SetLabel("block " + std::to_string(bi + 1) + (b.channel_major ? " channel-major" : " pixel-tiles"));
-}
-BENCHMARK(BM_ConvBlock)->DenseRange(0, 5)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 // Encoder step: recurrent matrix-vector (4H x H) + gates + estimation heads, via the session:
 // pushes into a window of 1 isolate CNN + step + heads; the difference to BM_ConvBlock sums is
@@ -184,13 +153,37 @@ struct StageSession {
   dpmt::engine::Session* s;
   StageSession() {
     const auto& M = internal_model();
-    auto plan = dpmt::engine::plan_session(M, 10, 10, 1);
+    auto plan = dpmt::engine::plan_session(M, 10, 10, 1,
+                                           std::getenv("DPMT_BENCH_BF16") ? DPMT_PRECISION_BF16 : DPMT_PRECISION_FP32);
     arena.resize(plan.total_bytes + 64);
     void* base = arena.data() + (64 - reinterpret_cast<uintptr_t>(arena.data()) % 64) % 64;
     s = dpmt::engine::Session::create_in(M, plan, base);
     for (int i = 0; i < 10; ++i) s->push_canvas(nullptr, 10, nullptr);
   }
 };
+
+// One conv block (+ its pool) through the session's kernel choice: pixel tiles or
+// channel-major; DPMT_BENCH_BF16=1 for the bf16 variants.
+void BM_ConvBlock(benchmark::State& st) {
+  StageSession ss;
+  const auto& M = internal_model();
+  const size_t bi = size_t(st.range(0));
+  if (bi >= M.blocks.size()) {
+    st.SkipWithError("no such block");
+    return;
+  }
+  const auto& b = M.blocks[bi];
+  for (auto _ : st) {
+    ss.s->conv_block(b, ss.s->act0, ss.s->act1);
+    if (b.pool) dpmt::kernels::maxpool2x2_f32_ref(b.shape.out_channels, b.shape.out_h, b.shape.out_w, ss.s->act1, ss.s->act0);
+    benchmark::DoNotOptimize(ss.s->act0);
+  }
+  st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(b.macs()), benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
+  st.SetLabel("block " + std::to_string(bi + 1) +
+              (b.channel_major ? " channel-major" : " pixel-tiles") +
+              (ss.s->plan.bf16 ? " bf16" : ""));
+}
+BENCHMARK(BM_ConvBlock)->DenseRange(0, 5)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 void BM_SpatialEncoder(benchmark::State& st) {
   StageSession ss;

@@ -142,57 +142,62 @@ void Session::reset() {
   std::memset(prefix_c, 0, H * sizeof(float));
 }
 
+void Session::conv_block(const ConvBlockW& b, const float* cur, float* dst) {
+  const Model& m = *model;
+  if (plan.bf16 && b.channel_major) {
+    kernels::conv2d_cm_im2col(b.shape, cur, col);
+    kernels::conv2d_cm_bf16_convert_col(b.shape, col, colb);
+    auto run = [&](int i0, int i1, int) {
+      kernels::conv2d_cm_bf16_avx512(b.shape, colb, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
+    };
+    const int items = kernels::conv2d_cm_f32_avx512_work_items(b.shape);
+    if (pool)
+      pool->parallel_for(items, run);
+    else
+      run(0, items, 0);
+  } else if (plan.bf16) {
+    auto run = [&](int i0, int i1, int t) {
+      kernels::conv2d_bf16_avx512(b.shape, cur, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst,
+                                  scratch + size_t(t) * plan.scratch_per_thread, i0, i1);
+    };
+    const int items = kernels::conv2d_f32_avx512_work_items(b.shape);
+    if (pool)
+      pool->parallel_for(items, run);
+    else
+      run(0, items, 0);
+  } else if (m.avx512 && b.channel_major) {
+    kernels::conv2d_cm_im2col(b.shape, cur, col);
+    const int items = kernels::conv2d_cm_f32_avx512_work_items(b.shape);
+    auto run = [&](int i0, int i1, int) {
+      kernels::conv2d_cm_f32_avx512(b.shape, col, b.packed.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
+    };
+    if (pool)
+      pool->parallel_for(items, run);
+    else
+      run(0, items, 0);
+  } else if (m.avx512) {
+    const int items = kernels::conv2d_f32_avx512_work_items(b.shape);
+    if (pool) {
+      const size_t per_thread = plan.scratch_per_thread;
+      pool->parallel_for(items, [&](int i0, int i1, int t) {
+        kernels::conv2d_f32_avx512(b.shape, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst,
+                                   scratch + size_t(t) * per_thread, i0, i1);
+      });
+    } else {
+      kernels::conv2d_f32_avx512(b.shape, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst,
+                                 scratch, 0, items);
+    }
+  } else {
+    kernels::conv2d_f32_ref(b.shape, cur, b.weight.data(), b.bias.data(), b.slope.data(), dst);
+  }
+}
+
 void Session::encode_slice(const float* input, int slot) {
   const Model& m = *model;
   const float* cur = input;
   for (const ConvBlockW& b : m.blocks) {
     float* dst = (cur == act0) ? act1 : act0;
-    if (plan.bf16 && b.channel_major) {
-      kernels::conv2d_cm_im2col(b.shape, cur, col);
-      kernels::conv2d_cm_bf16_convert_col(b.shape, col, colb);
-      auto run = [&](int i0, int i1, int) {
-        kernels::conv2d_cm_bf16_avx512(b.shape, colb, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
-      };
-      const int items = kernels::conv2d_cm_f32_avx512_work_items(b.shape);
-      if (pool)
-        pool->parallel_for(items, run);
-      else
-        run(0, items, 0);
-    } else if (plan.bf16) {
-      auto run = [&](int i0, int i1, int t) {
-        kernels::conv2d_bf16_avx512(b.shape, cur, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst,
-                                    scratch + size_t(t) * plan.scratch_per_thread, i0, i1);
-      };
-      const int items = kernels::conv2d_f32_avx512_work_items(b.shape);
-      if (pool)
-        pool->parallel_for(items, run);
-      else
-        run(0, items, 0);
-    } else if (m.avx512 && b.channel_major) {
-      kernels::conv2d_cm_im2col(b.shape, cur, col);
-      const int items = kernels::conv2d_cm_f32_avx512_work_items(b.shape);
-      auto run = [&](int i0, int i1, int) {
-        kernels::conv2d_cm_f32_avx512(b.shape, col, b.packed.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
-      };
-      if (pool)
-        pool->parallel_for(items, run);
-      else
-        run(0, items, 0);
-    } else if (m.avx512) {
-      const int items = kernels::conv2d_f32_avx512_work_items(b.shape);
-      if (pool) {
-        const size_t per_thread = plan.scratch_per_thread;
-        pool->parallel_for(items, [&](int i0, int i1, int t) {
-          kernels::conv2d_f32_avx512(b.shape, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst,
-                                     scratch + size_t(t) * per_thread, i0, i1);
-        });
-      } else {
-        kernels::conv2d_f32_avx512(b.shape, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst,
-                                   scratch, 0, items);
-      }
-    } else {
-      kernels::conv2d_f32_ref(b.shape, cur, b.weight.data(), b.bias.data(), b.slope.data(), dst);
-    }
+    conv_block(b, cur, dst);
     cur = dst;
     if (b.pool) {
       float* pdst = (cur == act0) ? act1 : act0;

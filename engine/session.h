@@ -55,6 +55,7 @@ struct Session {
 
   // Stages of a push, public for the per-stage benchmarks.
   void encode_slice(const float* canvas, int slot);
+  void conv_block(const ConvBlockW& b, const float* in, float* out);  // conv + bias + PReLU
   void encoder_step(int slot, float* h, float* c);
   void heads(const HeadsW& w, const float* h, float* out) const;
   // y = W x + bias over `rows`, split across the pool's threads when it is worth it.
