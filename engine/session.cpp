@@ -264,6 +264,7 @@ void Session::heads(const HeadsW& w, const float* h, float* out) const {
 
 void Session::advance_prefix() {
   if (prefix_ready) return;
+  FlushDenormals ftz;
   // The next window is the newest W-1 slices, encoded again from zero state as in training.
   const int H = model->hidden();
   const int k = window_count() < plan.window ? window_count() : plan.window - 1;
@@ -295,6 +296,7 @@ void Session::decode(int horizon) {
 }
 
 dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* result) {
+  FlushDenormals ftz;
   const int W = plan.window;
   const int H = model->hidden();
   advance_prefix();  // no-op when the host already called it

@@ -9,6 +9,14 @@
 
 namespace dpmt::engine {
 
+#if defined(__x86_64__) || defined(__i386__)
+FlushDenormals::FlushDenormals() : saved_(_mm_getcsr()) { _mm_setcsr(saved_ | 0x8040u); }  // FTZ | DAZ
+FlushDenormals::~FlushDenormals() { _mm_setcsr(saved_); }
+#else
+FlushDenormals::FlushDenormals() : saved_(0) {}
+FlushDenormals::~FlushDenormals() {}
+#endif
+
 SpinPool::SpinPool(int threads) : threads_(threads < 1 ? 1 : threads), slots_(size_t(threads_ - 1)) {
   for (int i = 0; i + 1 < threads_; ++i) workers_.emplace_back([this, i] { worker(i); });
 }
@@ -19,6 +27,7 @@ SpinPool::~SpinPool() {
 }
 
 void SpinPool::worker(int index) {
+  FlushDenormals ftz;
   Slot& s = slots_[size_t(index)];
   uint64_t seen = 0;
   for (;;) {

@@ -353,3 +353,19 @@ TEST(Session, Bf16StreamingExactAndCloseToFp32) {
   EXPECT_LT(worst, 0.5f) << "bf16 far from fp32 on the paper configuration";
   std::printf("paper config, random weights: max |bf16 - fp32| over all outputs %.4g\n", double(worst));
 }
+
+#if defined(__x86_64__)
+#include <immintrin.h>
+TEST(Session, CallerFloatingPointModeRestored) {
+  Fixture f;
+  ASSERT_NE(f.model, nullptr);
+  dpmt_session* s = make_session(f.model, 10, 3);
+  const unsigned before = _mm_getcsr();
+  dpmt_result r{};
+  ASSERT_EQ(dpmt_session_push_lost(s, &r), DPMT_OK);
+  ASSERT_EQ(dpmt_session_push_lost(s, &r), DPMT_OK);
+  dpmt_session_advance(s);
+  EXPECT_EQ(_mm_getcsr(), before) << "push must not leave flush-to-zero set on the host thread";
+  dpmt_session_destroy(&s);
+}
+#endif
