@@ -100,7 +100,7 @@ int info_main(int argc, char** argv) {
               window, horizon, align);
   std::printf("                 + %" PRId64 " bytes of weights shared by all sessions\n",
               in.parameters * int64_t(sizeof(float)));
-  std::printf("kernels          %s\n", in.kernels);
+  std::printf("kernels          %s (bf16 sessions %s)\n", in.kernels, in.bf16_available ? "available" : "not available on this CPU");
   std::printf("self-tests       %d\n", in.num_self_tests);
   dpmt_model_destroy(&m);
   return 0;
