@@ -170,14 +170,21 @@ size_t conv2d_cm_packed_weight_floats(const ConvShape& s) {
   return size_t(panels_cm) * kConvCmChannels * size_t(s.K());
 }
 
-void conv2d_cm_pack_weights(const ConvShape& s, const float* weight, float* packed) {
-  const int K = s.K(), np = (s.out_channels + kConvCmChannels - 1) / kConvCmChannels;
+namespace {
+// Output channels in panels of `width`: packed[panel][k][lane], zero beyond the layer.
+void pack_panels(const ConvShape& s, const float* weight, float* packed, int width) {
+  const int K = s.K(), np = (s.out_channels + width - 1) / width;
   for (int pn = 0; pn < np; ++pn)
     for (int k = 0; k < K; ++k)
-      for (int j = 0; j < kConvCmChannels; ++j) {
-        const int n = pn * kConvCmChannels + j;
-        packed[(size_t(pn) * K + k) * kConvCmChannels + j] = n < s.out_channels ? weight[size_t(n) * K + k] : 0.f;
+      for (int j = 0; j < width; ++j) {
+        const int n = pn * width + j;
+        packed[(size_t(pn) * K + k) * width + j] = n < s.out_channels ? weight[size_t(n) * K + k] : 0.f;
       }
+}
+}  // namespace
+
+void conv2d_cm_pack_weights(const ConvShape& s, const float* weight, float* packed) {
+  pack_panels(s, weight, packed, kConvCmChannels);
 }
 
 size_t conv2d_cm_col_floats(const ConvShape& s) { return size_t(s.P()) * size_t(s.K()); }
@@ -272,16 +279,7 @@ size_t conv2d_packed_weight_floats(const ConvShape& s) {
 }
 
 void conv2d_pack_weights(const ConvShape& s, const float* weight, float* packed) {
-  const int K = s.K();
-  for (int pn = 0; pn < panels(s); ++pn) {
-    for (int k = 0; k < K; ++k) {
-      for (int r = 0; r < kConvPanelRows; ++r) {
-        const int n = pn * kConvPanelRows + r;
-        packed[(static_cast<size_t>(pn) * K + k) * kConvPanelRows + r] =
-            n < s.out_channels ? weight[static_cast<size_t>(n) * K + k] : 0.f;
-      }
-    }
-  }
+  pack_panels(s, weight, packed, kConvPanelRows);
 }
 
 size_t conv2d_f32_avx512_scratch_floats(const ConvShape& s) {

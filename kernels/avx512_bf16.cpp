@@ -51,16 +51,24 @@ size_t conv2d_bf16_packed_weight_words(const ConvShape& s) {
   return size_t(pix_panels(s)) * kConvPanelRows * size_t((s.K() + 1) / 2);
 }
 
-void conv2d_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
-  const int K = s.K(), K2 = (K + 1) / 2;
-  for (int pn = 0; pn < pix_panels(s); ++pn)
+namespace {
+// Output channels in panels of `width`: packed[panel][k2][lane] = (w[n][2k2], w[n][2k2+1]),
+// zero for channels and taps beyond the layer.
+void pack_pairs(const ConvShape& s, const float* weight, uint32_t* packed, int width) {
+  const int K = s.K(), K2 = (K + 1) / 2, np = (s.out_channels + width - 1) / width;
+  for (int pn = 0; pn < np; ++pn)
     for (int k2 = 0; k2 < K2; ++k2)
-      for (int r = 0; r < kConvPanelRows; ++r) {
-        const int n = pn * kConvPanelRows + r;
+      for (int j = 0; j < width; ++j) {
+        const int n = pn * width + j;
         const float lo = n < s.out_channels ? weight[size_t(n) * K + 2 * k2] : 0.f;
         const float hi = (n < s.out_channels && 2 * k2 + 1 < K) ? weight[size_t(n) * K + 2 * k2 + 1] : 0.f;
-        packed[(size_t(pn) * K2 + k2) * kConvPanelRows + r] = bf16_pair(lo, hi);
+        packed[(size_t(pn) * K2 + k2) * width + j] = bf16_pair(lo, hi);
       }
+}
+}  // namespace
+
+void conv2d_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
+  pack_pairs(s, weight, packed, kConvPanelRows);
 }
 
 size_t conv2d_bf16_scratch_floats(const ConvShape& s) {
@@ -126,15 +134,7 @@ size_t conv2d_cm_bf16_packed_weight_words(const ConvShape& s) {
 }
 
 void conv2d_cm_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
-  const int K = s.K(), K2 = (K + 1) / 2, np = (s.out_channels + kConvCmChannels - 1) / kConvCmChannels;
-  for (int pn = 0; pn < np; ++pn)
-    for (int k2 = 0; k2 < K2; ++k2)
-      for (int j = 0; j < kConvCmChannels; ++j) {
-        const int n = pn * kConvCmChannels + j;
-        const float lo = n < s.out_channels ? weight[size_t(n) * K + 2 * k2] : 0.f;
-        const float hi = (n < s.out_channels && 2 * k2 + 1 < K) ? weight[size_t(n) * K + 2 * k2 + 1] : 0.f;
-        packed[(size_t(pn) * K2 + k2) * kConvCmChannels + j] = bf16_pair(lo, hi);
-      }
+  pack_pairs(s, weight, packed, kConvCmChannels);
 }
 
 size_t conv2d_cm_bf16_col_words(const ConvShape& s) { return size_t(s.P()) * size_t((s.K() + 1) / 2); }
