@@ -15,7 +15,7 @@ inline int imax(int a, int b) { return a > b ? a : b; }
 inline int floor_div(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
 inline int ceil_div(int a, int b) { return -floor_div(-a, b); }
 inline int panels(const ConvShape& s) { return (s.out_channels + kConvPanelRows - 1) / kConvPanelRows; }
-inline int tiles(const ConvShape& s) { return (s.P() + kConvTilePixels - 1) / kConvTilePixels; }
+inline int tiles(const ConvShape& s) { return (s.P() + conv_tile_pixels(s) - 1) / conv_tile_pixels(s); }
 // Layers with few pixel tiles are split over output-channel chunks as well, so two
 // threads always find work.
 inline int panel_chunks(const ConvShape& s) { return tiles(s) >= 4 ? 1 : imin(panels(s), 4); }
@@ -27,15 +27,15 @@ void conv2d_f32_im2col_tile(const ConvShape& s, const float* x, int p0, float* c
   const int kk = s.kernel, P = s.P(), K = s.K();
   for (int k = 0; k < K; ++k) {
     const int ci = k / (kk * kk), ky = (k / kk) % kk, kx = k % kk;
-    float* dst = col + static_cast<size_t>(k) * kConvTilePixels;
+    float* dst = col + static_cast<size_t>(k) * conv_tile_pixels(s);
     int j = 0, p = p0;
-    while (j < kConvTilePixels) {
+    while (j < conv_tile_pixels(s)) {
       if (p >= P) {
-        std::memset(dst + j, 0, sizeof(float) * (kConvTilePixels - j));
+        std::memset(dst + j, 0, sizeof(float) * (conv_tile_pixels(s) - j));
         break;
       }
       const int oy = p / s.out_w, ox = p % s.out_w;
-      const int seg = imin(s.out_w - ox, kConvTilePixels - j);
+      const int seg = imin(s.out_w - ox, conv_tile_pixels(s) - j);
       const int iy = oy * s.stride - s.pad_top + ky;
       float* d = dst + j;
       if (iy < 0 || iy >= s.in_h) {
@@ -62,13 +62,13 @@ void conv2d_f32_im2col_tile(const ConvShape& s, const float* x, int p0, float* c
 namespace {
 
 // 8 output channels x 32 pixels, accumulated over all K taps, then bias + PReLU and store.
-void microkernel_8x32(int K, const float* a, const float* col, int rows, const float* bias,
+void microkernel_8x32(int K, int tp, const float* a, const float* col, int rows, const float* bias,
                       const float* slope, float* y, int P, int p) {
   __m512 acc[kConvPanelRows][2];
   for (int r = 0; r < kConvPanelRows; ++r) acc[r][0] = acc[r][1] = _mm512_setzero_ps();
   for (int k = 0; k < K; ++k) {
-    const __m512 c0 = _mm512_loadu_ps(col + static_cast<size_t>(k) * kConvTilePixels);
-    const __m512 c1 = _mm512_loadu_ps(col + static_cast<size_t>(k) * kConvTilePixels + 16);
+    const __m512 c0 = _mm512_loadu_ps(col + static_cast<size_t>(k) * tp);
+    const __m512 c1 = _mm512_loadu_ps(col + static_cast<size_t>(k) * tp + 16);
     const float* ak = a + static_cast<size_t>(k) * kConvPanelRows;
 #pragma GCC unroll 8
     for (int r = 0; r < kConvPanelRows; ++r) {
@@ -283,7 +283,7 @@ void conv2d_pack_weights(const ConvShape& s, const float* weight, float* packed)
 }
 
 size_t conv2d_f32_avx512_scratch_floats(const ConvShape& s) {
-  return static_cast<size_t>(s.K()) * kConvTilePixels;
+  return static_cast<size_t>(s.K()) * conv_tile_pixels(s);
 }
 
 int conv2d_f32_avx512_work_items(const ConvShape& s) { return tiles(s) * panel_chunks(s); }
@@ -295,15 +295,15 @@ void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
   const int per_chunk = (np + chunks - 1) / chunks;
   for (int item = item_begin; item < item_end; ++item) {
     const int tile = item / chunks, chunk = item % chunks;
-    const int p0 = tile * kConvTilePixels;
+    const int p0 = tile * conv_tile_pixels(s);
     conv2d_f32_im2col_tile(s, x, p0, scratch);
     const int pn_end = imin(np, (chunk + 1) * per_chunk);
     for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
       const int n0 = pn * kConvPanelRows;
       const int rows = imin(kConvPanelRows, s.out_channels - n0);
       const float* a = packed + static_cast<size_t>(pn) * K * kConvPanelRows;
-      for (int j = 0; j < kConvTilePixels && p0 + j < P; j += 32) {
-        microkernel_8x32(K, a, scratch + j, rows, bias + n0, slope + n0,
+      for (int j = 0; j < conv_tile_pixels(s) && p0 + j < P; j += 32) {
+        microkernel_8x32(K, conv_tile_pixels(s), a, scratch + j, rows, bias + n0, slope + n0,
                          y + static_cast<size_t>(n0) * P, P, p0 + j);
       }
     }

@@ -73,40 +73,40 @@ void conv2d_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t*
 
 size_t conv2d_bf16_scratch_floats(const ConvShape& s) {
   // fp32 im2col tile, then the bf16-pair tile
-  return conv2d_f32_avx512_scratch_floats(s) + size_t((s.K() + 1) / 2) * kConvTilePixels;
+  return conv2d_f32_avx512_scratch_floats(s) + size_t((s.K() + 1) / 2) * conv_tile_pixels(s);
 }
 
 void conv2d_bf16_avx512(const ConvShape& s, const float* x, const uint32_t* packed, const float* bias,
                         const float* slope, float* y, float* scratch, int item_begin, int item_end) {
   const int K = s.K(), K2 = (K + 1) / 2, P = s.P(), np = pix_panels(s);
-  const int tiles = (P + kConvTilePixels - 1) / kConvTilePixels;
+  const int tiles = (P + conv_tile_pixels(s) - 1) / conv_tile_pixels(s);
   const int chunks = tiles >= 4 ? 1 : imin(np, 4);
   const int per_chunk = (np + chunks - 1) / chunks;
   float* colf = scratch;
   uint32_t* colb = reinterpret_cast<uint32_t*>(scratch + conv2d_f32_avx512_scratch_floats(s));
   for (int item = item_begin; item < item_end; ++item) {
     const int tile = item / chunks, chunk = item % chunks;
-    const int p0 = tile * kConvTilePixels;
+    const int p0 = tile * conv_tile_pixels(s);
     conv2d_f32_im2col_tile(s, x, p0, colf);
     for (int k2 = 0; k2 < K2; ++k2) {
-      const float* e = colf + size_t(2 * k2) * kConvTilePixels;
+      const float* e = colf + size_t(2 * k2) * conv_tile_pixels(s);
       const bool has_odd = 2 * k2 + 1 < K;
-      for (int j = 0; j < kConvTilePixels; j += 16) {
+      for (int j = 0; j < conv_tile_pixels(s); j += 16) {
         const __m512 ev = _mm512_loadu_ps(e + j);
-        const __m512 od = has_odd ? _mm512_loadu_ps(e + kConvTilePixels + j) : _mm512_setzero_ps();
-        _mm512_storeu_si512(colb + size_t(k2) * kConvTilePixels + j, pair_rows(ev, od));
+        const __m512 od = has_odd ? _mm512_loadu_ps(e + conv_tile_pixels(s) + j) : _mm512_setzero_ps();
+        _mm512_storeu_si512(colb + size_t(k2) * conv_tile_pixels(s) + j, pair_rows(ev, od));
       }
     }
     const int pn_end = imin(np, (chunk + 1) * per_chunk);
     for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
       const int n0 = pn * kConvPanelRows, rows = imin(kConvPanelRows, s.out_channels - n0);
       const uint32_t* a = packed + size_t(pn) * K2 * kConvPanelRows;
-      for (int j = 0; j < kConvTilePixels && p0 + j < P; j += 32) {
+      for (int j = 0; j < conv_tile_pixels(s) && p0 + j < P; j += 32) {
         __m512 acc[kConvPanelRows][2];
         for (int r = 0; r < kConvPanelRows; ++r) acc[r][0] = acc[r][1] = _mm512_setzero_ps();
         for (int k2 = 0; k2 < K2; ++k2) {
-          const __m512bh c0 = (__m512bh)_mm512_loadu_si512(colb + size_t(k2) * kConvTilePixels + j);
-          const __m512bh c1 = (__m512bh)_mm512_loadu_si512(colb + size_t(k2) * kConvTilePixels + j + 16);
+          const __m512bh c0 = (__m512bh)_mm512_loadu_si512(colb + size_t(k2) * conv_tile_pixels(s) + j);
+          const __m512bh c1 = (__m512bh)_mm512_loadu_si512(colb + size_t(k2) * conv_tile_pixels(s) + j + 16);
           const uint32_t* ak = a + size_t(k2) * kConvPanelRows;
 #pragma GCC unroll 8
           for (int r = 0; r < kConvPanelRows; ++r) {

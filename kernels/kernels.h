@@ -27,10 +27,13 @@ void conv2d_f32_ref(const ConvShape& s, const float* x, const float* weight, con
 
 // Packed variant: output-channel panels of kConvPanelRows, weights [panel][K][rows].
 constexpr int kConvPanelRows = 8;
-constexpr int kConvTilePixels = 64;  // pixels per im2col tile (multiple of 32)
+// Pixels per im2col tile (a multiple of 32): wide tiles for the large early layers (fewer
+// passes over the weights), narrow ones where a layer has few pixels. Measured per block with
+// bench/dpmt_bench BM_ConvBlock.
+inline int conv_tile_pixels(const ConvShape& s) { return s.P() >= 512 ? 128 : 64; }
 size_t conv2d_packed_weight_floats(const ConvShape& s);
 void conv2d_pack_weights(const ConvShape& s, const float* weight, float* packed);
-// Scratch for one thread: K * kConvTilePixels floats.
+// Scratch for one thread: K * conv_tile_pixels(s) floats.
 size_t conv2d_f32_avx512_scratch_floats(const ConvShape& s);
 // Work items are (pixel tile) ranges so a caller can split them across threads.
 int conv2d_f32_avx512_work_items(const ConvShape& s);
@@ -52,7 +55,7 @@ int conv2d_cm_f32_avx512_work_items(const ConvShape& s);  // channel panels
 void conv2d_cm_f32_avx512(const ConvShape& s, const float* col, const float* packed, const float* bias,
                           const float* slope, float* y, int item_begin, int item_end);
 
-// The fp32 im2col of one pixel tile: col[k][j], kConvTilePixels wide (shared by the bf16 path).
+// The fp32 im2col of one pixel tile: col[k][j], conv_tile_pixels(s) wide (shared by the bf16 path).
 void conv2d_f32_im2col_tile(const ConvShape& s, const float* x, int p0, float* col);
 
 // ---------------------------------------------------------------- bf16 variants
