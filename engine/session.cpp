@@ -94,6 +94,8 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   p.dec_c = take(H);
   p.dec_x = take(DPMT_POSE_SIZE);
   p.head_tmp = take(2 * H);
+  p.lost_features = take(F);
+  p.lost_xproj = take(4 * H);
   p.buffer_floats = off;
   p.header_bytes = (sizeof(Session) + kArenaAlignment - 1) / kArenaAlignment * kArenaAlignment;
   p.total_bytes = p.header_bytes + off * sizeof(float);
@@ -130,6 +132,9 @@ Session* Session::create_in(const Model& model, const SessionPlan& plan, void* m
   s->dec_c = base + plan.dec_c;
   s->dec_x = base + plan.dec_x;
   s->head_tmp = base + plan.head_tmp;
+  s->lost_features = base + plan.lost_features;
+  s->lost_xproj = base + plan.lost_xproj;
+  s->lost_cached = false;
   s->reset();
   return s;
 }
@@ -302,11 +307,19 @@ dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* r
   advance_prefix();  // no-op when the host already called it
   const int k = window_count() < W ? window_count() : W - 1;  // prefix length
   const int slot = slot_of(pushed);
+  const size_t F = size_t(model->feature_size), H4 = 4 * size_t(H);
   if (input) {
     encode_slice(input, slot);
+  } else if (lost_cached) {
+    // An all-zero slice always encodes the same: computed once (at create), copied since.
+    std::memcpy(features + size_t(slot) * F, lost_features, F * sizeof(float));
+    std::memcpy(xproj + size_t(slot) * H4, lost_xproj, H4 * sizeof(float));
   } else {
     std::memset(canvas, 0, size_t(model->input_size) * model->input_size * sizeof(float));
     encode_slice(canvas, slot);
+    std::memcpy(lost_features, features + size_t(slot) * F, F * sizeof(float));
+    std::memcpy(lost_xproj, xproj + size_t(slot) * H4, H4 * sizeof(float));
+    lost_cached = true;
   }
   std::memcpy(enc_h, prefix_h, size_t(H) * sizeof(float));
   std::memcpy(enc_c, prefix_c, size_t(H) * sizeof(float));
