@@ -92,7 +92,6 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   p.pred = take(size_t(horizon) * DPMT_POSE_SIZE);
   p.dec_h = take(H);
   p.dec_c = take(H);
-  p.dec_x = take(DPMT_POSE_SIZE);
   p.head_tmp = take(2 * H);
   p.lost_features = take(F);
   p.lost_xproj = take(4 * H);
@@ -130,7 +129,6 @@ Session* Session::create_in(const Model& model, const SessionPlan& plan, void* m
   s->pred = base + plan.pred;
   s->dec_h = base + plan.dec_h;
   s->dec_c = base + plan.dec_c;
-  s->dec_x = base + plan.dec_x;
   s->head_tmp = base + plan.head_tmp;
   s->lost_features = base + plan.lost_features;
   s->lost_xproj = base + plan.lost_xproj;

@@ -19,7 +19,7 @@ struct SessionPlan {
   size_t total_bytes = 0;   // header + buffers
   // Buffer offsets in floats from the buffer base; each 64-byte aligned.
   size_t canvas, act0, act1, scratch, scratch_per_thread, col, colb, xb, features, xproj, enc_h, enc_c, gates, prefix_h, prefix_c,
-      prefix_est, est, pred, dec_h, dec_c, dec_x, head_tmp, lost_features, lost_xproj, buffer_floats;
+      prefix_est, est, pred, dec_h, dec_c, head_tmp, lost_features, lost_xproj, buffer_floats;
 };
 
 // Validates (window, horizon, threads) and lays out the arena. Throws Error.
@@ -40,7 +40,7 @@ struct Session {
   bool lost_cached;    // lost_features/lost_xproj hold the (constant) encoding of an all-zero slice
   uint32_t *colb, *xb;  // bf16 pairs: channel-major im2col, matrix-vector input
   float *canvas, *act0, *act1, *scratch, *col, *features, *xproj, *enc_h, *enc_c, *gates, *prefix_h,
-      *prefix_c, *prefix_est, *est, *pred, *dec_h, *dec_c, *dec_x, *head_tmp, *lost_features, *lost_xproj;
+      *prefix_c, *prefix_est, *est, *pred, *dec_h, *dec_c, *head_tmp, *lost_features, *lost_xproj;
 
   // Places a session at the start of `memory` (aligned, plan.total_bytes long).
   static Session* create_in(const Model& model, const SessionPlan& plan, void* memory);

@@ -369,3 +369,22 @@ TEST(Session, CallerFloatingPointModeRestored) {
   dpmt_session_destroy(&s);
 }
 #endif
+
+// Memory is a tested number: a session of the paper configuration (W 10, m 10) measured
+// 1,625,600 bytes when this test was written; growing it past the budget must be a decision.
+TEST(Session, MemoryBudget) {
+  Fixture f("paper");
+  ASSERT_NE(f.model, nullptr);
+  size_t bytes[3] = {0, 0, 0};
+  const dpmt_session_config cfgs[3] = {{10, 10, 1, DPMT_PRECISION_FP32}, {10, 10, 2, DPMT_PRECISION_FP32},
+                                       {20, 10, 1, DPMT_PRECISION_FP32}};
+  for (int i = 0; i < 3; ++i) ASSERT_EQ(dpmt_session_memory_size(f.model, &cfgs[i], &bytes[i], nullptr), DPMT_OK);
+  EXPECT_LE(bytes[0], size_t(1700000)) << "session arena grew";
+  EXPECT_GT(bytes[0], size_t(1000000)) << "suspiciously small: buffers missing from the plan?";
+  EXPECT_GT(bytes[1], bytes[0]) << "a second thread needs its own im2col tile";
+  // Ten more slices in the window add their features and input projections, 10 * (512 + 2048)
+  // floats, plus their estimates (a few hundred bytes with alignment).
+  const size_t per_slices = size_t(10) * (512 + 2048) * sizeof(float);
+  EXPECT_GE(bytes[2] - bytes[0], per_slices);
+  EXPECT_LE(bytes[2] - bytes[0], per_slices + 1024);
+}
