@@ -146,53 +146,33 @@ void Session::reset() {
 }
 
 void Session::conv_block(const ConvBlockW& b, const float* cur, float* dst) {
-  const Model& m = *model;
-  if (plan.bf16 && b.channel_major) {
-    kernels::conv2d_cm_im2col(b.shape, cur, col);
-    kernels::conv2d_cm_bf16_convert_col(b.shape, col, colb);
-    auto run = [&](int i0, int i1, int) {
-      kernels::conv2d_cm_bf16_avx512(b.shape, colb, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
-    };
-    const int items = kernels::conv2d_cm_f32_avx512_work_items(b.shape);
-    if (pool)
-      pool->parallel_for(items, run);
-    else
-      run(0, items, 0);
-  } else if (plan.bf16) {
-    auto run = [&](int i0, int i1, int t) {
-      kernels::conv2d_bf16_avx512(b.shape, cur, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst,
-                                  scratch + size_t(t) * plan.scratch_per_thread, i0, i1);
-    };
-    const int items = kernels::conv2d_f32_avx512_work_items(b.shape);
-    if (pool)
-      pool->parallel_for(items, run);
-    else
-      run(0, items, 0);
-  } else if (m.avx512 && b.channel_major) {
-    kernels::conv2d_cm_im2col(b.shape, cur, col);
-    const int items = kernels::conv2d_cm_f32_avx512_work_items(b.shape);
-    auto run = [&](int i0, int i1, int) {
-      kernels::conv2d_cm_f32_avx512(b.shape, col, b.packed.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
-    };
-    if (pool)
-      pool->parallel_for(items, run);
-    else
-      run(0, items, 0);
-  } else if (m.avx512) {
-    const int items = kernels::conv2d_f32_avx512_work_items(b.shape);
-    if (pool) {
-      const size_t per_thread = plan.scratch_per_thread;
-      pool->parallel_for(items, [&](int i0, int i1, int t) {
-        kernels::conv2d_f32_avx512(b.shape, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst,
-                                   scratch + size_t(t) * per_thread, i0, i1);
+  if (!model->avx512) {
+    kernels::conv2d_f32_ref(b.shape, cur, b.weight.data(), b.bias.data(), b.slope.data(), dst);
+    return;
+  }
+  const auto& S = b.shape;
+  if (b.channel_major) {  // one shared im2col of the whole (small) layer, then channel panels
+    kernels::conv2d_cm_im2col(S, cur, col);
+    if (plan.bf16) {
+      kernels::conv2d_cm_bf16_convert_col(S, col, colb);
+      parallel(kernels::conv2d_cm_f32_avx512_work_items(S), [&](int i0, int i1, int) {
+        kernels::conv2d_cm_bf16_avx512(S, colb, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
       });
     } else {
-      kernels::conv2d_f32_avx512(b.shape, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst,
-                                 scratch, 0, items);
+      parallel(kernels::conv2d_cm_f32_avx512_work_items(S), [&](int i0, int i1, int) {
+        kernels::conv2d_cm_f32_avx512(S, col, b.packed.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
+      });
     }
-  } else {
-    kernels::conv2d_f32_ref(b.shape, cur, b.weight.data(), b.bias.data(), b.slope.data(), dst);
+    return;
   }
+  // pixel tiles, each thread with its own im2col tile
+  parallel(kernels::conv2d_f32_avx512_work_items(S), [&](int i0, int i1, int t) {
+    float* tile = scratch + size_t(t) * plan.scratch_per_thread;
+    if (plan.bf16)
+      kernels::conv2d_bf16_avx512(S, cur, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst, tile, i0, i1);
+    else
+      kernels::conv2d_f32_avx512(S, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst, tile, i0, i1);
+  });
 }
 
 void Session::encode_slice(const float* input, int slot) {
@@ -217,9 +197,8 @@ void Session::encode_slice(const float* input, int slot) {
 }
 
 void Session::mv(const float* W, int cols, const float* x, const float* bias, float* y, int rows) const {
-  // Below ~64k multiply-adds the hand-off costs more than it saves.
-  if (pool && int64_t(rows) * cols >= 65536) {
-    pool->parallel_for(rows, [&](int r0, int r1, int) {
+  if (int64_t(rows) * cols >= kParallelMacs) {
+    parallel(rows, [&](int r0, int r1, int) {
       if (model->avx512)
         kernels::matvec_f32_avx512(W, cols, x, bias, y, r0, r1);
       else
@@ -236,8 +215,8 @@ void Session::mvb(const std::vector<uint32_t>& Wb, const float* W, int cols, con
   kernels::matvec_bf16_convert_x(x, cols, xb);
   const uint32_t* wb = Wb.data();
   auto run = [&](int r0, int r1, int) { kernels::matvec_bf16_avx512(wb, cols, xb, bias, y, r0, r1); };
-  if (pool && int64_t(rows) * cols >= 65536)
-    pool->parallel_for(rows, run);
+  if (int64_t(rows) * cols >= kParallelMacs)
+    parallel(rows, run);
   else
     run(0, rows, 0);
 }

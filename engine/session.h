@@ -59,6 +59,17 @@ struct Session {
   void conv_block(const ConvBlockW& b, const float* in, float* out);  // conv + bias + PReLU
   void encoder_step(int slot, float* h, float* c);
   void heads(const HeadsW& w, const float* h, float* out) const;
+  // Runs f(begin, end, thread) over [0, n): split across the pool, or on this thread.
+  template <typename F>
+  void parallel(int n, const F& f) const {
+    if (pool)
+      pool->parallel_for(n, f);
+    else if (n > 0)
+      f(0, n, 0);
+  }
+  // Below this many multiply-adds handing a matrix-vector product to the pool costs more than
+  // it saves.
+  static constexpr int64_t kParallelMacs = 65536;
   // y = W x + bias over `rows`, split across the pool's threads when it is worth it.
   void mv(const float* W, int cols, const float* x, const float* bias, float* y, int rows) const;
   // The same in bf16 when this session runs bf16 and Wb is packed, else fp32 with W.
