@@ -242,6 +242,7 @@ dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_conf
       try {
         s->pool = new dpmt::engine::SpinPool(p.threads);
       } catch (...) {
+        *reinterpret_cast<volatile uint64_t*>(&s->magic) = 0;  // never handed out
         std::free(owned);
         throw;
       }

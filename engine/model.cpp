@@ -318,34 +318,29 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
 
   const char* force = std::getenv("DPMT_KERNELS");
   model->avx512 = kernels::cpu_has_avx512() && !(force && std::strcmp(force, "reference") == 0);
+  model->bf16 = model->avx512 && kernels::cpu_has_avx512_bf16();
   if (model->avx512) {
     const bool allow_cm = !(force && std::strcmp(force, "pixel-tiles") == 0);
     for (ConvBlockW& b : model->blocks) {
+      // One layout decision per block; the bf16 weights use the same layout in pairs.
       b.channel_major = allow_cm && kernels::conv2d_cm_applicable(b.shape);
-      if (b.channel_major) {
-        b.packed.resize(kernels::conv2d_cm_packed_weight_floats(b.shape));
-        kernels::conv2d_cm_pack_weights(b.shape, b.weight.data(), b.packed.data());
-      } else {
-        b.packed.resize(kernels::conv2d_packed_weight_floats(b.shape));
-        kernels::conv2d_pack_weights(b.shape, b.weight.data(), b.packed.data());
-      }
+      const auto& S = b.shape;
+      b.packed.resize(b.channel_major ? kernels::conv2d_cm_packed_weight_floats(S)
+                                      : kernels::conv2d_packed_weight_floats(S));
+      (b.channel_major ? kernels::conv2d_cm_pack_weights : kernels::conv2d_pack_weights)(S, b.weight.data(),
+                                                                                        b.packed.data());
+      if (!model->bf16) continue;
+      b.packed_bf16.resize(b.channel_major ? kernels::conv2d_cm_bf16_packed_weight_words(S)
+                                           : kernels::conv2d_bf16_packed_weight_words(S));
+      (b.channel_major ? kernels::conv2d_cm_bf16_pack_weights : kernels::conv2d_bf16_pack_weights)(
+          S, b.weight.data(), b.packed_bf16.data());
     }
   }
-  model->bf16 = model->avx512 && kernels::cpu_has_avx512_bf16();
   if (model->bf16) {
     auto pack = [](const std::vector<float>& W, int rows, int cols, std::vector<uint32_t>& out) {
       out.resize(size_t(rows) * kernels::matvec_bf16_row_words(cols));
       kernels::matvec_bf16_pack(W.data(), rows, cols, out.data());
     };
-    for (ConvBlockW& b : model->blocks) {
-      if (b.channel_major) {
-        b.packed_bf16.resize(kernels::conv2d_cm_bf16_packed_weight_words(b.shape));
-        kernels::conv2d_cm_bf16_pack_weights(b.shape, b.weight.data(), b.packed_bf16.data());
-      } else {
-        b.packed_bf16.resize(kernels::conv2d_bf16_packed_weight_words(b.shape));
-        kernels::conv2d_bf16_pack_weights(b.shape, b.weight.data(), b.packed_bf16.data());
-      }
-    }
     for (LstmW* l : {&model->encoder, &model->decoder}) {
       if (l->input >= 64) pack(l->w_ih, 4 * l->hidden, l->input, l->w_ih_bf16);
       pack(l->w_hh, 4 * l->hidden, l->hidden, l->w_hh_bf16);

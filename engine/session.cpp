@@ -17,11 +17,11 @@ size_t align_floats(size_t n) {
 }
 
 void matvec(const Model& m, const float* W, int cols, const float* x, const float* bias, float* y,
-            int rows) {
+            int row_begin, int row_end) {
   if (m.avx512)
-    kernels::matvec_f32_avx512(W, cols, x, bias, y, 0, rows);
+    kernels::matvec_f32_avx512(W, cols, x, bias, y, row_begin, row_end);
   else
-    kernels::matvec_f32_ref(W, cols, x, bias, y, 0, rows);
+    kernels::matvec_f32_ref(W, cols, x, bias, y, row_begin, row_end);
 }
 
 void lstm_pointwise(const Model& m, int H, const float* gates, kernels::Gate g, float* c, float* h) {
@@ -197,16 +197,11 @@ void Session::encode_slice(const float* input, int slot) {
 }
 
 void Session::mv(const float* W, int cols, const float* x, const float* bias, float* y, int rows) const {
-  if (int64_t(rows) * cols >= kParallelMacs) {
-    parallel(rows, [&](int r0, int r1, int) {
-      if (model->avx512)
-        kernels::matvec_f32_avx512(W, cols, x, bias, y, r0, r1);
-      else
-        kernels::matvec_f32_ref(W, cols, x, bias, y, r0, r1);
-    });
-  } else {
-    matvec(*model, W, cols, x, bias, y, rows);
-  }
+  auto run = [&](int r0, int r1, int) { matvec(*model, W, cols, x, bias, y, r0, r1); };
+  if (int64_t(rows) * cols >= kParallelMacs)
+    parallel(rows, run);
+  else
+    run(0, rows, 0);
 }
 
 void Session::mvb(const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x, const float* bias,

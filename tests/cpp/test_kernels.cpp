@@ -37,6 +37,19 @@ ConvShape shape_of(const ConvCase& c) {
   return s;
 }
 
+// Random input, weights, bias and PReLU slopes (some negative) for one layer.
+struct ConvData {
+  std::vector<float> x, w, b, sl;
+};
+ConvData random_conv(const ConvShape& s, std::mt19937& g) {
+  ConvData d;
+  d.x = randv(size_t(s.in_channels) * s.in_h * s.in_w, g);
+  d.w = randv(size_t(s.out_channels) * s.K(), g, -0.3f, 0.3f);
+  d.b = randv(size_t(s.out_channels), g);
+  d.sl = randv(size_t(s.out_channels), g, -0.2f, 0.5f);
+  return d;
+}
+
 // The one list that drives the conv kernel tests (and mirrors bench/ shapes).
 const ConvCase kConvCases[] = {
     {1, 128, 32, 7, 2, 2, 3},   // paper block 1 (Keras same, stride 2)
@@ -58,10 +71,7 @@ TEST(Kernels, ConvAvx512MatchesReference) {
   std::mt19937 g(1);
   for (const ConvCase& c : kConvCases) {
     const ConvShape s = shape_of(c);
-    auto x = randv(size_t(s.in_channels) * s.in_h * s.in_w, g);
-    auto w = randv(size_t(s.out_channels) * s.K(), g, -0.3f, 0.3f);
-    auto b = randv(size_t(s.out_channels), g);
-    auto sl = randv(size_t(s.out_channels), g, -0.2f, 0.5f);
+    auto [x, w, b, sl] = random_conv(s, g);
     const size_t ny = size_t(s.out_channels) * s.P();
     std::vector<float> ref(ny, std::numeric_limits<float>::quiet_NaN()), opt = ref;
     conv2d_f32_ref(s, x.data(), w.data(), b.data(), sl.data(), ref.data());
@@ -95,10 +105,7 @@ TEST(Kernels, ConvChannelMajorAvx512MatchesReference) {
     const ConvShape s = shape_of(c);
     if (!conv2d_cm_applicable(s)) continue;
     ++covered;
-    auto x = randv(size_t(s.in_channels) * s.in_h * s.in_w, g);
-    auto w = randv(size_t(s.out_channels) * s.K(), g, -0.3f, 0.3f);
-    auto b = randv(size_t(s.out_channels), g);
-    auto sl = randv(size_t(s.out_channels), g, -0.2f, 0.5f);
+    auto [x, w, b, sl] = random_conv(s, g);
     const size_t ny = size_t(s.out_channels) * s.P();
     std::vector<float> ref(ny, NAN), opt(ny, NAN);
     conv2d_f32_ref(s, x.data(), w.data(), b.data(), sl.data(), ref.data());
@@ -216,10 +223,7 @@ TEST(Kernels, Bf16ConvAndMatvecMatchRoundedReference) {
   int cm_cases = 0;
   for (const ConvCase& c : kConvCases) {
     const ConvShape s = shape_of(c);
-    auto x = randv(size_t(s.in_channels) * s.in_h * s.in_w, g);
-    auto w = randv(size_t(s.out_channels) * s.K(), g, -0.3f, 0.3f);
-    auto b = randv(size_t(s.out_channels), g);
-    auto sl = randv(size_t(s.out_channels), g, -0.2f, 0.5f);
+    auto [x, w, b, sl] = random_conv(s, g);
     std::vector<float> xr = x, wr = w;
     for (float& v : xr) v = round_bf16(v);
     for (float& v : wr) v = round_bf16(v);
