@@ -50,6 +50,12 @@ const dpmt::engine::Model& internal_model() {
   return *m;
 }
 
+// DPMT_BENCH_THREADS=N runs every benchmark with N engine threads (default 1).
+int bench_threads() {
+  const char* t = std::getenv("DPMT_BENCH_THREADS");
+  return t ? std::atoi(t) : 1;
+}
+
 int input_size() {
   dpmt_model_info i{};
   dpmt_model_get_info(shared_model(), &i);
@@ -67,6 +73,7 @@ std::vector<float> random_slice(int S, unsigned seed) {
 void BM_FullWindow(benchmark::State& st) {
   const int S = input_size(), n = 10, m = 10;
   dpmt_session_config cfg{n, m, 1, DPMT_PRECISION_FP32};
+  cfg.threads = bench_threads();
   dpmt_session* s = nullptr;
   dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
   std::vector<float> win(size_t(n) * S * S);
@@ -92,6 +99,7 @@ BENCHMARK(BM_FullWindow)->Unit(benchmark::kMillisecond)->UseRealTime();
 // the step. Reported directly: a lost-slice push with horizon 0.
 void BM_PushNoDecoder(benchmark::State& st) {
   dpmt_session_config cfg{10, 0, 1, DPMT_PRECISION_FP32};
+  cfg.threads = bench_threads();
   dpmt_session* s = nullptr;
   dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
   dpmt_result r{};
@@ -109,6 +117,7 @@ void BM_StreamPush(benchmark::State& st) {
   const int S = input_size();
   const int m = int(st.range(0));
   dpmt_session_config cfg{10, m, 1, DPMT_PRECISION_FP32};
+  cfg.threads = bench_threads();
   dpmt_session* s = nullptr;
   dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
   std::vector<std::vector<float>> slices;
@@ -133,6 +142,7 @@ BENCHMARK(BM_StreamPush)->Arg(10)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 void BM_PrefixAdvance(benchmark::State& st) {
   dpmt_session_config cfg{10, 10, 1, DPMT_PRECISION_FP32};
+  cfg.threads = bench_threads();
   dpmt_session* s = nullptr;
   dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
   dpmt_result r{};
@@ -153,13 +163,15 @@ struct StageSession {
   dpmt::engine::Session* s;
   StageSession() {
     const auto& M = internal_model();
-    auto plan = dpmt::engine::plan_session(M, 10, 10, 1,
+    auto plan = dpmt::engine::plan_session(M, 10, 10, bench_threads(),
                                            std::getenv("DPMT_BENCH_BF16") ? DPMT_PRECISION_BF16 : DPMT_PRECISION_FP32);
     arena.resize(plan.total_bytes + 64);
     void* base = arena.data() + (64 - reinterpret_cast<uintptr_t>(arena.data()) % 64) % 64;
     s = dpmt::engine::Session::create_in(M, plan, base);
+    if (plan.threads > 1) s->pool = new dpmt::engine::SpinPool(plan.threads);
     for (int i = 0; i < 10; ++i) s->push_canvas(nullptr, 10, nullptr);
   }
+  ~StageSession() { delete s->pool; }
 };
 
 // One conv block (+ its pool) through the session's kernel choice: pixel tiles or
@@ -173,14 +185,18 @@ void BM_ConvBlock(benchmark::State& st) {
     return;
   }
   const auto& b = M.blocks[bi];
+  void* in = ss.s->block_input(int(bi));
   for (auto _ : st) {
-    ss.s->conv_block(b, ss.s->act0, ss.s->act1);
-    if (b.pool) dpmt::kernels::maxpool2x2_f32_ref(b.shape.out_channels, b.shape.out_h, b.shape.out_w, ss.s->act1, ss.s->act0);
+    ss.s->conv_block(int(bi), in ? in : ss.s->act0, ss.s->act1);
+    if (b.pool)
+      ss.s->relayout(b.shape.out_channels, b.shape.out_h, b.shape.out_w, true, ss.s->act1,
+                     ss.s->plan.block[bi].out, ss.s->act0,
+                     dpmt::kernels::Strided{b.out_w, size_t(b.out_h) * b.out_w, 0, false});
     benchmark::DoNotOptimize(ss.s->act0);
   }
   st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(b.macs()), benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
   st.SetLabel("block " + std::to_string(bi + 1) +
-              (b.channel_major ? " channel-major" : " pixel-tiles") +
+              (b.direct ? " direct" : b.channel_major ? " channel-major" : " pixel-tiles") +
               (ss.s->plan.bf16 ? " bf16" : ""));
 }
 BENCHMARK(BM_ConvBlock)->DenseRange(0, 5)->Unit(benchmark::kMicrosecond)->UseRealTime();

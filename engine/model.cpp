@@ -320,16 +320,34 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   model->avx512 = kernels::cpu_has_avx512() && !(force && std::strcmp(force, "reference") == 0);
   model->bf16 = model->avx512 && kernels::cpu_has_avx512_bf16();
   if (model->avx512) {
-    const bool allow_cm = !(force && std::strcmp(force, "pixel-tiles") == 0);
+    // DPMT_KERNELS=pixel-tiles: im2col pixel tiles everywhere; no-direct: the pixel-tile and
+    // channel-major kernels without the direct one; direct-first: direct wherever it applies.
+    // All for A/B measurements; the default picks per block.
+    const bool only_tiles = force && std::strcmp(force, "pixel-tiles") == 0;
+    const bool allow_direct = !only_tiles && !(force && std::strcmp(force, "no-direct") == 0);
+    const bool direct_first = force && std::strcmp(force, "direct-first") == 0;
     for (ConvBlockW& b : model->blocks) {
-      // One layout decision per block; the bf16 weights use the same layout in pairs.
-      b.channel_major = allow_cm && kernels::conv2d_cm_applicable(b.shape);
+      // One layout decision per block; the bf16 weights use the matching layout in pairs.
       const auto& S = b.shape;
+      const bool direct_ok = allow_direct && kernels::conv2d_direct_applicable(S);
+      // The direct kernel computes 32-pixel tiles of wide rows; where most of a tile would be
+      // junk (a 3x3 output: 9 of 32 pixels), the channel-major kernel wastes less. Measured with
+      // bench/dpmt_bench BM_ConvBlock: direct 194 vs channel-major 251 us on block 5 (49 of 64
+      // pixels useful), 361 vs 149 us on block 6 (9 of 32).
+      const int wide = S.out_h * (S.out_w + S.kernel - 1);
+      const bool direct_dense = direct_ok && 2 * S.P() >= (wide + 31) / 32 * 32;
+      b.channel_major = !only_tiles && kernels::conv2d_cm_applicable(S) && !((direct_first || direct_dense) && direct_ok);
+      b.direct = direct_ok && !b.channel_major;
       b.packed.resize(b.channel_major ? kernels::conv2d_cm_packed_weight_floats(S)
                                       : kernels::conv2d_packed_weight_floats(S));
       (b.channel_major ? kernels::conv2d_cm_pack_weights : kernels::conv2d_pack_weights)(S, b.weight.data(),
                                                                                         b.packed.data());
       if (!model->bf16) continue;
+      if (b.direct) {
+        b.packed_bf16.resize(kernels::conv2d_direct_bf16_packed_weight_words(S));
+        kernels::conv2d_direct_bf16_pack_weights(S, b.weight.data(), b.packed_bf16.data());
+        continue;
+      }
       b.packed_bf16.resize(b.channel_major ? kernels::conv2d_cm_bf16_packed_weight_words(S)
                                            : kernels::conv2d_bf16_packed_weight_words(S));
       (b.channel_major ? kernels::conv2d_cm_bf16_pack_weights : kernels::conv2d_bf16_pack_weights)(
@@ -377,14 +395,14 @@ size_t Model::max_activation_floats() const {
 size_t Model::conv_scratch_floats() const {
   size_t m = 0;
   for (const ConvBlockW& b : blocks)
-    if (!b.channel_major) m = std::max(m, kernels::conv2d_f32_avx512_scratch_floats(b.shape));
+    if (!b.channel_major && !b.direct) m = std::max(m, kernels::conv2d_f32_avx512_scratch_floats(b.shape));
   return m;
 }
 
 size_t Model::conv_bf16_scratch_floats() const {
   size_t m = 0;
   for (const ConvBlockW& b : blocks)
-    if (!b.channel_major) m = std::max(m, kernels::conv2d_bf16_scratch_floats(b.shape));
+    if (!b.channel_major && !b.direct) m = std::max(m, kernels::conv2d_bf16_scratch_floats(b.shape));
   return m;
 }
 

@@ -45,7 +45,10 @@ struct ConvBlockW {
   std::vector<float> weight;  // folded, [out][in][k][k]
   std::vector<float> packed;  // for the optimised kernel
   bool channel_major = false;  // packed for conv2d_cm (few pixels, many channels)
-  std::vector<uint32_t> packed_bf16;  // the same layout in bf16 pairs (when bf16 is available)
+  bool direct = false;         // stride 1: conv2d_direct over a zero-padded input (packed as pixel tiles)
+  // bf16 pairs (when bf16 is available): the same layout as `packed` along K, or for direct
+  // blocks along input-channel pairs.
+  std::vector<uint32_t> packed_bf16;
   std::vector<float> bias;    // folded
   std::vector<float> slope;   // PReLU
   int64_t macs() const { return int64_t(shape.K()) * shape.out_channels * shape.P(); }

@@ -38,6 +38,10 @@ void tanh_inplace(const Model& m, float* x, int n) {
     kernels::tanh_f32_ref(x, n);
 }
 
+bool same(const kernels::Strided& x, const kernels::Strided& y) {
+  return x.row == y.row && x.plane == y.plane && x.offset == y.offset && x.pairs == y.pairs;
+}
+
 }  // namespace
 
 SessionPlan plan_session(const Model& model, int window, int horizon, int threads, int precision) {
@@ -63,13 +67,47 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   p.threads = threads < 1 ? 1 : threads;
   const size_t S2 = size_t(model.input_size) * model.input_size;
   const size_t H = size_t(model.hidden()), F = size_t(model.feature_size);
-  const size_t act = model.max_activation_floats();
+  // Per-block layouts. Direct blocks read a zero-padded input (fp32, or bf16 channel pairs) and
+  // write "wide" rows; the others read and write compact planes.
+  size_t act = S2;
+  const bool avx = model.avx512;
+  for (size_t i = 0; i < model.blocks.size(); ++i) {
+    const ConvBlockW& b = model.blocks[i];
+    const auto& S = b.shape;
+    BlockPlan& bp = p.block[i];
+    bp.direct = avx && b.direct;
+    kernels::Strided compact_in{S.in_w, size_t(S.in_h) * S.in_w, 0, false};
+    if (bp.direct) {
+      const kernels::DirectGeom g = kernels::conv2d_direct_geom(S);
+      bp.in = kernels::Strided{g.Wp, g.in_plane, size_t(S.pad_top) * g.Wp + size_t(S.pad_left), p.bf16};
+      bp.out = kernels::Strided{g.Wp, g.out_plane, 0, false};
+      act = std::max(act, size_t(S.out_channels) * g.out_plane);
+    } else {
+      bp.in = compact_in;
+      bp.out = kernels::Strided{S.out_w, size_t(S.P()), 0, false};
+      act = std::max(act, size_t(S.out_channels) * S.P());
+    }
+    act = std::max(act, size_t(S.out_channels) * b.out_h * b.out_w);
+  }
+  act += kernels::kConvDirectSlack;  // a direct block may read past its last plane
   size_t off = 0;
   auto take = [&](size_t n) {
     size_t at = off;
     off += align_floats(n);
     return at;
   };
+  // Dedicated padded inputs: zeroed once at create; only their interiors are ever written, so
+  // the padding stays zero. Not needed when the producer's layout already is the input layout.
+  for (size_t i = 0; i < model.blocks.size(); ++i) {
+    BlockPlan& bp = p.block[i];
+    const auto& S = model.blocks[i].shape;
+    if (!bp.direct) continue;
+    // Block 1 reads the canvas, which has no slack; a block after an unpooled one may read its
+    // conv output in place when the layouts agree.
+    if (i > 0 && !model.blocks[i - 1].pool && same(p.block[i - 1].out, bp.in)) continue;
+    const size_t planes = bp.in.pairs ? size_t(S.in_channels + 1) / 2 : size_t(S.in_channels);
+    bp.in_buffer = take(planes * bp.in.plane + kernels::kConvDirectSlack);
+  }
   p.canvas = take(S2);
   p.act0 = take(act);
   p.act1 = take(act);
@@ -110,6 +148,7 @@ Session* Session::create_in(const Model& model, const SessionPlan& plan, void* m
   s->pool = nullptr;
   float* base = reinterpret_cast<float*>(static_cast<char*>(memory) + plan.header_bytes);
   std::memset(base, 0, plan.buffer_floats * sizeof(float));  // touch every page now, not on push
+  s->buffer_base = reinterpret_cast<char*>(base);
   s->canvas = base + plan.canvas;
   s->act0 = base + plan.act0;
   s->act1 = base + plan.act1;
@@ -145,12 +184,42 @@ void Session::reset() {
   std::memset(prefix_c, 0, H * sizeof(float));
 }
 
-void Session::conv_block(const ConvBlockW& b, const float* cur, float* dst) {
+void Session::relayout(int channels, int h, int w, bool pool, const float* x, const kernels::Strided& xs, void* y,
+                       const kernels::Strided& ys) const {
   if (!model->avx512) {
-    kernels::conv2d_f32_ref(b.shape, cur, b.weight.data(), b.bias.data(), b.slope.data(), dst);
+    kernels::relayout_f32_ref(channels, h, w, pool, x, xs, y, ys, 0, channels);
     return;
   }
+  // Split over channels (channel pairs when writing bf16 pairs), only when the layer is big
+  // enough to pay for the hand-off.
+  const int unit = ys.pairs ? 2 : 1, units = (channels + unit - 1) / unit;
+  auto run = [&](int u0, int u1, int) {
+    kernels::relayout_f32_avx512(channels, h, w, pool, x, xs, y, ys, u0 * unit, std::min(channels, u1 * unit));
+  };
+  if (int64_t(channels) * h * w >= 16384)
+    parallel(units, run);
+  else
+    run(0, units, 0);
+}
+
+void Session::conv_block(int bi, const void* in, float* dst) {
+  const ConvBlockW& b = model->blocks[size_t(bi)];
   const auto& S = b.shape;
+  const float* cur = static_cast<const float*>(in);
+  if (!model->avx512) {
+    kernels::conv2d_f32_ref(S, cur, b.weight.data(), b.bias.data(), b.slope.data(), dst);
+    return;
+  }
+  if (plan.block[bi].direct) {  // implicit GEMM over the zero-padded input, no im2col
+    parallel(kernels::conv2d_direct_work_items(S), [&](int i0, int i1, int) {
+      if (plan.bf16)
+        kernels::conv2d_direct_bf16_avx512(S, static_cast<const uint32_t*>(in), b.packed_bf16.data(), b.bias.data(),
+                                           b.slope.data(), dst, i0, i1);
+      else
+        kernels::conv2d_direct_f32_avx512(S, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
+    });
+    return;
+  }
   if (b.channel_major) {  // one shared im2col of the whole (small) layer, then channel panels
     kernels::conv2d_cm_im2col(S, cur, col);
     if (plan.bf16) {
@@ -175,22 +244,55 @@ void Session::conv_block(const ConvBlockW& b, const float* cur, float* dst) {
   });
 }
 
+void* Session::block_input(int bi) const {
+  const size_t off = plan.block[bi].in_buffer;
+  return off == BlockPlan::kNoBuffer ? nullptr : buffer_base + off * sizeof(float);
+}
+
 void Session::encode_slice(const float* input, int slot) {
   const Model& m = *model;
-  const float* cur = input;
-  for (const ConvBlockW& b : m.blocks) {
-    float* dst = (cur == act0) ? act1 : act0;
-    conv_block(b, cur, dst);
-    cur = dst;
-    if (b.pool) {
-      float* pdst = (cur == act0) ? act1 : act0;
-      kernels::maxpool2x2_f32_ref(b.shape.out_channels, b.shape.out_h, b.shape.out_w, cur, pdst);
-      cur = pdst;
-    }
-  }
+  const int nb = int(m.blocks.size());
   const size_t F = size_t(m.feature_size), H4 = 4 * size_t(m.hidden());
   float* f = features + size_t(slot) * F;
-  std::memcpy(f, cur, F * sizeof(float));
+  // `cur` holds the current activation in layout `cur_l`; each block's input is brought into
+  // its own layout (a copy, or the previous block's pool writing there directly).
+  const void* cur = input;
+  const auto& S0 = m.blocks[0].shape;
+  kernels::Strided cur_l{S0.in_w, size_t(S0.in_h) * S0.in_w, 0, false};
+  for (int bi = 0; bi < nb; ++bi) {
+    const ConvBlockW& b = m.blocks[size_t(bi)];
+    const BlockPlan& bp = plan.block[bi];
+    void* own = block_input(bi);
+    if (own ? cur != own : !same(cur_l, bp.in)) {
+      void* in = own ? own : (cur == act0 ? act1 : act0);
+      relayout(b.shape.in_channels, b.shape.in_h, b.shape.in_w, false, static_cast<const float*>(cur), cur_l, in,
+               bp.in);
+      cur = in;
+      cur_l = bp.in;
+    }
+    float* dst = (cur == act0) ? act1 : act0;
+    conv_block(bi, cur, dst);
+    cur = dst;
+    cur_l = bp.out;
+    const bool last = bi + 1 == nb;
+    if (!b.pool && !last) continue;  // the next block copies it into its own layout if it must
+    // Pool (or compact the last block's output) straight into the next input layout.
+    kernels::Strided next_l;
+    void* target;
+    if (last) {
+      next_l = kernels::Strided{b.out_w, size_t(b.out_h) * b.out_w, 0, false};
+      target = f;
+    } else if (void* in = block_input(bi + 1)) {
+      next_l = plan.block[bi + 1].in;
+      target = in;
+    } else {
+      next_l = kernels::Strided{b.out_w, size_t(b.out_h) * b.out_w, 0, false};
+      target = (dst == act0) ? act1 : act0;
+    }
+    relayout(b.shape.out_channels, b.shape.out_h, b.shape.out_w, b.pool, dst, cur_l, target, next_l);
+    cur = target;
+    cur_l = next_l;
+  }
   // The input projection depends on the slice alone: computed once, kept with the slice.
   mvb(m.encoder.w_ih_bf16, m.encoder.w_ih.data(), int(F), f, m.encoder.bias.data(), xproj + size_t(slot) * H4,
          int(H4));

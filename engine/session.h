@@ -12,8 +12,17 @@
 
 namespace dpmt::engine {
 
+// Where one conv block reads its input and writes its conv output (before the pool).
+struct BlockPlan {
+  static constexpr size_t kNoBuffer = ~size_t(0);
+  kernels::Strided in, out;
+  size_t in_buffer = kNoBuffer;  // float offset of a dedicated zero-padded input buffer
+  bool direct = false;           // runs conv2d_direct (fp32 or bf16 pairs)
+};
+
 struct SessionPlan {
   int window = 0, horizon = 0, threads = 1;
+  BlockPlan block[Limits::kMaxBlocks];
   bool bf16 = false;
   size_t header_bytes = 0;  // the Session object itself, rounded up
   size_t total_bytes = 0;   // header + buffers
@@ -39,6 +48,7 @@ struct Session {
   bool prefix_ready;   // prefix_h/c/est describe the last min(pushed, W-1) slices
   bool lost_cached;    // lost_features/lost_xproj hold the (constant) encoding of an all-zero slice
   uint32_t *colb, *xb;  // bf16 pairs: channel-major im2col, matrix-vector input
+  char* buffer_base;  // the arena after the header (plan offsets count floats from here)
   float *canvas, *act0, *act1, *scratch, *col, *features, *xproj, *enc_h, *enc_c, *gates, *prefix_h,
       *prefix_c, *prefix_est, *est, *pred, *dec_h, *dec_c, *head_tmp, *lost_features, *lost_xproj;
 
@@ -56,7 +66,12 @@ struct Session {
 
   // Stages of a push, public for the per-stage benchmarks.
   void encode_slice(const float* canvas, int slot);
-  void conv_block(const ConvBlockW& b, const float* in, float* out);  // conv + bias + PReLU
+  void* block_input(int bi) const;  // block bi's dedicated padded input buffer, or null
+  // conv + bias + PReLU of block `bi`: input in plan.block[bi].in layout, output in .out layout
+  void conv_block(int bi, const void* in, float* out);
+  // Copy or pool channels of an h x w activation between layouts, split across the pool.
+  void relayout(int channels, int h, int w, bool pool, const float* x, const kernels::Strided& xs, void* y,
+                const kernels::Strided& ys) const;
   void encoder_step(int slot, float* h, float* c);
   void heads(const HeadsW& w, const float* h, float* out) const;
   // Runs f(begin, end, thread) over [0, n): split across the pool, or on this thread.

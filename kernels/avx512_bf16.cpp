@@ -264,3 +264,115 @@ void matvec_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* xb, const 
 }
 
 }  // namespace dpmt::kernels
+
+// ---------------------------------------------------------------- direct conv (bf16 channel pairs)
+namespace dpmt::kernels {
+
+size_t conv2d_direct_bf16_packed_weight_words(const ConvShape& s) {
+  const int kk = s.kernel * s.kernel;
+  return size_t(pix_panels(s)) * kConvPanelRows * size_t((s.in_channels + 1) / 2) * kk;
+}
+
+void conv2d_direct_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
+  const int kk = s.kernel * s.kernel, C2 = (s.in_channels + 1) / 2, np = pix_panels(s);
+  auto w = [&](int n, int ci, int t) {
+    return (n < s.out_channels && ci < s.in_channels) ? weight[(size_t(n) * s.in_channels + ci) * kk + t] : 0.f;
+  };
+  size_t i = 0;
+  for (int pn = 0; pn < np; ++pn)
+    for (int cp = 0; cp < C2; ++cp)
+      for (int t = 0; t < kk; ++t)
+        for (int r = 0; r < kConvPanelRows; ++r) {
+          const int n = pn * kConvPanelRows + r;
+          packed[i++] = bf16_pair(w(n, 2 * cp, t), w(n, 2 * cp + 1, t));
+        }
+}
+
+namespace {
+template <int KK>
+void direct_bf16_8x32(int cpairs, int kk_rt, int Wp, size_t in_plane, const uint32_t* x, const uint32_t* a, int rows,
+                      const float* bias, const float* slope, float* y, size_t out_plane, int valid) {
+  const int kk = KK > 0 ? KK : kk_rt;
+  __m512 acc[kConvPanelRows][2];
+  for (int r = 0; r < kConvPanelRows; ++r) acc[r][0] = acc[r][1] = _mm512_setzero_ps();
+  const uint32_t* ak = a;
+  for (int cp = 0; cp < cpairs; ++cp) {
+    const uint32_t* xc = x + size_t(cp) * in_plane;
+    for (int ky = 0; ky < kk; ++ky) {
+      const uint32_t* xr = xc + size_t(ky) * Wp;
+#pragma GCC unroll 7
+      for (int kx = 0; kx < kk; ++kx) {
+        const __m512bh c0 = (__m512bh)_mm512_loadu_si512(xr + kx);
+        const __m512bh c1 = (__m512bh)_mm512_loadu_si512(xr + kx + 16);
+#pragma GCC unroll 8
+        for (int r = 0; r < kConvPanelRows; ++r) {
+          const __m512bh wv = (__m512bh)_mm512_set1_epi32(int(ak[r]));
+          acc[r][0] = _mm512_dpbf16_ps(acc[r][0], c0, wv);
+          acc[r][1] = _mm512_dpbf16_ps(acc[r][1], c1, wv);
+        }
+        ak += kConvPanelRows;
+      }
+    }
+  }
+  const __mmask16 m0 = mask16(valid), m1 = mask16(valid - 16);
+  for (int r = 0; r < rows; ++r) {
+    const __m512 b = _mm512_set1_ps(bias[r]), sl = _mm512_set1_ps(slope[r]);
+    float* yr = y + size_t(r) * out_plane;
+    _mm512_mask_storeu_ps(yr, m0, prelu_bias(acc[r][0], b, sl));
+    _mm512_mask_storeu_ps(yr + 16, m1, prelu_bias(acc[r][1], b, sl));
+  }
+}
+}  // namespace
+
+void conv2d_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
+                               const float* slope, float* y, int item_begin, int item_end) {
+  const DirectGeom g = conv2d_direct_geom(s);
+  const int kk = s.kernel * s.kernel, C2 = (s.in_channels + 1) / 2, np = pix_panels(s);
+  const int chunks = conv2d_direct_chunks(s), Q = s.out_h * g.Wp;
+  const int per_chunk = (np + chunks - 1) / chunks;
+  for (int item = item_begin; item < item_end; ++item) {
+    const int tile = item / chunks, chunk = item % chunks;
+    const int q0 = tile * 32;
+    const int pn_end = imin(np, (chunk + 1) * per_chunk);
+    for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
+      const int n0 = pn * kConvPanelRows;
+      const int rows = imin(kConvPanelRows, s.out_channels - n0);
+      const uint32_t* a = packed + size_t(pn) * C2 * kk * kConvPanelRows;
+      float* yt = y + size_t(n0) * g.out_plane + q0;
+      if (s.kernel == 3)
+        direct_bf16_8x32<3>(C2, 3, g.Wp, g.in_plane, x + q0, a, rows, bias + n0, slope + n0, yt, g.out_plane, Q - q0);
+      else
+        direct_bf16_8x32<0>(C2, s.kernel, g.Wp, g.in_plane, x + q0, a, rows, bias + n0, slope + n0, yt, g.out_plane,
+                            Q - q0);
+    }
+  }
+}
+
+// Channels c, c+1 (c even) read as fp32 (copied or pooled), written as one bf16 pair per pixel.
+void relayout_pairs_bf16_avx512(int channels, int h, int w, bool pool, const float* x, const Strided& xs,
+                                uint32_t* y, const Strided& ys, int c_begin, int c_end) {
+  const int oh = pool ? h / 2 : h, ow = pool ? w / 2 : w;
+  const __m512i even = _mm512_set_epi32(30, 28, 26, 24, 22, 20, 18, 16, 14, 12, 10, 8, 6, 4, 2, 0);
+  const __m512i odd = _mm512_set_epi32(31, 29, 27, 25, 23, 21, 19, 17, 15, 13, 11, 9, 7, 5, 3, 1);
+  // 16 output pixels of channel c at output row oy, columns j.. (zero for a missing channel)
+  auto load = [&](int c, int oy, int j) -> __m512 {
+    if (c >= channels) return _mm512_setzero_ps();
+    const float* base = x + xs.offset + size_t(c) * xs.plane;
+    if (!pool) return _mm512_maskz_loadu_ps(mask16(ow - j), base + size_t(oy) * xs.row + j);
+    const float* r0 = base + size_t(2 * oy) * xs.row;
+    const float* r1 = r0 + xs.row;
+    const int in_left = 2 * (ow - j);
+    const __mmask16 ma = mask16(in_left), mb = mask16(in_left - 16);
+    const __m512 a = _mm512_max_ps(_mm512_maskz_loadu_ps(ma, r0 + 2 * j), _mm512_maskz_loadu_ps(ma, r1 + 2 * j));
+    const __m512 b = _mm512_max_ps(_mm512_maskz_loadu_ps(mb, r0 + 2 * j + 16), _mm512_maskz_loadu_ps(mb, r1 + 2 * j + 16));
+    return _mm512_max_ps(_mm512_permutex2var_ps(a, even, b), _mm512_permutex2var_ps(a, odd, b));
+  };
+  for (int c = c_begin & ~1; c < c_end; c += 2)
+    for (int oy = 0; oy < oh; ++oy) {
+      uint32_t* dst = y + ys.offset + size_t(c / 2) * ys.plane + size_t(oy) * ys.row;
+      for (int j = 0; j < ow; j += 16)
+        _mm512_mask_storeu_epi32(dst + j, mask16(ow - j), pair_rows(load(c, oy, j), load(c + 1, oy, j)));
+    }
+}
+
+}  // namespace dpmt::kernels

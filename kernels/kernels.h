@@ -58,6 +58,51 @@ void conv2d_cm_f32_avx512(const ConvShape& s, const float* col, const float* pac
 // The fp32 im2col of one pixel tile: col[k][j], conv_tile_pixels(s) wide (shared by the bf16 path).
 void conv2d_f32_im2col_tile(const ConvShape& s, const float* x, int p0, float* col);
 
+// ---------------------------------------------------------------- direct stride-1 convolution
+// No im2col: the input holds the layer's zero padding explicitly, so the tap (ky, kx) of output
+// pixel q = oy * Wp + ox is input element q + ky * Wp + kx of its channel plane. Outputs are
+// computed for every column ox < Wp ("wide" rows); columns ox >= out_w are junk that the
+// consumer skips. Input: x[ci * in_plane + r * Wp + c] for r < Hp, c < Wp, with
+// kConvDirectSlack readable floats after the last plane. Output: y[n * out_plane + q] for
+// q < out_h * Wp. Weights packed as conv2d_pack_weights. Work items: (32-pixel tile, panel chunk).
+struct DirectGeom {
+  int Wp, Hp;              // padded input width and height
+  size_t in_plane, out_plane;  // floats per channel plane
+};
+constexpr int kConvDirectSlack = 64;
+bool conv2d_direct_applicable(const ConvShape& s);  // stride 1, kernel <= 33
+DirectGeom conv2d_direct_geom(const ConvShape& s);
+int conv2d_direct_work_items(const ConvShape& s);
+int conv2d_direct_chunks(const ConvShape& s);  // item = tile * chunks + chunk of output panels
+void conv2d_direct_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
+                              const float* slope, float* y, int item_begin, int item_end);
+
+// ---------------------------------------------------------------- relayout (copy or 2x2 pool)
+// Element (c, r, col) of a strided activation lives at offset + c * plane + r * row + col.
+// With pairs, it is the (c % 2) half of the 32-bit word at offset + (c / 2) * plane + r * row + col,
+// holding bf16 values of channels c & ~1 and c | 1 (the bf16 direct kernel's input).
+struct Strided {
+  int row = 0;
+  size_t plane = 0, offset = 0;
+  bool pairs = false;
+};
+// Copies (pool == false) or 2x2/stride-2 max-pools (floor) channels [c_begin, c_end) of an
+// h x w activation from x to y. With y.pairs, c_begin and c_end must be even (or c_end the
+// channel count) and a missing odd channel is written as zero.
+void relayout_f32_ref(int channels, int h, int w, bool pool, const float* x, const Strided& xs, void* y,
+                      const Strided& ys, int c_begin, int c_end);
+void relayout_f32_avx512(int channels, int h, int w, bool pool, const float* x, const Strided& xs, void* y,
+                         const Strided& ys, int c_begin, int c_end);
+// The pairs case of relayout_f32_avx512 (AVX512-BF16), called by it.
+void relayout_pairs_bf16_avx512(int channels, int h, int w, bool pool, const float* x, const Strided& xs,
+                                uint32_t* y, const Strided& ys, int c_begin, int c_end);
+// bf16 direct convolution: input as channel pairs (Strided::pairs, plane = in_plane words, same
+// wide geometry and slack as fp32), weights [panel][ci/2][ky][kx][rows] as bf16 pairs along ci.
+size_t conv2d_direct_bf16_packed_weight_words(const ConvShape& s);
+void conv2d_direct_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
+void conv2d_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
+                               const float* slope, float* y, int item_begin, int item_end);
+
 // ---------------------------------------------------------------- bf16 variants
 // Weights as bf16 pairs along K (one uint32 = elements k, k+1); activations rounded to bf16
 // before each dot product; fp32 accumulation, bias and PReLU. Same work items as fp32.

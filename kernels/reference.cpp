@@ -1,6 +1,7 @@
 // Plain scalar reference kernels: slow on purpose, the ground truth for the optimised ones.
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 
 #include "kernels.h"
 
@@ -46,6 +47,40 @@ void maxpool2x2_f32_ref(int channels, int in_h, int in_w, const float* x, float*
       }
     }
   }
+}
+
+namespace {
+// fp32 -> bf16, round to nearest even; NaN stays a quiet NaN.
+uint16_t to_bf16(float f) {
+  uint32_t u;
+  std::memcpy(&u, &f, 4);
+  if ((u & 0x7fffffffu) > 0x7f800000u) return uint16_t((u >> 16) | 0x40);
+  u += 0x7fffu + ((u >> 16) & 1u);
+  return uint16_t(u >> 16);
+}
+}  // namespace
+
+void relayout_f32_ref(int channels, int h, int w, bool pool, const float* x, const Strided& xs, void* yv,
+                      const Strided& ys, int c_begin, int c_end) {
+  const int oh = pool ? h / 2 : h, ow = pool ? w / 2 : w;
+  auto at = [&](int c, int r, int col) { return x[xs.offset + size_t(c) * xs.plane + size_t(r) * xs.row + col]; };
+  auto value = [&](int c, int oy, int ox) -> float {
+    if (c >= channels) return 0.f;
+    if (!pool) return at(c, oy, ox);
+    return std::max(std::max(at(c, 2 * oy, 2 * ox), at(c, 2 * oy, 2 * ox + 1)),
+                    std::max(at(c, 2 * oy + 1, 2 * ox), at(c, 2 * oy + 1, 2 * ox + 1)));
+  };
+  for (int c = ys.pairs ? (c_begin & ~1) : c_begin; c < c_end; c += ys.pairs ? 2 : 1)
+    for (int oy = 0; oy < oh; ++oy)
+      for (int ox = 0; ox < ow; ++ox) {
+        if (ys.pairs) {
+          uint32_t* y = static_cast<uint32_t*>(yv);
+          y[ys.offset + size_t(c / 2) * ys.plane + size_t(oy) * ys.row + ox] =
+              uint32_t(to_bf16(value(c, oy, ox))) | (uint32_t(to_bf16(value(c + 1, oy, ox))) << 16);
+        } else {
+          static_cast<float*>(yv)[ys.offset + size_t(c) * ys.plane + size_t(oy) * ys.row + ox] = value(c, oy, ox);
+        }
+      }
 }
 
 void matvec_f32_ref(const float* W, int cols, const float* x, const float* bias, float* y,

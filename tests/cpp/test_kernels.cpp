@@ -268,3 +268,132 @@ TEST(Kernels, Bf16ConvAndMatvecMatchRoundedReference) {
     }
   }
 }
+
+// ---------------------------------------------------------------- direct stride-1 convolution
+namespace {
+const ConvCase kDirectCases[] = {
+    {32, 64, 32, 3, 1, 0, 0},    // paper block 2 (valid)
+    {32, 31, 64, 3, 1, 1, 1},    // block 3
+    {64, 15, 128, 3, 1, 1, 1},   // block 4
+    {128, 7, 256, 3, 1, 1, 1},   // block 5
+    {3, 17, 13, 5, 1, 2, 1},     // odd channels (a half-empty bf16 pair), 5x5, asymmetric padding
+    {5, 9, 7, 1, 1, 0, 0},       // 1x1
+    {2, 6, 9, 3, 1, 2, 3},       // padding wider than the kernel reach
+};
+
+// Zero-padded direct-kernel input built from a compact one with the reference relayout; the
+// slack after the last plane holds a large finite value that no valid output may see.
+std::vector<float> padded_input(const ConvShape& s, const std::vector<float>& x) {
+  const DirectGeom g = conv2d_direct_geom(s);
+  std::vector<float> xp(size_t(s.in_channels) * g.in_plane + kConvDirectSlack, 0.f);
+  for (size_t i = size_t(s.in_channels) * g.in_plane; i < xp.size(); ++i) xp[i] = 1e30f;
+  Strided src{s.in_w, size_t(s.in_h) * s.in_w, 0, false};
+  Strided dst{g.Wp, g.in_plane, size_t(s.pad_top) * g.Wp + s.pad_left, false};
+  relayout_f32_ref(s.in_channels, s.in_h, s.in_w, false, x.data(), src, xp.data(), dst, 0, s.in_channels);
+  return xp;
+}
+
+// Valid outputs of a wide result equal the reference; the plane tails are never written.
+void expect_wide_matches(const ConvShape& s, const std::vector<float>& wide, const std::vector<float>& ref,
+                         const char* what) {
+  const DirectGeom g = conv2d_direct_geom(s);
+  for (int n = 0; n < s.out_channels; ++n) {
+    for (int oy = 0; oy < s.out_h; ++oy)
+      for (int ox = 0; ox < s.out_w; ++ox) {
+        const float r = ref[(size_t(n) * s.out_h + oy) * s.out_w + ox];
+        const float o = wide[n * g.out_plane + size_t(oy) * g.Wp + ox];
+        ASSERT_NEAR(o, r, 1e-4f * (1.f + std::fabs(r)))
+            << what << ": channel " << n << " pixel (" << oy << ", " << ox << "), case cin=" << s.in_channels
+            << " size=" << s.in_h << " cout=" << s.out_channels << " k=" << s.kernel;
+      }
+    for (size_t q = size_t(s.out_h) * g.Wp; q < g.out_plane; ++q)
+      ASSERT_TRUE(std::isnan(wide[n * g.out_plane + q])) << what << ": wrote past the wide rows of channel " << n;
+  }
+}
+}  // namespace
+
+TEST(Kernels, DirectConvMatchesReference) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
+  std::mt19937 g(11);
+  for (const ConvCase& c : kDirectCases) {
+    const ConvShape s = shape_of(c);
+    ASSERT_TRUE(conv2d_direct_applicable(s));
+    auto [x, w, b, sl] = random_conv(s, g);
+    std::vector<float> ref(size_t(s.out_channels) * s.P(), NAN);
+    conv2d_f32_ref(s, x.data(), w.data(), b.data(), sl.data(), ref.data());
+    const std::vector<float> xp = padded_input(s, x);
+    std::vector<float> packed(conv2d_packed_weight_floats(s));
+    conv2d_pack_weights(s, w.data(), packed.data());
+    const DirectGeom geom = conv2d_direct_geom(s);
+    std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
+    const int items = conv2d_direct_work_items(s);
+    conv2d_direct_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), 0, items / 3);
+    conv2d_direct_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), items / 3, items);
+    expect_wide_matches(s, wide, ref, "fp32 direct");
+  }
+  ConvShape strided = shape_of({8, 9, 13, 3, 2, 0, 2});
+  EXPECT_FALSE(conv2d_direct_applicable(strided));
+}
+
+TEST(Kernels, Bf16DirectConvMatchesRoundedReference) {
+  if (!cpu_has_avx512_bf16()) GTEST_SKIP() << "CPU has no AVX512-BF16";
+  std::mt19937 g(12);
+  for (const ConvCase& c : kDirectCases) {
+    const ConvShape s = shape_of(c);
+    auto [x, w, b, sl] = random_conv(s, g);
+    std::vector<float> xr = x, wr = w;
+    for (float& v : xr) v = round_bf16(v);
+    for (float& v : wr) v = round_bf16(v);
+    std::vector<float> ref(size_t(s.out_channels) * s.P(), NAN);
+    conv2d_f32_ref(s, xr.data(), wr.data(), b.data(), sl.data(), ref.data());
+    const DirectGeom geom = conv2d_direct_geom(s);
+    const int C2 = (s.in_channels + 1) / 2;
+    std::vector<uint32_t> xb(size_t(C2) * geom.in_plane + kConvDirectSlack, 0u);
+    Strided src{s.in_w, size_t(s.in_h) * s.in_w, 0, false};
+    Strided dst{geom.Wp, geom.in_plane, size_t(s.pad_top) * geom.Wp + s.pad_left, true};
+    relayout_f32_avx512(s.in_channels, s.in_h, s.in_w, false, x.data(), src, xb.data(), dst, 0, s.in_channels);
+    std::vector<uint32_t> packed(conv2d_direct_bf16_packed_weight_words(s));
+    conv2d_direct_bf16_pack_weights(s, w.data(), packed.data());
+    std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
+    const int items = conv2d_direct_work_items(s);
+    conv2d_direct_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), wide.data(), 0, items / 2);
+    conv2d_direct_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), wide.data(), items / 2, items);
+    expect_wide_matches(s, wide, ref, "bf16 direct");
+  }
+}
+
+// Copy and 2x2 pool between strided layouts (fp32 and bf16 pairs): the AVX-512 version is
+// bit-identical to the reference, a channel split changes nothing, and nothing outside the
+// destination's rows is written.
+TEST(Kernels, RelayoutMatchesReference) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
+  std::mt19937 g(13);
+  struct Case { int c, h, w; bool pool, pairs; };
+  const Case cases[] = {{32, 62, 62, true, false}, {3, 7, 7, true, false}, {5, 33, 40, false, false},
+                        {64, 31, 31, true, true},  {3, 9, 5, false, true}, {7, 15, 15, true, true}};
+  for (const Case& k : cases) {
+    if (k.pairs && !cpu_has_avx512_bf16()) continue;
+    const int oh = k.pool ? k.h / 2 : k.h, ow = k.pool ? k.w / 2 : k.w;
+    Strided xs{k.w + 3, size_t(k.h * (k.w + 3) + 5), 7, false};
+    Strided ys{ow + 2, size_t((oh + 2) * (ow + 2) + 1), size_t(ow + 3), k.pairs};
+    const std::vector<float> x = randv(xs.offset + size_t(k.c) * xs.plane, g, -3.f, 3.f);
+    const int planes = k.pairs ? (k.c + 1) / 2 : k.c;
+    const size_t ny = ys.offset + size_t(planes) * ys.plane;
+    std::vector<uint32_t> ref(ny, 0xDEADBEEFu), opt(ny, 0xDEADBEEFu);
+    relayout_f32_ref(k.c, k.h, k.w, k.pool, x.data(), xs, ref.data(), ys, 0, k.c);
+    const int split = k.pairs ? (k.c / 2) & ~1 : k.c / 2;
+    relayout_f32_avx512(k.c, k.h, k.w, k.pool, x.data(), xs, opt.data(), ys, 0, split);
+    relayout_f32_avx512(k.c, k.h, k.w, k.pool, x.data(), xs, opt.data(), ys, split, k.c);
+    ASSERT_EQ(ref, opt) << "case c=" << k.c << " h=" << k.h << " w=" << k.w << " pool=" << k.pool
+                        << " pairs=" << k.pairs;
+    size_t written = 0;
+    for (uint32_t v : ref) written += v != 0xDEADBEEFu;
+    EXPECT_EQ(written, size_t(planes) * oh * ow) << "exactly the destination pixels are written";
+  }
+  // The pooled value is the maximum of its 2x2 window.
+  const float x4[16] = {1, 5, 2, 0, -1, 3, 9, 4, 0, 0, 0, 0, 0, 0, 0, 0};
+  float y[2] = {NAN, NAN};
+  relayout_f32_avx512(1, 2, 4, true, x4, Strided{4, 8, 0, false}, y, Strided{2, 2, 0, false}, 0, 1);
+  EXPECT_EQ(y[0], 5.f);
+  EXPECT_EQ(y[1], 9.f);
+}

@@ -379,7 +379,8 @@ TEST(Session, MemoryBudget) {
   const dpmt_session_config cfgs[3] = {{10, 10, 1, DPMT_PRECISION_FP32}, {10, 10, 2, DPMT_PRECISION_FP32},
                                        {20, 10, 1, DPMT_PRECISION_FP32}};
   for (int i = 0; i < 3; ++i) ASSERT_EQ(dpmt_session_memory_size(f.model, &cfgs[i], &bytes[i], nullptr), DPMT_OK);
-  EXPECT_LE(bytes[0], size_t(1700000)) << "session arena grew";
+  // 1.72 MB since the direct kernels added zero-padded input buffers for blocks 3-4.
+  EXPECT_LE(bytes[0], size_t(1800000)) << "session arena grew";
   EXPECT_GT(bytes[0], size_t(1000000)) << "suspiciously small: buffers missing from the plan?";
   EXPECT_GT(bytes[1], bytes[0]) << "a second thread needs its own im2col tile";
   // Ten more slices in the window add their features and input projections, 10 * (512 + 2048)
