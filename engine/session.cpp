@@ -24,11 +24,11 @@ void matvec(const Model& m, const float* W, int cols, const float* x, const floa
     kernels::matvec_f32_ref(W, cols, x, bias, y, row_begin, row_end);
 }
 
-void lstm_pointwise(const Model& m, int H, const float* gates, kernels::Gate g, float* c, float* h) {
+void lstm_pointwise(const Model& m, int n, int stride, const float* gates, kernels::Gate g, float* c, float* h) {
   if (m.avx512)
-    kernels::lstm_pointwise_f32_avx512(H, gates, g, c, h);
+    kernels::lstm_pointwise_f32_avx512(n, stride, gates, g, c, h);
   else
-    kernels::lstm_pointwise_f32_ref(H, gates, g, c, h);
+    kernels::lstm_pointwise_f32_ref(n, stride, gates, g, c, h);
 }
 
 void tanh_inplace(const Model& m, float* x, int n) {
@@ -130,6 +130,7 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   p.pred = take(size_t(horizon) * DPMT_POSE_SIZE);
   p.dec_h = take(H);
   p.dec_c = take(H);
+  p.h_next = take(H);
   p.head_tmp = take(2 * H);
   p.lost_features = take(F);
   p.lost_xproj = take(4 * H);
@@ -168,6 +169,7 @@ Session* Session::create_in(const Model& model, const SessionPlan& plan, void* m
   s->pred = base + plan.pred;
   s->dec_h = base + plan.dec_h;
   s->dec_c = base + plan.dec_c;
+  s->h_next = base + plan.h_next;
   s->head_tmp = base + plan.head_tmp;
   s->lost_features = base + plan.lost_features;
   s->lost_xproj = base + plan.lost_xproj;
@@ -318,19 +320,64 @@ void Session::mvb(const std::vector<uint32_t>& Wb, const float* W, int cols, con
     run(0, rows, 0);
 }
 
-void Session::encoder_step(int slot, float* h, float* c) {
+void Session::lstm_step(const LstmW& L, const float* base, const float* x_small, float* h, float* c) {
   const Model& m = *model;
-  const int H = m.hidden();
-  mvb(m.encoder.w_hh_bf16, m.encoder.w_hh.data(), H, h, xproj + size_t(slot) * 4 * H, gates, 4 * H);
-  lstm_pointwise(m, H, gates, m.encoder.gate, c, h);
+  const int H = L.hidden, in = L.input;
+  const bool b16 = plan.bf16 && !L.w_hh_bf16.empty();
+  if (b16) kernels::matvec_bf16_convert_x(h, H, xb);
+  auto run = [&](int u0, int u1, int) {
+    const int j0 = u0 * 16, j1 = std::min(H, u1 * 16);
+    for (int g = 0; g < 4; ++g) {
+      const int r0 = g * H + j0, r1 = g * H + j1;
+      const float* bias = base;
+      if (x_small) {  // a small input (the decoder's pose): W_ih x + b for these rows
+        for (int r = r0; r < r1; ++r) {
+          const float* w = L.w_ih.data() + size_t(r) * in;
+          float acc = L.bias[size_t(r)];
+          for (int k = 0; k < in; ++k) acc += w[k] * x_small[k];
+          gates[r] = acc;
+        }
+        bias = gates;
+      }
+      if (b16)
+        kernels::matvec_bf16_avx512(L.w_hh_bf16.data(), H, xb, bias, gates, r0, r1);
+      else
+        matvec(m, L.w_hh.data(), H, h, bias, gates, r0, r1);
+    }
+    lstm_pointwise(m, j1 - j0, H, gates + j0, L.gate, c + j0, h_next + j0);
+  };
+  const int units = (H + 15) / 16;
+  if (int64_t(4) * H * H >= kParallelMacs)
+    parallel(units, run);
+  else
+    run(0, units, 0);
+  std::memcpy(h, h_next, size_t(H) * sizeof(float));
+}
+
+void Session::encoder_step(int slot, float* h, float* c) {
+  lstm_step(model->encoder, xproj + size_t(slot) * 4 * model->hidden(), nullptr, h, c);
 }
 
 void Session::heads(const HeadsW& w, const float* h, float* out) const {
   const Model& m = *model;
   const int H = m.hidden();
   if (w.split) {
-    mvb(w.hidden_w_bf16, w.hidden_w.data(), H, h, w.hidden_b.data(), head_tmp, 2 * H);
-    tanh_inplace(m, head_tmp, 2 * H);
+    // Both hidden layers in one pass, each thread applying tanh to its own rows.
+    const bool b16 = plan.bf16 && !w.hidden_w_bf16.empty();
+    if (b16) kernels::matvec_bf16_convert_x(h, H, xb);
+    auto run = [&](int u0, int u1, int) {
+      const int r0 = u0 * 16, r1 = std::min(2 * H, u1 * 16);
+      if (b16)
+        kernels::matvec_bf16_avx512(w.hidden_w_bf16.data(), H, xb, w.hidden_b.data(), head_tmp, r0, r1);
+      else
+        matvec(m, w.hidden_w.data(), H, h, w.hidden_b.data(), head_tmp, r0, r1);
+      tanh_inplace(m, head_tmp + r0, r1 - r0);
+    };
+    const int units = (2 * H + 15) / 16;
+    if (int64_t(2) * H * H >= kParallelMacs)
+      parallel(units, run);
+    else
+      run(0, units, 0);
     mv(w.xy_w.data(), H, head_tmp, w.xy_b.data(), out, 2);
     mv(w.z_w.data(), H, head_tmp + H, w.z_b.data(), out + 2, 1);
   } else {
@@ -365,9 +412,7 @@ void Session::decode(int horizon) {
   const int n = window_count();
   const float* x = est + size_t(n - 1) * DPMT_POSE_SIZE;
   for (int k = 0; k < horizon; ++k) {
-    mv(m.decoder.w_ih.data(), DPMT_POSE_SIZE, x, m.decoder.bias.data(), gates, 4 * H);
-    mvb(m.decoder.w_hh_bf16, m.decoder.w_hh.data(), H, dec_h, gates, gates, 4 * H);
-    lstm_pointwise(m, H, gates, m.decoder.gate, dec_c, dec_h);
+    lstm_step(m.decoder, nullptr, x, dec_h, dec_c);
     float* y = pred + size_t(k) * DPMT_POSE_SIZE;
     heads(m.dec_heads, dec_h, y);
     x = y;

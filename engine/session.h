@@ -28,7 +28,7 @@ struct SessionPlan {
   size_t total_bytes = 0;   // header + buffers
   // Buffer offsets in floats from the buffer base; each 64-byte aligned.
   size_t canvas, act0, act1, scratch, scratch_per_thread, col, colb, xb, features, xproj, enc_h, enc_c, gates, prefix_h, prefix_c,
-      prefix_est, est, pred, dec_h, dec_c, head_tmp, lost_features, lost_xproj, buffer_floats;
+      prefix_est, est, pred, dec_h, dec_c, h_next, head_tmp, lost_features, lost_xproj, buffer_floats;
 };
 
 // Validates (window, horizon, threads) and lays out the arena. Throws Error.
@@ -50,7 +50,7 @@ struct Session {
   uint32_t *colb, *xb;  // bf16 pairs: channel-major im2col, matrix-vector input
   char* buffer_base;  // the arena after the header (plan offsets count floats from here)
   float *canvas, *act0, *act1, *scratch, *col, *features, *xproj, *enc_h, *enc_c, *gates, *prefix_h,
-      *prefix_c, *prefix_est, *est, *pred, *dec_h, *dec_c, *head_tmp, *lost_features, *lost_xproj;
+      *prefix_c, *prefix_est, *est, *pred, *dec_h, *dec_c, *h_next, *head_tmp, *lost_features, *lost_xproj;
 
   // Places a session at the start of `memory` (aligned, plan.total_bytes long).
   static Session* create_in(const Model& model, const SessionPlan& plan, void* memory);
@@ -73,6 +73,10 @@ struct Session {
   void relayout(int channels, int h, int w, bool pool, const float* x, const kernels::Strided& xs, void* y,
                 const kernels::Strided& ys) const;
   void encoder_step(int slot, float* h, float* c);
+  // One LSTM step split over the pool by hidden units: each thread computes the four gate rows
+  // of its units (base + W_hh h, plus W_ih x when x_small is given) and their c and h, so no
+  // gate vector crosses threads. base: the slice's input projection, or null (the layer bias).
+  void lstm_step(const LstmW& L, const float* base, const float* x_small, float* h, float* c);
   void heads(const HeadsW& w, const float* h, float* out) const;
   // Runs f(begin, end, thread) over [0, n): split across the pool, or on this thread.
   template <typename F>

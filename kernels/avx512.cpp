@@ -141,13 +141,13 @@ inline __mmask16 tail_mask(int left) {
 }
 }  // namespace
 
-void lstm_pointwise_f32_avx512(int hidden, const float* gates, Gate gate, float* c, float* h) {
-  for (int j = 0; j < hidden; j += 16) {
-    const __mmask16 m = tail_mask(hidden - j);
+void lstm_pointwise_f32_avx512(int n, int stride, const float* gates, Gate gate, float* c, float* h) {
+  for (int j = 0; j < n; j += 16) {
+    const __mmask16 m = tail_mask(n - j);
     const __m512 i = gate_ps(_mm512_maskz_loadu_ps(m, gates + j), gate);
-    const __m512 f = gate_ps(_mm512_maskz_loadu_ps(m, gates + hidden + j), gate);
-    const __m512 g = tanh_ps(_mm512_maskz_loadu_ps(m, gates + 2 * hidden + j));
-    const __m512 o = gate_ps(_mm512_maskz_loadu_ps(m, gates + 3 * hidden + j), gate);
+    const __m512 f = gate_ps(_mm512_maskz_loadu_ps(m, gates + stride + j), gate);
+    const __m512 g = tanh_ps(_mm512_maskz_loadu_ps(m, gates + 2 * stride + j));
+    const __m512 o = gate_ps(_mm512_maskz_loadu_ps(m, gates + 3 * stride + j), gate);
     const __m512 cn = _mm512_fmadd_ps(f, _mm512_maskz_loadu_ps(m, c + j), _mm512_mul_ps(i, g));
     _mm512_mask_storeu_ps(c + j, m, cn);
     _mm512_mask_storeu_ps(h + j, m, _mm512_mul_ps(o, tanh_ps(cn)));

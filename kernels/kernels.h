@@ -138,9 +138,11 @@ void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bi
 // ---------------------------------------------------------------- LSTM pointwise
 // gates [4H] in order i, f, g, o (pre-activation). Updates c and h in place.
 enum class Gate { sigmoid, hard_sigmoid };
-void lstm_pointwise_f32_ref(int hidden, const float* gates, Gate gate, float* c, float* h);
+// Units [0, n) of a layer whose four gate blocks are `stride` apart (stride = H for a whole
+// layer; a thread passes its unit range with gates + u0, c + u0, h + u0).
+void lstm_pointwise_f32_ref(int n, int stride, const float* gates, Gate gate, float* c, float* h);
 // Vectorised exp-based sigmoid/tanh (polynomial exp, relative error ~2e-7).
-void lstm_pointwise_f32_avx512(int hidden, const float* gates, Gate gate, float* c, float* h);
+void lstm_pointwise_f32_avx512(int n, int stride, const float* gates, Gate gate, float* c, float* h);
 
 // ---------------------------------------------------------------- tanh in place
 void tanh_f32_ref(float* x, int n);

@@ -98,12 +98,12 @@ static inline float gate_fn(float v, Gate g) {
   return 1.f / (1.f + std::exp(-v));
 }
 
-void lstm_pointwise_f32_ref(int hidden, const float* gates, Gate gate, float* c, float* h) {
+void lstm_pointwise_f32_ref(int n, int stride, const float* gates, Gate gate, float* c, float* h) {
   const float* gi = gates;
-  const float* gf = gates + hidden;
-  const float* gg = gates + 2 * hidden;
-  const float* go = gates + 3 * hidden;
-  for (int j = 0; j < hidden; ++j) {
+  const float* gf = gates + stride;
+  const float* gg = gates + 2 * stride;
+  const float* go = gates + 3 * stride;
+  for (int j = 0; j < n; ++j) {
     const float i = gate_fn(gi[j], gate);
     const float f = gate_fn(gf[j], gate);
     const float g = std::tanh(gg[j]);

@@ -164,14 +164,14 @@ TEST(Kernels, LstmPointwiseGates) {
   const int H = 3;
   std::vector<float> gates = {0, 10, -10, /*f*/ 0, 0, 0, /*g*/ 0.5f, 0.5f, 0.5f, /*o*/ 0, 0, 0};
   std::vector<float> c(H, 1.f), h(H, 0.f);
-  lstm_pointwise_f32_ref(H, gates.data(), Gate::hard_sigmoid, c.data(), h.data());
+  lstm_pointwise_f32_ref(H, H, gates.data(), Gate::hard_sigmoid, c.data(), h.data());
   // hard_sigmoid(0) = 0.5, hard_sigmoid(10) = 1, hard_sigmoid(-10) = 0
   EXPECT_NEAR(c[0], 0.5f * 1 + 0.5f * std::tanh(0.5f), 1e-6);
   EXPECT_NEAR(c[1], 0.5f * 1 + 1.0f * std::tanh(0.5f), 1e-6);
   EXPECT_NEAR(c[2], 0.5f * 1 + 0.0f, 1e-6);
   EXPECT_NEAR(h[2], 0.5f * std::tanh(0.5f), 1e-6);
   std::vector<float> c2(H, 1.f), h2(H, 0.f);
-  lstm_pointwise_f32_ref(H, gates.data(), Gate::sigmoid, c2.data(), h2.data());
+  lstm_pointwise_f32_ref(H, H, gates.data(), Gate::sigmoid, c2.data(), h2.data());
   EXPECT_NEAR(c2[1], 0.5f + (1.f / (1.f + std::exp(-10.f))) * std::tanh(0.5f), 1e-6);
 }
 
@@ -185,8 +185,11 @@ TEST(Kernels, PointwiseAvx512MatchesReference) {
       if (H > 1) gates[1] = -100.f;
       auto c0 = randv(size_t(H), g, -3.f, 3.f);
       std::vector<float> c1 = c0, c2 = c0, h1(size_t(H), NAN), h2(size_t(H), NAN);
-      lstm_pointwise_f32_ref(H, gates.data(), gate, c1.data(), h1.data());
-      lstm_pointwise_f32_avx512(H, gates.data(), gate, c2.data(), h2.data());
+      lstm_pointwise_f32_ref(H, H, gates.data(), gate, c1.data(), h1.data());
+      // In two unit ranges, as two threads run it (the first a multiple of 16 units).
+      const int u = H >= 32 ? 16 : H;
+      lstm_pointwise_f32_avx512(u, H, gates.data(), gate, c2.data(), h2.data());
+      lstm_pointwise_f32_avx512(H - u, H, gates.data() + u, gate, c2.data() + u, h2.data() + u);
       for (int j = 0; j < H; ++j) {
         ASSERT_NEAR(c2[j], c1[j], 1e-6f * (1 + std::fabs(c1[j]))) << "H=" << H << " j=" << j;
         ASSERT_NEAR(h2[j], h1[j], 1e-6f) << "H=" << H << " j=" << j;
