@@ -523,13 +523,26 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
       }
     }
   }
-  double sum = 0.0, sq = 0.0;
-  for (size_t i = 0; i < S2; ++i) sum += canvas[i];
-  const double mean = sum / double(S2);
-  for (size_t i = 0; i < S2; ++i) sq += (canvas[i] - mean) * (canvas[i] - mean);
+  // Mean and standard deviation in double, over 8 interleaved partial sums so the adds do not
+  // wait on each other (one dependent chain of 16384 adds took ~20 us per pass).
+  double ps[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  size_t i = 0;
+  for (; i + 8 <= S2; i += 8)
+    for (int k = 0; k < 8; ++k) ps[k] += canvas[i + size_t(k)];
+  for (; i < S2; ++i) ps[0] += canvas[i];
+  const double mean = ((ps[0] + ps[1]) + (ps[2] + ps[3]) + ((ps[4] + ps[5]) + (ps[6] + ps[7]))) / double(S2);
+  const float meanf = float(mean);
+  for (double& v : ps) v = 0.0;
+  for (i = 0; i + 8 <= S2; i += 8)
+    for (int k = 0; k < 8; ++k) {
+      const double d = double(canvas[i + size_t(k)]) - mean;
+      ps[k] += d * d;
+    }
+  for (; i < S2; ++i) ps[0] += (double(canvas[i]) - mean) * (double(canvas[i]) - mean);
+  const double sq = (ps[0] + ps[1]) + (ps[2] + ps[3]) + ((ps[4] + ps[5]) + (ps[6] + ps[7]));
   const double sd = std::sqrt(sq / double(S2));
   const float inv = sd > 0.0 ? float(1.0 / sd) : 0.f;
-  for (size_t i = 0; i < S2; ++i) canvas[i] = float((canvas[i] - mean) * inv);
+  for (i = 0; i < S2; ++i) canvas[i] = (canvas[i] - meanf) * inv;
   return DPMT_OK;
 }
 
