@@ -18,6 +18,10 @@
 #include "alloc_counter.h"
 #include "dpmt/dpmt.h"
 
+namespace dpmt_bench {
+double read_gbps(size_t bytes_per_thread, int threads);
+}
+
 namespace {
 
 using Clock = std::chrono::steady_clock;
@@ -172,7 +176,17 @@ int main(int argc, char** argv) {
   std::printf("  \"allocations_per_push\": %.4f,\n", double(allocs) / double(pushes));
   std::printf("  \"peak_gflops\": %.2f,\n", peak);
   std::printf("  \"full_gflop\": %.6f,\n  \"stream_gflop\": %.6f,\n", full_gflop, stream_gflop);
-  std::printf("  \"roofline_full_ms\": %.4f,\n  \"roofline_stream_ms\": %.4f\n}\n", full_gflop / peak * 1e3,
+  // Memory term: every LSTM and head weight is read once per step (encoder step with the input
+  // projection, then `horizon` decoder steps), at the read rate this machine sustains for one
+  // decoder step's matrices split over the threads.
+  const double wbytes = precision == DPMT_PRECISION_BF16 ? 2.0 : 4.0;
+  const double step_bytes = wbytes * double(info.decoder_step_macs);
+  const double mat_bytes = wbytes * double(info.encoder_step_macs + int64_t(horizon) * info.decoder_step_macs);
+  const double gbps = dpmt_bench::read_gbps(size_t(step_bytes / std::max(1, threads)), std::max(1, threads));
+  const double conv_ms = 2.0 * double(info.conv_macs_per_slice) / peak * 1e-6;
+  std::printf("  \"roofline_full_ms\": %.4f,\n  \"roofline_stream_ms\": %.4f,\n", full_gflop / peak * 1e3,
               stream_gflop / peak * 1e3);
+  std::printf("  \"matrix_mbytes_per_push\": %.3f,\n  \"read_gbps\": %.2f,\n", mat_bytes / 1e6, gbps);
+  std::printf("  \"roofline_stream_mem_ms\": %.4f\n}\n", conv_ms + mat_bytes / gbps * 1e-6);
   return 0;
 }
