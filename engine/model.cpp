@@ -328,7 +328,25 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
     const bool direct_first = force && std::strcmp(force, "direct-first") == 0;
     for (ConvBlockW& b : model->blocks) {
       // One layout decision per block; the bf16 weights use the matching layout in pairs.
-      const auto& S = b.shape;
+      b.run_shape = b.shape;
+      // A strided block runs as a stride-1 direct conv over the phase split of its input when
+      // the split kernel wastes little: ceil(k/s)^2 s^2 taps against k^2 (64 vs 49 for the
+      // paper's 7x7/2 block 1).
+      if (allow_direct && b.shape.stride > 1) {
+        const kernels::ConvShape P = kernels::conv2d_phase_shape(b.shape);
+        const int kp = P.kernel, st = b.shape.stride, k = b.shape.kernel;
+        if (2 * (kp * st) * (kp * st) <= 3 * k * k && P.in_w <= 1024 && kernels::conv2d_direct_applicable(P)) {
+          b.phase = true;
+          b.run_shape = P;
+        }
+      }
+      const auto& S = b.run_shape;
+      std::vector<float> phase_w;
+      if (b.phase) {
+        phase_w.resize(size_t(S.out_channels) * S.K());
+        kernels::conv2d_phase_weights(b.shape, b.weight.data(), phase_w.data());
+      }
+      const std::vector<float>& W = b.phase ? phase_w : b.weight;
       const bool direct_ok = allow_direct && kernels::conv2d_direct_applicable(S);
       // The direct kernel computes 32-pixel tiles of wide rows; where most of a tile would be
       // junk (a 3x3 output: 9 of 32 pixels), the channel-major kernel wastes less. Measured with
@@ -340,12 +358,12 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
       b.direct = direct_ok && !b.channel_major;
       b.packed.resize(b.channel_major ? kernels::conv2d_cm_packed_weight_floats(S)
                                       : kernels::conv2d_packed_weight_floats(S));
-      (b.channel_major ? kernels::conv2d_cm_pack_weights : kernels::conv2d_pack_weights)(S, b.weight.data(),
+      (b.channel_major ? kernels::conv2d_cm_pack_weights : kernels::conv2d_pack_weights)(S, W.data(),
                                                                                         b.packed.data());
       if (!model->bf16) continue;
       if (b.direct) {
         b.packed_bf16.resize(kernels::conv2d_direct_bf16_packed_weight_words(S));
-        kernels::conv2d_direct_bf16_pack_weights(S, b.weight.data(), b.packed_bf16.data());
+        kernels::conv2d_direct_bf16_pack_weights(S, W.data(), b.packed_bf16.data());
         continue;
       }
       b.packed_bf16.resize(b.channel_major ? kernels::conv2d_cm_bf16_packed_weight_words(S)

@@ -73,9 +73,9 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   const bool avx = model.avx512;
   for (size_t i = 0; i < model.blocks.size(); ++i) {
     const ConvBlockW& b = model.blocks[i];
-    const auto& S = b.shape;
     BlockPlan& bp = p.block[i];
     bp.direct = avx && b.direct;
+    const auto& S = bp.direct ? b.run_shape : b.shape;  // a phase-split block reads its phase images
     kernels::Strided compact_in{S.in_w, size_t(S.in_h) * S.in_w, 0, false};
     if (bp.direct) {
       const kernels::DirectGeom g = kernels::conv2d_direct_geom(S);
@@ -100,11 +100,11 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   // the padding stays zero. Not needed when the producer's layout already is the input layout.
   for (size_t i = 0; i < model.blocks.size(); ++i) {
     BlockPlan& bp = p.block[i];
-    const auto& S = model.blocks[i].shape;
+    const auto& S = model.blocks[i].run_shape;
     if (!bp.direct) continue;
     // Block 1 reads the canvas, which has no slack; a block after an unpooled one may read its
-    // conv output in place when the layouts agree.
-    if (i > 0 && !model.blocks[i - 1].pool && same(p.block[i - 1].out, bp.in)) continue;
+    // conv output in place when the layouts agree (never for a phase split).
+    if (i > 0 && !model.blocks[i].phase && !model.blocks[i - 1].pool && same(p.block[i - 1].out, bp.in)) continue;
     const size_t planes = bp.in.pairs ? size_t(S.in_channels + 1) / 2 : size_t(S.in_channels);
     bp.in_buffer = take(planes * bp.in.plane + kernels::kConvDirectSlack);
   }
@@ -206,7 +206,7 @@ void Session::relayout(int channels, int h, int w, bool pool, const float* x, co
 
 void Session::conv_block(int bi, const void* in, float* dst) {
   const ConvBlockW& b = model->blocks[size_t(bi)];
-  const auto& S = b.shape;
+  const auto& S = plan.block[bi].direct ? b.run_shape : b.shape;
   const float* cur = static_cast<const float*>(in);
   if (!model->avx512) {
     kernels::conv2d_f32_ref(S, cur, b.weight.data(), b.bias.data(), b.slope.data(), dst);
@@ -265,7 +265,22 @@ void Session::encode_slice(const float* input, int slot) {
     const ConvBlockW& b = m.blocks[size_t(bi)];
     const BlockPlan& bp = plan.block[bi];
     void* own = block_input(bi);
-    if (own ? cur != own : !same(cur_l, bp.in)) {
+    if (b.phase && bp.direct) {  // strided block: split the (compact) input into its phases
+      if (!same(cur_l, kernels::Strided{b.shape.in_w, size_t(b.shape.in_h) * b.shape.in_w, 0, false})) {
+        float* compact = cur == act0 ? act1 : act0;
+        relayout(b.shape.in_channels, b.shape.in_h, b.shape.in_w, false, static_cast<const float*>(cur), cur_l,
+                 compact, kernels::Strided{b.shape.in_w, size_t(b.shape.in_h) * b.shape.in_w, 0, false});
+        cur = compact;
+      }
+      const int units = bp.in.pairs ? (b.run_shape.in_channels + 1) / 2 : b.run_shape.in_channels;
+      const int unit = bp.in.pairs ? 2 : 1;
+      const float* src = static_cast<const float*>(cur);
+      parallel(units, [&](int u0, int u1, int) {
+        kernels::space_to_depth_f32(b.shape, src, own, bp.in, u0 * unit, std::min(b.run_shape.in_channels, u1 * unit));
+      });
+      cur = own;
+      cur_l = bp.in;
+    } else if (own ? cur != own : !same(cur_l, bp.in)) {
       void* in = own ? own : (cur == act0 ? act1 : act0);
       relayout(b.shape.in_channels, b.shape.in_h, b.shape.in_w, false, static_cast<const float*>(cur), cur_l, in,
                bp.in);

@@ -77,6 +77,18 @@ int conv2d_direct_chunks(const ConvShape& s);  // item = tile * chunks + chunk o
 void conv2d_direct_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
                               const float* slope, float* y, int item_begin, int item_end);
 
+// Strided convolutions become direct ones by a phase split (space to depth): for stride s,
+// phase channel (ci * s + a) * s + b holds x[ci][s * i + a - pad_top][s * j + b - pad_left]
+// (zero outside the input) at pixel (i, j), and the kernel shrinks to ceil(k / s) taps per side.
+// conv2d_phase_shape gives the equivalent stride-1 shape, conv2d_phase_weights its weights
+// ([out][cin * s * s][kp][kp], zero where a tap falls outside the original kernel).
+ConvShape conv2d_phase_shape(const ConvShape& s);
+void conv2d_phase_weights(const ConvShape& s, const float* weight, float* phase_weight);
+struct Strided;
+// Writes phase channels [c_begin, c_end) of the split of compact x (s.in_channels x in_h x in_w)
+// in layout ys (fp32, or bf16 pairs with even c_begin) for the direct kernel of the phase shape.
+void space_to_depth_f32(const ConvShape& s, const float* x, void* y, const Strided& ys, int c_begin, int c_end);
+
 // ---------------------------------------------------------------- relayout (copy or 2x2 pool)
 // Element (c, r, col) of a strided activation lives at offset + c * plane + r * row + col.
 // With pairs, it is the (c % 2) half of the 32-bit word at offset + (c / 2) * plane + r * row + col,

@@ -2,6 +2,7 @@
 // Outputs are pre-filled with NaN so an unwritten element fails.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -399,4 +400,47 @@ TEST(Kernels, RelayoutMatchesReference) {
   relayout_f32_avx512(1, 2, 4, true, x4, Strided{4, 8, 0, false}, y, Strided{2, 2, 0, false}, 0, 1);
   EXPECT_EQ(y[0], 5.f);
   EXPECT_EQ(y[1], 9.f);
+}
+
+// A strided convolution equals the direct stride-1 convolution of its phase split, in fp32 and
+// in bf16 pairs (Keras "same" 7x7/2, symmetric padding, stride 3, odd channel counts).
+TEST(Kernels, PhaseSplitConvMatchesStridedReference) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
+  std::mt19937 g(14);
+  const ConvCase cases[] = {{1, 128, 32, 7, 2, 2, 3}, {1, 128, 32, 7, 2, 3, 3}, {3, 17, 5, 5, 3, 2, 1},
+                            {8, 9, 13, 3, 2, 0, 2}};
+  for (const ConvCase& c : cases) {
+    const ConvShape s = shape_of(c);
+    auto [x, w, b, sl] = random_conv(s, g);
+    std::vector<float> ref(size_t(s.out_channels) * s.P(), NAN);
+    conv2d_f32_ref(s, x.data(), w.data(), b.data(), sl.data(), ref.data());
+    const ConvShape p = conv2d_phase_shape(s);
+    ASSERT_TRUE(conv2d_direct_applicable(p));
+    std::vector<float> pw(size_t(p.out_channels) * p.K());
+    conv2d_phase_weights(s, w.data(), pw.data());
+    const DirectGeom geom = conv2d_direct_geom(p);
+    ASSERT_EQ(geom.Wp, p.in_w);
+    std::vector<float> xp(size_t(p.in_channels) * geom.in_plane + kConvDirectSlack, 0.f);
+    Strided ys{geom.Wp, geom.in_plane, 0, false};
+    space_to_depth_f32(s, x.data(), xp.data(), ys, 0, p.in_channels / 2);
+    space_to_depth_f32(s, x.data(), xp.data(), ys, p.in_channels / 2, p.in_channels);
+    std::vector<float> packed(conv2d_packed_weight_floats(p));
+    conv2d_pack_weights(p, pw.data(), packed.data());
+    std::vector<float> wide(size_t(p.out_channels) * geom.out_plane, NAN);
+    conv2d_direct_f32_avx512(p, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), 0,
+                             conv2d_direct_work_items(p));
+    expect_wide_matches(p, wide, ref, "phase split fp32");
+    if (!cpu_has_avx512_bf16()) continue;
+    std::vector<float> xr = x, wr = w;
+    for (float& v : xr) v = round_bf16(v);
+    for (float& v : wr) v = round_bf16(v);
+    conv2d_f32_ref(s, xr.data(), wr.data(), b.data(), sl.data(), ref.data());
+    std::vector<uint32_t> xb(size_t(p.in_channels + 1) / 2 * geom.in_plane + kConvDirectSlack, 0u);
+    space_to_depth_f32(s, x.data(), xb.data(), Strided{geom.Wp, geom.in_plane, 0, true}, 0, p.in_channels);
+    std::vector<uint32_t> pb(conv2d_direct_bf16_packed_weight_words(p));
+    conv2d_direct_bf16_pack_weights(p, pw.data(), pb.data());
+    std::fill(wide.begin(), wide.end(), NAN);
+    conv2d_direct_bf16_avx512(p, xb.data(), pb.data(), b.data(), sl.data(), wide.data(), 0, conv2d_direct_work_items(p));
+    expect_wide_matches(p, wide, ref, "phase split bf16");
+  }
 }

@@ -379,10 +379,12 @@ TEST(Session, MemoryBudget) {
   const dpmt_session_config cfgs[3] = {{10, 10, 1, DPMT_PRECISION_FP32}, {10, 10, 2, DPMT_PRECISION_FP32},
                                        {20, 10, 1, DPMT_PRECISION_FP32}};
   for (int i = 0; i < 3; ++i) ASSERT_EQ(dpmt_session_memory_size(f.model, &cfgs[i], &bytes[i], nullptr), DPMT_OK);
-  // 1.72 MB since the direct kernels added zero-padded input buffers for blocks 3-4.
-  EXPECT_LE(bytes[0], size_t(1800000)) << "session arena grew";
+  // 2.25 MB since the direct kernels: zero-padded inputs for blocks 2-5, block 1's phase images
+  // and wide output rows.
+  EXPECT_LE(bytes[0], size_t(2400000)) << "session arena grew";
   EXPECT_GT(bytes[0], size_t(1000000)) << "suspiciously small: buffers missing from the plan?";
-  EXPECT_GT(bytes[1], bytes[0]) << "a second thread needs its own im2col tile";
+  // Only pixel-tile blocks keep a per-thread im2col tile; the paper configuration has none left.
+  EXPECT_GE(bytes[1], bytes[0]);
   // Ten more slices in the window add their features and input projections, 10 * (512 + 2048)
   // floats, plus their estimates (a few hundred bytes with alignment).
   const size_t per_slices = size_t(10) * (512 + 2048) * sizeof(float);
