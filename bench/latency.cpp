@@ -168,6 +168,8 @@ int main(int argc, char** argv) {
               pct(full, 50), pct(full, 99), full.size());
   std::printf("  \"engine_stream_p50_ms\": %.4f,\n  \"engine_stream_p99_ms\": %.4f,\n  \"engine_stream_max_ms\": %.4f,\n",
               pct(stream, 50), pct(stream, 99), *std::max_element(stream.begin(), stream.end()));
+  std::printf("  \"engine_stream_p90_ms\": %.4f,\n  \"engine_stream_p999_ms\": %.4f,\n", pct(stream, 90),
+              pct(stream, 99.9));
   std::printf("  \"engine_stream_pushes\": %zu,\n", stream.size());
   std::printf("  \"engine_advance_p50_ms\": %.4f,\n  \"engine_push_without_advance_p50_ms\": %.4f,\n",
               pct(advance, 50), pct(no_advance, 50));

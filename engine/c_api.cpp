@@ -323,7 +323,11 @@ dpmt_status dpmt_session_run_window(dpmt_session* session, const float* slices, 
       return set_error(DPMT_ERR_BAD_INPUT, "input slice %zu has a non-finite value", i / S2);
   s->reset();
   dpmt_result r{};
-  for (int t = 0; t < n; ++t) s->push_canvas(slices + size_t(t) * S2, t == n - 1 ? horizon : 0, &r);
+  {
+    dpmt::engine::FlushDenormals ftz;
+    s->encode_window(slices, n);  // slots 0..n-1, the CNN's last block batched over the window
+  }
+  for (int t = 0; t < n; ++t) s->push_canvas(nullptr, t == n - 1 ? horizon : 0, &r, true);
   std::memcpy(estimates, r.estimates, size_t(n) * DPMT_POSE_SIZE * sizeof(float));
   if (horizon > 0) std::memcpy(predictions, r.predictions, size_t(horizon) * DPMT_POSE_SIZE * sizeof(float));
   return DPMT_OK;

@@ -115,8 +115,25 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   p.scratch_per_thread = align_floats(p.bf16 ? std::max(model.conv_scratch_floats(), model.conv_bf16_scratch_floats())
                                              : model.conv_scratch_floats());
   p.scratch = take(p.scratch_per_thread * size_t(p.threads));
-  p.col = take(model.conv_col_floats());
-  p.colb = take(p.bf16 ? model.conv_bf16_col_words() : 0);
+  // Batched last block for run_window: channel-major, fed a compact input (the rule that picks
+  // channel-major already needs few pixels, so the window's im2col stays small).
+  const ConvBlockW& last = model.blocks.back();
+  p.batch_window = avx && last.channel_major && !p.block[model.blocks.size() - 1].direct;
+  size_t col = model.conv_col_floats(), colb = p.bf16 ? model.conv_bf16_col_words() : 0;
+  const int batch = std::min(window, SessionPlan::kWindowBatch);
+  if (p.batch_window) {
+    kernels::ConvShape sb = last.shape;
+    sb.out_h *= batch;  // P of the stacked batch
+    col = std::max(col, kernels::conv2d_cm_col_floats(sb));
+    if (p.bf16) colb = std::max(colb, kernels::conv2d_cm_bf16_col_words(sb));
+    const auto& S = last.shape;
+    p.batch_in = take(size_t(batch) * S.in_channels * S.in_h * S.in_w);
+    p.batch_out = take(size_t(S.out_channels) * S.P() * batch);
+    p.batch_xb = take(p.bf16 ? size_t(batch) * (F / 2 + 16) : 0);
+  }
+  p.col_floats = col;
+  p.col = take(col);
+  p.colb = take(colb);
   p.xb = take(p.bf16 ? size_t(std::max(model.feature_size, 2 * model.hidden())) / 2 + 16 : 0);
   p.features = take(size_t(window) * F);
   p.xproj = take(size_t(window) * 4 * H);
@@ -251,11 +268,9 @@ void* Session::block_input(int bi) const {
   return off == BlockPlan::kNoBuffer ? nullptr : buffer_base + off * sizeof(float);
 }
 
-void Session::encode_slice(const float* input, int slot) {
+const void* Session::run_blocks(const float* input, int count, float* out) {
   const Model& m = *model;
   const int nb = int(m.blocks.size());
-  const size_t F = size_t(m.feature_size), H4 = 4 * size_t(m.hidden());
-  float* f = features + size_t(slot) * F;
   // `cur` holds the current activation in layout `cur_l`; each block's input is brought into
   // its own layout (a copy, or the previous block's pool writing there directly).
   const void* cur = input;
@@ -287,6 +302,7 @@ void Session::encode_slice(const float* input, int slot) {
       cur = in;
       cur_l = bp.in;
     }
+    if (bi == count) return cur;
     float* dst = (cur == act0) ? act1 : act0;
     conv_block(bi, cur, dst);
     cur = dst;
@@ -298,7 +314,7 @@ void Session::encode_slice(const float* input, int slot) {
     void* target;
     if (last) {
       next_l = kernels::Strided{b.out_w, size_t(b.out_h) * b.out_w, 0, false};
-      target = f;
+      target = out;
     } else if (void* in = block_input(bi + 1)) {
       next_l = plan.block[bi + 1].in;
       target = in;
@@ -310,9 +326,81 @@ void Session::encode_slice(const float* input, int slot) {
     cur = target;
     cur_l = next_l;
   }
+  return cur;
+}
+
+void Session::encode_slice(const float* input, int slot) {
+  const Model& m = *model;
+  const size_t F = size_t(m.feature_size), H4 = 4 * size_t(m.hidden());
+  float* f = features + size_t(slot) * F;
+  run_blocks(input, int(m.blocks.size()), f);
   // The input projection depends on the slice alone: computed once, kept with the slice.
   mvb(m.encoder.w_ih_bf16, m.encoder.w_ih.data(), int(F), f, m.encoder.bias.data(), xproj + size_t(slot) * H4,
          int(H4));
+}
+
+void Session::encode_window(const float* canvases, int count) {
+  const Model& m = *model;
+  const size_t S2 = size_t(m.input_size) * m.input_size;
+  if (!plan.batch_window || count < 2) {
+    for (int t = 0; t < count; ++t) encode_slice(canvases + size_t(t) * S2, t);
+    return;
+  }
+  for (int t0 = 0; t0 < count; t0 += SessionPlan::kWindowBatch)
+    encode_batch(canvases + size_t(t0) * S2, t0, std::min(SessionPlan::kWindowBatch, count - t0));
+}
+
+void Session::encode_batch(const float* canvases, int slot0, int n) {
+  const Model& m = *model;
+  const size_t S2 = size_t(m.input_size) * m.input_size;
+  const int nb = int(m.blocks.size());
+  const ConvBlockW& b = m.blocks.back();
+  const auto& S = b.shape;
+  const size_t in_floats = size_t(S.in_channels) * S.in_h * S.in_w, P = size_t(S.P()), K = size_t(S.K());
+  float* bin = reinterpret_cast<float*>(buffer_base + plan.batch_in * sizeof(float));
+  float* bout = reinterpret_cast<float*>(buffer_base + plan.batch_out * sizeof(float));
+  // Blocks before the last, slice by slice (their weights stay in cache across slices).
+  for (int t = 0; t < n; ++t) {
+    const void* x = run_blocks(canvases + size_t(t) * S2, nb - 1, nullptr);
+    std::memcpy(bin + size_t(t) * in_floats, x, in_floats * sizeof(float));
+  }
+  // The last block once over the stacked window: pixel rows of every slice in one im2col, each
+  // pixel computed exactly as in a single-slice pass.
+  for (int t = 0; t < n; ++t) kernels::conv2d_cm_im2col(S, bin + size_t(t) * in_floats, col + size_t(t) * P * K);
+  kernels::ConvShape sb = S;
+  sb.out_h *= n;
+  if (plan.bf16) {
+    kernels::conv2d_cm_bf16_convert_col(sb, col, colb);
+    parallel(kernels::conv2d_cm_f32_avx512_work_items(sb), [&](int i0, int i1, int) {
+      kernels::conv2d_cm_bf16_avx512(sb, colb, b.packed_bf16.data(), b.bias.data(), b.slope.data(), bout, i0, i1);
+    });
+  } else {
+    parallel(kernels::conv2d_cm_f32_avx512_work_items(sb), [&](int i0, int i1, int) {
+      kernels::conv2d_cm_f32_avx512(sb, col, b.packed.data(), b.bias.data(), b.slope.data(), bout, i0, i1);
+    });
+  }
+  const size_t F = size_t(m.feature_size), H4 = 4 * size_t(m.hidden());
+  for (int t = 0; t < n; ++t)  // slice t's planes: offset t * P, plane stride n * P
+    relayout(S.out_channels, S.out_h, S.out_w, b.pool, bout,
+             kernels::Strided{S.out_w, P * size_t(n), size_t(t) * P, false}, features + size_t(slot0 + t) * F,
+             kernels::Strided{b.out_w, size_t(b.out_h) * b.out_w, 0, false});
+  // Input projections of all n slices in one pass over W_ih.
+  const LstmW& E = m.encoder;
+  if (plan.bf16 && !E.w_ih_bf16.empty()) {
+    uint32_t* xbt = reinterpret_cast<uint32_t*>(buffer_base + plan.batch_xb * sizeof(float));
+    const size_t ld = F / 2 + 16;
+    for (int t = 0; t < n; ++t)
+      kernels::matvec_bf16_convert_x(features + size_t(slot0 + t) * F, int(F), xbt + size_t(t) * ld);
+    parallel(int(H4), [&](int r0, int r1, int) {
+      kernels::matmat_bf16_avx512(E.w_ih_bf16.data(), int(F), xbt, ld, n, E.bias.data(), xproj + size_t(slot0) * H4,
+                                  H4, r0, r1);
+    });
+  } else {
+    parallel(int(H4), [&](int r0, int r1, int) {
+      kernels::matmat_f32_avx512(E.w_ih.data(), int(F), features + size_t(slot0) * F, F, n, E.bias.data(),
+                                 xproj + size_t(slot0) * H4, H4, r0, r1);
+    });
+  }
 }
 
 void Session::mv(const float* W, int cols, const float* x, const float* bias, float* y, int rows) const {
@@ -434,7 +522,7 @@ void Session::decode(int horizon) {
   }
 }
 
-dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* result) {
+dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* result, bool encoded) {
   FlushDenormals ftz;
   const int W = plan.window;
   const int H = model->hidden();
@@ -442,7 +530,9 @@ dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* r
   const int k = window_count() < W ? window_count() : W - 1;  // prefix length
   const int slot = slot_of(pushed);
   const size_t F = size_t(model->feature_size), H4 = 4 * size_t(H);
-  if (input) {
+  if (encoded) {
+    // run_window encoded this slot already (encode_window)
+  } else if (input) {
     encode_slice(input, slot);
   } else if (lost_cached) {
     // An all-zero slice always encodes the same: computed once (at create), copied since.

@@ -23,12 +23,18 @@ struct BlockPlan {
 struct SessionPlan {
   int window = 0, horizon = 0, threads = 1;
   BlockPlan block[Limits::kMaxBlocks];
+  // run_window batches the last conv block (channel-major) and the input projection over the
+  // window's slices, so their weights are read once per window instead of once per slice.
+  static constexpr int kWindowBatch = 10;  // slices per batch (bounds the batch buffers)
+  bool batch_window = false;
+  size_t batch_in, batch_out, batch_xb;  // last block's inputs (W slices), its outputs, bf16 features
   bool bf16 = false;
   size_t header_bytes = 0;  // the Session object itself, rounded up
   size_t total_bytes = 0;   // header + buffers
   // Buffer offsets in floats from the buffer base; each 64-byte aligned.
   size_t canvas, act0, act1, scratch, scratch_per_thread, col, colb, xb, features, xproj, enc_h, enc_c, gates, prefix_h, prefix_c,
       prefix_est, est, pred, dec_h, dec_c, h_next, head_tmp, lost_features, lost_xproj, buffer_floats;
+  size_t col_floats = 0;  // size of the col buffer (one slice, or a batched window)
 };
 
 // Validates (window, horizon, threads) and lays out the arena. Throws Error.
@@ -58,7 +64,8 @@ struct Session {
 
   // Push path (no allocation). `canvas` must already hold the preprocessed slice when
   // `canvas_ready`; a null canvas pointer means a lost slice.
-  dpmt_status push_canvas(const float* canvas, int horizon, dpmt_result* result);
+  // With `encoded`, slot (pushed % W) already holds the slice's features and projection.
+  dpmt_status push_canvas(const float* canvas, int horizon, dpmt_result* result, bool encoded = false);
   void advance_prefix();
 
   int window_count() const { return int(pushed < plan.window ? pushed : plan.window); }
@@ -66,6 +73,12 @@ struct Session {
 
   // Stages of a push, public for the per-stage benchmarks.
   void encode_slice(const float* canvas, int slot);
+  // Runs conv blocks [0, count) on `input`; with count == all blocks the result lands compact in
+  // `out`, else the return value is block `count`'s input in its layout (compact, in an act buffer).
+  const void* run_blocks(const float* input, int count, float* out);
+  // The spatial encoder and input projection of n canvases into slots 0..n-1 (full window).
+  void encode_window(const float* canvases, int n);
+  void encode_batch(const float* canvases, int slot0, int n);  // slots slot0 .. slot0 + n - 1
   void* block_input(int bi) const;  // block bi's dedicated padded input buffer, or null
   // conv + bias + PReLU of block `bi`: input in plan.block[bi].in layout, output in .out layout
   void conv_block(int bi, const void* in, float* out);

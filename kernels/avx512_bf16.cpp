@@ -263,6 +263,32 @@ void matvec_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* xb, const 
   }
 }
 
+void matmat_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* XB, size_t ldx, int nx, const float* bias,
+                        float* Y, size_t ldy, int row_begin, int row_end) {
+  const int C2 = (cols + 1) / 2, full = C2 & ~15;
+  const __mmask16 tail = mask16(C2 - full);
+  constexpr int G = 8;
+  for (int r = row_begin; r < row_end; ++r) {
+    const uint32_t* w = Wb + size_t(r) * C2;
+    for (int j0 = 0; j0 < nx; j0 += G) {
+      const int g = imin(G, nx - j0);
+      __m512 a[G];
+      for (int j = 0; j < G; ++j) a[j] = _mm512_setzero_ps();
+      for (int c = 0; c < full; c += 16) {
+        const __m512bh wv = (__m512bh)_mm512_loadu_si512(w + c);
+        for (int j = 0; j < g; ++j)
+          a[j] = _mm512_dpbf16_ps(a[j], wv, (__m512bh)_mm512_loadu_si512(XB + (j0 + j) * ldx + c));
+      }
+      if (tail) {
+        const __m512bh wv = (__m512bh)_mm512_maskz_loadu_epi32(tail, w + full);
+        for (int j = 0; j < g; ++j)
+          a[j] = _mm512_dpbf16_ps(a[j], wv, (__m512bh)_mm512_maskz_loadu_epi32(tail, XB + (j0 + j) * ldx + full));
+      }
+      for (int j = 0; j < g; ++j) Y[(j0 + j) * ldy + r] = _mm512_reduce_add_ps(a[j]) + (bias ? bias[r] : 0.f);
+    }
+  }
+}
+
 }  // namespace dpmt::kernels
 
 // ---------------------------------------------------------------- direct conv (bf16 channel pairs)

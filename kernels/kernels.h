@@ -147,6 +147,14 @@ void matvec_f32_ref(const float* W, int cols, const float* x, const float* bias,
 void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bias, float* y,
                        int row_begin, int row_end);
 
+// Several vectors at once: Y[j][r] = bias[r] + sum_c W[r][c] X[j][c] for j < nx, reading W once.
+// X[j] at X + j * ldx, Y[j] at Y + j * ldy. Each product is computed exactly as matvec_*_avx512
+// computes it (same lanes, same order), so results are bit-identical to nx matvec calls.
+void matmat_f32_avx512(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
+                       size_t ldy, int row_begin, int row_end);
+void matmat_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* XB, size_t ldx, int nx, const float* bias,
+                        float* Y, size_t ldy, int row_begin, int row_end);  // ldx in words
+
 // ---------------------------------------------------------------- LSTM pointwise
 // gates [4H] in order i, f, g, o (pre-activation). Updates c and h in place.
 enum class Gate { sigmoid, hard_sigmoid };

@@ -444,3 +444,31 @@ TEST(Kernels, PhaseSplitConvMatchesStridedReference) {
     expect_wide_matches(p, wide, ref, "phase split bf16");
   }
 }
+
+// Several vectors against one matrix: bit-identical to one matrix-vector product each (the
+// batched run_window relies on it), fp32 and bf16, with column tails and more than 8 vectors.
+TEST(Kernels, MatmatEqualsMatvecBitForBit) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
+  std::mt19937 g(15);
+  for (int cols : {4, 31, 512}) {
+    const int rows = 37, nx = 11;
+    auto W = randv(size_t(rows) * cols, g), X = randv(size_t(nx) * cols, g), b = randv(size_t(rows), g);
+    std::vector<float> one(size_t(nx) * rows, NAN), many(size_t(nx) * rows, NAN);
+    for (int j = 0; j < nx; ++j)
+      matvec_f32_avx512(W.data(), cols, X.data() + size_t(j) * cols, b.data(), one.data() + size_t(j) * rows, 0, rows);
+    matmat_f32_avx512(W.data(), cols, X.data(), size_t(cols), nx, b.data(), many.data(), size_t(rows), 0, 20);
+    matmat_f32_avx512(W.data(), cols, X.data(), size_t(cols), nx, b.data(), many.data(), size_t(rows), 20, rows);
+    ASSERT_EQ(0, std::memcmp(one.data(), many.data(), one.size() * sizeof(float))) << "fp32, cols=" << cols;
+    if (!cpu_has_avx512_bf16()) continue;
+    const size_t w2 = matvec_bf16_row_words(cols), ld = w2 + 16;
+    std::vector<uint32_t> Wb(size_t(rows) * w2), XB(size_t(nx) * ld, 0u);
+    matvec_bf16_pack(W.data(), rows, cols, Wb.data());
+    for (int j = 0; j < nx; ++j) matvec_bf16_convert_x(X.data() + size_t(j) * cols, cols, XB.data() + size_t(j) * ld);
+    std::fill(one.begin(), one.end(), NAN);
+    std::fill(many.begin(), many.end(), NAN);
+    for (int j = 0; j < nx; ++j)
+      matvec_bf16_avx512(Wb.data(), cols, XB.data() + size_t(j) * ld, b.data(), one.data() + size_t(j) * rows, 0, rows);
+    matmat_bf16_avx512(Wb.data(), cols, XB.data(), ld, nx, b.data(), many.data(), size_t(rows), 0, rows);
+    ASSERT_EQ(0, std::memcmp(one.data(), many.data(), one.size() * sizeof(float))) << "bf16, cols=" << cols;
+  }
+}

@@ -73,7 +73,8 @@ std::vector<float> run_stream(dpmt_session* s, const std::vector<std::vector<flo
 }  // namespace
 
 TEST(Session, StreamingEqualsFullWindow) {
-  for (const char* name : {"small", "small_hard_single"}) {
+  // paper: its 3 x 3 block 6 runs channel-major, so run_window takes the batched path.
+  for (const char* name : {"small", "small_hard_single", "paper"}) {
     Fixture f(name);
     ASSERT_NE(f.model, nullptr);
     const int W = 10, H = 7, N = 25;
@@ -97,8 +98,10 @@ TEST(Session, StreamingEqualsFullWindow) {
       ASSERT_EQ(dpmt_session_run_window(full, window.data(), n, H, est.data(), pred.data()), DPMT_OK);
       ASSERT_EQ(r.window_count, n);
       ASSERT_EQ(r.slice_index, t);
-      for (int i = 0; i < 4 * n; ++i) ASSERT_NEAR(r.estimates[i], est[size_t(i)], 1e-5f) << name << " t=" << t;
-      for (int i = 0; i < 4 * H; ++i) ASSERT_NEAR(r.predictions[i], pred[size_t(i)], 1e-5f) << name << " t=" << t;
+      // Bit for bit: run_window batches the last conv block and the input projection over the
+      // window, computing every pixel and row exactly as a single-slice push does.
+      for (int i = 0; i < 4 * n; ++i) ASSERT_EQ(r.estimates[i], est[size_t(i)]) << name << " t=" << t;
+      for (int i = 0; i < 4 * H; ++i) ASSERT_EQ(r.predictions[i], pred[size_t(i)]) << name << " t=" << t;
       for (int i = 0; i < 4; ++i) ASSERT_EQ(r.newest[i], r.estimates[4 * (n - 1) + i]);
     }
     dpmt_session_destroy(&stream);
@@ -352,6 +355,25 @@ TEST(Session, Bf16StreamingExactAndCloseToFp32) {
   EXPECT_GT(worst, 0.f) << "bf16 gave exactly the fp32 results: it did not run";
   EXPECT_LT(worst, 0.5f) << "bf16 far from fp32 on the paper configuration";
   std::printf("paper config, random weights: max |bf16 - fp32| over all outputs %.4g\n", double(worst));
+  // bf16 run_window (batched last block and projection, 2 threads) = bf16 pushes, bit for bit.
+  dpmt_session_config c1{10, 10, 1, DPMT_PRECISION_BF16}, c2{10, 10, 2, DPMT_PRECISION_BF16};
+  dpmt_session *st = nullptr, *fw = nullptr;
+  ASSERT_EQ(dpmt_session_create(f.model, &c1, nullptr, 0, &st), DPMT_OK);
+  ASSERT_EQ(dpmt_session_create(f.model, &c2, nullptr, 0, &fw), DPMT_OK);
+  std::vector<float> window(size_t(10) * f.S * f.S);
+  dpmt_result r{};
+  for (int i = 0; i < 10; ++i) {
+    dpmt_slice sl = as_slice(slices[size_t(i)], f.S, 128.f / f.S);
+    ASSERT_EQ(dpmt_session_push(st, &sl, &r), DPMT_OK);
+    int lost = 0;
+    ASSERT_EQ(dpmt_model_preprocess(f.model, &sl, window.data() + size_t(i) * f.S * f.S, &lost), DPMT_OK);
+  }
+  std::vector<float> est(40), pred(40);
+  ASSERT_EQ(dpmt_session_run_window(fw, window.data(), 10, 10, est.data(), pred.data()), DPMT_OK);
+  EXPECT_EQ(0, std::memcmp(est.data(), r.estimates, 40 * sizeof(float))) << "bf16 run_window estimates differ";
+  EXPECT_EQ(0, std::memcmp(pred.data(), r.predictions, 40 * sizeof(float))) << "bf16 run_window predictions differ";
+  dpmt_session_destroy(&st);
+  dpmt_session_destroy(&fw);
 }
 
 #if defined(__x86_64__)
@@ -379,9 +401,9 @@ TEST(Session, MemoryBudget) {
   const dpmt_session_config cfgs[3] = {{10, 10, 1, DPMT_PRECISION_FP32}, {10, 10, 2, DPMT_PRECISION_FP32},
                                        {20, 10, 1, DPMT_PRECISION_FP32}};
   for (int i = 0; i < 3; ++i) ASSERT_EQ(dpmt_session_memory_size(f.model, &cfgs[i], &bytes[i], nullptr), DPMT_OK);
-  // 2.25 MB since the direct kernels: zero-padded inputs for blocks 2-5, block 1's phase images
-  // and wide output rows.
-  EXPECT_LE(bytes[0], size_t(2400000)) << "session arena grew";
+  // 2.25 MB since the direct kernels (zero-padded inputs for blocks 2-5, block 1's phase images,
+  // wide output rows), 3.3 MB with run_window's batch of the last block (up to 10 slices).
+  EXPECT_LE(bytes[0], size_t(3400000)) << "session arena grew";
   EXPECT_GT(bytes[0], size_t(1000000)) << "suspiciously small: buffers missing from the plan?";
   // Only pixel-tile blocks keep a per-thread im2col tile; the paper configuration has none left.
   EXPECT_GE(bytes[1], bytes[0]);
