@@ -30,6 +30,13 @@ CONFIGS = {
                                              kernels=(7, 3, 3, 3, 3, 3), strides=(2, 1, 1, 1, 1, 1),
                                              paddings=("same", "valid", "same", "same", "same", "same"),
                                              pools=(False, True, True, True, True, True), hidden=24),
+    # Layout corner cases of the direct kernels: a stride-1 first block (reads the canvas), an
+    # unpooled direct block feeding another, a 5x5 stride-2 block after a pool (phase split
+    # away from the canvas), odd channel counts, and a last block with too many pixels for the
+    # channel-major kernel (no batched run_window).
+    "odd_layouts": lambda: small_config(input_size=48, channels=(5, 7, 9, 11), kernels=(3, 3, 5, 3),
+                                        strides=(1, 1, 2, 1), paddings=("same", "same", "same", "valid"),
+                                        pools=(True, False, False, False), hidden=20),
 }
 
 
@@ -69,6 +76,31 @@ def test_engine_matches_pytorch(tmp_path, name):
     # The outputs are not trivially constant (the comparison would then prove little).
     assert np.ptp(est_e[:, :3]) > 1e-3
     print(f"{name}: worst max-abs error {worst:.2e}")
+
+
+@pytest.mark.parametrize("name", [n for n in CONFIGS if n != "paper"])
+def test_bf16_close_to_fp32_and_two_threads_exact(tmp_path, name):
+    """bf16 (all kernel layouts, odd channel counts included) stays near fp32 on random weights,
+    and 2 threads reproduce 1 thread bit for bit."""
+    from dpmt_ref.engine import Model
+    net, path = make_model(tmp_path, name)
+    eng = Model(str(path))
+    try:
+        with eng.session(10, 10, "bf16") as _:
+            pass
+    except Exception as e:  # no AVX512-BF16 here
+        pytest.skip(f"bf16 unavailable: {e}")
+    s = net.config.input_size
+    x = np.random.default_rng(9).standard_normal((10, s, s)).astype(np.float32)
+    est32, pred32 = eng.run_window(x, 10)
+    outs = []
+    for threads in (1, 2):
+        with eng.session(10, 10, "bf16", threads) as sess:
+            outs.append(sess.run_window(x, 10))
+    for a, b in zip(outs[0], outs[1]):
+        assert np.array_equal(a, b), f"{name}: bf16 with 2 threads differs from 1 thread"
+    err = max(np.abs(outs[0][0] - est32).max(), np.abs(outs[0][1] - pred32).max())
+    assert 0.0 < err < 0.1, f"{name}: bf16 vs fp32 max error {err}"
 
 
 def test_streaming_session_matches_pytorch(tmp_path):
