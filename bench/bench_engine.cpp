@@ -233,6 +233,45 @@ void BM_Decoder(benchmark::State& st) {
 }
 BENCHMARK(BM_Decoder)->Arg(10)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
+// The same stages with the caches as a real push finds them: between iterations (untimed) the
+// rest of a push and the host's prefix advance run, so every other weight has been read since
+// the stage last ran. The gap to the hot figures above is the cost of a per-push working set
+// (23 MB of fp32 weights in the paper configuration) that the caches do not hold.
+void cold_rest(StageSession& ss, int skip) {
+  auto* s = ss.s;
+  if (skip != 0) s->encode_slice(s->canvas, 0);
+  s->encoder_step(0, s->enc_h, s->enc_c);
+  s->heads(internal_model().enc_heads, s->enc_h, s->est);
+  if (skip != 1) s->decode(10);
+  s->prefix_ready = false;
+  s->advance_prefix();
+}
+
+void BM_SpatialEncoderCold(benchmark::State& st) {
+  StageSession ss;
+  for (auto _ : st) {
+    st.PauseTiming();
+    cold_rest(ss, 0);
+    st.ResumeTiming();
+    ss.s->encode_slice(ss.s->canvas, 0);
+  }
+  st.SetLabel("after the rest of a push and an advance");
+}
+BENCHMARK(BM_SpatialEncoderCold)->Unit(benchmark::kMicrosecond)->UseRealTime();
+
+void BM_DecoderCold(benchmark::State& st) {
+  StageSession ss;
+  for (auto _ : st) {
+    st.PauseTiming();
+    cold_rest(ss, 1);
+    ss.s->encode_slice(ss.s->canvas, 0);
+    st.ResumeTiming();
+    ss.s->decode(10);
+  }
+  st.SetLabel("10 steps, after an advance and a CNN pass");
+}
+BENCHMARK(BM_DecoderCold)->Unit(benchmark::kMicrosecond)->UseRealTime();
+
 }  // namespace
 
 BENCHMARK_MAIN();
