@@ -97,6 +97,20 @@ BENCHMARK(BM_FullWindow)->Unit(benchmark::kMillisecond)->UseRealTime();
 // Encoder step: recurrent matrix-vector (4H x H) + gates + estimation heads, via the session:
 // pushes into a window of 1 isolate CNN + step + heads; the difference to BM_ConvBlock sums is
 // the step. Reported directly: a lost-slice push with horizon 0.
+// Preprocessing of one acquired slice already on the canvas grid: checks, copy, whitening.
+void BM_Preprocess(benchmark::State& st) {
+  const int S = input_size();
+  const auto raw = random_slice(S, 3);
+  std::vector<float> canvas(size_t(S) * S);
+  dpmt_slice sl{raw.data(), S, S, S, 1, 128.f / S, 128.f / S};
+  int lost = 0;
+  for (auto _ : st) {
+    dpmt_model_preprocess(shared_model(), &sl, canvas.data(), &lost);
+    benchmark::DoNotOptimize(canvas.data());
+  }
+}
+BENCHMARK(BM_Preprocess)->Unit(benchmark::kMicrosecond)->UseRealTime();
+
 void BM_PushNoDecoder(benchmark::State& st) {
   dpmt_session_config cfg{10, 0, 1, DPMT_PRECISION_FP32};
   cfg.threads = bench_threads();
