@@ -27,7 +27,7 @@ struct SessionPlan {
   // window's slices, so their weights are read once per window instead of once per slice.
   static constexpr int kWindowBatch = 10;  // slices per batch (bounds the batch buffers)
   bool batch_window = false;
-  size_t batch_in, batch_out, batch_xb;  // last block's inputs (W slices), its outputs, bf16 features
+  size_t batch_in = 0, batch_out = 0, batch_xb = 0;  // last block's inputs (W slices), its outputs, bf16 features
   bool bf16 = false;
   size_t header_bytes = 0;  // the Session object itself, rounded up
   size_t total_bytes = 0;   // header + buffers
