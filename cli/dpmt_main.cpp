@@ -64,8 +64,8 @@ int info_main(int argc, char** argv) {
   std::printf("input            1 x %d x %d (%.0f mm field of view, %.3f mm pixels)\n", in.input_size,
               in.input_size, double(in.field_of_view_mm), double(in.field_of_view_mm / in.input_size));
   std::printf("spatial encoder  %d blocks (conv -> batch norm folded -> PReLU -> pool)\n", in.num_blocks);
-  std::printf("  %-5s %-8s %-6s %-11s %-11s %-9s %-5s %12s\n", "block", "kernel", "stride",
-              "pad t/b/l/r", "channels", "size", "pool", "MACs");
+  std::printf("  %-5s %-8s %-6s %-11s %-11s %-9s %-5s %12s  %s\n", "block", "kernel", "stride",
+              "pad t/b/l/r", "channels", "size", "pool", "MACs", "runs as");
   for (int i = 0; i < in.num_blocks; ++i) {
     dpmt_block_info b{};
     dpmt_model_get_block(m, i, &b);
@@ -73,8 +73,9 @@ int info_main(int argc, char** argv) {
     std::snprintf(pad, sizeof pad, "%d/%d/%d/%d", b.pad_top, b.pad_bottom, b.pad_left, b.pad_right);
     std::snprintf(ch, sizeof ch, "%d->%d", b.in_channels, b.out_channels);
     std::snprintf(sz, sizeof sz, "%d->%d", b.in_size, b.out_size);
-    std::printf("  %-5d %dx%-6d %-6d %-11s %-11s %-9s %-5s %12" PRId64 "\n", i + 1, b.kernel, b.kernel,
-                b.stride, pad, ch, sz, b.pool ? "2x2" : "no", b.macs);
+    const char* runs = dpmt_model_block_kernel(m, i);
+    std::printf("  %-5d %dx%-6d %-6d %-11s %-11s %-9s %-5s %12" PRId64 "  %s\n", i + 1, b.kernel, b.kernel,
+                b.stride, pad, ch, sz, b.pool ? "2x2" : "no", b.macs, runs ? runs : "?");
   }
   std::printf("features         %d (flatten C x H x W)\n", in.feature_size);
   std::printf("encoder LSTM     %d -> %d, gates %s\n", in.feature_size, in.hidden_size,

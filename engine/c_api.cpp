@@ -191,6 +191,22 @@ dpmt_status dpmt_model_get_block(const dpmt_model* model, int index, dpmt_block_
   return DPMT_OK;
 }
 
+const char* dpmt_model_block_kernel(const dpmt_model* model, int index) {
+  const Model* m = model_of(model);
+  if (!m) {
+    set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
+    return nullptr;
+  }
+  if (index < 0 || index >= int(m->blocks.size())) {
+    set_error(DPMT_ERR_INVALID_ARGUMENT, "block index %d out of range [0, %d)", index, int(m->blocks.size()));
+    return nullptr;
+  }
+  const auto& b = m->blocks[size_t(index)];
+  if (!m->avx512) return "reference";
+  if (b.direct) return b.phase ? "direct-phase" : "direct";
+  return b.channel_major ? "channel-major" : "pixel-tiles";
+}
+
 dpmt_status dpmt_model_get_provenance(const dpmt_model* model, const char* key, const char** value) {
   const Model* m = model_of(model);
   if (!m || !key || !value) return set_error(DPMT_ERR_INVALID_ARGUMENT, "null argument");

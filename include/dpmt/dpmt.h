@@ -88,6 +88,10 @@ typedef struct dpmt_block_info {
   int64_t macs;
 } dpmt_block_info;
 DPMT_API dpmt_status dpmt_model_get_block(const dpmt_model* model, int index, dpmt_block_info* info);
+/* The convolution kernel this machine runs for block `index`: "direct" (stride 1, no im2col),
+ * "direct-phase" (strided, direct over the input's phase split), "channel-major",
+ * "pixel-tiles" or "reference". Static string; NULL (and an error) for a bad index. */
+DPMT_API const char* dpmt_model_block_kernel(const dpmt_model* model, int index);
 
 /* Provenance strings ("converter_version", "source_file", "source_sha256",
  * "training_config", "created_utc", "notes"); pointer valid while the model lives. */

@@ -44,6 +44,12 @@ class Model {
     check(dpmt_model_get_block(m_, index, &b));
     return b;
   }
+  // The kernel this machine runs for the block ("direct", "direct-phase", "channel-major", ...).
+  std::string block_kernel(int index) const {
+    const char* k = dpmt_model_block_kernel(m_, index);
+    if (!k) check(DPMT_ERR_INVALID_ARGUMENT);
+    return k;
+  }
   std::string provenance(const char* key) const {
     const char* v = nullptr;
     check(dpmt_model_get_provenance(m_, key, &v));

@@ -6,6 +6,7 @@
 #include <random>
 
 #include "dpmt_generated.h"
+#include "dpmt/dpmt.hpp"
 #include "test_helpers.h"
 
 namespace {
@@ -223,4 +224,41 @@ TEST(ModelApi, SelfTestsPass) {
     }
     dpmt_model_destroy(&m);
   }
+}
+
+// The kernel each block runs: on an AVX-512 machine the paper configuration's strided block 1
+// goes through its phase split, blocks 2-5 run direct and the 3 x 3 block 6 channel-major.
+TEST(ModelApi, BlockKernelChoice) {
+  dpmt_model* m = load_test_model("paper");
+  ASSERT_NE(m, nullptr);
+  dpmt_model_info info{};
+  ASSERT_EQ(dpmt_model_get_info(m, &info), DPMT_OK);
+  EXPECT_EQ(dpmt_model_block_kernel(m, -1), nullptr);
+  EXPECT_EQ(dpmt_model_block_kernel(m, info.num_blocks), nullptr);
+  EXPECT_NE(std::string(dpmt_last_error()).find("out of range"), std::string::npos);
+  EXPECT_EQ(dpmt_model_block_kernel(nullptr, 0), nullptr);
+  if (std::string(info.kernels) != "avx512") {
+    for (int i = 0; i < info.num_blocks; ++i) EXPECT_STREQ(dpmt_model_block_kernel(m, i), "reference");
+  } else {
+    const char* expect[6] = {"direct-phase", "direct", "direct", "direct", "direct", "channel-major"};
+    ASSERT_EQ(info.num_blocks, 6);
+    for (int i = 0; i < 6; ++i) EXPECT_STREQ(dpmt_model_block_kernel(m, i), expect[i]) << "block " << i + 1;
+  }
+  dpmt_model_destroy(&m);
+}
+
+// The C++ wrapper: loads, reports, and turns every error status into dpmt::Error.
+TEST(ModelApi, CppWrapper) {
+  dpmt::Model m(test_model_path("small"));
+  EXPECT_GT(m.info().num_blocks, 0);
+  EXPECT_FALSE(m.block_kernel(0).empty());
+  EXPECT_GT(m.block(0).macs, 0);
+  try {
+    m.block_kernel(999);
+    ADD_FAILURE() << "no exception for a bad block index";
+  } catch (const dpmt::Error& e) {
+    EXPECT_EQ(e.status(), DPMT_ERR_INVALID_ARGUMENT);
+    EXPECT_NE(std::string(e.what()).find("out of range"), std::string::npos);
+  }
+  EXPECT_THROW(dpmt::Model("/nonexistent.dpmt"), dpmt::Error);
 }
