@@ -317,6 +317,12 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   model->parameters = params;
 
   const char* force = std::getenv("DPMT_KERNELS");
+  if (force && force[0] == '\0') force = nullptr;
+  if (force && std::strcmp(force, "reference") != 0 && std::strcmp(force, "pixel-tiles") != 0 &&
+      std::strcmp(force, "no-direct") != 0 && std::strcmp(force, "direct-first") != 0)
+    throw Error(DPMT_ERR_INVALID_ARGUMENT, std::string("DPMT_KERNELS=") + force +
+                                               " is not one of reference, pixel-tiles, no-direct, direct-first "
+                                               "(unset it for the default choice)");
   model->avx512 = kernels::cpu_has_avx512() && !(force && std::strcmp(force, "reference") == 0);
   model->bf16 = model->avx512 && kernels::cpu_has_avx512_bf16();
   if (model->avx512) {

@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <random>
 
@@ -261,4 +262,22 @@ TEST(ModelApi, CppWrapper) {
     EXPECT_NE(std::string(e.what()).find("out of range"), std::string::npos);
   }
   EXPECT_THROW(dpmt::Model("/nonexistent.dpmt"), dpmt::Error);
+}
+
+// A mistyped kernel override is an error at load, not a silent fallback; every documented
+// value loads and passes the embedded self-tests.
+TEST(ModelApi, KernelOverrideEnvironment) {
+  const std::string path = test_model_path("small");
+  dpmt_model* m = nullptr;
+  setenv("DPMT_KERNELS", "direct_first", 1);
+  EXPECT_EQ(dpmt_model_load_file(path.c_str(), &m), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_NE(std::string(dpmt_last_error()).find("DPMT_KERNELS=direct_first"), std::string::npos);
+  for (const char* v : {"reference", "pixel-tiles", "no-direct", "direct-first", ""}) {
+    setenv("DPMT_KERNELS", v, 1);
+    ASSERT_EQ(dpmt_model_load_file(path.c_str(), &m), DPMT_OK) << v << ": " << dpmt_last_error();
+    dpmt_self_test_result r{};
+    EXPECT_EQ(dpmt_model_run_self_test(m, 0, &r), DPMT_OK) << v << ": " << dpmt_last_error();
+    dpmt_model_destroy(&m);
+  }
+  unsetenv("DPMT_KERNELS");
 }
