@@ -62,6 +62,17 @@ int input_size() {
   return i.input_size;
 }
 
+// An fp32 session on DPMT_BENCH_THREADS threads; exits with the reason if create fails.
+dpmt_session* bench_session(int window, int horizon) {
+  dpmt_session_config cfg{window, horizon, bench_threads(), DPMT_PRECISION_FP32};
+  dpmt_session* s = nullptr;
+  if (dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s) != DPMT_OK) {
+    std::fprintf(stderr, "dpmt_bench: %s\n", dpmt_last_error());
+    std::exit(2);
+  }
+  return s;
+}
+
 std::vector<float> random_slice(int S, unsigned seed) {
   std::mt19937 g(seed);
   std::normal_distribution<float> d(100.f, 30.f);
@@ -72,10 +83,7 @@ std::vector<float> random_slice(int S, unsigned seed) {
 
 void BM_FullWindow(benchmark::State& st) {
   const int S = input_size(), n = 10, m = 10;
-  dpmt_session_config cfg{n, m, 1, DPMT_PRECISION_FP32};
-  cfg.threads = bench_threads();
-  dpmt_session* s = nullptr;
-  dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
+  dpmt_session* s = bench_session(n, m);
   std::vector<float> win(size_t(n) * S * S);
   std::mt19937 g(1);
   std::normal_distribution<float> d;
@@ -94,9 +102,6 @@ void BM_FullWindow(benchmark::State& st) {
 BENCHMARK(BM_FullWindow)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 
-// Encoder step: recurrent matrix-vector (4H x H) + gates + estimation heads, via the session:
-// pushes into a window of 1 isolate CNN + step + heads; the difference to BM_ConvBlock sums is
-// the step. Reported directly: a lost-slice push with horizon 0.
 // Preprocessing of one acquired slice already on the canvas grid: checks, copy, whitening.
 void BM_Preprocess(benchmark::State& st) {
   const int S = input_size();
@@ -111,11 +116,10 @@ void BM_Preprocess(benchmark::State& st) {
 }
 BENCHMARK(BM_Preprocess)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
+// A lost-slice push with horizon 0: the cached lost-slice encoding, the encoder step and the
+// estimation heads (no CNN, no decoder).
 void BM_PushNoDecoder(benchmark::State& st) {
-  dpmt_session_config cfg{10, 0, 1, DPMT_PRECISION_FP32};
-  cfg.threads = bench_threads();
-  dpmt_session* s = nullptr;
-  dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
+  dpmt_session* s = bench_session(10, 0);
   dpmt_result r{};
   for (auto _ : st) {
     st.PauseTiming();
@@ -129,11 +133,7 @@ BENCHMARK(BM_PushNoDecoder)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 void BM_StreamPush(benchmark::State& st) {
   const int S = input_size();
-  const int m = int(st.range(0));
-  dpmt_session_config cfg{10, m, 1, DPMT_PRECISION_FP32};
-  cfg.threads = bench_threads();
-  dpmt_session* s = nullptr;
-  dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
+  dpmt_session* s = bench_session(10, int(st.range(0)));
   std::vector<std::vector<float>> slices;
   for (unsigned i = 0; i < 16; ++i) slices.push_back(random_slice(S, i));
   dpmt_result r{};
@@ -155,10 +155,7 @@ void BM_StreamPush(benchmark::State& st) {
 BENCHMARK(BM_StreamPush)->Arg(10)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 void BM_PrefixAdvance(benchmark::State& st) {
-  dpmt_session_config cfg{10, 10, 1, DPMT_PRECISION_FP32};
-  cfg.threads = bench_threads();
-  dpmt_session* s = nullptr;
-  dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s);
+  dpmt_session* s = bench_session(10, 10);
   dpmt_result r{};
   for (int i = 0; i < 12; ++i) dpmt_session_push_lost(s, &r);
   for (auto _ : st) {

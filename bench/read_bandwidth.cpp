@@ -41,7 +41,7 @@ float sum_plain(const float* p, size_t n) {
 double read_gbps(size_t bytes_per_thread, int threads) {
   const size_t n = std::max<size_t>(bytes_per_thread / sizeof(float) / 64 * 64, 64);
   const bool avx = __builtin_cpu_supports("avx512f");
-  const int reps = int(std::max<size_t>(1, size_t(20e6) / (n * sizeof(float)) * 1));
+  const int reps = int(std::max<size_t>(1, size_t(20e6) / (n * sizeof(float))));
   std::vector<double> rates;
   std::atomic<float> sink{0.f};
   for (int round = 0; round < 7; ++round) {

@@ -324,6 +324,7 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
                                                " is not one of reference, pixel-tiles, no-direct, direct-first "
                                                "(unset it for the default choice)");
   model->avx512 = kernels::cpu_has_avx512() && !(force && std::strcmp(force, "reference") == 0);
+  for (ConvBlockW& b : model->blocks) b.run_shape = b.shape;
   model->bf16 = model->avx512 && kernels::cpu_has_avx512_bf16();
   if (model->avx512) {
     // DPMT_KERNELS=pixel-tiles: im2col pixel tiles everywhere; no-direct: the pixel-tile and
@@ -332,16 +333,25 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
     const bool only_tiles = force && std::strcmp(force, "pixel-tiles") == 0;
     const bool allow_direct = !only_tiles && !(force && std::strcmp(force, "no-direct") == 0);
     const bool direct_first = force && std::strcmp(force, "direct-first") == 0;
+    // The direct kernel computes 32-pixel tiles of wide rows; where most of a tile would be
+    // junk (a 3x3 output: 9 of 32 pixels), the channel-major kernel wastes less. Measured with
+    // bench/dpmt_bench BM_ConvBlock: direct 194 vs channel-major 251 us on block 5 (49 of 64
+    // pixels useful), 361 vs 149 us on block 6 (9 of 32).
+    auto prefer_direct = [&](const kernels::ConvShape& S) {
+      if (!allow_direct || !kernels::conv2d_direct_applicable(S)) return false;
+      const int wide = S.out_h * (S.out_w + S.kernel - 1);
+      return direct_first || !kernels::conv2d_cm_applicable(S) || 2 * S.P() >= (wide + 31) / 32 * 32;
+    };
     for (ConvBlockW& b : model->blocks) {
       // One layout decision per block; the bf16 weights use the matching layout in pairs.
-      b.run_shape = b.shape;
       // A strided block runs as a stride-1 direct conv over the phase split of its input when
-      // the split kernel wastes little: ceil(k/s)^2 s^2 taps against k^2 (64 vs 49 for the
-      // paper's 7x7/2 block 1).
+      // the split kernel wastes little (ceil(k/s)^2 s^2 taps against k^2: 64 vs 49 for the
+      // paper's 7x7/2 block 1) and the direct kernel suits the split's shape; otherwise it keeps
+      // its own shape and weights.
       if (allow_direct && b.shape.stride > 1) {
         const kernels::ConvShape P = kernels::conv2d_phase_shape(b.shape);
         const int kp = P.kernel, st = b.shape.stride, k = b.shape.kernel;
-        if (2 * (kp * st) * (kp * st) <= 3 * k * k && P.in_w <= 1024 && kernels::conv2d_direct_applicable(P)) {
+        if (2 * (kp * st) * (kp * st) <= 3 * k * k && P.in_w <= 1024 && prefer_direct(P)) {
           b.phase = true;
           b.run_shape = P;
         }
@@ -353,15 +363,8 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
         kernels::conv2d_phase_weights(b.shape, b.weight.data(), phase_w.data());
       }
       const std::vector<float>& W = b.phase ? phase_w : b.weight;
-      const bool direct_ok = allow_direct && kernels::conv2d_direct_applicable(S);
-      // The direct kernel computes 32-pixel tiles of wide rows; where most of a tile would be
-      // junk (a 3x3 output: 9 of 32 pixels), the channel-major kernel wastes less. Measured with
-      // bench/dpmt_bench BM_ConvBlock: direct 194 vs channel-major 251 us on block 5 (49 of 64
-      // pixels useful), 361 vs 149 us on block 6 (9 of 32).
-      const int wide = S.out_h * (S.out_w + S.kernel - 1);
-      const bool direct_dense = direct_ok && 2 * S.P() >= (wide + 31) / 32 * 32;
-      b.channel_major = !only_tiles && kernels::conv2d_cm_applicable(S) && !((direct_first || direct_dense) && direct_ok);
-      b.direct = direct_ok && !b.channel_major;
+      b.direct = prefer_direct(S);  // always true for a phase split
+      b.channel_major = !b.direct && !only_tiles && kernels::conv2d_cm_applicable(S);
       b.packed.resize(b.channel_major ? kernels::conv2d_cm_packed_weight_floats(S)
                                       : kernels::conv2d_packed_weight_floats(S));
       (b.channel_major ? kernels::conv2d_cm_pack_weights : kernels::conv2d_pack_weights)(S, W.data(),

@@ -46,8 +46,8 @@ struct ConvBlockW {
   std::vector<float> packed;  // for the optimised kernel
   bool channel_major = false;  // packed for conv2d_cm (few pixels, many channels)
   bool direct = false;         // conv2d_direct over a zero-padded input (packed as pixel tiles)
-  bool phase = false;          // strided: direct over the phase split (space to depth) of the input
-  kernels::ConvShape run_shape{};  // the shape the optimised kernel runs: shape, or its phase shape
+  bool phase = false;          // strided, direct over the phase split (space to depth); implies direct
+  kernels::ConvShape run_shape{};  // the shape the kernel runs: shape, or the phase split's
   // bf16 pairs (when bf16 is available): the same layout as `packed` along K, or for direct
   // blocks along input-channel pairs.
   std::vector<uint32_t> packed_bf16;

@@ -38,6 +38,8 @@ void tanh_inplace(const Model& m, float* x, int n) {
     kernels::tanh_f32_ref(x, n);
 }
 
+kernels::Strided compact(int h, int w) { return kernels::Strided{w, size_t(h) * size_t(w), 0, false}; }
+
 bool same(const kernels::Strided& x, const kernels::Strided& y) {
   return x.row == y.row && x.plane == y.plane && x.offset == y.offset && x.pairs == y.pairs;
 }
@@ -70,21 +72,18 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   // Per-block layouts. Direct blocks read a zero-padded input (fp32, or bf16 channel pairs) and
   // write "wide" rows; the others read and write compact planes.
   size_t act = S2;
-  const bool avx = model.avx512;
   for (size_t i = 0; i < model.blocks.size(); ++i) {
     const ConvBlockW& b = model.blocks[i];
     BlockPlan& bp = p.block[i];
-    bp.direct = avx && b.direct;
-    const auto& S = bp.direct ? b.run_shape : b.shape;  // a phase-split block reads its phase images
-    kernels::Strided compact_in{S.in_w, size_t(S.in_h) * S.in_w, 0, false};
-    if (bp.direct) {
+    const auto& S = b.run_shape;  // a phase-split block reads its phase images
+    if (b.direct) {
       const kernels::DirectGeom g = kernels::conv2d_direct_geom(S);
       bp.in = kernels::Strided{g.Wp, g.in_plane, size_t(S.pad_top) * g.Wp + size_t(S.pad_left), p.bf16};
       bp.out = kernels::Strided{g.Wp, g.out_plane, 0, false};
       act = std::max(act, size_t(S.out_channels) * g.out_plane);
     } else {
-      bp.in = compact_in;
-      bp.out = kernels::Strided{S.out_w, size_t(S.P()), 0, false};
+      bp.in = compact(S.in_h, S.in_w);
+      bp.out = compact(S.out_h, S.out_w);
       act = std::max(act, size_t(S.out_channels) * S.P());
     }
     act = std::max(act, size_t(S.out_channels) * b.out_h * b.out_w);
@@ -101,7 +100,7 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   for (size_t i = 0; i < model.blocks.size(); ++i) {
     BlockPlan& bp = p.block[i];
     const auto& S = model.blocks[i].run_shape;
-    if (!bp.direct) continue;
+    if (!model.blocks[i].direct) continue;
     // Block 1 reads the canvas, which has no slack; a block after an unpooled one may read its
     // conv output in place when the layouts agree (never for a phase split).
     if (i > 0 && !model.blocks[i].phase && !model.blocks[i - 1].pool && same(p.block[i - 1].out, bp.in)) continue;
@@ -118,10 +117,9 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   // Batched last block for run_window: channel-major, fed a compact input (the rule that picks
   // channel-major already needs few pixels, so the window's im2col stays small).
   const ConvBlockW& last = model.blocks.back();
-  p.batch_window = avx && last.channel_major && !p.block[model.blocks.size() - 1].direct;
   size_t col = model.conv_col_floats(), colb = p.bf16 ? model.conv_bf16_col_words() : 0;
   const int batch = std::min(window, SessionPlan::kWindowBatch);
-  if (p.batch_window) {
+  if (last.channel_major) {
     kernels::ConvShape sb = last.shape;
     sb.out_h *= batch;  // P of the stacked batch
     col = std::max(col, kernels::conv2d_cm_col_floats(sb));
@@ -131,7 +129,6 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
     p.batch_out = take(size_t(S.out_channels) * S.P() * batch);
     p.batch_xb = take(p.bf16 ? size_t(batch) * (F / 2 + 16) : 0);
   }
-  p.col_floats = col;
   p.col = take(col);
   p.colb = take(colb);
   p.xb = take(p.bf16 ? size_t(std::max(model.feature_size, 2 * model.hidden())) / 2 + 16 : 0);
@@ -221,15 +218,28 @@ void Session::relayout(int channels, int h, int w, bool pool, const float* x, co
     run(0, units, 0);
 }
 
+void Session::conv_cm_from_col(const kernels::ConvShape& S, const ConvBlockW& b, float* dst) {
+  if (plan.bf16) {
+    kernels::conv2d_cm_bf16_convert_col(S, col, colb);
+    parallel(kernels::conv2d_cm_f32_avx512_work_items(S), [&](int i0, int i1, int) {
+      kernels::conv2d_cm_bf16_avx512(S, colb, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
+    });
+  } else {
+    parallel(kernels::conv2d_cm_f32_avx512_work_items(S), [&](int i0, int i1, int) {
+      kernels::conv2d_cm_f32_avx512(S, col, b.packed.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
+    });
+  }
+}
+
 void Session::conv_block(int bi, const void* in, float* dst) {
   const ConvBlockW& b = model->blocks[size_t(bi)];
-  const auto& S = plan.block[bi].direct ? b.run_shape : b.shape;
+  const auto& S = b.run_shape;
   const float* cur = static_cast<const float*>(in);
   if (!model->avx512) {
     kernels::conv2d_f32_ref(S, cur, b.weight.data(), b.bias.data(), b.slope.data(), dst);
     return;
   }
-  if (plan.block[bi].direct) {  // implicit GEMM over the zero-padded input, no im2col
+  if (b.direct) {  // implicit GEMM over the zero-padded input, no im2col
     parallel(kernels::conv2d_direct_work_items(S), [&](int i0, int i1, int) {
       if (plan.bf16)
         kernels::conv2d_direct_bf16_avx512(S, static_cast<const uint32_t*>(in), b.packed_bf16.data(), b.bias.data(),
@@ -241,16 +251,7 @@ void Session::conv_block(int bi, const void* in, float* dst) {
   }
   if (b.channel_major) {  // one shared im2col of the whole (small) layer, then channel panels
     kernels::conv2d_cm_im2col(S, cur, col);
-    if (plan.bf16) {
-      kernels::conv2d_cm_bf16_convert_col(S, col, colb);
-      parallel(kernels::conv2d_cm_f32_avx512_work_items(S), [&](int i0, int i1, int) {
-        kernels::conv2d_cm_bf16_avx512(S, colb, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
-      });
-    } else {
-      parallel(kernels::conv2d_cm_f32_avx512_work_items(S), [&](int i0, int i1, int) {
-        kernels::conv2d_cm_f32_avx512(S, col, b.packed.data(), b.bias.data(), b.slope.data(), dst, i0, i1);
-      });
-    }
+    conv_cm_from_col(S, b, dst);
     return;
   }
   // pixel tiles, each thread with its own im2col tile
@@ -274,56 +275,48 @@ const void* Session::run_blocks(const float* input, int count, float* out) {
   // `cur` holds the current activation in layout `cur_l`; each block's input is brought into
   // its own layout (a copy, or the previous block's pool writing there directly).
   const void* cur = input;
-  const auto& S0 = m.blocks[0].shape;
-  kernels::Strided cur_l{S0.in_w, size_t(S0.in_h) * S0.in_w, 0, false};
+  kernels::Strided cur_l = compact(m.blocks[0].shape.in_h, m.blocks[0].shape.in_w);
+  auto other_act = [&](const void* p) { return p == act0 ? act1 : act0; };
   for (int bi = 0; bi < nb; ++bi) {
     const ConvBlockW& b = m.blocks[size_t(bi)];
     const BlockPlan& bp = plan.block[bi];
+    const auto& S = b.shape;
     void* own = block_input(bi);
-    if (b.phase && bp.direct) {  // strided block: split the (compact) input into its phases
-      if (!same(cur_l, kernels::Strided{b.shape.in_w, size_t(b.shape.in_h) * b.shape.in_w, 0, false})) {
-        float* compact = cur == act0 ? act1 : act0;
-        relayout(b.shape.in_channels, b.shape.in_h, b.shape.in_w, false, static_cast<const float*>(cur), cur_l,
-                 compact, kernels::Strided{b.shape.in_w, size_t(b.shape.in_h) * b.shape.in_w, 0, false});
-        cur = compact;
+    if (b.phase) {  // strided block: split its (compact) input into phases
+      const kernels::Strided in_l = compact(S.in_h, S.in_w);
+      if (!same(cur_l, in_l)) {
+        float* c = other_act(cur);
+        relayout(S.in_channels, S.in_h, S.in_w, false, static_cast<const float*>(cur), cur_l, c, in_l);
+        cur = c;
       }
-      const int units = bp.in.pairs ? (b.run_shape.in_channels + 1) / 2 : b.run_shape.in_channels;
-      const int unit = bp.in.pairs ? 2 : 1;
+      const int phases = b.run_shape.in_channels, unit = bp.in.pairs ? 2 : 1;
       const float* src = static_cast<const float*>(cur);
-      parallel(units, [&](int u0, int u1, int) {
-        kernels::space_to_depth_f32(b.shape, src, own, bp.in, u0 * unit, std::min(b.run_shape.in_channels, u1 * unit));
+      parallel((phases + unit - 1) / unit, [&](int u0, int u1, int) {
+        kernels::space_to_depth_f32(S, src, own, bp.in, u0 * unit, std::min(phases, u1 * unit));
       });
       cur = own;
       cur_l = bp.in;
     } else if (own ? cur != own : !same(cur_l, bp.in)) {
-      void* in = own ? own : (cur == act0 ? act1 : act0);
-      relayout(b.shape.in_channels, b.shape.in_h, b.shape.in_w, false, static_cast<const float*>(cur), cur_l, in,
-               bp.in);
+      void* in = own ? own : other_act(cur);
+      relayout(S.in_channels, S.in_h, S.in_w, false, static_cast<const float*>(cur), cur_l, in, bp.in);
       cur = in;
       cur_l = bp.in;
     }
     if (bi == count) return cur;
-    float* dst = (cur == act0) ? act1 : act0;
+    float* dst = other_act(cur);
     conv_block(bi, cur, dst);
-    cur = dst;
     cur_l = bp.out;
     const bool last = bi + 1 == nb;
-    if (!b.pool && !last) continue;  // the next block copies it into its own layout if it must
-    // Pool (or compact the last block's output) straight into the next input layout.
-    kernels::Strided next_l;
-    void* target;
-    if (last) {
-      next_l = kernels::Strided{b.out_w, size_t(b.out_h) * b.out_w, 0, false};
-      target = out;
-    } else if (void* in = block_input(bi + 1)) {
-      next_l = plan.block[bi + 1].in;
-      target = in;
-    } else {
-      next_l = kernels::Strided{b.out_w, size_t(b.out_h) * b.out_w, 0, false};
-      target = (dst == act0) ? act1 : act0;
+    if (!b.pool && !last) {  // the next block copies it into its own layout if it must
+      cur = dst;
+      continue;
     }
-    relayout(b.shape.out_channels, b.shape.out_h, b.shape.out_w, b.pool, dst, cur_l, target, next_l);
-    cur = target;
+    // Pool (or compact the last block's output) straight into the next input layout.
+    void* next = last ? out : block_input(bi + 1);
+    const kernels::Strided next_l = (!last && next) ? plan.block[bi + 1].in : compact(b.out_h, b.out_w);
+    if (!next) next = other_act(dst);
+    relayout(S.out_channels, S.out_h, S.out_w, b.pool, dst, cur_l, next, next_l);
+    cur = next;
     cur_l = next_l;
   }
   return cur;
@@ -342,7 +335,7 @@ void Session::encode_slice(const float* input, int slot) {
 void Session::encode_window(const float* canvases, int count) {
   const Model& m = *model;
   const size_t S2 = size_t(m.input_size) * m.input_size;
-  if (!plan.batch_window || count < 2) {
+  if (!m.blocks.back().channel_major || count < 2) {
     for (int t = 0; t < count; ++t) encode_slice(canvases + size_t(t) * S2, t);
     return;
   }
@@ -369,21 +362,12 @@ void Session::encode_batch(const float* canvases, int slot0, int n) {
   for (int t = 0; t < n; ++t) kernels::conv2d_cm_im2col(S, bin + size_t(t) * in_floats, col + size_t(t) * P * K);
   kernels::ConvShape sb = S;
   sb.out_h *= n;
-  if (plan.bf16) {
-    kernels::conv2d_cm_bf16_convert_col(sb, col, colb);
-    parallel(kernels::conv2d_cm_f32_avx512_work_items(sb), [&](int i0, int i1, int) {
-      kernels::conv2d_cm_bf16_avx512(sb, colb, b.packed_bf16.data(), b.bias.data(), b.slope.data(), bout, i0, i1);
-    });
-  } else {
-    parallel(kernels::conv2d_cm_f32_avx512_work_items(sb), [&](int i0, int i1, int) {
-      kernels::conv2d_cm_f32_avx512(sb, col, b.packed.data(), b.bias.data(), b.slope.data(), bout, i0, i1);
-    });
-  }
+  conv_cm_from_col(sb, b, bout);
   const size_t F = size_t(m.feature_size), H4 = 4 * size_t(m.hidden());
   for (int t = 0; t < n; ++t)  // slice t's planes: offset t * P, plane stride n * P
     relayout(S.out_channels, S.out_h, S.out_w, b.pool, bout,
              kernels::Strided{S.out_w, P * size_t(n), size_t(t) * P, false}, features + size_t(slot0 + t) * F,
-             kernels::Strided{b.out_w, size_t(b.out_h) * b.out_w, 0, false});
+             compact(b.out_h, b.out_w));
   // Input projections of all n slices in one pass over W_ih.
   const LstmW& E = m.encoder;
   if (plan.bf16 && !E.w_ih_bf16.empty()) {
@@ -404,30 +388,35 @@ void Session::encode_batch(const float* canvases, int slot0, int n) {
 }
 
 void Session::mv(const float* W, int cols, const float* x, const float* bias, float* y, int rows) const {
-  auto run = [&](int r0, int r1, int) { matvec(*model, W, cols, x, bias, y, r0, r1); };
-  if (int64_t(rows) * cols >= kParallelMacs)
-    parallel(rows, run);
+  parallel_macs(int64_t(rows) * cols, rows,
+                [&](int r0, int r1, int) { matvec(*model, W, cols, x, bias, y, r0, r1); });
+}
+
+bool Session::use_bf16(const std::vector<uint32_t>& Wb, const float* x, int cols) const {
+  if (!plan.bf16 || Wb.empty()) return false;
+  kernels::matvec_bf16_convert_x(x, cols, xb);
+  return true;
+}
+
+void Session::mv_rows(bool b16, const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x,
+                      const float* bias, float* y, int r0, int r1) const {
+  if (b16)
+    kernels::matvec_bf16_avx512(Wb.data(), cols, xb, bias, y, r0, r1);
   else
-    run(0, rows, 0);
+    matvec(*model, W, cols, x, bias, y, r0, r1);
 }
 
 void Session::mvb(const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x, const float* bias,
                   float* y, int rows) const {
-  if (!plan.bf16 || Wb.empty()) return mv(W, cols, x, bias, y, rows);
-  kernels::matvec_bf16_convert_x(x, cols, xb);
-  const uint32_t* wb = Wb.data();
-  auto run = [&](int r0, int r1, int) { kernels::matvec_bf16_avx512(wb, cols, xb, bias, y, r0, r1); };
-  if (int64_t(rows) * cols >= kParallelMacs)
-    parallel(rows, run);
-  else
-    run(0, rows, 0);
+  const bool b16 = use_bf16(Wb, x, cols);
+  parallel_macs(int64_t(rows) * cols, rows,
+                [&](int r0, int r1, int) { mv_rows(b16, Wb, W, cols, x, bias, y, r0, r1); });
 }
 
 void Session::lstm_step(const LstmW& L, const float* base, const float* x_small, float* h, float* c) {
   const Model& m = *model;
   const int H = L.hidden, in = L.input;
-  const bool b16 = plan.bf16 && !L.w_hh_bf16.empty();
-  if (b16) kernels::matvec_bf16_convert_x(h, H, xb);
+  const bool b16 = use_bf16(L.w_hh_bf16, h, H);
   auto run = [&](int u0, int u1, int) {
     const int j0 = u0 * 16, j1 = std::min(H, u1 * 16);
     for (int g = 0; g < 4; ++g) {
@@ -442,18 +431,11 @@ void Session::lstm_step(const LstmW& L, const float* base, const float* x_small,
         }
         bias = gates;
       }
-      if (b16)
-        kernels::matvec_bf16_avx512(L.w_hh_bf16.data(), H, xb, bias, gates, r0, r1);
-      else
-        matvec(m, L.w_hh.data(), H, h, bias, gates, r0, r1);
+      mv_rows(b16, L.w_hh_bf16, L.w_hh.data(), H, h, bias, gates, r0, r1);
     }
     lstm_pointwise(m, j1 - j0, H, gates + j0, L.gate, c + j0, h_next + j0);
   };
-  const int units = (H + 15) / 16;
-  if (int64_t(4) * H * H >= kParallelMacs)
-    parallel(units, run);
-  else
-    run(0, units, 0);
+  parallel_macs(int64_t(4) * H * H, (H + 15) / 16, run);
   std::memcpy(h, h_next, size_t(H) * sizeof(float));
 }
 
@@ -466,21 +448,12 @@ void Session::heads(const HeadsW& w, const float* h, float* out) const {
   const int H = m.hidden();
   if (w.split) {
     // Both hidden layers in one pass, each thread applying tanh to its own rows.
-    const bool b16 = plan.bf16 && !w.hidden_w_bf16.empty();
-    if (b16) kernels::matvec_bf16_convert_x(h, H, xb);
-    auto run = [&](int u0, int u1, int) {
+    const bool b16 = use_bf16(w.hidden_w_bf16, h, H);
+    parallel_macs(int64_t(2) * H * H, (2 * H + 15) / 16, [&](int u0, int u1, int) {
       const int r0 = u0 * 16, r1 = std::min(2 * H, u1 * 16);
-      if (b16)
-        kernels::matvec_bf16_avx512(w.hidden_w_bf16.data(), H, xb, w.hidden_b.data(), head_tmp, r0, r1);
-      else
-        matvec(m, w.hidden_w.data(), H, h, w.hidden_b.data(), head_tmp, r0, r1);
+      mv_rows(b16, w.hidden_w_bf16, w.hidden_w.data(), H, h, w.hidden_b.data(), head_tmp, r0, r1);
       tanh_inplace(m, head_tmp + r0, r1 - r0);
-    };
-    const int units = (2 * H + 15) / 16;
-    if (int64_t(2) * H * H >= kParallelMacs)
-      parallel(units, run);
-    else
-      run(0, units, 0);
+    });
     mv(w.xy_w.data(), H, head_tmp, w.xy_b.data(), out, 2);
     mv(w.z_w.data(), H, head_tmp + H, w.z_b.data(), out + 2, 1);
   } else {

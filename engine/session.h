@@ -17,16 +17,14 @@ struct BlockPlan {
   static constexpr size_t kNoBuffer = ~size_t(0);
   kernels::Strided in, out;
   size_t in_buffer = kNoBuffer;  // float offset of a dedicated zero-padded input buffer
-  bool direct = false;           // runs conv2d_direct (fp32 or bf16 pairs)
 };
 
 struct SessionPlan {
   int window = 0, horizon = 0, threads = 1;
   BlockPlan block[Limits::kMaxBlocks];
-  // run_window batches the last conv block (channel-major) and the input projection over the
-  // window's slices, so their weights are read once per window instead of once per slice.
+  // run_window batches the last conv block, when it is channel-major, and the input projection
+  // over the window's slices, so their weights are read once per window instead of per slice.
   static constexpr int kWindowBatch = 10;  // slices per batch (bounds the batch buffers)
-  bool batch_window = false;
   size_t batch_in = 0, batch_out = 0, batch_xb = 0;  // last block's inputs (W slices), its outputs, bf16 features
   bool bf16 = false;
   size_t header_bytes = 0;  // the Session object itself, rounded up
@@ -34,7 +32,6 @@ struct SessionPlan {
   // Buffer offsets in floats from the buffer base; each 64-byte aligned.
   size_t canvas, act0, act1, scratch, scratch_per_thread, col, colb, xb, features, xproj, enc_h, enc_c, gates, prefix_h, prefix_c,
       prefix_est, est, pred, dec_h, dec_c, h_next, head_tmp, lost_features, lost_xproj, buffer_floats;
-  size_t col_floats = 0;  // size of the col buffer (one slice, or a batched window)
 };
 
 // Validates (window, horizon, threads) and lays out the arena. Throws Error.
@@ -99,11 +96,28 @@ struct Session {
     else if (n > 0)
       f(0, n, 0);
   }
+  // The same for a matrix-vector-sized job of `macs` multiply-adds: on this thread when it is
+  // too small to pay for the hand-off (kParallelMacs).
+  template <typename F>
+  void parallel_macs(int64_t macs, int n, const F& f) const {
+    if (macs >= kParallelMacs)
+      parallel(n, f);
+    else if (n > 0)
+      f(0, n, 0);
+  }
+  // Channel-major conv of block b from the im2col already in `col` (shape S, possibly a
+  // stacked window), bf16 or fp32 per the plan.
+  void conv_cm_from_col(const kernels::ConvShape& S, const ConvBlockW& b, float* dst);
   // Below this many multiply-adds handing a matrix-vector product to the pool costs more than
   // it saves.
   static constexpr int64_t kParallelMacs = 65536;
   // y = W x + bias over `rows`, split across the pool's threads when it is worth it.
   void mv(const float* W, int cols, const float* x, const float* bias, float* y, int rows) const;
+  // True (and x converted into xb) when this session runs bf16 and Wb is packed.
+  bool use_bf16(const std::vector<uint32_t>& Wb, const float* x, int cols) const;
+  // Rows [r0, r1) of W x + bias: bf16 from xb when b16, else fp32 from x.
+  void mv_rows(bool b16, const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x,
+               const float* bias, float* y, int r0, int r1) const;
   // The same in bf16 when this session runs bf16 and Wb is packed, else fp32 with W.
   void mvb(const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x, const float* bias,
            float* y, int rows) const;

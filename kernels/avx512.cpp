@@ -5,6 +5,7 @@
 
 #include <cstring>
 
+#include "avx512_inline.h"
 #include "kernels.h"
 
 namespace dpmt::kernels {
@@ -77,20 +78,12 @@ void microkernel_8x32(int K, int tp, const float* a, const float* col, int rows,
       acc[r][1] = _mm512_fmadd_ps(w, c1, acc[r][1]);
     }
   }
-  const int left = P - p;
-  const __mmask16 m0 = left >= 16 ? 0xFFFF : static_cast<__mmask16>((1u << (left > 0 ? left : 0)) - 1);
-  const __mmask16 m1 = left >= 32 ? 0xFFFF : static_cast<__mmask16>(left > 16 ? (1u << (left - 16)) - 1 : 0);
-  const __m512 zero = _mm512_setzero_ps();
+  const __mmask16 m0 = mask16(P - p), m1 = mask16(P - p - 16);
   for (int r = 0; r < rows; ++r) {
-    const __m512 b = _mm512_set1_ps(bias[r]);
-    const __m512 sl = _mm512_set1_ps(slope[r]);
+    const __m512 b = _mm512_set1_ps(bias[r]), sl = _mm512_set1_ps(slope[r]);
     float* yr = y + static_cast<size_t>(r) * P + p;
-    for (int v = 0; v < 2; ++v) {
-      __m512 o = _mm512_add_ps(acc[r][v], b);
-      const __mmask16 neg = _mm512_cmp_ps_mask(o, zero, _CMP_LT_OQ);
-      o = _mm512_mask_mul_ps(o, neg, o, sl);
-      _mm512_mask_storeu_ps(yr + 16 * v, v == 0 ? m0 : m1, o);
-    }
+    _mm512_mask_storeu_ps(yr, m0, prelu_bias(acc[r][0], b, sl));
+    _mm512_mask_storeu_ps(yr + 16, m1, prelu_bias(acc[r][1], b, sl));
   }
 }
 // exp(x) = 2^n * e^r, n = round(x / ln 2), |r| <= ln2 / 2; degree-7 Taylor polynomial for e^r
@@ -136,14 +129,11 @@ inline __m512 gate_ps(__m512 x, Gate g) {
   return sigmoid_ps(x);
 }
 
-inline __mmask16 tail_mask(int left) {
-  return left >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << left) - 1);
-}
 }  // namespace
 
 void lstm_pointwise_f32_avx512(int n, int stride, const float* gates, Gate gate, float* c, float* h) {
   for (int j = 0; j < n; j += 16) {
-    const __mmask16 m = tail_mask(n - j);
+    const __mmask16 m = mask16(n - j);
     const __m512 i = gate_ps(_mm512_maskz_loadu_ps(m, gates + j), gate);
     const __m512 f = gate_ps(_mm512_maskz_loadu_ps(m, gates + stride + j), gate);
     const __m512 g = tanh_ps(_mm512_maskz_loadu_ps(m, gates + 2 * stride + j));
@@ -156,7 +146,7 @@ void lstm_pointwise_f32_avx512(int n, int stride, const float* gates, Gate gate,
 
 void tanh_f32_avx512(float* x, int n) {
   for (int j = 0; j < n; j += 16) {
-    const __mmask16 m = tail_mask(n - j);
+    const __mmask16 m = mask16(n - j);
     _mm512_mask_storeu_ps(x + j, m, tanh_ps(_mm512_maskz_loadu_ps(m, x + j)));
   }
 }
@@ -232,15 +222,10 @@ void cm_tile(int K, const float* col, const float* w, __m512 b0, __m512 b1, __m5
   const __m512i lane = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
   const __m512i idx0 = _mm512_mullo_epi32(_mm512_add_epi32(lane, _mm512_set1_epi32(n0)), _mm512_set1_epi32(P));
   const __m512i idx1 = _mm512_mullo_epi32(_mm512_add_epi32(lane, _mm512_set1_epi32(n0 + 16)), _mm512_set1_epi32(P));
-  const __mmask16 m0 = n_valid >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n_valid > 0 ? n_valid : 0)) - 1);
-  const __mmask16 m1 = n_valid >= 32 ? __mmask16(0xFFFF) : __mmask16(n_valid > 16 ? (1u << (n_valid - 16)) - 1 : 0);
-  const __m512 zero = _mm512_setzero_ps();
+  const __mmask16 m0 = mask16(n_valid), m1 = mask16(n_valid - 16);
   for (int r = 0; r < MR; ++r) {
-    __m512 o0 = _mm512_add_ps(acc[r][0], b0), o1 = _mm512_add_ps(acc[r][1], b1);
-    o0 = _mm512_mask_mul_ps(o0, _mm512_cmp_ps_mask(o0, zero, _CMP_LT_OQ), o0, s0);
-    o1 = _mm512_mask_mul_ps(o1, _mm512_cmp_ps_mask(o1, zero, _CMP_LT_OQ), o1, s1);
-    _mm512_mask_i32scatter_ps(y + p0 + r, m0, idx0, o0, 4);
-    _mm512_mask_i32scatter_ps(y + p0 + r, m1, idx1, o1, 4);
+    _mm512_mask_i32scatter_ps(y + p0 + r, m0, idx0, prelu_bias(acc[r][0], b0, s0), 4);
+    _mm512_mask_i32scatter_ps(y + p0 + r, m1, idx1, prelu_bias(acc[r][1], b1, s1), 4);
   }
 }
 }  // namespace
@@ -252,8 +237,7 @@ void conv2d_cm_f32_avx512(const ConvShape& s, const float* col, const float* pac
   for (int pn = item_begin; pn < item_end; ++pn) {
     const int n0 = pn * kConvCmChannels;
     const int n_valid = imin(kConvCmChannels, s.out_channels - n0);
-    const __mmask16 bm0 = n_valid >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << n_valid) - 1);
-    const __mmask16 bm1 = n_valid >= 32 ? __mmask16(0xFFFF) : __mmask16(n_valid > 16 ? (1u << (n_valid - 16)) - 1 : 0);
+    const __mmask16 bm0 = mask16(n_valid), bm1 = mask16(n_valid - 16);
     const __m512 b0 = _mm512_maskz_loadu_ps(bm0, bias + n0), b1 = _mm512_maskz_loadu_ps(bm1, bias + n0 + 16);
     const __m512 s0 = _mm512_maskz_loadu_ps(bm0, slope + n0), s1 = _mm512_maskz_loadu_ps(bm1, slope + n0 + 16);
     const float* w = packed + size_t(pn) * K * kConvCmChannels;

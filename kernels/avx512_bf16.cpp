@@ -7,15 +7,13 @@
 
 #include <cstring>
 
+#include "avx512_inline.h"
 #include "kernels.h"
 
 namespace dpmt::kernels {
 
 namespace {
 inline int imin(int a, int b) { return a < b ? a : b; }
-inline __mmask16 mask16(int left) {
-  return left >= 16 ? __mmask16(0xFFFF) : __mmask16(left > 0 ? (1u << left) - 1 : 0);
-}
 inline int pix_panels(const ConvShape& s) { return (s.out_channels + kConvPanelRows - 1) / kConvPanelRows; }
 
 // Interleaves two fp32 rows (k, k+1) of 16 pixels into 16 bf16 pairs.
@@ -39,10 +37,6 @@ uint32_t bf16_pair(float lo, float hi) {
   return uint32_t(float_to_bf16(lo)) | (uint32_t(float_to_bf16(hi)) << 16);
 }
 
-inline __m512 prelu_bias(__m512 acc, __m512 b, __m512 sl) {
-  __m512 o = _mm512_add_ps(acc, b);
-  return _mm512_mask_mul_ps(o, _mm512_cmp_ps_mask(o, _mm512_setzero_ps(), _CMP_LT_OQ), o, sl);
-}
 }  // namespace
 
 
@@ -378,20 +372,13 @@ void conv2d_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint
 void relayout_pairs_bf16_avx512(int channels, int h, int w, bool pool, const float* x, const Strided& xs,
                                 uint32_t* y, const Strided& ys, int c_begin, int c_end) {
   const int oh = pool ? h / 2 : h, ow = pool ? w / 2 : w;
-  const __m512i even = _mm512_set_epi32(30, 28, 26, 24, 22, 20, 18, 16, 14, 12, 10, 8, 6, 4, 2, 0);
-  const __m512i odd = _mm512_set_epi32(31, 29, 27, 25, 23, 21, 19, 17, 15, 13, 11, 9, 7, 5, 3, 1);
   // 16 output pixels of channel c at output row oy, columns j.. (zero for a missing channel)
   auto load = [&](int c, int oy, int j) -> __m512 {
     if (c >= channels) return _mm512_setzero_ps();
     const float* base = x + xs.offset + size_t(c) * xs.plane;
     if (!pool) return _mm512_maskz_loadu_ps(mask16(ow - j), base + size_t(oy) * xs.row + j);
-    const float* r0 = base + size_t(2 * oy) * xs.row;
-    const float* r1 = r0 + xs.row;
-    const int in_left = 2 * (ow - j);
-    const __mmask16 ma = mask16(in_left), mb = mask16(in_left - 16);
-    const __m512 a = _mm512_max_ps(_mm512_maskz_loadu_ps(ma, r0 + 2 * j), _mm512_maskz_loadu_ps(ma, r1 + 2 * j));
-    const __m512 b = _mm512_max_ps(_mm512_maskz_loadu_ps(mb, r0 + 2 * j + 16), _mm512_maskz_loadu_ps(mb, r1 + 2 * j + 16));
-    return _mm512_max_ps(_mm512_permutex2var_ps(a, even, b), _mm512_permutex2var_ps(a, odd, b));
+    const float* r0 = base + size_t(2 * oy) * xs.row + 2 * j;
+    return pool16(r0, r0 + xs.row, ow - j);
   };
   for (int c = c_begin & ~1; c < c_end; c += 2)
     for (int oy = 0; oy < oh; ++oy) {

@@ -2,6 +2,7 @@
 // AVX-512F; called only after cpu_has_avx512(). See kernels.h for the layouts.
 #include <immintrin.h>
 
+#include "avx512_inline.h"
 #include "kernels.h"
 
 namespace dpmt::kernels {
@@ -16,9 +17,6 @@ inline int direct_tiles(const ConvShape& s) { return (wide_pixels(s) + 31) / 32;
 inline int direct_chunks(const ConvShape& s) {
   const int t = direct_tiles(s);
   return t >= 8 ? 1 : imin(panels_of(s), (16 + t - 1) / t);
-}
-inline __mmask16 mask16(int left) {
-  return left >= 16 ? __mmask16(0xFFFF) : __mmask16(left > 0 ? (1u << left) - 1 : 0);
 }
 
 // 8 output channels x 32 wide pixels. x points at pixel q0 of input channel 0, y at pixel q0
@@ -49,16 +47,11 @@ void direct_8x32(int cin, int kk_rt, int Wp, size_t in_plane, const float* x, co
     }
   }
   const __mmask16 m0 = mask16(valid), m1 = mask16(valid - 16);
-  const __m512 zero = _mm512_setzero_ps();
   for (int r = 0; r < rows; ++r) {
-    const __m512 b = _mm512_set1_ps(bias[r]);
-    const __m512 sl = _mm512_set1_ps(slope[r]);
+    const __m512 b = _mm512_set1_ps(bias[r]), sl = _mm512_set1_ps(slope[r]);
     float* yr = y + size_t(r) * out_plane;
-    for (int v = 0; v < 2; ++v) {
-      __m512 o = _mm512_add_ps(acc[r][v], b);
-      o = _mm512_mask_mul_ps(o, _mm512_cmp_ps_mask(o, zero, _CMP_LT_OQ), o, sl);
-      _mm512_mask_storeu_ps(yr + 16 * v, v == 0 ? m0 : m1, o);
-    }
+    _mm512_mask_storeu_ps(yr, m0, prelu_bias(acc[r][0], b, sl));
+    _mm512_mask_storeu_ps(yr + 16, m1, prelu_bias(acc[r][1], b, sl));
   }
 }
 }  // namespace
@@ -108,7 +101,7 @@ void conv2d_direct_f32_avx512(const ConvShape& s, const float* x, const float* p
 // ---------------------------------------------------------------- relayout
 void relayout_f32_avx512(int channels, int h, int w, bool pool, const float* x, const Strided& xs, void* yv,
                          const Strided& ys, int c_begin, int c_end) {
-  if (ys.pairs) {  // bf16 pairs: the reference is fast enough for the small layers that use them
+  if (ys.pairs) {  // bf16 channel pairs: the AVX512-BF16 variant
     relayout_pairs_bf16_avx512(channels, h, w, pool, x, xs, static_cast<uint32_t*>(yv), ys, c_begin, c_end);
     return;
   }
@@ -126,23 +119,12 @@ void relayout_f32_avx512(int channels, int h, int w, bool pool, const float* x, 
     return;
   }
   const int oh = h / 2, ow = w / 2;
-  // even/odd lanes of two 16-float vectors (a: pixels 0-15, b: 16-31)
-  const __m512i even = _mm512_set_epi32(30, 28, 26, 24, 22, 20, 18, 16, 14, 12, 10, 8, 6, 4, 2, 0);
-  const __m512i odd = _mm512_set_epi32(31, 29, 27, 25, 23, 21, 19, 17, 15, 13, 11, 9, 7, 5, 3, 1);
   for (int c = c_begin; c < c_end; ++c)
     for (int oy = 0; oy < oh; ++oy) {
       const float* r0 = x + xs.offset + size_t(c) * xs.plane + size_t(2 * oy) * xs.row;
-      const float* r1 = r0 + xs.row;
       float* dst = y + ys.offset + size_t(c) * ys.plane + size_t(oy) * ys.row;
-      for (int j = 0; j < ow; j += 16) {
-        const int in_left = 2 * (ow - j);  // input pixels still needed in this row
-        const __mmask16 ma = mask16(in_left), mb = mask16(in_left - 16);
-        const __m512 a = _mm512_max_ps(_mm512_maskz_loadu_ps(ma, r0 + 2 * j), _mm512_maskz_loadu_ps(ma, r1 + 2 * j));
-        const __m512 b = _mm512_max_ps(_mm512_maskz_loadu_ps(mb, r0 + 2 * j + 16),
-                                       _mm512_maskz_loadu_ps(mb, r1 + 2 * j + 16));
-        const __m512 o = _mm512_max_ps(_mm512_permutex2var_ps(a, even, b), _mm512_permutex2var_ps(a, odd, b));
-        _mm512_mask_storeu_ps(dst + j, mask16(ow - j), o);
-      }
+      for (int j = 0; j < ow; j += 16)
+        _mm512_mask_storeu_ps(dst + j, mask16(ow - j), pool16(r0 + 2 * j, r0 + xs.row + 2 * j, ow - j));
     }
 }
 

@@ -98,7 +98,7 @@ struct Strided {
   size_t plane = 0, offset = 0;
   bool pairs = false;
 };
-// Copies (pool == false) or 2x2/stride-2 max-pools (floor) channels [c_begin, c_end) of an
+// Copies (pool == false) or 2x2/stride-2 max-pools (floor: out = in / 2) channels [c_begin, c_end) of an
 // h x w activation from x to y. With y.pairs, c_begin and c_end must be even (or c_end the
 // channel count) and a missing odd channel is written as zero.
 void relayout_f32_ref(int channels, int h, int w, bool pool, const float* x, const Strided& xs, void* y,
@@ -134,10 +134,6 @@ void matvec_bf16_pack(const float* W, int rows, int cols, uint32_t* packed);
 void matvec_bf16_convert_x(const float* x, int cols, uint32_t* xb);
 void matvec_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* xb, const float* bias, float* y,
                         int row_begin, int row_end);
-
-// ---------------------------------------------------------------- 2x2 / stride 2 max pool
-// floor semantics: out = in / 2.
-void maxpool2x2_f32_ref(int channels, int in_h, int in_w, const float* x, float* y);
 
 // ---------------------------------------------------------------- matrix-vector
 // y[r] = bias[r] + sum_c W[r][c] x[c] for r in [row_begin, row_end); W row-major [rows][cols].

@@ -33,22 +33,6 @@ void conv2d_f32_ref(const ConvShape& s, const float* x, const float* weight, con
   }
 }
 
-void maxpool2x2_f32_ref(int channels, int in_h, int in_w, const float* x, float* y) {
-  const int oh = in_h / 2, ow = in_w / 2;
-  for (int c = 0; c < channels; ++c) {
-    const float* xc = x + static_cast<size_t>(c) * in_h * in_w;
-    float* yc = y + static_cast<size_t>(c) * oh * ow;
-    for (int oy = 0; oy < oh; ++oy) {
-      const float* r0 = xc + (2 * oy) * in_w;
-      const float* r1 = r0 + in_w;
-      for (int ox = 0; ox < ow; ++ox) {
-        yc[oy * ow + ox] = std::max(std::max(r0[2 * ox], r0[2 * ox + 1]),
-                                    std::max(r1[2 * ox], r1[2 * ox + 1]));
-      }
-    }
-  }
-}
-
 namespace {
 // fp32 -> bf16, round to nearest even; NaN stays a quiet NaN.
 uint16_t to_bf16(float f) {

@@ -51,6 +51,29 @@ ConvData random_conv(const ConvShape& s, std::mt19937& g) {
   return d;
 }
 
+float round_bf16(float f) {  // round to nearest even, as the engine packs weights
+  uint32_t u;
+  std::memcpy(&u, &f, 4);
+  u += 0x7fffu + ((u >> 16) & 1u);
+  u &= 0xffff0000u;
+  float r;
+  std::memcpy(&r, &u, 4);
+  return r;
+}
+
+// The scalar reference output of layer s on d; with bf16, on bf16-rounded inputs and weights
+// (what the bf16 kernels must reproduce up to summation order).
+std::vector<float> reference_conv(const ConvShape& s, const ConvData& d, bool bf16 = false) {
+  std::vector<float> x = d.x, w = d.w;
+  if (bf16) {
+    for (float& v : x) v = round_bf16(v);
+    for (float& v : w) v = round_bf16(v);
+  }
+  std::vector<float> y(size_t(s.out_channels) * s.P(), std::numeric_limits<float>::quiet_NaN());
+  conv2d_f32_ref(s, x.data(), w.data(), d.b.data(), d.sl.data(), y.data());
+  return y;
+}
+
 // The one list that drives the conv kernel tests (and mirrors bench/ shapes).
 const ConvCase kConvCases[] = {
     {1, 128, 32, 7, 2, 2, 3},   // paper block 1 (Keras same, stride 2)
@@ -154,7 +177,7 @@ TEST(Kernels, MaxPoolFloor) {
   std::vector<float> x(25);
   for (int i = 0; i < 25; ++i) x[i] = float(i);
   std::vector<float> y(4, NAN);
-  maxpool2x2_f32_ref(1, 5, 5, x.data(), y.data());
+  relayout_f32_ref(1, 5, 5, true, x.data(), Strided{5, 25, 0, false}, y.data(), Strided{2, 4, 0, false}, 0, 1);
   EXPECT_EQ(y[0], 6.f);
   EXPECT_EQ(y[1], 8.f);
   EXPECT_EQ(y[2], 16.f);
@@ -207,17 +230,6 @@ TEST(Kernels, PointwiseAvx512MatchesReference) {
   for (size_t i = 0; i < x.size(); ++i) ASSERT_NEAR(b[i], a[i], 2e-7f) << "x=" << x[i];
 }
 
-namespace {
-float round_bf16(float f) {  // round to nearest even, as the engine packs weights
-  uint32_t u;
-  std::memcpy(&u, &f, 4);
-  u += 0x7fffu + ((u >> 16) & 1u);
-  u &= 0xffff0000u;
-  float r;
-  std::memcpy(&r, &u, 4);
-  return r;
-}
-}  // namespace
 
 // bf16 kernels against the fp32 reference run on bf16-rounded weights and inputs: only the
 // summation order may differ, so the tolerance stays tight and a wrong pairing fails.
@@ -227,13 +239,11 @@ TEST(Kernels, Bf16ConvAndMatvecMatchRoundedReference) {
   int cm_cases = 0;
   for (const ConvCase& c : kConvCases) {
     const ConvShape s = shape_of(c);
-    auto [x, w, b, sl] = random_conv(s, g);
-    std::vector<float> xr = x, wr = w;
-    for (float& v : xr) v = round_bf16(v);
-    for (float& v : wr) v = round_bf16(v);
+    const ConvData d = random_conv(s, g);
+    const auto& [x, w, b, sl] = d;
     const size_t ny = size_t(s.out_channels) * s.P();
-    std::vector<float> ref(ny, NAN), opt(ny, NAN);
-    conv2d_f32_ref(s, xr.data(), wr.data(), b.data(), sl.data(), ref.data());
+    const std::vector<float> ref = reference_conv(s, d, true);
+    std::vector<float> opt(ny, NAN);
     std::vector<uint32_t> packed(conv2d_bf16_packed_weight_words(s));
     conv2d_bf16_pack_weights(s, w.data(), packed.data());
     std::vector<float> scratch(conv2d_bf16_scratch_floats(s));
@@ -322,9 +332,9 @@ TEST(Kernels, DirectConvMatchesReference) {
   for (const ConvCase& c : kDirectCases) {
     const ConvShape s = shape_of(c);
     ASSERT_TRUE(conv2d_direct_applicable(s));
-    auto [x, w, b, sl] = random_conv(s, g);
-    std::vector<float> ref(size_t(s.out_channels) * s.P(), NAN);
-    conv2d_f32_ref(s, x.data(), w.data(), b.data(), sl.data(), ref.data());
+    const ConvData d = random_conv(s, g);
+    const auto& [x, w, b, sl] = d;
+    std::vector<float> ref = reference_conv(s, d);
     const std::vector<float> xp = padded_input(s, x);
     std::vector<float> packed(conv2d_packed_weight_floats(s));
     conv2d_pack_weights(s, w.data(), packed.data());
@@ -344,12 +354,9 @@ TEST(Kernels, Bf16DirectConvMatchesRoundedReference) {
   std::mt19937 g(12);
   for (const ConvCase& c : kDirectCases) {
     const ConvShape s = shape_of(c);
-    auto [x, w, b, sl] = random_conv(s, g);
-    std::vector<float> xr = x, wr = w;
-    for (float& v : xr) v = round_bf16(v);
-    for (float& v : wr) v = round_bf16(v);
-    std::vector<float> ref(size_t(s.out_channels) * s.P(), NAN);
-    conv2d_f32_ref(s, xr.data(), wr.data(), b.data(), sl.data(), ref.data());
+    const ConvData d = random_conv(s, g);
+    const auto& [x, w, b, sl] = d;
+    const std::vector<float> ref = reference_conv(s, d, true);
     const DirectGeom geom = conv2d_direct_geom(s);
     const int C2 = (s.in_channels + 1) / 2;
     std::vector<uint32_t> xb(size_t(C2) * geom.in_plane + kConvDirectSlack, 0u);
@@ -411,9 +418,9 @@ TEST(Kernels, PhaseSplitConvMatchesStridedReference) {
                             {8, 9, 13, 3, 2, 0, 2}};
   for (const ConvCase& c : cases) {
     const ConvShape s = shape_of(c);
-    auto [x, w, b, sl] = random_conv(s, g);
-    std::vector<float> ref(size_t(s.out_channels) * s.P(), NAN);
-    conv2d_f32_ref(s, x.data(), w.data(), b.data(), sl.data(), ref.data());
+    const ConvData d = random_conv(s, g);
+    const auto& [x, w, b, sl] = d;
+    std::vector<float> ref = reference_conv(s, d);
     const ConvShape p = conv2d_phase_shape(s);
     ASSERT_TRUE(conv2d_direct_applicable(p));
     std::vector<float> pw(size_t(p.out_channels) * p.K());
@@ -431,10 +438,7 @@ TEST(Kernels, PhaseSplitConvMatchesStridedReference) {
                              conv2d_direct_work_items(p));
     expect_wide_matches(p, wide, ref, "phase split fp32");
     if (!cpu_has_avx512_bf16()) continue;
-    std::vector<float> xr = x, wr = w;
-    for (float& v : xr) v = round_bf16(v);
-    for (float& v : wr) v = round_bf16(v);
-    conv2d_f32_ref(s, xr.data(), wr.data(), b.data(), sl.data(), ref.data());
+    ref = reference_conv(s, d, true);
     std::vector<uint32_t> xb(size_t(p.in_channels + 1) / 2 * geom.in_plane + kConvDirectSlack, 0u);
     space_to_depth_f32(s, x.data(), xb.data(), Strided{geom.Wp, geom.in_plane, 0, true}, 0, p.in_channels);
     std::vector<uint32_t> pb(conv2d_direct_bf16_packed_weight_words(p));

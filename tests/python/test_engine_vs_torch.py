@@ -37,6 +37,11 @@ CONFIGS = {
     "odd_layouts": lambda: small_config(input_size=48, channels=(5, 7, 9, 11), kernels=(3, 3, 5, 3),
                                         strides=(1, 1, 2, 1), paddings=("same", "same", "same", "valid"),
                                         pools=(True, False, False, False), hidden=20),
+    # A strided block whose phase split would be too sparse for the direct kernel (3 x 3 output,
+    # 16 channels): it must run on its own shape and weights (channel-major), not the split's.
+    "strided_small_output": lambda: small_config(input_size=24, channels=(8, 8, 16), kernels=(3, 3, 5),
+                                                 strides=(1, 1, 2), paddings=("same", "same", "same"),
+                                                 pools=(True, True, False), hidden=16),
 }
 
 
