@@ -36,8 +36,14 @@ class SpinPool {
 
   int threads() const { return threads_; }
 
-  // Splits [0, n) into `threads` contiguous chunks (the same split every time, so results do
-  // not depend on timing) and runs fn on each; returns when all are done.
+  // Runs fn over [0, n) and returns when every item is done. Each thread starts on its own
+  // contiguous share, taken in a few chunks; a thread that runs out takes the chunks another
+  // has not started yet (from the front of that share). So a core that is slowed down or
+  // preempted (a shared VM) hands its remaining work to the other instead of making it wait.
+  // Which thread runs an item depends on timing; callers must make an item's result independent
+  // of the thread and of how [0, n) was cut (every caller here writes disjoint outputs and keeps
+  // per-thread scratch local to one call), so results stay bit-identical from run to run.
+  // n must be below 2^20.
   void run(Fn fn, const void* ctx, int n);
 
   template <typename F>
@@ -45,21 +51,32 @@ class SpinPool {
     run([](const void* c, int b, int e, int t) { (*static_cast<const F*>(c))(b, e, t); }, &f, n);
   }
 
+  static constexpr int kChunksPerShare = 4;
+  static constexpr int kMaxItems = 1 << 20;
+
  private:
-  struct alignas(64) Slot {
-    std::atomic<uint64_t> go{0};
-    std::atomic<uint64_t> done{0};
-    int begin = 0, end = 0;
+  // A share's unclaimed items, packed so one compare-and-swap claims a chunk: the generation
+  // (24 bits) that the range belongs to, the next unclaimed item and the share's end (20 bits
+  // each). A thread that wakes after its region finished sees a newer or exhausted range and
+  // claims nothing.
+  struct alignas(64) Share {
+    std::atomic<uint64_t> range{0};
+    std::atomic<int> grain{1};  // chunk size of the current region
   };
-  void worker(int index);
+  // Claims up to one chunk of share s for generation g; false when it is exhausted.
+  bool claim(Share& s, uint32_t g, int* begin, int* end);
+  // Claims and runs chunks, own share first, then the others'; returns the items it ran.
+  int work(uint32_t g, int thread);
+  void worker(int thread);
 
   int threads_;
-  std::vector<Slot> slots_;  // one per worker
+  std::vector<Share> shares_;  // one per thread, the caller's first
   std::vector<std::thread> workers_;
+  alignas(64) std::atomic<uint32_t> generation_{0};
   std::atomic<bool> stop_{false};
+  alignas(64) std::atomic<int> completed_{0};  // items finished in the current region
   Fn fn_ = nullptr;
   const void* ctx_ = nullptr;
-  uint64_t generation_ = 0;
 };
 
 }  // namespace dpmt::engine

@@ -298,6 +298,7 @@ void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bi
                        int row_begin, int row_end) {
   const int full = cols & ~15;
   const __mmask16 tail = static_cast<__mmask16>((1u << (cols - full)) - 1);
+  const size_t pf = row_group_prefetch_bytes(size_t(cols) * sizeof(float));
   int r = row_begin;
   for (; r + 4 <= row_end; r += 4) {
     const float* w0 = W + static_cast<size_t>(r) * cols;
@@ -306,6 +307,10 @@ void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bi
     const float* w3 = w2 + cols;
     __m512 a0 = _mm512_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
     for (int c = 0; c < full; c += 16) {
+      prefetch_ahead(w0 + c, pf);
+      prefetch_ahead(w1 + c, pf);
+      prefetch_ahead(w2 + c, pf);
+      prefetch_ahead(w3 + c, pf);
       const __m512 xv = _mm512_loadu_ps(x + c);
       a0 = _mm512_fmadd_ps(_mm512_loadu_ps(w0 + c), xv, a0);
       a1 = _mm512_fmadd_ps(_mm512_loadu_ps(w1 + c), xv, a1);

@@ -222,11 +222,16 @@ void matvec_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* xb, const 
                         int row_begin, int row_end) {
   const int C2 = (cols + 1) / 2, full = C2 & ~15;
   const __mmask16 tail = mask16(C2 - full);
+  const size_t pf = row_group_prefetch_bytes(size_t(C2) * sizeof(uint32_t));
   int r = row_begin;
   for (; r + 4 <= row_end; r += 4) {
     const uint32_t* w0 = Wb + size_t(r) * C2;
     __m512 a0 = _mm512_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
     for (int c = 0; c < full; c += 16) {
+      prefetch_ahead(w0 + c, pf);
+      prefetch_ahead(w0 + C2 + c, pf);
+      prefetch_ahead(w0 + 2 * size_t(C2) + c, pf);
+      prefetch_ahead(w0 + 3 * size_t(C2) + c, pf);
       const __m512bh xv = (__m512bh)_mm512_loadu_si512(xb + c);
       a0 = _mm512_dpbf16_ps(a0, (__m512bh)_mm512_loadu_si512(w0 + c), xv);
       a1 = _mm512_dpbf16_ps(a1, (__m512bh)_mm512_loadu_si512(w0 + C2 + c), xv);

@@ -33,5 +33,21 @@ inline __m512 pool16(const float* r0, const float* r1, int left) {
   return _mm512_max_ps(_mm512_permutex2var_ps(a, even, b), _mm512_permutex2var_ps(a, odd, b));
 }
 
+// Software prefetch distance, in bytes, for a kernel that streams four consecutive rows of
+// `row_bytes` each, one cache line per row per iteration: the same column of the next group of
+// four rows while that is at most 16 KB ahead (rows up to 4 KB), else 8 KB further along the
+// same row. The hardware prefetchers alone leave a matrix-vector product over L3-resident rows
+// at about 130 GB/s on two cores of this machine (AMD EPYC, Zen 4); with this hint the
+// decoder's rows stream at the pure-read rate (bench/README.md, "matrix-vector prefetch").
+inline size_t row_group_prefetch_bytes(size_t row_bytes) {
+  return row_bytes <= 4096 ? 4 * row_bytes : 8192;
+}
+
+// Prefetch (into L1) the line `ahead` bytes past p. A hint only: it never faults, also past the
+// end of an allocation.
+inline void prefetch_ahead(const void* p, size_t ahead) {
+  _mm_prefetch(static_cast<const char*>(p) + ahead, _MM_HINT_T0);
+}
+
 }  // namespace
 }  // namespace dpmt::kernels
