@@ -3,6 +3,7 @@
 // push, and oneDNN's sgemm rate (the practical fp32 peak of this machine on these threads).
 //   dpmt_latency --model M [--pushes 2000] [--full-runs 300] [--horizon 10] [--window 10]
 // --threads: threads of one session (spin pool); sgemm uses OMP_NUM_THREADS.
+// --dump-stream FILE: every streaming push time (CSV push,ms), to see how the tail is spread.
 #include <oneapi/dnnl/dnnl.h>
 
 #include <algorithm>
@@ -50,7 +51,7 @@ double sgemm_gflops(int n, int reps) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  std::string model_path;
+  std::string model_path, dump_path;
   int pushes = 2000, full_runs = 300, horizon = 10, window = 10, threads = 1, precision = 0;
   for (int i = 1; i < argc; ++i) {
     auto next = [&](int* v) {
@@ -67,8 +68,9 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--window")) next(&window);
     else if (!std::strcmp(argv[i], "--threads")) next(&threads);
     else if (!std::strcmp(argv[i], "--bf16")) precision = DPMT_PRECISION_BF16;
+    else if (!std::strcmp(argv[i], "--dump-stream") && i + 1 < argc) dump_path = argv[++i];
     else {
-      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W] [--threads T] [--bf16]\n");
+      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W] [--threads T] [--bf16] [--dump-stream FILE]\n");
       return 2;
     }
   }
@@ -151,6 +153,16 @@ int main(int argc, char** argv) {
   }
   dpmt_session_destroy(&s);
   dpmt_model_destroy(&m);
+  if (!dump_path.empty()) {  // every streaming push in order, for looking at the tail
+    FILE* f = std::fopen(dump_path.c_str(), "w");
+    if (!f) {
+      std::fprintf(stderr, "dpmt_latency: cannot write %s\n", dump_path.c_str());
+      return 1;
+    }
+    std::fprintf(f, "push,ms\n");
+    for (size_t i = 0; i < stream.size(); ++i) std::fprintf(f, "%zu,%.4f\n", i, stream[i]);
+    std::fclose(f);
+  }
 
   const double peak = sgemm_gflops(1024, 20);
   const double full_gflop =

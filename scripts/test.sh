@@ -24,6 +24,6 @@ cmake --build build-asan -j"$jobs" --target dpmt_tests dpmt_cli dpmt_example_hos
 echo "[test] 4/4 concurrent sessions under TSan"
 cmake -S . -B build-tsan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DDPMT_TSAN=ON -DDPMT_BUILD_BENCH=OFF >/dev/null
 cmake --build build-tsan -j"$jobs" --target dpmt_tests
-(cd build-tsan && TSAN_OPTIONS=halt_on_error=1 ctest --output-on-failure -R "make_test_models|Session\.")
+(cd build-tsan && TSAN_OPTIONS=halt_on_error=1 ctest --output-on-failure -R "make_test_models|Session\.|SpinPool\.")
 
 echo "[test] all test stages passed"
