@@ -88,7 +88,9 @@ struct Session {
   // gate vector crosses threads. base: the slice's input projection, or null (the layer bias).
   void lstm_step(const LstmW& L, const float* base, const float* x_small, float* h, float* c);
   void heads(const HeadsW& w, const float* h, float* out) const;
-  // Runs f(begin, end, thread) over [0, n): split across the pool, or on this thread.
+  // Runs f(begin, end, thread) over [0, n): split across the pool, or on this thread. With the
+  // pool, f is called for several sub-ranges per thread, and which thread runs which depends on
+  // timing (SpinPool::run), so an item's result must not depend on either.
   template <typename F>
   void parallel(int n, const F& f) const {
     if (pool)
