@@ -17,9 +17,9 @@ size_t align_floats(size_t n) {
 }
 
 void matvec(const Model& m, const float* W, int cols, const float* x, const float* bias, float* y,
-            int row_begin, int row_end) {
+            int row_begin, int row_end, bool reverse = false) {
   if (m.avx512)
-    kernels::matvec_f32_avx512(W, cols, x, bias, y, row_begin, row_end);
+    kernels::matvec_f32_avx512(W, cols, x, bias, y, row_begin, row_end, reverse);
   else
     kernels::matvec_f32_ref(W, cols, x, bias, y, row_begin, row_end);
 }
@@ -399,11 +399,11 @@ bool Session::use_bf16(const std::vector<uint32_t>& Wb, const float* x, int cols
 }
 
 void Session::mv_rows(bool b16, const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x,
-                      const float* bias, float* y, int r0, int r1) const {
+                      const float* bias, float* y, int r0, int r1, bool reverse) const {
   if (b16)
-    kernels::matvec_bf16_avx512(Wb.data(), cols, xb, bias, y, r0, r1);
+    kernels::matvec_bf16_avx512(Wb.data(), cols, xb, bias, y, r0, r1, reverse);
   else
-    matvec(*model, W, cols, x, bias, y, r0, r1);
+    matvec(*model, W, cols, x, bias, y, r0, r1, reverse);
 }
 
 void Session::mvb(const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x, const float* bias,
@@ -413,26 +413,14 @@ void Session::mvb(const std::vector<uint32_t>& Wb, const float* W, int cols, con
                 [&](int r0, int r1, int) { mv_rows(b16, Wb, W, cols, x, bias, y, r0, r1); });
 }
 
-void Session::lstm_step(const LstmW& L, const float* base, const float* x_small, float* h, float* c) {
+void Session::lstm_step(const LstmW& L, const float* base, float* h, float* c) {
   const Model& m = *model;
-  const int H = L.hidden, in = L.input;
+  const int H = L.hidden;
   const bool b16 = use_bf16(L.w_hh_bf16, h, H);
   auto run = [&](int u0, int u1, int) {
     const int j0 = u0 * 16, j1 = std::min(H, u1 * 16);
-    for (int g = 0; g < 4; ++g) {
-      const int r0 = g * H + j0, r1 = g * H + j1;
-      const float* bias = base;
-      if (x_small) {  // a small input (the decoder's pose): W_ih x + b for these rows
-        for (int r = r0; r < r1; ++r) {
-          const float* w = L.w_ih.data() + size_t(r) * in;
-          float acc = L.bias[size_t(r)];
-          for (int k = 0; k < in; ++k) acc += w[k] * x_small[k];
-          gates[r] = acc;
-        }
-        bias = gates;
-      }
-      mv_rows(b16, L.w_hh_bf16, L.w_hh.data(), H, h, bias, gates, r0, r1);
-    }
+    for (int g = 0; g < 4; ++g)
+      mv_rows(b16, L.w_hh_bf16, L.w_hh.data(), H, h, base, gates, g * H + j0, g * H + j1);
     lstm_pointwise(m, j1 - j0, H, gates + j0, L.gate, c + j0, h_next + j0);
   };
   parallel_macs(int64_t(4) * H * H, (H + 15) / 16, run);
@@ -440,7 +428,7 @@ void Session::lstm_step(const LstmW& L, const float* base, const float* x_small,
 }
 
 void Session::encoder_step(int slot, float* h, float* c) {
-  lstm_step(model->encoder, xproj + size_t(slot) * 4 * model->hidden(), nullptr, h, c);
+  lstm_step(model->encoder, xproj + size_t(slot) * 4 * model->hidden(), h, c);
 }
 
 void Session::heads(const HeadsW& w, const float* h, float* out) const {
@@ -454,6 +442,13 @@ void Session::heads(const HeadsW& w, const float* h, float* out) const {
       mv_rows(b16, w.hidden_w_bf16, w.hidden_w.data(), H, h, w.hidden_b.data(), head_tmp, r0, r1);
       tanh_inplace(m, head_tmp + r0, r1 - r0);
     });
+  }
+  head_outputs(w, h, out);
+}
+
+void Session::head_outputs(const HeadsW& w, const float* h, float* out) const {
+  const int H = model->hidden();
+  if (w.split) {
     mv(w.xy_w.data(), H, head_tmp, w.xy_b.data(), out, 2);
     mv(w.z_w.data(), H, head_tmp + H, w.z_b.data(), out + 2, 1);
   } else {
@@ -482,16 +477,79 @@ void Session::advance_prefix() {
 
 void Session::decode(int horizon) {
   const Model& m = *model;
-  const int H = m.hidden();
+  const LstmW& L = m.decoder;
+  const HeadsW& hw = m.dec_heads;
+  const int H = m.hidden(), in = L.input;
   std::memcpy(dec_h, enc_h, size_t(H) * sizeof(float));
   std::memcpy(dec_c, enc_c, size_t(H) * sizeof(float));
-  const int n = window_count();
-  const float* x = est + size_t(n - 1) * DPMT_POSE_SIZE;
-  for (int k = 0; k < horizon; ++k) {
-    lstm_step(m.decoder, nullptr, x, dec_h, dec_c);
-    float* y = pred + size_t(k) * DPMT_POSE_SIZE;
-    heads(m.dec_heads, dec_h, y);
-    x = y;
+  const float* x = est + size_t(window_count() - 1) * DPMT_POSE_SIZE;
+  // Pass k multiplies h_k by the recurrent matrix (the gates of step k, for k < horizon) and by
+  // the heads' hidden layers (prediction k, for k > 0) in one sweep over both matrices, since
+  // both read the same h. Each thread keeps the same rows from pass to pass (SpinPool shares)
+  // and walks them in the opposite direction every other pass, so a pass starts with the rows
+  // the previous one left in that core's L2 (about 1 MB of its 3 MB in the paper
+  // configuration). The results do not depend on the order.
+  const int G = 4 * H, HR = hw.split ? 2 * H : 0;
+  for (int k = 0; k <= horizon; ++k) {
+    const int g_rows = k < horizon ? G : 0, h_rows = k > 0 ? HR : 0, rows = g_rows + h_rows;
+    if (rows > 0) {
+      const bool b16g = g_rows > 0 && use_bf16(L.w_hh_bf16, dec_h, H);
+      const bool b16h = h_rows > 0 && use_bf16(hw.hidden_w_bf16, dec_h, H);
+      const bool reverse = (k & 1) != 0;
+      const int items = (rows + 15) / 16;
+      const int64_t macs = int64_t(rows) * H;
+      const int T = pool && macs >= kParallelMacs ? pool->threads() : 1;
+      auto sweep = [&](int i0, int i1, int) {
+        if (reverse) {  // mirror the chunk inside its share
+          int t = 0;
+          while (t + 1 < T && SpinPool::share_begin(items, t + 1, T) <= i0) ++t;
+          const int b = SpinPool::share_begin(items, t, T), e = SpinPool::share_begin(items, t + 1, T);
+          const int j0 = b + e - i1;
+          i1 = b + e - i0;
+          i0 = j0;
+        }
+        const int r0 = i0 * 16, r1 = std::min(rows, i1 * 16);
+        auto gate_part = [&] {
+          if (r0 < g_rows)
+            mv_rows(b16g, L.w_hh_bf16, L.w_hh.data(), H, dec_h, nullptr, gates, r0, std::min(r1, g_rows), reverse);
+        };
+        auto head_part = [&] {
+          if (r1 <= g_rows) return;
+          const int q0 = std::max(r0, g_rows) - g_rows, q1 = r1 - g_rows;
+          mv_rows(b16h, hw.hidden_w_bf16, hw.hidden_w.data(), H, dec_h, hw.hidden_b.data(), head_tmp, q0, q1,
+                  reverse);
+          tanh_inplace(m, head_tmp + q0, q1 - q0);
+        };
+        if (reverse) {
+          head_part();
+          gate_part();
+        } else {
+          gate_part();
+          head_part();
+        }
+      };
+      parallel_macs(macs, items, sweep);
+    }
+    if (k > 0) {
+      float* y = pred + size_t(k - 1) * DPMT_POSE_SIZE;
+      head_outputs(hw, dec_h, y);
+      x = y;
+    }
+    if (k == horizon) break;
+    // Step k: gates += W_ih x + b, then the pointwise update, split by units.
+    auto update = [&](int u0, int u1, int) {
+      const int j0 = u0 * 16, j1 = std::min(H, u1 * 16);
+      for (int g = 0; g < 4; ++g)
+        for (int r = g * H + j0; r < g * H + j1; ++r) {
+          const float* w = L.w_ih.data() + size_t(r) * in;
+          float acc = L.bias[size_t(r)];
+          for (int i = 0; i < in; ++i) acc += w[i] * x[i];
+          gates[r] = gates[r] + acc;
+        }
+      lstm_pointwise(m, j1 - j0, H, gates + j0, L.gate, dec_c + j0, h_next + j0);
+    };
+    parallel_macs(int64_t(4) * H * H, (H + 15) / 16, update);  // split when the step's matvec is
+    std::memcpy(dec_h, h_next, size_t(H) * sizeof(float));
   }
 }
 

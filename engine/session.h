@@ -83,11 +83,14 @@ struct Session {
   void relayout(int channels, int h, int w, bool pool, const float* x, const kernels::Strided& xs, void* y,
                 const kernels::Strided& ys) const;
   void encoder_step(int slot, float* h, float* c);
-  // One LSTM step split over the pool by hidden units: each thread computes the four gate rows
-  // of its units (base + W_hh h, plus W_ih x when x_small is given) and their c and h, so no
-  // gate vector crosses threads. base: the slice's input projection, or null (the layer bias).
-  void lstm_step(const LstmW& L, const float* base, const float* x_small, float* h, float* c);
+  // One encoder LSTM step split over the pool by hidden units: each thread computes the four
+  // gate rows of its units (base + W_hh h, base: the slice's input projection) and their c and
+  // h, so no gate vector crosses threads. (The decoder runs its own fused passes: decode.)
+  void lstm_step(const LstmW& L, const float* base, float* h, float* c);
   void heads(const HeadsW& w, const float* h, float* out) const;
+  // The heads' output layers (and activations) from h and, for split heads, the hidden layers
+  // already in head_tmp.
+  void head_outputs(const HeadsW& w, const float* h, float* out) const;
   // Runs f(begin, end, thread) over [0, n): split across the pool, or on this thread. With the
   // pool, f is called for several sub-ranges per thread, and which thread runs which depends on
   // timing (SpinPool::run), so an item's result must not depend on either.
@@ -119,7 +122,7 @@ struct Session {
   bool use_bf16(const std::vector<uint32_t>& Wb, const float* x, int cols) const;
   // Rows [r0, r1) of W x + bias: bf16 from xb when b16, else fp32 from x.
   void mv_rows(bool b16, const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x,
-               const float* bias, float* y, int r0, int r1) const;
+               const float* bias, float* y, int r0, int r1, bool reverse = false) const;
   // The same in bf16 when this session runs bf16 and Wb is packed, else fp32 with W.
   void mvb(const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x, const float* bias,
            float* y, int rows) const;

@@ -91,7 +91,7 @@ void SpinPool::run(Fn fn, const void* ctx, int n) {
   const int T = threads_;
   completed_.store(0, std::memory_order_relaxed);
   for (int t = 0; t < T; ++t) {
-    const int b = int(int64_t(n) * t / T), e = int(int64_t(n) * (t + 1) / T);
+    const int b = share_begin(n, t, T), e = share_begin(n, t + 1, T);
     Share& s = shares_[size_t(t)];
     const int grain = (e - b + kChunksPerShare - 1) / kChunksPerShare;
     s.grain.store(grain < 1 ? 1 : grain, std::memory_order_relaxed);

@@ -51,6 +51,9 @@ class SpinPool {
     run([](const void* c, int b, int e, int t) { (*static_cast<const F*>(c))(b, e, t); }, &f, n);
   }
 
+  // First item of thread t's share of n items (t == threads gives n).
+  static int share_begin(int n, int t, int threads) { return int(int64_t(n) * t / threads); }
+
   static constexpr int kChunksPerShare = 4;
   static constexpr int kMaxItems = 1 << 20;
 

@@ -295,12 +295,12 @@ void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
 }
 
 void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bias, float* y,
-                       int row_begin, int row_end) {
+                       int row_begin, int row_end, bool reverse) {
   const int full = cols & ~15;
   const __mmask16 tail = static_cast<__mmask16>((1u << (cols - full)) - 1);
-  const size_t pf = row_group_prefetch_bytes(size_t(cols) * sizeof(float));
-  int r = row_begin;
-  for (; r + 4 <= row_end; r += 4) {
+  const ptrdiff_t pf = ptrdiff_t(row_group_prefetch_bytes(size_t(cols) * sizeof(float))) * (reverse ? -1 : 1);
+  // Four rows r .. r + 3, prefetching the same columns of the next group in this direction.
+  auto group = [&](int r) {
     const float* w0 = W + static_cast<size_t>(r) * cols;
     const float* w1 = w0 + cols;
     const float* w2 = w1 + cols;
@@ -328,8 +328,9 @@ void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bi
     y[r + 1] = _mm512_reduce_add_ps(a1) + (bias ? bias[r + 1] : 0.f);
     y[r + 2] = _mm512_reduce_add_ps(a2) + (bias ? bias[r + 2] : 0.f);
     y[r + 3] = _mm512_reduce_add_ps(a3) + (bias ? bias[r + 3] : 0.f);
-  }
-  for (; r < row_end; ++r) {
+  };
+  // One row, with the same arithmetic as a row of a group.
+  auto single = [&](int r) {
     const float* w0 = W + static_cast<size_t>(r) * cols;
     __m512 a0 = _mm512_setzero_ps();
     for (int c = 0; c < full; c += 16)
@@ -338,6 +339,14 @@ void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bi
       a0 = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, w0 + full),
                            _mm512_maskz_loadu_ps(tail, x + full), a0);
     y[r] = _mm512_reduce_add_ps(a0) + (bias ? bias[r] : 0.f);
+  };
+  const int groups = (row_end - row_begin) / 4, split = row_begin + 4 * groups;
+  if (!reverse) {
+    for (int g = 0; g < groups; ++g) group(row_begin + 4 * g);
+    for (int r = split; r < row_end; ++r) single(r);
+  } else {
+    for (int r = row_end - 1; r >= split; --r) single(r);
+    for (int g = groups - 1; g >= 0; --g) group(row_begin + 4 * g);
   }
 }
 

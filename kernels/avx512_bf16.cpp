@@ -219,12 +219,11 @@ void matvec_bf16_convert_x(const float* x, int cols, uint32_t* xb) {
 }
 
 void matvec_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* xb, const float* bias, float* y,
-                        int row_begin, int row_end) {
+                        int row_begin, int row_end, bool reverse) {
   const int C2 = (cols + 1) / 2, full = C2 & ~15;
   const __mmask16 tail = mask16(C2 - full);
-  const size_t pf = row_group_prefetch_bytes(size_t(C2) * sizeof(uint32_t));
-  int r = row_begin;
-  for (; r + 4 <= row_end; r += 4) {
+  const ptrdiff_t pf = ptrdiff_t(row_group_prefetch_bytes(size_t(C2) * sizeof(uint32_t))) * (reverse ? -1 : 1);
+  auto group = [&](int r) {
     const uint32_t* w0 = Wb + size_t(r) * C2;
     __m512 a0 = _mm512_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
     for (int c = 0; c < full; c += 16) {
@@ -249,8 +248,8 @@ void matvec_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* xb, const 
     y[r + 1] = _mm512_reduce_add_ps(a1) + (bias ? bias[r + 1] : 0.f);
     y[r + 2] = _mm512_reduce_add_ps(a2) + (bias ? bias[r + 2] : 0.f);
     y[r + 3] = _mm512_reduce_add_ps(a3) + (bias ? bias[r + 3] : 0.f);
-  }
-  for (; r < row_end; ++r) {
+  };
+  auto single = [&](int r) {
     const uint32_t* w0 = Wb + size_t(r) * C2;
     __m512 a0 = _mm512_setzero_ps();
     for (int c = 0; c < full; c += 16)
@@ -259,6 +258,14 @@ void matvec_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* xb, const 
       a0 = _mm512_dpbf16_ps(a0, (__m512bh)_mm512_maskz_loadu_epi32(tail, w0 + full),
                             (__m512bh)_mm512_maskz_loadu_epi32(tail, xb + full));
     y[r] = _mm512_reduce_add_ps(a0) + (bias ? bias[r] : 0.f);
+  };
+  const int groups = (row_end - row_begin) / 4, split = row_begin + 4 * groups;
+  if (!reverse) {
+    for (int g = 0; g < groups; ++g) group(row_begin + 4 * g);
+    for (int r = split; r < row_end; ++r) single(r);
+  } else {
+    for (int r = row_end - 1; r >= split; --r) single(r);
+    for (int g = groups - 1; g >= 0; --g) group(row_begin + 4 * g);
   }
 }
 

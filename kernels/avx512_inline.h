@@ -43,9 +43,9 @@ inline size_t row_group_prefetch_bytes(size_t row_bytes) {
   return row_bytes <= 4096 ? 4 * row_bytes : 8192;
 }
 
-// Prefetch (into L1) the line `ahead` bytes past p. A hint only: it never faults, also past the
-// end of an allocation.
-inline void prefetch_ahead(const void* p, size_t ahead) {
+// Prefetch (into L1) the line `ahead` bytes from p (negative: before it). A hint only: it never
+// faults, also outside an allocation.
+inline void prefetch_ahead(const void* p, ptrdiff_t ahead) {
   _mm_prefetch(static_cast<const char*>(p) + ahead, _MM_HINT_T0);
 }
 

@@ -133,15 +133,16 @@ size_t matvec_bf16_row_words(int cols);
 void matvec_bf16_pack(const float* W, int rows, int cols, uint32_t* packed);
 void matvec_bf16_convert_x(const float* x, int cols, uint32_t* xb);
 void matvec_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* xb, const float* bias, float* y,
-                        int row_begin, int row_end);
+                        int row_begin, int row_end, bool reverse = false);
 
 // ---------------------------------------------------------------- matrix-vector
 // y[r] = bias[r] + sum_c W[r][c] x[c] for r in [row_begin, row_end); W row-major [rows][cols].
-// bias may be null.
+// bias may be null. `reverse` visits the rows from row_end - 1 down (same results): a caller
+// that streams the same rows again right after can then start with the ones still in cache.
 void matvec_f32_ref(const float* W, int cols, const float* x, const float* bias, float* y,
                     int row_begin, int row_end);
 void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bias, float* y,
-                       int row_begin, int row_end);
+                       int row_begin, int row_end, bool reverse = false);
 
 // Several vectors at once: Y[j][r] = bias[r] + sum_c W[r][c] X[j][c] for j < nx, reading W once.
 // X[j] at X + j * ldx, Y[j] at Y + j * ldy. Each product is computed exactly as matvec_*_avx512

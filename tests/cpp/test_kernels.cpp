@@ -172,6 +172,41 @@ TEST(Kernels, MatvecAvx512MatchesReference) {
   }
 }
 
+// Walking the rows backwards (the decoder's alternating sweeps) gives the same bits, over any
+// row range (group tails at either end), fp32 and bf16, and writes no row outside the range.
+TEST(Kernels, MatvecReverseEqualsForwardBitForBit) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
+  std::mt19937 g(21);
+  for (int cols : {4, 17, 512}) {
+    const int rows = 43;
+    auto W = randv(size_t(rows) * cols, g), x = randv(size_t(cols), g), b = randv(size_t(rows), g);
+    const size_t w2 = matvec_bf16_row_words(cols);
+    std::vector<uint32_t> Wb(size_t(rows) * w2), xb(w2 + 16, 0u);
+    matvec_bf16_pack(W.data(), rows, cols, Wb.data());
+    matvec_bf16_convert_x(x.data(), cols, xb.data());
+    for (auto [r0, r1] : {std::pair{0, 43}, std::pair{3, 40}, std::pair{5, 6}, std::pair{8, 16}}) {
+      for (int bf16 = 0; bf16 < (cpu_has_avx512_bf16() ? 2 : 1); ++bf16) {
+        std::vector<float> fwd(size_t(rows), NAN), rev(size_t(rows), NAN);
+        if (bf16) {
+          matvec_bf16_avx512(Wb.data(), cols, xb.data(), b.data(), fwd.data(), r0, r1, false);
+          matvec_bf16_avx512(Wb.data(), cols, xb.data(), b.data(), rev.data(), r0, r1, true);
+        } else {
+          matvec_f32_avx512(W.data(), cols, x.data(), b.data(), fwd.data(), r0, r1, false);
+          matvec_f32_avx512(W.data(), cols, x.data(), b.data(), rev.data(), r0, r1, true);
+        }
+        for (int r = 0; r < rows; ++r) {
+          const bool inside = r >= r0 && r < r1;
+          ASSERT_EQ(inside, !std::isnan(rev[size_t(r)])) << "row " << r << " of [" << r0 << ", " << r1 << ")";
+          if (inside) {
+            ASSERT_EQ(0, std::memcmp(&fwd[size_t(r)], &rev[size_t(r)], sizeof(float)))
+                << (bf16 ? "bf16" : "fp32") << " cols=" << cols << " row " << r;
+          }
+        }
+      }
+    }
+  }
+}
+
 TEST(Kernels, MaxPoolFloor) {
   // 5x5 input -> 2x2 output; the last row/column is dropped (floor).
   std::vector<float> x(25);
