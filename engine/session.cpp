@@ -206,16 +206,26 @@ void Session::relayout(int channels, int h, int w, bool pool, const float* x, co
     kernels::relayout_f32_ref(channels, h, w, pool, x, xs, y, ys, 0, channels);
     return;
   }
-  // Split over channels (channel pairs when writing bf16 pairs), only when the layer is big
-  // enough to pay for the hand-off.
-  const int unit = ys.pairs ? 2 : 1, units = (channels + unit - 1) / unit;
-  auto run = [&](int u0, int u1, int) {
-    kernels::relayout_f32_avx512(channels, h, w, pool, x, xs, y, ys, u0 * unit, std::min(channels, u1 * unit));
-  };
-  if (int64_t(channels) * h * w >= 16384)
-    parallel(units, run);
-  else
-    run(0, units, 0);
+  // Split across the pool only when the layer is big enough to pay for the hand-off. A copy is
+  // split by rows: the convolution before it split its output by pixel rows the same way, so
+  // each thread copies rows it wrote itself, from its own L2 (block 1 -> 2 of the paper
+  // configuration: 34 -> 15-18 us). A pool is split by channels: its few output rows (3-31)
+  // balance badly, and by rows it was no faster (bench/README.md).
+  if (int64_t(channels) * h * w < 16384) {
+    kernels::relayout_f32_avx512(channels, h, w, pool, x, xs, y, ys, 0, channels);
+  } else if (!pool) {
+    parallel(h, [&](int r0, int r1, int) {
+      kernels::Strided xr = xs, yr = ys;
+      xr.offset += size_t(r0) * size_t(xs.row);
+      yr.offset += size_t(r0) * size_t(ys.row);
+      kernels::relayout_f32_avx512(channels, r1 - r0, w, false, x, xr, y, yr, 0, channels);
+    });
+  } else {
+    const int unit = ys.pairs ? 2 : 1, units = (channels + unit - 1) / unit;  // bf16 pairs: whole pairs
+    parallel(units, [&](int u0, int u1, int) {
+      kernels::relayout_f32_avx512(channels, h, w, true, x, xs, y, ys, u0 * unit, std::min(channels, u1 * unit));
+    });
+  }
 }
 
 void Session::conv_cm_from_col(const kernels::ConvShape& S, const ConvBlockW& b, float* dst) {
