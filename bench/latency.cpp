@@ -92,6 +92,10 @@ int main(int argc, char** argv) {
   for (auto& s : raw)
     for (float& v : s) v = d(g);
 
+  // The sgemm rate before the engine runs as well as after: a large gap means the machine
+  // changed speed during the run (a neighbour on a shared host), and its figures are suspect.
+  const double peak_start = sgemm_gflops(1024, 20);
+
   // Full window: network inputs, run_window (resets and recomputes everything).
   dpmt_session_config cfg{window, horizon, threads, precision};
   dpmt_session* s = nullptr;
@@ -121,6 +125,8 @@ int main(int argc, char** argv) {
     first.push_back(ms_since(t0));
     dpmt_session_destroy(&s);
   }
+
+  const double peak_mid = sgemm_gflops(1024, 20);  // between the full-window and streaming parts
 
   // Streaming: window full, the host advances the prefix between slices (not timed).
   dpmt_session_create(m, &cfg, nullptr, 0, &s);
@@ -188,7 +194,8 @@ int main(int argc, char** argv) {
   std::printf("  \"engine_first_push_p50_ms\": %.4f,\n  \"engine_first_push_max_ms\": %.4f,\n", pct(first, 50),
               *std::max_element(first.begin(), first.end()));
   std::printf("  \"allocations_per_push\": %.4f,\n", double(allocs) / double(pushes));
-  std::printf("  \"peak_gflops\": %.2f,\n", peak);
+  std::printf("  \"peak_gflops\": %.2f,\n  \"peak_gflops_start\": %.2f,\n  \"peak_gflops_mid\": %.2f,\n", peak,
+              peak_start, peak_mid);
   std::printf("  \"full_gflop\": %.6f,\n  \"stream_gflop\": %.6f,\n", full_gflop, stream_gflop);
   // Memory term: every LSTM and head weight is read once per step (encoder step with the input
   // projection, then `horizon` decoder steps), at the read rate this machine sustains for one
