@@ -339,7 +339,7 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
     // pixels useful), 361 vs 149 us on block 6 (9 of 32).
     auto prefer_direct = [&](const kernels::ConvShape& S) {
       if (!allow_direct || !kernels::conv2d_direct_applicable(S)) return false;
-      const int wide = S.out_h * (S.out_w + S.kernel - 1);
+      const int wide = S.out_h * kernels::conv2d_direct_geom(S).Wp;
       return direct_first || !kernels::conv2d_cm_applicable(S) || 2 * S.P() >= (wide + 31) / 32 * 32;
     };
     for (ConvBlockW& b : model->blocks) {

@@ -503,8 +503,10 @@ void Session::decode(int horizon) {
   for (int k = 0; k <= horizon; ++k) {
     const int g_rows = k < horizon ? G : 0, h_rows = k > 0 ? HR : 0, rows = g_rows + h_rows;
     if (rows > 0) {
-      const bool b16g = g_rows > 0 && use_bf16(L.w_hh_bf16, dec_h, H);
-      const bool b16h = h_rows > 0 && use_bf16(hw.hidden_w_bf16, dec_h, H);
+      // Both matrices multiply dec_h: one bf16 conversion serves the pass.
+      const bool b16g = g_rows > 0 && plan.bf16 && !L.w_hh_bf16.empty();
+      const bool b16h = h_rows > 0 && plan.bf16 && !hw.hidden_w_bf16.empty();
+      if (b16g || b16h) kernels::matvec_bf16_convert_x(dec_h, H, xb);
       const bool reverse = (k & 1) != 0;
       const int items = (rows + 15) / 16;
       const int64_t macs = int64_t(rows) * H;

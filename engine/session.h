@@ -59,8 +59,8 @@ struct Session {
   static Session* create_in(const Model& model, const SessionPlan& plan, void* memory);
   void reset();
 
-  // Push path (no allocation). `canvas` must already hold the preprocessed slice when
-  // `canvas_ready`; a null canvas pointer means a lost slice.
+  // Push path (no allocation). `canvas` is the preprocessed slice; a null pointer means a lost
+  // slice.
   // With `encoded`, slot (pushed % W) already holds the slice's features and projection.
   dpmt_status push_canvas(const float* canvas, int horizon, dpmt_result* result, bool encoded = false);
   void advance_prefix();

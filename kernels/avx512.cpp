@@ -11,15 +11,13 @@
 namespace dpmt::kernels {
 
 namespace {
-inline int imin(int a, int b) { return a < b ? a : b; }
 inline int imax(int a, int b) { return a > b ? a : b; }
 inline int floor_div(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
 inline int ceil_div(int a, int b) { return -floor_div(-a, b); }
-inline int panels(const ConvShape& s) { return (s.out_channels + kConvPanelRows - 1) / kConvPanelRows; }
 inline int tiles(const ConvShape& s) { return (s.P() + conv_tile_pixels(s) - 1) / conv_tile_pixels(s); }
 // Layers with few pixel tiles are split over output-channel chunks as well, so two
 // threads always find work.
-inline int panel_chunks(const ConvShape& s) { return tiles(s) >= 4 ? 1 : imin(panels(s), 4); }
+inline int panel_chunks(const ConvShape& s) { return tiles(s) >= 4 ? 1 : imin(panels_of(s), 4); }
 
 }  // namespace
 
@@ -78,13 +76,7 @@ void microkernel_8x32(int K, int tp, const float* a, const float* col, int rows,
       acc[r][1] = _mm512_fmadd_ps(w, c1, acc[r][1]);
     }
   }
-  const __mmask16 m0 = mask16(P - p), m1 = mask16(P - p - 16);
-  for (int r = 0; r < rows; ++r) {
-    const __m512 b = _mm512_set1_ps(bias[r]), sl = _mm512_set1_ps(slope[r]);
-    float* yr = y + static_cast<size_t>(r) * P + p;
-    _mm512_mask_storeu_ps(yr, m0, prelu_bias(acc[r][0], b, sl));
-    _mm512_mask_storeu_ps(yr + 16, m1, prelu_bias(acc[r][1], b, sl));
-  }
+  store_tile_8x32(acc, rows, bias, slope, y + p, size_t(P), P - p);
 }
 // exp(x) = 2^n * e^r, n = round(x / ln 2), |r| <= ln2 / 2; degree-7 Taylor polynomial for e^r
 // (relative error below 1e-7 on that interval), 2^n applied exactly by vscalefps.
@@ -259,7 +251,7 @@ void conv2d_cm_f32_avx512(const ConvShape& s, const float* col, const float* pac
 }
 
 size_t conv2d_packed_weight_floats(const ConvShape& s) {
-  return static_cast<size_t>(panels(s)) * kConvPanelRows * s.K();
+  return static_cast<size_t>(panels_of(s)) * kConvPanelRows * s.K();
 }
 
 void conv2d_pack_weights(const ConvShape& s, const float* weight, float* packed) {
@@ -275,7 +267,7 @@ int conv2d_f32_avx512_work_items(const ConvShape& s) { return tiles(s) * panel_c
 void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
                        const float* bias, const float* slope, float* y, float* scratch,
                        int item_begin, int item_end) {
-  const int K = s.K(), P = s.P(), np = panels(s), chunks = panel_chunks(s);
+  const int K = s.K(), P = s.P(), np = panels_of(s), chunks = panel_chunks(s);
   const int per_chunk = (np + chunks - 1) / chunks;
   for (int item = item_begin; item < item_end; ++item) {
     const int tile = item / chunks, chunk = item % chunks;
@@ -340,14 +332,7 @@ void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bi
                            _mm512_maskz_loadu_ps(tail, x + full), a0);
     y[r] = _mm512_reduce_add_ps(a0) + (bias ? bias[r] : 0.f);
   };
-  const int groups = (row_end - row_begin) / 4, split = row_begin + 4 * groups;
-  if (!reverse) {
-    for (int g = 0; g < groups; ++g) group(row_begin + 4 * g);
-    for (int r = split; r < row_end; ++r) single(r);
-  } else {
-    for (int r = row_end - 1; r >= split; --r) single(r);
-    for (int g = groups - 1; g >= 0; --g) group(row_begin + 4 * g);
-  }
+  visit_rows(row_begin, row_end, reverse, group, single);
 }
 
 void matmat_f32_avx512(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,

@@ -13,8 +13,6 @@
 namespace dpmt::kernels {
 
 namespace {
-inline int imin(int a, int b) { return a < b ? a : b; }
-inline int pix_panels(const ConvShape& s) { return (s.out_channels + kConvPanelRows - 1) / kConvPanelRows; }
 
 // Interleaves two fp32 rows (k, k+1) of 16 pixels into 16 bf16 pairs.
 inline __m512i pair_rows(__m512 even, __m512 odd) {
@@ -42,7 +40,7 @@ uint32_t bf16_pair(float lo, float hi) {
 
 // ---------------------------------------------------------------- pixel-tile conv
 size_t conv2d_bf16_packed_weight_words(const ConvShape& s) {
-  return size_t(pix_panels(s)) * kConvPanelRows * size_t((s.K() + 1) / 2);
+  return size_t(panels_of(s)) * kConvPanelRows * size_t((s.K() + 1) / 2);
 }
 
 namespace {
@@ -72,7 +70,7 @@ size_t conv2d_bf16_scratch_floats(const ConvShape& s) {
 
 void conv2d_bf16_avx512(const ConvShape& s, const float* x, const uint32_t* packed, const float* bias,
                         const float* slope, float* y, float* scratch, int item_begin, int item_end) {
-  const int K = s.K(), K2 = (K + 1) / 2, P = s.P(), np = pix_panels(s);
+  const int K = s.K(), K2 = (K + 1) / 2, P = s.P(), np = panels_of(s);
   const int tiles = (P + conv_tile_pixels(s) - 1) / conv_tile_pixels(s);
   const int chunks = tiles >= 4 ? 1 : imin(np, 4);
   const int per_chunk = (np + chunks - 1) / chunks;
@@ -259,14 +257,7 @@ void matvec_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* xb, const 
                             (__m512bh)_mm512_maskz_loadu_epi32(tail, xb + full));
     y[r] = _mm512_reduce_add_ps(a0) + (bias ? bias[r] : 0.f);
   };
-  const int groups = (row_end - row_begin) / 4, split = row_begin + 4 * groups;
-  if (!reverse) {
-    for (int g = 0; g < groups; ++g) group(row_begin + 4 * g);
-    for (int r = split; r < row_end; ++r) single(r);
-  } else {
-    for (int r = row_end - 1; r >= split; --r) single(r);
-    for (int g = groups - 1; g >= 0; --g) group(row_begin + 4 * g);
-  }
+  visit_rows(row_begin, row_end, reverse, group, single);
 }
 
 void matmat_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* XB, size_t ldx, int nx, const float* bias,
@@ -302,11 +293,11 @@ namespace dpmt::kernels {
 
 size_t conv2d_direct_bf16_packed_weight_words(const ConvShape& s) {
   const int kk = s.kernel * s.kernel;
-  return size_t(pix_panels(s)) * kConvPanelRows * size_t((s.in_channels + 1) / 2) * kk;
+  return size_t(panels_of(s)) * kConvPanelRows * size_t((s.in_channels + 1) / 2) * kk;
 }
 
 void conv2d_direct_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
-  const int kk = s.kernel * s.kernel, C2 = (s.in_channels + 1) / 2, np = pix_panels(s);
+  const int kk = s.kernel * s.kernel, C2 = (s.in_channels + 1) / 2, np = panels_of(s);
   auto w = [&](int n, int ci, int t) {
     return (n < s.out_channels && ci < s.in_channels) ? weight[(size_t(n) * s.in_channels + ci) * kk + t] : 0.f;
   };
@@ -346,38 +337,25 @@ void direct_bf16_8x32(int cpairs, int kk_rt, int Wp, size_t in_plane, const uint
       }
     }
   }
-  const __mmask16 m0 = mask16(valid), m1 = mask16(valid - 16);
-  for (int r = 0; r < rows; ++r) {
-    const __m512 b = _mm512_set1_ps(bias[r]), sl = _mm512_set1_ps(slope[r]);
-    float* yr = y + size_t(r) * out_plane;
-    _mm512_mask_storeu_ps(yr, m0, prelu_bias(acc[r][0], b, sl));
-    _mm512_mask_storeu_ps(yr + 16, m1, prelu_bias(acc[r][1], b, sl));
-  }
+  store_tile_8x32(acc, rows, bias, slope, y, out_plane, valid);
 }
 }  // namespace
 
 void conv2d_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
                                const float* slope, float* y, int item_begin, int item_end) {
   const DirectGeom g = conv2d_direct_geom(s);
-  const int kk = s.kernel * s.kernel, C2 = (s.in_channels + 1) / 2, np = pix_panels(s);
-  const int chunks = conv2d_direct_chunks(s), Q = s.out_h * g.Wp;
-  const int per_chunk = (np + chunks - 1) / chunks;
-  for (int item = item_begin; item < item_end; ++item) {
-    const int tile = item / chunks, chunk = item % chunks;
-    const int q0 = tile * 32;
-    const int pn_end = imin(np, (chunk + 1) * per_chunk);
-    for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
-      const int n0 = pn * kConvPanelRows;
-      const int rows = imin(kConvPanelRows, s.out_channels - n0);
-      const uint32_t* a = packed + size_t(pn) * C2 * kk * kConvPanelRows;
-      float* yt = y + size_t(n0) * g.out_plane + q0;
-      if (s.kernel == 3)
-        direct_bf16_8x32<3>(C2, 3, g.Wp, g.in_plane, x + q0, a, rows, bias + n0, slope + n0, yt, g.out_plane, Q - q0);
-      else
-        direct_bf16_8x32<0>(C2, s.kernel, g.Wp, g.in_plane, x + q0, a, rows, bias + n0, slope + n0, yt, g.out_plane,
-                            Q - q0);
-    }
-  }
+  const int kk = s.kernel * s.kernel, C2 = (s.in_channels + 1) / 2;
+  for_direct_items(s, g, conv2d_direct_chunks(s), y, item_begin, item_end,
+                   [&](int pn, int rows, int q0, float* yt, int valid) {
+                     const uint32_t* a = packed + size_t(pn) * C2 * kk * kConvPanelRows;
+                     const int n0 = pn * kConvPanelRows;
+                     if (s.kernel == 3)
+                       direct_bf16_8x32<3>(C2, 3, g.Wp, g.in_plane, x + q0, a, rows, bias + n0, slope + n0, yt,
+                                           g.out_plane, valid);
+                     else
+                       direct_bf16_8x32<0>(C2, s.kernel, g.Wp, g.in_plane, x + q0, a, rows, bias + n0, slope + n0,
+                                           yt, g.out_plane, valid);
+                   });
 }
 
 // Channels c, c+1 (c even) read as fp32 (copied or pooled), written as one bf16 pair per pixel.

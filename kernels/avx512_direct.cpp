@@ -8,9 +8,7 @@
 namespace dpmt::kernels {
 
 namespace {
-inline int imin(int a, int b) { return a < b ? a : b; }
 inline size_t round16(size_t n) { return (n + 15) / 16 * 16; }
-inline int panels_of(const ConvShape& s) { return (s.out_channels + kConvPanelRows - 1) / kConvPanelRows; }
 inline int wide_pixels(const ConvShape& s) { return s.out_h * (s.out_w + s.kernel - 1); }
 inline int direct_tiles(const ConvShape& s) { return (wide_pixels(s) + 31) / 32; }
 // Layers with few tiles are split over output-channel chunks too, so both threads find work.
@@ -46,21 +44,9 @@ void direct_8x32(int cin, int kk_rt, int Wp, size_t in_plane, const float* x, co
       }
     }
   }
-  const __mmask16 m0 = mask16(valid), m1 = mask16(valid - 16);
-  for (int r = 0; r < rows; ++r) {
-    const __m512 b = _mm512_set1_ps(bias[r]), sl = _mm512_set1_ps(slope[r]);
-    float* yr = y + size_t(r) * out_plane;
-    _mm512_mask_storeu_ps(yr, m0, prelu_bias(acc[r][0], b, sl));
-    _mm512_mask_storeu_ps(yr + 16, m1, prelu_bias(acc[r][1], b, sl));
-  }
+  store_tile_8x32(acc, rows, bias, slope, y, out_plane, valid);
 }
 }  // namespace
-
-bool conv2d_direct_applicable(const ConvShape& s) {
-  const int Wp = s.out_w + s.kernel - 1, Hp = s.out_h + s.kernel - 1;
-  return s.stride == 1 && s.kernel <= 33 && Wp >= s.in_w + s.pad_left && Hp >= s.in_h + s.pad_top &&
-         s.pad_left >= 0 && s.pad_top >= 0;
-}
 
 DirectGeom conv2d_direct_geom(const ConvShape& s) {
   DirectGeom g;
@@ -71,31 +57,29 @@ DirectGeom conv2d_direct_geom(const ConvShape& s) {
   return g;
 }
 
+bool conv2d_direct_applicable(const ConvShape& s) {
+  const DirectGeom g = conv2d_direct_geom(s);
+  return s.stride == 1 && s.kernel <= 33 && g.Wp >= s.in_w + s.pad_left && g.Hp >= s.in_h + s.pad_top &&
+         s.pad_left >= 0 && s.pad_top >= 0;
+}
+
 int conv2d_direct_work_items(const ConvShape& s) { return direct_tiles(s) * direct_chunks(s); }
 int conv2d_direct_chunks(const ConvShape& s) { return direct_chunks(s); }
 
 void conv2d_direct_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
                               const float* slope, float* y, int item_begin, int item_end) {
   const DirectGeom g = conv2d_direct_geom(s);
-  const int K = s.K(), np = panels_of(s), chunks = direct_chunks(s), Q = wide_pixels(s);
-  const int per_chunk = (np + chunks - 1) / chunks;
-  for (int item = item_begin; item < item_end; ++item) {
-    const int tile = item / chunks, chunk = item % chunks;
-    const int q0 = tile * 32;
-    const int pn_end = imin(np, (chunk + 1) * per_chunk);
-    for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
-      const int n0 = pn * kConvPanelRows;
-      const int rows = imin(kConvPanelRows, s.out_channels - n0);
-      const float* a = packed + size_t(pn) * K * kConvPanelRows;
-      float* yt = y + size_t(n0) * g.out_plane + q0;
-      if (s.kernel == 3)
-        direct_8x32<3>(s.in_channels, 3, g.Wp, g.in_plane, x + q0, a, rows, bias + n0, slope + n0, yt,
-                       g.out_plane, Q - q0);
-      else
-        direct_8x32<0>(s.in_channels, s.kernel, g.Wp, g.in_plane, x + q0, a, rows, bias + n0, slope + n0, yt,
-                       g.out_plane, Q - q0);
-    }
-  }
+  const int K = s.K();
+  for_direct_items(s, g, direct_chunks(s), y, item_begin, item_end, [&](int pn, int rows, int q0, float* yt, int valid) {
+    const float* a = packed + size_t(pn) * K * kConvPanelRows;
+    const int n0 = pn * kConvPanelRows;
+    if (s.kernel == 3)
+      direct_8x32<3>(s.in_channels, 3, g.Wp, g.in_plane, x + q0, a, rows, bias + n0, slope + n0, yt, g.out_plane,
+                     valid);
+    else
+      direct_8x32<0>(s.in_channels, s.kernel, g.Wp, g.in_plane, x + q0, a, rows, bias + n0, slope + n0, yt,
+                     g.out_plane, valid);
+  });
 }
 
 // ---------------------------------------------------------------- relayout

@@ -8,8 +8,15 @@
 
 #include <cstddef>
 
+#include "kernels.h"
+
 namespace dpmt::kernels {
 namespace {
+
+inline int imin(int a, int b) { return a < b ? a : b; }
+
+// Output-channel panels of kConvPanelRows rows (pixel-tile and direct kernels).
+inline int panels_of(const ConvShape& s) { return (s.out_channels + kConvPanelRows - 1) / kConvPanelRows; }
 
 // Lanes [0, left) of a 16-lane vector; empty for left <= 0.
 inline __mmask16 mask16(int left) {
@@ -20,6 +27,51 @@ inline __mmask16 mask16(int left) {
 inline __m512 prelu_bias(__m512 acc, __m512 b, __m512 sl) {
   const __m512 o = _mm512_add_ps(acc, b);
   return _mm512_mask_mul_ps(o, _mm512_cmp_ps_mask(o, _mm512_setzero_ps(), _CMP_LT_OQ), o, sl);
+}
+
+// Epilogue of a kConvPanelRows x 32-pixel conv tile: bias and PReLU per output channel, stored
+// at y + r * row_stride for rows r < rows, `valid` pixels of the 32 (masked).
+inline void store_tile_8x32(const __m512 (&acc)[kConvPanelRows][2], int rows, const float* bias, const float* slope,
+                            float* y, size_t row_stride, int valid) {
+  const __mmask16 m0 = mask16(valid), m1 = mask16(valid - 16);
+  for (int r = 0; r < rows; ++r) {
+    const __m512 b = _mm512_set1_ps(bias[r]), sl = _mm512_set1_ps(slope[r]);
+    float* yr = y + size_t(r) * row_stride;
+    _mm512_mask_storeu_ps(yr, m0, prelu_bias(acc[r][0], b, sl));
+    _mm512_mask_storeu_ps(yr + 16, m1, prelu_bias(acc[r][1], b, sl));
+  }
+}
+
+// The work items [item_begin, item_end) of a direct convolution (fp32 or bf16): item = tile *
+// chunks + chunk, a 32-pixel tile of wide rows and a chunk of output panels. Calls
+// f(panel, rows, q0, y_tile, valid) for each panel: `rows` output channels from panel *
+// kConvPanelRows, pixels q0 .. q0 + 31 of which `valid` lie inside the wide rows.
+template <typename F>
+inline void for_direct_items(const ConvShape& s, const DirectGeom& g, int chunks, float* y, int item_begin,
+                             int item_end, const F& f) {
+  const int np = panels_of(s), per_chunk = (np + chunks - 1) / chunks, Q = s.out_h * g.Wp;
+  for (int item = item_begin; item < item_end; ++item) {
+    const int tile = item / chunks, chunk = item % chunks, q0 = tile * 32;
+    const int pn_end = imin(np, (chunk + 1) * per_chunk);
+    for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
+      const int n0 = pn * kConvPanelRows;
+      f(pn, imin(kConvPanelRows, s.out_channels - n0), q0, y + size_t(n0) * g.out_plane + q0, Q - q0);
+    }
+  }
+}
+
+// The row order of the matrix-vector kernels: groups of four rows through group(r) (rows r ..
+// r + 3), the rest one by one through single(r); with reverse, the same rows from the top down.
+template <typename Group, typename Single>
+inline void visit_rows(int row_begin, int row_end, bool reverse, const Group& group, const Single& single) {
+  const int groups = (row_end - row_begin) / 4, split = row_begin + 4 * groups;
+  if (!reverse) {
+    for (int k = 0; k < groups; ++k) group(row_begin + 4 * k);
+    for (int r = split; r < row_end; ++r) single(r);
+  } else {
+    for (int r = row_end - 1; r >= split; --r) single(r);
+    for (int k = groups - 1; k >= 0; --k) group(row_begin + 4 * k);
+  }
 }
 
 // 2x2/stride-2 max pool of 16 output pixels from input rows r0, r1 (input columns 2j ..), for
@@ -37,8 +89,8 @@ inline __m512 pool16(const float* r0, const float* r1, int left) {
 // `row_bytes` each, one cache line per row per iteration: the same column of the next group of
 // four rows while that is at most 16 KB ahead (rows up to 4 KB), else 8 KB further along the
 // same row. The hardware prefetchers alone leave a matrix-vector product over L3-resident rows
-// at about 130 GB/s on two cores of this machine (AMD EPYC, Zen 4); with this hint the
-// decoder's rows stream at the pure-read rate (bench/README.md, "matrix-vector prefetch").
+// at about 130 GB/s on two cores of this machine (AMD EPYC, Zen 5); with this hint a probe of
+// the decoder's pattern ran 435 -> 388 us and the push 1.44 -> 1.28 ms p50 (bench/README.md).
 inline size_t row_group_prefetch_bytes(size_t row_bytes) {
   return row_bytes <= 4096 ? 4 * row_bytes : 8192;
 }
