@@ -8,6 +8,7 @@
 #include <cstring>
 
 #include "avx512_inline.h"
+#include "bf16_scalar.h"
 #include "kernels.h"
 
 namespace dpmt::kernels {
@@ -20,19 +21,6 @@ inline __m512i pair_rows(__m512 even, __m512 odd) {
   const __m512i idx = _mm512_set_epi16(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8,
                                        23, 7, 22, 6, 21, 5, 20, 4, 19, 3, 18, 2, 17, 1, 16, 0);
   return _mm512_permutexvar_epi16(idx, packed);
-}
-
-// Scalar fp32 -> bf16, round to nearest even (weights are packed with it at load).
-inline uint16_t float_to_bf16(float f) {
-  uint32_t u;
-  std::memcpy(&u, &f, 4);
-  if ((u & 0x7fffffffu) > 0x7f800000u) return uint16_t((u >> 16) | 0x40);  // quiet NaN
-  u += 0x7fffu + ((u >> 16) & 1u);
-  return uint16_t(u >> 16);
-}
-
-uint32_t bf16_pair(float lo, float hi) {
-  return uint32_t(float_to_bf16(lo)) | (uint32_t(float_to_bf16(hi)) << 16);
 }
 
 }  // namespace

@@ -1,8 +1,8 @@
 // Plain scalar reference kernels: slow on purpose, the ground truth for the optimised ones.
 #include <algorithm>
 #include <cmath>
-#include <cstring>
 
+#include "bf16_scalar.h"
 #include "kernels.h"
 
 namespace dpmt::kernels {
@@ -33,17 +33,6 @@ void conv2d_f32_ref(const ConvShape& s, const float* x, const float* weight, con
   }
 }
 
-namespace {
-// fp32 -> bf16, round to nearest even; NaN stays a quiet NaN.
-uint16_t to_bf16(float f) {
-  uint32_t u;
-  std::memcpy(&u, &f, 4);
-  if ((u & 0x7fffffffu) > 0x7f800000u) return uint16_t((u >> 16) | 0x40);
-  u += 0x7fffu + ((u >> 16) & 1u);
-  return uint16_t(u >> 16);
-}
-}  // namespace
-
 void relayout_f32_ref(int channels, int h, int w, bool pool, const float* x, const Strided& xs, void* yv,
                       const Strided& ys, int c_begin, int c_end) {
   const int oh = pool ? h / 2 : h, ow = pool ? w / 2 : w;
@@ -60,7 +49,7 @@ void relayout_f32_ref(int channels, int h, int w, bool pool, const float* x, con
         if (ys.pairs) {
           uint32_t* y = static_cast<uint32_t*>(yv);
           y[ys.offset + size_t(c / 2) * ys.plane + size_t(oy) * ys.row + ox] =
-              uint32_t(to_bf16(value(c, oy, ox))) | (uint32_t(to_bf16(value(c + 1, oy, ox))) << 16);
+              bf16_pair(value(c, oy, ox), value(c + 1, oy, ox));
         } else {
           static_cast<float*>(yv)[ys.offset + size_t(c) * ys.plane + size_t(oy) * ys.row + ox] = value(c, oy, ox);
         }
@@ -123,7 +112,7 @@ void space_to_depth_f32(const ConvShape& s, const float* x, void* yv, const Stri
       phase_row(c, i, lo);
       phase_row(c + 1, i, hi);
       uint32_t* dst = y + ys.offset + size_t(c / 2) * ys.plane + size_t(i) * ys.row;
-      for (int j = 0; j < p.in_w; ++j) dst[j] = uint32_t(to_bf16(lo[j])) | (uint32_t(to_bf16(hi[j])) << 16);
+      for (int j = 0; j < p.in_w; ++j) dst[j] = bf16_pair(lo[j], hi[j]);
     }
 }
 

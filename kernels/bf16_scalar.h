@@ -1,0 +1,27 @@
+// Scalar fp32 -> bf16 rounding shared by the reference kernels and the bf16 packing code. In an
+// unnamed namespace so that the copy compiled with AVX-512 flags (avx512_bf16.cpp) can never
+// be the one the linker picks for a generic caller.
+#pragma once
+
+#include <cstdint>
+#include <cstring>
+
+namespace dpmt::kernels {
+namespace {
+
+// Round to nearest even; a NaN stays a quiet NaN.
+inline uint16_t float_to_bf16(float f) {
+  uint32_t u;
+  std::memcpy(&u, &f, 4);
+  if ((u & 0x7fffffffu) > 0x7f800000u) return uint16_t((u >> 16) | 0x40);
+  u += 0x7fffu + ((u >> 16) & 1u);
+  return uint16_t(u >> 16);
+}
+
+// One 32-bit word holding bf16(lo) in the low half and bf16(hi) in the high half.
+inline uint32_t bf16_pair(float lo, float hi) {
+  return uint32_t(float_to_bf16(lo)) | (uint32_t(float_to_bf16(hi)) << 16);
+}
+
+}  // namespace
+}  // namespace dpmt::kernels
