@@ -185,8 +185,8 @@ struct StageSession {
   ~StageSession() { delete s->pool; }
 };
 
-// One conv block (+ its pool) through the session's kernel choice: pixel tiles or
-// channel-major; DPMT_BENCH_BF16=1 for the bf16 variants.
+// One conv block (+ its pool) through the session's kernel choice (`dpmt info`);
+// DPMT_BENCH_BF16=1 for the bf16 variants.
 void BM_ConvBlock(benchmark::State& st) {
   StageSession ss;
   const auto& M = internal_model();
@@ -207,7 +207,10 @@ void BM_ConvBlock(benchmark::State& st) {
   }
   st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(b.macs()), benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
   st.SetLabel("block " + std::to_string(bi + 1) +
-              (b.direct ? " direct" : b.channel_major ? " channel-major" : " pixel-tiles") +
+              (b.winograd && !ss.s->plan.bf16 ? " winograd"
+               : b.direct             ? " direct"
+               : b.channel_major      ? " channel-major"
+                                      : " pixel-tiles") +
               (ss.s->plan.bf16 ? " bf16" : ""));
 }
 BENCHMARK(BM_ConvBlock)->DenseRange(0, 5)->Unit(benchmark::kMicrosecond)->UseRealTime();

@@ -319,9 +319,11 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   const char* force = std::getenv("DPMT_KERNELS");
   if (force && force[0] == '\0') force = nullptr;
   if (force && std::strcmp(force, "reference") != 0 && std::strcmp(force, "pixel-tiles") != 0 &&
-      std::strcmp(force, "no-direct") != 0 && std::strcmp(force, "direct-first") != 0)
+      std::strcmp(force, "no-direct") != 0 && std::strcmp(force, "direct-first") != 0 &&
+      std::strcmp(force, "no-winograd") != 0)
     throw Error(DPMT_ERR_INVALID_ARGUMENT, std::string("DPMT_KERNELS=") + force +
-                                               " is not one of reference, pixel-tiles, no-direct, direct-first "
+                                               " is not one of reference, pixel-tiles, no-direct, direct-first, "
+                                               "no-winograd "
                                                "(unset it for the default choice)");
   model->avx512 = kernels::cpu_has_avx512() && !(force && std::strcmp(force, "reference") == 0);
   for (ConvBlockW& b : model->blocks) b.run_shape = b.shape;
@@ -333,6 +335,7 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
     const bool only_tiles = force && std::strcmp(force, "pixel-tiles") == 0;
     const bool allow_direct = !only_tiles && !(force && std::strcmp(force, "no-direct") == 0);
     const bool direct_first = force && std::strcmp(force, "direct-first") == 0;
+    const bool allow_winograd = allow_direct && !(force && std::strcmp(force, "no-winograd") == 0);
     // The direct kernel computes 32-pixel tiles of wide rows; where most of a tile would be
     // junk (a 3x3 output: 9 of 32 pixels), the channel-major kernel wastes less. Measured with
     // bench/dpmt_bench BM_ConvBlock: direct 194 vs channel-major 251 us on block 5 (49 of 64
@@ -369,6 +372,11 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
                                       : kernels::conv2d_packed_weight_floats(S));
       (b.channel_major ? kernels::conv2d_cm_pack_weights : kernels::conv2d_pack_weights)(S, W.data(),
                                                                                         b.packed.data());
+      if (b.direct && !b.phase && allow_winograd && kernels::conv2d_wino_preferred(S)) {
+        b.winograd = true;
+        b.packed.assign(kernels::conv2d_wino_packed_weight_floats(S), 0.f);
+        kernels::conv2d_wino_pack_weights(S, W.data(), b.packed.data());
+      }
       if (!model->bf16) continue;
       if (b.direct) {
         b.packed_bf16.resize(kernels::conv2d_direct_bf16_packed_weight_words(S));
@@ -422,7 +430,10 @@ size_t Model::max_activation_floats() const {
 size_t Model::conv_scratch_floats() const {
   size_t m = 0;
   for (const ConvBlockW& b : blocks)
-    if (!b.channel_major && !b.direct) m = std::max(m, kernels::conv2d_f32_avx512_scratch_floats(b.shape));
+    if (b.winograd)
+      m = std::max(m, kernels::conv2d_wino_scratch_floats(b.run_shape));
+    else if (!b.channel_major && !b.direct)
+      m = std::max(m, kernels::conv2d_f32_avx512_scratch_floats(b.shape));
   return m;
 }
 

@@ -249,6 +249,13 @@ void Session::conv_block(int bi, const void* in, float* dst) {
     kernels::conv2d_f32_ref(S, cur, b.weight.data(), b.bias.data(), b.slope.data(), dst);
     return;
   }
+  if (b.winograd && !plan.bf16) {  // Winograd F(2x2, 3x3) on the direct layouts
+    parallel(kernels::conv2d_wino_work_items(S), [&](int i0, int i1, int t) {
+      float* tile = scratch + size_t(t) * plan.scratch_per_thread;
+      kernels::conv2d_wino_f32_avx512(S, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst, tile, i0, i1);
+    });
+    return;
+  }
   if (b.direct) {  // implicit GEMM over the zero-padded input, no im2col
     parallel(kernels::conv2d_direct_work_items(S), [&](int i0, int i1, int) {
       if (plan.bf16)

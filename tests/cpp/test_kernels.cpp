@@ -384,6 +384,47 @@ TEST(Kernels, DirectConvMatchesReference) {
   EXPECT_FALSE(conv2d_direct_applicable(strided));
 }
 
+// Winograd F(2x2, 3x3) on the direct kernel's layouts: every 3x3 direct case (odd and even
+// output sizes, valid and padded), the work split anywhere, the plane tails never written.
+TEST(Kernels, WinogradConvMatchesReference) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
+  std::mt19937 g(13);
+  int cases = 0;
+  std::vector<ConvCase> all(std::begin(kDirectCases), std::end(kDirectCases));
+  all.push_back({7, 4, 9, 3, 1, 1, 1});    // 2 x 2 tiles
+  all.push_back({16, 3, 24, 3, 1, 0, 0});  // a single output pixel (one tile, three quarters padding)
+  all.push_back({4, 40, 3, 3, 1, 2, 0});   // 20 tiles per row: blocks of 32 start inside tile rows
+  all.push_back({3, 17, 13, 3, 1, 2, 0});  // odd size, asymmetric padding
+  for (const ConvCase& c : all) {
+    const ConvShape s = shape_of(c);
+    if (!conv2d_wino_applicable(s)) {
+      EXPECT_NE(s.kernel, 3) << "a stride-1 3x3 case the Winograd kernel refuses";
+      continue;
+    }
+    ++cases;
+    const ConvData d = random_conv(s, g);
+    const auto& [x, w, b, sl] = d;
+    std::vector<float> ref = reference_conv(s, d);
+    const std::vector<float> xp = padded_input(s, x);
+    std::vector<float> packed(conv2d_wino_packed_weight_floats(s));
+    conv2d_wino_pack_weights(s, w.data(), packed.data());
+    const DirectGeom geom = conv2d_direct_geom(s);
+    std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
+    // Scratch pre-filled with NaN: no valid output may depend on a lane the kernel did not write.
+    std::vector<float> scratch(conv2d_wino_scratch_floats(s), NAN);
+    const int items = conv2d_wino_work_items(s);
+    for (int i0 = 0; i0 < items;) {  // uneven pieces, as a thread pool would hand them out
+      const int i1 = std::min(items, i0 + 1 + i0 % 3);
+      conv2d_wino_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), scratch.data(), i0, i1);
+      i0 = i1;
+    }
+    expect_wide_matches(s, wide, ref, "fp32 winograd");
+  }
+  EXPECT_GE(cases, 7);
+  EXPECT_FALSE(conv2d_wino_applicable(shape_of({8, 9, 13, 3, 2, 0, 2})));  // strided
+  EXPECT_FALSE(conv2d_wino_applicable(shape_of({5, 9, 7, 1, 1, 0, 0})));   // 1x1
+}
+
 TEST(Kernels, Bf16DirectConvMatchesRoundedReference) {
   if (!cpu_has_avx512_bf16()) GTEST_SKIP() << "CPU has no AVX512-BF16";
   std::mt19937 g(12);

@@ -402,10 +402,12 @@ TEST(Session, MemoryBudget) {
                                        {20, 10, 1, DPMT_PRECISION_FP32}};
   for (int i = 0; i < 3; ++i) ASSERT_EQ(dpmt_session_memory_size(f.model, &cfgs[i], &bytes[i], nullptr), DPMT_OK);
   // 2.25 MB since the direct kernels (zero-padded inputs for blocks 2-5, block 1's phase images,
-  // wide output rows), 3.3 MB with run_window's batch of the last block (up to 10 slices).
-  EXPECT_LE(bytes[0], size_t(3400000)) << "session arena grew";
+  // wide output rows), 3.3 MB with run_window's batch of the last block (up to 10 slices), 3.43 MB
+  // with a Winograd scratch per thread (transformed inputs of 32 tiles: 135 KB for block 4's 64
+  // channels, and the products of one panel, 16 KB).
+  EXPECT_LE(bytes[0], size_t(3500000)) << "session arena grew";
   EXPECT_GT(bytes[0], size_t(1000000)) << "suspiciously small: buffers missing from the plan?";
-  // Only pixel-tile blocks keep a per-thread im2col tile; the paper configuration has none left.
+  // Pixel-tile blocks keep a per-thread im2col tile and Winograd blocks a per-thread scratch.
   EXPECT_GE(bytes[1], bytes[0]);
   // Ten more slices in the window add their features and input projections, 10 * (512 + 2048)
   // floats, plus their estimates (a few hundred bytes with alignment).
