@@ -197,7 +197,13 @@ void BM_ConvBlock(benchmark::State& st) {
   }
   const auto& b = M.blocks[bi];
   void* in = ss.s->block_input(int(bi));
+  const dpmt::kernels::Strided pooled{b.out_w, size_t(b.out_h) * b.out_w, 0, false};
   for (auto _ : st) {
+    if (ss.s->fuses_pool(int(bi))) {  // the pool runs inside the convolution
+      ss.s->conv_block(int(bi), in ? in : ss.s->act0, ss.s->act1, &pooled);
+      benchmark::DoNotOptimize(ss.s->act1);
+      continue;
+    }
     ss.s->conv_block(int(bi), in ? in : ss.s->act0, ss.s->act1);
     if (b.pool)
       ss.s->relayout(b.shape.out_channels, b.shape.out_h, b.shape.out_w, true, ss.s->act1,

@@ -241,7 +241,12 @@ void Session::conv_cm_from_col(const kernels::ConvShape& S, const ConvBlockW& b,
   }
 }
 
-void Session::conv_block(int bi, const void* in, float* dst) {
+bool Session::fuses_pool(int bi) const {
+  const ConvBlockW& b = model->blocks[size_t(bi)];
+  return b.pool && b.winograd && !plan.bf16;
+}
+
+void Session::conv_block(int bi, const void* in, float* dst, const kernels::Strided* pooled) {
   const ConvBlockW& b = model->blocks[size_t(bi)];
   const auto& S = b.run_shape;
   const float* cur = static_cast<const float*>(in);
@@ -250,9 +255,10 @@ void Session::conv_block(int bi, const void* in, float* dst) {
     return;
   }
   if (b.winograd && !plan.bf16) {  // Winograd F(2x2, 3x3) on the direct layouts
-    parallel(kernels::conv2d_wino_work_items(S), [&](int i0, int i1, int t) {
+    parallel(kernels::conv2d_wino_work_items(S, pooled != nullptr), [&](int i0, int i1, int t) {
       float* tile = scratch + size_t(t) * plan.scratch_per_thread;
-      kernels::conv2d_wino_f32_avx512(S, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst, tile, i0, i1);
+      kernels::conv2d_wino_f32_avx512(S, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst, pooled, tile, i0,
+                                      i1);
     });
     return;
   }
@@ -320,10 +326,19 @@ const void* Session::run_blocks(const float* input, int count, float* out) {
       cur_l = bp.in;
     }
     if (bi == count) return cur;
+    const bool last = bi + 1 == nb;
+    if (fuses_pool(bi)) {  // the pool is the convolution's epilogue: straight into the next input
+      void* next = last ? out : block_input(bi + 1);
+      const kernels::Strided next_l = (!last && next) ? plan.block[bi + 1].in : compact(b.out_h, b.out_w);
+      if (!next) next = other_act(cur);
+      conv_block(bi, cur, static_cast<float*>(next), &next_l);
+      cur = next;
+      cur_l = next_l;
+      continue;
+    }
     float* dst = other_act(cur);
     conv_block(bi, cur, dst);
     cur_l = bp.out;
-    const bool last = bi + 1 == nb;
     if (!b.pool && !last) {  // the next block copies it into its own layout if it must
       cur = dst;
       continue;

@@ -78,7 +78,10 @@ struct Session {
   void encode_batch(const float* canvases, int slot0, int n);  // slots slot0 .. slot0 + n - 1
   void* block_input(int bi) const;  // block bi's dedicated padded input buffer, or null
   // conv + bias + PReLU of block `bi`: input in plan.block[bi].in layout, output in .out layout
-  void conv_block(int bi, const void* in, float* out);
+  // With `pooled`, the block's 2x2 pool is fused into the convolution and `out` receives the
+  // pooled output in that layout (only where fuses_pool(bi)).
+  void conv_block(int bi, const void* in, float* out, const kernels::Strided* pooled = nullptr);
+  bool fuses_pool(int bi) const;
   // Copy or pool channels of an h x w activation between layouts, split across the pool.
   void relayout(int channels, int h, int w, bool pool, const float* x, const kernels::Strided& xs, void* y,
                 const kernels::Strided& ys) const;

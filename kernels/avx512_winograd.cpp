@@ -36,10 +36,11 @@ struct WinoGeom {
   int TH, TW, T, per_block, blocks, chunks;
 };
 
-inline WinoGeom wino_geom(const ConvShape& s) {
+// pooled: only the tiles a 2x2/stride-2 max pool (floor) reads, each pooled into one pixel.
+inline WinoGeom wino_geom(const ConvShape& s, bool pooled) {
   WinoGeom w;
-  w.TH = (s.out_h + 1) / 2;
-  w.TW = (s.out_w + 1) / 2;
+  w.TH = pooled ? s.out_h / 2 : (s.out_h + 1) / 2;
+  w.TW = pooled ? s.out_w / 2 : (s.out_w + 1) / 2;
   w.T = w.TH * w.TW;
   // Whole tile rows per block where that fills at least 24 of the 32 lanes (31 tiles for the
   // paper's block 2: two runs per channel instead of three, one being a run of 1-2 tiles).
@@ -131,9 +132,10 @@ void products(int cin, const float* V, const float* U, float* M) {
 }
 
 // Output transform of one run for `rows` channels of a panel: A^T M A + bias, PReLU, stored at
-// output rows 2ty, 2ty + 1 and columns 2tx0 .., valid pixels only.
-void output_transform(const ConvShape& s, const DirectGeom& g, const float* M, int rows, const float* bias,
-                      const float* slope, float* y, int ty, int tx0, int n, int lane) {
+// output rows 2ty, 2ty + 1 and columns 2tx0 .., valid pixels only; or, with `pool`, the maximum
+// of each tile's four outputs stored at pixel (ty, tx) of the pooled layout.
+void output_transform(const ConvShape& s, const DirectGeom& g, const Strided* pool, const float* M, int rows,
+                      const float* bias, const float* slope, float* y, int ty, int tx0, int n, int lane) {
   const __m512i lo = _mm512_set_epi32(23, 7, 22, 6, 21, 5, 20, 4, 19, 3, 18, 2, 17, 1, 16, 0);
   const __m512i hi = _mm512_set_epi32(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8);
   const int c0 = 2 * tx0, cols = imin(2 * n, s.out_w - c0);
@@ -154,6 +156,15 @@ void output_transform(const ConvShape& s, const DirectGeom& g, const float* M, i
       t[1][j] = _mm512_sub_ps(_mm512_sub_ps(m1, m2), m3);
     }
     const __m512 b = _mm512_set1_ps(bias[r]), sl = _mm512_set1_ps(slope[r]);
+    if (pool) {
+      const __m512 p0 = _mm512_max_ps(prelu_bias(_mm512_add_ps(_mm512_add_ps(t[0][0], t[0][1]), t[0][2]), b, sl),
+                                      prelu_bias(_mm512_sub_ps(_mm512_sub_ps(t[0][1], t[0][2]), t[0][3]), b, sl));
+      const __m512 p1 = _mm512_max_ps(prelu_bias(_mm512_add_ps(_mm512_add_ps(t[1][0], t[1][1]), t[1][2]), b, sl),
+                                      prelu_bias(_mm512_sub_ps(_mm512_sub_ps(t[1][1], t[1][2]), t[1][3]), b, sl));
+      _mm512_mask_storeu_ps(y + pool->offset + size_t(r) * pool->plane + size_t(ty) * pool->row + tx0, mv,
+                            _mm512_max_ps(p0, p1));
+      continue;
+    }
     float* yr = y + size_t(r) * g.out_plane + size_t(2 * ty) * g.Wp + c0;
     for (int a = 0; a < nrows; ++a) {
       const __m512 y0 = prelu_bias(_mm512_add_ps(_mm512_add_ps(t[a][0], t[a][1]), t[a][2]), b, sl);
@@ -171,7 +182,7 @@ bool conv2d_wino_applicable(const ConvShape& s) {
 }
 
 bool conv2d_wino_preferred(const ConvShape& s) {
-  return conv2d_wino_applicable(s) && wino_geom(s).T >= kTilesPerBlock;
+  return conv2d_wino_applicable(s) && wino_geom(s, false).T >= kTilesPerBlock;
 }
 
 size_t conv2d_wino_packed_weight_floats(const ConvShape& s) {
@@ -206,14 +217,15 @@ size_t conv2d_wino_scratch_floats(const ConvShape& s) {
   return kVStride * s.in_channels + size_t(kXi) * kTilesPerBlock * kConvPanelRows;
 }
 
-int conv2d_wino_work_items(const ConvShape& s) {
-  const WinoGeom w = wino_geom(s);
+int conv2d_wino_work_items(const ConvShape& s, bool pooled) {
+  const WinoGeom w = wino_geom(s, pooled);
   return w.blocks * w.chunks;
 }
 
 void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
-                            const float* slope, float* y, float* scratch, int item_begin, int item_end) {
-  const WinoGeom w = wino_geom(s);
+                            const float* slope, float* y, const Strided* pool, float* scratch, int item_begin,
+                            int item_end) {
+  const WinoGeom w = wino_geom(s, pool != nullptr);
   const DirectGeom g = conv2d_direct_geom(s);
   const int np = panels_of(s), per_chunk = (np + w.chunks - 1) / w.chunks, cin = s.in_channels;
   float* V = scratch;
@@ -226,7 +238,8 @@ void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, const float* pac
       products(cin, V, packed + size_t(pn) * kXi * cin * kConvPanelRows, M);
       const int n0 = pn * kConvPanelRows, rows = imin(kConvPanelRows, s.out_channels - n0);
       for_block_runs(w, block, [&](int ty, int tx0, int n, int lane) {
-        output_transform(s, g, M, rows, bias + n0, slope + n0, y + size_t(n0) * g.out_plane, ty, tx0, n, lane);
+        float* yp = y + size_t(n0) * (pool ? pool->plane : g.out_plane);
+        output_transform(s, g, pool, M, rows, bias + n0, slope + n0, yp, ty, tx0, n, lane);
       });
     }
   }

@@ -77,22 +77,6 @@ int conv2d_direct_chunks(const ConvShape& s);  // item = tile * chunks + chunk o
 void conv2d_direct_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
                               const float* slope, float* y, int item_begin, int item_end);
 
-// Winograd F(2x2, 3x3) (kernels/avx512_winograd.cpp): stride-1 3x3 convolutions with the
-// direct kernel's padded input and wide output layout (only valid pixels are written), 16
-// products per input channel and 2x2 outputs instead of 36. fp32 only. Work items: (block of
-// 32 tiles, chunk of output panels); each thread needs conv2d_wino_scratch_floats of scratch.
-// Its rounding differs from the direct kernel's (within 1e-5 relative on the paper's blocks).
-bool conv2d_wino_applicable(const ConvShape& s);
-// Applicable and at least 32 tiles, a full block: with fewer, the products run half-empty
-// vectors (the paper's block 5, 4 x 4 tiles: 183 -> 226 us on one thread against direct).
-bool conv2d_wino_preferred(const ConvShape& s);
-size_t conv2d_wino_packed_weight_floats(const ConvShape& s);
-void conv2d_wino_pack_weights(const ConvShape& s, const float* weight, float* packed);
-size_t conv2d_wino_scratch_floats(const ConvShape& s);
-int conv2d_wino_work_items(const ConvShape& s);
-void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
-                            const float* slope, float* y, float* scratch, int item_begin, int item_end);
-
 // Strided convolutions become direct ones by a phase split (space to depth): for stride s,
 // phase channel (ci * s + a) * s + b holds x[ci][s * i + a - pad_top][s * j + b - pad_left]
 // (zero outside the input) at pixel (i, j), and the kernel shrinks to ceil(k / s) taps per side.
@@ -130,6 +114,26 @@ size_t conv2d_direct_bf16_packed_weight_words(const ConvShape& s);
 void conv2d_direct_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
 void conv2d_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
                                const float* slope, float* y, int item_begin, int item_end);
+
+// ---------------------------------------------------------------- Winograd F(2x2, 3x3)
+// (kernels/avx512_winograd.cpp) Stride-1 3x3 convolutions on the direct kernel's padded input:
+// 16 products per input channel and 2x2 outputs instead of 36. fp32 only. Output: the direct
+// kernel's wide rows (valid pixels only are written), or with `pool` the 2x2/stride-2 max pool
+// (floor) of the PReLU output, written in layout *pool (fp32, not pairs) - the pool that would
+// follow, fused. Work items: (block of up to 32 tiles, chunk of output panels), counted for the
+// output asked for; each thread needs conv2d_wino_scratch_floats of scratch. Its rounding
+// differs from the direct kernel's (tested against the reference within 1e-4 relative).
+bool conv2d_wino_applicable(const ConvShape& s);
+// Applicable and at least 32 tiles, a full block: with fewer, the products run half-empty
+// vectors (the paper's block 5, 4 x 4 tiles: 183 -> 226 us on one thread against direct).
+bool conv2d_wino_preferred(const ConvShape& s);
+size_t conv2d_wino_packed_weight_floats(const ConvShape& s);
+void conv2d_wino_pack_weights(const ConvShape& s, const float* weight, float* packed);
+size_t conv2d_wino_scratch_floats(const ConvShape& s);
+int conv2d_wino_work_items(const ConvShape& s, bool pooled);
+void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
+                            const float* slope, float* y, const Strided* pool, float* scratch, int item_begin,
+                            int item_end);
 
 // ---------------------------------------------------------------- bf16 variants
 // Weights as bf16 pairs along K (one uint32 = elements k, k+1); activations rounded to bf16

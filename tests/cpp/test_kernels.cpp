@@ -412,13 +412,45 @@ TEST(Kernels, WinogradConvMatchesReference) {
     std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
     // Scratch pre-filled with NaN: no valid output may depend on a lane the kernel did not write.
     std::vector<float> scratch(conv2d_wino_scratch_floats(s), NAN);
-    const int items = conv2d_wino_work_items(s);
+    const int items = conv2d_wino_work_items(s, false);
     for (int i0 = 0; i0 < items;) {  // uneven pieces, as a thread pool would hand them out
       const int i1 = std::min(items, i0 + 1 + i0 % 3);
-      conv2d_wino_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), scratch.data(), i0, i1);
+      conv2d_wino_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), nullptr, scratch.data(), i0,
+                             i1);
       i0 = i1;
     }
     expect_wide_matches(s, wide, ref, "fp32 winograd");
+    // The fused pool: 2x2/stride-2 max (floor) of the reference output, written into a padded
+    // layout (row 3 wider, one pixel of offset) and nowhere else.
+    const int ph = s.out_h / 2, pw = s.out_w / 2;
+    if (ph == 0 || pw == 0) continue;
+    const Strided pl{pw + 3, size_t(ph + 2) * size_t(pw + 3), size_t(pw + 3) + 1, false};
+    std::vector<float> pooled(size_t(s.out_channels) * pl.plane + 64, NAN);
+    const int pitems = conv2d_wino_work_items(s, true);
+    for (int i0 = 0; i0 < pitems;) {
+      const int i1 = std::min(pitems, i0 + 1 + i0 % 2);
+      conv2d_wino_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), pooled.data(), &pl, scratch.data(), i0,
+                             i1);
+      i0 = i1;
+    }
+    std::vector<bool> written(pooled.size(), false);
+    for (int n = 0; n < s.out_channels; ++n)
+      for (int py = 0; py < ph; ++py)
+        for (int px = 0; px < pw; ++px) {
+          float r = -INFINITY;
+          for (int a = 0; a < 2; ++a)
+            for (int c = 0; c < 2; ++c)
+              r = std::max(r, ref[(size_t(n) * s.out_h + 2 * py + a) * s.out_w + 2 * px + c]);
+          const size_t at = pl.offset + n * pl.plane + size_t(py) * pl.row + px;
+          written[at] = true;
+          ASSERT_NEAR(pooled[at], r, 1e-4f * (1.f + std::fabs(r)))
+              << "fused pool: channel " << n << " pixel (" << py << ", " << px << "), case cin=" << s.in_channels
+              << " size=" << s.in_h;
+        }
+    for (size_t i = 0; i < pooled.size(); ++i)
+      if (!written[i]) {
+        ASSERT_TRUE(std::isnan(pooled[i])) << "fused pool wrote outside its pixels at " << i;
+      }
   }
   EXPECT_GE(cases, 7);
   EXPECT_FALSE(conv2d_wino_applicable(shape_of({8, 9, 13, 3, 2, 0, 2})));  // strided
