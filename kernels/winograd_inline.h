@@ -1,0 +1,156 @@
+// Pieces of Winograd F(2x2, 3x3) shared by the fp32 (avx512_winograd.cpp) and bf16
+// (avx512_winograd_bf16.cpp) kernels: tile geometry, the input and output transforms on
+// registers, their stores, and the weight transform. Include only from files compiled with
+// AVX-512 flags; everything has internal linkage (see avx512_inline.h).
+//
+// Each 2x2 block of outputs ("tile") comes from the 4x4 input patch above it as
+// A^T [ (G g G^T) .* (B^T d B) ] A (Lavin & Gray, "Fast algorithms for convolutional neural
+// networks", 2016): 16 products per input channel and tile instead of 36.
+#pragma once
+
+#include <immintrin.h>
+
+#include <cstddef>
+
+#include "avx512_inline.h"
+#include "kernels.h"
+
+namespace dpmt::kernels {
+namespace {
+
+constexpr int kWinoTiles = 32;  // tiles per block: two 16-lane vectors
+constexpr int kWinoXi = 16;     // transform positions
+
+// The transformed inputs of a block, per input channel (fp32) or channel pair (bf16): 16
+// planes of 32 tiles, kWinoVStride elements apart. The extra cache line spreads consecutive
+// channels over the L1 sets: the products read one plane of every channel, a 2 KB stride
+// without it, all in four sets. (With the planes outermost instead, the 16 stores of one
+// channel's transform fell into one set at 32 channels and the transform took 42 % of block 2's
+// time, perf annotate.)
+constexpr size_t kWinoVStride = size_t(kWinoXi) * kWinoTiles + 16;
+
+struct WinoGeom {
+  int TH, TW, T, per_block, blocks, chunks;
+};
+
+// pooled: only the tiles a 2x2/stride-2 max pool (floor) reads, each pooled into one pixel.
+inline WinoGeom wino_geom(const ConvShape& s, bool pooled) {
+  WinoGeom w;
+  w.TH = pooled ? s.out_h / 2 : (s.out_h + 1) / 2;
+  w.TW = pooled ? s.out_w / 2 : (s.out_w + 1) / 2;
+  w.T = w.TH * w.TW;
+  // Whole tile rows per block where that fills at least 24 of the 32 lanes (31 tiles for the
+  // paper's block 2: two runs per channel instead of three, one being a run of 1-2 tiles).
+  const int whole = w.TW <= kWinoTiles ? kWinoTiles / w.TW * w.TW : 0;
+  w.per_block = whole >= 24 ? whole : kWinoTiles;
+  w.blocks = (w.T + w.per_block - 1) / w.per_block;
+  // Few blocks (the deep layers): split the output panels as well so both threads find work;
+  // each chunk repeats its block's input transform, which is cheap next to the products.
+  w.chunks = w.blocks >= 8 ? 1 : imin(panels_of(s), (8 + w.blocks - 1) / w.blocks);
+  return w;
+}
+
+// A run of n <= 16 consecutive tiles inside one tile row: tile row ty, first tile column tx0,
+// lane offset `lane` inside the block. Calls f(ty, tx0, n, lane) for every run of the block.
+template <typename F>
+inline void for_block_runs(const WinoGeom& w, int block, const F& f) {
+  const int t0 = block * w.per_block, t1 = imin(w.T, t0 + w.per_block);
+  for (int ty = t0 / w.TW; ty * w.TW < t1; ++ty) {
+    const int a = imin(w.TW, t1 - ty * w.TW), b = t0 > ty * w.TW ? t0 - ty * w.TW : 0;
+    for (int tx = b; tx < a; tx += 16) f(ty, tx, imin(16, a - tx), ty * w.TW + tx - t0);
+  }
+}
+
+// Reads the 4 x 4 patches of 16 tiles along one row of 32-bit elements (floats, or bf16 channel
+// pairs as raw bits) starting at column c0 = 2 * tx0: d[c] lane l = element c0 + 2l + c.
+// Columns at or past Wp read as zero (the padding of an odd-width output's last tile).
+struct PatchRow {
+  __mmask16 m00, m01, m20, m21;
+  explicit PatchRow(int left)  // Wp - c0
+      : m00(mask16(left)), m01(mask16(left - 16)), m20(mask16(left - 2)), m21(mask16(left - 18)) {}
+  void load(const float* p, __m512 (&d)[4]) const {
+    const __m512i even = _mm512_set_epi32(30, 28, 26, 24, 22, 20, 18, 16, 14, 12, 10, 8, 6, 4, 2, 0);
+    const __m512i odd = _mm512_set_epi32(31, 29, 27, 25, 23, 21, 19, 17, 15, 13, 11, 9, 7, 5, 3, 1);
+    const __m512 a0 = _mm512_maskz_loadu_ps(m00, p), a1 = _mm512_maskz_loadu_ps(m01, p + 16);
+    const __m512 b0 = _mm512_maskz_loadu_ps(m20, p + 2), b1 = _mm512_maskz_loadu_ps(m21, p + 18);
+    d[0] = _mm512_permutex2var_ps(a0, even, a1);
+    d[1] = _mm512_permutex2var_ps(a0, odd, a1);
+    d[2] = _mm512_permutex2var_ps(b0, even, b1);
+    d[3] = _mm512_permutex2var_ps(b0, odd, b1);
+  }
+};
+
+// B^T along a row of the patch: rows of B^T [1 0 -1 0], [0 1 1 0], [0 -1 1 0], [0 1 0 -1].
+inline void wino_bt_row(const __m512 (&d)[4], __m512 (&h)[4]) {
+  h[0] = _mm512_sub_ps(d[0], d[2]);
+  h[1] = _mm512_add_ps(d[1], d[2]);
+  h[2] = _mm512_sub_ps(d[2], d[1]);
+  h[3] = _mm512_sub_ps(d[1], d[3]);
+}
+
+// B^T down the columns of the row-transformed patch h[r][j]: v[4i + j] = (B^T d B)[i][j].
+inline void wino_bt_cols(const __m512 (&h)[4][4], __m512 (&v)[kWinoXi]) {
+  for (int j = 0; j < 4; ++j) {
+    v[0 * 4 + j] = _mm512_sub_ps(h[0][j], h[2][j]);
+    v[1 * 4 + j] = _mm512_add_ps(h[1][j], h[2][j]);
+    v[2 * 4 + j] = _mm512_sub_ps(h[2][j], h[1][j]);
+    v[3 * 4 + j] = _mm512_sub_ps(h[1][j], h[3][j]);
+  }
+}
+
+// A^T M A + bias and PReLU for 16 tiles of one output channel: m points at lane 0 of the
+// channel's plane 0, planes xs apart; lanes outside mv read as zero. y[a][b] = output (2ty + a,
+// 2tx + b). Rows of A^T: [1 1 1 0], [0 1 -1 -1].
+inline void wino_outputs(const float* m, size_t xs, __mmask16 mv, __m512 b, __m512 sl, __m512 (&y)[2][2]) {
+  __m512 t[2][4];
+  for (int j = 0; j < 4; ++j) {
+    const __m512 m0 = _mm512_maskz_loadu_ps(mv, m + (0 * 4 + j) * xs);
+    const __m512 m1 = _mm512_maskz_loadu_ps(mv, m + (1 * 4 + j) * xs);
+    const __m512 m2 = _mm512_maskz_loadu_ps(mv, m + (2 * 4 + j) * xs);
+    const __m512 m3 = _mm512_maskz_loadu_ps(mv, m + (3 * 4 + j) * xs);
+    t[0][j] = _mm512_add_ps(_mm512_add_ps(m0, m1), m2);
+    t[1][j] = _mm512_sub_ps(_mm512_sub_ps(m1, m2), m3);
+  }
+  for (int a = 0; a < 2; ++a) {
+    y[a][0] = prelu_bias(_mm512_add_ps(_mm512_add_ps(t[a][0], t[a][1]), t[a][2]), b, sl);
+    y[a][1] = prelu_bias(_mm512_sub_ps(_mm512_sub_ps(t[a][1], t[a][2]), t[a][3]), b, sl);
+  }
+}
+
+inline __m512 wino_pool(const __m512 (&y)[2][2]) {
+  return _mm512_max_ps(_mm512_max_ps(y[0][0], y[0][1]), _mm512_max_ps(y[1][0], y[1][1]));
+}
+
+// Stores one channel's outputs of a run of n tiles (ty, tx0 ..) as fp32: the wide rows of the
+// direct layout (valid pixels only; yc = the channel's plane), or with `pool` (not pairs) the
+// pooled pixels at yc = y + channel * pool->plane.
+inline void wino_store_f32(const ConvShape& s, const DirectGeom& g, const Strided* pool, const __m512 (&y)[2][2],
+                           float* yc, int ty, int tx0, int n) {
+  if (pool) {
+    _mm512_mask_storeu_ps(yc + pool->offset + size_t(ty) * pool->row + tx0, mask16(n), wino_pool(y));
+    return;
+  }
+  const __m512i lo = _mm512_set_epi32(23, 7, 22, 6, 21, 5, 20, 4, 19, 3, 18, 2, 17, 1, 16, 0);
+  const __m512i hi = _mm512_set_epi32(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8);
+  const int c0 = 2 * tx0, cols = imin(2 * n, s.out_w - c0);
+  const __mmask16 mlo = mask16(cols), mhi = mask16(cols - 16);
+  float* yr = yc + size_t(2 * ty) * g.Wp + c0;
+  for (int a = 0; a < imin(2, s.out_h - 2 * ty); ++a) {
+    float* dst = yr + size_t(a) * g.Wp;
+    _mm512_mask_storeu_ps(dst, mlo, _mm512_permutex2var_ps(y[a][0], lo, y[a][1]));
+    _mm512_mask_storeu_ps(dst + 16, mhi, _mm512_permutex2var_ps(y[a][0], hi, y[a][1]));
+  }
+}
+
+// U = G g G^T of one 3 x 3 kernel, in double: G = [1 0 0; 1/2 1/2 1/2; 1/2 -1/2 1/2; 0 0 1].
+inline void wino_weight(const float* gk, double (&u)[kWinoXi]) {
+  const double G[4][3] = {{1, 0, 0}, {0.5, 0.5, 0.5}, {0.5, -0.5, 0.5}, {0, 0, 1}};
+  double t[4][3];
+  for (int i = 0; i < 4; ++i)
+    for (int c = 0; c < 3; ++c) t[i][c] = G[i][0] * gk[c] + G[i][1] * gk[3 + c] + G[i][2] * gk[6 + c];
+  for (int i = 0; i < 4; ++i)
+    for (int j = 0; j < 4; ++j) u[4 * i + j] = t[i][0] * G[j][0] + t[i][1] * G[j][1] + t[i][2] * G[j][2];
+}
+
+}  // namespace
+}  // namespace dpmt::kernels
