@@ -39,13 +39,13 @@ add_custom_target(dpmt_schema DEPENDS ${DPMT_GEN_DIR}/dpmt_generated.h)
 
 # Kernels: plain references and AVX-512 variants (dispatched at run time).
 add_library(dpmt_kernels OBJECT kernels/reference.cpp kernels/avx512.cpp kernels/avx512_bf16.cpp
-  kernels/avx512_direct.cpp kernels/avx512_winograd.cpp)
+  kernels/avx512_direct.cpp kernels/avx512_winograd.cpp kernels/avx512_winograd_bf16.cpp)
 target_include_directories(dpmt_kernels PUBLIC ${CMAKE_SOURCE_DIR} ${CMAKE_SOURCE_DIR}/include)
 set_source_files_properties(kernels/avx512.cpp PROPERTIES COMPILE_OPTIONS
   "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;-Wno-maybe-uninitialized")
 set_source_files_properties(kernels/avx512_direct.cpp kernels/avx512_winograd.cpp PROPERTIES COMPILE_OPTIONS
   "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;-Wno-maybe-uninitialized")
-set_source_files_properties(kernels/avx512_bf16.cpp PROPERTIES COMPILE_OPTIONS
+set_source_files_properties(kernels/avx512_bf16.cpp kernels/avx512_winograd_bf16.cpp PROPERTIES COMPILE_OPTIONS
   "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx512bf16;-mfma;-mavx2;-Wno-maybe-uninitialized")
 
 set(DPMT_ENGINE_SOURCES engine/model.cpp engine/session.cpp engine/thread_pool.cpp engine/c_api.cpp)

@@ -47,8 +47,8 @@ struct ConvBlockW {
   bool channel_major = false;  // packed for conv2d_cm (few pixels, many channels)
   bool direct = false;         // conv2d_direct over a zero-padded input (packed as pixel tiles)
   bool phase = false;          // strided, direct over the phase split (space to depth); implies direct
-  bool winograd = false;       // fp32 runs Winograd F(2x2, 3x3) on the direct layouts (`packed` holds its
-                               // transformed weights); bf16 runs the direct kernel. Implies direct.
+  bool winograd = false;       // Winograd F(2x2, 3x3) on the direct layouts (`packed` and `packed_bf16`
+                               // hold its transformed weights), its pool fused. Implies direct.
   kernels::ConvShape run_shape{};  // the shape the kernel runs: shape, or the phase split's
   // bf16 pairs (when bf16 is available): the same layout as `packed` along K, or for direct
   // blocks along input-channel pairs.

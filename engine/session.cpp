@@ -243,7 +243,7 @@ void Session::conv_cm_from_col(const kernels::ConvShape& S, const ConvBlockW& b,
 
 bool Session::fuses_pool(int bi) const {
   const ConvBlockW& b = model->blocks[size_t(bi)];
-  return b.pool && b.winograd && !plan.bf16;
+  return b.pool && b.winograd;
 }
 
 void Session::conv_block(int bi, const void* in, float* dst, const kernels::Strided* pooled) {
@@ -254,11 +254,15 @@ void Session::conv_block(int bi, const void* in, float* dst, const kernels::Stri
     kernels::conv2d_f32_ref(S, cur, b.weight.data(), b.bias.data(), b.slope.data(), dst);
     return;
   }
-  if (b.winograd && !plan.bf16) {  // Winograd F(2x2, 3x3) on the direct layouts
+  if (b.winograd) {  // Winograd F(2x2, 3x3) on the direct layouts
     parallel(kernels::conv2d_wino_work_items(S, pooled != nullptr), [&](int i0, int i1, int t) {
       float* tile = scratch + size_t(t) * plan.scratch_per_thread;
-      kernels::conv2d_wino_f32_avx512(S, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst, pooled, tile, i0,
-                                      i1);
+      if (plan.bf16)
+        kernels::conv2d_wino_bf16_avx512(S, static_cast<const uint32_t*>(in), b.packed_bf16.data(), b.bias.data(),
+                                         b.slope.data(), dst, pooled, tile, i0, i1);
+      else
+        kernels::conv2d_wino_f32_avx512(S, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst, pooled, tile, i0,
+                                        i1);
     });
     return;
   }

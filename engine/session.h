@@ -79,7 +79,8 @@ struct Session {
   void* block_input(int bi) const;  // block bi's dedicated padded input buffer, or null
   // conv + bias + PReLU of block `bi`: input in plan.block[bi].in layout, output in .out layout
   // With `pooled`, the block's 2x2 pool is fused into the convolution and `out` receives the
-  // pooled output in that layout (only where fuses_pool(bi)).
+  // pooled output in that layout (only where fuses_pool(bi); bf16 channel pairs when
+  // pooled->pairs, though `out` is typed float*).
   void conv_block(int bi, const void* in, float* out, const kernels::Strided* pooled = nullptr);
   bool fuses_pool(int bi) const;
   // Copy or pool channels of an h x w activation between layouts, split across the pool.

@@ -117,9 +117,9 @@ void conv2d_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint
 
 // ---------------------------------------------------------------- Winograd F(2x2, 3x3)
 // (kernels/avx512_winograd.cpp) Stride-1 3x3 convolutions on the direct kernel's padded input:
-// 16 products per input channel and 2x2 outputs instead of 36. fp32 only. Output: the direct
+// 16 products per input channel and 2x2 outputs instead of 36. Output: the direct
 // kernel's wide rows (valid pixels only are written), or with `pool` the 2x2/stride-2 max pool
-// (floor) of the PReLU output, written in layout *pool (fp32, not pairs) - the pool that would
+// (floor) of the PReLU output, written in layout *pool (fp32: not pairs) - the pool that would
 // follow, fused. Work items: (block of up to 32 tiles, chunk of output panels), counted for the
 // output asked for; each thread needs conv2d_wino_scratch_floats of scratch. Its rounding
 // differs from the direct kernel's (tested against the reference within 1e-4 relative).
@@ -134,6 +134,17 @@ int conv2d_wino_work_items(const ConvShape& s, bool pooled);
 void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
                             const float* slope, float* y, const Strided* pool, float* scratch, int item_begin,
                             int item_end);
+
+// The bf16 variant (kernels/avx512_winograd_bf16.cpp, AVX512-BF16): input as bf16 channel pairs
+// (the direct bf16 kernel's input), the transformed patches and weights rounded to bf16 pairs,
+// fp32 accumulation and output transform. y is float* except for a pooled output with
+// pool->pairs (uint32_t*, the next bf16 block's input). Same work items as fp32.
+size_t conv2d_wino_bf16_packed_weight_words(const ConvShape& s);
+void conv2d_wino_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
+size_t conv2d_wino_bf16_scratch_floats(const ConvShape& s);
+void conv2d_wino_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
+                             const float* slope, void* y, const Strided* pool, float* scratch, int item_begin,
+                             int item_end);
 
 // ---------------------------------------------------------------- bf16 variants
 // Weights as bf16 pairs along K (one uint32 = elements k, k+1); activations rounded to bf16

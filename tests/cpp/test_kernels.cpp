@@ -457,6 +457,147 @@ TEST(Kernels, WinogradConvMatchesReference) {
   EXPECT_FALSE(conv2d_wino_applicable(shape_of({5, 9, 7, 1, 1, 0, 0})));   // 1x1
 }
 
+// A scalar model of the bf16 Winograd kernel: the fp32 transform of each 4x4 patch of the
+// bf16-rounded input, rounded to bf16; the transformed weights (double -> float) rounded to
+// bf16; products summed in fp32; the output transform, bias and PReLU in fp32. Same
+// wide-output indexing as reference_conv (out_h x out_w planes).
+std::vector<float> wino_bf16_model(const ConvShape& s, const ConvData& d) {
+  const auto& [x, w, b, sl] = d;
+  const double G[4][3] = {{1, 0, 0}, {0.5, 0.5, 0.5}, {0.5, -0.5, 0.5}, {0, 0, 1}};
+  const int cin = s.in_channels, TH = (s.out_h + 1) / 2, TW = (s.out_w + 1) / 2;
+  std::vector<float> U(size_t(s.out_channels) * cin * 16), V(size_t(TH) * TW * cin * 16);
+  for (int co = 0; co < s.out_channels; ++co)
+    for (int ci = 0; ci < cin; ++ci) {
+      const float* gk = w.data() + (size_t(co) * cin + ci) * 9;
+      for (int i = 0; i < 4; ++i)
+        for (int j = 0; j < 4; ++j) {
+          double u = 0;
+          for (int a = 0; a < 3; ++a)
+            for (int c = 0; c < 3; ++c) u += G[i][a] * double(gk[a * 3 + c]) * G[j][c];
+          U[(size_t(co) * cin + ci) * 16 + 4 * i + j] = round_bf16(float(u));
+        }
+    }
+  auto at = [&](int ci, int r, int c) {  // zero-padded, bf16-rounded input
+    const int iy = r - s.pad_top, ix = c - s.pad_left;
+    if (iy < 0 || ix < 0 || iy >= s.in_h || ix >= s.in_w) return 0.f;
+    return round_bf16(x[(size_t(ci) * s.in_h + iy) * s.in_w + ix]);
+  };
+  for (int ty = 0; ty < TH; ++ty)
+    for (int tx = 0; tx < TW; ++tx)
+      for (int ci = 0; ci < cin; ++ci) {
+        float h[4][4];
+        for (int r = 0; r < 4; ++r) {
+          float dd[4];
+          for (int c = 0; c < 4; ++c) dd[c] = at(ci, 2 * ty + r, 2 * tx + c);
+          h[r][0] = dd[0] - dd[2], h[r][1] = dd[1] + dd[2], h[r][2] = dd[2] - dd[1], h[r][3] = dd[1] - dd[3];
+        }
+        float* v = &V[((size_t(ty) * TW + tx) * cin + ci) * 16];
+        for (int j = 0; j < 4; ++j) {
+          v[0 + j] = round_bf16(h[0][j] - h[2][j]);
+          v[4 + j] = round_bf16(h[1][j] + h[2][j]);
+          v[8 + j] = round_bf16(h[2][j] - h[1][j]);
+          v[12 + j] = round_bf16(h[1][j] - h[3][j]);
+        }
+      }
+  std::vector<float> y(size_t(s.out_channels) * s.out_h * s.out_w);
+  for (int co = 0; co < s.out_channels; ++co)
+    for (int ty = 0; ty < TH; ++ty)
+      for (int tx = 0; tx < TW; ++tx) {
+        float m[16] = {};
+        for (int ci = 0; ci < cin; ++ci)
+          for (int k = 0; k < 16; ++k)
+            m[k] += U[(size_t(co) * cin + ci) * 16 + k] * V[((size_t(ty) * TW + tx) * cin + ci) * 16 + k];
+        float t[2][4];
+        for (int j = 0; j < 4; ++j) {
+          t[0][j] = m[j] + m[4 + j] + m[8 + j];
+          t[1][j] = m[4 + j] - m[8 + j] - m[12 + j];
+        }
+        for (int a = 0; a < 2; ++a)
+          for (int c = 0; c < 2; ++c) {
+            const int oy = 2 * ty + a, ox = 2 * tx + c;
+            if (oy >= s.out_h || ox >= s.out_w) continue;
+            float o = (c == 0 ? t[a][0] + t[a][1] + t[a][2] : t[a][1] - t[a][2] - t[a][3]) + b[co];
+            if (o < 0) o *= sl[co];
+            y[(size_t(co) * s.out_h + oy) * s.out_w + ox] = o;
+          }
+      }
+  return y;
+}
+
+// The bf16 Winograd kernel equals its scalar model (wide output and the fused pool written as
+// bf16 pairs), and stays near the fp32 convolution.
+TEST(Kernels, Bf16WinogradConvMatchesRoundedModel) {
+  if (!cpu_has_avx512_bf16()) GTEST_SKIP() << "CPU has no AVX512-BF16";
+  std::mt19937 g(14);
+  std::vector<ConvCase> all(std::begin(kDirectCases), std::end(kDirectCases));
+  all.push_back({7, 4, 9, 3, 1, 1, 1});
+  all.push_back({3, 17, 13, 3, 1, 2, 0});  // odd channels: a half-empty input pair, odd output pairs
+  int cases = 0;
+  for (const ConvCase& c : all) {
+    const ConvShape s = shape_of(c);
+    if (!conv2d_wino_applicable(s)) continue;
+    ++cases;
+    const ConvData d = random_conv(s, g);
+    const auto& [x, w, b, sl] = d;
+    const std::vector<float> model = wino_bf16_model(s, d), exact = reference_conv(s, d);
+    const DirectGeom geom = conv2d_direct_geom(s);
+    const int C2 = (s.in_channels + 1) / 2;
+    std::vector<uint32_t> xb(size_t(C2) * geom.in_plane + kConvDirectSlack, 0u);
+    Strided src{s.in_w, size_t(s.in_h) * s.in_w, 0, false};
+    Strided dst{geom.Wp, geom.in_plane, size_t(s.pad_top) * geom.Wp + s.pad_left, true};
+    relayout_f32_avx512(s.in_channels, s.in_h, s.in_w, false, x.data(), src, xb.data(), dst, 0, s.in_channels);
+    std::vector<uint32_t> packed(conv2d_wino_bf16_packed_weight_words(s));
+    conv2d_wino_bf16_pack_weights(s, w.data(), packed.data());
+    std::vector<float> scratch(conv2d_wino_bf16_scratch_floats(s), NAN);
+    std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
+    const int items = conv2d_wino_work_items(s, false);
+    conv2d_wino_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), wide.data(), nullptr, scratch.data(), 0,
+                            items / 2);
+    conv2d_wino_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), wide.data(), nullptr, scratch.data(),
+                            items / 2, items);
+    expect_wide_matches(s, wide, model, "bf16 winograd");
+    for (int n = 0; n < s.out_channels; ++n)  // bf16 rounding of activations and weights: ~1 %
+      for (int q = 0; q < s.out_h * s.out_w; ++q) {
+        const float e = exact[size_t(n) * s.out_h * s.out_w + q];
+        const float o = wide[n * geom.out_plane + size_t(q / s.out_w) * geom.Wp + q % s.out_w];
+        ASSERT_NEAR(o, e, 0.05f * (1.f + std::fabs(e))) << "bf16 winograd far from fp32, channel " << n;
+      }
+    // Fused pool into bf16 pairs: pixel (py, px) of pair p is the word at offset + p * plane + py * row + px.
+    const int ph = s.out_h / 2, pw = s.out_w / 2;
+    if (ph == 0 || pw == 0) continue;
+    const Strided pl{pw + 2, size_t(ph + 2) * size_t(pw + 2), size_t(pw + 2) + 1, true};
+    const int P2 = (s.out_channels + 1) / 2;
+    std::vector<uint32_t> pooled(size_t(P2) * pl.plane + 64, 0xFFFFFFFFu);
+    const int pitems = conv2d_wino_work_items(s, true);
+    conv2d_wino_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), pooled.data(), &pl, scratch.data(), 0,
+                            pitems);
+    std::vector<bool> written(pooled.size(), false);
+    for (int n = 0; n < 2 * P2; ++n)
+      for (int py = 0; py < ph; ++py)
+        for (int px = 0; px < pw; ++px) {
+          float r = 0.f;  // a missing odd channel is zero
+          if (n < s.out_channels) {
+            r = -INFINITY;
+            for (int a = 0; a < 2; ++a)
+              for (int c = 0; c < 2; ++c)
+                r = std::max(r, model[(size_t(n) * s.out_h + 2 * py + a) * s.out_w + 2 * px + c]);
+          }
+          const size_t at = pl.offset + size_t(n / 2) * pl.plane + size_t(py) * pl.row + px;
+          written[at] = true;
+          const uint32_t bits = (n % 2 ? pooled[at] & 0xFFFF0000u : pooled[at] << 16);
+          float o;
+          std::memcpy(&o, &bits, 4);
+          ASSERT_NEAR(o, round_bf16(r), 1e-2f * (1.f + std::fabs(r)))
+              << "bf16 fused pool: channel " << n << " pixel (" << py << ", " << px << ")";
+        }
+    for (size_t i = 0; i < pooled.size(); ++i)
+      if (!written[i]) {
+        ASSERT_EQ(pooled[i], 0xFFFFFFFFu) << "bf16 fused pool wrote outside its pixels at " << i;
+      }
+  }
+  EXPECT_GE(cases, 6);
+}
+
 TEST(Kernels, Bf16DirectConvMatchesRoundedReference) {
   if (!cpu_has_avx512_bf16()) GTEST_SKIP() << "CPU has no AVX512-BF16";
   std::mt19937 g(12);
