@@ -326,7 +326,16 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
                                                "no-winograd "
                                                "(unset it for the default choice)");
   model->avx512 = kernels::cpu_has_avx512() && !(force && std::strcmp(force, "reference") == 0);
-  for (ConvBlockW& b : model->blocks) b.run_shape = b.shape;
+  // A 2x2 pool (floor) never reads an odd last output row or column, so the convolution does not
+  // compute them: the paper's block 6 computes 2 x 2 of its 3 x 3 outputs, block 5 6 x 6 of 7 x 7.
+  // (A phase-split block computes its full shape.)
+  for (ConvBlockW& b : model->blocks) {
+    b.run_shape = b.shape;
+    if (b.pool && b.shape.out_h >= 2 && b.shape.out_w >= 2) {
+      b.run_shape.out_h = b.shape.out_h / 2 * 2;
+      b.run_shape.out_w = b.shape.out_w / 2 * 2;
+    }
+  }
   model->bf16 = model->avx512 && kernels::cpu_has_avx512_bf16();
   if (model->avx512) {
     // DPMT_KERNELS=pixel-tiles: im2col pixel tiles everywhere; no-direct: the pixel-tile and

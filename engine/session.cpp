@@ -120,11 +120,11 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   size_t col = model.conv_col_floats(), colb = p.bf16 ? model.conv_bf16_col_words() : 0;
   const int batch = std::min(window, SessionPlan::kWindowBatch);
   if (last.channel_major) {
-    kernels::ConvShape sb = last.shape;
+    kernels::ConvShape sb = last.run_shape;
     sb.out_h *= batch;  // P of the stacked batch
     col = std::max(col, kernels::conv2d_cm_col_floats(sb));
     if (p.bf16) colb = std::max(colb, kernels::conv2d_cm_bf16_col_words(sb));
-    const auto& S = last.shape;
+    const auto& S = last.run_shape;
     p.batch_in = take(size_t(batch) * S.in_channels * S.in_h * S.in_w);
     p.batch_out = take(size_t(S.out_channels) * S.P() * batch);
     p.batch_xb = take(p.bf16 ? size_t(batch) * (F / 2 + 16) : 0);
@@ -384,7 +384,7 @@ void Session::encode_batch(const float* canvases, int slot0, int n) {
   const size_t S2 = size_t(m.input_size) * m.input_size;
   const int nb = int(m.blocks.size());
   const ConvBlockW& b = m.blocks.back();
-  const auto& S = b.shape;
+  const auto& S = b.run_shape;  // the outputs its pool reads
   const size_t in_floats = size_t(S.in_channels) * S.in_h * S.in_w, P = size_t(S.P()), K = size_t(S.K());
   float* bin = reinterpret_cast<float*>(buffer_base + plan.batch_in * sizeof(float));
   float* bout = reinterpret_cast<float*>(buffer_base + plan.batch_out * sizeof(float));
