@@ -385,6 +385,10 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
         b.winograd = true;
         b.packed.assign(kernels::conv2d_wino_packed_weight_floats(S), 0.f);
         kernels::conv2d_wino_pack_weights(S, W.data(), b.packed.data());
+      } else if (b.direct && !b.phase && allow_winograd && kernels::conv2d_wino_cv_applicable(S)) {
+        b.winograd_cv = true;
+        b.packed.assign(kernels::conv2d_wino_cv_packed_weight_floats(S), 0.f);
+        kernels::conv2d_wino_cv_pack_weights(S, W.data(), b.packed.data());
       }
       if (!model->bf16) continue;
       if (b.winograd) {
@@ -446,6 +450,8 @@ size_t Model::conv_scratch_floats() const {
   for (const ConvBlockW& b : blocks)
     if (b.winograd)
       m = std::max(m, kernels::conv2d_wino_scratch_floats(b.run_shape));
+    else if (b.winograd_cv)
+      m = std::max(m, kernels::conv2d_wino_cv_scratch_floats(b.run_shape));
     else if (!b.channel_major && !b.direct)
       m = std::max(m, kernels::conv2d_f32_avx512_scratch_floats(b.shape));
   return m;
@@ -470,8 +476,10 @@ size_t Model::conv_bf16_col_words() const {
 
 size_t Model::conv_col_floats() const {
   size_t m = 0;
-  for (const ConvBlockW& b : blocks)
+  for (const ConvBlockW& b : blocks) {
     if (b.channel_major) m = std::max(m, kernels::conv2d_cm_col_floats(b.shape));
+    if (b.winograd_cv) m = std::max(m, kernels::conv2d_wino_cv_v_floats(b.run_shape));  // its shared V
+  }
   return m;
 }
 

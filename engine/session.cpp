@@ -243,7 +243,7 @@ void Session::conv_cm_from_col(const kernels::ConvShape& S, const ConvBlockW& b,
 
 bool Session::fuses_pool(int bi) const {
   const ConvBlockW& b = model->blocks[size_t(bi)];
-  return b.pool && b.winograd;
+  return b.pool && (b.winograd || (b.winograd_cv && !plan.bf16));
 }
 
 void Session::conv_block(int bi, const void* in, float* dst, const kernels::Strided* pooled) {
@@ -263,6 +263,17 @@ void Session::conv_block(int bi, const void* in, float* dst, const kernels::Stri
       else
         kernels::conv2d_wino_f32_avx512(S, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst, pooled, tile, i0,
                                         i1);
+    });
+    return;
+  }
+  if (b.winograd_cv && !plan.bf16) {  // few tiles: shared input transform, then channel chunks
+    parallel(S.in_channels, [&](int c0, int c1, int) {
+      kernels::conv2d_wino_cv_input_f32_avx512(S, cur, pooled != nullptr, col, c0, c1);
+    });
+    parallel(kernels::conv2d_wino_cv_work_items(S), [&](int i0, int i1, int t) {
+      float* tile = scratch + size_t(t) * plan.scratch_per_thread;
+      kernels::conv2d_wino_cv_f32_avx512(S, col, b.packed.data(), b.bias.data(), b.slope.data(), dst, pooled, tile, i0,
+                                         i1);
     });
     return;
   }

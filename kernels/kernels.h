@@ -135,6 +135,24 @@ void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, const float* pac
                             const float* slope, float* y, const Strided* pool, float* scratch, int item_begin,
                             int item_end);
 
+// Layers of few tiles (at most 24, e.g. the paper's block 5: 3 x 3 tiles under its pool) run a
+// channel-vector variant: output channels in chunks of 32 along the vector lanes and the tiles
+// broadcast, so the products are full vectors however few the tiles. Two steps, each split
+// over threads: the input transform of input channels [ci_begin, ci_end) into a shared V
+// (conv2d_wino_cv_v_floats), then the products and output transform of output-channel chunks
+// (work items; per-thread scratch conv2d_wino_cv_scratch_floats). Needs out_channels % 32 == 0.
+bool conv2d_wino_cv_applicable(const ConvShape& s);
+size_t conv2d_wino_cv_packed_weight_floats(const ConvShape& s);
+void conv2d_wino_cv_pack_weights(const ConvShape& s, const float* weight, float* packed);
+size_t conv2d_wino_cv_v_floats(const ConvShape& s);
+size_t conv2d_wino_cv_scratch_floats(const ConvShape& s);
+int conv2d_wino_cv_work_items(const ConvShape& s);
+void conv2d_wino_cv_input_f32_avx512(const ConvShape& s, const float* x, bool pooled, float* V, int ci_begin,
+                                     int ci_end);
+void conv2d_wino_cv_f32_avx512(const ConvShape& s, const float* V, const float* packed, const float* bias,
+                               const float* slope, float* y, const Strided* pool, float* scratch, int item_begin,
+                               int item_end);
+
 // The bf16 variant (kernels/avx512_winograd_bf16.cpp, AVX512-BF16): input as bf16 channel pairs
 // (the direct bf16 kernel's input), the transformed patches and weights rounded to bf16 pairs,
 // fp32 accumulation and output transform. y is float* except for a pooled output with

@@ -20,6 +20,10 @@ namespace {
 
 constexpr int kWinoTiles = 32;  // tiles per block: two 16-lane vectors
 constexpr int kWinoXi = 16;     // transform positions
+// The channel-vector variant (layers of at most kWinoCvMaxTiles tiles): output channels in
+// chunks of 32 along the lanes.
+constexpr int kWinoCvChannels = 32;
+constexpr int kWinoCvMaxTiles = 24;
 
 // The transformed inputs of a block, per input channel (fp32) or channel pair (bf16): 16
 // planes of 32 tiles, kWinoVStride elements apart. The extra cache line spreads consecutive

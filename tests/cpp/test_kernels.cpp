@@ -386,15 +386,44 @@ TEST(Kernels, DirectConvMatchesReference) {
 
 // Winograd F(2x2, 3x3) on the direct kernel's layouts: every 3x3 direct case (odd and even
 // output sizes, valid and padded), the work split anywhere, the plane tails never written.
+// The fused pool's output checked against the 2x2/stride-2 max (floor) of the reference: pooled
+// holds layout pl (fp32), and nothing outside its pixels may be written (pre-filled with NaN).
+void expect_pooled_matches(const ConvShape& s, const std::vector<float>& pooled, const Strided& pl,
+                           const std::vector<float>& ref, const char* what) {
+  std::vector<bool> written(pooled.size(), false);
+  for (int n = 0; n < s.out_channels; ++n)
+    for (int py = 0; py < s.out_h / 2; ++py)
+      for (int px = 0; px < s.out_w / 2; ++px) {
+        float r = -INFINITY;
+        for (int a = 0; a < 2; ++a)
+          for (int c = 0; c < 2; ++c) r = std::max(r, ref[(size_t(n) * s.out_h + 2 * py + a) * s.out_w + 2 * px + c]);
+        const size_t at = pl.offset + n * pl.plane + size_t(py) * pl.row + px;
+        written[at] = true;
+        ASSERT_NEAR(pooled[at], r, 1e-4f * (1.f + std::fabs(r)))
+            << what << ": channel " << n << " pixel (" << py << ", " << px << "), case cin=" << s.in_channels
+            << " size=" << s.in_h;
+      }
+  for (size_t i = 0; i < pooled.size(); ++i)
+    if (!written[i]) {
+      ASSERT_TRUE(std::isnan(pooled[i])) << what << " wrote outside its pixels at " << i;
+    }
+}
+
+// Winograd F(2x2, 3x3) on the direct kernel's layouts, both variants (tile blocks; channel
+// vectors for few tiles): every 3x3 direct case (odd and even output sizes, valid and padded),
+// the work split anywhere, wide output (plane tails never written) and the fused pool.
 TEST(Kernels, WinogradConvMatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(13);
-  int cases = 0;
+  int cases = 0, cv_cases = 0;
   std::vector<ConvCase> all(std::begin(kDirectCases), std::end(kDirectCases));
   all.push_back({7, 4, 9, 3, 1, 1, 1});    // 2 x 2 tiles
   all.push_back({16, 3, 24, 3, 1, 0, 0});  // a single output pixel (one tile, three quarters padding)
   all.push_back({4, 40, 3, 3, 1, 2, 0});   // 20 tiles per row: blocks of 32 start inside tile rows
   all.push_back({3, 17, 13, 3, 1, 2, 0});  // odd size, asymmetric padding
+  all.push_back({5, 6, 32, 3, 1, 1, 1});   // 3 x 3 tiles, one channel chunk (channel vectors)
+  all.push_back({3, 9, 64, 3, 1, 0, 1});   // 8 x 8 outputs, 16 tiles, two chunks (channel vectors)
+  all.push_back({2, 10, 32, 3, 1, 1, 2});  // 11 x 11 outputs: 36 tiles, 25 under the pool
   for (const ConvCase& c : all) {
     const ConvShape s = shape_of(c);
     if (!conv2d_wino_applicable(s)) {
@@ -406,53 +435,62 @@ TEST(Kernels, WinogradConvMatchesReference) {
     const auto& [x, w, b, sl] = d;
     std::vector<float> ref = reference_conv(s, d);
     const std::vector<float> xp = padded_input(s, x);
-    std::vector<float> packed(conv2d_wino_packed_weight_floats(s));
-    conv2d_wino_pack_weights(s, w.data(), packed.data());
     const DirectGeom geom = conv2d_direct_geom(s);
-    std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
-    // Scratch pre-filled with NaN: no valid output may depend on a lane the kernel did not write.
-    std::vector<float> scratch(conv2d_wino_scratch_floats(s), NAN);
-    const int items = conv2d_wino_work_items(s, false);
-    for (int i0 = 0; i0 < items;) {  // uneven pieces, as a thread pool would hand them out
-      const int i1 = std::min(items, i0 + 1 + i0 % 3);
-      conv2d_wino_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), nullptr, scratch.data(), i0,
-                             i1);
-      i0 = i1;
-    }
-    expect_wide_matches(s, wide, ref, "fp32 winograd");
-    // The fused pool: 2x2/stride-2 max (floor) of the reference output, written into a padded
-    // layout (row 3 wider, one pixel of offset) and nowhere else.
     const int ph = s.out_h / 2, pw = s.out_w / 2;
-    if (ph == 0 || pw == 0) continue;
+    // pooled output: a padded layout (row 3 wider, one pixel of offset)
     const Strided pl{pw + 3, size_t(ph + 2) * size_t(pw + 3), size_t(pw + 3) + 1, false};
-    std::vector<float> pooled(size_t(s.out_channels) * pl.plane + 64, NAN);
-    const int pitems = conv2d_wino_work_items(s, true);
-    for (int i0 = 0; i0 < pitems;) {
-      const int i1 = std::min(pitems, i0 + 1 + i0 % 2);
-      conv2d_wino_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), pooled.data(), &pl, scratch.data(), i0,
-                             i1);
-      i0 = i1;
-    }
-    std::vector<bool> written(pooled.size(), false);
-    for (int n = 0; n < s.out_channels; ++n)
-      for (int py = 0; py < ph; ++py)
-        for (int px = 0; px < pw; ++px) {
-          float r = -INFINITY;
-          for (int a = 0; a < 2; ++a)
-            for (int c = 0; c < 2; ++c)
-              r = std::max(r, ref[(size_t(n) * s.out_h + 2 * py + a) * s.out_w + 2 * px + c]);
-          const size_t at = pl.offset + n * pl.plane + size_t(py) * pl.row + px;
-          written[at] = true;
-          ASSERT_NEAR(pooled[at], r, 1e-4f * (1.f + std::fabs(r)))
-              << "fused pool: channel " << n << " pixel (" << py << ", " << px << "), case cin=" << s.in_channels
-              << " size=" << s.in_h;
-        }
-    for (size_t i = 0; i < pooled.size(); ++i)
-      if (!written[i]) {
-        ASSERT_TRUE(std::isnan(pooled[i])) << "fused pool wrote outside its pixels at " << i;
+    // Runs a variant with its work split in uneven pieces, as a thread pool would hand them out.
+    auto run = [&](int items, int step, const auto& part) {
+      for (int i0 = 0; i0 < items;) {
+        const int i1 = std::min(items, i0 + 1 + i0 % step);
+        part(i0, i1);
+        i0 = i1;
       }
+    };
+    {
+      std::vector<float> packed(conv2d_wino_packed_weight_floats(s));
+      conv2d_wino_pack_weights(s, w.data(), packed.data());
+      // Scratch pre-filled with NaN: no valid output may depend on a lane the kernel did not write.
+      std::vector<float> scratch(conv2d_wino_scratch_floats(s), NAN);
+      std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
+      run(conv2d_wino_work_items(s, false), 3, [&](int i0, int i1) {
+        conv2d_wino_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), nullptr, scratch.data(),
+                               i0, i1);
+      });
+      expect_wide_matches(s, wide, ref, "fp32 winograd");
+      if (ph > 0 && pw > 0) {
+        std::vector<float> pooled(size_t(s.out_channels) * pl.plane + 64, NAN);
+        run(conv2d_wino_work_items(s, true), 2, [&](int i0, int i1) {
+          conv2d_wino_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), pooled.data(), &pl, scratch.data(),
+                                 i0, i1);
+        });
+        expect_pooled_matches(s, pooled, pl, ref, "fp32 winograd, fused pool");
+      }
+    }
+    if (!conv2d_wino_cv_applicable(s)) continue;
+    ++cv_cases;
+    std::vector<float> packed(conv2d_wino_cv_packed_weight_floats(s));
+    conv2d_wino_cv_pack_weights(s, w.data(), packed.data());
+    std::vector<float> V(conv2d_wino_cv_v_floats(s), NAN), scratch(conv2d_wino_cv_scratch_floats(s), NAN);
+    for (const bool pooled_out : {false, true}) {
+      if (pooled_out && (ph == 0 || pw == 0)) continue;
+      run(s.in_channels, 2, [&](int c0, int c1) {
+        conv2d_wino_cv_input_f32_avx512(s, xp.data(), pooled_out, V.data(), c0, c1);
+      });
+      std::vector<float> out(pooled_out ? size_t(s.out_channels) * pl.plane + 64 : size_t(s.out_channels) * geom.out_plane,
+                             NAN);
+      run(conv2d_wino_cv_work_items(s), 1, [&](int i0, int i1) {
+        conv2d_wino_cv_f32_avx512(s, V.data(), packed.data(), b.data(), sl.data(), out.data(),
+                                  pooled_out ? &pl : nullptr, scratch.data(), i0, i1);
+      });
+      if (pooled_out)
+        expect_pooled_matches(s, out, pl, ref, "fp32 winograd (channel vectors), fused pool");
+      else
+        expect_wide_matches(s, out, ref, "fp32 winograd (channel vectors)");
+    }
   }
-  EXPECT_GE(cases, 7);
+  EXPECT_GE(cases, 10);
+  EXPECT_GE(cv_cases, 3);
   EXPECT_FALSE(conv2d_wino_applicable(shape_of({8, 9, 13, 3, 2, 0, 2})));  // strided
   EXPECT_FALSE(conv2d_wino_applicable(shape_of({5, 9, 7, 1, 1, 0, 0})));   // 1x1
 }
