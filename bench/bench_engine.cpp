@@ -214,7 +214,7 @@ void BM_ConvBlock(benchmark::State& st) {
   st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(b.macs()), benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
   st.SetLabel("block " + std::to_string(bi + 1) +
               (b.winograd                          ? " winograd"
-               : b.winograd_cv && !ss.s->plan.bf16 ? " winograd-cv"
+               : b.winograd_cv                     ? " winograd-cv"
                : b.direct             ? " direct"
                : b.channel_major      ? " channel-major"
                                       : " pixel-tiles") +

@@ -204,7 +204,7 @@ const char* dpmt_model_block_kernel(const dpmt_model* model, int index) {
   const auto& b = m->blocks[size_t(index)];
   if (!m->avx512) return "reference";
   if (b.winograd) return "winograd";
-  if (b.winograd_cv) return "winograd-cv (bf16: direct)";
+  if (b.winograd_cv) return "winograd-cv";
   if (b.direct) return b.phase ? "direct-phase" : "direct";
   return b.channel_major ? "channel-major" : "pixel-tiles";
 }

@@ -396,6 +396,11 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
         kernels::conv2d_wino_bf16_pack_weights(S, W.data(), b.packed_bf16.data());
         continue;
       }
+      if (b.winograd_cv) {
+        b.packed_bf16.resize(kernels::conv2d_wino_cv_bf16_packed_weight_words(S));
+        kernels::conv2d_wino_cv_bf16_pack_weights(S, W.data(), b.packed_bf16.data());
+        continue;
+      }
       if (b.direct) {
         b.packed_bf16.resize(kernels::conv2d_direct_bf16_packed_weight_words(S));
         kernels::conv2d_direct_bf16_pack_weights(S, W.data(), b.packed_bf16.data());
@@ -462,6 +467,8 @@ size_t Model::conv_bf16_scratch_floats() const {
   for (const ConvBlockW& b : blocks)
     if (b.winograd)
       m = std::max(m, kernels::conv2d_wino_bf16_scratch_floats(b.run_shape));
+    else if (b.winograd_cv)
+      m = std::max(m, kernels::conv2d_wino_cv_scratch_floats(b.run_shape));
     else if (!b.channel_major && !b.direct)
       m = std::max(m, kernels::conv2d_bf16_scratch_floats(b.shape));
   return m;

@@ -49,8 +49,8 @@ struct ConvBlockW {
   bool phase = false;          // strided, direct over the phase split (space to depth); implies direct
   bool winograd = false;       // Winograd F(2x2, 3x3) on the direct layouts (`packed` and `packed_bf16`
                                // hold its transformed weights), its pool fused. Implies direct.
-  bool winograd_cv = false;    // fp32: the channel-vector Winograd (few tiles, `packed` in its layout),
-                               // its pool fused; bf16: the direct kernel. Implies direct.
+  bool winograd_cv = false;    // the channel-vector Winograd (few tiles; `packed` and `packed_bf16` in its
+                               // layout), its pool fused. Implies direct.
   kernels::ConvShape run_shape{};  // the shape the kernel runs: shape, or the phase split's
   // bf16 pairs (when bf16 is available): the same layout as `packed` along K, or for direct
   // blocks along input-channel pairs.

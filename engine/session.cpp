@@ -243,7 +243,7 @@ void Session::conv_cm_from_col(const kernels::ConvShape& S, const ConvBlockW& b,
 
 bool Session::fuses_pool(int bi) const {
   const ConvBlockW& b = model->blocks[size_t(bi)];
-  return b.pool && (b.winograd || (b.winograd_cv && !plan.bf16));
+  return b.pool && (b.winograd || b.winograd_cv);
 }
 
 void Session::conv_block(int bi, const void* in, float* dst, const kernels::Strided* pooled) {
@@ -266,14 +266,24 @@ void Session::conv_block(int bi, const void* in, float* dst, const kernels::Stri
     });
     return;
   }
-  if (b.winograd_cv && !plan.bf16) {  // few tiles: shared input transform, then channel chunks
-    parallel(S.in_channels, [&](int c0, int c1, int) {
-      kernels::conv2d_wino_cv_input_f32_avx512(S, cur, pooled != nullptr, col, c0, c1);
-    });
+  if (b.winograd_cv) {  // few tiles: shared input transform (in `col`), then channel chunks
+    uint32_t* vb = reinterpret_cast<uint32_t*>(col);
+    if (plan.bf16)
+      parallel((S.in_channels + 1) / 2, [&](int p0, int p1, int) {
+        kernels::conv2d_wino_cv_input_bf16_avx512(S, static_cast<const uint32_t*>(in), pooled != nullptr, vb, p0, p1);
+      });
+    else
+      parallel(S.in_channels, [&](int c0, int c1, int) {
+        kernels::conv2d_wino_cv_input_f32_avx512(S, cur, pooled != nullptr, col, c0, c1);
+      });
     parallel(kernels::conv2d_wino_cv_work_items(S), [&](int i0, int i1, int t) {
       float* tile = scratch + size_t(t) * plan.scratch_per_thread;
-      kernels::conv2d_wino_cv_f32_avx512(S, col, b.packed.data(), b.bias.data(), b.slope.data(), dst, pooled, tile, i0,
-                                         i1);
+      if (plan.bf16)
+        kernels::conv2d_wino_cv_bf16_avx512(S, vb, b.packed_bf16.data(), b.bias.data(), b.slope.data(), dst, pooled,
+                                            tile, i0, i1);
+      else
+        kernels::conv2d_wino_cv_f32_avx512(S, col, b.packed.data(), b.bias.data(), b.slope.data(), dst, pooled, tile,
+                                           i0, i1);
     });
     return;
   }

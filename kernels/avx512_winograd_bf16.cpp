@@ -11,6 +11,8 @@
 // only after cpu_has_avx512_bf16().
 #include <immintrin.h>
 
+#include <utility>
+
 #include "avx512_bf16_inline.h"
 #include "avx512_inline.h"
 #include "bf16_scalar.h"
@@ -23,13 +25,13 @@ namespace {
 inline int pairs_of(int c) { return (c + 1) / 2; }
 
 // Input transform of one run for every channel pair: V[cp][xi][lane ..].
-void input_transform_pairs(const ConvShape& s, const DirectGeom& g, const uint32_t* x, int ty, int tx0, int n,
-                           int lane, uint32_t* V) {
+void input_transform_pairs(const DirectGeom& g, const uint32_t* x, int ty, int tx0, int n, int lane, uint32_t* V,
+                           int cp_begin, int cp_end) {
   const int c0 = 2 * tx0;
   const PatchRow row_of(g.Wp - c0);
   const __mmask16 mv = mask16(n);
   const __m512i high = _mm512_set1_epi32(int(0xFFFF0000u));
-  for (int cp = 0; cp < pairs_of(s.in_channels); ++cp) {
+  for (int cp = cp_begin; cp < cp_end; ++cp) {
     const float* xc = reinterpret_cast<const float*>(x + size_t(cp) * g.in_plane + c0);  // raw pair words
     __m512 he[4][4], ho[4][4];
     for (int r = 0; r < 4; ++r) {
@@ -80,6 +82,39 @@ void products_bf16(int cpairs, const uint32_t* V, const uint32_t* U, float* M) {
     }
   }
 }
+
+// Channel-vector products (few tiles): lanes = output channels, a tile's pair word broadcast.
+template <int NT>
+void products_cv_bf16(int cpairs, const uint32_t* V, int t0, const uint32_t* U, float* M) {
+  for (int xi = 0; xi < kWinoXi; ++xi) {
+    __m512 acc[NT][2];
+    for (int t = 0; t < NT; ++t) acc[t][0] = acc[t][1] = _mm512_setzero_ps();
+    const uint32_t* v = V + size_t(xi) * kWinoTiles + t0;
+    const uint32_t* u = U + size_t(xi) * cpairs * kWinoCvChannels;
+    for (int cp = 0; cp < cpairs; ++cp) {
+      const __m512bh u0 = (__m512bh)_mm512_loadu_si512(u), u1 = (__m512bh)_mm512_loadu_si512(u + 16);
+#pragma GCC unroll 12
+      for (int t = 0; t < NT; ++t) {
+        const __m512bh b = (__m512bh)_mm512_set1_epi32(int(v[t]));
+        acc[t][0] = _mm512_dpbf16_ps(acc[t][0], u0, b);
+        acc[t][1] = _mm512_dpbf16_ps(acc[t][1], u1, b);
+      }
+      v += kWinoVStride;
+      u += kWinoCvChannels;
+    }
+    float* m = M + (size_t(xi) * kWinoCvMaxTiles + t0) * kWinoCvChannels;
+    for (int t = 0; t < NT; ++t) {
+      _mm512_storeu_ps(m + t * kWinoCvChannels, acc[t][0]);
+      _mm512_storeu_ps(m + t * kWinoCvChannels + 16, acc[t][1]);
+    }
+  }
+}
+
+template <int... NT>
+void products_cv_bf16_n(int nt, int cpairs, const uint32_t* V, int t0, const uint32_t* U, float* M,
+                        std::integer_sequence<int, NT...>) {
+  ((nt == NT + 1 ? products_cv_bf16<NT + 1>(cpairs, V, t0, U, M) : void()), ...);
+}
 }  // namespace
 
 size_t conv2d_wino_bf16_packed_weight_words(const ConvShape& s) {
@@ -122,7 +157,7 @@ void conv2d_wino_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32
   for (int item = item_begin; item < item_end; ++item) {
     const int block = item / w.chunks, chunk = item % w.chunks;
     for_block_runs(w, block,
-                   [&](int ty, int tx0, int n, int lane) { input_transform_pairs(s, g, x, ty, tx0, n, lane, V); });
+                   [&](int ty, int tx0, int n, int lane) { input_transform_pairs(g, x, ty, tx0, n, lane, V, 0, cpairs); });
     const int pn_end = imin(np, (chunk + 1) * per_chunk);
     for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
       products_bf16(cpairs, V, packed + size_t(pn) * kWinoXi * cpairs * kConvPanelRows, M);
@@ -154,6 +189,81 @@ void conv2d_wino_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32
           wino_store_f32(s, g, pool, out, static_cast<float*>(y) + size_t(n0 + r) * plane, ty, tx0, n);
         }
       });
+    }
+  }
+}
+
+}  // namespace dpmt::kernels
+
+// ---------------------------------------------------------------- few tiles: channel vectors
+namespace dpmt::kernels {
+
+size_t conv2d_wino_cv_bf16_packed_weight_words(const ConvShape& s) {
+  return size_t(kWinoXi) * pairs_of(s.in_channels) * s.out_channels;
+}
+
+// [chunk of 32 output channels][xi][pair][32]: bf16 pairs of U along the input channels.
+void conv2d_wino_cv_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
+  const int cin = s.in_channels, cp_n = pairs_of(cin);
+  for (int co = 0; co < s.out_channels; ++co)
+    for (int cp = 0; cp < cp_n; ++cp) {
+      double ue[kWinoXi] = {}, uo[kWinoXi] = {};
+      wino_weight(weight + (size_t(co) * cin + 2 * cp) * 9, ue);
+      if (2 * cp + 1 < cin) wino_weight(weight + (size_t(co) * cin + 2 * cp + 1) * 9, uo);
+      const int chunk = co / kWinoCvChannels, lane = co % kWinoCvChannels;
+      for (int xi = 0; xi < kWinoXi; ++xi)
+        packed[((size_t(chunk) * kWinoXi + xi) * cp_n + cp) * kWinoCvChannels + lane] =
+            bf16_pair(float(ue[xi]), float(uo[xi]));
+    }
+}
+
+void conv2d_wino_cv_input_bf16_avx512(const ConvShape& s, const uint32_t* x, bool pooled, uint32_t* V,
+                                      int pair_begin, int pair_end) {
+  const WinoGeom w = wino_geom(s, pooled);
+  const DirectGeom g = conv2d_direct_geom(s);
+  for_block_runs(w, 0, [&](int ty, int tx0, int n, int lane) {
+    input_transform_pairs(g, x, ty, tx0, n, lane, V, pair_begin, pair_end);
+  });
+}
+
+void conv2d_wino_cv_bf16_avx512(const ConvShape& s, const uint32_t* V, const uint32_t* packed, const float* bias,
+                                const float* slope, void* y, const Strided* pool, float* scratch, int item_begin,
+                                int item_end) {
+  const WinoGeom w = wino_geom(s, pool != nullptr);
+  const DirectGeom g = conv2d_direct_geom(s);
+  const int cpairs = pairs_of(s.in_channels);
+  const size_t plane = pool ? pool->plane : g.out_plane;
+  const __m512i lanes = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
+  const __m512i vplane = _mm512_mullo_epi32(lanes, _mm512_set1_epi32(int(plane)));
+  const __m256i vpairs =  // pair k of 8 at k * plane
+      _mm256_mullo_epi32(_mm256_set_epi32(7, 6, 5, 4, 3, 2, 1, 0), _mm256_set1_epi32(int(plane)));
+  float* M = scratch;
+  const size_t xs = size_t(kWinoCvMaxTiles) * kWinoCvChannels;
+  for (int chunk = item_begin; chunk < item_end; ++chunk) {
+    const uint32_t* U = packed + size_t(chunk) * kWinoXi * cpairs * kWinoCvChannels;
+    for (int t0 = 0; t0 < w.T; t0 += 12)
+      products_cv_bf16_n(imin(12, w.T - t0), cpairs, V, t0, U, M, std::make_integer_sequence<int, 12>{});
+    for (int t = 0; t < w.T; ++t) {
+      const int ty = t / w.TW, tx = t % w.TW;
+      for (int k = 0; k < kWinoCvChannels / 16; ++k) {
+        const int c0 = chunk * kWinoCvChannels + 16 * k;
+        __m512 out[2][2];
+        wino_outputs(M + size_t(t) * kWinoCvChannels + 16 * k, xs, __mmask16(0xFFFF), _mm512_loadu_ps(bias + c0),
+                     _mm512_loadu_ps(slope + c0), out);
+        if (pool && pool->pairs) {  // 16 channels = 8 pair words (channels 2k, 2k + 1 adjacent)
+          uint32_t* yw = static_cast<uint32_t*>(y) + size_t(c0 / 2) * plane + pool->offset + size_t(ty) * pool->row + tx;
+          _mm256_i32scatter_epi32(reinterpret_cast<int*>(yw), vpairs, (__m256i)_mm512_cvtneps_pbh(wino_pool(out)), 4);
+          continue;
+        }
+        float* yc = static_cast<float*>(y) + size_t(c0) * plane;
+        if (pool) {
+          _mm512_i32scatter_ps(yc + pool->offset + size_t(ty) * pool->row + tx, vplane, wino_pool(out), 4);
+          continue;
+        }
+        for (int a = 0; a < 2 && 2 * ty + a < s.out_h; ++a)
+          for (int b = 0; b < 2 && 2 * tx + b < s.out_w; ++b)
+            _mm512_i32scatter_ps(yc + size_t(2 * ty + a) * g.Wp + 2 * tx + b, vplane, out[a][b], 4);
+      }
     }
   }
 }

@@ -164,6 +164,16 @@ void conv2d_wino_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32
                              const float* slope, void* y, const Strided* pool, float* scratch, int item_begin,
                              int item_end);
 
+// Its channel-vector variant (few tiles), input transform split over input-channel pairs into a
+// shared V (at most conv2d_wino_cv_v_floats floats' worth of words).
+size_t conv2d_wino_cv_bf16_packed_weight_words(const ConvShape& s);
+void conv2d_wino_cv_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
+void conv2d_wino_cv_input_bf16_avx512(const ConvShape& s, const uint32_t* x, bool pooled, uint32_t* V,
+                                      int pair_begin, int pair_end);
+void conv2d_wino_cv_bf16_avx512(const ConvShape& s, const uint32_t* V, const uint32_t* packed, const float* bias,
+                                const float* slope, void* y, const Strided* pool, float* scratch, int item_begin,
+                                int item_end);
+
 // ---------------------------------------------------------------- bf16 variants
 // Weights as bf16 pairs along K (one uint32 = elements k, k+1); activations rounded to bf16
 // before each dot product; fp32 accumulation, bias and PReLU. Same work items as fp32.

@@ -570,7 +570,8 @@ TEST(Kernels, Bf16WinogradConvMatchesRoundedModel) {
   std::vector<ConvCase> all(std::begin(kDirectCases), std::end(kDirectCases));
   all.push_back({7, 4, 9, 3, 1, 1, 1});
   all.push_back({3, 17, 13, 3, 1, 2, 0});  // odd channels: a half-empty input pair, odd output pairs
-  int cases = 0;
+  all.push_back({5, 6, 32, 3, 1, 1, 1});   // 3 x 3 tiles, odd input channels (channel vectors)
+  int cases = 0, cv_cases = 0;
   for (const ConvCase& c : all) {
     const ConvShape s = shape_of(c);
     if (!conv2d_wino_applicable(s)) continue;
@@ -602,37 +603,65 @@ TEST(Kernels, Bf16WinogradConvMatchesRoundedModel) {
       }
     // Fused pool into bf16 pairs: pixel (py, px) of pair p is the word at offset + p * plane + py * row + px.
     const int ph = s.out_h / 2, pw = s.out_w / 2;
-    if (ph == 0 || pw == 0) continue;
     const Strided pl{pw + 2, size_t(ph + 2) * size_t(pw + 2), size_t(pw + 2) + 1, true};
     const int P2 = (s.out_channels + 1) / 2;
-    std::vector<uint32_t> pooled(size_t(P2) * pl.plane + 64, 0xFFFFFFFFu);
-    const int pitems = conv2d_wino_work_items(s, true);
-    conv2d_wino_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), pooled.data(), &pl, scratch.data(), 0,
-                            pitems);
-    std::vector<bool> written(pooled.size(), false);
-    for (int n = 0; n < 2 * P2; ++n)
-      for (int py = 0; py < ph; ++py)
-        for (int px = 0; px < pw; ++px) {
-          float r = 0.f;  // a missing odd channel is zero
-          if (n < s.out_channels) {
-            r = -INFINITY;
-            for (int a = 0; a < 2; ++a)
-              for (int c = 0; c < 2; ++c)
-                r = std::max(r, model[(size_t(n) * s.out_h + 2 * py + a) * s.out_w + 2 * px + c]);
+    auto expect_pairs = [&](const std::vector<uint32_t>& pooled, const char* what) {
+      std::vector<bool> written(pooled.size(), false);
+      for (int n = 0; n < 2 * P2; ++n)
+        for (int py = 0; py < ph; ++py)
+          for (int px = 0; px < pw; ++px) {
+            float r = 0.f;  // a missing odd channel is zero
+            if (n < s.out_channels) {
+              r = -INFINITY;
+              for (int a = 0; a < 2; ++a)
+                for (int c = 0; c < 2; ++c)
+                  r = std::max(r, model[(size_t(n) * s.out_h + 2 * py + a) * s.out_w + 2 * px + c]);
+            }
+            const size_t at = pl.offset + size_t(n / 2) * pl.plane + size_t(py) * pl.row + px;
+            written[at] = true;
+            const uint32_t bits = (n % 2 ? pooled[at] & 0xFFFF0000u : pooled[at] << 16);
+            float o;
+            std::memcpy(&o, &bits, 4);
+            ASSERT_NEAR(o, round_bf16(r), 1e-2f * (1.f + std::fabs(r)))
+                << what << ": channel " << n << " pixel (" << py << ", " << px << ")";
           }
-          const size_t at = pl.offset + size_t(n / 2) * pl.plane + size_t(py) * pl.row + px;
-          written[at] = true;
-          const uint32_t bits = (n % 2 ? pooled[at] & 0xFFFF0000u : pooled[at] << 16);
-          float o;
-          std::memcpy(&o, &bits, 4);
-          ASSERT_NEAR(o, round_bf16(r), 1e-2f * (1.f + std::fabs(r)))
-              << "bf16 fused pool: channel " << n << " pixel (" << py << ", " << px << ")";
+      for (size_t i = 0; i < pooled.size(); ++i)
+        if (!written[i]) {
+          ASSERT_EQ(pooled[i], 0xFFFFFFFFu) << what << " wrote outside its pixels at " << i;
         }
-    for (size_t i = 0; i < pooled.size(); ++i)
-      if (!written[i]) {
-        ASSERT_EQ(pooled[i], 0xFFFFFFFFu) << "bf16 fused pool wrote outside its pixels at " << i;
+    };
+    if (ph > 0 && pw > 0) {
+      std::vector<uint32_t> pooled(size_t(P2) * pl.plane + 64, 0xFFFFFFFFu);
+      conv2d_wino_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), pooled.data(), &pl, scratch.data(), 0,
+                              conv2d_wino_work_items(s, true));
+      expect_pairs(pooled, "bf16 winograd, fused pool");
+    }
+    if (!conv2d_wino_cv_applicable(s)) continue;
+    ++cv_cases;  // the channel-vector variant: the same rounding, so the same model
+    std::vector<uint32_t> cvw(conv2d_wino_cv_bf16_packed_weight_words(s)), V(conv2d_wino_cv_v_floats(s), 0u);
+    conv2d_wino_cv_bf16_pack_weights(s, w.data(), cvw.data());
+    std::vector<float> cvs(conv2d_wino_cv_scratch_floats(s), NAN);
+    for (const bool pooled_out : {false, true}) {
+      if (pooled_out && (ph == 0 || pw == 0)) continue;
+      conv2d_wino_cv_input_bf16_avx512(s, xb.data(), pooled_out, V.data(), 0, C2 / 2);
+      conv2d_wino_cv_input_bf16_avx512(s, xb.data(), pooled_out, V.data(), C2 / 2, C2);
+      const int items = conv2d_wino_cv_work_items(s);
+      if (pooled_out) {
+        std::vector<uint32_t> pooled(size_t(P2) * pl.plane + 64, 0xFFFFFFFFu);
+        conv2d_wino_cv_bf16_avx512(s, V.data(), cvw.data(), b.data(), sl.data(), pooled.data(), &pl, cvs.data(), 0,
+                                   items);
+        expect_pairs(pooled, "bf16 winograd (channel vectors), fused pool");
+      } else {
+        std::vector<float> cwide(size_t(s.out_channels) * geom.out_plane, NAN);
+        conv2d_wino_cv_bf16_avx512(s, V.data(), cvw.data(), b.data(), sl.data(), cwide.data(), nullptr, cvs.data(), 0,
+                                   items / 2);
+        conv2d_wino_cv_bf16_avx512(s, V.data(), cvw.data(), b.data(), sl.data(), cwide.data(), nullptr, cvs.data(),
+                                   items / 2, items);
+        expect_wide_matches(s, cwide, model, "bf16 winograd (channel vectors)");
       }
+    }
   }
+  EXPECT_GE(cv_cases, 1);
   EXPECT_GE(cases, 6);
 }
 

@@ -229,8 +229,7 @@ TEST(ModelApi, SelfTestsPass) {
 
 // The kernel each block runs: on an AVX-512 machine the paper configuration's strided block 1
 // goes through its phase split, blocks 2-4 run Winograd F(2x2, 3x3) (fp32 and bf16), block 5
-// (3 x 3 tiles) its channel-vector variant in fp32 (direct in bf16) and the 3 x 3 block 6
-// channel-major.
+// (3 x 3 tiles) its channel-vector variant and the 3 x 3 block 6 channel-major.
 TEST(ModelApi, BlockKernelChoice) {
   dpmt_model* m = load_test_model("paper");
   ASSERT_NE(m, nullptr);
@@ -243,8 +242,7 @@ TEST(ModelApi, BlockKernelChoice) {
   if (std::string(info.kernels) != "avx512") {
     for (int i = 0; i < info.num_blocks; ++i) EXPECT_STREQ(dpmt_model_block_kernel(m, i), "reference");
   } else {
-    const char* expect[6] = {"direct-phase", "winograd", "winograd", "winograd", "winograd-cv (bf16: direct)",
-                             "channel-major"};
+    const char* expect[6] = {"direct-phase", "winograd", "winograd", "winograd", "winograd-cv", "channel-major"};
     ASSERT_EQ(info.num_blocks, 6);
     for (int i = 0; i < 6; ++i) EXPECT_STREQ(dpmt_model_block_kernel(m, i), expect[i]) << "block " << i + 1;
   }
