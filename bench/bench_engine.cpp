@@ -6,6 +6,7 @@
 
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <memory>
 #include <random>
 #include <string>
@@ -174,8 +175,10 @@ struct StageSession {
   dpmt::engine::Session* s;
   StageSession() {
     const auto& M = internal_model();
+    const char* bf16 = std::getenv("DPMT_BENCH_BF16");  // "1": bf16; unset, empty or "0": fp32
     auto plan = dpmt::engine::plan_session(M, 10, 10, bench_threads(),
-                                           std::getenv("DPMT_BENCH_BF16") ? DPMT_PRECISION_BF16 : DPMT_PRECISION_FP32);
+                                           bf16 && *bf16 && std::strcmp(bf16, "0") != 0 ? DPMT_PRECISION_BF16
+                                                                                        : DPMT_PRECISION_FP32);
     arena.resize(plan.total_bytes + 64);
     void* base = arena.data() + (64 - reinterpret_cast<uintptr_t>(arena.data()) % 64) % 64;
     s = dpmt::engine::Session::create_in(M, plan, base);
