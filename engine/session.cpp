@@ -678,24 +678,37 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
         sl.spacing_b_mm < 1000.f))
     return fail(DPMT_ERR_INVALID_ARGUMENT, "slice pixel spacing (%g, %g) mm must be positive",
                 double(sl.spacing_a_mm), double(sl.spacing_b_mm));
-  bool all_zero = true;
-  for (int a = 0; a < sl.size_a; ++a) {
-    for (int b = 0; b < sl.size_b; ++b) {
-      const float v = sl.pixels[a * sl.stride_a + b * sl.stride_b];
-      if (!std::isfinite(v))
-        return fail(DPMT_ERR_BAD_INPUT, "slice pixel (%d, %d) is not finite", a, b);
-      all_zero = all_zero && v == 0.f;
-    }
-  }
   const int S = model.input_size;
   const size_t S2 = size_t(S) * S;
+  const float d = model.fov_mm / float(S);
+  // The common case (canvas-sized, the model's pixel spacing, contiguous rows): checked and
+  // copied onto the canvas in one pass.
+  const bool direct = sl.size_a == S && sl.size_b == S && sl.spacing_a_mm == d && sl.spacing_b_mm == d &&
+                      sl.stride_b == 1;
+  bool all_zero = true;
+  if (direct) {
+    const long bad = model.avx512 ? kernels::slice_copy_check_f32_avx512(sl.pixels, S, S, sl.stride_a, canvas, &all_zero)
+                                  : kernels::slice_copy_check_f32_ref(sl.pixels, S, S, sl.stride_a, canvas, &all_zero);
+    if (bad >= 0)
+      return fail(DPMT_ERR_BAD_INPUT, "slice pixel (%d, %d) is not finite", int(bad / S), int(bad % S));
+  } else {
+    for (int a = 0; a < sl.size_a; ++a) {
+      for (int b = 0; b < sl.size_b; ++b) {
+        const float v = sl.pixels[a * sl.stride_a + b * sl.stride_b];
+        if (!std::isfinite(v))
+          return fail(DPMT_ERR_BAD_INPUT, "slice pixel (%d, %d) is not finite", a, b);
+        all_zero = all_zero && v == 0.f;
+      }
+    }
+  }
   *lost = all_zero;
   if (all_zero) {
     std::memset(canvas, 0, S2 * sizeof(float));
     return DPMT_OK;
   }
-  const float d = model.fov_mm / float(S);
-  if (sl.size_a == S && sl.size_b == S && sl.spacing_a_mm == d && sl.spacing_b_mm == d) {
+  if (direct) {
+    // copied above
+  } else if (sl.size_a == S && sl.size_b == S && sl.spacing_a_mm == d && sl.spacing_b_mm == d) {
     for (int a = 0; a < S; ++a)
       for (int b = 0; b < S; ++b) canvas[a * S + b] = sl.pixels[a * sl.stride_a + b * sl.stride_b];
   } else {
@@ -721,24 +734,10 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
   }
   // Mean and standard deviation in double, over 8 interleaved partial sums so the adds do not
   // wait on each other (one dependent chain of 16384 adds took ~20 us per pass).
-  double ps[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-  size_t i = 0;
-  for (; i + 8 <= S2; i += 8)
-    for (int k = 0; k < 8; ++k) ps[k] += canvas[i + size_t(k)];
-  for (; i < S2; ++i) ps[0] += canvas[i];
-  const double mean = ((ps[0] + ps[1]) + (ps[2] + ps[3]) + ((ps[4] + ps[5]) + (ps[6] + ps[7]))) / double(S2);
-  const float meanf = float(mean);
-  for (double& v : ps) v = 0.0;
-  for (i = 0; i + 8 <= S2; i += 8)
-    for (int k = 0; k < 8; ++k) {
-      const double d = double(canvas[i + size_t(k)]) - mean;
-      ps[k] += d * d;
-    }
-  for (; i < S2; ++i) ps[0] += (double(canvas[i]) - mean) * (double(canvas[i]) - mean);
-  const double sq = (ps[0] + ps[1]) + (ps[2] + ps[3]) + ((ps[4] + ps[5]) + (ps[6] + ps[7]));
-  const double sd = std::sqrt(sq / double(S2));
+  double mean = 0.0, sd = 0.0;
+  (model.avx512 ? kernels::mean_sd_f64_avx512 : kernels::mean_sd_f64_ref)(canvas, S2, &mean, &sd);
   const float inv = sd > 0.0 ? float(1.0 / sd) : 0.f;
-  for (i = 0; i < S2; ++i) canvas[i] = (canvas[i] - meanf) * inv;
+  (model.avx512 ? kernels::whiten_f32_avx512 : kernels::whiten_f32_ref)(canvas, S2, float(mean), inv);
   return DPMT_OK;
 }
 

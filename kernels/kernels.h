@@ -224,6 +224,22 @@ void lstm_pointwise_f32_avx512(int n, int stride, const float* gates, Gate gate,
 void tanh_f32_ref(float* x, int n);
 void tanh_f32_avx512(float* x, int n);
 
+// ---------------------------------------------------------------- slice preprocessing
+// Copies a rows x cols slice with unit column stride (row r at src + r * row_stride) to dst
+// (compact), stopping at the first non-finite pixel: returns its index r * cols + c, or -1.
+// *all_zero says whether every pixel compared equal to zero.
+long slice_copy_check_f32_ref(const float* src, int rows, int cols, long row_stride, float* dst, bool* all_zero);
+long slice_copy_check_f32_avx512(const float* src, int rows, int cols, long row_stride, float* dst, bool* all_zero);
+// Mean and standard deviation (population) of x in double: eight partial sums, x[i] into sum
+// i % 8 (and n % 8 leftovers into sum 0), combined as ((0+1)+(2+3))+((4+5)+(6+7)); the same
+// for the squared deviations. Both variants add in that order; the AVX-512 one may fuse the
+// deviations' multiply and add, so they agree within rounding.
+void mean_sd_f64_ref(const float* x, size_t n, double* mean, double* sd);
+void mean_sd_f64_avx512(const float* x, size_t n, double* mean, double* sd);
+// x = (x - mean) * inv, in float.
+void whiten_f32_ref(float* x, size_t n, float mean, float inv);
+void whiten_f32_avx512(float* x, size_t n, float mean, float inv);
+
 // ---------------------------------------------------------------- dispatch
 bool cpu_has_avx512();
 bool cpu_has_avx512_bf16();

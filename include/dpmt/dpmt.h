@@ -174,7 +174,8 @@ DPMT_API dpmt_status dpmt_session_run_window(dpmt_session* session, const float*
                                              int horizon, float* estimates, float* predictions);
 
 /* Preprocess one slice onto the model's canvas (S x S floats, row-major [a][b]) exactly as
- * push does; for checking and for hosts that cache inputs. */
+ * push does; for checking and for hosts that cache inputs. On an error the canvas contents
+ * are unspecified (a non-finite pixel is found while the slice is being copied). */
 DPMT_API dpmt_status dpmt_model_preprocess(const dpmt_model* model, const dpmt_slice* slice,
                                            float* canvas, int* is_lost);
 

@@ -792,3 +792,50 @@ TEST(Kernels, MatmatEqualsMatvecBitForBit) {
     ASSERT_EQ(0, std::memcmp(one.data(), many.data(), one.size() * sizeof(float))) << "bf16, cols=" << cols;
   }
 }
+
+// ---------------------------------------------------------------- slice preprocessing
+TEST(Kernels, SlicePreprocessMatchesReference) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
+  std::mt19937 g(21);
+  std::normal_distribution<float> nd(3.f, 2.f);
+  struct Case { int rows, cols; long stride; };
+  for (const Case& c : {Case{128, 128, 128}, Case{64, 64, 80}, Case{37, 53, 53}, Case{5, 3, 7}}) {
+    std::vector<float> src(size_t(c.rows) * c.stride + 16);
+    for (float& v : src) v = nd(g);
+    std::vector<float> ref(size_t(c.rows) * c.cols, NAN), opt(size_t(c.rows) * c.cols, NAN);
+    bool zr = true, zo = true;
+    ASSERT_EQ(slice_copy_check_f32_ref(src.data(), c.rows, c.cols, c.stride, ref.data(), &zr), -1);
+    ASSERT_EQ(slice_copy_check_f32_avx512(src.data(), c.rows, c.cols, c.stride, opt.data(), &zo), -1);
+    ASSERT_EQ(ref, opt);
+    EXPECT_FALSE(zr);
+    EXPECT_FALSE(zo);
+    double mr, sr, mo, so;
+    mean_sd_f64_ref(ref.data(), ref.size(), &mr, &sr);
+    mean_sd_f64_avx512(opt.data(), opt.size(), &mo, &so);
+    EXPECT_EQ(mr, mo) << "same partial sums in the same order";
+    EXPECT_NEAR(so, sr, 1e-12 * sr);
+    std::vector<float> wr = ref, wo = opt;
+    whiten_f32_ref(wr.data(), wr.size(), float(mr), float(1.0 / sr));
+    whiten_f32_avx512(wo.data(), wo.size(), float(mr), float(1.0 / sr));
+    EXPECT_EQ(wr, wo);
+    // Non-finite pixels, wherever they are, are reported at their first position.
+    for (float badv : {NAN, INFINITY, -INFINITY}) {
+      for (size_t at : {size_t(0), ref.size() / 2 + 1, ref.size() - 1}) {
+        std::vector<float> s2 = src;
+        const int r = int(at / c.cols), col = int(at % c.cols);
+        s2[size_t(r) * c.stride + col] = badv;
+        if (at + 7 < ref.size()) s2[size_t((at + 7) / c.cols) * c.stride + (at + 7) % c.cols] = NAN;  // a later one
+        EXPECT_EQ(slice_copy_check_f32_ref(s2.data(), c.rows, c.cols, c.stride, ref.data(), &zr), long(at));
+        EXPECT_EQ(slice_copy_check_f32_avx512(s2.data(), c.rows, c.cols, c.stride, opt.data(), &zo), long(at));
+      }
+    }
+    // All zero, including negative zeros; a single tiny value is not zero.
+    std::vector<float> zeros(src.size(), 0.f);
+    zeros[1] = -0.f;
+    EXPECT_EQ(slice_copy_check_f32_avx512(zeros.data(), c.rows, c.cols, c.stride, opt.data(), &zo), -1);
+    EXPECT_TRUE(zo);
+    zeros[size_t(c.rows - 1) * c.stride + c.cols - 1] = 1e-30f;
+    EXPECT_EQ(slice_copy_check_f32_avx512(zeros.data(), c.rows, c.cols, c.stride, opt.data(), &zo), -1);
+    EXPECT_FALSE(zo);
+  }
+}
