@@ -88,6 +88,18 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
     }
     act = std::max(act, size_t(S.out_channels) * b.out_h * b.out_w);
   }
+  // A Winograd block without padding reads the previous unpooled direct block's wide rows in
+  // place (fp32; bf16 needs its input as pairs): its kernel takes any row stride and reads only
+  // its Hp x Wp extent, so the copy between them goes (paper blocks 1 -> 2: 16 us per slice).
+  for (size_t i = 1; i < model.blocks.size(); ++i) {
+    const ConvBlockW& b = model.blocks[i];
+    const ConvBlockW& prev = model.blocks[i - 1];
+    const auto& S = b.run_shape;
+    if (p.bf16 || !b.winograd || !prev.direct || prev.pool) continue;
+    const kernels::DirectGeom g = kernels::conv2d_direct_geom(S);
+    if (S.pad_top == 0 && S.pad_left == 0 && g.Hp == S.in_h && g.Wp == S.in_w && p.block[i - 1].out.row >= g.Wp)
+      p.block[i].in = p.block[i - 1].out;
+  }
   act += kernels::kConvDirectSlack;  // a direct block may read past its last plane
   size_t off = 0;
   auto take = [&](size_t n) {
@@ -261,8 +273,8 @@ void Session::conv_block(int bi, const void* in, float* dst, const kernels::Stri
         kernels::conv2d_wino_bf16_avx512(S, static_cast<const uint32_t*>(in), b.packed_bf16.data(), b.bias.data(),
                                          b.slope.data(), dst, pooled, tile, i0, i1);
       else
-        kernels::conv2d_wino_f32_avx512(S, cur, b.packed.data(), b.bias.data(), b.slope.data(), dst, pooled, tile, i0,
-                                        i1);
+        kernels::conv2d_wino_f32_avx512(S, cur, plan.block[bi].in.row, plan.block[bi].in.plane, b.packed.data(),
+                                        b.bias.data(), b.slope.data(), dst, pooled, tile, i0, i1);
     });
     return;
   }

@@ -22,13 +22,14 @@ namespace dpmt::kernels {
 
 namespace {
 // Input transform of one run: V[ci][xi][lane ..] for the patches of tiles (ty, tx0 .. tx0 + n).
-void input_transform(const DirectGeom& g, const float* x, int ty, int tx0, int n, int lane, float* V, int ci_begin,
-                     int ci_end) {
+// The input's rows are in_row floats apart and its channels in_plane; g gives its padded extent.
+void input_transform(const DirectGeom& g, int in_row, size_t in_plane, const float* x, int ty, int tx0, int n,
+                     int lane, float* V, int ci_begin, int ci_end) {
   const int c0 = 2 * tx0;
   const PatchRow row_of(g.Wp - c0);
   const __mmask16 mv = mask16(n);
   for (int ci = ci_begin; ci < ci_end; ++ci) {
-    const float* xc = x + size_t(ci) * g.in_plane + c0;
+    const float* xc = x + size_t(ci) * in_plane + c0;
     __m512 h[4][4];
     for (int r = 0; r < 4; ++r) {
       if (2 * ty + r >= g.Hp) {  // below the padded input (an odd-height output's last tile row)
@@ -36,7 +37,7 @@ void input_transform(const DirectGeom& g, const float* x, int ty, int tx0, int n
         continue;
       }
       __m512 d[4];
-      row_of.load(xc + size_t(2 * ty + r) * g.Wp, d);
+      row_of.load(xc + size_t(2 * ty + r) * in_row, d);
       wino_bt_row(d, h[r]);
     }
     __m512 v[kWinoXi];
@@ -144,9 +145,9 @@ int conv2d_wino_work_items(const ConvShape& s, bool pooled) {
   return w.blocks * w.chunks;
 }
 
-void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
-                            const float* slope, float* y, const Strided* pool, float* scratch, int item_begin,
-                            int item_end) {
+void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, int in_row, size_t in_plane, const float* packed,
+                            const float* bias, const float* slope, float* y, const Strided* pool, float* scratch,
+                            int item_begin, int item_end) {
   const WinoGeom w = wino_geom(s, pool != nullptr);
   const DirectGeom g = conv2d_direct_geom(s);
   const int np = panels_of(s), per_chunk = (np + w.chunks - 1) / w.chunks, cin = s.in_channels;
@@ -156,7 +157,7 @@ void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, const float* pac
   for (int item = item_begin; item < item_end; ++item) {
     const int block = item / w.chunks, chunk = item % w.chunks;
     for_block_runs(w, block, [&](int ty, int tx0, int n, int lane) {
-      input_transform(g, x, ty, tx0, n, lane, V, 0, cin);
+      input_transform(g, in_row, in_plane, x, ty, tx0, n, lane, V, 0, cin);
     });
     const int pn_end = imin(np, (chunk + 1) * per_chunk);
     for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
@@ -213,7 +214,7 @@ void conv2d_wino_cv_input_f32_avx512(const ConvShape& s, const float* x, bool po
   const WinoGeom w = wino_geom(s, pooled);
   const DirectGeom g = conv2d_direct_geom(s);
   for_block_runs(w, 0, [&](int ty, int tx0, int n, int lane) {
-    input_transform(g, x, ty, tx0, n, lane, V, ci_begin, ci_end);
+    input_transform(g, g.Wp, g.in_plane, x, ty, tx0, n, lane, V, ci_begin, ci_end);
   });
 }
 

@@ -131,9 +131,12 @@ size_t conv2d_wino_packed_weight_floats(const ConvShape& s);
 void conv2d_wino_pack_weights(const ConvShape& s, const float* weight, float* packed);
 size_t conv2d_wino_scratch_floats(const ConvShape& s);
 int conv2d_wino_work_items(const ConvShape& s, bool pooled);
-void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
-                            const float* slope, float* y, const Strided* pool, float* scratch, int item_begin,
-                            int item_end);
+// in_row, in_plane: the input's row and channel strides, conv2d_direct_geom's Wp and in_plane
+// for its own padded buffer, or larger (another layout read in place: the previous block's
+// wide rows); only the padded extent (Hp x Wp) is read.
+void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, int in_row, size_t in_plane, const float* packed,
+                            const float* bias, const float* slope, float* y, const Strided* pool, float* scratch,
+                            int item_begin, int item_end);
 
 // Layers of few tiles (at most 24, e.g. the paper's block 5: 3 x 3 tiles under its pool) run a
 // channel-vector variant: output channels in chunks of 32 along the vector lanes and the tiles

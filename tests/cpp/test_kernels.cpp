@@ -454,15 +454,15 @@ TEST(Kernels, WinogradConvMatchesReference) {
       std::vector<float> scratch(conv2d_wino_scratch_floats(s), NAN);
       std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
       run(conv2d_wino_work_items(s, false), 3, [&](int i0, int i1) {
-        conv2d_wino_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), nullptr, scratch.data(),
-                               i0, i1);
+        conv2d_wino_f32_avx512(s, xp.data(), geom.Wp, geom.in_plane, packed.data(), b.data(), sl.data(), wide.data(),
+                               nullptr, scratch.data(), i0, i1);
       });
       expect_wide_matches(s, wide, ref, "fp32 winograd");
       if (ph > 0 && pw > 0) {
         std::vector<float> pooled(size_t(s.out_channels) * pl.plane + 64, NAN);
         run(conv2d_wino_work_items(s, true), 2, [&](int i0, int i1) {
-          conv2d_wino_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), pooled.data(), &pl, scratch.data(),
-                                 i0, i1);
+          conv2d_wino_f32_avx512(s, xp.data(), geom.Wp, geom.in_plane, packed.data(), b.data(), sl.data(),
+                                 pooled.data(), &pl, scratch.data(), i0, i1);
         });
         expect_pooled_matches(s, pooled, pl, ref, "fp32 winograd, fused pool");
       }
