@@ -458,6 +458,24 @@ TEST(Kernels, WinogradConvMatchesReference) {
                                nullptr, scratch.data(), i0, i1);
       });
       expect_wide_matches(s, wide, ref, "fp32 winograd");
+      // The same input in a wider layout (rows 3 floats longer, a larger plane, junk around the
+      // padded extent), as when a block reads the previous block's wide rows in place: the
+      // same bits.
+      const int row2 = geom.Wp + 3;
+      const size_t plane2 = size_t(geom.Hp + 1) * row2 + 5;
+      std::vector<float> x2(size_t(s.in_channels) * plane2 + 64, 1e30f);
+      for (int ci = 0; ci < s.in_channels; ++ci)
+        for (int r = 0; r < geom.Hp; ++r)
+          for (int q = 0; q < geom.Wp; ++q) x2[ci * plane2 + size_t(r) * row2 + q] = xp[ci * geom.in_plane + size_t(r) * geom.Wp + q];
+      std::vector<float> wide2(wide.size(), NAN);
+      run(conv2d_wino_work_items(s, false), 2, [&](int i0, int i1) {
+        conv2d_wino_f32_avx512(s, x2.data(), row2, plane2, packed.data(), b.data(), sl.data(), wide2.data(), nullptr,
+                               scratch.data(), i0, i1);
+      });
+      for (size_t i = 0; i < wide.size(); ++i)
+        if (!std::isnan(wide[i])) {
+          ASSERT_EQ(wide2[i], wide[i]) << "fp32 winograd with a wider input layout, element " << i;
+        }
       if (ph > 0 && pw > 0) {
         std::vector<float> pooled(size_t(s.out_channels) * pl.plane + 64, NAN);
         run(conv2d_wino_work_items(s, true), 2, [&](int i0, int i1) {
