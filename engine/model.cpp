@@ -377,18 +377,23 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
       const std::vector<float>& W = b.phase ? phase_w : b.weight;
       b.direct = prefer_direct(S);  // always true for a phase split
       b.channel_major = !b.direct && !only_tiles && kernels::conv2d_cm_applicable(S);
-      b.packed.resize(b.channel_major ? kernels::conv2d_cm_packed_weight_floats(S)
-                                      : kernels::conv2d_packed_weight_floats(S));
-      (b.channel_major ? kernels::conv2d_cm_pack_weights : kernels::conv2d_pack_weights)(S, W.data(),
-                                                                                        b.packed.data());
-      if (b.direct && !b.phase && allow_winograd && kernels::conv2d_wino_preferred(S)) {
-        b.winograd = true;
-        b.packed.assign(kernels::conv2d_wino_packed_weight_floats(S), 0.f);
+      // Winograd on the direct layouts where it applies: tile blocks for layers of at least 32
+      // tiles, the channel-vector variant for fewer.
+      const bool wino_ok = b.direct && !b.phase && allow_winograd;
+      b.winograd = wino_ok && kernels::conv2d_wino_preferred(S);
+      b.winograd_cv = wino_ok && !b.winograd && kernels::conv2d_wino_cv_applicable(S);
+      // fp32 weights in the layout of the kernel that runs
+      if (b.winograd) {
+        b.packed.resize(kernels::conv2d_wino_packed_weight_floats(S));
         kernels::conv2d_wino_pack_weights(S, W.data(), b.packed.data());
-      } else if (b.direct && !b.phase && allow_winograd && kernels::conv2d_wino_cv_applicable(S)) {
-        b.winograd_cv = true;
-        b.packed.assign(kernels::conv2d_wino_cv_packed_weight_floats(S), 0.f);
+      } else if (b.winograd_cv) {
+        b.packed.resize(kernels::conv2d_wino_cv_packed_weight_floats(S));
         kernels::conv2d_wino_cv_pack_weights(S, W.data(), b.packed.data());
+      } else {
+        b.packed.resize(b.channel_major ? kernels::conv2d_cm_packed_weight_floats(S)
+                                        : kernels::conv2d_packed_weight_floats(S));
+        (b.channel_major ? kernels::conv2d_cm_pack_weights : kernels::conv2d_pack_weights)(S, W.data(),
+                                                                                          b.packed.data());
       }
       if (!model->bf16) continue;
       if (b.winograd) {
@@ -450,27 +455,17 @@ size_t Model::max_activation_floats() const {
   return m;
 }
 
-size_t Model::conv_scratch_floats() const {
+size_t Model::conv_scratch_floats(bool bf16) const {
   size_t m = 0;
-  for (const ConvBlockW& b : blocks)
+  for (const ConvBlockW& b : blocks) {
+    const auto& S = b.run_shape;
     if (b.winograd)
-      m = std::max(m, kernels::conv2d_wino_scratch_floats(b.run_shape));
+      m = std::max(m, bf16 ? kernels::conv2d_wino_bf16_scratch_floats(S) : kernels::conv2d_wino_scratch_floats(S));
     else if (b.winograd_cv)
-      m = std::max(m, kernels::conv2d_wino_cv_scratch_floats(b.run_shape));
-    else if (!b.channel_major && !b.direct)
-      m = std::max(m, kernels::conv2d_f32_avx512_scratch_floats(b.shape));
-  return m;
-}
-
-size_t Model::conv_bf16_scratch_floats() const {
-  size_t m = 0;
-  for (const ConvBlockW& b : blocks)
-    if (b.winograd)
-      m = std::max(m, kernels::conv2d_wino_bf16_scratch_floats(b.run_shape));
-    else if (b.winograd_cv)
-      m = std::max(m, kernels::conv2d_wino_cv_scratch_floats(b.run_shape));
-    else if (!b.channel_major && !b.direct)
-      m = std::max(m, kernels::conv2d_bf16_scratch_floats(b.shape));
+      m = std::max(m, kernels::conv2d_wino_cv_scratch_floats(S));
+    else if (!b.channel_major && !b.direct)  // the bf16 tile holds the fp32 one too
+      m = std::max(m, bf16 ? kernels::conv2d_bf16_scratch_floats(S) : kernels::conv2d_f32_avx512_scratch_floats(S));
+  }
   return m;
 }
 

@@ -109,9 +109,9 @@ struct Model {
   int64_t encoder_step_macs() const;
   int64_t decoder_step_macs() const;
   size_t max_activation_floats() const;
-  size_t conv_scratch_floats() const;  // per thread, pixel-tile path
+  // Per-thread scratch of a session of that precision (pixel-tile and Winograd kernels).
+  size_t conv_scratch_floats(bool bf16) const;
   size_t conv_col_floats() const;      // shared, channel-major path
-  size_t conv_bf16_scratch_floats() const;  // per thread, bf16 pixel-tile path
   size_t conv_bf16_col_words() const;       // shared, bf16 channel-major path
 };
 

@@ -122,9 +122,8 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   p.canvas = take(S2);
   p.act0 = take(act);
   p.act1 = take(act);
-  // one im2col tile per thread
-  p.scratch_per_thread = align_floats(p.bf16 ? std::max(model.conv_scratch_floats(), model.conv_bf16_scratch_floats())
-                                             : model.conv_scratch_floats());
+  // per-thread conv scratch: an im2col tile or the Winograd transforms
+  p.scratch_per_thread = align_floats(model.conv_scratch_floats(p.bf16));
   p.scratch = take(p.scratch_per_thread * size_t(p.threads));
   // Batched last block for run_window: channel-major, fed a compact input (the rule that picks
   // channel-major already needs few pixels, so the window's im2col stays small).
@@ -693,10 +692,10 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
   const int S = model.input_size;
   const size_t S2 = size_t(S) * S;
   const float d = model.fov_mm / float(S);
-  // The common case (canvas-sized, the model's pixel spacing, contiguous rows): checked and
-  // copied onto the canvas in one pass.
-  const bool direct = sl.size_a == S && sl.size_b == S && sl.spacing_a_mm == d && sl.spacing_b_mm == d &&
-                      sl.stride_b == 1;
+  const bool canvas_sized = sl.size_a == S && sl.size_b == S && sl.spacing_a_mm == d && sl.spacing_b_mm == d;
+  // The common case (canvas-sized with contiguous rows): checked and copied onto the canvas in
+  // one pass.
+  const bool direct = canvas_sized && sl.stride_b == 1;
   bool all_zero = true;
   if (direct) {
     const long bad = model.avx512 ? kernels::slice_copy_check_f32_avx512(sl.pixels, S, S, sl.stride_a, canvas, &all_zero)
@@ -718,12 +717,10 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
     std::memset(canvas, 0, S2 * sizeof(float));
     return DPMT_OK;
   }
-  if (direct) {
-    // copied above
-  } else if (sl.size_a == S && sl.size_b == S && sl.spacing_a_mm == d && sl.spacing_b_mm == d) {
+  if (canvas_sized && !direct) {
     for (int a = 0; a < S; ++a)
       for (int b = 0; b < S; ++b) canvas[a * S + b] = sl.pixels[a * sl.stride_a + b * sl.stride_b];
-  } else {
+  } else if (!canvas_sized) {
     // Bilinear resampling onto the canvas, both centred on the brain centre; zero outside.
     auto px = [&](int a, int b) -> float {
       if (a < 0 || b < 0 || a >= sl.size_a || b >= sl.size_b) return 0.f;

@@ -12,8 +12,6 @@
 // AVX-512F; called only after cpu_has_avx512(). See kernels.h for the layouts.
 #include <immintrin.h>
 
-#include <utility>
-
 #include "avx512_inline.h"
 #include "kernels.h"
 #include "winograd_inline.h"
@@ -47,66 +45,14 @@ void input_transform(const DirectGeom& g, int in_row, size_t in_plane, const flo
   }
 }
 
-// M[xi][r][32] = sum_ci U[xi][ci][r] * V[ci][xi][32] for one panel (U: this panel's weights).
-void products(int cin, const float* V, const float* U, float* M) {
-  for (int xi = 0; xi < kWinoXi; ++xi) {
-    __m512 acc[kConvPanelRows][2];
-    for (int r = 0; r < kConvPanelRows; ++r) acc[r][0] = acc[r][1] = _mm512_setzero_ps();
-    const float* v = V + size_t(xi) * kWinoTiles;
-    const float* u = U + size_t(xi) * cin * kConvPanelRows;
-    for (int ci = 0; ci < cin; ++ci) {
-      const __m512 v0 = _mm512_loadu_ps(v), v1 = _mm512_loadu_ps(v + 16);
-#pragma GCC unroll 8
-      for (int r = 0; r < kConvPanelRows; ++r) {
-        const __m512 w = _mm512_set1_ps(u[r]);
-        acc[r][0] = _mm512_fmadd_ps(w, v0, acc[r][0]);
-        acc[r][1] = _mm512_fmadd_ps(w, v1, acc[r][1]);
-      }
-      v += kWinoVStride;
-      u += kConvPanelRows;
-    }
-    float* m = M + size_t(xi) * kConvPanelRows * kWinoTiles;
-    for (int r = 0; r < kConvPanelRows; ++r) {
-      _mm512_storeu_ps(m + r * kWinoTiles, acc[r][0]);
-      _mm512_storeu_ps(m + r * kWinoTiles + 16, acc[r][1]);
-    }
-  }
-}
-
-// Channel-vector products for a layer of few tiles (T <= kWinoCvMaxTiles, one block): output
-// channels along the lanes, tiles broadcast. M[xi][t][32] = sum_ci V[ci][xi][t] * U[xi][ci][32]
-// for NT tiles from t0 and the 32 channels of one chunk (U: the chunk's weights).
-template <int NT>
-void products_cv(int cin, const float* V, int t0, const float* U, float* M) {
-  for (int xi = 0; xi < kWinoXi; ++xi) {
-    __m512 acc[NT][2];
-    for (int t = 0; t < NT; ++t) acc[t][0] = acc[t][1] = _mm512_setzero_ps();
-    const float* v = V + size_t(xi) * kWinoTiles + t0;
-    const float* u = U + size_t(xi) * cin * kWinoCvChannels;
-    for (int ci = 0; ci < cin; ++ci) {
-      const __m512 u0 = _mm512_loadu_ps(u), u1 = _mm512_loadu_ps(u + 16);
-#pragma GCC unroll 12
-      for (int t = 0; t < NT; ++t) {
-        const __m512 b = _mm512_set1_ps(v[t]);
-        acc[t][0] = _mm512_fmadd_ps(b, u0, acc[t][0]);
-        acc[t][1] = _mm512_fmadd_ps(b, u1, acc[t][1]);
-      }
-      v += kWinoVStride;
-      u += kWinoCvChannels;
-    }
-    float* m = M + (size_t(xi) * kWinoCvMaxTiles + t0) * kWinoCvChannels;
-    for (int t = 0; t < NT; ++t) {
-      _mm512_storeu_ps(m + t * kWinoCvChannels, acc[t][0]);
-      _mm512_storeu_ps(m + t * kWinoCvChannels + 16, acc[t][1]);
-    }
-  }
-}
-
-template <int... NT>
-void products_cv_n(int nt, int cin, const float* V, int t0, const float* U, float* M,
-                   std::integer_sequence<int, NT...>) {
-  ((nt == NT + 1 ? products_cv<NT + 1>(cin, V, t0, U, M) : void()), ...);
-}
+// fp32 arithmetic of the products (winograd_inline.h): one FMA per element.
+struct F32 {
+  using E = float;
+  using V = __m512;
+  static V load(const float* p) { return _mm512_loadu_ps(p); }
+  static V bcast(float e) { return _mm512_set1_ps(e); }
+  static __m512 fma(__m512 acc, V b, V a) { return _mm512_fmadd_ps(a, b, acc); }
+};
 }  // namespace
 
 bool conv2d_wino_applicable(const ConvShape& s) {
@@ -150,20 +96,19 @@ void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, int in_row, size
                             int item_begin, int item_end) {
   const WinoGeom w = wino_geom(s, pool != nullptr);
   const DirectGeom g = conv2d_direct_geom(s);
-  const int np = panels_of(s), per_chunk = (np + w.chunks - 1) / w.chunks, cin = s.in_channels;
+  const int cin = s.in_channels;
   const size_t plane = pool ? pool->plane : g.out_plane, xs = size_t(kConvPanelRows) * kWinoTiles;
   float* V = scratch;
   float* M = scratch + kWinoVStride * cin;
-  for (int item = item_begin; item < item_end; ++item) {
-    const int block = item / w.chunks, chunk = item % w.chunks;
-    for_block_runs(w, block, [&](int ty, int tx0, int n, int lane) {
-      input_transform(g, in_row, in_plane, x, ty, tx0, n, lane, V, 0, cin);
-    });
-    const int pn_end = imin(np, (chunk + 1) * per_chunk);
-    for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
-      products(cin, V, packed + size_t(pn) * kWinoXi * cin * kConvPanelRows, M);
-      const int n0 = pn * kConvPanelRows, rows = imin(kConvPanelRows, s.out_channels - n0);
-      for_block_runs(w, block, [&](int ty, int tx0, int n, int lane) {
+  for_wino_items(
+      s, w, item_begin, item_end,
+      [&](int block) {
+        for_block_runs(w, block, [&](int ty, int tx0, int n, int lane) {
+          input_transform(g, in_row, in_plane, x, ty, tx0, n, lane, V, 0, cin);
+        });
+      },
+      [&](int pn) { wino_products<F32>(cin, V, packed + size_t(pn) * kWinoXi * cin * kConvPanelRows, M); },
+      [&](int n0, int rows, int ty, int tx0, int n, int lane) {
         for (int r = 0; r < rows; ++r) {
           __m512 out[2][2];
           // M's lanes past the run may lie past the scratch: masked
@@ -172,8 +117,6 @@ void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, int in_row, size
           wino_store_f32(s, g, pool, out, y + size_t(n0 + r) * plane, ty, tx0, n);
         }
       });
-    }
-  }
 }
 
 }  // namespace dpmt::kernels
@@ -225,32 +168,15 @@ void conv2d_wino_cv_f32_avx512(const ConvShape& s, const float* V, const float* 
   const DirectGeom g = conv2d_direct_geom(s);
   const int cin = s.in_channels;
   const size_t plane = pool ? pool->plane : g.out_plane;
-  const __m512i lanes = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
-  const __m512i vplane = _mm512_mullo_epi32(lanes, _mm512_set1_epi32(int(plane)));
-  float* M = scratch;
-  const size_t xs = size_t(kWinoCvMaxTiles) * kWinoCvChannels;  // between M's planes
-  for (int chunk = item_begin; chunk < item_end; ++chunk) {
-    const float* U = packed + size_t(chunk) * kWinoXi * cin * kWinoCvChannels;
-    for (int t0 = 0; t0 < w.T; t0 += 12)
-      products_cv_n(imin(12, w.T - t0), cin, V, t0, U, M, std::make_integer_sequence<int, 12>{});
-    for (int t = 0; t < w.T; ++t) {
-      const int ty = t / w.TW, tx = t % w.TW;
-      for (int k = 0; k < kWinoCvChannels / 16; ++k) {
-        const int c0 = chunk * kWinoCvChannels + 16 * k;
-        __m512 out[2][2];
-        wino_outputs(M + size_t(t) * kWinoCvChannels + 16 * k, xs, __mmask16(0xFFFF), _mm512_loadu_ps(bias + c0),
-                     _mm512_loadu_ps(slope + c0), out);
-        float* yc = y + size_t(c0) * plane;
-        if (pool) {
-          _mm512_i32scatter_ps(yc + pool->offset + size_t(ty) * pool->row + tx, vplane, wino_pool(out), 4);
-          continue;
-        }
-        for (int a = 0; a < 2 && 2 * ty + a < s.out_h; ++a)
-          for (int b = 0; b < 2 && 2 * tx + b < s.out_w; ++b)
-            _mm512_i32scatter_ps(yc + size_t(2 * ty + a) * g.Wp + 2 * tx + b, vplane, out[a][b], 4);
-      }
-    }
-  }
+  const __m512i vplane = lane_offsets(plane);
+  for_wino_cv_chunks(
+      w, packed, size_t(kWinoXi) * cin * kWinoCvChannels, bias, slope, scratch, item_begin, item_end,
+      [&](const float* U, int t0, int nt) {
+        wino_products_cv_n<F32>(nt, cin, V, t0, U, scratch, std::make_integer_sequence<int, 12>{});
+      },
+      [&](int c0, int ty, int tx, const __m512 (&out)[2][2]) {
+        wino_cv_store_f32(s, g, pool, vplane, y + size_t(c0) * plane, ty, tx, out);
+      });
 }
 
 }  // namespace dpmt::kernels

@@ -11,8 +11,6 @@
 // only after cpu_has_avx512_bf16().
 #include <immintrin.h>
 
-#include <utility>
-
 #include "avx512_bf16_inline.h"
 #include "avx512_inline.h"
 #include "bf16_scalar.h"
@@ -57,64 +55,15 @@ void input_transform_pairs(const DirectGeom& g, const uint32_t* x, int ty, int t
   }
 }
 
-// M[xi][r][32] = sum over pairs of U[xi][cp][r] . V[cp][xi][32] (two channels per vdpbf16ps).
-void products_bf16(int cpairs, const uint32_t* V, const uint32_t* U, float* M) {
-  for (int xi = 0; xi < kWinoXi; ++xi) {
-    __m512 acc[kConvPanelRows][2];
-    for (int r = 0; r < kConvPanelRows; ++r) acc[r][0] = acc[r][1] = _mm512_setzero_ps();
-    const uint32_t* v = V + size_t(xi) * kWinoTiles;
-    const uint32_t* u = U + size_t(xi) * cpairs * kConvPanelRows;
-    for (int cp = 0; cp < cpairs; ++cp) {
-      const __m512bh v0 = (__m512bh)_mm512_loadu_si512(v), v1 = (__m512bh)_mm512_loadu_si512(v + 16);
-#pragma GCC unroll 8
-      for (int r = 0; r < kConvPanelRows; ++r) {
-        const __m512bh w = (__m512bh)_mm512_set1_epi32(int(u[r]));
-        acc[r][0] = _mm512_dpbf16_ps(acc[r][0], v0, w);
-        acc[r][1] = _mm512_dpbf16_ps(acc[r][1], v1, w);
-      }
-      v += kWinoVStride;
-      u += kConvPanelRows;
-    }
-    float* m = M + size_t(xi) * kConvPanelRows * kWinoTiles;
-    for (int r = 0; r < kConvPanelRows; ++r) {
-      _mm512_storeu_ps(m + r * kWinoTiles, acc[r][0]);
-      _mm512_storeu_ps(m + r * kWinoTiles + 16, acc[r][1]);
-    }
-  }
-}
-
-// Channel-vector products (few tiles): lanes = output channels, a tile's pair word broadcast.
-template <int NT>
-void products_cv_bf16(int cpairs, const uint32_t* V, int t0, const uint32_t* U, float* M) {
-  for (int xi = 0; xi < kWinoXi; ++xi) {
-    __m512 acc[NT][2];
-    for (int t = 0; t < NT; ++t) acc[t][0] = acc[t][1] = _mm512_setzero_ps();
-    const uint32_t* v = V + size_t(xi) * kWinoTiles + t0;
-    const uint32_t* u = U + size_t(xi) * cpairs * kWinoCvChannels;
-    for (int cp = 0; cp < cpairs; ++cp) {
-      const __m512bh u0 = (__m512bh)_mm512_loadu_si512(u), u1 = (__m512bh)_mm512_loadu_si512(u + 16);
-#pragma GCC unroll 12
-      for (int t = 0; t < NT; ++t) {
-        const __m512bh b = (__m512bh)_mm512_set1_epi32(int(v[t]));
-        acc[t][0] = _mm512_dpbf16_ps(acc[t][0], u0, b);
-        acc[t][1] = _mm512_dpbf16_ps(acc[t][1], u1, b);
-      }
-      v += kWinoVStride;
-      u += kWinoCvChannels;
-    }
-    float* m = M + (size_t(xi) * kWinoCvMaxTiles + t0) * kWinoCvChannels;
-    for (int t = 0; t < NT; ++t) {
-      _mm512_storeu_ps(m + t * kWinoCvChannels, acc[t][0]);
-      _mm512_storeu_ps(m + t * kWinoCvChannels + 16, acc[t][1]);
-    }
-  }
-}
-
-template <int... NT>
-void products_cv_bf16_n(int nt, int cpairs, const uint32_t* V, int t0, const uint32_t* U, float* M,
-                        std::integer_sequence<int, NT...>) {
-  ((nt == NT + 1 ? products_cv_bf16<NT + 1>(cpairs, V, t0, U, M) : void()), ...);
-}
+// bf16 arithmetic of the products (winograd_inline.h): each element a pair word, one
+// vdpbf16ps multiplies two channels and adds both products.
+struct Bf16 {
+  using E = uint32_t;
+  using V = __m512bh;
+  static V load(const uint32_t* p) { return (__m512bh)_mm512_loadu_si512(p); }
+  static V bcast(uint32_t e) { return (__m512bh)_mm512_set1_epi32(int(e)); }
+  static __m512 fma(__m512 acc, V b, V a) { return _mm512_dpbf16_ps(acc, b, a); }
+};
 }  // namespace
 
 size_t conv2d_wino_bf16_packed_weight_words(const ConvShape& s) {
@@ -150,19 +99,19 @@ void conv2d_wino_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32
                              int item_end) {
   const WinoGeom w = wino_geom(s, pool != nullptr);
   const DirectGeom g = conv2d_direct_geom(s);
-  const int np = panels_of(s), per_chunk = (np + w.chunks - 1) / w.chunks, cpairs = pairs_of(s.in_channels);
+  const int cpairs = pairs_of(s.in_channels);
   const size_t xs = size_t(kConvPanelRows) * kWinoTiles;
   uint32_t* V = reinterpret_cast<uint32_t*>(scratch);
   float* M = scratch + kWinoVStride * cpairs;
-  for (int item = item_begin; item < item_end; ++item) {
-    const int block = item / w.chunks, chunk = item % w.chunks;
-    for_block_runs(w, block,
-                   [&](int ty, int tx0, int n, int lane) { input_transform_pairs(g, x, ty, tx0, n, lane, V, 0, cpairs); });
-    const int pn_end = imin(np, (chunk + 1) * per_chunk);
-    for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
-      products_bf16(cpairs, V, packed + size_t(pn) * kWinoXi * cpairs * kConvPanelRows, M);
-      const int n0 = pn * kConvPanelRows, rows = imin(kConvPanelRows, s.out_channels - n0);
-      for_block_runs(w, block, [&](int ty, int tx0, int n, int lane) {
+  for_wino_items(
+      s, w, item_begin, item_end,
+      [&](int block) {
+        for_block_runs(w, block, [&](int ty, int tx0, int n, int lane) {
+          input_transform_pairs(g, x, ty, tx0, n, lane, V, 0, cpairs);
+        });
+      },
+      [&](int pn) { wino_products<Bf16>(cpairs, V, packed + size_t(pn) * kWinoXi * cpairs * kConvPanelRows, M); },
+      [&](int n0, int rows, int ty, int tx0, int n, int lane) {
         const __mmask16 mv = mask16(n);  // M's lanes past the run may lie past the scratch
         auto outputs = [&](int r, __m512 (&out)[2][2]) {
           wino_outputs(M + size_t(r) * kWinoTiles + lane, xs, mv, _mm512_set1_ps(bias[n0 + r]),
@@ -189,8 +138,6 @@ void conv2d_wino_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32
           wino_store_f32(s, g, pool, out, static_cast<float*>(y) + size_t(n0 + r) * plane, ty, tx0, n);
         }
       });
-    }
-  }
 }
 
 }  // namespace dpmt::kernels
@@ -233,39 +180,22 @@ void conv2d_wino_cv_bf16_avx512(const ConvShape& s, const uint32_t* V, const uin
   const DirectGeom g = conv2d_direct_geom(s);
   const int cpairs = pairs_of(s.in_channels);
   const size_t plane = pool ? pool->plane : g.out_plane;
-  const __m512i lanes = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
-  const __m512i vplane = _mm512_mullo_epi32(lanes, _mm512_set1_epi32(int(plane)));
-  const __m256i vpairs =  // pair k of 8 at k * plane
+  const __m512i vplane = lane_offsets(plane);
+  const __m256i vpairs =  // pair k of 8 at k * plane (a cast of vplane draws a GCC 12 warning)
       _mm256_mullo_epi32(_mm256_set_epi32(7, 6, 5, 4, 3, 2, 1, 0), _mm256_set1_epi32(int(plane)));
-  float* M = scratch;
-  const size_t xs = size_t(kWinoCvMaxTiles) * kWinoCvChannels;
-  for (int chunk = item_begin; chunk < item_end; ++chunk) {
-    const uint32_t* U = packed + size_t(chunk) * kWinoXi * cpairs * kWinoCvChannels;
-    for (int t0 = 0; t0 < w.T; t0 += 12)
-      products_cv_bf16_n(imin(12, w.T - t0), cpairs, V, t0, U, M, std::make_integer_sequence<int, 12>{});
-    for (int t = 0; t < w.T; ++t) {
-      const int ty = t / w.TW, tx = t % w.TW;
-      for (int k = 0; k < kWinoCvChannels / 16; ++k) {
-        const int c0 = chunk * kWinoCvChannels + 16 * k;
-        __m512 out[2][2];
-        wino_outputs(M + size_t(t) * kWinoCvChannels + 16 * k, xs, __mmask16(0xFFFF), _mm512_loadu_ps(bias + c0),
-                     _mm512_loadu_ps(slope + c0), out);
+  for_wino_cv_chunks(
+      w, packed, size_t(kWinoXi) * cpairs * kWinoCvChannels, bias, slope, scratch, item_begin, item_end,
+      [&](const uint32_t* U, int t0, int nt) {
+        wino_products_cv_n<Bf16>(nt, cpairs, V, t0, U, scratch, std::make_integer_sequence<int, 12>{});
+      },
+      [&](int c0, int ty, int tx, const __m512 (&out)[2][2]) {
         if (pool && pool->pairs) {  // 16 channels = 8 pair words (channels 2k, 2k + 1 adjacent)
           uint32_t* yw = static_cast<uint32_t*>(y) + size_t(c0 / 2) * plane + pool->offset + size_t(ty) * pool->row + tx;
           _mm256_i32scatter_epi32(reinterpret_cast<int*>(yw), vpairs, (__m256i)_mm512_cvtneps_pbh(wino_pool(out)), 4);
-          continue;
+          return;
         }
-        float* yc = static_cast<float*>(y) + size_t(c0) * plane;
-        if (pool) {
-          _mm512_i32scatter_ps(yc + pool->offset + size_t(ty) * pool->row + tx, vplane, wino_pool(out), 4);
-          continue;
-        }
-        for (int a = 0; a < 2 && 2 * ty + a < s.out_h; ++a)
-          for (int b = 0; b < 2 && 2 * tx + b < s.out_w; ++b)
-            _mm512_i32scatter_ps(yc + size_t(2 * ty + a) * g.Wp + 2 * tx + b, vplane, out[a][b], 4);
-      }
-    }
-  }
+        wino_cv_store_f32(s, g, pool, vplane, static_cast<float*>(y) + size_t(c0) * plane, ty, tx, out);
+      });
 }
 
 }  // namespace dpmt::kernels

@@ -11,6 +11,7 @@
 #include <immintrin.h>
 
 #include <cstddef>
+#include <utility>
 
 #include "avx512_inline.h"
 #include "kernels.h"
@@ -144,6 +145,120 @@ inline void wino_store_f32(const ConvShape& s, const DirectGeom& g, const Stride
     _mm512_mask_storeu_ps(dst, mlo, _mm512_permutex2var_ps(y[a][0], lo, y[a][1]));
     _mm512_mask_storeu_ps(dst + 16, mhi, _mm512_permutex2var_ps(y[a][0], hi, y[a][1]));
   }
+}
+
+// ---------------------------------------------------------------- the products
+// Both variants' products are one register tile: R accumulator pairs (32 lanes each) that
+// gain, at each of K steps, the broadcast element a[r] times the two vectors b[0..15],
+// b[16..31]; a advances a_step elements per step, b b_step. Ar is the arithmetic: fp32
+// (E = float, an FMA per element) or bf16 (E = uint32_t pair words, vdpbf16ps, two channels per
+// element), defined in the kernel file that may use its instructions. out[r * 32 ..] gets the
+// sums.
+template <class Ar, int R>
+inline void rank1_tile(int K, const typename Ar::E* a, size_t a_step, const typename Ar::E* b, size_t b_step,
+                       float* out) {
+  __m512 acc[R][2];
+  for (int r = 0; r < R; ++r) acc[r][0] = acc[r][1] = _mm512_setzero_ps();
+  for (int k = 0; k < K; ++k) {
+    const typename Ar::V b0 = Ar::load(b), b1 = Ar::load(b + 16);
+#pragma GCC unroll 12
+    for (int r = 0; r < R; ++r) {
+      const typename Ar::V w = Ar::bcast(a[r]);
+      acc[r][0] = Ar::fma(acc[r][0], b0, w);
+      acc[r][1] = Ar::fma(acc[r][1], b1, w);
+    }
+    a += a_step;
+    b += b_step;
+  }
+  for (int r = 0; r < R; ++r) {
+    _mm512_storeu_ps(out + r * 32, acc[r][0]);
+    _mm512_storeu_ps(out + r * 32 + 16, acc[r][1]);
+  }
+}
+
+// Tile blocks: M[xi][r][32] = sum_k U[xi][k][r] V[k][xi][32] for one panel of 8 output
+// channels (U: the panel's weights; k runs over channels, or channel pairs in bf16).
+template <class Ar>
+inline void wino_products(int K, const typename Ar::E* V, const typename Ar::E* U, float* M) {
+  for (int xi = 0; xi < kWinoXi; ++xi)
+    rank1_tile<Ar, kConvPanelRows>(K, U + size_t(xi) * K * kConvPanelRows, kConvPanelRows, V + size_t(xi) * kWinoTiles,
+                                   kWinoVStride, M + size_t(xi) * kConvPanelRows * kWinoTiles);
+}
+
+// Channel vectors: M[xi][t][32] = sum_k V[k][xi][t] U[xi][k][32] for nt <= 12 tiles from t0
+// (U: the weights of one chunk of 32 output channels).
+template <class Ar, int NT>
+inline void wino_products_cv(int K, const typename Ar::E* V, int t0, const typename Ar::E* U, float* M) {
+  for (int xi = 0; xi < kWinoXi; ++xi)
+    rank1_tile<Ar, NT>(K, V + size_t(xi) * kWinoTiles + t0, kWinoVStride, U + size_t(xi) * K * kWinoCvChannels,
+                       kWinoCvChannels, M + (size_t(xi) * kWinoCvMaxTiles + t0) * kWinoCvChannels);
+}
+template <class Ar, int... NT>
+inline void wino_products_cv_n(int nt, int K, const typename Ar::E* V, int t0, const typename Ar::E* U, float* M,
+                               std::integer_sequence<int, NT...>) {
+  ((nt == NT + 1 ? wino_products_cv<Ar, NT + 1>(K, V, t0, U, M) : void()), ...);
+}
+
+// ---------------------------------------------------------------- the work items
+// Tile blocks: for each item (block, chunk of output panels), transform(block) fills V, then
+// for each panel of the chunk products(pn) fills M and store(n0, rows, ty, tx0, n, lane) writes
+// the outputs of each run of the block for the panel's `rows` channels from n0.
+template <typename Transform, typename Products, typename Store>
+inline void for_wino_items(const ConvShape& s, const WinoGeom& w, int item_begin, int item_end,
+                           const Transform& transform, const Products& products, const Store& store) {
+  const int np = panels_of(s), per_chunk = (np + w.chunks - 1) / w.chunks;
+  for (int item = item_begin; item < item_end; ++item) {
+    const int block = item / w.chunks, chunk = item % w.chunks;
+    transform(block);
+    const int pn_end = imin(np, (chunk + 1) * per_chunk);
+    for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
+      products(pn);
+      const int n0 = pn * kConvPanelRows, rows = imin(kConvPanelRows, s.out_channels - n0);
+      for_block_runs(w, block, [&](int ty, int tx0, int n, int lane) { store(n0, rows, ty, tx0, n, lane); });
+    }
+  }
+}
+
+// Channel vectors: for each chunk of 32 output channels in [item_begin, item_end), products(U,
+// t0, nt) fills M for tiles t0 .. t0 + nt (U: the chunk's weights, chunk_elems apart), then
+// store(c0, ty, tx, out) writes each tile's outputs for 16 channels from c0 (bias and PReLU
+// applied).
+template <typename E, typename Products, typename Store>
+inline void for_wino_cv_chunks(const WinoGeom& w, const E* packed, size_t chunk_elems, const float* bias,
+                               const float* slope, float* M, int item_begin, int item_end, const Products& products,
+                               const Store& store) {
+  const size_t xs = size_t(kWinoCvMaxTiles) * kWinoCvChannels;  // between M's planes
+  for (int chunk = item_begin; chunk < item_end; ++chunk) {
+    const E* U = packed + size_t(chunk) * chunk_elems;
+    for (int t0 = 0; t0 < w.T; t0 += 12) products(U, t0, imin(12, w.T - t0));
+    for (int t = 0; t < w.T; ++t)
+      for (int k = 0; k < kWinoCvChannels / 16; ++k) {
+        const int c0 = chunk * kWinoCvChannels + 16 * k;
+        __m512 out[2][2];
+        wino_outputs(M + size_t(t) * kWinoCvChannels + 16 * k, xs, __mmask16(0xFFFF), _mm512_loadu_ps(bias + c0),
+                     _mm512_loadu_ps(slope + c0), out);
+        store(c0, t / w.TW, t % w.TW, out);
+      }
+  }
+}
+
+// Channel vectors' fp32 stores of 16 channels from yc (channel planes `plane` apart, vplane
+// their lane offsets): the pooled pixel, or the tile's valid outputs in the wide rows.
+inline void wino_cv_store_f32(const ConvShape& s, const DirectGeom& g, const Strided* pool, __m512i vplane,
+                              float* yc, int ty, int tx, const __m512 (&out)[2][2]) {
+  if (pool) {
+    _mm512_i32scatter_ps(yc + pool->offset + size_t(ty) * pool->row + tx, vplane, wino_pool(out), 4);
+    return;
+  }
+  for (int a = 0; a < 2 && 2 * ty + a < s.out_h; ++a)
+    for (int b = 0; b < 2 && 2 * tx + b < s.out_w; ++b)
+      _mm512_i32scatter_ps(yc + size_t(2 * ty + a) * g.Wp + 2 * tx + b, vplane, out[a][b], 4);
+}
+
+// Lane l's offset l * plane.
+inline __m512i lane_offsets(size_t plane) {
+  const __m512i lanes = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
+  return _mm512_mullo_epi32(lanes, _mm512_set1_epi32(int(plane)));
 }
 
 // U = G g G^T of one 3 x 3 kernel, in double: G = [1 0 0; 1/2 1/2 1/2; 1/2 -1/2 1/2; 0 0 1].

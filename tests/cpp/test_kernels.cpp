@@ -342,6 +342,16 @@ std::vector<float> padded_input(const ConvShape& s, const std::vector<float>& x)
   return xp;
 }
 
+// The same as bf16 channel pairs (the bf16 direct and Winograd kernels' input); zero slack.
+std::vector<uint32_t> padded_pairs_input(const ConvShape& s, const std::vector<float>& x) {
+  const DirectGeom g = conv2d_direct_geom(s);
+  std::vector<uint32_t> xb(size_t((s.in_channels + 1) / 2) * g.in_plane + kConvDirectSlack, 0u);
+  Strided src{s.in_w, size_t(s.in_h) * s.in_w, 0, false};
+  Strided dst{g.Wp, g.in_plane, size_t(s.pad_top) * g.Wp + s.pad_left, true};
+  relayout_f32_ref(s.in_channels, s.in_h, s.in_w, false, x.data(), src, xb.data(), dst, 0, s.in_channels);
+  return xb;
+}
+
 // Valid outputs of a wide result equal the reference; the plane tails are never written.
 void expect_wide_matches(const ConvShape& s, const std::vector<float>& wide, const std::vector<float>& ref,
                          const char* what) {
@@ -599,10 +609,7 @@ TEST(Kernels, Bf16WinogradConvMatchesRoundedModel) {
     const std::vector<float> model = wino_bf16_model(s, d), exact = reference_conv(s, d);
     const DirectGeom geom = conv2d_direct_geom(s);
     const int C2 = (s.in_channels + 1) / 2;
-    std::vector<uint32_t> xb(size_t(C2) * geom.in_plane + kConvDirectSlack, 0u);
-    Strided src{s.in_w, size_t(s.in_h) * s.in_w, 0, false};
-    Strided dst{geom.Wp, geom.in_plane, size_t(s.pad_top) * geom.Wp + s.pad_left, true};
-    relayout_f32_avx512(s.in_channels, s.in_h, s.in_w, false, x.data(), src, xb.data(), dst, 0, s.in_channels);
+    const std::vector<uint32_t> xb = padded_pairs_input(s, x);
     std::vector<uint32_t> packed(conv2d_wino_bf16_packed_weight_words(s));
     conv2d_wino_bf16_pack_weights(s, w.data(), packed.data());
     std::vector<float> scratch(conv2d_wino_bf16_scratch_floats(s), NAN);
@@ -692,11 +699,7 @@ TEST(Kernels, Bf16DirectConvMatchesRoundedReference) {
     const auto& [x, w, b, sl] = d;
     const std::vector<float> ref = reference_conv(s, d, true);
     const DirectGeom geom = conv2d_direct_geom(s);
-    const int C2 = (s.in_channels + 1) / 2;
-    std::vector<uint32_t> xb(size_t(C2) * geom.in_plane + kConvDirectSlack, 0u);
-    Strided src{s.in_w, size_t(s.in_h) * s.in_w, 0, false};
-    Strided dst{geom.Wp, geom.in_plane, size_t(s.pad_top) * geom.Wp + s.pad_left, true};
-    relayout_f32_avx512(s.in_channels, s.in_h, s.in_w, false, x.data(), src, xb.data(), dst, 0, s.in_channels);
+    const std::vector<uint32_t> xb = padded_pairs_input(s, x);
     std::vector<uint32_t> packed(conv2d_direct_bf16_packed_weight_words(s));
     conv2d_direct_bf16_pack_weights(s, w.data(), packed.data());
     std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
