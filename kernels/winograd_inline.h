@@ -49,9 +49,10 @@ inline WinoGeom wino_geom(const ConvShape& s, bool pooled) {
   const int whole = w.TW <= kWinoTiles ? kWinoTiles / w.TW * w.TW : 0;
   w.per_block = whole >= 24 ? whole : kWinoTiles;
   w.blocks = (w.T + w.per_block - 1) / w.per_block;
-  // Few blocks (the deep layers): split the output panels as well so both threads find work;
-  // each chunk repeats its block's input transform, which is cheap next to the products.
-  w.chunks = w.blocks >= 8 ? 1 : imin(panels_of(s), (8 + w.blocks - 1) / w.blocks);
+  // A single block is split over output panels as well so two threads find work. Each chunk
+  // repeats the block's input transform, so only then: splitting the paper's block 4 (two
+  // blocks) into 4 chunks each took 80 us on 2 threads against 55 us unsplit.
+  w.chunks = w.blocks >= 2 ? 1 : imin(panels_of(s), 2);
   return w;
 }
 
