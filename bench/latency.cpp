@@ -4,6 +4,9 @@
 //   dpmt_latency --model M [--pushes 2000] [--full-runs 300] [--horizon 10] [--window 10]
 // --threads: threads of one session (spin pool); sgemm uses OMP_NUM_THREADS.
 // --dump-stream FILE: every streaming push time (CSV push,ms), to see how the tail is spread.
+// After the streaming pushes, the machine's own jitter (jitter_probe.cpp): fixed arithmetic
+// over the same spin pool, sized to the streaming p50, as many repetitions as pushes
+// (--no-probe skips it).
 #include <oneapi/dnnl/dnnl.h>
 
 #include <algorithm>
@@ -21,6 +24,7 @@
 
 namespace dpmt_bench {
 double read_gbps(size_t bytes_per_thread, int threads);
+std::vector<double> jitter_probe(int threads, double target_ms, int reps);
 }
 
 namespace {
@@ -53,6 +57,7 @@ double sgemm_gflops(int n, int reps) {
 int main(int argc, char** argv) {
   std::string model_path, dump_path;
   int pushes = 2000, full_runs = 300, horizon = 10, window = 10, threads = 1, precision = 0;
+  bool probe = true;
   for (int i = 1; i < argc; ++i) {
     auto next = [&](int* v) {
       if (i + 1 >= argc) {
@@ -68,9 +73,10 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--window")) next(&window);
     else if (!std::strcmp(argv[i], "--threads")) next(&threads);
     else if (!std::strcmp(argv[i], "--bf16")) precision = DPMT_PRECISION_BF16;
+    else if (!std::strcmp(argv[i], "--no-probe")) probe = false;
     else if (!std::strcmp(argv[i], "--dump-stream") && i + 1 < argc) dump_path = argv[++i];
     else {
-      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W] [--threads T] [--bf16] [--dump-stream FILE]\n");
+      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W] [--threads T] [--bf16] [--no-probe] [--dump-stream FILE]\n");
       return 2;
     }
   }
@@ -159,6 +165,9 @@ int main(int argc, char** argv) {
   }
   dpmt_session_destroy(&s);
   dpmt_model_destroy(&m);
+  // The machine's floor under the streaming spread, right after it, at the same length.
+  std::vector<double> jitter;
+  if (probe) jitter = dpmt_bench::jitter_probe(threads, pct(stream, 50), pushes);
   if (!dump_path.empty()) {  // every streaming push in order, for looking at the tail
     FILE* f = std::fopen(dump_path.c_str(), "w");
     if (!f) {
@@ -194,6 +203,10 @@ int main(int argc, char** argv) {
   std::printf("  \"engine_first_push_p50_ms\": %.4f,\n  \"engine_first_push_max_ms\": %.4f,\n", pct(first, 50),
               *std::max_element(first.begin(), first.end()));
   std::printf("  \"allocations_per_push\": %.4f,\n", double(allocs) / double(pushes));
+  if (!jitter.empty())
+    std::printf("  \"machine_jitter_p50_ms\": %.4f,\n  \"machine_jitter_p99_ms\": %.4f,\n"
+                "  \"machine_jitter_max_ms\": %.4f,\n  \"machine_jitter_reps\": %zu,\n",
+                pct(jitter, 50), pct(jitter, 99), *std::max_element(jitter.begin(), jitter.end()), jitter.size());
   std::printf("  \"peak_gflops\": %.2f,\n  \"peak_gflops_start\": %.2f,\n  \"peak_gflops_mid\": %.2f,\n", peak,
               peak_start, peak_mid);
   std::printf("  \"full_gflop\": %.6f,\n  \"stream_gflop\": %.6f,\n", full_gflop, stream_gflop);
