@@ -150,6 +150,7 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   p.gates = take(4 * H);
   p.prefix_h = take(H);
   p.prefix_c = take(H);
+  p.prefix_rec = take(4 * H);
   p.prefix_est = take(size_t(window) * DPMT_POSE_SIZE);
   p.est = take(size_t(window) * DPMT_POSE_SIZE);
   p.pred = take(size_t(horizon) * DPMT_POSE_SIZE);
@@ -189,6 +190,7 @@ Session* Session::create_in(const Model& model, const SessionPlan& plan, void* m
   s->gates = base + plan.gates;
   s->prefix_h = base + plan.prefix_h;
   s->prefix_c = base + plan.prefix_c;
+  s->prefix_rec = base + plan.prefix_rec;
   s->prefix_est = base + plan.prefix_est;
   s->est = base + plan.est;
   s->pred = base + plan.pred;
@@ -206,6 +208,7 @@ Session* Session::create_in(const Model& model, const SessionPlan& plan, void* m
 void Session::reset() {
   pushed = 0;
   prefix_ready = true;  // the empty prefix: zero state
+  rec_ready = false;
   const size_t H = size_t(model->hidden());
   std::memset(prefix_h, 0, H * sizeof(float));
   std::memset(prefix_c, 0, H * sizeof(float));
@@ -481,22 +484,31 @@ void Session::mvb(const std::vector<uint32_t>& Wb, const float* W, int cols, con
                 [&](int r0, int r1, int) { mv_rows(b16, Wb, W, cols, x, bias, y, r0, r1); });
 }
 
-void Session::lstm_step(const LstmW& L, const float* base, float* h, float* c) {
+void Session::lstm_step(const LstmW& L, const float* base, float* h, float* c, const float* rec) {
   const Model& m = *model;
   const int H = L.hidden;
-  const bool b16 = use_bf16(L.w_hh_bf16, h, H);
+  const bool b16 = !rec && use_bf16(L.w_hh_bf16, h, H);
   auto run = [&](int u0, int u1, int) {
     const int j0 = u0 * 16, j1 = std::min(H, u1 * 16);
-    for (int g = 0; g < 4; ++g)
-      mv_rows(b16, L.w_hh_bf16, L.w_hh.data(), H, h, base, gates, g * H + j0, g * H + j1);
+    for (int g = 0; g < 4; ++g) {
+      const int r0 = g * H + j0, r1 = g * H + j1;
+      if (rec) {  // the kernel's dot product + bias, with the dot product from before
+        for (int r = r0; r < r1; ++r) gates[r] = rec[r] + base[r];
+      } else {
+        mv_rows(b16, L.w_hh_bf16, L.w_hh.data(), H, h, base, gates, r0, r1);
+      }
+    }
     lstm_pointwise(m, j1 - j0, H, gates + j0, L.gate, c + j0, h_next + j0);
   };
-  parallel_macs(int64_t(4) * H * H, (H + 15) / 16, run);
+  if (rec)  // 4H additions and H pointwise updates: less than a hand-off to the pool costs
+    run(0, (H + 15) / 16, 0);
+  else
+    parallel_macs(int64_t(4) * H * H, (H + 15) / 16, run);
   std::memcpy(h, h_next, size_t(H) * sizeof(float));
 }
 
-void Session::encoder_step(int slot, float* h, float* c) {
-  lstm_step(model->encoder, xproj + size_t(slot) * 4 * model->hidden(), h, c);
+void Session::encoder_step(int slot, float* h, float* c, const float* rec) {
+  lstm_step(model->encoder, xproj + size_t(slot) * 4 * model->hidden(), h, c, rec);
 }
 
 void Session::heads(const HeadsW& w, const float* h, float* out) const {
@@ -528,19 +540,28 @@ void Session::head_outputs(const HeadsW& w, const float* h, float* out) const {
 }
 
 void Session::advance_prefix() {
-  if (prefix_ready) return;
+  if (prefix_ready && rec_ready) return;
   FlushDenormals ftz;
-  // The next window is the newest W-1 slices, encoded again from zero state as in training.
-  const int H = model->hidden();
-  const int k = window_count() < plan.window ? window_count() : plan.window - 1;
-  std::memset(prefix_h, 0, size_t(H) * sizeof(float));
-  std::memset(prefix_c, 0, size_t(H) * sizeof(float));
-  for (int i = 0; i < k; ++i) {
-    const int64_t t = pushed - k + i;
-    encoder_step(slot_of(t), prefix_h, prefix_c);
-    heads(model->enc_heads, prefix_h, prefix_est + size_t(i) * DPMT_POSE_SIZE);
+  const LstmW& E = model->encoder;
+  const int H = E.hidden;
+  if (!prefix_ready) {
+    // The next window is the newest W-1 slices, encoded again from zero state as in training.
+    const int k = window_count() < plan.window ? window_count() : plan.window - 1;
+    std::memset(prefix_h, 0, size_t(H) * sizeof(float));
+    std::memset(prefix_c, 0, size_t(H) * sizeof(float));
+    for (int i = 0; i < k; ++i) {
+      const int64_t t = pushed - k + i;
+      encoder_step(slot_of(t), prefix_h, prefix_c);
+      heads(model->enc_heads, prefix_h, prefix_est + size_t(i) * DPMT_POSE_SIZE);
+    }
+    prefix_ready = true;
   }
-  prefix_ready = true;
+  // The recurrent half of the next push's encoder step depends on the prefix alone.
+  const bool b16 = use_bf16(E.w_hh_bf16, prefix_h, H);
+  parallel_macs(int64_t(4) * H * H, (4 * H + 15) / 16, [&](int u0, int u1, int) {
+    mv_rows(b16, E.w_hh_bf16, E.w_hh.data(), H, prefix_h, nullptr, prefix_rec, u0 * 16, std::min(4 * H, u1 * 16));
+  });
+  rec_ready = true;
 }
 
 void Session::decode(int horizon) {
@@ -649,7 +670,7 @@ dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* r
   }
   std::memcpy(enc_h, prefix_h, size_t(H) * sizeof(float));
   std::memcpy(enc_c, prefix_c, size_t(H) * sizeof(float));
-  encoder_step(slot, enc_h, enc_c);
+  encoder_step(slot, enc_h, enc_c, prefix_rec);
   std::memcpy(est, prefix_est, size_t(k) * DPMT_POSE_SIZE * sizeof(float));
   heads(model->enc_heads, enc_h, est + size_t(k) * DPMT_POSE_SIZE);
   ++pushed;
@@ -664,6 +685,7 @@ dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* r
   } else {
     prefix_ready = false;
   }
+  rec_ready = false;
   if (result) {
     result->slice_index = pushed - 1;
     result->window_count = k + 1;

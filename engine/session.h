@@ -31,7 +31,7 @@ struct SessionPlan {
   size_t total_bytes = 0;   // header + buffers
   // Buffer offsets in floats from the buffer base; each 64-byte aligned.
   size_t canvas, act0, act1, scratch, scratch_per_thread, col, colb, xb, features, xproj, enc_h, enc_c, gates, prefix_h, prefix_c,
-      prefix_est, est, pred, dec_h, dec_c, h_next, head_tmp, lost_features, lost_xproj, buffer_floats;
+      prefix_rec, prefix_est, est, pred, dec_h, dec_c, h_next, head_tmp, lost_features, lost_xproj, buffer_floats;
 };
 
 // Validates (window, horizon, threads) and lays out the arena. Throws Error.
@@ -49,11 +49,12 @@ struct Session {
   SpinPool* pool;      // non-null when threads > 1 (owned; started at create)
   int64_t pushed;      // slices pushed since create/reset
   bool prefix_ready;   // prefix_h/c/est describe the last min(pushed, W-1) slices
+  bool rec_ready;      // prefix_rec = W_hh prefix_h (encoder), for the next push's step
   bool lost_cached;    // lost_features/lost_xproj hold the (constant) encoding of an all-zero slice
   uint32_t *colb, *xb;  // bf16 pairs: channel-major im2col, matrix-vector input
   char* buffer_base;  // the arena after the header (plan offsets count floats from here)
   float *canvas, *act0, *act1, *scratch, *col, *features, *xproj, *enc_h, *enc_c, *gates, *prefix_h,
-      *prefix_c, *prefix_est, *est, *pred, *dec_h, *dec_c, *h_next, *head_tmp, *lost_features, *lost_xproj;
+      *prefix_c, *prefix_rec, *prefix_est, *est, *pred, *dec_h, *dec_c, *h_next, *head_tmp, *lost_features, *lost_xproj;
 
   // Places a session at the start of `memory` (aligned, plan.total_bytes long).
   static Session* create_in(const Model& model, const SessionPlan& plan, void* memory);
@@ -63,6 +64,10 @@ struct Session {
   // slice.
   // With `encoded`, slot (pushed % W) already holds the slice's features and projection.
   dpmt_status push_canvas(const float* canvas, int horizon, dpmt_result* result, bool encoded = false);
+  // Brings the prefix (the window's W-1 older slices, encoded from zero state) up to date and
+  // computes its recurrent product W_hh h (prefix_rec): all of the next push's encoder step
+  // that does not depend on the new slice. Off the critical path when the host calls it
+  // between slices (dpmt_session_advance); otherwise the push does it first.
   void advance_prefix();
 
   int window_count() const { return int(pushed < plan.window ? pushed : plan.window); }
@@ -86,11 +91,14 @@ struct Session {
   // Copy or pool channels of an h x w activation between layouts, split across the pool.
   void relayout(int channels, int h, int w, bool pool, const float* x, const kernels::Strided& xs, void* y,
                 const kernels::Strided& ys) const;
-  void encoder_step(int slot, float* h, float* c);
+  // rec: W_hh h already computed (prefix_rec), see lstm_step.
+  void encoder_step(int slot, float* h, float* c, const float* rec = nullptr);
   // One encoder LSTM step split over the pool by hidden units: each thread computes the four
   // gate rows of its units (base + W_hh h, base: the slice's input projection) and their c and
   // h, so no gate vector crosses threads. (The decoder runs its own fused passes: decode.)
-  void lstm_step(const LstmW& L, const float* base, float* h, float* c);
+  // With `rec` (W_hh h computed earlier, exactly as the matrix-vector kernel would here), only
+  // base + rec and the pointwise update remain: the same values, on this thread.
+  void lstm_step(const LstmW& L, const float* base, float* h, float* c, const float* rec = nullptr);
   void heads(const HeadsW& w, const float* h, float* out) const;
   // The heads' output layers (and activations) from h and, for split heads, the hidden layers
   // already in head_tmp.
