@@ -105,6 +105,11 @@ LstmW read_lstm(TensorTable& tt, const std::string& prefix, int input, int hidde
   std::vector<float> bhh = tt.get(prefix + ".bias_hh", {H4});
   l.bias.resize(H4);
   for (int64_t i = 0; i < H4; ++i) l.bias[i] = bih[i] + bhh[i];
+  if (input <= LstmW::kSmallInput) {  // vectorised over gate rows by lstm_input_add
+    l.w_ih_t.resize(size_t(H4) * input);
+    for (int64_t r = 0; r < H4; ++r)
+      for (int i = 0; i < input; ++i) l.w_ih_t[size_t(i) * H4 + r] = l.w_ih[size_t(r) * input + i];
+  }
   return l;
 }
 

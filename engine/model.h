@@ -61,9 +61,11 @@ struct ConvBlockW {
 };
 
 struct LstmW {
+  static constexpr int kSmallInput = 16;  // up to this many inputs w_ih_t is kept
   int input, hidden;
   kernels::Gate gate;
   std::vector<float> w_ih;  // [4H][input]
+  std::vector<float> w_ih_t;  // [input][4H] (w_ih transposed; kept for the decoder's few inputs)
   std::vector<float> w_hh;  // [4H][H]
   std::vector<float> bias;  // b_ih + b_hh, [4H]
   std::vector<uint32_t> w_ih_bf16, w_hh_bf16;  // bf16 pairs (w_ih only when input >= 64)

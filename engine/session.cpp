@@ -628,19 +628,11 @@ void Session::decode(int horizon) {
       x = y;
     }
     if (k == horizon) break;
-    // Step k: gates += W_ih x + b, then the pointwise update, split by units.
-    auto update = [&](int u0, int u1, int) {
-      const int j0 = u0 * 16, j1 = std::min(H, u1 * 16);
-      for (int g = 0; g < 4; ++g)
-        for (int r = g * H + j0; r < g * H + j1; ++r) {
-          const float* w = L.w_ih.data() + size_t(r) * in;
-          float acc = L.bias[size_t(r)];
-          for (int i = 0; i < in; ++i) acc += w[i] * x[i];
-          gates[r] = gates[r] + acc;
-        }
-      lstm_pointwise(m, j1 - j0, H, gates + j0, L.gate, dec_c + j0, h_next + j0);
-    };
-    parallel_macs(int64_t(4) * H * H, (H + 15) / 16, update);  // split when the step's matvec is
+    // Step k: gates += W_ih x + b, then the pointwise update. A few thousand operations, so on
+    // this thread: handing them to the pool took longer than they do (BM_Decoder/10, bench/README.md).
+    (m.avx512 ? kernels::lstm_input_add_f32_avx512 : kernels::lstm_input_add_f32_ref)(
+        G, in, L.w_ih_t.data(), L.bias.data(), x, gates, 0, G);
+    lstm_pointwise(m, H, H, gates, L.gate, dec_c, h_next);
     std::memcpy(dec_h, h_next, size_t(H) * sizeof(float));
   }
 }

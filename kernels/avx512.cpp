@@ -136,6 +136,22 @@ void lstm_pointwise_f32_avx512(int n, int stride, const float* gates, Gate gate,
   }
 }
 
+void lstm_input_add_f32_avx512(int rows, int in, const float* w_t, const float* bias, const float* x,
+                               float* gates, int r0, int r1) {
+  for (int r = r0; r < r1; r += 16) {
+    const __mmask16 m = mask16(r1 - r);
+    __m512 acc = _mm512_maskz_loadu_ps(m, bias + r);
+    // Rounded multiply, then rounded add, as the reference does. The explicit-rounding forms
+    // keep the compiler from contracting them into a fused multiply-add (-mfma here).
+    constexpr int kRn = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+    for (int i = 0; i < in; ++i) {
+      const __m512 p = _mm512_mul_round_ps(_mm512_maskz_loadu_ps(m, w_t + size_t(i) * rows + r), _mm512_set1_ps(x[i]), kRn);
+      acc = _mm512_add_round_ps(acc, p, kRn);
+    }
+    _mm512_mask_storeu_ps(gates + r, m, _mm512_add_round_ps(_mm512_maskz_loadu_ps(m, gates + r), acc, kRn));
+  }
+}
+
 void tanh_f32_avx512(float* x, int n) {
   for (int j = 0; j < n; j += 16) {
     const __mmask16 m = mask16(n - j);

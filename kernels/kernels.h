@@ -224,6 +224,15 @@ void lstm_pointwise_f32_ref(int n, int stride, const float* gates, Gate gate, fl
 // Vectorised exp-based sigmoid/tanh (polynomial exp, relative error ~2e-7).
 void lstm_pointwise_f32_avx512(int n, int stride, const float* gates, Gate gate, float* c, float* h);
 
+// Rows [r0, r1) of gates += bias + W x for an LSTM with few inputs (the decoder's 4), from W
+// transposed (w_t [in][rows]): acc = bias[r], then acc = acc + w_t[i][r] * x[i] for i = 0 .. in-1,
+// each product and sum rounded (no fused multiply-add), then gates[r] = gates[r] + acc. The
+// AVX-512 version vectorises over rows with the same operations, so both give the same bits.
+void lstm_input_add_f32_ref(int rows, int in, const float* w_t, const float* bias, const float* x, float* gates,
+                            int r0, int r1);
+void lstm_input_add_f32_avx512(int rows, int in, const float* w_t, const float* bias, const float* x,
+                               float* gates, int r0, int r1);
+
 // ---------------------------------------------------------------- tanh in place
 void tanh_f32_ref(float* x, int n);
 void tanh_f32_avx512(float* x, int n);

@@ -131,6 +131,18 @@ static inline float gate_fn(float v, Gate g) {
   return 1.f / (1.f + std::exp(-v));
 }
 
+void lstm_input_add_f32_ref(int rows, int in, const float* w_t, const float* bias, const float* x, float* gates,
+                            int r0, int r1) {
+  for (int r = r0; r < r1; ++r) {
+    float acc = bias[r];
+    for (int i = 0; i < in; ++i) {
+      const float p = w_t[size_t(i) * rows + r] * x[i];
+      acc = acc + p;
+    }
+    gates[r] = gates[r] + acc;
+  }
+}
+
 void lstm_pointwise_f32_ref(int n, int stride, const float* gates, Gate gate, float* c, float* h) {
   const float* gi = gates;
   const float* gf = gates + stride;

@@ -265,6 +265,34 @@ TEST(Kernels, PointwiseAvx512MatchesReference) {
   for (size_t i = 0; i < x.size(); ++i) ASSERT_NEAR(b[i], a[i], 2e-7f) << "x=" << x[i];
 }
 
+// The decoder's input term, gates += bias + W x over a few inputs: bit for bit (the same
+// rounded products and sums), over whole and partial row ranges, nothing outside written; and
+// the reference against double precision.
+TEST(Kernels, LstmInputAddMatchesReference) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
+  std::mt19937 g(12);
+  for (int rows : {1, 16, 37, 2048}) {
+    for (int in : {1, 4, 5}) {
+      auto w_t = randv(size_t(rows) * in, g), bias = randv(size_t(rows), g), x = randv(size_t(in), g, -3.f, 3.f);
+      auto gates = randv(size_t(rows), g, -5.f, 5.f);
+      for (auto [r0, r1] : {std::pair{0, rows}, std::pair{rows / 3, rows - rows / 5}}) {
+        std::vector<float> a = gates, b = gates;
+        lstm_input_add_f32_ref(rows, in, w_t.data(), bias.data(), x.data(), a.data(), r0, r1);
+        lstm_input_add_f32_avx512(rows, in, w_t.data(), bias.data(), x.data(), b.data(), r0, r1);
+        for (int r = 0; r < rows; ++r) {
+          ASSERT_EQ(std::memcmp(&a[r], &b[r], sizeof(float)), 0) << "rows=" << rows << " in=" << in << " r=" << r;
+          if (r < r0 || r >= r1) {
+            ASSERT_EQ(a[r], gates[r]) << "written outside [r0, r1): r=" << r;
+            continue;
+          }
+          double e = bias[size_t(r)];
+          for (int i = 0; i < in; ++i) e += double(w_t[size_t(i) * rows + r]) * x[size_t(i)];
+          ASSERT_NEAR(a[r], gates[r] + e, 1e-5 * (1 + std::fabs(gates[r] + e))) << "r=" << r;
+        }
+      }
+    }
+  }
+}
 
 // bf16 kernels against the fp32 reference run on bf16-rounded weights and inputs: only the
 // summation order may differ, so the tolerance stays tight and a wrong pairing fails.
