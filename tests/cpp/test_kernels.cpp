@@ -146,6 +146,35 @@ TEST(Kernels, ConvChannelMajorAvx512MatchesReference) {
   EXPECT_GE(covered, 4);  // blocks 5, 6 of the paper and the extra cases
 }
 
+// The channel-major im2col (16 channels per gather where the taps allow, the rest one by one)
+// against its definition: value for value, zeros in the padding.
+TEST(Kernels, ChannelMajorIm2colMatchesDefinition) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
+  std::mt19937 g(13);
+  // cin, size, cout, kernel, stride, pad top/left, pad bottom/right
+  const ConvCase cases[] = {{256, 3, 512, 3, 1, 1, 1}, {20, 4, 16, 3, 1, 1, 1}, {33, 6, 16, 5, 2, 2, 1},
+                            {17, 7, 16, 7, 1, 3, 3}, {5, 9, 16, 9, 1, 4, 4}, {16, 2, 16, 1, 1, 0, 0}};
+  for (const ConvCase& c : cases) {
+    const ConvShape s = shape_of(c);
+    const auto x = randv(size_t(s.in_channels) * s.in_h * s.in_w, g);
+    std::vector<float> col(conv2d_cm_col_floats(s), NAN);
+    conv2d_cm_im2col(s, x.data(), col.data());
+    size_t i = 0;
+    for (int oy = 0; oy < s.out_h; ++oy)
+      for (int ox = 0; ox < s.out_w; ++ox)
+        for (int ci = 0; ci < s.in_channels; ++ci)
+          for (int ky = 0; ky < s.kernel; ++ky)
+            for (int kx = 0; kx < s.kernel; ++kx, ++i) {
+              const int iy = oy * s.stride - s.pad_top + ky, ix = ox * s.stride - s.pad_left + kx;
+              const bool in = iy >= 0 && iy < s.in_h && ix >= 0 && ix < s.in_w;
+              const float want = in ? x[(size_t(ci) * s.in_h + iy) * s.in_w + ix] : 0.f;
+              ASSERT_EQ(col[i], want) << "cin=" << c.cin << " k=" << c.k << " pixel " << oy << "," << ox
+                                      << " channel " << ci << " tap " << ky << "," << kx;
+            }
+    ASSERT_EQ(i, col.size());
+  }
+}
+
 TEST(Kernels, ConvReferenceKnownValues) {
   // 1 input channel 3x3 ones, 3x3 kernel of ones, pad 1: centre 9, corners 4, edges 6.
   ConvShape s = shape_of({1, 3, 1, 3, 1, 1, 1});
