@@ -1,51 +1,65 @@
-// The machine's own latency jitter, measured beside the engine: a fixed amount of pure
-// arithmetic (no memory traffic, no allocation, no system call) split over the engine's spin
-// pool the way a push is, repeated as often as the engine's pushes and timed the same way.
-// Every repetition does exactly the same work, so whatever spread its times show (p99 / p50,
-// the maximum) comes from the machine: the guest scheduler or the hypervisor taking a core
-// away, interrupts, frequency changes. That is the floor under the engine's own spread on
-// this machine, and it is what the jitter targets are compared against.
+// The machine's own latency spread, measured beside the engine: a synthetic push of fixed work
+// split over a spin pool the way a push is. Each repetition reads the same bytes the push reads
+// from its matrices (a buffer the size of one decoder step's matrices, read whole once per
+// "pass", split over the threads as the decoder splits its rows) and fills the rest of the
+// engine's p50 with a dependent chain of arithmetic. No allocation, no system call, no
+// data-dependent branch: every repetition does exactly the same, so whatever spread its times
+// show (p99 / p50, the maximum) comes from the machine: the scheduler or the hypervisor taking
+// a core away, interrupts, a neighbour's use of the shared caches and memory. That is the floor
+// under the engine's own spread on this machine, and what the jitter targets are read against.
 #include <algorithm>
 #include <chrono>
 #include <cstdint>
+#include <cstdlib>
 #include <vector>
 
 #include "engine/thread_pool.h"
 
 namespace dpmt_bench {
 
+float read_sum(const float* p, size_t n);
+
 namespace {
 
 using Clock = std::chrono::steady_clock;
 
-// Regions per repetition and items per region: about as many pool hand-offs as a push makes
-// (six conv blocks, the encoder step and heads, two per decoder step), each split into items
-// that the pool shares out and steals.
-constexpr int kRegions = 24;
-constexpr int kItems = 8;
+constexpr int kItems = 16;  // per region, shared out and stolen by the pool
 
 struct ProbeCtx {
-  int64_t iters;   // multiply-adds per item, one dependent chain
-  double* out;     // one slot per item, so the work cannot be optimised away
+  const float* buf;  // the matrices stand-in, n floats (a multiple of 64 * kItems)
+  size_t n;
+  int64_t iters;     // multiply-adds per arithmetic item, one dependent chain
+  float* out;        // one slot per item, so the work cannot be optimised away
 };
 
-// A dependent chain: each step needs the one before, so the time is latency-bound and the
-// same on every run (no caches, no memory, no branches that depend on data).
 double chain(int64_t iters, double x) {
   for (int64_t i = 0; i < iters; ++i) x = x * 0.999999999 + 1e-9;
   return x;
 }
 
-void run_items(const void* c, int begin, int end, int /*thread*/) {
+void read_items(const void* c, int begin, int end, int) {
   const auto* ctx = static_cast<const ProbeCtx*>(c);
-  for (int i = begin; i < end; ++i) ctx->out[i] = chain(ctx->iters, 1.0 + i);
+  const size_t per = ctx->n / kItems;
+  for (int i = begin; i < end; ++i) ctx->out[i] += read_sum(ctx->buf + size_t(i) * per, per);
 }
 
-double one_rep(dpmt::engine::SpinPool* pool, ProbeCtx* ctx) {
+void arith_items(const void* c, int begin, int end, int) {
+  const auto* ctx = static_cast<const ProbeCtx*>(c);
+  for (int i = begin; i < end; ++i) ctx->out[i] += float(chain(ctx->iters, 1.0 + i));
+}
+
+void run(dpmt::engine::SpinPool* pool, dpmt::engine::SpinPool::Fn fn, ProbeCtx* ctx) {
+  if (pool) pool->run(fn, ctx, kItems);
+  else fn(ctx, 0, kItems, 0);
+}
+
+// One repetition: `passes` reads of the buffer, each followed by an arithmetic region (a pass
+// and a hand-off per decoder step, roughly).
+double one_rep(dpmt::engine::SpinPool* pool, ProbeCtx* ctx, int passes) {
   auto t0 = Clock::now();
-  for (int r = 0; r < kRegions; ++r) {
-    if (pool) pool->run(run_items, ctx, kItems);
-    else run_items(ctx, 0, kItems, 0);
+  for (int r = 0; r < passes; ++r) {
+    run(pool, read_items, ctx);
+    run(pool, arith_items, ctx);
   }
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }
@@ -57,22 +71,37 @@ double median(std::vector<double> v) {
 
 }  // namespace
 
-// Times `reps` repetitions on `threads` threads, each calibrated to take about target_ms.
-std::vector<double> jitter_probe(int threads, double target_ms, int reps) {
-  std::vector<double> slots(kItems);
-  ProbeCtx ctx{1000, slots.data()};
+// Times `reps` repetitions on `threads` threads. Each reads about `read_bytes` from a buffer of
+// `buffer_bytes` and is calibrated to take about target_ms in all; *read_ms gets the median
+// time of the reads alone (with the hand-offs, no arithmetic).
+std::vector<double> jitter_probe(int threads, double target_ms, int reps, double read_bytes, size_t buffer_bytes,
+                                 double* read_ms_out) {
+  const size_t unit = 64 * kItems;
+  const size_t n = std::max(unit, buffer_bytes / sizeof(float) / unit * unit);
+  const int passes = std::max(1, int(read_bytes / double(n * sizeof(float)) + 0.5));
+  float* buf = static_cast<float*>(std::aligned_alloc(64, n * sizeof(float)));
+  for (size_t i = 0; i < n; ++i) buf[i] = 1e-3f * float(i % 97);
+  std::vector<float> slots(kItems, 0.f);
+  ProbeCtx ctx{buf, n, 1, slots.data()};
   dpmt::engine::SpinPool* pool = threads > 1 ? new dpmt::engine::SpinPool(threads) : nullptr;
-  // Calibrate twice: a first guess from a short run, then a correction at the real size.
+  // The reads alone, then the chain length that fills the rest (twice: a guess, a correction).
+  std::vector<double> t;
+  for (int i = 0; i < 21; ++i) t.push_back(one_rep(pool, &ctx, passes));
+  const double read_ms = median(t);
+  *read_ms_out = read_ms;
+  ctx.iters = 1000;
   for (int pass = 0; pass < 2; ++pass) {
-    std::vector<double> t;
-    for (int i = 0; i < 21; ++i) t.push_back(one_rep(pool, &ctx));
-    const double scale = target_ms / std::max(1e-6, median(t));
-    ctx.iters = std::max<int64_t>(1, int64_t(double(ctx.iters) * scale));
+    t.clear();
+    for (int i = 0; i < 21; ++i) t.push_back(one_rep(pool, &ctx, passes));
+    const double arith_ms = std::max(1e-3, median(t) - read_ms);
+    const double want = std::max(0.0, target_ms - read_ms);
+    ctx.iters = std::max<int64_t>(1, int64_t(double(ctx.iters) * want / arith_ms));
   }
   std::vector<double> times;
   times.reserve(size_t(reps));
-  for (int i = 0; i < reps; ++i) times.push_back(one_rep(pool, &ctx));
+  for (int i = 0; i < reps; ++i) times.push_back(one_rep(pool, &ctx, passes));
   delete pool;
+  std::free(buf);
   return times;
 }
 

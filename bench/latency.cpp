@@ -4,9 +4,10 @@
 //   dpmt_latency --model M [--pushes 2000] [--full-runs 300] [--horizon 10] [--window 10]
 // --threads: threads of one session (spin pool); sgemm uses OMP_NUM_THREADS.
 // --dump-stream FILE: every streaming push time (CSV push,ms), to see how the tail is spread.
-// After the streaming pushes, the machine's own jitter (jitter_probe.cpp): fixed arithmetic
-// over the same spin pool, sized to the streaming p50, as many repetitions as pushes
-// (--no-probe skips it).
+// The machine's own spread (jitter_probe.cpp): a synthetic push of fixed work (the push's
+// matrix bytes read the way the decoder reads them, plus arithmetic up to the streaming p50),
+// as many repetitions as pushes, in 10 blocks that alternate with blocks of the streaming
+// pushes so both sample the same phases of the machine (--no-probe skips it).
 #include <oneapi/dnnl/dnnl.h>
 
 #include <algorithm>
@@ -24,7 +25,8 @@
 
 namespace dpmt_bench {
 double read_gbps(size_t bytes_per_thread, int threads);
-std::vector<double> jitter_probe(int threads, double target_ms, int reps);
+std::vector<double> jitter_probe(int threads, double target_ms, int reps, double read_bytes, size_t buffer_bytes,
+                                 double* read_ms);
 }
 
 namespace {
@@ -134,40 +136,59 @@ int main(int argc, char** argv) {
 
   const double peak_mid = sgemm_gflops(1024, 20);  // between the full-window and streaming parts
 
-  // Streaming: window full, the host advances the prefix between slices (not timed).
-  dpmt_session_create(m, &cfg, nullptr, 0, &s);
-  dpmt_result r{};
-  for (int i = 0; i < window + 2; ++i) {
-    dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
-    dpmt_session_push(s, &sl, &r);
-    dpmt_session_advance(s);
-  }
-  std::vector<double> stream, advance, no_advance;
+  // Memory term of the roofline and the probe's reads: every LSTM and head weight is read once
+  // per step (encoder step with the input projection, then `horizon` decoder steps).
+  const double wbytes = precision == DPMT_PRECISION_BF16 ? 2.0 : 4.0;
+  const double step_bytes = wbytes * double(info.decoder_step_macs);
+  const double mat_bytes = wbytes * double(info.encoder_step_macs + int64_t(horizon) * info.decoder_step_macs);
+
+  // Streaming: window full, the host advances the prefix between slices (not timed). With the
+  // probe, in blocks that alternate with blocks of the probe; a session's spinning worker and
+  // the probe's are never alive at the same time.
+  const int blocks = probe ? 10 : 1;
+  std::vector<double> stream, advance, no_advance, jitter, probe_read;
   long allocs = 0;
-  for (int i = 0; i < pushes; ++i) {
-    dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
-    alloc_counter::start();
-    auto t0 = Clock::now();
-    dpmt_session_push(s, &sl, &r);
-    const double t = ms_since(t0);
-    allocs += alloc_counter::stop();
-    stream.push_back(t);
-    auto t1 = Clock::now();
-    dpmt_session_advance(s);
-    advance.push_back(ms_since(t1));
+  int slice = 0;
+  for (int blk = 0; blk < blocks; ++blk) {
+    const int n = int(int64_t(pushes) * (blk + 1) / blocks - int64_t(pushes) * blk / blocks);
+    dpmt_session_create(m, &cfg, nullptr, 0, &s);
+    dpmt_result r{};
+    for (int i = 0; i < window + 2; ++i) {
+      dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
+      dpmt_session_push(s, &sl, &r);
+      dpmt_session_advance(s);
+    }
+    for (int i = 0; i < n; ++i, ++slice) {
+      dpmt_slice sl{raw[size_t(slice) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
+      alloc_counter::start();
+      auto t0 = Clock::now();
+      dpmt_session_push(s, &sl, &r);
+      const double t = ms_since(t0);
+      allocs += alloc_counter::stop();
+      stream.push_back(t);
+      auto t1 = Clock::now();
+      dpmt_session_advance(s);
+      advance.push_back(ms_since(t1));
+    }
+    if (blk + 1 == blocks) {
+      // Without the explicit advance: the push does it first.
+      for (int i = 0; i < std::min(pushes, 500); ++i) {
+        dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
+        auto t0 = Clock::now();
+        dpmt_session_push(s, &sl, &r);
+        no_advance.push_back(ms_since(t0));
+      }
+    }
+    dpmt_session_destroy(&s);
+    if (probe) {
+      double read_ms = 0;
+      const std::vector<double> j =
+          dpmt_bench::jitter_probe(threads, pct(stream, 50), n, mat_bytes, size_t(step_bytes), &read_ms);
+      jitter.insert(jitter.end(), j.begin(), j.end());
+      probe_read.push_back(read_ms);
+    }
   }
-  // Without the explicit advance: the push does it first.
-  for (int i = 0; i < std::min(pushes, 500); ++i) {
-    dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
-    auto t0 = Clock::now();
-    dpmt_session_push(s, &sl, &r);
-    no_advance.push_back(ms_since(t0));
-  }
-  dpmt_session_destroy(&s);
   dpmt_model_destroy(&m);
-  // The machine's floor under the streaming spread, right after it, at the same length.
-  std::vector<double> jitter;
-  if (probe) jitter = dpmt_bench::jitter_probe(threads, pct(stream, 50), pushes);
   if (!dump_path.empty()) {  // every streaming push in order, for looking at the tail
     FILE* f = std::fopen(dump_path.c_str(), "w");
     if (!f) {
@@ -205,17 +226,15 @@ int main(int argc, char** argv) {
   std::printf("  \"allocations_per_push\": %.4f,\n", double(allocs) / double(pushes));
   if (!jitter.empty())
     std::printf("  \"machine_jitter_p50_ms\": %.4f,\n  \"machine_jitter_p99_ms\": %.4f,\n"
-                "  \"machine_jitter_max_ms\": %.4f,\n  \"machine_jitter_reps\": %zu,\n",
-                pct(jitter, 50), pct(jitter, 99), *std::max_element(jitter.begin(), jitter.end()), jitter.size());
+                "  \"machine_jitter_max_ms\": %.4f,\n  \"machine_jitter_reps\": %zu,\n"
+                "  \"machine_read_matrices_ms\": %.4f,\n",
+                pct(jitter, 50), pct(jitter, 99), *std::max_element(jitter.begin(), jitter.end()), jitter.size(),
+                pct(probe_read, 50));
   std::printf("  \"peak_gflops\": %.2f,\n  \"peak_gflops_start\": %.2f,\n  \"peak_gflops_mid\": %.2f,\n", peak,
               peak_start, peak_mid);
   std::printf("  \"full_gflop\": %.6f,\n  \"stream_gflop\": %.6f,\n", full_gflop, stream_gflop);
-  // Memory term: every LSTM and head weight is read once per step (encoder step with the input
-  // projection, then `horizon` decoder steps), at the read rate this machine sustains for one
-  // decoder step's matrices split over the threads.
-  const double wbytes = precision == DPMT_PRECISION_BF16 ? 2.0 : 4.0;
-  const double step_bytes = wbytes * double(info.decoder_step_macs);
-  const double mat_bytes = wbytes * double(info.encoder_step_macs + int64_t(horizon) * info.decoder_step_macs);
+  // The matrices at the read rate this machine sustains for one decoder step's matrices split
+  // over the threads.
   const double gbps = dpmt_bench::read_gbps(size_t(step_bytes / std::max(1, threads)), std::max(1, threads));
   const double conv_ms = 2.0 * double(info.conv_macs_per_slice) / peak * 1e-6;
   std::printf("  \"roofline_full_ms\": %.4f,\n  \"roofline_stream_ms\": %.4f,\n", full_gflop / peak * 1e3,

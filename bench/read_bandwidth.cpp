@@ -37,6 +37,11 @@ float sum_plain(const float* p, size_t n) {
 }
 }  // namespace
 
+float read_sum(const float* p, size_t n) {  // n a multiple of 64, p 64-byte aligned
+  static const bool avx = __builtin_cpu_supports("avx512f");
+  return avx ? sum_avx512(p, n) : sum_plain(p, n);
+}
+
 // Total GB/s over `threads` threads, median of several rounds of ~20 ms each.
 double read_gbps(size_t bytes_per_thread, int threads) {
   const size_t n = std::max<size_t>(bytes_per_thread / sizeof(float) / 64 * 64, 64);

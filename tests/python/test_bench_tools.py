@@ -44,15 +44,17 @@ def test_latency_writes_every_figure_and_the_machine_jitter_probe(model):
     for k in ("engine_full_p50_ms", "engine_full_p99_ms", "engine_stream_p50_ms", "engine_stream_p99_ms",
               "engine_stream_max_ms", "engine_first_push_p50_ms", "peak_gflops", "roofline_full_ms",
               "roofline_stream_ms", "read_gbps", "roofline_stream_mem_ms", "machine_jitter_p50_ms",
-              "machine_jitter_p99_ms", "machine_jitter_max_ms"):
+              "machine_jitter_p99_ms", "machine_jitter_max_ms", "machine_read_matrices_ms"):
         assert math.isfinite(d[k]) and d[k] > 0, (k, d[k])
     assert d["engine_stream_pushes"] == 40 and d["machine_jitter_reps"] == 40
     assert d["allocations_per_push"] == 0
     # Percentiles are ordered; the probe is sized to the streaming p50 (calibrated, so only
-    # roughly: a factor of 3 either way would mean the calibration is broken).
+    # roughly: a factor of 3 either way would mean the calibration is broken), its reads alone
+    # take part of it.
     assert d["engine_stream_p50_ms"] <= d["engine_stream_p99_ms"] <= d["engine_stream_max_ms"]
     assert d["machine_jitter_p50_ms"] <= d["machine_jitter_p99_ms"] <= d["machine_jitter_max_ms"]
     assert d["engine_stream_p50_ms"] / 3 < d["machine_jitter_p50_ms"] < 3 * d["engine_stream_p50_ms"]
+    assert d["machine_read_matrices_ms"] < 1.5 * d["machine_jitter_p50_ms"]
 
 
 def test_latency_without_probe_and_bad_arguments(model):
