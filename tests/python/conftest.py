@@ -1,5 +1,6 @@
 """pytest setup for the Python reference: makes <repo>/reference importable and
 provides small synthetic phantoms (no atlas needed)."""
+import subprocess
 import sys
 from pathlib import Path
 
@@ -62,3 +63,14 @@ def phantom_volume(phantom):
     from dpmt_ref.simulator import Volume
     data, A, mask = phantom
     return Volume(data, A, mask, name="phantom")
+
+
+@pytest.fixture(scope="session")
+def small_random_model(tmp_path_factory):
+    """A freshly initialised `small` configuration (64 px) converted to a .dpmt file (read-only:
+    a test that corrupts a model works on a copy)."""
+    out = tmp_path_factory.mktemp("small_model") / "small.dpmt"
+    r = subprocess.run([sys.executable, str(REPO / "weights_converter" / "dpmt_convert.py"), "--random-init", "small",
+                        "-o", str(out)], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    return out

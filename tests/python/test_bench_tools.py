@@ -8,7 +8,6 @@ import json
 import math
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -16,19 +15,14 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 LATENCY = REPO / "build" / "bench" / "dpmt_latency"
 COMPARE = REPO / "bench" / "compare"
-CONVERTER = REPO / "weights_converter" / "dpmt_convert.py"
 
 pytestmark = pytest.mark.skipif(
     not LATENCY.exists(), reason=f"dpmt_latency not built at {LATENCY} (cmake -S . -B build && cmake --build build)")
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    out = tmp_path_factory.mktemp("model") / "small.dpmt"
-    r = subprocess.run([sys.executable, str(CONVERTER), "--random-init", "small", "-o", str(out)],
-                       capture_output=True, text=True, cwd=REPO)
-    assert r.returncode == 0, r.stderr
-    return out
+def model(small_random_model):
+    return small_random_model
 
 
 def run_latency(model, *extra):

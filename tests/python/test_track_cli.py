@@ -19,7 +19,6 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 DPMT = REPO / "build" / "dpmt"
 LIB = Path(os.environ.get("DPMT_LIB") or REPO / "build" / "libdpmt.so")
-CONVERTER = REPO / "weights_converter" / "dpmt_convert.py"
 COLIN27 = Path("/usr/share/mricron/templates/ch2bet.nii.gz")
 HEADER = ["t", "slice", "horizon", "rx", "ry", "rz", "z"]
 
@@ -29,12 +28,8 @@ pytestmark = pytest.mark.skipif(
 
 # ------------------------------------------------------------------------------- helpers
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    out = tmp_path_factory.mktemp("model") / "M.dpmt"
-    r = subprocess.run([sys.executable, str(CONVERTER), "--random-init", "small", "-o", str(out)],
-                       capture_output=True, text=True, cwd=REPO)
-    assert r.returncode == 0, r.stderr
-    return out
+def model(small_random_model):
+    return small_random_model
 
 
 def save_stack(path, data, zooms=(2.0, 2.0, 5.0), dtype=None, header_fn=None):
