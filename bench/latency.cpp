@@ -3,9 +3,10 @@
 // push, and oneDNN's sgemm rate (the practical fp32 peak of this machine on these threads).
 //   dpmt_latency --model M [--pushes 2000] [--full-runs 300] [--horizon 10] [--window 10]
 // --threads: threads of one session (spin pool); sgemm uses OMP_NUM_THREADS.
-// --dump-stream FILE: every streaming push time (CSV push,ms), to see how the tail is spread.
-// The machine's own spread (jitter_probe.cpp): a synthetic push of fixed work (the push's
-// matrix bytes read the way the decoder reads them, plus arithmetic up to the streaming p50),
+// --dump-stream FILE: every streaming push time (CSV push,ms[,probe_ms]), to see how the tail is spread.
+// The machine's own spread (jitter_probe.cpp): a synthetic push of fixed work (as many weight
+// bytes as a push reads, from a working set the size of the model's weights, the decoder's
+// part read the way the decoder reads it, plus arithmetic up to the streaming p50),
 // as many repetitions as pushes, in 10 blocks that alternate with blocks of the streaming
 // pushes so both sample the same phases of the machine (--no-probe skips it).
 #include <oneapi/dnnl/dnnl.h>
@@ -25,8 +26,8 @@
 
 namespace dpmt_bench {
 double read_gbps(size_t bytes_per_thread, int threads);
-std::vector<double> jitter_probe(int threads, double target_ms, int reps, double read_bytes, size_t buffer_bytes,
-                                 double* read_ms);
+std::vector<double> jitter_probe(int threads, double target_ms, int reps, size_t once_bytes, size_t step_bytes,
+                                 int passes, double* read_ms);
 }
 
 namespace {
@@ -141,6 +142,9 @@ int main(int argc, char** argv) {
   const double wbytes = precision == DPMT_PRECISION_BF16 ? 2.0 : 4.0;
   const double step_bytes = wbytes * double(info.decoder_step_macs);
   const double mat_bytes = wbytes * double(info.encoder_step_macs + int64_t(horizon) * info.decoder_step_macs);
+  // The probe's working set is the model's weights: all but one decoder step's matrices read
+  // once, those read once per decoder step.
+  const size_t probe_once = size_t(std::max(0.0, wbytes * double(info.parameters) - step_bytes));
 
   // Streaming: window full, the host advances the prefix between slices (not timed). With the
   // probe, in blocks that alternate with blocks of the probe; a session's spinning worker and
@@ -183,7 +187,7 @@ int main(int argc, char** argv) {
     if (probe) {
       double read_ms = 0;
       const std::vector<double> j =
-          dpmt_bench::jitter_probe(threads, pct(stream, 50), n, mat_bytes, size_t(step_bytes), &read_ms);
+          dpmt_bench::jitter_probe(threads, pct(stream, 50), n, probe_once, size_t(step_bytes), horizon, &read_ms);
       jitter.insert(jitter.end(), j.begin(), j.end());
       probe_read.push_back(read_ms);
     }
@@ -195,8 +199,13 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "dpmt_latency: cannot write %s\n", dump_path.c_str());
       return 1;
     }
-    std::fprintf(f, "push,ms\n");
-    for (size_t i = 0; i < stream.size(); ++i) std::fprintf(f, "%zu,%.4f\n", i, stream[i]);
+    // With the probe, its repetition i of the same block beside push i (not at the same moment).
+    const bool with_probe = jitter.size() == stream.size();
+    std::fprintf(f, with_probe ? "push,ms,probe_ms\n" : "push,ms\n");
+    for (size_t i = 0; i < stream.size(); ++i) {
+      if (with_probe) std::fprintf(f, "%zu,%.4f,%.4f\n", i, stream[i], jitter[i]);
+      else std::fprintf(f, "%zu,%.4f\n", i, stream[i]);
+    }
     std::fclose(f);
   }
 
