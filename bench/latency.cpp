@@ -155,7 +155,10 @@ int main(int argc, char** argv) {
   int slice = 0;
   for (int blk = 0; blk < blocks; ++blk) {
     const int n = int(int64_t(pushes) * (blk + 1) / blocks - int64_t(pushes) * blk / blocks);
-    dpmt_session_create(m, &cfg, nullptr, 0, &s);
+    if (dpmt_session_create(m, &cfg, nullptr, 0, &s) != DPMT_OK) {
+      std::fprintf(stderr, "dpmt_latency: %s\n", dpmt_last_error());
+      return 2;
+    }
     dpmt_result r{};
     for (int i = 0; i < window + 2; ++i) {
       dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};

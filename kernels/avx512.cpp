@@ -160,7 +160,7 @@ void tanh_f32_avx512(float* x, int n) {
 }
 
 bool conv2d_cm_applicable(const ConvShape& s) {
-  return s.P() <= kConvCmMaxPixels && s.out_channels % 16 == 0;
+  return s.P() <= kConvCmMaxPixels && s.out_channels % 16 == 0 && s.kernel <= kConvCmMaxKernel;
 }
 
 size_t conv2d_cm_packed_weight_floats(const ConvShape& s) {
@@ -193,8 +193,8 @@ void conv2d_cm_im2col(const ConvShape& s, const float* x, float* col) {
   // 10-14 us with the tests per value.)
   const int kk = s.kernel, taps = kk * kk, K = s.K();
   const size_t plane = size_t(s.in_h) * s.in_w;
-  constexpr int kMaxTaps = 32 * 32, kGatherTaps = 49;
-  int off[kMaxTaps];
+  constexpr int kGatherTaps = 49;
+  int off[kConvCmMaxKernel * kConvCmMaxKernel];  // kernel <= kConvCmMaxKernel (conv2d_cm_applicable)
   for (int oy = 0; oy < s.out_h; ++oy) {
     for (int ox = 0; ox < s.out_w; ++ox) {
       for (int ky = 0, t = 0; ky < kk; ++ky) {

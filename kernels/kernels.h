@@ -43,9 +43,11 @@ void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
 
 // Channel-vectorised variant for layers with few pixels (the deep blocks, P <= 64): a
 // pixel-major im2col of the whole layer, then tiles of up to 12 pixels x 32 output channels.
-// Weights [panel of 32 channels][K][32]; requires out_channels % 16 == 0.
+// Weights [panel of 32 channels][K][32]; requires out_channels % 16 == 0 and kernel <= 32
+// (the im2col keeps one pixel's tap offsets on the stack).
 constexpr int kConvCmChannels = 32;
 constexpr int kConvCmMaxPixels = 64;
+constexpr int kConvCmMaxKernel = 32;
 bool conv2d_cm_applicable(const ConvShape& s);
 size_t conv2d_cm_packed_weight_floats(const ConvShape& s);
 void conv2d_cm_pack_weights(const ConvShape& s, const float* weight, float* packed);
