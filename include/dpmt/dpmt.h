@@ -162,9 +162,10 @@ typedef struct dpmt_result {
 DPMT_API dpmt_status dpmt_session_push(dpmt_session* session, const dpmt_slice* slice,
                                        dpmt_result* result);
 DPMT_API dpmt_status dpmt_session_push_lost(dpmt_session* session, dpmt_result* result);
-/* Advances the window's prefix (everything but the next slice) so the next push only costs
- * one spatial-encoder pass, one encoder step and the decoder. Call it while waiting for the
- * next slice; if the host does not, the next push does it first (and takes longer). */
+/* Advances the window's prefix (everything but the next slice), including the recurrent
+ * half of the next encoder step, so the next push only costs one spatial-encoder pass, the
+ * rest of one encoder step and the decoder. Call it while waiting for the next slice; if the
+ * host does not, the next push does it first (and takes longer). Calling it twice is harmless. */
 DPMT_API dpmt_status dpmt_session_advance(dpmt_session* session);
 
 /* Full-window inference on network inputs (n slices of S x S, already preprocessed, row-major

@@ -86,6 +86,7 @@ TEST(Session, StreamingEqualsFullWindow) {
       dpmt_result r{};
       ASSERT_EQ(dpmt_session_push(stream, &sl, &r), DPMT_OK) << dpmt_last_error();
       if (t % 2) dpmt_session_advance(stream);  // both with and without the explicit advance
+      if (t % 4 == 1) dpmt_session_advance(stream);  // and twice
       // Full-window reference: the last min(t+1, W) slices, preprocessed, from zero state.
       const int n = std::min(t + 1, W);
       std::vector<float> window(size_t(n) * f.S * f.S);
