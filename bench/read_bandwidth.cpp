@@ -45,7 +45,6 @@ float read_sum(const float* p, size_t n) {  // n a multiple of 64, p 64-byte ali
 // Total GB/s over `threads` threads, median of several rounds of ~20 ms each.
 double read_gbps(size_t bytes_per_thread, int threads) {
   const size_t n = std::max<size_t>(bytes_per_thread / sizeof(float) / 64 * 64, 64);
-  const bool avx = __builtin_cpu_supports("avx512f");
   const int reps = int(std::max<size_t>(1, size_t(20e6) / (n * sizeof(float))));
   std::vector<double> rates;
   std::atomic<float> sink{0.f};
@@ -56,9 +55,9 @@ double read_gbps(size_t bytes_per_thread, int threads) {
       pool.emplace_back([&, t] {
         float* buf = static_cast<float*>(std::aligned_alloc(64, n * sizeof(float)));
         for (size_t i = 0; i < n; ++i) buf[i] = 1.f;
-        float s = avx ? sum_avx512(buf, n) : sum_plain(buf, n);  // warm the caches
+        float s = read_sum(buf, n);  // warm the caches
         const auto t0 = std::chrono::steady_clock::now();
-        for (int r = 0; r < reps; ++r) s += avx ? sum_avx512(buf, n) : sum_plain(buf, n);
+        for (int r = 0; r < reps; ++r) s += read_sum(buf, n);
         secs[size_t(t)] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         sink.store(s);
         std::free(buf);

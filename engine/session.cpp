@@ -366,9 +366,11 @@ const void* Session::run_blocks(const float* input, int count, float* out) {
     }
     if (bi == count) return cur;
     const bool last = bi + 1 == nb;
+    // Where a pooled (or the last) output goes: the next block's own input buffer, or `out`,
+    // else (null here) the act buffer its producer does not occupy.
+    void* next = last ? out : block_input(bi + 1);
+    const kernels::Strided next_l = (!last && next) ? plan.block[bi + 1].in : compact(b.out_h, b.out_w);
     if (fuses_pool(bi)) {  // the pool is the convolution's epilogue: straight into the next input
-      void* next = last ? out : block_input(bi + 1);
-      const kernels::Strided next_l = (!last && next) ? plan.block[bi + 1].in : compact(b.out_h, b.out_w);
       if (!next) next = other_act(cur);
       conv_block(bi, cur, static_cast<float*>(next), &next_l);
       cur = next;
@@ -383,8 +385,6 @@ const void* Session::run_blocks(const float* input, int count, float* out) {
       continue;
     }
     // Pool (or compact the last block's output) straight into the next input layout.
-    void* next = last ? out : block_input(bi + 1);
-    const kernels::Strided next_l = (!last && next) ? plan.block[bi + 1].in : compact(b.out_h, b.out_w);
     if (!next) next = other_act(dst);
     relayout(S.out_channels, S.out_h, S.out_w, b.pool, dst, cur_l, next, next_l);
     cur = next;
@@ -544,23 +544,28 @@ void Session::advance_prefix() {
   FlushDenormals ftz;
   const LstmW& E = model->encoder;
   const int H = E.hidden;
+  const int k = prefix_length();
+  // The zero state's recurrent product W_hh 0 is zero: the first step of a prefix, and the
+  // step after an empty one (the first slice after create or reset), need no pass over W_hh.
+  std::memset(prefix_rec, 0, 4 * size_t(H) * sizeof(float));
   if (!prefix_ready) {
-    // The next window is the newest W-1 slices, encoded again from zero state as in training.
-    const int k = window_count() < plan.window ? window_count() : plan.window - 1;
+    // The next window's prefix, encoded again from zero state as in training.
     std::memset(prefix_h, 0, size_t(H) * sizeof(float));
     std::memset(prefix_c, 0, size_t(H) * sizeof(float));
     for (int i = 0; i < k; ++i) {
       const int64_t t = pushed - k + i;
-      encoder_step(slot_of(t), prefix_h, prefix_c);
+      encoder_step(slot_of(t), prefix_h, prefix_c, i == 0 ? prefix_rec : nullptr);
       heads(model->enc_heads, prefix_h, prefix_est + size_t(i) * DPMT_POSE_SIZE);
     }
     prefix_ready = true;
   }
   // The recurrent half of the next push's encoder step depends on the prefix alone.
-  const bool b16 = use_bf16(E.w_hh_bf16, prefix_h, H);
-  parallel_macs(int64_t(4) * H * H, (4 * H + 15) / 16, [&](int u0, int u1, int) {
-    mv_rows(b16, E.w_hh_bf16, E.w_hh.data(), H, prefix_h, nullptr, prefix_rec, u0 * 16, std::min(4 * H, u1 * 16));
-  });
+  if (k > 0) {  // else the prefix is empty: zero state
+    const bool b16 = use_bf16(E.w_hh_bf16, prefix_h, H);
+    parallel_macs(int64_t(4) * H * H, (4 * H + 15) / 16, [&](int u0, int u1, int) {
+      mv_rows(b16, E.w_hh_bf16, E.w_hh.data(), H, prefix_h, nullptr, prefix_rec, u0 * 16, std::min(4 * H, u1 * 16));
+    });
+  }
   rec_ready = true;
 }
 
@@ -642,7 +647,7 @@ dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* r
   const int W = plan.window;
   const int H = model->hidden();
   advance_prefix();  // no-op when the host already called it
-  const int k = window_count() < W ? window_count() : W - 1;  // prefix length
+  const int k = prefix_length();
   const int slot = slot_of(pushed);
   const size_t F = size_t(model->feature_size), H4 = 4 * size_t(H);
   if (encoded) {

@@ -71,6 +71,9 @@ struct Session {
   void advance_prefix();
 
   int window_count() const { return int(pushed < plan.window ? pushed : plan.window); }
+  // Slices of the prefix the next push extends: all pushed so far while the window fills, then
+  // the newest W - 1 (those the next window shares).
+  int prefix_length() const { return window_count() < plan.window ? window_count() : plan.window - 1; }
   int slot_of(int64_t t) const { return int(t % plan.window); }
 
   // Stages of a push, public for the per-stage benchmarks.

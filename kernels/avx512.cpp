@@ -14,10 +14,6 @@ namespace {
 inline int imax(int a, int b) { return a > b ? a : b; }
 inline int floor_div(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
 inline int ceil_div(int a, int b) { return -floor_div(-a, b); }
-inline int tiles(const ConvShape& s) { return (s.P() + conv_tile_pixels(s) - 1) / conv_tile_pixels(s); }
-// Layers with few pixel tiles are split over output-channel chunks as well, so two
-// threads always find work.
-inline int panel_chunks(const ConvShape& s) { return tiles(s) >= 4 ? 1 : imin(panels_of(s), 4); }
 
 }  // namespace
 
@@ -307,12 +303,12 @@ size_t conv2d_f32_avx512_scratch_floats(const ConvShape& s) {
   return static_cast<size_t>(s.K()) * conv_tile_pixels(s);
 }
 
-int conv2d_f32_avx512_work_items(const ConvShape& s) { return tiles(s) * panel_chunks(s); }
+int conv2d_f32_avx512_work_items(const ConvShape& s) { return pixel_tiles(s) * pixel_tile_chunks(s); }
 
 void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
                        const float* bias, const float* slope, float* y, float* scratch,
                        int item_begin, int item_end) {
-  const int K = s.K(), P = s.P(), np = panels_of(s), chunks = panel_chunks(s);
+  const int K = s.K(), P = s.P(), np = panels_of(s), chunks = pixel_tile_chunks(s);
   const int per_chunk = (np + chunks - 1) / chunks;
   for (int item = item_begin; item < item_end; ++item) {
     const int tile = item / chunks, chunk = item % chunks;

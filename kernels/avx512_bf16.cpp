@@ -47,8 +47,7 @@ size_t conv2d_bf16_scratch_floats(const ConvShape& s) {
 void conv2d_bf16_avx512(const ConvShape& s, const float* x, const uint32_t* packed, const float* bias,
                         const float* slope, float* y, float* scratch, int item_begin, int item_end) {
   const int K = s.K(), K2 = (K + 1) / 2, P = s.P(), np = panels_of(s);
-  const int tiles = (P + conv_tile_pixels(s) - 1) / conv_tile_pixels(s);
-  const int chunks = tiles >= 4 ? 1 : imin(np, 4);
+  const int chunks = pixel_tile_chunks(s);
   const int per_chunk = (np + chunks - 1) / chunks;
   float* colf = scratch;
   uint32_t* colb = reinterpret_cast<uint32_t*>(scratch + conv2d_f32_avx512_scratch_floats(s));

@@ -18,6 +18,11 @@ inline int imin(int a, int b) { return a < b ? a : b; }
 // Output-channel panels of kConvPanelRows rows (pixel-tile and direct kernels).
 inline int panels_of(const ConvShape& s) { return (s.out_channels + kConvPanelRows - 1) / kConvPanelRows; }
 
+// The im2col pixel-tile kernels (fp32 and bf16): tiles of conv_tile_pixels(s) pixels; layers
+// with few tiles are split over output-panel chunks as well, so two threads always find work.
+inline int pixel_tiles(const ConvShape& s) { return (s.P() + conv_tile_pixels(s) - 1) / conv_tile_pixels(s); }
+inline int pixel_tile_chunks(const ConvShape& s) { return pixel_tiles(s) >= 4 ? 1 : imin(panels_of(s), 4); }
+
 // Lanes [0, left) of a 16-lane vector; empty for left <= 0.
 inline __mmask16 mask16(int left) {
   return left >= 16 ? __mmask16(0xFFFF) : __mmask16(left > 0 ? (1u << left) - 1 : 0);

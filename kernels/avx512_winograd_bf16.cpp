@@ -22,6 +22,15 @@ namespace dpmt::kernels {
 namespace {
 inline int pairs_of(int c) { return (c + 1) / 2; }
 
+// bf16 pair words of U = G g G^T for output channel co and input channels 2 cp, 2 cp + 1
+// (zero for a missing odd channel), one per transform position.
+void wino_weight_pairs(const float* weight, int cin, int co, int cp, uint32_t (&u)[kWinoXi]) {
+  double ue[kWinoXi] = {}, uo[kWinoXi] = {};
+  wino_weight(weight + (size_t(co) * cin + 2 * cp) * 9, ue);
+  if (2 * cp + 1 < cin) wino_weight(weight + (size_t(co) * cin + 2 * cp + 1) * 9, uo);
+  for (int xi = 0; xi < kWinoXi; ++xi) u[xi] = bf16_pair(float(ue[xi]), float(uo[xi]));
+}
+
 // Input transform of one run for every channel pair: V[cp][xi][lane ..].
 void input_transform_pairs(const DirectGeom& g, const uint32_t* x, int ty, int tx0, int n, int lane, uint32_t* V,
                            int cp_begin, int cp_end) {
@@ -78,14 +87,9 @@ void conv2d_wino_bf16_pack_weights(const ConvShape& s, const float* weight, uint
     for (int r = 0; r < kConvPanelRows; ++r) {
       const int co = pn * kConvPanelRows + r;
       for (int cp = 0; cp < cp_n; ++cp) {
-        double ue[kWinoXi] = {}, uo[kWinoXi] = {};
-        if (co < s.out_channels) {
-          wino_weight(weight + (size_t(co) * cin + 2 * cp) * 9, ue);
-          if (2 * cp + 1 < cin) wino_weight(weight + (size_t(co) * cin + 2 * cp + 1) * 9, uo);
-        }
-        for (int xi = 0; xi < kWinoXi; ++xi)
-          packed[((size_t(pn) * kWinoXi + xi) * cp_n + cp) * kConvPanelRows + r] =
-              bf16_pair(float(ue[xi]), float(uo[xi]));
+        uint32_t u[kWinoXi] = {};
+        if (co < s.out_channels) wino_weight_pairs(weight, cin, co, cp, u);
+        for (int xi = 0; xi < kWinoXi; ++xi) packed[((size_t(pn) * kWinoXi + xi) * cp_n + cp) * kConvPanelRows + r] = u[xi];
       }
     }
 }
@@ -154,13 +158,11 @@ void conv2d_wino_cv_bf16_pack_weights(const ConvShape& s, const float* weight, u
   const int cin = s.in_channels, cp_n = pairs_of(cin);
   for (int co = 0; co < s.out_channels; ++co)
     for (int cp = 0; cp < cp_n; ++cp) {
-      double ue[kWinoXi] = {}, uo[kWinoXi] = {};
-      wino_weight(weight + (size_t(co) * cin + 2 * cp) * 9, ue);
-      if (2 * cp + 1 < cin) wino_weight(weight + (size_t(co) * cin + 2 * cp + 1) * 9, uo);
+      uint32_t u[kWinoXi];
+      wino_weight_pairs(weight, cin, co, cp, u);
       const int chunk = co / kWinoCvChannels, lane = co % kWinoCvChannels;
       for (int xi = 0; xi < kWinoXi; ++xi)
-        packed[((size_t(chunk) * kWinoXi + xi) * cp_n + cp) * kWinoCvChannels + lane] =
-            bf16_pair(float(ue[xi]), float(uo[xi]));
+        packed[((size_t(chunk) * kWinoXi + xi) * cp_n + cp) * kWinoCvChannels + lane] = u[xi];
     }
 }
 
