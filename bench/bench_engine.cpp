@@ -108,7 +108,7 @@ void BM_Preprocess(benchmark::State& st) {
   const int S = input_size();
   const auto raw = random_slice(S, 3);
   std::vector<float> canvas(size_t(S) * S);
-  dpmt_slice sl{raw.data(), S, S, S, 1, 128.f / S, 128.f / S};
+  dpmt_slice sl{raw.data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
   int lost = 0;
   for (auto _ : st) {
     dpmt_model_preprocess(shared_model(), &sl, canvas.data(), &lost);
@@ -139,14 +139,14 @@ void BM_StreamPush(benchmark::State& st) {
   for (unsigned i = 0; i < 16; ++i) slices.push_back(random_slice(S, i));
   dpmt_result r{};
   for (int i = 0; i < 12; ++i) {  // fill the window
-    dpmt_slice sl{slices[size_t(i) % 16].data(), S, S, S, 1, 128.f / S, 128.f / S};
+    dpmt_slice sl{slices[size_t(i) % 16].data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
     dpmt_session_push(s, &sl, &r);
   }
   size_t k = 0;
   for (auto _ : st) {
     st.PauseTiming();
     dpmt_session_advance(s);  // off the critical path, as a host does between slices
-    dpmt_slice sl{slices[k++ % 16].data(), S, S, S, 1, 128.f / S, 128.f / S};
+    dpmt_slice sl{slices[k++ % 16].data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
     st.ResumeTiming();
     dpmt_session_push(s, &sl, &r);
     benchmark::DoNotOptimize(r.predictions);

@@ -127,7 +127,7 @@ int main(int argc, char** argv) {
   std::vector<double> first;
   for (int i = 0; i < 20; ++i) {
     dpmt_session_create(m, &cfg, nullptr, 0, &s);
-    dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
+    dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
     dpmt_result r{};
     auto t0 = Clock::now();
     dpmt_session_push(s, &sl, &r);
@@ -161,12 +161,12 @@ int main(int argc, char** argv) {
     }
     dpmt_result r{};
     for (int i = 0; i < window + 2; ++i) {
-      dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
+      dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
       dpmt_session_push(s, &sl, &r);
       dpmt_session_advance(s);
     }
     for (int i = 0; i < n; ++i, ++slice) {
-      dpmt_slice sl{raw[size_t(slice) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
+      dpmt_slice sl{raw[size_t(slice) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
       alloc_counter::start();
       auto t0 = Clock::now();
       dpmt_session_push(s, &sl, &r);
@@ -180,7 +180,7 @@ int main(int argc, char** argv) {
     if (blk + 1 == blocks) {
       // Without the explicit advance: the push does it first.
       for (int i = 0; i < std::min(pushes, 500); ++i) {
-        dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S};
+        dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
         auto t0 = Clock::now();
         dpmt_session_push(s, &sl, &r);
         no_advance.push_back(ms_since(t0));

@@ -83,6 +83,10 @@ int info_main(int argc, char** argv) {
   std::printf("decoder LSTM     4 -> %d, free-running\n", in.hidden_size);
   std::printf("heads            %s\n", in.split_heads ? "split (rot xy, rot z, z)" : "single (rot, z)");
   std::printf("training window  %d\n", in.training_window);
+  std::printf("decoder output   %s\n", in.decoder_residual ? "increments (previous pose + heads)" : "absolute poses");
+  std::printf("centring         %s\n", in.centring == DPMT_CENTRING_SLICE_MASK
+                                          ? "slice_mask (each slice on its brain mask's centroid; push needs the mask)"
+                                          : "brain_centre (slices centred on the brain centre)");
   std::printf("parameters       %" PRId64 " (%.2f M)\n", in.parameters, double(in.parameters) / 1e6);
   const int64_t per_window = int64_t(window) * (in.conv_macs_per_slice + in.encoder_step_macs) +
                              int64_t(horizon) * in.decoder_step_macs;

@@ -46,9 +46,14 @@ const char* const kUsage =
     "required:\n"
     "  --model PATH        .dpmt model file\n"
     "  --input PATH        NIfTI stack (.nii or .nii.gz), 3D (or 4D with one volume); slices on\n"
-    "                      the third axis, centred on the brain centre; pixel size from the\n"
-    "                      header (resampled to the model's canvas when it differs)\n"
+    "                      the third axis; pixel size from the header (resampled to the\n"
+    "                      model's canvas when it differs, with a box prefilter)\n"
     "  --output PATH       poses CSV (written atomically)\n"
+    "  --mask PATH         the stack's brain mask (NIfTI, same grid; nonzero = brain). Required\n"
+    "                      by models trained with slice_mask centring (each slice is centred\n"
+    "                      on its own mask and zeroed outside it; an empty mask is a lost\n"
+    "                      slice); refused by brain_centre models, whose slices must be\n"
+    "                      centred on the brain centre. `dpmt info` shows a model's centring.\n"
     "options:\n"
     "  --order ORDER       acquisition order of the stack's slices:\n"
     "                        stored       slice index order 0..N-1 (the default, unless the\n"
@@ -111,7 +116,7 @@ bool is_directory(const std::string& path) {
 
 // ------------------------------------------------------------------------------- options
 struct Options {
-  std::string model, input, output, summary;
+  std::string model, input, output, summary, mask;
   std::string order;  // empty: not given
   int window = 10;
   int horizon = 10;
@@ -150,8 +155,9 @@ bool parse_options(int argc, char** argv, Options* o) {
       value = arg.substr(eq + 1);
       inline_value = true;
     }
-    static const char* const kWithValue[] = {"--model", "--input",   "--output",  "--order",
-                                             "--window", "--horizon", "--threads", "--precision", "--summary"};
+    static const char* const kWithValue[] = {"--model",   "--input",   "--output",
+                                             "--order",   "--window",  "--horizon",
+                                             "--threads", "--precision", "--summary", "--mask"};
     bool known = false;
     for (const char* k : kWithValue) known = known || name == k;
     if (!known) fail(kUsageError, "unknown option '%s' (see dpmt track --help)", name.c_str());
@@ -181,6 +187,9 @@ bool parse_options(int argc, char** argv, Options* o) {
       if (value == "fp32") o->precision = DPMT_PRECISION_FP32;
       else if (value == "bf16") o->precision = DPMT_PRECISION_BF16;
       else fail(kUsageError, "--precision must be fp32 or bf16, not '%s'", value.c_str());
+    } else if (name == "--mask") {
+      if (value.empty()) fail(kUsageError, "--mask needs a path");
+      o->mask = value;
     } else if (name == "--summary") {
       if (value.empty()) fail(kUsageError, "--summary needs a path");
       o->summary = value;
@@ -600,6 +609,27 @@ int run(const Options& o) {
   if (st) fail(kRunError, "cannot query model %s: %s", o.model.c_str(), engine_error(st).c_str());
 
   const Stack stack = read_stack(o.input);
+  const bool by_mask = info.centring == DPMT_CENTRING_SLICE_MASK;
+  if (by_mask && o.mask.empty())
+    fail(kUsageError, "model %s centres each slice on its brain mask (centring slice_mask): give the "
+         "stack's brain mask with --mask MASK.nii.gz", o.model.c_str());
+  if (!by_mask && !o.mask.empty())
+    fail(kUsageError, "model %s was trained on slices centred on the brain centre (centring "
+         "brain_centre) and takes no --mask", o.model.c_str());
+  std::vector<uint8_t> mask;
+  if (by_mask) {
+    const Stack ms = read_stack(o.mask);
+    if (ms.nx != stack.nx || ms.ny != stack.ny || ms.nz != stack.nz)
+      fail(kRunError, "mask %s is %" PRId64 " x %" PRId64 " x %" PRId64 ", the input %s is %" PRId64 " x %" PRId64
+           " x %" PRId64 ": they must be on the same grid", o.mask.c_str(), ms.nx, ms.ny, ms.nz, o.input.c_str(),
+           stack.nx, stack.ny, stack.nz);
+    mask.resize(ms.data.size());
+    for (size_t i = 0; i < ms.data.size(); ++i) {
+      const float v = ms.data[i];
+      if (!std::isfinite(v)) fail(kRunError, "mask %s has a non-finite voxel", o.mask.c_str());
+      mask[i] = v > 0.5f ? 1 : 0;
+    }
+  }
   std::string order_desc;
   const std::vector<int> order = acquisition_order(o, stack, &order_desc);
   const int T = int(order.size());
@@ -620,6 +650,7 @@ int run(const Options& o) {
   push_ms.reserve(size_t(T));
   advance_ms.reserve(size_t(T));
   int lost = 0;
+  std::vector<int> lost_slices;
   const int64_t plane = stack.nx * stack.ny;
   for (int t = 0; t < T; ++t) {
     const int k = order[size_t(t)];
@@ -631,7 +662,11 @@ int run(const Options& o) {
     sl.stride_b = ptrdiff_t(stack.nx);
     sl.spacing_a_mm = stack.spacing_a;
     sl.spacing_b_mm = stack.spacing_b;
-    if (all_zero(sl.pixels, plane)) ++lost;
+    if (by_mask) {
+      sl.mask = mask.data() + size_t(k) * size_t(plane);
+      sl.mask_stride_a = 1;
+      sl.mask_stride_b = ptrdiff_t(stack.nx);
+    }
     dpmt_result r{};
     const auto t0 = clock::now();
     st = dpmt_session_push(session.s, &sl, &r);
@@ -642,6 +677,12 @@ int run(const Options& o) {
     if (st)
       fail(kRunError, "push of slice %d (acquisition %d) failed: %s", k, t, engine_error(st).c_str());
     push_ms.push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
+    bool was_lost = all_zero(sl.pixels, plane);
+    if (by_mask && !was_lost) {
+      was_lost = true;  // lost unless some brain pixel is nonzero (the engine's rule)
+      for (int64_t i = 0; i < plane && was_lost; ++i) was_lost = !(sl.mask[i] && sl.pixels[i] != 0.f);
+    }
+    if (was_lost) ++lost, lost_slices.push_back(k);
     std::memcpy(&newest[size_t(t) * DPMT_POSE_SIZE], r.newest, DPMT_POSE_SIZE * sizeof(float));
     if (m > 0)
       std::memcpy(&predictions[size_t(t) * size_t(m) * DPMT_POSE_SIZE], r.predictions,
@@ -686,6 +727,11 @@ int run(const Options& o) {
   js += "  \"kernels\": " + json_string(info.kernels ? info.kernels : "") + ",\n";
   js += "  \"slices\": " + std::to_string(T) + ",\n";
   js += "  \"lost_slices\": " + std::to_string(lost) + ",\n";
+  js += "  \"lost_slice_indices\": [";
+  for (size_t i = 0; i < lost_slices.size(); ++i) js += (i ? ", " : "") + std::to_string(lost_slices[i]);
+  js += "],\n";
+  js += std::string("  \"centring\": \"") + (by_mask ? "slice_mask" : "brain_centre") + "\",\n";
+  if (by_mask) js += "  \"mask\": " + json_string(o.mask) + ",\n";
   js += "  \"order\": " + json_string(order_desc) + ",\n";
   js += "  \"acquisition_order\": [";
   for (int t = 0; t < T; ++t) js += (t ? ", " : "") + std::to_string(order[size_t(t)]);

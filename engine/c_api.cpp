@@ -163,6 +163,8 @@ dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info) 
   info->decoder_step_macs = m->decoder_step_macs();
   info->kernels = m->avx512 ? "avx512" : "reference";
   info->bf16_available = m->bf16;
+  info->centring = m->slice_mask_centring ? DPMT_CENTRING_SLICE_MASK : DPMT_CENTRING_BRAIN_CENTRE;
+  info->decoder_residual = m->decoder_residual ? 1 : 0;
   return DPMT_OK;
 }
 

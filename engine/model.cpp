@@ -14,7 +14,8 @@ namespace dpmt::engine {
 
 namespace {
 
-constexpr uint32_t kSchemaVersion = 1;
+constexpr uint32_t kSchemaVersion = 2;     // the newest version this engine reads
+constexpr uint32_t kOldestSchemaVersion = 1;
 
 [[noreturn]] void bad(const std::string& msg) { throw Error(DPMT_ERR_BAD_MODEL, msg); }
 
@@ -163,10 +164,11 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   if (!fb::VerifySizePrefixedModelBuffer(verifier))
     bad("the model file is corrupt (FlatBuffers verification failed)");
   const fb::Model* m = fb::GetSizePrefixedModel(data);
-  if (m->schema_version() != kSchemaVersion) {
+  if (m->schema_version() > kSchemaVersion || m->schema_version() < kOldestSchemaVersion) {
     throw Error(m->schema_version() > kSchemaVersion ? DPMT_ERR_UNSUPPORTED : DPMT_ERR_BAD_MODEL,
                 "model file has schema version " + std::to_string(m->schema_version()) +
-                    ", this engine reads version " + std::to_string(kSchemaVersion));
+                    ", this engine reads versions " + std::to_string(kOldestSchemaVersion) + " to " +
+                    std::to_string(kSchemaVersion));
   }
   const fb::Architecture* a = m->architecture();
   if (!a) bad("the file has no architecture");
@@ -183,6 +185,10 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   check_range("number of conv blocks", int64_t(vec_size(a->blocks())), 1, Limits::kMaxBlocks);
   if (a->head_variant() != fb::HeadVariant_split && a->head_variant() != fb::HeadVariant_single)
     throw Error(DPMT_ERR_UNSUPPORTED, "unknown head variant");
+  if (a->centring() != fb::Centring_brain_centre && a->centring() != fb::Centring_slice_mask)
+    throw Error(DPMT_ERR_UNSUPPORTED, "unknown canvas centring " + std::to_string(int(a->centring())));
+  model->slice_mask_centring = a->centring() == fb::Centring_slice_mask;
+  model->decoder_residual = a->decoder_residual();
 
   TensorTable tt(m->tensors());
   int size = model->input_size, cin = 1;
@@ -269,6 +275,7 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   const bool split = a->head_variant() == fb::HeadVariant_split;
   model->enc_heads = read_heads(tt, "enc_heads", split, H);
   model->dec_heads = read_heads(tt, "dec_heads", split, H);
+  model->dec_heads.z_relu = !model->decoder_residual;
   tt.check_all_used();
 
   if (const fb::Provenance* pv = m->provenance()) {

@@ -80,6 +80,7 @@ struct HeadsW {
   std::vector<float> rot_w, rot_b;        // single variant: [3][H]
   std::vector<float> pos_w, pos_b;        // [1][H]
   std::vector<uint32_t> hidden_w_bf16;    // bf16 pairs of hidden_w
+  bool z_relu = true;                     // false for a residual decoder's increments
   int64_t macs(int H) const { return split ? int64_t(2) * H * H + 4 * H : int64_t(4) * H; }
 };
 
@@ -95,6 +96,8 @@ struct Model {
   float fov_mm = 128.f;
   int feature_size = 0;
   int training_window = 10;
+  bool decoder_residual = false;     // predictions = decoder input + heads (schema 2)
+  bool slice_mask_centring = false;  // pushes carry the slice's brain mask (schema 2)
   std::vector<ConvBlockW> blocks;
   LstmW encoder, decoder;
   HeadsW enc_heads, dec_heads;

@@ -55,7 +55,7 @@ int main(int argc, char** argv) {
       }
     }
     /* NIfTI-style layout: pixel (a, b) at a + b * S. */
-    dpmt_slice slice = {pixels, S, S, 1, S, spacing, spacing};
+    dpmt_slice slice = {pixels, S, S, 1, S, spacing, spacing, NULL, 0, 0, 0.f, 0.f};
     dpmt_result r;
     st = (t == 6) ? dpmt_session_push_lost(session, &r) : dpmt_session_push(session, &slice, &r);
     if (st != DPMT_OK) return fail("push", st);
@@ -68,7 +68,7 @@ int main(int argc, char** argv) {
 
   /* Bad input is a status, not a crash. */
   pixels[10] = NAN;
-  dpmt_slice bad = {pixels, S, S, 1, S, spacing, spacing};
+  dpmt_slice bad = {pixels, S, S, 1, S, spacing, spacing, NULL, 0, 0, 0.f, 0.f};
   dpmt_result r;
   st = dpmt_session_push(session, &bad, &r);
   printf("push with a NaN pixel -> %s: %s\n", dpmt_status_name(st), dpmt_last_error());

@@ -33,7 +33,7 @@ import torch  # noqa: E402
 from dpmt_ref.model import POSE_SIZE, DpmtNet, ModelConfig, randomize_for_test, small_config  # noqa: E402
 
 CONVERTER_VERSION = "1.0.0"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 SCHEMA = os.path.join(REPO, "schema", "dpmt.fbs")
 
 
@@ -148,8 +148,8 @@ def _aligned_bytes(builder, data: bytes, alignment: int = 64) -> int:
 def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests) -> bytes:
     import flatbuffers
     load_schema_module()
-    from dpmt.fb import (Architecture, ConvBlock, DType, GateActivation, HeadVariant, Lstm, Model,
-                         Provenance, SelfTest, Tensor)
+    from dpmt.fb import (Architecture, Centring, ConvBlock, DType, GateActivation, HeadVariant,
+                         Lstm, Model, Provenance, SelfTest, Tensor)
 
     total = sum(a.nbytes for a in arrays.values()) + sum(t["slices"].nbytes for t in tests)
     b = flatbuffers.Builder(total + (1 << 20))
@@ -233,6 +233,9 @@ def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests) -> bytes
                                 else HeadVariant.HeadVariant.single)
     Architecture.AddPoseSize(b, POSE_SIZE)
     Architecture.AddTrainingWindow(b, cfg.training_window)
+    Architecture.AddDecoderResidual(b, bool(cfg.decoder_residual))
+    Architecture.AddCentring(b, Centring.Centring.slice_mask if cfg.centring == "slice_mask"
+                             else Centring.Centring.brain_centre)
     arch = Architecture.End(b)
 
     strs = {k: b.CreateString(str(v)) for k, v in provenance.items()}

@@ -73,7 +73,16 @@ typedef struct dpmt_model_info {
   int64_t decoder_step_macs; /* one decoder LSTM step + prediction heads */
   const char* kernels;       /* "avx512" or "reference" */
   int bf16_available;        /* 1 if sessions may use DPMT_PRECISION_BF16 */
+  /* Canvas centring the model was trained for (see dpmt_slice): DPMT_CENTRING_SLICE_MASK
+   * models need every slice's brain mask, DPMT_CENTRING_BRAIN_CENTRE models a known centre. */
+  int centring;
+  int decoder_residual;      /* 1 if each prediction is the previous pose plus an increment */
 } dpmt_model_info;
+
+typedef enum dpmt_centring {
+  DPMT_CENTRING_BRAIN_CENTRE = 0,
+  DPMT_CENTRING_SLICE_MASK = 1
+} dpmt_centring;
 DPMT_API dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info);
 
 typedef struct dpmt_block_info {
@@ -139,14 +148,26 @@ DPMT_API dpmt_status dpmt_session_destroy(dpmt_session** session);
 DPMT_API dpmt_status dpmt_session_reset(dpmt_session* session);
 
 /* One acquired slice. Pixel (a, b) is pixels[a * stride_a + b * stride_b] (in floats): for a
- * NIfTI slice data[a, b] use stride_a = 1, stride_b = size_a. The slice is centred on the
- * brain centre; the engine resamples it to the model's canvas (128 mm, S x S) and whitens it.
- * An all-zero slice is a lost slice. */
+ * NIfTI slice data[a, b] use stride_a = 1, stride_b = size_a. Pixel (a, b) lies at in-plane
+ * offsets ((a + 0.5 - size_a / 2) * spacing_a_mm, (b + 0.5 - size_b / 2) * spacing_b_mm) from
+ * the slice's centre. The engine centres the model's canvas (128 mm, S x S) on
+ *   - DPMT_CENTRING_SLICE_MASK models: the centroid of the slice's brain mask (`mask`, required;
+ *     nonzero = brain), and zeroes the pixels outside the mask. An empty mask is a lost slice.
+ *   - DPMT_CENTRING_BRAIN_CENTRE models: the projection of the brain centre, at offsets
+ *     (centre_a_mm, centre_b_mm) from the slice's centre (0, 0 = the slice is centred on it);
+ *     `mask` must be NULL.
+ * It then resamples onto the canvas (bilinear; when the pixels are finer than the canvas's,
+ * each canvas pixel is the mean of k_a x k_b bilinear samples spread over its footprint,
+ * k = ceil(canvas pixel / slice pixel), a box prefilter against aliasing) and whitens it. An
+ * all-zero slice is a lost slice. Zero-initialise the struct: fields may be added at the end. */
 typedef struct dpmt_slice {
   const float* pixels;
   int size_a, size_b;
   ptrdiff_t stride_a, stride_b;
   float spacing_a_mm, spacing_b_mm;
+  const uint8_t* mask;                 /* brain mask, size_a x size_b, or NULL (see above) */
+  ptrdiff_t mask_stride_a, mask_stride_b;  /* in bytes; both 0 = the same as stride_a, stride_b */
+  float centre_a_mm, centre_b_mm;      /* brain-centre models only */
 } dpmt_slice;
 
 /* Results point into session memory and stay valid until the next call on the session. */

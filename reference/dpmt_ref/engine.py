@@ -27,7 +27,10 @@ class _Info(C.Structure):
                 ("split_heads", C.c_int), ("training_window", C.c_int), ("num_self_tests", C.c_int),
                 ("parameters", C.c_int64), ("conv_macs_per_slice", C.c_int64),
                 ("encoder_step_macs", C.c_int64), ("decoder_step_macs", C.c_int64),
-                ("kernels", C.c_char_p), ("bf16_available", C.c_int)]
+                ("kernels", C.c_char_p), ("bf16_available", C.c_int), ("centring", C.c_int),
+                ("decoder_residual", C.c_int)]
+
+CENTRINGS = {0: "brain_centre", 1: "slice_mask"}
 
 
 class _Config(C.Structure):
@@ -37,7 +40,29 @@ class _Config(C.Structure):
 class _Slice(C.Structure):
     _fields_ = [("pixels", C.POINTER(C.c_float)), ("size_a", C.c_int), ("size_b", C.c_int),
                 ("stride_a", C.c_ssize_t), ("stride_b", C.c_ssize_t),
-                ("spacing_a_mm", C.c_float), ("spacing_b_mm", C.c_float)]
+                ("spacing_a_mm", C.c_float), ("spacing_b_mm", C.c_float),
+                ("mask", C.POINTER(C.c_uint8)), ("mask_stride_a", C.c_ssize_t),
+                ("mask_stride_b", C.c_ssize_t), ("centre_a_mm", C.c_float), ("centre_b_mm", C.c_float)]
+
+
+def _make_slice(pixels, spacing_mm, mask, centre_mm):
+    """(the _Slice, the arrays it points into, which must stay alive while it is used)."""
+    a = np.ascontiguousarray(pixels, dtype=np.float32)
+    if a.ndim != 2:
+        raise ValueError(f"a slice is a 2-D array, got shape {a.shape}")
+    sp = np.broadcast_to(np.asarray(spacing_mm, np.float64), (2,))
+    keep = [a]
+    mptr = None
+    if mask is not None:
+        m = np.ascontiguousarray(np.asarray(mask) != 0, dtype=np.uint8)
+        if m.shape != a.shape:
+            raise ValueError(f"mask shape {m.shape} differs from the slice's {a.shape}")
+        keep.append(m)
+        mptr = m.ctypes.data_as(C.POINTER(C.c_uint8))
+    c = (0.0, 0.0) if centre_mm is None else centre_mm
+    sl = _Slice(_fptr(a), a.shape[0], a.shape[1], a.shape[1], 1, float(sp[0]), float(sp[1]),
+                mptr, 0, 0, float(c[0]), float(c[1]))
+    return sl, keep
 
 
 class _Result(C.Structure):
@@ -105,6 +130,8 @@ class Model:
         _check(self._lib.dpmt_model_get_info(self._h, C.byref(info)))
         self.info = {f: getattr(info, f) for f, _ in _Info._fields_}
         self.info["kernels"] = self.info["kernels"].decode()
+        self.centring = CENTRINGS.get(info.centring, str(info.centring))
+        self.info["centring"] = self.centring
         self.input_size = info.input_size
         self.pixel_mm = info.field_of_view_mm / info.input_size
 
@@ -127,10 +154,9 @@ class Model:
         with self.session(max(1, s.shape[0]), horizon, precision) as sess:
             return sess.run_window(s, horizon)
 
-    def preprocess(self, pixels: np.ndarray, spacing_mm=(1.0, 1.0)):
+    def preprocess(self, pixels: np.ndarray, spacing_mm=(1.0, 1.0), mask=None, centre_mm=None):
         out = np.empty((self.input_size, self.input_size), np.float32)
-        a = np.ascontiguousarray(pixels, dtype=np.float32)
-        sl = _Slice(_fptr(a), a.shape[0], a.shape[1], a.shape[1], 1, spacing_mm[0], spacing_mm[1])
+        sl, _keep = _make_slice(pixels, spacing_mm, mask, centre_mm)
         lost = C.c_int()
         _check(self._lib.dpmt_model_preprocess(self._h, C.byref(sl), _fptr(out), C.byref(lost)))
         return out, bool(lost.value)
@@ -171,10 +197,11 @@ class Session:
                 if r.horizon else np.zeros((0, 4), np.float32))
         return est, pred
 
-    def push(self, pixels: np.ndarray, spacing_mm=(1.0, 1.0)):
-        """pixels[a, b] (numpy C order) -> (window estimates (k, 4), predictions (m, 4))."""
-        a = np.ascontiguousarray(pixels, dtype=np.float32)
-        sl = _Slice(_fptr(a), a.shape[0], a.shape[1], a.shape[1], 1, spacing_mm[0], spacing_mm[1])
+    def push(self, pixels: np.ndarray, spacing_mm=(1.0, 1.0), mask=None, centre_mm=None):
+        """pixels[a, b] (numpy C order) -> (window estimates (k, 4), predictions (m, 4)).
+        ``mask`` (same shape, nonzero = brain) for slice_mask models; ``centre_mm`` (brain
+        centre offset from the slice's centre) for brain_centre models."""
+        sl, _keep = _make_slice(pixels, spacing_mm, mask, centre_mm)
         r = _Result()
         _check(self._lib.dpmt_session_push(self._h, C.byref(sl), C.byref(r)))
         return self._result(r)

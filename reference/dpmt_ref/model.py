@@ -49,6 +49,13 @@ class ModelConfig:
     padding_style: str = "keras"  # "keras": same pads extra after; "torch": symmetric
     bn_epsilon: float = 1e-3
     training_window: int = 10
+    # Decoder output convention: False = absolute poses from the decoder heads (the paper);
+    # True = increments, each prediction = the decoder's input (the previous pose) + its
+    # heads' output, whose z has no ReLU (an increment can be negative).
+    decoder_residual: bool = False
+    # Canvas convention the model is trained for (simulator.CENTRINGS): "brain_centre" or
+    # "slice_mask" (each slice centred on its own brain-mask centroid, zero outside the mask).
+    centring: str = "brain_centre"
 
     @staticmethod
     def paper() -> "ModelConfig":
@@ -86,6 +93,9 @@ class ModelConfig:
         if self.head_variant not in ("split", "single"):
             raise ValueError(f"config: head_variant must be split or single, "
                              f"not {self.head_variant!r}")
+        if self.centring not in ("brain_centre", "slice_mask"):
+            raise ValueError(f"config: centring must be brain_centre or slice_mask, "
+                             f"not {self.centring!r}")
         if self.padding_style not in ("keras", "torch"):
             raise ValueError(f"config: padding_style must be keras or torch")
         self.blocks()  # raises when the spatial size collapses
@@ -189,9 +199,10 @@ class Lstm(nn.Module):
 class Heads(nn.Module):
     """P block: pose [rx, ry, rz, z] from a hidden state."""
 
-    def __init__(self, hidden: int, variant: str):
+    def __init__(self, hidden: int, variant: str, z_relu: bool = True):
         super().__init__()
         self.variant = variant
+        self.z_relu = z_relu
         if variant == "split":
             self.rot_xy_hidden = nn.Linear(hidden, hidden)
             self.rot_xy_out = nn.Linear(hidden, 2)
@@ -208,7 +219,9 @@ class Heads(nn.Module):
             rot = torch.cat([rxy, rz], dim=-1)
         else:
             rot = math.pi * torch.tanh(self.rot(h))
-        z = torch.relu(self.pos_z(h))
+        z = self.pos_z(h)
+        if self.z_relu:
+            z = torch.relu(z)
         return torch.cat([rot, z], dim=-1)
 
 
@@ -223,7 +236,7 @@ class DpmtNet(nn.Module):
         self.encoder = Lstm(cfg.feature_size(), h, cfg.gate_activation)
         self.decoder = Lstm(POSE_SIZE, h, cfg.gate_activation)
         self.enc_heads = Heads(h, cfg.head_variant)
-        self.dec_heads = Heads(h, cfg.head_variant)
+        self.dec_heads = Heads(h, cfg.head_variant, z_relu=not cfg.decoder_residual)
 
     def encode_slices(self, slices: torch.Tensor) -> torch.Tensor:
         """(B, n, S, S) -> features (B, n, F)."""
@@ -233,11 +246,14 @@ class DpmtNet(nn.Module):
             x = block(x)
         return x.reshape(b, n, -1)
 
-    def forward(self, window: torch.Tensor, horizon: int = 10, teacher: Optional[torch.Tensor] = None):
+    def forward(self, window: torch.Tensor, horizon: int = 10, teacher: Optional[torch.Tensor] = None,
+                return_features: bool = False):
         """window (B, n, S, S) preprocessed slices -> estimates (B, n, 4), predictions (B, m, 4).
 
         The decoder runs free: its first input is the last estimate, each later input its own
         previous prediction (teacher, if given, replaces those inputs; used only for ablations).
+        With ``decoder_residual`` each prediction is its input plus the heads' output.
+        ``return_features`` also returns the spatial encoder's features (B, n, F) (training).
         """
         if window.dim() == 3:
             window = window.unsqueeze(0)
@@ -257,8 +273,12 @@ class DpmtNet(nn.Module):
             x = teacher[:, k] if (teacher is not None and k > 0) else y
             h, c = self.decoder.step(self.decoder.project(x), h, c)
             y = self.dec_heads(h)
+            if self.config.decoder_residual:
+                y = x + y
             preds.append(y)
         pred = torch.stack(preds, dim=1) if preds else est.new_zeros(b, 0, POSE_SIZE)
+        if return_features:
+            return est, pred, feats
         return est, pred
 
 

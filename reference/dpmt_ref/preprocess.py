@@ -14,10 +14,13 @@ all zeros.  Any NaN or infinity raises ``ValueError``.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["whiten", "whiten_stack", "resample_to_canvas", "FOV_MM"]
+__all__ = ["whiten", "whiten_stack", "resample_to_canvas", "preprocess_slice", "mask_centroid_mm",
+           "FOV_MM"]
 
 FOV_MM = 128.0
 
@@ -77,3 +80,89 @@ def resample_to_canvas(slice2d, pixel_mm, size: int = 128, fov_mm: float = FOV_M
     coords = np.stack(np.meshgrid(ci, cj, indexing="ij"))
     return ndimage.map_coordinates(a, coords, order=1, mode="constant", cval=0.0,
                                    output=np.float32)
+
+
+def mask_centroid_mm(mask, pixel_mm):
+    """Centroid of a 2-D mask's nonzero pixels, in mm from the slice's centre along its two
+    axes (pixel (a, b) lies at ((a + 0.5 - N/2) p0, (b + 0.5 - M/2) p1)); None when empty."""
+    m = np.asarray(mask) != 0
+    if not m.any():
+        return None
+    p = np.broadcast_to(np.asarray(pixel_mm, np.float64), (2,))
+    a, b = np.nonzero(m)
+    return ((a.mean() + 0.5 - m.shape[0] / 2.0) * p[0], (b.mean() + 0.5 - m.shape[1] / 2.0) * p[1])
+
+
+def _bilinear(img: np.ndarray, fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
+    a0 = np.floor(fa).astype(np.int64)
+    b0 = np.floor(fb).astype(np.int64)
+    wa, wb = fa - a0, fb - b0
+    pad = np.pad(img.astype(np.float64), 1)          # zero outside the slice
+
+    def at(a, b):
+        a = np.clip(a + 1, 0, pad.shape[0] - 1)
+        b = np.clip(b + 1, 0, pad.shape[1] - 1)
+        return pad[a, b]
+    return ((1 - wa) * ((1 - wb) * at(a0, b0) + wb * at(a0, b0 + 1))
+            + wa * ((1 - wb) * at(a0 + 1, b0) + wb * at(a0 + 1, b0 + 1)))
+
+
+def preprocess_slice(pixels, pixel_mm, size: int, fov_mm: float = FOV_MM, *, mask=None,
+                     centre_mm=(0.0, 0.0), centring: str = "brain_centre", prefilter: bool = True):
+    """The engine's preprocessing of one acquired slice (``dpmt_slice``, include/dpmt/dpmt.h):
+    returns ``(canvas (S, S) float32, whitened; lost)``.
+
+    ``centring="slice_mask"``: ``mask`` (same shape, nonzero = brain) is required; the canvas
+    is centred on the mask's centroid and pixels outside the mask are zero; an empty mask (or
+    no brain pixel above zero) is a lost slice. ``"brain_centre"``: the canvas is centred at
+    ``centre_mm`` from the slice's centre; no mask. Resampling: canvas pixel (i, j) is the mean
+    of ka x kb bilinear samples on an even grid over its d x d footprint, ka = ceil(d / p0)
+    (at least 1; plain bilinear when the slice is as coarse as the canvas), zero outside the
+    slice; with a mask, the same mean of the mask's samples must reach 0.5 or the pixel is 0.
+    A canvas-sized slice at the canvas pixel size and centre 0 (brain_centre) is copied.
+    ``prefilter=False`` (for comparisons only; the engine always filters) samples once per
+    canvas pixel."""
+    a = np.asarray(pixels, dtype=np.float32)
+    if a.ndim != 2:
+        raise ValueError(f"expected a 2-D slice, got shape {a.shape}")
+    _check_finite(a, "slice")
+    p = np.broadcast_to(np.asarray(pixel_mm, np.float64), (2,))
+    if np.any(p <= 0):
+        raise ValueError(f"pixel size must be positive, got {pixel_mm}")
+    by_mask = centring == "slice_mask"
+    if centring not in ("slice_mask", "brain_centre"):
+        raise ValueError(f"centring must be slice_mask or brain_centre, got {centring!r}")
+    if by_mask:
+        if mask is None:
+            raise ValueError("slice_mask centring needs the slice's brain mask")
+        m = np.asarray(mask) != 0
+        if m.shape != a.shape:
+            raise ValueError(f"mask shape {m.shape} differs from the slice's {a.shape}")
+        c = mask_centroid_mm(m, p)
+        q = np.where(m, a, 0.0).astype(np.float64)
+        if c is None or not np.any(q != 0):
+            return np.zeros((size, size), np.float32), True
+    else:
+        if mask is not None:
+            raise ValueError("brain_centre centring takes a centre, not a mask")
+        c = (float(centre_mm[0]), float(centre_mm[1]))
+        q = a.astype(np.float64)
+        if not np.any(q != 0):
+            return np.zeros((size, size), np.float32), True
+    d = fov_mm / size
+    if not by_mask and a.shape == (size, size) and np.all(p == np.float32(d)) and c == (0.0, 0.0):
+        return whiten(a), False
+    ka = max(1, int(math.ceil(d / p[0] - 1e-3))) if prefilter else 1
+    kb = max(1, int(math.ceil(d / p[1] - 1e-3))) if prefilter else 1
+    g = (np.arange(size) + 0.5 - size / 2.0) * d
+    su = g[:, None] + c[0] + ((np.arange(ka) + 0.5) / ka - 0.5) * d          # (S, ka) mm
+    sv = g[:, None] + c[1] + ((np.arange(kb) + 0.5) / kb - 0.5) * d          # (S, kb)
+    fa = np.clip(su / p[0] + a.shape[0] / 2.0 - 0.5, -4.0, a.shape[0] + 4.0)
+    fb = np.clip(sv / p[1] + a.shape[1] / 2.0 - 0.5, -4.0, a.shape[1] + 4.0)
+    FA = np.broadcast_to(fa[:, None, :, None], (size, size, ka, kb))
+    FB = np.broadcast_to(fb[None, :, None, :], (size, size, ka, kb))
+    out = _bilinear(q, FA, FB).mean(axis=(2, 3))
+    if by_mask:
+        cover = _bilinear(m.astype(np.float64), FA, FB).mean(axis=(2, 3))
+        out = np.where(cover < 0.5, 0.0, out)
+    return whiten(out.astype(np.float32)), False

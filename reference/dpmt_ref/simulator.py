@@ -68,7 +68,7 @@ __all__ = [
     "FOV_MM", "Z_OFFSET_MM", "DEFAULT_GAP_MM", "PLANES", "plane_axes",
     "Volume", "atlas_volume", "colin27_volume", "default_atlas_dir", "COLIN27_PATH",
     "draw_speed", "synthetic_motion", "Trajectory", "load_trajectory", "recorded_motion",
-    "draw_s0", "render_slices", "plane_points",
+    "draw_s0", "render_slices", "render_centred", "plane_points", "CENTRINGS",
     "SimulatedSequence", "simulate_sequence", "SimulatedBatch", "simulate_batch",
 ]
 
@@ -139,6 +139,9 @@ class Volume:
         self._lo = rel.min(axis=0)
         self._hi = rel.max(axis=0)
         self.mask_voxels = int(idx.shape[0])
+        # The brain mask, kept for per-slice mask rendering (render_centred): a scanner's
+        # per-slice brain extraction gives each slice's mask, and the canvas is centred on it.
+        self.mask = np.ascontiguousarray(mask.astype(np.float32))
         # Support radius: every point farther than this from the centre samples 0
         # (farthest non-zero voxel + one voxel diagonal for the trilinear support).
         # Rotations about the centre keep distances, so render_slices skips such
@@ -177,6 +180,32 @@ class Volume:
                 raise ValueError(f"mask {mask_path} is not on the same grid as {image_path}")
             mask = mdata > 0.5
         return cls(data, img.affine, mask, name=image_path.name)
+
+    def canvas_volume(self, pixel_mm: float) -> "Volume":
+        """This volume prepared for rendering canvases of ``pixel_mm`` pixels: when the
+        voxels are finer than the pixels by 2.5x or more, Gaussian low-pass filtered
+        (sigma 0.85 voxel per halving) and decimated by an integer factor, image and mask
+        alike (the mask as a float fraction, thresholded at 0.5 when rendered). Sampling a
+        fine volume at coarse pixels aliases; the filtered volume is closer to what the
+        engine's anti-aliased resampling of a fine scanner slice gives, and 4-8x smaller,
+        which makes rendering about 2x faster. Cached per pixel size."""
+        voxel = float(np.min(np.linalg.norm(self.affine[:3, :3], axis=0)))
+        factor = max(1, int(pixel_mm / (voxel * 1.25)))
+        cache = self.__dict__.setdefault("_canvas_cache", {})
+        if factor not in cache:
+            if factor == 1:
+                cache[factor] = self
+            else:
+                sigma = 0.85 * (factor / 2.0)
+                data = ndimage.gaussian_filter(self.data, sigma)[::factor, ::factor, ::factor]
+                mask = ndimage.gaussian_filter(self.mask, sigma)[::factor, ::factor, ::factor]
+                aff = self.affine.copy()
+                aff[:3, :3] *= factor
+                v = Volume(data, aff, mask > 0.5, name=f"{self.name} (/{factor})")
+                v.mask = np.ascontiguousarray(mask, dtype=np.float32)
+                v.centre = self.centre.copy()   # the centre of the full-resolution mask
+                cache[factor] = v
+        return cache[factor]
 
     def extent(self, normal: str = "coronal") -> tuple[float, float]:
         """(lo, hi): extent of the brain mask (voxel centres) along the plane
@@ -407,6 +436,95 @@ def render_slices(volume: Volume, rotations, offsets, size: int = 128, normal: s
     return out
 
 
+#: Canvas centring conventions (DESIGN section 3): "slice_mask" centres each slice's canvas on
+#: the centroid of its own brain-mask cross-section and zeroes the pixels outside the mask
+#: (what a scanner's per-slice brain extraction gives); "brain_centre" centres every canvas
+#: on the projection of the 3-D brain centre (the earlier convention, which needs that centre).
+CENTRINGS = ("brain_centre", "slice_mask")
+
+
+def _plane_voxel_coords(volume: Volume, R: np.ndarray, s: np.ndarray, size: int, normal: str,
+                        fov_mm: float, shift_uv: np.ndarray, scale: float) -> np.ndarray:
+    """Voxel coordinates (T, S, S, 3) of the planes of :func:`render_slices`, each moved
+    in-plane by ``shift_uv[t]`` (mm along e_u, e_v), for an anatomy scaled by ``scale``."""
+    n, eu, ev = plane_axes(normal)
+    g = _grid(size, fov_mm)
+    Minv = volume.inv_affine[:3, :3]
+    b = Minv @ volume.centre + volume.inv_affine[:3, 3]
+    A = Minv[None] @ np.swapaxes(R, 1, 2) / scale              # world offset -> voxel offset
+    gu = g[None, :] + shift_uv[:, 0:1]                           # (T, S)
+    gv = g[None, :] + shift_uv[:, 1:2]
+    return (b[None, None, None, :]
+            + (s[:, None] * (A @ n))[:, None, None, :]
+            + (A @ eu)[:, None, None, :] * gu[:, :, None, None]
+            + (A @ ev)[:, None, None, :] * gv[:, None, :, None])
+
+
+def _trilinear(array: np.ndarray, coords: np.ndarray, radius2: np.ndarray, limit2: float):
+    """Trilinear samples of ``array`` at voxel coordinates (T, S, S, 3), zero outside; points
+    with ``radius2`` (squared distance from the brain centre) above ``limit2`` are outside the
+    support of any rotation of the volume and are 0 without sampling."""
+    keep = radius2 <= limit2
+    out = np.zeros(coords.shape[:-1], np.float32)
+    if keep.any():
+        out[keep] = ndimage.map_coordinates(array, np.ascontiguousarray(coords[keep].T), order=1, mode="constant",
+                                            cval=0.0, output=np.float32, prefilter=False)
+    return out
+
+
+def _radius2(s, size, fov_mm, shift_uv):
+    g = _grid(size, fov_mm)
+    gu = g[None, :] + shift_uv[:, 0:1]
+    gv = g[None, :] + shift_uv[:, 1:2]
+    return (s * s)[:, None, None] + (gu * gu)[:, :, None] + (gv * gv)[:, None, :]
+
+
+def render_centred(volume: Volume, rotations, offsets, size: int = 128, normal: str = "coronal",
+                   fov_mm: float = FOV_MM, scale: float = 1.0):
+    """Mask-centred canvases (DESIGN sections 3-4, ``centring = "slice_mask"``).
+
+    For each plane t the brain mask is first sampled on the plane's S x S grid centred on the
+    projection of the brain centre; the canvas is then sampled again centred on the centroid
+    of that cross-section (the mean in-plane position of its mask pixels), and pixels outside
+    the mask are zero. Both are sampled trilinear from :meth:`Volume.canvas_volume` (the
+    volume low-pass filtered and decimated for the canvas pixel size), the mask thresholded
+    at 0.5. A plane whose cross-section is empty gives an all-zero
+    slice (a lost slice). ``scale`` scales the anatomy about its centre (augmentation).
+
+    Returns ``(slices (T, S, S) float32, masks (T, S, S) bool, centres_uv (T, 2) mm)``, the
+    centroid offsets from the projection of the brain centre along (e_u, e_v)."""
+    R = np.asarray(rotations, np.float64).reshape(-1, 3, 3)
+    s = np.asarray(offsets, np.float64).reshape(-1)
+    if R.shape[0] != s.shape[0]:
+        raise ValueError(f"{R.shape[0]} rotations but {s.shape[0]} offsets")
+    if not scale > 0:
+        raise ValueError(f"anatomy scale must be positive, got {scale}")
+    T = R.shape[0]
+    g = _grid(size, fov_mm)
+    zero = np.zeros((T, 2))
+    vol = volume.canvas_volume(fov_mm / size)
+    lim2 = (vol.support_radius * scale) ** 2
+    m0 = _trilinear(vol.mask, _plane_voxel_coords(vol, R, s, size, normal, fov_mm, zero, scale),
+                    _radius2(s, size, fov_mm, zero), lim2) > 0.5
+    cnt = m0.sum(axis=(1, 2))
+    cu = np.where(cnt > 0, (m0.sum(axis=2) * g[None, :]).sum(axis=1) / np.maximum(cnt, 1), 0.0)
+    cv = np.where(cnt > 0, (m0.sum(axis=1) * g[None, :]).sum(axis=1) / np.maximum(cnt, 1), 0.0)
+    shift = np.stack([cu, cv], axis=1)
+    coords = _plane_voxel_coords(vol, R, s, size, normal, fov_mm, shift, scale)
+    r2 = _radius2(s, size, fov_mm, shift)
+    mask = _trilinear(vol.mask, coords, r2, lim2) > 0.5
+    mask[cnt == 0] = False
+    img = np.where(mask, _trilinear(vol.data, coords, r2, lim2), 0.0).astype(np.float32)
+    return img, mask, shift
+
+
+def _scaled_slices(volume: Volume, R, s, size, normal, fov_mm, scale):
+    """render_slices for an anatomy scaled by ``scale`` (brain_centre centring)."""
+    coords = _plane_voxel_coords(volume, R, s, size, normal, fov_mm, np.zeros((len(s), 2)), scale)
+    return ndimage.map_coordinates(volume.data, np.moveaxis(coords, -1, 0), order=1,
+                                   mode="constant", cval=0.0, output=np.float32, prefilter=False)
+
+
 # --------------------------------------------------------------------------- sequences
 
 @dataclass
@@ -433,6 +551,9 @@ class SimulatedSequence:
     trajectory_start: Optional[int] = None
     pred_slices: Optional[np.ndarray] = None
     info: dict = field(default_factory=dict)
+    centring: str = "brain_centre"
+    masks: Optional[np.ndarray] = None        # (n_render, S, S) bool, slice_mask centring
+    centres_uv: Optional[np.ndarray] = None   # (n_render, 2) mm, canvas centre offsets
 
 
 def _check_lost(lost, n_steps: int) -> tuple:
@@ -451,14 +572,21 @@ def simulate_sequence(volume: Volume, rng: np.random.Generator, *, size: int = 1
                       lost: Sequence[int] = (), trajectory=None, trajectory_start: Optional[int] = 0,
                       amplitude: float = 1.0, normal: str = "coronal", gap: float = DEFAULT_GAP_MM,
                       s0: Optional[float] = None, window_band=(0.4, 0.6),
-                      render_pred: bool = False, fov_mm: float = FOV_MM) -> SimulatedSequence:
+                      render_pred: bool = False, fov_mm: float = FOV_MM,
+                      centring: str = "brain_centre", scale: float = 1.0) -> SimulatedSequence:
     """Simulate one acquisition of ``n_est`` slices with truth for
     ``n_est + n_pred`` timesteps (see module doc for every convention).
 
     ``trajectory``: None for synthetic motion, else a CSV path, a
     :class:`Trajectory` or an (N, 3) angle-axis array (recorded motion; ``speed``
     and ``motion_range_deg`` are then unused).  ``lost``: timesteps whose image
-    is all zero.  ``s0``: fixed first offset (mm) instead of the drawn one."""
+    is all zero.  ``s0``: fixed first offset (mm) instead of the drawn one.
+    ``centring``: "brain_centre" (canvas on the projection of the brain centre, the earlier
+    convention) or "slice_mask" (:func:`render_centred`: each canvas on its own mask
+    cross-section, zero outside the mask; ``masks`` and ``centres_uv`` are then set).
+    ``scale``: anatomy scale about the brain centre (augmentation; the poses do not change)."""
+    if centring not in CENTRINGS:
+        raise ValueError(f"centring must be one of {CENTRINGS}, got {centring!r}")
     if int(size) != size or size < 2:
         raise ValueError(f"size must be an integer >= 2, got {size}")
     if n_est < 1 or n_pred < 0:
@@ -477,10 +605,19 @@ def simulate_sequence(volume: Volume, rng: np.random.Generator, *, size: int = 1
         raise ValueError(f"s0 = {s0} mm gives z < 0; needs s0 >= {-Z_OFFSET_MM}")
     offsets = s0 + gap * np.arange(T, dtype=np.float64)
     n_render = T if render_pred else n_est
-    imgs = render_slices(volume, R[:n_render], offsets[:n_render], size, normal, fov_mm)
+    masks = centres = None
+    if centring == "slice_mask":
+        imgs, masks, centres = render_centred(volume, R[:n_render], offsets[:n_render], size,
+                                              normal, fov_mm, scale)
+    elif scale != 1.0:
+        imgs = _scaled_slices(volume, R[:n_render], offsets[:n_render], size, normal, fov_mm, scale)
+    else:
+        imgs = render_slices(volume, R[:n_render], offsets[:n_render], size, normal, fov_mm)
     for t in lost_t:
         if t < n_render:
             imgs[t] = 0.0
+            if masks is not None:
+                masks[t] = False
     poses = np.empty((T, 4), np.float32)
     poses[:, :3] = matrix_to_rotvec(R)
     poses[:, 3] = offsets + Z_OFFSET_MM
@@ -490,7 +627,8 @@ def simulate_sequence(volume: Volume, rng: np.random.Generator, *, size: int = 1
         centre=volume.centre.copy(), normal=normal, size=int(size), pixel_mm=fov_mm / size,
         gap=float(gap), n_est=n_est, n_pred=n_pred,
         trajectory_start=info.get("trajectory_start"),
-        pred_slices=imgs[n_est:] if render_pred else None, info=info)
+        pred_slices=imgs[n_est:] if render_pred else None, info=info,
+        centring=centring, masks=masks, centres_uv=centres)
 
 
 @dataclass

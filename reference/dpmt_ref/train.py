@@ -57,6 +57,26 @@ DEFAULTS = {
     "log_every": 20,
     "val_every_sequences": 8000,
     "data_workers": 0,
+    # bf16 autocast of the forward pass (weights, optimiser and loss stay fp32): about 4x the
+    # network step on CPUs with AVX512-BF16 (oneDNN inside PyTorch).
+    "amp_bf16": False,
+    # Auxiliary per-slice pose loss on the spatial encoder: a training-only head (not in the
+    # model file) maps each slice's CNN features to its pose; weight against the main loss.
+    "aux_loss_weight": 0.0,
+    # Augmentation, drawn per sequence (one subject, one scan): anatomy scale about the brain
+    # centre, uniform in 1 +- aug_scale; gamma exp(U(+-aug_gamma)) on intensities normalised
+    # to the sequence's maximum; a smooth multiplicative bias field exp(a u + b v + c r^2)
+    # with coefficients U(+-aug_bias) over the canvas half-width; a random monotone
+    # piecewise-linear intensity remap with probability aug_remap; Gaussian noise per slice
+    # with sd U(0, aug_noise) of the maximum, inside the mask. 0 disables each.
+    "aug_scale": 0.0,
+    "aug_gamma": 0.0,
+    "aug_bias": 0.0,
+    "aug_remap": 0.0,
+    "aug_noise": 0.0,
+    # Learning-rate cosine restarts at this many sequences (continuing a run with a larger
+    # total_sequences): the cosine then runs from lr at restart_at to lr_min at the new total.
+    "restart_at": 0,
 }
 
 
@@ -85,15 +105,47 @@ def curriculum(train: dict, progress: float):
     return init, speed_max
 
 
-def make_batch(volumes, rng, n, size, train, init_range, speed_max):
+def augment_intensity(img, mask, rng, train, size):
+    """Contrast augmentation of one sequence's raw canvases (n, S, S) in place of a copy:
+    gamma, bias field, monotone remap, noise (see DEFAULTS); zero outside the mask stays zero."""
+    peak = float(img.max())
+    if peak <= 0:
+        return img
+    x = img / peak
+    if train["aug_gamma"] > 0:
+        x = x ** math.exp(rng.uniform(-train["aug_gamma"], train["aug_gamma"]))
+    if train["aug_remap"] > 0 and rng.uniform() < train["aug_remap"]:
+        knots = np.concatenate([[0.0], np.sort(rng.uniform(0, 1, 3)), [1.0]])
+        vals = np.concatenate([[0.0], np.sort(rng.uniform(0, 1, 3)), [1.0]])
+        x = np.interp(x, knots, vals)
+    if train["aug_bias"] > 0:
+        g = (np.arange(size) + 0.5 - size / 2.0) / (size / 2.0)
+        a, b, c = rng.uniform(-train["aug_bias"], train["aug_bias"], 3)
+        x = x * np.exp(a * g[:, None] + b * g[None, :] + c * (g[:, None] ** 2 + g[None, :] ** 2))
+    if train["aug_noise"] > 0:
+        sd = rng.uniform(0, train["aug_noise"])
+        x = x + rng.normal(0.0, sd, x.shape)
+    return (x * mask).astype(np.float32)
+
+
+def make_batch(volumes, rng, n, size, train, init_range, speed_max, centring="brain_centre",
+               augment=False):
     slices, poses, speeds = [], [], []
     for _ in range(n):
         vol = volumes[int(rng.integers(len(volumes)))]
         k = min(draw_speed(rng), speed_max)
         lost = tuple(int(t) for t in rng.choice(train["n_est"], train["lost_per_sequence"], replace=False))
+        scale = 1.0
+        if augment and train["aug_scale"] > 0:
+            scale = float(rng.uniform(1 - train["aug_scale"], 1 + train["aug_scale"]))
         seq = simulate_sequence(vol, rng, size=size, n_est=train["n_est"], n_pred=train["n_pred"],
-                                speed=k, init_range_deg=init_range, lost=lost)
-        slices.append(seq.slices)
+                                speed=k, init_range_deg=init_range, lost=lost, centring=centring,
+                                scale=scale)
+        img = seq.slices
+        if augment:
+            mask = seq.masks if seq.masks is not None else img > 0
+            img = augment_intensity(img, mask, rng, train, size)
+        slices.append(img)
         poses.append(seq.poses)
         speeds.append(k)
     return (whiten_stack(np.stack(slices)).astype(np.float32), np.stack(poses).astype(np.float32),
@@ -103,8 +155,9 @@ def make_batch(volumes, rng, n, size, train, init_range, speed_max):
 _WORKER = {}
 
 
-def _worker_init(weeks, size, train):
-    _WORKER.update(volumes=[atlas_volume(w) for w in weeks], size=size, train=train)
+def _worker_init(weeks, size, train, centring):
+    _WORKER.update(volumes=[atlas_volume(w) for w in weeks], size=size, train=train,
+                   centring=centring)
 
 
 def _worker_batch(job):
@@ -112,7 +165,8 @@ def _worker_batch(job):
     index, init_range, speed_max = job
     w = _WORKER
     rng = np.random.default_rng([w["train"]["seed"], index])
-    return make_batch(w["volumes"], rng, w["train"]["batch"], w["size"], w["train"], init_range, speed_max)
+    return make_batch(w["volumes"], rng, w["train"]["batch"], w["size"], w["train"], init_range,
+                      speed_max, w["centring"], augment=True)
 
 
 def pose_loss(pred, true, z_scale, weights):
@@ -135,10 +189,26 @@ def evaluate(net, val, n_pred, device="cpu"):
             "z_mae_mm": float(np.abs(est[..., 3] - poses[:, :n, 3]).mean())}
 
 
-def lr_at(train, progress):
+def lr_at(train, seen):
     if train.get("schedule", "cosine") == "constant":
         return train["lr"]
+    r = int(train["restart_at"])
+    progress = (seen - r) / max(1, int(train["total_sequences"]) - r) if seen >= r else 0.0
     return train["lr_min"] + 0.5 * (train["lr"] - train["lr_min"]) * (1 + math.cos(math.pi * min(1.0, progress)))
+
+
+class AuxHead(torch.nn.Module):
+    """Training-only per-slice pose head on the spatial encoder's features (not exported)."""
+
+    def __init__(self, features: int, hidden: int):
+        super().__init__()
+        self.hidden = torch.nn.Linear(features, hidden)
+        self.out = torch.nn.Linear(hidden, 4)
+        with torch.no_grad():
+            self.out.bias[3] = 64.0 + 20.0
+
+    def forward(self, f):
+        return self.out(torch.tanh(self.hidden(f)))
 
 
 def save_checkpoint(path, state):
@@ -161,16 +231,25 @@ def run(config_path: str, out: str, max_minutes: float | None, device: str = "cp
 
     net = DpmtNet(mcfg)
     with torch.no_grad():  # start the z heads near the mean slice position
-        for heads in (net.enc_heads, net.dec_heads):
-            heads.pos_z.bias.fill_(64.0 + 20.0)
+        net.enc_heads.pos_z.bias.fill_(64.0 + 20.0)
+        # a residual decoder's z is an increment: start it at no change
+        net.dec_heads.pos_z.bias.fill_(0.0 if mcfg.decoder_residual else 64.0 + 20.0)
     net.to(device)
+    aux = AuxHead(mcfg.feature_size(), mcfg.hidden).to(device) if train["aux_loss_weight"] > 0 else None
+    params = list(net.parameters()) + (list(aux.parameters()) if aux is not None else [])
     opt_cls = {"adam": torch.optim.Adam, "rmsprop": torch.optim.RMSprop}[train["optimizer"]]
-    opt = opt_cls(net.parameters(), lr=train["lr"], weight_decay=train["weight_decay"])
+    opt = opt_cls(params, lr=train["lr"], weight_decay=train["weight_decay"])
+    centring = mcfg.centring
+    amp = bool(train["amp_bf16"])
+    print(f"[train] centring {centring}, decoder {'residual' if mcfg.decoder_residual else 'absolute'}, "
+          f"bf16 autocast {'on' if amp else 'off'}, aux loss {train['aux_loss_weight']}", flush=True)
     state = {"seen": 0, "elapsed_s": 0.0, "best_val": None, "history": []}
     rng = np.random.default_rng(train["seed"])
     if os.path.exists(ckpt_path):
         ck = torch.load(ckpt_path, map_location=device)
         net.load_state_dict(ck["model"])
+        if aux is not None and "aux_head" in ck:
+            aux.load_state_dict(ck["aux_head"])
         opt.load_state_dict(ck["optimizer"])
         state = ck["state"]
         rng.bit_generator.state = ck["rng"]
@@ -178,11 +257,12 @@ def run(config_path: str, out: str, max_minutes: float | None, device: str = "cp
               f"of training so far", flush=True)
     vrng = np.random.default_rng(12345)
     val = make_batch(val_volumes, vrng, train["val_sequences"], size, train,
-                     train["init_range_end_deg"], 8)[:2]
+                     train["init_range_end_deg"], 8, centring)[:2]
 
     def checkpoint(final=False):
         ck = {"config": mcfg.to_dict(), "model": {k: v.cpu() for k, v in net.state_dict().items()},
               "optimizer": opt.state_dict(),
+              "aux_head": ({k: v.cpu() for k, v in aux.state_dict().items()} if aux is not None else None),
               "state": state, "rng": rng.bit_generator.state,
               "training_config": {"train": train, "seen": state["seen"],
                                   "training_minutes": round(state["elapsed_s"] / 60, 1)}}
@@ -203,7 +283,7 @@ def run(config_path: str, out: str, max_minutes: float | None, device: str = "cp
         # Simulation is the bottleneck next to a GPU: worker processes make batches ahead.
         import multiprocessing as mp
         pool = mp.get_context("fork").Pool(train["data_workers"], _worker_init,
-                                            (train["weeks"], size, train))
+                                            (train["weeks"], size, train, centring))
     while state["seen"] < total:
         if max_minutes is not None and time.time() - t_start > max_minutes * 60:
             print(f"[train] stopping after {max_minutes} min for this invocation", flush=True)
@@ -211,10 +291,11 @@ def run(config_path: str, out: str, max_minutes: float | None, device: str = "cp
         progress = state["seen"] / total
         init_range, speed_max = curriculum(train, progress)
         for g in opt.param_groups:
-            g["lr"] = lr_at(train, progress)
+            g["lr"] = lr_at(train, state["seen"])
         t0 = time.time()
         if pool is None:
-            x, y, k = make_batch(volumes, rng, train["batch"], size, train, init_range, speed_max)
+            x, y, k = make_batch(volumes, rng, train["batch"], size, train, init_range, speed_max,
+                                 centring, augment=True)
         else:
             index = state["seen"] // train["batch"]
             while len(pending) < 2 * train["data_workers"]:
@@ -225,14 +306,28 @@ def run(config_path: str, out: str, max_minutes: float | None, device: str = "cp
         t_data = time.time() - t0
         n = train["n_est"]
         w = torch.from_numpy(1.0 + train["fast_motion_weight"] * (k - 4) / 4.0).float().to(device)
-        est, pred = net(torch.from_numpy(x).to(device), horizon=train["n_pred"])
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+            est, pred, feats = net(torch.from_numpy(x).to(device), horizon=train["n_pred"],
+                                   return_features=True)
+            aux_out = aux(feats) if aux is not None else None
+        est, pred = est.float(), pred.float()
         yt = torch.from_numpy(y).to(device)
         loss_e = pose_loss(est, yt[:, :n], train["z_loss_scale_mm"], w)
         loss_p = pose_loss(pred, yt[:, n:], train["z_loss_scale_mm"], w)
         loss = loss_e + train["pred_loss_weight"] * loss_p
+        loss_a = None
+        if aux_out is not None:
+            # lost slices (all zero) carry no pose information: leave them out of the aux loss
+            seen_t = torch.from_numpy((np.abs(x).reshape(x.shape[0], n, -1).max(axis=2) > 0)
+                                      .astype(np.float32)).to(device)
+            a = aux_out.float()
+            per = (((a[..., :3] - yt[:, :n, :3]) ** 2).mean(-1)
+                   + ((a[..., 3] - yt[:, :n, 3]) / train["z_loss_scale_mm"]) ** 2)
+            loss_a = ((per * seen_t).sum(1) / seen_t.sum(1).clamp(min=1) * w).sum() / w.sum()
+            loss = loss + train["aux_loss_weight"] * loss_a
         opt.zero_grad()
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), train["grad_clip"])
+        torch.nn.utils.clip_grad_norm_(params, train["grad_clip"])
         opt.step()
         now = time.time()
         state["elapsed_s"] += now - t0
@@ -242,6 +337,7 @@ def run(config_path: str, out: str, max_minutes: float | None, device: str = "cp
             rate = (state["seen"] - seen_seg) / max(1e-9, now - t_seg)
             eta = (total - state["seen"]) / max(rate, 1e-9) / 60
             rec = {"seen": state["seen"], "loss_est": float(loss_e), "loss_pred": float(loss_p),
+                   "loss_aux": None if loss_a is None else float(loss_a),
                    "lr": opt.param_groups[0]["lr"], "init_range": init_range, "speed_max": speed_max,
                    "seq_per_s": rate, "data_share": t_data / max(1e-9, now - t0),
                    "minutes": state["elapsed_s"] / 60}

@@ -35,9 +35,9 @@ TEST(NoAllocation, PushAdvanceRunWindow) {
     ASSERT_EQ(dpmt_session_memory_size(m, &cfg, &bytes, &align), DPMT_OK);
     std::vector<float> px(size_t(S) * S), window(size_t(10) * S * S, 0.5f), est(40), pred(40);
     for (size_t i = 0; i < px.size(); ++i) px[i] = float(i % 97);
-    dpmt_slice sl{px.data(), S, S, S, 1, 128.f / S, 128.f / S};
+    dpmt_slice sl{px.data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
     std::vector<float> coarse(size_t(S / 2) * (S / 2), 7.f);
-    dpmt_slice other{coarse.data(), S / 2, S / 2, S / 2, 1, 256.f / S, 256.f / S};  // resampled
+    dpmt_slice other{coarse.data(), S / 2, S / 2, S / 2, 1, 256.f / S, 256.f / S, nullptr, 0, 0, 0.f, 0.f};  // resampled
     for (int caller_memory = 0; caller_memory < 2; ++caller_memory) {
       void* arena = caller_memory ? std::aligned_alloc(align, bytes) : nullptr;
       dpmt_session* s = nullptr;
@@ -83,9 +83,9 @@ TEST(NoSystemCalls, PushUnderSeccompStrict) {
   ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);
   std::vector<float> px(64 * 64);
   for (size_t i = 0; i < px.size(); ++i) px[i] = float(i % 31);
-  dpmt_slice sl{px.data(), 64, 64, 64, 1, 2.f, 2.f};
+  dpmt_slice sl{px.data(), 64, 64, 64, 1, 2.f, 2.f, nullptr, 0, 0, 0.f, 0.f};
   std::vector<float> coarse(32 * 32, 3.f);
-  dpmt_slice other{coarse.data(), 32, 32, 32, 1, 4.f, 4.f};
+  dpmt_slice other{coarse.data(), 32, 32, 32, 1, 4.f, 4.f, nullptr, 0, 0, 0.f, 0.f};
   const pid_t pid = fork();
   ASSERT_GE(pid, 0);
   if (pid == 0) {

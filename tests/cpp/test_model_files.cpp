@@ -127,8 +127,8 @@ TEST_F(ModelFiles, CorruptBytesNeverCrash) {
 }
 
 TEST_F(ModelFiles, WrongSchemaVersion) {
-  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.schema_version = 2; }), DPMT_ERR_UNSUPPORTED,
-                    "schema version 2");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.schema_version = 3; }), DPMT_ERR_UNSUPPORTED,
+                    "schema version 3");
   EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.schema_version = 0; }), DPMT_ERR_BAD_MODEL,
                     "schema version 0");
 }

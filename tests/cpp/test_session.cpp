@@ -43,7 +43,7 @@ std::vector<std::vector<float>> make_slices(int S, int n, unsigned seed, std::ve
 }
 
 dpmt_slice as_slice(const std::vector<float>& px, int S, float spacing) {
-  return dpmt_slice{px.data(), S, S, S, 1, spacing, spacing};
+  return dpmt_slice{px.data(), S, S, S, 1, spacing, spacing, nullptr, 0, 0, 0.f, 0.f};
 }
 
 dpmt_session* make_session(dpmt_model* m, int W, int H) {
@@ -271,7 +271,7 @@ TEST(Preprocess, WhitenLostAndResample) {
   std::vector<float> fine(size_t(4) * S * S);
   for (int a = 0; a < 2 * S; ++a)
     for (int b = 0; b < 2 * S; ++b) fine[size_t(a) * 2 * S + b] = px[size_t(a / 2) * S + b / 2];
-  dpmt_slice fs{fine.data(), 2 * S, 2 * S, 2 * S, 1, d / 2, d / 2};
+  dpmt_slice fs{fine.data(), 2 * S, 2 * S, 2 * S, 1, d / 2, d / 2, nullptr, 0, 0, 0.f, 0.f};
   std::vector<float> canvas2(size_t(S) * S);
   ASSERT_EQ(dpmt_model_preprocess(f.model, &fs, canvas2.data(), &lost), DPMT_OK);
   for (size_t i = 0; i < canvas.size(); ++i) ASSERT_NEAR(canvas2[i], canvas[i], 1e-5f) << i;
@@ -279,7 +279,7 @@ TEST(Preprocess, WhitenLostAndResample) {
   std::vector<float> tr(size_t(S) * S);
   for (int a = 0; a < S; ++a)
     for (int b = 0; b < S; ++b) tr[size_t(b) * S + a] = px[size_t(a) * S + b];
-  dpmt_slice ts{tr.data(), S, S, 1, S, d, d};
+  dpmt_slice ts{tr.data(), S, S, 1, S, d, d, nullptr, 0, 0, 0.f, 0.f};
   ASSERT_EQ(dpmt_model_preprocess(f.model, &ts, canvas2.data(), &lost), DPMT_OK);
   EXPECT_EQ(0, std::memcmp(canvas.data(), canvas2.data(), canvas.size() * sizeof(float)));
 }

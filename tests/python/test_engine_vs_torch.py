@@ -30,6 +30,9 @@ CONFIGS = {
                                              kernels=(7, 3, 3, 3, 3, 3), strides=(2, 1, 1, 1, 1, 1),
                                              paddings=("same", "valid", "same", "same", "same", "same"),
                                              pools=(False, True, True, True, True, True), hidden=24),
+    # A residual decoder (each prediction = its input + the heads' increment, no ReLU on z) on
+    # a mask-centred model (the centring does not change run_window's inputs).
+    "small_residual_mask": lambda: small_config(decoder_residual=True, centring="slice_mask"),
     # Layout corner cases of the direct kernels: a stride-1 first block (reads the canvas), an
     # unpooled direct block feeding another, a 5x5 stride-2 block after a pool (phase split
     # away from the canvas), odd channel counts, and a last block with too many pixels for the

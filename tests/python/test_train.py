@@ -39,7 +39,12 @@ def test_curriculum_widens_to_the_protocol():
     t = dict(train.DEFAULTS)
     assert train.curriculum(t, 0.0) == (20.0, 4)
     assert train.curriculum(t, 1.0) == (60.0, 8)
-    assert train.lr_at(t, 0.0) == pytest.approx(1e-3) and train.lr_at(t, 1.0) == pytest.approx(1e-5)
+    assert train.lr_at(t, 0) == pytest.approx(1e-3)
+    assert train.lr_at(t, t["total_sequences"]) == pytest.approx(1e-5)
+    # a restart runs a new cosine from restart_at to the (larger) total
+    r = dict(t, restart_at=t["total_sequences"], total_sequences=2 * t["total_sequences"])
+    assert train.lr_at(r, r["restart_at"]) == pytest.approx(1e-3)
+    assert train.lr_at(r, r["total_sequences"]) == pytest.approx(1e-5)
 
 
 @pytest.mark.skipif(not ATLAS_DIR.exists(), reason=f"fetal atlas not found at {ATLAS_DIR}")
