@@ -1,49 +1,72 @@
 #!/usr/bin/env bash
-# The main job: simulate an acquisition with motion from an anatomy available on any Debian
-# machine (Colin27, from mricron-data), track it with the shipped model through the engine,
-# and report per-slice estimate and prediction errors.
-#   scripts/demo.sh [--seed N] [--speed K] [--out DIR] [--atlas-week W]
-# --atlas-week uses a fetal atlas template (needs ../shared/data/crl-fetal-atlas) instead of
-# Colin27; weeks 26-28 and 36-37 are held out from training.
+# The main job: simulate an acquisition with motion, track it with the shipped model through
+# the engine, and report per-slice estimate and prediction errors.
+#   scripts/demo.sh [--seed N] [--speed K] [--out DIR] [--atlas-week W] [--model M.dpmt]
+# Default anatomy: Debian's Colin27 template (mricron-data, on any machine), brought to fetal
+# size (x0.55) and a T2-like contrast; it is an adult brain the model never saw. With the fetal
+# atlas present (../shared/data/crl-fetal-atlas or $DPMT_ATLAS_DIR), a held-out week (27) is
+# tracked too; --atlas-week W tracks that week only.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-seed=3; speed=6; out=out/demo; week=""
+seed=3; speed=6; out=out/demo; week=""; model=models/dpmt-fetal64m/dpmt-fetal64m.dpmt
+usage="usage: scripts/demo.sh [--seed N] [--speed K 4..8] [--out DIR] [--atlas-week W] [--model M.dpmt]"
 while [ $# -gt 0 ]; do
   case "$1" in
+    --seed|--speed|--out|--atlas-week|--model)
+      [ $# -ge 2 ] || { echo "$usage" >&2; exit 2; } ;;&
     --seed) seed="$2"; shift 2 ;;
     --speed) speed="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
     --atlas-week) week="$2"; shift 2 ;;
-    *) echo "usage: scripts/demo.sh [--seed N] [--speed K 4..8] [--out DIR] [--atlas-week W]" >&2; exit 2 ;;
+    --model) model="$2"; shift 2 ;;
+    -h|--help) echo "$usage"; exit 0 ;;
+    *) echo "$usage" >&2; exit 2 ;;
   esac
 done
-if [ -z "$week" ]; then
-  source_args=(--colin27)
-  source_name="the Colin27 brain"
-  anatomy="Colin27 adult brain template (mricron-data): NOT seen in training; the model was trained on fetal atlas weeks 29-35 only, so expect large errors (held-out fetal weeks: models/dpmt-fetal64/README.md)"
-else
-  source_args=(--atlas-week "$week")
-  source_name="fetal atlas week $week"
-  case "$week" in
-    26|27|28|36|37) anatomy="fetal atlas week $week: held out, NOT seen in training or model selection" ;;
-    29|30|31|32|33|34|35) anatomy="fetal atlas week $week: SEEN in training (weeks 29-35)" ;;
-    *) anatomy="fetal atlas week $week: not seen in training (weeks 24-25 served for validation)" ;;
-  esac
-fi
+atlas_dir="${DPMT_ATLAS_DIR:-../shared/data/crl-fetal-atlas}"
+out="$(realpath -m "$out")"; model="$(realpath -m "$model")"
+echo "[demo] dpmt tracks a simulated fetal MRI acquisition slice by slice. What to expect: the shipped model was trained on fetal atlas weeks 21-23 and 29-35; on held-out fetal weeks it reaches the errors in models/dpmt-fetal64m/README.md, while Colin27 (an adult brain made fetal-sized and T2-like, the only anatomy on a fresh machine) is outside what it learned, so its errors are much larger: it shows the pipeline end to end, not the model's accuracy."
 ./scripts/build.sh >/dev/null
-model=models/dpmt-fetal64/dpmt-fetal64.dpmt
-[ -f "$model" ] || { echo "demo: shipped model $model missing" >&2; exit 1; }
+[ -f "$model" ] || { echo "demo: model $model missing" >&2; exit 1; }
 size=$(./build/dpmt info "$model" | awk '/^input/ {print $4}')
-mkdir -p "$out"
+held_out="$(dirname "$model")/eval/metrics.json"
 echo "[demo] model: $model (input ${size}x${size}); verifying it against its embedded PyTorch outputs"
 ./build/dpmt verify "$model" | tail -1
-echo "[demo] simulating 10 slices + 10 future poses of $source_name, speed K=$speed, seed $seed"
-(cd reference && /usr/bin/python3 -m dpmt_ref.simulate "${source_args[@]}" --out "../$out" --size "$size" \
-   --slices 10 --horizon 10 --speed "$speed" --seed "$seed" --lost 4) | sed 's/^/[demo]   /'
-echo "[demo] tracking with the engine: dpmt track (slice 4 is lost: an all-zero image)"
-./build/dpmt track --model "$model" --input "$out/stack.nii.gz" --output "$out/poses.csv" \
-  --summary "$out/track_summary.json" --horizon 10
-(cd reference && /usr/bin/python3 -m dpmt_ref.demo_report --poses "../$out/poses.csv" \
-   --truth "../$out/truth.csv" --plot "../$out/demo.png" \
-   --anatomy "$anatomy")
-echo "[demo] wrote $out/poses.csv, $out/truth.csv, $out/track_summary.json, $out/demo.png"
+
+run_case() {  # name, description, anatomy note, simulator source arguments...
+  local name="$1" desc="$2" note="$3"; shift 3
+  local dir="$out/$name"
+  mkdir -p "$dir"
+  echo
+  echo "[demo] === $desc: 10 slices + 10 future poses, speed K=$speed, seed $seed, slice 4 lost"
+  (cd reference && /usr/bin/python3 -m dpmt_ref.simulate "$@" --out "$dir" --size "$size" \
+     --slices 10 --horizon 10 --speed "$speed" --seed "$seed" --lost 4) | sed 's/^/[demo]   /'
+  echo "[demo] tracking with the engine: dpmt track --mask (each slice centred on its brain mask)"
+  ./build/dpmt track --model "$model" --input "$dir/stack.nii.gz" --mask "$dir/mask.nii.gz" \
+    --output "$dir/poses.csv" --summary "$dir/track_summary.json" --horizon 10 --quiet
+  local ho=()
+  [ -f "$held_out" ] && ho=(--held-out "$held_out")
+  (cd reference && /usr/bin/python3 -m dpmt_ref.demo_report --poses "$dir/poses.csv" \
+     --truth "$dir/truth.csv" --plot "$dir/demo.png" --summary "$dir/track_summary.json" \
+     --anatomy "$note" --title "$desc, speed K=$speed, seed $seed" "${ho[@]}")
+  echo "[demo] wrote $dir/{stack,mask}.nii.gz, poses.csv, truth.csv, track_summary.json, demo.png"
+}
+
+if [ -z "$week" ]; then
+  run_case colin27 "Colin27 adult brain, fetal-sized (x0.55), T2-like contrast" \
+    "Colin27 adult template (mricron-data): NOT seen in training, an adult anatomy" \
+    --colin27 --contrast t2like --scale 0.55
+  if [ -f "$atlas_dir/STA27.nii.gz" ]; then
+    run_case week27 "fetal atlas week 27 (held out)" \
+      "fetal atlas week 27: held out, NOT seen in training or model selection" --atlas-week 27
+  else
+    echo "[demo] (the fetal atlas is not on this machine: the held-out fetal figures above come from models/dpmt-fetal64m/eval)"
+  fi
+else
+  case "$week" in
+    26|27|28|36|37) note="fetal atlas week $week: held out, NOT seen in training or model selection" ;;
+    21|22|23|29|30|31|32|33|34|35) note="fetal atlas week $week: SEEN in training" ;;
+    *) note="fetal atlas week $week: not seen in training (weeks 24-25 served for validation)" ;;
+  esac
+  run_case "week$week" "fetal atlas week $week" "$note" --atlas-week "$week"
+fi

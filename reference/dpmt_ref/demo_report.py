@@ -28,6 +28,10 @@ def main(argv=None) -> int:
     ap.add_argument("--truth", required=True)
     ap.add_argument("--plot", required=True)
     ap.add_argument("--anatomy", default="")
+    ap.add_argument("--title", default="", help="plot title (anatomy, seed)")
+    ap.add_argument("--summary", default=None, help="dpmt track's JSON summary (marks lost slices)")
+    ap.add_argument("--held-out", default=None, metavar="METRICS.json",
+                    help="the model's held-out evaluation metrics, printed beside this run's errors")
     args = ap.parse_args(argv)
     try:
         poses = read_csv(args.poses, ["t", "slice", "horizon", "rx", "ry", "rz", "z"])
@@ -67,11 +71,32 @@ def main(argv=None) -> int:
     if msp:
         print(f"predictions after the last slice ({len(msp)} steps): mean {np.mean(msp):.2f} deg; "
               f"holding the last estimate (zero velocity) would give {np.mean(zv):.2f} deg")
+    lost = []
+    if args.summary:
+        import json
+        try:
+            with open(args.summary) as f:
+                s = json.load(f)
+            order = s.get("acquisition_order", [])
+            lost = [order.index(k) for k in s.get("lost_slice_indices", []) if k in order]
+        except (OSError, ValueError) as e:
+            print(f"demo: warning: cannot read {args.summary}: {e}", file=sys.stderr)
+    if args.held_out:
+        import json
+        try:
+            with open(args.held_out) as f:
+                h = json.load(f)
+            print(f"the same model on held-out fetal atlas weeks ({h.get('n_sequences')} sequences, "
+                  f"{args.held_out}): estimation {h['est_deg']:.2f} deg, one-step {h['osp_deg']:.2f}, "
+                  f"multi-step {h['msp_deg']:.2f} (zero velocity {h['zero_velocity_msp_deg']:.2f})")
+        except (OSError, ValueError, KeyError) as e:
+            print(f"demo: warning: cannot read {args.held_out}: {e}", file=sys.stderr)
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 4, figsize=(15, 3.4))
-    names = ["rx (deg)", "ry (deg)", "rz (deg)", "z (mm)"]
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
+    names = ["rotation vector x (deg)", "rotation vector y (deg)", "rotation vector z (deg)",
+             "slice position z (mm)"]
     for i, ax in enumerate(axes):
         sc = 1.0 if i == 3 else 180 / np.pi
         ax.plot(range(T), truth[:, i] * sc, "k-", label="truth")
@@ -79,9 +104,13 @@ def main(argv=None) -> int:
         ph = [h for h in range(1, T - last) if (last, h) in pred]
         ax.plot([last + h for h in ph], [pred[(last, h)][i] * sc for h in ph], "s--", color="tab:orange",
                 label="prediction")
-        ax.set_title(names[i])
-        ax.set_xlabel("acquisition")
+        for j, t in enumerate(lost):
+            ax.axvline(t, color="tab:red", alpha=0.4, lw=4, label="lost slice" if j == 0 else None)
+        ax.set_title(names[i], fontsize=10)
+        ax.set_xlabel("acquisition (from 0)")
     axes[0].legend(fontsize=8)
+    if args.title:
+        fig.suptitle(args.title, fontsize=10)
     fig.tight_layout()
     fig.savefig(args.plot, dpi=90)
     print(f"plot: {args.plot}")

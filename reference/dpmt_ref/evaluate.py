@@ -230,23 +230,6 @@ class LinearPredictor:
         return out
 
 
-def render_physical(volume: sim.Volume, rotations, offsets, pixel_mm: float, fov_mm: float = 160.0,
-                    normal: str = NORMAL):
-    """Slices as a scanner acquires them: ``pixel_mm`` pixels over a ``fov_mm`` square centred
-    on the projection of the brain centre, with their brain masks (trilinear >= 0.5), no
-    centring and no masking applied: the engine's preprocessing does both."""
-    R = np.asarray(rotations, np.float64).reshape(-1, 3, 3)
-    s = np.asarray(offsets, np.float64).reshape(-1)
-    n = int(round(fov_mm / pixel_mm))
-    vol = volume.canvas_volume(pixel_mm)
-    coords = sim._plane_voxel_coords(vol, R, s, n, normal, n * pixel_mm, np.zeros((len(s), 2)), 1.0)
-    r2 = sim._radius2(s, n, n * pixel_mm, np.zeros((len(s), 2)))
-    lim2 = vol.support_radius ** 2
-    img = sim._trilinear(vol.data, coords, r2, lim2)
-    mask = sim._trilinear(vol.mask, coords, r2, lim2) > 0.5
-    return img, mask
-
-
 # --------------------------------------------------------------------------- sequences
 
 @dataclass(frozen=True)
@@ -273,7 +256,7 @@ def draw_batch(volume: sim.Volume, specs: Sequence[SequenceSpec], *, size: int,
     speed=spec.speed, trajectory=trajectory, trajectory_start=None, ...)`` (same draws
     in the same order; a test checks it). ``centring="slice_mask"``: mask-centred canvases
     (:func:`simulator.render_centred`). ``input_pixel_mm``: instead of canvases, physical
-    slices at that pixel size with their masks (:func:`render_physical`), returned as
+    slices at that pixel size with their masks (:func:`simulator.render_acquisition`), returned as
     ``(slices, truth, masks)`` for the engine's preprocessing."""
     T = n_est + n_pred
     rots, offs, poses = [], [], []
@@ -294,7 +277,7 @@ def draw_batch(volume: sim.Volume, specs: Sequence[SequenceSpec], *, size: int,
     B = len(specs)
     Rs, Os = np.concatenate(rots), np.concatenate(offs)
     if input_pixel_mm is not None:
-        imgs, masks = render_physical(volume, Rs, Os, input_pixel_mm, normal=normal)
+        imgs, masks = sim.render_acquisition(volume, Rs, Os, input_pixel_mm, normal=normal)
         n = imgs.shape[-1]
         return (imgs.reshape(B, n_est, n, n), np.stack(poses), masks.reshape(B, n_est, n, n))
     if centring == "slice_mask":

@@ -3,9 +3,14 @@
     cd reference && /usr/bin/python3 -m dpmt_ref.simulate --colin27 --out /tmp/acq --seed 1
 
 Outputs in --out:
-  stack.nii.gz  (S, S, N) float32 raw slices in acquisition order, data[a, b, t];
+  stack.nii.gz  (n, n, N) float32 slices as acquired, in acquisition order, data[a, b, t]:
+                n = fov / pixel pixels of --pixel-mm (default 128 / --size) over a --fov
+                (default 128 mm) square centred on the projection of the brain centre, not
+                centred on the slice's mask and not masked (the engine does both);
                 affine maps voxel (a, b, t) to the world point of that pixel in the
                 unrotated scanner frame (columns d*e_u, d*e_v, gap*n), zooms (d, d, gap)
+  mask.nii.gz   (n, n, N) uint8 brain mask of every slice (1 = brain), same grid: what a
+                per-slice brain extraction gives (empty for a lost slice); `dpmt track --mask`
   truth.csv     header t,rx,ry,rz,z; one row per timestep t = 0 .. N+M-1
                 (angle-axis radians, z = s_t + 64 mm)
   meta.json     simulation parameters (seed, speed, s0, centre, lost, ...)
@@ -68,12 +73,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="motion spline control values uniform in +-DEG")
     p.add_argument("--s0", metavar="MM", type=float, default=None,
                    help="fixed offset of the first slice from the centre (default: drawn)")
+    p.add_argument("--pixel-mm", metavar="P", type=float, default=None,
+                   help="pixel size of the written stack (default: 128 / --size, the model canvas's)")
+    p.add_argument("--fov", metavar="MM", type=float, default=128.0,
+                   help="field of view of the written stack (square, mm)")
+    p.add_argument("--scale", metavar="F", type=float, default=1.0,
+                   help="scale the anatomy about its centre (e.g. 0.55 brings an adult brain to "
+                        "about fetal week 30 size)")
+    p.add_argument("--contrast", choices=["native", "t2like"], default="native",
+                   help="t2like: remap a T1-weighted volume's intensities to a T2-like contrast "
+                        "(CSF bright, cortex dark; simulator.T2LIKE_KNOTS)")
     return p
 
 
-def _stack_affine(seq: sim.SimulatedSequence) -> np.ndarray:
+def _stack_affine(seq: sim.SimulatedSequence, pixel_mm: float, n_pixels: int) -> np.ndarray:
     n, eu, ev = sim.plane_axes(seq.normal)
-    d, S = seq.pixel_mm, seq.size
+    d, S = pixel_mm, n_pixels
     A = np.eye(4)
     A[:3, 0] = d * eu
     A[:3, 1] = d * ev
@@ -82,27 +97,45 @@ def _stack_affine(seq: sim.SimulatedSequence) -> np.ndarray:
     return A
 
 
-def write_acquisition(seq: sim.SimulatedSequence, out_dir, meta: dict | None = None) -> dict:
-    """Write stack.nii.gz, truth.csv and meta.json for ``seq``; returns the paths."""
+def write_acquisition(seq: sim.SimulatedSequence, out_dir, meta: dict | None = None, *,
+                      volume: sim.Volume, pixel_mm: float | None = None, fov_mm: float = 128.0) -> dict:
+    """Write stack.nii.gz, mask.nii.gz, truth.csv and meta.json for ``seq`` (the acquisition
+    of ``volume``, re-rendered as a scanner acquires it: :func:`simulator.render_acquisition`);
+    returns the paths."""
     import nibabel as nib
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    data = np.ascontiguousarray(np.transpose(seq.slices, (1, 2, 0)), dtype=np.float32)  # (S, S, N)
-    img = nib.Nifti1Image(data, _stack_affine(seq))
-    img.header.set_zooms((seq.pixel_mm, seq.pixel_mm, seq.gap))
-    img.header.set_xyzt_units("mm", "sec")
-    img.set_qform(img.affine, code=1)
-    img.set_sform(img.affine, code=1)
+    pixel = seq.pixel_mm if pixel_mm is None else float(pixel_mm)
+    imgs, masks = sim.render_acquisition(volume, seq.rotations[:seq.n_est], seq.offsets[:seq.n_est],
+                                         pixel, fov_mm, seq.normal)
+    for t in seq.lost:
+        if t < seq.n_est:
+            imgs[t] = 0.0
+            masks[t] = False
+    npx = imgs.shape[-1]
+    data = np.ascontiguousarray(np.transpose(imgs, (1, 2, 0)), dtype=np.float32)  # (n, n, N)
+    aff = _stack_affine(seq, pixel, npx)
+    img = nib.Nifti1Image(data, aff)
+    mimg = nib.Nifti1Image(np.ascontiguousarray(np.transpose(masks, (1, 2, 0)), dtype=np.uint8), aff)
+    for im in (img, mimg):
+        im.header.set_zooms((pixel, pixel, seq.gap))
+        im.header.set_xyzt_units("mm", "sec")
+        im.set_qform(aff, code=1)
+        im.set_sform(aff, code=1)
     speed = "rec" if seq.speed is None else f"K{seq.speed}"
     img.header["descrip"] = (f"dpmt sim {seq.normal} S{seq.size} gap{seq.gap:g} {speed} "
                              f"n{seq.n_est}+{seq.n_pred}")[:79]
-    paths = {"stack": out / "stack.nii.gz", "truth": out / "truth.csv", "meta": out / "meta.json"}
+    mimg.header["descrip"] = b"dpmt sim brain mask"
+    paths = {"stack": out / "stack.nii.gz", "mask": out / "mask.nii.gz", "truth": out / "truth.csv",
+             "meta": out / "meta.json"}
     nib.save(img, str(paths["stack"]))
+    nib.save(mimg, str(paths["mask"]))
     with open(paths["truth"], "w") as f:
         f.write("t,rx,ry,rz,z\n")
         for t, (rx, ry, rz, z) in enumerate(seq.poses.astype(np.float64)):
             f.write(f"{t},{rx:.9g},{ry:.9g},{rz:.9g},{z:.9g}\n")
-    m = {"n_est": seq.n_est, "n_pred": seq.n_pred, "size": seq.size, "pixel_mm": seq.pixel_mm,
+    m = {"n_est": seq.n_est, "n_pred": seq.n_pred, "size": seq.size, "pixel_mm": pixel,
+         "fov_mm": npx * pixel, "stack_pixels": npx,
          "gap_mm": seq.gap, "normal": seq.normal, "s0_mm": seq.s0, "speed": seq.speed,
          "lost": list(seq.lost), "centre_mm": seq.centre.tolist(),
          "init_euler_deg_xyz": np.asarray(seq.init_euler_deg).tolist(),
@@ -128,6 +161,16 @@ def main(argv=None) -> int:
         else:
             vol = sim.colin27_volume()
             source = "Colin27 ch2bet"
+        if args.contrast == "t2like":
+            vol = vol.remapped(*sim.T2LIKE_KNOTS)
+            source += ", T2-like contrast"
+        if args.scale != 1.0:
+            vol = vol.rescaled(args.scale)
+            source += f", scaled x{args.scale:g}"
+        if args.pixel_mm is not None and not 0.05 <= args.pixel_mm <= 10:
+            raise ValueError("--pixel-mm must be in [0.05, 10] mm")
+        if not 8 <= args.fov <= 1000:
+            raise ValueError("--fov must be in [8, 1000] mm")
         if args.slices < 1 or args.horizon < 0:
             raise ValueError("--slices must be >= 1 and --horizon >= 0")
         if args.size < 2:
@@ -143,14 +186,18 @@ def main(argv=None) -> int:
         paths = write_acquisition(seq, args.out, {
             "seed": args.seed, "source": source,
             "trajectory": args.trajectory, "amplitude": args.amplitude,
-            "init_range_deg": args.init_range, "motion_range_deg": args.motion_range})
+            "init_range_deg": args.init_range, "motion_range_deg": args.motion_range,
+            "scale": args.scale, "contrast": args.contrast},
+            volume=vol, pixel_mm=args.pixel_mm, fov_mm=args.fov)
     except (OSError, ValueError) as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1
-    print(f"{PROG}: {source}: {seq.n_est} slices {seq.size}x{seq.size} "
-          f"({seq.pixel_mm:g} mm), {seq.n_est + seq.n_pred} timesteps, speed "
+    px = args.pixel_mm if args.pixel_mm is not None else seq.pixel_mm
+    npx = int(round(args.fov / px))
+    print(f"{PROG}: {source}: {seq.n_est} slices {npx}x{npx} "
+          f"({px:g} mm), {seq.n_est + seq.n_pred} timesteps, speed "
           f"{'recorded' if seq.speed is None else seq.speed}, lost {list(seq.lost) or 'none'}")
-    for k in ("stack", "truth", "meta"):
+    for k in ("stack", "mask", "truth", "meta"):
         print(f"wrote {paths[k]}")
     return 0
 

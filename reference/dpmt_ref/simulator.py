@@ -68,7 +68,8 @@ __all__ = [
     "FOV_MM", "Z_OFFSET_MM", "DEFAULT_GAP_MM", "PLANES", "plane_axes",
     "Volume", "atlas_volume", "colin27_volume", "default_atlas_dir", "COLIN27_PATH",
     "draw_speed", "synthetic_motion", "Trajectory", "load_trajectory", "recorded_motion",
-    "draw_s0", "render_slices", "render_centred", "plane_points", "CENTRINGS",
+    "draw_s0", "render_slices", "render_centred", "render_acquisition", "plane_points", "CENTRINGS",
+    "T2LIKE_KNOTS",
     "SimulatedSequence", "simulate_sequence", "SimulatedBatch", "simulate_batch",
 ]
 
@@ -94,6 +95,12 @@ def plane_axes(normal: str = "coronal") -> tuple[np.ndarray, np.ndarray, np.ndar
         raise ValueError(f"unknown slice normal {normal!r}; use one of {sorted(PLANES)}") from None
     return n.copy(), eu.copy(), ev.copy()
 
+
+#: A T2-like remap of a T1-weighted adult brain (Colin27) for :meth:`Volume.remapped`: on T1
+#: CSF is dark, grey matter mid and white matter bright; on fetal T2 CSF is brightest, the
+#: cortex dark and the (unmyelinated) white matter bright. Knots on intensities normalised to
+#: the brain's 1st-99th percentiles.
+T2LIKE_KNOTS = ((0.0, 0.25, 0.45, 0.6, 0.8, 1.0), (1.0, 0.85, 0.35, 0.45, 0.7, 0.75))
 
 # --------------------------------------------------------------------------- volumes
 
@@ -180,6 +187,27 @@ class Volume:
                 raise ValueError(f"mask {mask_path} is not on the same grid as {image_path}")
             mask = mdata > 0.5
         return cls(data, img.affine, mask, name=image_path.name)
+
+    def rescaled(self, scale: float) -> "Volume":
+        """The same anatomy scaled by ``scale`` about its centre (same voxels, scaled affine)."""
+        if not scale > 0:
+            raise ValueError(f"scale must be positive, got {scale}")
+        aff = self.affine.copy()
+        aff[:3, :3] *= scale
+        aff[:3, 3] = self.centre + scale * (self.affine[:3, 3] - self.centre)
+        v = Volume(self.data, aff, self.mask > 0.5, name=f"{self.name} x{scale:g}")
+        return v
+
+    def remapped(self, knots_in, knots_out) -> "Volume":
+        """Intensities inside the mask mapped piecewise-linearly: values are first normalised to
+        the mask's 1st-99th percentile range [0, 1], then mapped through (knots_in -> knots_out)
+        (e.g. :data:`T2LIKE_KNOTS`); zero outside the mask."""
+        m = self.mask > 0.5
+        lo, hi = np.percentile(self.data[m], [1, 99])
+        x = np.clip((self.data - lo) / max(hi - lo, 1e-12), 0, 1)
+        y = np.where(m, np.interp(x, knots_in, knots_out), 0.0).astype(np.float32)
+        v = Volume(y, self.affine, m, name=f"{self.name} remapped")
+        return v
 
     def canvas_volume(self, pixel_mm: float) -> "Volume":
         """This volume prepared for rendering canvases of ``pixel_mm`` pixels: when the
@@ -516,6 +544,28 @@ def render_centred(volume: Volume, rotations, offsets, size: int = 128, normal: 
     mask[cnt == 0] = False
     img = np.where(mask, _trilinear(vol.data, coords, r2, lim2), 0.0).astype(np.float32)
     return img, mask, shift
+
+
+def render_acquisition(volume: Volume, rotations, offsets, pixel_mm: float, fov_mm: float = 160.0,
+                       normal: str = "coronal"):
+    """Slices as a scanner acquires them: ``pixel_mm`` pixels over a ``fov_mm`` square field of
+    view (rounded to whole pixels) on the fixed planes, centred on the projection of the brain
+    centre, with their brain masks (trilinear >= 0.5) and no centring or masking applied (the
+    engine's preprocessing does both). Sampled from :meth:`Volume.canvas_volume` of the pixel
+    size. Returns ``(slices (T, n, n) float32, masks (T, n, n) bool)``."""
+    R = np.asarray(rotations, np.float64).reshape(-1, 3, 3)
+    s = np.asarray(offsets, np.float64).reshape(-1)
+    if not (pixel_mm > 0 and fov_mm > 0):
+        raise ValueError(f"pixel size and field of view must be positive, got {pixel_mm}, {fov_mm}")
+    n = max(2, int(round(fov_mm / pixel_mm)))
+    zero = np.zeros((len(s), 2))
+    vol = volume.canvas_volume(pixel_mm)
+    coords = _plane_voxel_coords(vol, R, s, n, normal, n * pixel_mm, zero, 1.0)
+    r2 = _radius2(s, n, n * pixel_mm, zero)
+    lim2 = vol.support_radius ** 2
+    img = _trilinear(vol.data, coords, r2, lim2)
+    mask = _trilinear(vol.mask, coords, r2, lim2) > 0.5
+    return img, mask
 
 
 def _scaled_slices(volume: Volume, R, s, size, normal, fov_mm, scale):

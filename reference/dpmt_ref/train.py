@@ -220,6 +220,22 @@ def save_checkpoint(path, state):
 def run(config_path: str, out: str, max_minutes: float | None, device: str = "cpu") -> int:
     cfg = load_config(config_path)
     mcfg, train = cfg["model"], cfg["train"]
+    # SIGTERM / SIGINT stop the run after the current step, with a checkpoint: nothing lost.
+    import signal
+    stop = {"signal": None}
+
+    def _on_signal(signum, frame):
+        stop["signal"] = signum
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        return _run(cfg, out, max_minutes, device, stop)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _run(cfg, out, max_minutes, device, stop):
+    mcfg, train = cfg["model"], cfg["train"]
     os.makedirs(out, exist_ok=True)
     torch.set_num_threads(int(train["threads"]))
     ckpt_path = os.path.join(out, "checkpoint.pt")
@@ -285,6 +301,9 @@ def run(config_path: str, out: str, max_minutes: float | None, device: str = "cp
         pool = mp.get_context("fork").Pool(train["data_workers"], _worker_init,
                                             (train["weeks"], size, train, centring))
     while state["seen"] < total:
+        if stop["signal"] is not None:
+            print(f"[train] signal {stop['signal']}: stopping with a checkpoint", flush=True)
+            break
         if max_minutes is not None and time.time() - t_start > max_minutes * 60:
             print(f"[train] stopping after {max_minutes} min for this invocation", flush=True)
             break

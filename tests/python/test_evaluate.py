@@ -180,6 +180,24 @@ def dev_model(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def mask_model(tmp_path_factory):
+    """A small random model trained-for (by its file) mask centring with a residual decoder."""
+    if not LIB.exists():
+        pytest.skip(f"engine library {LIB} not built (cmake --build build --target dpmt)")
+    if not (ATLAS_DIR / "STA26.nii.gz").is_file():
+        pytest.skip(f"CRL fetal atlas not found at {ATLAS_DIR}")
+    d = tmp_path_factory.mktemp("maskmodel")
+    cfg = json.loads(TRAIN_CONFIG.read_text())["model"]
+    cfg.update(centring="slice_mask", decoder_residual=True)
+    (d / "cfg.json").write_text(json.dumps(cfg))
+    out = d / "mask.dpmt"
+    r = subprocess.run([sys.executable, str(CONVERTER), "--random-init", str(d / "cfg.json"), "-o", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
 def run_main(args, capsys):
     rc = ev.main([str(a) for a in args])
     return rc, capsys.readouterr().err
@@ -236,6 +254,56 @@ def test_quick_run_through_engine(dev_model, tmp_path, capsys):
     m2 = json.loads((tmp_path / "again" / "metrics.json").read_text())
     assert m2["est_deg"] == m["est_deg"] and m2["msp_deg"] == m["msp_deg"]
     assert m2["lost_slice_probe"] == {}
+
+
+def test_linear_predictor_is_fitted_and_beats_zero_velocity():
+    lin = ev.LinearPredictor(trajectories=600, seed=1)
+    assert lin.A.shape == (10, 10) and lin.Az.shape == (10, 10)
+    # the z ramp of a fixed slice plan is extrapolated exactly (the rotation map is fitted to
+    # spline motion, which turns back: it is not a constant-velocity extrapolator)
+    t = np.arange(20)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    from dpmt_ref.geometry import euler_to_matrix
+    R0 = euler_to_matrix(np.array([20.0, -10.0, 35.0]))
+    poses = np.empty((20, 4))
+    poses[:, :3] = matrix_to_rotvec(rotvec_to_matrix(np.outer(t * np.radians(1.5), axis)) @ R0)
+    poses[:, 3] = 40 + 5 * t
+    pred = lin.predict(poses[:10])
+    np.testing.assert_allclose(pred[:, 3], poses[10:, 3], atol=1e-6)
+    # on held-out simulated motion it beats holding the last pose
+    rng = np.random.default_rng(99)
+    e_l, e_z = [], []
+    for _ in range(50):
+        R, _ = sim.synthetic_motion(rng, 20)
+        p = np.zeros((20, 4))
+        p[:, :3] = matrix_to_rotvec(R)
+        e_l.append(ev.rotation_error_deg(lin.predict(p[:10]), p[10:]).mean())
+        e_z.append(ev.rotation_error_deg(ev.zero_velocity_forecast(p[:10], 10), p[10:]).mean())
+    assert np.mean(e_l) < 0.9 * np.mean(e_z), (np.mean(e_l), np.mean(e_z))   # measured 0.75-0.8
+    with pytest.raises(ValueError, match="past poses"):
+        lin.predict(poses[:5])
+
+
+def test_mask_model_evaluation_and_physical_input(mask_model, tmp_path, capsys):
+    """A slice_mask model is evaluated on mask-centred canvases; --input-pixel-mm pushes physical
+    slices with their masks through the engine's preprocessing; the lin_* keys are there."""
+    out = tmp_path / "eval"
+    rc, err = run_main(["--model", mask_model, "--out", out, "--quick", "--weeks", 26,
+                        "--probe-per-speed", 0], capsys)
+    assert rc == 0, err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["config"]["centring"] == "slice_mask"
+    for k in ("lin_osp_deg", "lin_msp_deg", "lin_truth_msp_deg", "msp_zero_velocity_fraction"):
+        assert np.isfinite(m[k]), k
+    assert m["lin_truth_msp_deg"] < m["baselines_on_truth"]["zero_velocity_msp_deg"]
+    rc, err = run_main(["--model", mask_model, "--out", tmp_path / "fine", "--quick", "--weeks", 26,
+                        "--probe-per-speed", 0, "--input-pixel-mm", 1.0], capsys)
+    assert rc == 0, err
+    m1 = json.loads((tmp_path / "fine" / "metrics.json").read_text())
+    assert m1["config"]["input_pixel_mm"] == 1.0 and m1["n_sequences"] == m["n_sequences"]
+    rc, err = run_main(["--model", mask_model, "--out", tmp_path / "bad", "--quick",
+                        "--input-pixel-mm", 0], capsys)
+    assert rc != 0 and "--input-pixel-mm" in err
 
 
 def write_trajectory(path, n=60):

@@ -1,5 +1,6 @@
 """Simulator, preprocessing and CLI checks (DESIGN.md sections 2, 3, 4, 6)."""
 import csv
+import json
 import subprocess
 import sys
 
@@ -170,7 +171,9 @@ def test_anatomy_rotation_direction(rotvec, p_rel, tmp_path):
     assert_marker_at(seq.slices[t_mark], a, b)
     np.testing.assert_allclose(seq.poses[:, :3], np.tile(rotvec, (20, 1)), atol=1e-6)
     # the stack written by the CLI writer maps that voxel to the world point c + R(p - c)
-    paths = cli.write_acquisition(seq, tmp_path / "acq")
+    paths = cli.write_acquisition(seq, tmp_path / "acq", volume=vol)
+    # the marker is in the written stack too, at the same voxel
+    assert_marker_at(np.asarray(nib.load(str(paths["stack"])).dataobj)[:, :, t_mark], a, b)
     img = nib.load(str(paths["stack"]))
     world = img.affine @ np.array([a, b, t_mark, 1.0])
     np.testing.assert_allclose(world[:3], vol.centre + w, atol=0.51)
@@ -481,3 +484,66 @@ def test_cli_subprocess_colin27(tmp_path):
     lines = (out / "truth.csv").read_text().splitlines()
     assert lines[0] == "t,rx,ry,rz,z" and len(lines) == 21
     assert float(lines[1].split(",")[4]) >= 0
+
+
+# ----------------------------------------------------------------- mask centring (slice_mask)
+
+def test_render_centred_centres_each_slice_on_its_mask(phantom_volume):
+    R = np.repeat(np.eye(3)[None], 3, 0)
+    offsets = np.array([-6.0, 0.0, 8.0])
+    img, mask, shift = sim.render_centred(phantom_volume, R, offsets, size=64)
+    assert img.shape == mask.shape == (3, 64, 64) and shift.shape == (3, 2)
+    g = (np.arange(64) + 0.5 - 32) * 2.0
+    for t in range(3):
+        assert mask[t].any() and not np.any(img[t][~mask[t]])     # zero outside the mask
+        a, b = np.nonzero(mask[t])
+        # the canvas's own mask is centred to within a pixel
+        assert abs(g[a].mean()) < 2.0 and abs(g[b].mean()) < 2.0
+    # a plane outside the brain: empty mask, all-zero (lost) slice
+    img2, mask2, _ = sim.render_centred(phantom_volume, R[:1], np.array([120.0]), size=32)
+    assert not mask2.any() and not img2.any()
+
+
+def test_render_centred_scale_and_sequence_fields(phantom_volume):
+    R = np.eye(3)[None]
+    small = sim.render_centred(phantom_volume, R, [0.0], size=64, scale=0.8)[1].sum()
+    big = sim.render_centred(phantom_volume, R, [0.0], size=64, scale=1.2)[1].sum()
+    assert big > 1.8 * small          # area scales with scale^2 (1.5^2 = 2.25)
+    seq = sim.simulate_sequence(phantom_volume, np.random.default_rng(1), size=32,
+                                centring="slice_mask", lost=[2])
+    assert seq.masks.shape == (10, 32, 32) and seq.centres_uv.shape == (10, 2)
+    assert not seq.slices[2].any() and not seq.masks[2].any()
+    with pytest.raises(ValueError, match="centring"):
+        sim.simulate_sequence(phantom_volume, np.random.default_rng(1), size=16, centring="nose")
+
+
+def test_volume_rescaled_and_remapped(phantom_volume):
+    v = phantom_volume.rescaled(0.5)
+    np.testing.assert_allclose(v.centre, phantom_volume.centre, atol=1e-6)
+    lo, hi = phantom_volume.extent("coronal")
+    lo2, hi2 = v.extent("coronal")
+    assert hi2 - lo2 == pytest.approx(0.5 * (hi - lo), rel=1e-6)
+    r = phantom_volume.remapped((0.0, 1.0), (1.0, 0.0))      # inverted contrast inside the mask
+    m = phantom_volume.mask > 0.5
+    assert np.all(r.data[~m] == 0) and r.data[m].max() <= 1.0
+    with pytest.raises(ValueError):
+        phantom_volume.rescaled(0.0)
+
+
+def test_cli_writes_mask_and_physical_grid(phantom, tmp_path, capsys):
+    data, A, mask = phantom
+    nib.save(nib.Nifti1Image(data, A), str(tmp_path / "ph.nii.gz"))
+    out = tmp_path / "acq"
+    rc = cli.main(["--volume", str(tmp_path / "ph.nii.gz"), "--out", str(out), "--seed", "2",
+                   "--pixel-mm", "1.0", "--fov", "96", "--slices", "5", "--horizon", "2", "--lost", "1"])
+    assert rc == 0
+    assert "mask.nii.gz" in capsys.readouterr().out
+    img, msk = nib.load(str(out / "stack.nii.gz")), nib.load(str(out / "mask.nii.gz"))
+    assert img.shape == msk.shape == (96, 96, 5)
+    np.testing.assert_allclose(img.affine, msk.affine)
+    np.testing.assert_allclose(img.header.get_zooms(), (1.0, 1.0, 5.0))
+    m = np.asarray(msk.dataobj)
+    assert m.dtype == np.uint8 and not m[:, :, 1].any() and m[:, :, 0].any()
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["pixel_mm"] == 1.0 and meta["stack_pixels"] == 96
+    assert cli.main(["--volume", str(tmp_path / "ph.nii.gz"), "--out", str(out), "--pixel-mm", "0"]) == 1

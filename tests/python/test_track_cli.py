@@ -517,3 +517,74 @@ def test_error_keeps_previous_output(model, tmp_path, good_stack):
     assert r.returncode != 0 and "dpmt track: error:" in r.stderr
     assert out.read_text() == "previous\n"
     assert not [q for q in tmp_path.iterdir() if ".tmp." in q.name]
+
+
+# ------------------------------------------------------------------------------- --mask
+@pytest.fixture(scope="module")
+def mask_model(tmp_path_factory):
+    """The small random configuration, marked as trained for slice_mask centring, with a
+    residual decoder."""
+    d = tmp_path_factory.mktemp("mask_model")
+    cfg = d / "cfg.json"
+    from dpmt_ref.model import small_config
+    c = small_config(centring="slice_mask", decoder_residual=True).to_dict()
+    cfg.write_text(json.dumps(c))
+    out = d / "mask.dpmt"
+    r = subprocess.run([sys.executable, str(REPO / "weights_converter" / "dpmt_convert.py"), "--random-init",
+                        str(cfg), "-o", str(out)], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def blob_stack(n=6, size=96, seed=3):
+    """Textured discs off the slice centre with their masks (pixel 1.5 mm), one empty mask."""
+    rng = np.random.default_rng(seed)
+    u = (np.arange(size) + 0.5 - size / 2) * 1.5
+    U, V = np.meshgrid(u, u, indexing="ij")
+    data = np.zeros((size, size, n), np.float32)
+    mask = np.zeros((size, size, n), np.uint8)
+    for t in range(n):
+        ca, cb = rng.uniform(-15, 15, 2)
+        r = np.hypot(U - ca, (V - cb) * 1.2)
+        mask[:, :, t] = r < 35
+        data[:, :, t] = (100 + 30 * np.sin(U / 4 + t) * np.cos(V / 6)) * (r < 40) + rng.random(U.shape)
+    mask[:, :, 2] = 0   # this slice's brain extraction found nothing: a lost slice
+    return data, mask
+
+
+def test_mask_track_matches_binding(mask_model, tmp_path):
+    data, mask = blob_stack()
+    stack = save_stack(tmp_path / "s.nii.gz", data, zooms=(1.5, 1.5, 5.0))
+    msk = save_stack(tmp_path / "m.nii.gz", mask, zooms=(1.5, 1.5, 5.0))
+    out = tmp_path / "p.csv"
+    r = track(mask_model, stack, out, "--mask", msk, "--horizon", "4", "--quiet")
+    s = json.loads(r.stdout)
+    assert s["centring"] == "slice_mask" and s["lost_slices"] == 1 and s["lost_slice_indices"] == [2]
+    body = read_csv(out)
+    check_layout(body, list(range(6)), 4)
+    from dpmt_ref import engine
+    mdl = engine.Model(str(mask_model))
+    want = np.zeros((6, 5, 4))
+    with mdl.session(10, 4) as sess:
+        for t in range(6):
+            est, pred = sess.push(data[:, :, t], (1.5, 1.5), mask=mask[:, :, t])
+            want[t, 0], want[t, 1:] = est[-1], pred
+            sess.advance()
+    np.testing.assert_allclose(poses(body, 4), want, atol=1e-5, rtol=0)
+
+
+def test_mask_errors(mask_model, model, tmp_path):
+    data, mask = blob_stack(n=3)
+    stack = save_stack(tmp_path / "s.nii.gz", data, zooms=(1.5, 1.5, 5.0))
+    msk = save_stack(tmp_path / "m.nii.gz", mask, zooms=(1.5, 1.5, 5.0))
+    out = tmp_path / "p.csv"
+    r = track(mask_model, stack, out, check=False)
+    assert r.returncode == 2 and "--mask" in r.stderr and "slice_mask" in r.stderr
+    r = track(model, stack, out, "--mask", msk, check=False)
+    assert r.returncode == 2 and "brain_centre" in r.stderr
+    small = save_stack(tmp_path / "small.nii.gz", mask[:48], zooms=(1.5, 1.5, 5.0))
+    r = track(mask_model, stack, out, "--mask", small, check=False)
+    assert r.returncode == 1 and "same grid" in r.stderr
+    r = track(mask_model, stack, out, "--mask", tmp_path / "none.nii.gz", check=False)
+    assert r.returncode == 1 and "does not exist" in r.stderr
+    assert not out.exists()

@@ -63,3 +63,58 @@ def test_train_resumes_from_checkpoint(tmp_path, capsys):
     # A finished run resumed again does nothing more.
     assert train.run(cfg, str(out), None) == 0
     assert torch.load(out / "checkpoint.pt")["state"]["seen"] == 32
+
+
+def test_augment_intensity_keeps_the_background_zero():
+    import numpy as np
+    rng = np.random.default_rng(0)
+    t = dict(train.DEFAULTS, aug_gamma=0.3, aug_bias=0.2, aug_remap=1.0, aug_noise=0.05)
+    img = np.zeros((3, 16, 16), np.float32)
+    mask = np.zeros((3, 16, 16), bool)
+    mask[:, 4:12, 4:12] = True
+    img[mask] = rng.uniform(10, 100, mask.sum())
+    out = train.augment_intensity(img, mask, rng, t, 16)
+    assert out.dtype == np.float32 and np.all(np.isfinite(out))
+    assert not out[~mask].any() and out[mask].std() > 0
+    assert not train.augment_intensity(np.zeros_like(img), mask, rng, t, 16).any()
+
+
+@pytest.mark.skipif(not ATLAS_DIR.exists(), reason=f"fetal atlas not found at {ATLAS_DIR}")
+def test_recipe_options_and_signal_stop(tmp_path, capsys):
+    """bf16 autocast, the auxiliary per-slice loss, augmentation, mask centring and a residual
+    decoder train; SIGTERM stops the run with a checkpoint that resumes."""
+    import os
+    import signal
+    import threading
+    cfg = json.loads(json.dumps(TINY))
+    cfg["model"].update(centring="slice_mask", decoder_residual=True)
+    cfg["train"].update(amp_bf16=True, aux_loss_weight=0.5, aug_scale=0.1, aug_gamma=0.2,
+                        aug_bias=0.1, aug_remap=0.5, aug_noise=0.02, total_sequences=100000)
+    path = write(tmp_path, cfg)
+    out = tmp_path / "run"
+    import time
+
+    def stop_after_first_log():
+        log = out / "log.jsonl"
+        t0 = time.time()
+        while time.time() - t0 < 50 and not (log.exists() and log.stat().st_size > 0):
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGTERM)
+    killer = threading.Thread(target=stop_after_first_log, daemon=True)
+    killer.start()
+    rc = train.run(path, str(out), max_minutes=1.0)
+    killer.join()
+    assert rc == 3   # stopped before the end of the schedule
+    printed = capsys.readouterr().out
+    assert "centring slice_mask, decoder residual, bf16 autocast on, aux loss 0.5" in printed
+    ck = torch.load(out / "checkpoint.pt")
+    assert ck["aux_head"] is not None and ck["state"]["seen"] > 0
+    assert "signal" in printed
+    # the converter takes the checkpoint (the aux head is not part of the model file)
+    import subprocess
+    import sys
+    from conftest import REPO
+    r = subprocess.run([sys.executable, str(REPO / "weights_converter" / "dpmt_convert.py"),
+                        str(out / "checkpoint.pt"), "-o", str(tmp_path / "m.dpmt")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
