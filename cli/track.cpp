@@ -1,4 +1,4 @@
-// dpmt track: run the streaming tracker over the slices of a NIfTI stack (DESIGN.md section 6).
+// dpmt track: run the streaming tracker over the slices of a NIfTI stack (docs/DESIGN.md section 6).
 //
 // The stack is read with nifti_clib (nifti2 library: NIfTI-1, NIfTI-2 and ANALYZE 7.5, plain
 // or gzipped), converted to float, and its slices are pushed one by one in acquisition order
@@ -244,7 +244,7 @@ void convert(const void* src, int64_t n, double slope, double inter, bool scale,
 
 // The voxel bytes of the (single) volume, in CPU byte order. Read here rather than with
 // nifti_image_load(), because nifti_clib's loader silently replaces NaN and infinite float
-// voxels by 0 (nifti_read_buffer), which would hide bad input or fake a lost slice; DESIGN.md
+// voxels by 0 (nifti_read_buffer), which would hide bad input or fake a lost slice; docs/DESIGN.md
 // section 4 wants non-finite pixels reported, and the engine's push does so.
 std::vector<unsigned char> read_voxels(const nifti_image& h, int64_t nvox, const std::string& path) {
   const int64_t nbytes = nvox * int64_t(h.nbyper);

@@ -144,7 +144,7 @@ struct Session {
   void decode(int horizon);
 };
 
-// Resamples one acquired slice onto the model's canvas and whitens it (DESIGN section 4).
+// Resamples one acquired slice onto the model's canvas and whitens it (docs/DESIGN.md section 4).
 // Returns DPMT_OK, or DPMT_ERR_INVALID_ARGUMENT / DPMT_ERR_BAD_INPUT with `message` filled.
 dpmt_status preprocess_slice(const Model& model, const dpmt_slice& slice, float* canvas,
                              bool* lost, char* message, size_t message_size);

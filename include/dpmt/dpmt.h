@@ -7,7 +7,7 @@
  * crosses this interface.
  *
  * Units: rotation as angle-axis (rx, ry, rz) in radians; slice position z in mm + 64
- * (DESIGN.md section 2). A pose is 4 floats [rx, ry, rz, z].
+ * (docs/DESIGN.md section 2). A pose is 4 floats [rx, ry, rz, z].
  */
 #ifndef DPMT_DPMT_H
 #define DPMT_DPMT_H

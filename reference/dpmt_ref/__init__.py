@@ -2,5 +2,5 @@
 
 Modules: ``geometry`` (angle-axis / matrix / Euler helpers, geodesic error),
 ``preprocess`` (slice whitening, canvas resampling), ``simulator`` (simulated
-acquisitions, DESIGN.md sections 2, 3, 6), ``simulate`` (command-line tool).
+acquisitions, docs/DESIGN.md sections 2, 3, 6), ``simulate`` (command-line tool).
 """

@@ -1,6 +1,6 @@
 """Rotation helpers shared by the simulator, the trainer and the checks.
 
-Conventions (DESIGN.md section 2):
+Conventions (docs/DESIGN.md section 2):
 
 * A rotation is stored as an angle-axis (rotation) vector ``r = theta * u`` in
   radians, ``theta`` in [0, pi].  Matrices act on column vectors: ``y = R @ x``.

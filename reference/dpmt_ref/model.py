@@ -1,4 +1,4 @@
-"""PyTorch reference of the dpmt network (DESIGN.md section 1).
+"""PyTorch reference of the dpmt network (docs/DESIGN.md section 1).
 
 Spatial encoder (conv -> batch norm -> PReLU -> optional 2x2 max pool per block), a temporal
 LSTM encoder over the slices of a window, estimation heads on every encoder output, and an

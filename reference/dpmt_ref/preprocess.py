@@ -1,8 +1,11 @@
-"""Slice preprocessing (DESIGN.md section 4), the definition the engine matches.
+"""Slice preprocessing (docs/DESIGN.md section 4), the definition the engine matches.
 
-1. The slice is brought onto the 128 mm x 128 mm, S x S canvas centred on the
-   known brain centre (:func:`resample_to_canvas` when the pixel size differs;
-   slices from the simulator are already on the canvas).
+1. The slice is brought onto the 128 mm x 128 mm, S x S canvas: :func:`preprocess_slice` is the
+   engine's definition for an acquired slice (centred on its brain mask's centroid and zeroed
+   outside the mask for ``slice_mask`` models, on a given brain centre for ``brain_centre``
+   models; box-prefiltered bilinear resampling). :func:`resample_to_canvas` is the plain
+   bilinear resampling of a brain-centred slice (kept for comparisons). Slices from the
+   simulator's canvas renderers are already on the canvas.
 2. :func:`whiten`: subtract the mean and divide by the standard deviation, both
    over all S*S pixels (population std, ddof=0), computed in float64, output
    float32.

@@ -1,4 +1,4 @@
-"""Command-line simulator: writes one acquisition (DESIGN.md section 6).
+"""Command-line simulator: writes one acquisition (docs/DESIGN.md section 6).
 
     cd reference && /usr/bin/python3 -m dpmt_ref.simulate --colin27 --out /tmp/acq --seed 1
 
@@ -32,7 +32,7 @@ PROG = "dpmt-simulate"
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=PROG,
-        description="Simulate a moving-brain 2D slice acquisition (dpmt DESIGN.md sections 3 and 6) "
+        description="Simulate a moving-brain 2D slice acquisition (dpmt docs/DESIGN.md sections 3 and 6) "
                     "and write stack.nii.gz + truth.csv (+ meta.json).",
         epilog="Conventions: R_t = R_mov(t) R_init (anatomy rotation about the mask centroid); "
                "R_init and R_mov use scipy Euler 'xyz' (extrinsic) in degrees; pose = angle-axis "

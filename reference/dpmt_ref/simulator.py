@@ -1,4 +1,4 @@
-"""Simulated fetal-brain slice acquisitions (DESIGN.md sections 2, 3 and 6).
+"""Simulated fetal-brain slice acquisitions (docs/DESIGN.md sections 2, 3 and 6).
 
 World frame: the volume's RAS world frame in mm (``nib.as_closest_canonical``),
 which doubles as the fixed scanner frame.  The brain centre ``c`` is the
@@ -464,7 +464,7 @@ def render_slices(volume: Volume, rotations, offsets, size: int = 128, normal: s
     return out
 
 
-#: Canvas centring conventions (DESIGN section 3): "slice_mask" centres each slice's canvas on
+#: Canvas centring conventions (docs/DESIGN.md section 3): "slice_mask" centres each slice's canvas on
 #: the centroid of its own brain-mask cross-section and zeroes the pixels outside the mask
 #: (what a scanner's per-slice brain extraction gives); "brain_centre" centres every canvas
 #: on the projection of the 3-D brain centre (the earlier convention, which needs that centre).
@@ -509,7 +509,7 @@ def _radius2(s, size, fov_mm, shift_uv):
 
 def render_centred(volume: Volume, rotations, offsets, size: int = 128, normal: str = "coronal",
                    fov_mm: float = FOV_MM, scale: float = 1.0):
-    """Mask-centred canvases (DESIGN sections 3-4, ``centring = "slice_mask"``).
+    """Mask-centred canvases (docs/DESIGN.md sections 3-4, ``centring = "slice_mask"``).
 
     For each plane t the brain mask is first sampled on the plane's S x S grid centred on the
     projection of the brain centre; the canvas is then sampled again centred on the centroid

@@ -1,4 +1,4 @@
-"""Train the dpmt network on simulated acquisitions (DESIGN.md section 3).
+"""Train the dpmt network on simulated acquisitions (docs/DESIGN.md section 3).
 
     cd reference && /usr/bin/python3 -m dpmt_ref.train --config ../models/NAME/train_config.json \
         --out ../runs/NAME [--max-minutes 120]

@@ -1,4 +1,4 @@
-"""Simulator, preprocessing and CLI checks (DESIGN.md sections 2, 3, 4, 6)."""
+"""Simulator, preprocessing and CLI checks (docs/DESIGN.md sections 2, 3, 4, 6)."""
 import csv
 import json
 import subprocess

@@ -1,4 +1,4 @@
-"""`dpmt track` (cli/track.cpp, DESIGN.md section 6): NIfTI stacks in, long-format pose CSV out.
+"""`dpmt track` (cli/track.cpp, docs/DESIGN.md section 6): NIfTI stacks in, long-format pose CSV out.
 
 Runs the built binary (<repo>/build/dpmt) on small random-init models (64 px input) and on
 stacks written with nibabel, and checks the CSV layout, the acquisition orders, agreement with
