@@ -49,7 +49,7 @@ const char* const kUsage =
     "                      the third axis; pixel size from the header (resampled to the\n"
     "                      model's canvas when it differs, with a box prefilter)\n"
     "  --output PATH       poses CSV (written atomically)\n"
-    "  --mask PATH         the stack's brain mask (NIfTI, same grid; nonzero = brain). Required\n"
+    "  --mask PATH         the stack's brain mask (NIfTI, same grid; voxels > 0.5 = brain). Required\n"
     "                      by models trained with slice_mask centring (each slice is centred\n"
     "                      on its own mask and zeroed outside it; an empty mask is a lost\n"
     "                      slice); refused by brain_centre models, whose slices must be\n"

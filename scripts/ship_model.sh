@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Turns a training run into a shipped model: converts the checkpoint, evaluates it through the
-# engine on the held-out weeks (fp32 and, where the CPU has AVX512-BF16, bf16), and writes the
-# training log summary.   scripts/ship_model.sh NAME   (run dir runs/NAME, output models/NAME)
+# engine on the held-out weeks (fp32; bf16 where the CPU has AVX512-BF16; physical slices at
+# 1 mm and 0.5 mm pixels resampled by the engine), writes the training log summary, and keeps
+# the checkpoint (model, optimiser, RNG, progress) so training can continue in a later session.
+#   scripts/ship_model.sh NAME   (run dir runs/NAME, output models/NAME)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 name=${1:?usage: scripts/ship_model.sh NAME}
@@ -9,13 +11,19 @@ run=runs/$name
 out=models/$name
 [ -f "$run/checkpoint.pt" ] || { echo "ship_model: $run/checkpoint.pt not found" >&2; exit 1; }
 ./scripts/build.sh >/dev/null
+weeks=$(/usr/bin/python3 -c "import json,sys; c=json.load(open(sys.argv[1])); print(' '.join(map(str, c.get('train', {}).get('weeks', [29,30,31,32,33,34,35]))))" "$out/train_config.json")
+echo "ship_model: converting $run/checkpoint.pt (trained on atlas weeks $weeks)"
 /usr/bin/python3 weights_converter/dpmt_convert.py "$run/checkpoint.pt" -o "$out/$name.dpmt" \
-  --notes "trained on CRL fetal atlas weeks 29-35 (Gholipour et al. 2017); see models/$name/README.md"
+  --notes "trained on CRL fetal atlas weeks $weeks (Gholipour et al. 2017); see models/$name/README.md"
 ./build/dpmt verify "$out/$name.dpmt"
+cp "$run/checkpoint.pt" "$out/checkpoint.pt.tmp" && mv "$out/checkpoint.pt.tmp" "$out/checkpoint.pt"
+cp "$run/log.jsonl" "$out/training_log.jsonl"
 (cd reference && /usr/bin/python3 -m dpmt_ref.train_summary --run "../$run" > "../$out/training_log_summary.md")
-(cd reference && /usr/bin/python3 -m dpmt_ref.evaluate --model "../$out/$name.dpmt" --out "../$out/eval")
+ev() { (cd reference && /usr/bin/python3 -m dpmt_ref.evaluate --model "../$out/$name.dpmt" "$@"); }
+ev --out "../$out/eval"
+ev --out "../$out/eval-1mm" --input-pixel-mm 1.0 --probe-per-speed 0
+ev --out "../$out/eval-0.5mm" --input-pixel-mm 0.5 --probe-per-speed 0
 if ./build/dpmt info "$out/$name.dpmt" | grep -q "bf16 sessions available"; then
-  (cd reference && /usr/bin/python3 -m dpmt_ref.evaluate --model "../$out/$name.dpmt" --out "../$out/eval-bf16" \
-     --precision bf16 --probe-per-speed 0)
+  ev --out "../$out/eval-bf16" --precision bf16 --probe-per-speed 0
 fi
 echo "ship_model: wrote $out/"

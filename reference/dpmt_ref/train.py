@@ -77,6 +77,9 @@ DEFAULTS = {
     # Learning-rate cosine restarts at this many sequences (continuing a run with a larger
     # total_sequences): the cosine then runs from lr at restart_at to lr_min at the new total.
     "restart_at": 0,
+    # Rotation loss: "mse" (angle-axis components) or "geodesic" (4 sin^2 of half the
+    # geodesic angle, / 3; for fine-tuning a converged run, as the paper did).
+    "rot_loss": "mse",
 }
 
 
@@ -90,6 +93,8 @@ def load_config(path: str) -> dict:
     if unknown:
         raise ValueError(f"{path}: unknown train keys {sorted(unknown)}")
     train.update(cfg.get("train", {}))
+    if train["rot_loss"] not in ("mse", "geodesic"):
+        raise ValueError(f"{path}: train.rot_loss must be mse or geodesic, not {train['rot_loss']!r}")
     bad = TEST_WEEKS & (set(train["weeks"]) | set(train["val_weeks"]))
     if bad:
         raise ValueError(f"{path}: weeks {sorted(bad)} are held out for the final test and may "
@@ -169,8 +174,30 @@ def _worker_batch(job):
                       speed_max, w["centring"], augment=True)
 
 
-def pose_loss(pred, true, z_scale, weights):
-    rot = ((pred[..., :3] - true[..., :3]) ** 2).mean(dim=(-1, -2))
+def rotvec_to_quat(r):
+    """Angle-axis vectors (..., 3) -> unit quaternions (..., 4) (w, x, y, z), differentiable
+    at 0 (sin(t/2)/t by its series there)."""
+    theta2 = (r * r).sum(-1, keepdim=True)
+    theta = torch.sqrt(theta2.clamp(min=1e-12))
+    small = theta2 < 1e-6
+    half_sinc = torch.where(small, 0.5 - theta2 / 48.0, torch.sin(theta / 2) / theta)
+    w = torch.where(small, 1.0 - theta2 / 8.0, torch.cos(theta / 2))
+    return torch.cat([w, r * half_sinc], dim=-1)
+
+
+def rotation_loss(pred, true, kind):
+    """Per-pose rotation loss (...,): "mse": mean squared angle-axis component difference
+    (radians^2, the paper's training loss); "geodesic": 4 sin^2(theta / 2) = 4 (1 - <q, q'>^2)
+    of the geodesic angle theta between the rotations (smooth, about theta^2 for small
+    angles), the paper's fine-tuning target."""
+    if kind == "geodesic":
+        dot = (rotvec_to_quat(pred) * rotvec_to_quat(true)).sum(-1)
+        return 4.0 * (1.0 - dot * dot) / 3.0   # / 3: the scale of the component MSE for small angles
+    return ((pred - true) ** 2).mean(dim=-1)
+
+
+def pose_loss(pred, true, z_scale, weights, rot_kind="mse"):
+    rot = rotation_loss(pred[..., :3], true[..., :3], rot_kind).mean(dim=-1)
     z = (((pred[..., 3] - true[..., 3]) / z_scale) ** 2).mean(dim=-1)
     return ((rot + z) * weights).sum() / weights.sum()
 
@@ -331,8 +358,8 @@ def _run(cfg, out, max_minutes, device, stop):
             aux_out = aux(feats) if aux is not None else None
         est, pred = est.float(), pred.float()
         yt = torch.from_numpy(y).to(device)
-        loss_e = pose_loss(est, yt[:, :n], train["z_loss_scale_mm"], w)
-        loss_p = pose_loss(pred, yt[:, n:], train["z_loss_scale_mm"], w)
+        loss_e = pose_loss(est, yt[:, :n], train["z_loss_scale_mm"], w, train["rot_loss"])
+        loss_p = pose_loss(pred, yt[:, n:], train["z_loss_scale_mm"], w, train["rot_loss"])
         loss = loss_e + train["pred_loss_weight"] * loss_p
         loss_a = None
         if aux_out is not None:
@@ -390,8 +417,21 @@ def main(argv=None) -> int:
     ap.add_argument("--max-minutes", type=float, default=None,
                     help="stop this invocation after this many minutes (resume later)")
     ap.add_argument("--device", default="cpu", help="torch device (cpu, cuda); data is simulated on the CPU")
+    ap.add_argument("--resume-from", metavar="CHECKPOINT", default=None,
+                    help="when the run directory has no checkpoint yet, start from this one (e.g. a "
+                         "shipped models/NAME/checkpoint.pt, to continue its training on a fresh machine)")
     args = ap.parse_args(argv)
     try:
+        if args.resume_from:
+            import shutil
+            dst = os.path.join(args.out, "checkpoint.pt")
+            if not os.path.isfile(args.resume_from):
+                raise ValueError(f"--resume-from {args.resume_from}: no such file")
+            if not os.path.exists(dst):
+                os.makedirs(args.out, exist_ok=True)
+                shutil.copyfile(args.resume_from, dst + ".tmp")
+                os.replace(dst + ".tmp", dst)
+                print(f"[train] starting from {args.resume_from}", flush=True)
         rc = run(args.config, args.out, args.max_minutes, args.device)
     except (ValueError, OSError) as e:
         print(f"dpmt train: error: {e}", file=sys.stderr)

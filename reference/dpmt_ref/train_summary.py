@@ -41,6 +41,19 @@ def main(argv=None) -> int:
         last = steps[-1]
         print(f"- last logged step: loss est {last['loss_est']:.4f}, loss pred {last['loss_pred']:.4f}, "
               f"lr {last['lr']:.2e}, initial-rotation range +-{last['init_range']:.0f} deg, K <= {last['speed_max']}")
+    recipe = [f"bf16 autocast {'on' if train.get('amp_bf16') else 'off'}",
+              f"aux per-slice loss weight {train.get('aux_loss_weight', 0)}",
+              f"rotation loss {train.get('rot_loss', 'mse')}",
+              "augmentation " + ", ".join(f"{k[4:]} {train[k]}" for k in
+                                          ("aug_scale", "aug_gamma", "aug_bias", "aug_remap", "aug_noise")
+                                          if train.get(k)) if any(train.get(k) for k in
+                                          ("aug_scale", "aug_gamma", "aug_bias", "aug_remap", "aug_noise")) else "no augmentation"]
+    model = ck.get("config", {})
+    recipe.append(f"decoder {'residual' if model.get('decoder_residual') else 'absolute'}, centring "
+                  f"{model.get('centring', 'brain_centre')}")
+    print("- recipe: " + "; ".join(recipe))
+    if steps and steps[-1].get("loss_aux") is not None:
+        print(f"- last auxiliary per-slice loss {steps[-1]['loss_aux']:.4f}")
     print(f"- training weeks {train['weeks']}; validation weeks {train['val_weeks']} "
           f"({train['val_sequences']} fixed sequences at +-60 deg); test weeks never used\n")
     print("## Validation during training (PyTorch, weeks " + ", ".join(map(str, train["val_weeks"])) + ")\n")

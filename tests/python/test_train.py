@@ -118,3 +118,23 @@ def test_recipe_options_and_signal_stop(tmp_path, capsys):
                         str(out / "checkpoint.pt"), "-o", str(tmp_path / "m.dpmt")],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
+
+
+def test_geodesic_rotation_loss_matches_the_angle():
+    import numpy as np
+    from dpmt_ref.geometry import rotvec_geodesic_deg
+    rng = np.random.default_rng(1)
+    a = rng.normal(0, 1.0, (50, 3))
+    b = a + rng.normal(0, 0.2, (50, 3))
+    theta = np.radians(rotvec_geodesic_deg(a, b))
+    got = train.rotation_loss(torch.tensor(a), torch.tensor(b), "geodesic").numpy()
+    np.testing.assert_allclose(got, 4 * np.sin(theta / 2) ** 2 / 3, rtol=1e-6, atol=1e-9)
+    # identical rotations (including the identity, where the series is used): zero, with finite gradients
+    x = torch.zeros(2, 3, dtype=torch.float64, requires_grad=True)
+    loss = train.rotation_loss(x, torch.zeros(2, 3, dtype=torch.float64), "geodesic").sum()
+    loss.backward()
+    assert float(loss) == 0.0 and torch.isfinite(x.grad).all()
+    # the same rotation written as r and as r - 2 pi r/|r| is no error at all
+    r = torch.tensor([[0.0, 0.0, 3.0]], dtype=torch.float64)
+    r2 = r - 2 * np.pi * r / r.norm()
+    assert float(train.rotation_loss(r, r2, "geodesic")) == pytest.approx(0.0, abs=1e-12)
