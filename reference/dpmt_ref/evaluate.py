@@ -376,7 +376,7 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
              atlas_dir=None, batch: int = 32, n_est: int = N_EST, n_pred: int = N_PRED,
              init_range_deg: float = INIT_RANGE_DEG, motion_range_deg: float = MOTION_RANGE_DEG,
              progress: bool = True, precision: str = "fp32",
-             input_pixel_mm: Optional[float] = None) -> Evaluation:
+             input_pixel_mm: Optional[float] = None, resample: str = "engine") -> Evaluation:
     """Run the evaluation (see the module doc) and return an :class:`Evaluation`."""
     t_start = time.perf_counter()
     model_path = Path(model_path)
@@ -388,6 +388,10 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
         raise EvaluationError(f"--probe-per-speed must be >= 0, got {probe_per_speed}")
     if not weeks:
         raise EvaluationError("no weeks to evaluate")
+    if resample not in ("engine", "plain"):
+        raise EvaluationError(f"--resample must be engine or plain, got {resample!r}")
+    if resample == "plain" and input_pixel_mm is None:
+        raise EvaluationError("--resample plain applies to --input-pixel-mm only")
     if input_pixel_mm is not None and not (0.1 <= input_pixel_mm <= 8.0):
         raise EvaluationError(f"--input-pixel-mm must be in [0.1, 8] mm, got {input_pixel_mm}")
     if amplitude != 1.0 and trajectories is None:
@@ -459,9 +463,15 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
                     inputs = np.empty((len(bspecs), n_est, size, size), np.float32)
                     for j in range(len(bspecs)):
                         for t in range(n_est):
-                            inputs[j, t] = model.preprocess(
-                                raw[j, t], (input_pixel_mm, input_pixel_mm),
-                                mask=masks[j, t] if centring == "slice_mask" else None)[0]
+                            mk = masks[j, t] if centring == "slice_mask" else None
+                            if resample == "plain":   # the comparison: no prefilter
+                                from .preprocess import preprocess_slice
+                                inputs[j, t] = preprocess_slice(
+                                    raw[j, t], input_pixel_mm, size, fov, mask=mk,
+                                    centring=centring, prefilter=False)[0]
+                            else:
+                                inputs[j, t] = model.preprocess(
+                                    raw[j, t], (input_pixel_mm, input_pixel_mm), mask=mk)[0]
                 t1 = time.perf_counter()
                 t_sim += t1 - t0
                 for j, spec in enumerate(bspecs):
@@ -592,7 +602,7 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
                    "gap_mm": sim.DEFAULT_GAP_MM, "init_range_deg": float(init_range_deg),
                    "motion_range_deg": float(motion_range_deg) if trajectories is None else None,
                    "ar_order": AR_ORDER, "lost_slices_main_set": 0, "centring": centring,
-                   "input_pixel_mm": input_pixel_mm,
+                   "input_pixel_mm": input_pixel_mm, "resample": resample,
                    "seed_rule": "default_rng([seed, mode (0 synthetic, 1 recorded), week, "
                                 "K or crc32(file name), index])"},
         "example_sequence": example,
@@ -837,6 +847,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulate physical slices with P mm pixels (160 mm field of view, with "
                         "their brain masks) and preprocess them in the engine, instead of rendering "
                         "the model's canvas directly (scanner-resolution input)")
+    p.add_argument("--resample", choices=["engine", "plain"], default="engine",
+                   help="with --input-pixel-mm: the engine's box-prefiltered resampling (default), "
+                        "or plain bilinear without prefilter (the reference's, for comparison)")
     p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
                    help="engine arithmetic (bf16 needs AVX512-BF16)")
     p.add_argument("--quick", action="store_true",
@@ -858,7 +871,7 @@ def main(argv=None) -> int:
                       seed=args.seed, trajectories=args.trajectories, amplitude=args.amplitude,
                       atlas_dir=args.atlas_dir, batch=args.batch, init_range_deg=args.init_range,
                       motion_range_deg=args.motion_range, precision=args.precision,
-                      input_pixel_mm=args.input_pixel_mm)
+                      input_pixel_mm=args.input_pixel_mm, resample=args.resample)
         out = write_outputs(ev, args.out)
     except (EvaluationError, FileNotFoundError, ValueError, OSError, RuntimeError) as e:
         msg = str(e).replace("\n", " ")

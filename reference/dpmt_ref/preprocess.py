@@ -34,6 +34,18 @@ def _check_finite(a: np.ndarray, what: str) -> None:
         raise ValueError(f"{what} has {bad} non-finite pixel(s) (NaN or inf)")
 
 
+def _slice_and_spacing(slice2d, pixel_mm):
+    """A checked 2-D float32 slice (finite pixels) and its pixel size as a positive pair."""
+    a = np.asarray(slice2d, dtype=np.float32)
+    if a.ndim != 2:
+        raise ValueError(f"expected a 2-D slice, got shape {a.shape}")
+    _check_finite(a, "slice")
+    p = np.broadcast_to(np.asarray(pixel_mm, np.float64), (2,))
+    if np.any(p <= 0):
+        raise ValueError(f"pixel size must be positive, got {pixel_mm}")
+    return a, p
+
+
 def whiten(slice2d) -> np.ndarray:
     """Whiten one 2-D slice: (x - mean) / std over all pixels, float32.
 
@@ -67,13 +79,7 @@ def resample_to_canvas(slice2d, pixel_mm, size: int = 128, fov_mm: float = FOV_M
     in-plane offsets ((i + 0.5 - N/2) * p0, (j + 0.5 - M/2) * p1) from the brain
     centre's projection, the same convention as the canvas.  Bilinear, zero
     outside.  ``pixel_mm`` is a number or a pair."""
-    a = np.asarray(slice2d, dtype=np.float32)
-    if a.ndim != 2:
-        raise ValueError(f"expected a 2-D slice, got shape {a.shape}")
-    _check_finite(a, "slice")
-    p = np.broadcast_to(np.asarray(pixel_mm, np.float64), (2,))
-    if np.any(p <= 0):
-        raise ValueError(f"pixel size must be positive, got {pixel_mm}")
+    a, p = _slice_and_spacing(slice2d, pixel_mm)
     d = fov_mm / size
     u = (np.arange(size) + 0.5 - size / 2.0) * d
     ci = u / p[0] + a.shape[0] / 2.0 - 0.5
@@ -125,13 +131,7 @@ def preprocess_slice(pixels, pixel_mm, size: int, fov_mm: float = FOV_MM, *, mas
     A canvas-sized slice at the canvas pixel size and centre 0 (brain_centre) is copied.
     ``prefilter=False`` (for comparisons only; the engine always filters) samples once per
     canvas pixel."""
-    a = np.asarray(pixels, dtype=np.float32)
-    if a.ndim != 2:
-        raise ValueError(f"expected a 2-D slice, got shape {a.shape}")
-    _check_finite(a, "slice")
-    p = np.broadcast_to(np.asarray(pixel_mm, np.float64), (2,))
-    if np.any(p <= 0):
-        raise ValueError(f"pixel size must be positive, got {pixel_mm}")
+    a, p = _slice_and_spacing(pixels, pixel_mm)
     by_mask = centring == "slice_mask"
     if centring not in ("slice_mask", "brain_centre"):
         raise ValueError(f"centring must be slice_mask or brain_centre, got {centring!r}")

@@ -164,38 +164,32 @@ def test_missing_model_is_one_line_error(tmp_path):
 
 # ----------------------------------------------------------------- end to end (engine)
 
-@pytest.fixture(scope="module")
-def dev_model(tmp_path_factory):
+def random_model(tmp_path_factory, name, **overrides):
+    """The shipped CPU configuration with random weights (and `overrides`), as a .dpmt file."""
     if not LIB.exists():
         pytest.skip(f"engine library {LIB} not built (cmake --build build --target dpmt)")
     if not (ATLAS_DIR / "STA26.nii.gz").is_file():
         pytest.skip(f"CRL fetal atlas not found at {ATLAS_DIR}")
-    d = tmp_path_factory.mktemp("evalmodel")
-    cfg = d / "cfg.json"
-    cfg.write_text(json.dumps(json.loads(TRAIN_CONFIG.read_text())["model"]))
-    out = d / "dev.dpmt"
-    r = subprocess.run([sys.executable, str(CONVERTER), "--random-init", str(cfg), "-o", str(out)],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    return out
-
-
-@pytest.fixture(scope="module")
-def mask_model(tmp_path_factory):
-    """A small random model trained-for (by its file) mask centring with a residual decoder."""
-    if not LIB.exists():
-        pytest.skip(f"engine library {LIB} not built (cmake --build build --target dpmt)")
-    if not (ATLAS_DIR / "STA26.nii.gz").is_file():
-        pytest.skip(f"CRL fetal atlas not found at {ATLAS_DIR}")
-    d = tmp_path_factory.mktemp("maskmodel")
+    d = tmp_path_factory.mktemp(name)
     cfg = json.loads(TRAIN_CONFIG.read_text())["model"]
-    cfg.update(centring="slice_mask", decoder_residual=True)
+    cfg.update(overrides)
     (d / "cfg.json").write_text(json.dumps(cfg))
-    out = d / "mask.dpmt"
+    out = d / f"{name}.dpmt"
     r = subprocess.run([sys.executable, str(CONVERTER), "--random-init", str(d / "cfg.json"), "-o", str(out)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     return out
+
+
+@pytest.fixture(scope="module")
+def dev_model(tmp_path_factory):
+    return random_model(tmp_path_factory, "dev")
+
+
+@pytest.fixture(scope="module")
+def mask_model(tmp_path_factory):
+    """Marked (by its file) as trained for mask centring, with a residual decoder."""
+    return random_model(tmp_path_factory, "mask", centring="slice_mask", decoder_residual=True)
 
 
 def run_main(args, capsys):
