@@ -18,6 +18,8 @@ variants = {
     "small": small,
     "small_hard_single": dict(small, gate_activation="hard_sigmoid", head_variant="single",
                               padding_style="torch", channels=[12, 8, 20, 16, 24], hidden=40),
+    # pushes need each slice's brain mask; predictions are increments
+    "small_mask": dict(small, centring="slice_mask", decoder_residual=True),
 }
 jobs = [("paper", "paper")]
 for name, cfg in variants.items():

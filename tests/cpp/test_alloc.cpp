@@ -112,3 +112,46 @@ TEST(NoSystemCalls, PushUnderSeccompStrict) {
   dpmt_session_destroy(&s);
   dpmt_model_destroy(&m);
 }
+
+// A mask-centred model's push (mask centroid, masking, box-prefiltered resampling of a finer
+// slice) allocates nothing and makes no system call either.
+TEST(NoAllocation, MaskedPushOfAFineSlice) {
+  dpmt_model* m = load_test_model("small_mask");
+  ASSERT_NE(m, nullptr);
+  dpmt_session_config cfg{10, 10, 1, DPMT_PRECISION_FP32};
+  dpmt_session* s = nullptr;
+  ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);
+  const int N = 256;  // 0.5 mm pixels: 4 x 4 samples per canvas pixel
+  std::vector<float> px(size_t(N) * N);
+  std::vector<uint8_t> mask(size_t(N) * N);
+  for (int a = 0; a < N; ++a)
+    for (int b = 0; b < N; ++b) {
+      const float u = (a - 140) * 0.5f, v = (b - 120) * 0.5f;
+      mask[size_t(a) * N + b] = u * u + v * v < 40.f * 40.f;
+      px[size_t(a) * N + b] = float((a * 7 + b * 3) % 53);
+    }
+  dpmt_slice sl{px.data(), N, N, N, 1, 0.5f, 0.5f, mask.data(), 0, 0, 0.f, 0.f};
+  dpmt_result r{};
+  long total = 0;
+  for (int t = 0; t < 12; ++t) {
+    alloc_counter::start();
+    const dpmt_status st = dpmt_session_push(s, &sl, &r);
+    dpmt_session_advance(s);
+    total += alloc_counter::stop();
+    ASSERT_EQ(st, DPMT_OK) << dpmt_last_error();
+  }
+  EXPECT_EQ(total, 0);
+  const pid_t pid = fork();
+  ASSERT_GE(pid, 0);
+  if (pid == 0) {
+    if (prctl(PR_SET_SECCOMP, SECCOMP_MODE_STRICT) != 0) syscall(SYS_exit, 3);
+    for (int t = 0; t < 5; ++t)
+      if (dpmt_session_push(s, &sl, &r) != DPMT_OK) syscall(SYS_exit, 1);
+    syscall(SYS_exit, 0);
+  }
+  int status = 0;
+  ASSERT_EQ(waitpid(pid, &status, 0), pid);
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << "status " << status;
+  dpmt_session_destroy(&s);
+  dpmt_model_destroy(&m);
+}

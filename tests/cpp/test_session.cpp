@@ -416,3 +416,50 @@ TEST(Session, MemoryBudget) {
   EXPECT_GE(bytes[2] - bytes[0], per_slices);
   EXPECT_LE(bytes[2] - bytes[0], per_slices + 1024);
 }
+
+// The model's centring decides what a push needs; a mismatch is an error with a message, and
+// a slice whose mask is empty is a lost slice.
+TEST(Session, CentringContract) {
+  dpmt_model* mm = load_test_model("small_mask");
+  dpmt_model* mb = load_test_model("small");
+  ASSERT_NE(mm, nullptr);
+  ASSERT_NE(mb, nullptr);
+  dpmt_model_info info{};
+  ASSERT_EQ(dpmt_model_get_info(mm, &info), DPMT_OK);
+  EXPECT_EQ(info.centring, DPMT_CENTRING_SLICE_MASK);
+  EXPECT_EQ(info.decoder_residual, 1);
+  ASSERT_EQ(dpmt_model_get_info(mb, &info), DPMT_OK);
+  EXPECT_EQ(info.centring, DPMT_CENTRING_BRAIN_CENTRE);
+  EXPECT_EQ(info.decoder_residual, 0);
+  const int S = 64;
+  std::vector<float> px(size_t(S) * S, 5.f), canvas(size_t(S) * S);
+  std::vector<uint8_t> mask(size_t(S) * S, 0);
+  int lost = -1;
+  dpmt_slice sl{px.data(), S, S, S, 1, 2.f, 2.f, nullptr, 0, 0, 0.f, 0.f};
+  EXPECT_EQ(dpmt_model_preprocess(mm, &sl, canvas.data(), &lost), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_NE(std::string(dpmt_last_error()).find("needs its mask"), std::string::npos) << dpmt_last_error();
+  sl.mask = mask.data();
+  EXPECT_EQ(dpmt_model_preprocess(mb, &sl, canvas.data(), &lost), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_NE(std::string(dpmt_last_error()).find("not a mask"), std::string::npos) << dpmt_last_error();
+  ASSERT_EQ(dpmt_model_preprocess(mm, &sl, canvas.data(), &lost), DPMT_OK);  // empty mask
+  EXPECT_EQ(lost, 1);
+  for (int a = 20; a < 40; ++a)
+    for (int b = 10; b < 30; ++b) mask[size_t(a) * S + b] = 1, px[size_t(a) * S + b] = float(a + b);
+  ASSERT_EQ(dpmt_model_preprocess(mm, &sl, canvas.data(), &lost), DPMT_OK);
+  EXPECT_EQ(lost, 0);
+  // centred on the mask: the square's centroid (a 29.5, b 19.5) lands at the canvas centre, so
+  // the canvas pixels that differ from the corner (outside the mask) are centred there
+  double sa = 0, sb = 0, n = 0;
+  for (int a = 0; a < S; ++a)
+    for (int b = 0; b < S; ++b)
+      if (canvas[size_t(a) * S + b] != canvas[0]) sa += a, sb += b, ++n;
+  ASSERT_GT(n, 0);
+  EXPECT_NEAR(sa / n, 31.5, 0.6);
+  EXPECT_NEAR(sb / n, 31.5, 0.6);
+  // a brain-centre model with a non-finite centre offset
+  sl.mask = nullptr;
+  sl.centre_a_mm = std::nanf("");
+  EXPECT_EQ(dpmt_model_preprocess(mb, &sl, canvas.data(), &lost), DPMT_ERR_INVALID_ARGUMENT);
+  dpmt_model_destroy(&mm);
+  dpmt_model_destroy(&mb);
+}

@@ -164,3 +164,33 @@ def test_converter_cli_errors(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "z.dpmt").stat().st_size > 1000
+
+
+def test_streaming_masked_pushes_match_pytorch_on_reference_canvases(tmp_path):
+    """Mask-centred model, residual decoder: physical slices (1 mm, off-centre brains) pushed
+    with their masks equal PyTorch on the reference preprocessing of the same slices."""
+    from dpmt_ref.engine import Model
+    from dpmt_ref.preprocess import preprocess_slice
+    net, path = make_model(tmp_path, "small_residual_mask")
+    eng = Model(str(path))
+    s = net.config.input_size
+    rng = np.random.default_rng(11)
+    n_px = 150
+    u = (np.arange(n_px) + 0.5 - n_px / 2)
+    raws, masks = [], []
+    for t in range(12):
+        ca, cb = rng.uniform(-20, 20, 2)
+        r = np.hypot(u[:, None] - ca, u[None, :] - cb)
+        masks.append(r < 35 + t)
+        raws.append(((100 + 50 * np.sin(u[:, None] / 5 + t)) * (r < 45) + rng.random((n_px, n_px))).astype(np.float32))
+    masks[3] = np.zeros_like(masks[3])     # a lost slice (empty mask)
+    canv = np.stack([preprocess_slice(raws[t], 1.0, s, mask=masks[t], centring="slice_mask")[0]
+                     for t in range(12)])
+    with eng.session(10, 6) as sess:
+        for t in range(12):
+            est, pred = sess.push(raws[t], (1.0, 1.0), mask=masks[t])
+            with torch.no_grad():
+                et, pt = net(torch.from_numpy(canv[max(0, t - 9):t + 1])[None], horizon=6)
+            assert np.abs(est - et[0].numpy()).max() <= 1e-4, t
+            assert np.abs(pred - pt[0].numpy()).max() <= 1e-4, t
+            sess.advance()
