@@ -352,7 +352,8 @@ def _run(cfg, out, max_minutes, device, stop):
         t_data = time.time() - t0
         n = train["n_est"]
         w = torch.from_numpy(1.0 + train["fast_motion_weight"] * (k - 4) / 4.0).float().to(device)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+        with torch.autocast("cuda" if str(device).startswith("cuda") else "cpu", dtype=torch.bfloat16,
+                            enabled=amp):
             est, pred, feats = net(torch.from_numpy(x).to(device), horizon=train["n_pred"],
                                    return_features=True)
             aux_out = aux(feats) if aux is not None else None
