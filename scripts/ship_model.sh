@@ -23,6 +23,11 @@ ev() { (cd reference && /usr/bin/python3 -m dpmt_ref.evaluate --model "../$out/$
 ev --out "../$out/eval"
 ev --out "../$out/eval-1mm" --input-pixel-mm 1.0 --probe-per-speed 0
 ev --out "../$out/eval-0.5mm" --input-pixel-mm 0.5 --probe-per-speed 0
+# recorded head motion (real fMRI MCFLIRT parameters from Debian's python3-nipype, scaled to a
+# 30-degree peak; fetched, never committed): 160 sequences per held-out week
+traj=$(realpath -m out/trajectories)
+(cd reference && /usr/bin/python3 -m dpmt_ref.recorded_motion --out "$traj")
+ev --out "../$out/eval-recorded" --trajectories "$traj" --per-speed 160 --probe-per-speed 0
 if ./build/dpmt info "$out/$name.dpmt" | grep -q "bf16 sessions available"; then
   ev --out "../$out/eval-bf16" --precision bf16 --probe-per-speed 0
 fi

@@ -345,3 +345,21 @@ def test_clear_errors(dev_model, tmp_path, capsys):
         lines = err.strip().splitlines()
         assert rc == 1 and len(lines) == 1 and lines[0].startswith("dpmt-evaluate: error:"), (extra, err)
         assert text in lines[0], (extra, err)
+
+
+def test_recorded_motion_file_is_converted_and_scaled(tmp_path):
+    from dpmt_ref import recorded_motion as rm
+    rng = np.random.default_rng(0)
+    par = np.column_stack([0.004 * np.sin(np.arange(40) / 5.0)[:, None] * [1, -0.5, 0.3],
+                           rng.normal(0, 0.1, (40, 3))])
+    np.savetxt(tmp_path / "run.par", par)
+    assert rm.main(["--out", str(tmp_path / "t"), "--movpar", str(tmp_path / "run.par")]) == 0
+    tr = sim.load_trajectory(tmp_path / "t" / "mcflirt_peak30.csv")
+    assert len(tr) == 40
+    peak = np.degrees(np.linalg.norm(tr.rotvecs, axis=1)).max()
+    assert peak == pytest.approx(30.0, rel=1e-6)
+    r, p = tr.rotvecs[1:], par[1:, :3]    # row 0 has no rotation
+    np.testing.assert_allclose(r / np.linalg.norm(r, axis=1, keepdims=True),
+                               p / np.linalg.norm(p, axis=1, keepdims=True), atol=1e-6)
+    (tmp_path / "short.par").write_text("0 0 0 0 0 0\n")
+    assert rm.main(["--out", str(tmp_path / "t2"), "--movpar", str(tmp_path / "short.par")]) == 1
