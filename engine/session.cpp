@@ -697,6 +697,9 @@ dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* r
   return DPMT_OK;
 }
 
+// Box-prefilter samples per canvas pixel and axis, at most (preprocess_slice).
+constexpr int kMaxBoxSamples = 16;
+
 dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* canvas, bool* lost,
                              char* message, size_t message_size) {
   auto fail = [&](dpmt_status st, const char* fmt, auto... args) {
@@ -779,8 +782,13 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
     // same mean of the mask's bilinear samples (0 or 1 per pixel) must reach 0.5, else the
     // canvas pixel is outside the brain and 0. The reference is
     // dpmt_ref.preprocess.preprocess_slice.
-    const int ka = std::max(1, int(std::ceil(double(d) / sl.spacing_a_mm - 1e-3)));
-    const int kb = std::max(1, int(std::ceil(double(d) / sl.spacing_b_mm - 1e-3)));
+    // At most kMaxBoxSamples per axis: a slice of absurdly fine pixels costs a bounded time
+    // (and the ratio never reaches an int cast out of range).
+    auto samples = [&](float spacing) {
+      const double r = double(d) / spacing;
+      return r >= kMaxBoxSamples ? kMaxBoxSamples : std::max(1, int(std::ceil(r - 1e-3)));
+    };
+    const int ka = samples(sl.spacing_a_mm), kb = samples(sl.spacing_b_mm);
     auto px = [&](int a, int b) -> float {
       if (a < 0 || b < 0 || a >= sl.size_a || b >= sl.size_b) return 0.f;
       if (by_mask && !sl.mask[a * msa + b * msb]) return 0.f;

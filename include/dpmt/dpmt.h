@@ -158,7 +158,7 @@ DPMT_API dpmt_status dpmt_session_reset(dpmt_session* session);
  *     `mask` must be NULL.
  * It then resamples onto the canvas (bilinear; when the pixels are finer than the canvas's,
  * each canvas pixel is the mean of k_a x k_b bilinear samples spread over its footprint,
- * k = ceil(canvas pixel / slice pixel), a box prefilter against aliasing) and whitens it. An
+ * k = ceil(canvas pixel / slice pixel) up to 16, a box prefilter against aliasing) and whitens it. An
  * all-zero slice is a lost slice. Zero-initialise the struct: fields may be added at the end. */
 typedef struct dpmt_slice {
   const float* pixels;

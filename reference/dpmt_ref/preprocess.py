@@ -26,6 +26,7 @@ __all__ = ["whiten", "whiten_stack", "resample_to_canvas", "preprocess_slice", "
            "FOV_MM"]
 
 FOV_MM = 128.0
+MAX_BOX_SAMPLES = 16   # box-prefilter samples per canvas pixel and axis, at most
 
 
 def _check_finite(a: np.ndarray, what: str) -> None:
@@ -126,7 +127,8 @@ def preprocess_slice(pixels, pixel_mm, size: int, fov_mm: float = FOV_MM, *, mas
     no brain pixel above zero) is a lost slice. ``"brain_centre"``: the canvas is centred at
     ``centre_mm`` from the slice's centre; no mask. Resampling: canvas pixel (i, j) is the mean
     of ka x kb bilinear samples on an even grid over its d x d footprint, ka = ceil(d / p0)
-    (at least 1; plain bilinear when the slice is as coarse as the canvas), zero outside the
+    (at least 1: plain bilinear when the slice is as coarse as the canvas; at most
+    ``MAX_BOX_SAMPLES``), zero outside the
     slice; with a mask, the same mean of the mask's samples must reach 0.5 or the pixel is 0.
     A canvas-sized slice at the canvas pixel size and centre 0 (brain_centre) is copied.
     ``prefilter=False`` (for comparisons only; the engine always filters) samples once per
@@ -155,8 +157,11 @@ def preprocess_slice(pixels, pixel_mm, size: int, fov_mm: float = FOV_MM, *, mas
     d = fov_mm / size
     if not by_mask and a.shape == (size, size) and np.all(p == np.float32(d)) and c == (0.0, 0.0):
         return whiten(a), False
-    ka = max(1, int(math.ceil(d / p[0] - 1e-3))) if prefilter else 1
-    kb = max(1, int(math.ceil(d / p[1] - 1e-3))) if prefilter else 1
+    def samples(pixel):   # at most MAX_BOX_SAMPLES per axis, as in the engine
+        r = d / pixel
+        return MAX_BOX_SAMPLES if r >= MAX_BOX_SAMPLES else max(1, int(math.ceil(r - 1e-3)))
+    ka = samples(p[0]) if prefilter else 1
+    kb = samples(p[1]) if prefilter else 1
     g = (np.arange(size) + 0.5 - size / 2.0) * d
     su = g[:, None] + c[0] + ((np.arange(ka) + 0.5) / ka - 0.5) * d          # (S, ka) mm
     sv = g[:, None] + c[1] + ((np.arange(kb) + 0.5) / kb - 0.5) * d          # (S, kb)
