@@ -24,12 +24,18 @@ while [ $# -gt 0 ]; do
   esac
 done
 atlas_dir="${DPMT_ATLAS_DIR:-../shared/data/crl-fetal-atlas}"
+held_out_shown="$(dirname "$model")/eval/metrics.json"   # as the user gave it
 out="$(realpath -m "$out")"; model="$(realpath -m "$model")"
-echo "[demo] dpmt tracks a simulated fetal MRI acquisition slice by slice. What to expect: the shipped model was trained on fetal atlas weeks 21-23 and 29-35; on held-out fetal weeks it reaches the errors in models/dpmt-fetal64m/README.md, while Colin27 (an adult brain made fetal-sized and T2-like, the only anatomy on a fresh machine) is outside what it learned, so its errors are much larger: it shows the pipeline end to end, not the model's accuracy."
+held_out="$(dirname "$model")/eval/metrics.json"
+figures="the errors in its eval/metrics.json"
+if [ -f "$held_out" ] && [ -x /usr/bin/python3 ]; then
+  figures=$(/usr/bin/python3 -c 'import json,sys; m=json.load(open(sys.argv[1])); print(f"{m[\"est_deg\"]:.1f} degrees estimation and {m[\"msp_deg\"]:.1f} multi-step prediction error (zero velocity {m[\"zero_velocity_msp_deg\"]:.1f})")' "$held_out") \
+    || figures="the errors in its eval/metrics.json"
+fi
+echo "[demo] What to expect: on held-out fetal atlas weeks the model reaches $figures ($held_out_shown). Colin27, the only brain on a fresh machine, is an adult anatomy (made fetal-sized and T2-like) that it does not track: its errors below are far larger and show the pipeline end to end, not the model's accuracy. For a case it handles, run this with the fetal atlas present (../shared/data/crl-fetal-atlas or \$DPMT_ATLAS_DIR): a held-out week is tracked too."
 ./scripts/build.sh >/dev/null
 [ -f "$model" ] || { echo "demo: model $model missing" >&2; exit 1; }
 size=$(./build/dpmt info "$model" | awk '/^input/ {print $4}')
-held_out="$(dirname "$model")/eval/metrics.json"
 echo "[demo] model: $model (input ${size}x${size}); verifying it against its embedded PyTorch outputs"
 ./build/dpmt verify "$model" | tail -1
 
