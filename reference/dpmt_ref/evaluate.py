@@ -707,11 +707,14 @@ def _report(m: dict) -> str:
                      f"{_f(v['msp_mse_deg2'], 1)} | {_f(v.get('lost_timestep_est_deg'))} |")
         L.append("")
     pt = m["per_timestep"]
-    L += ["## Per timestep (geodesic deg)", "", "| t | phase | model | zero velocity | AR | z MAE (mm) |",
-          "|---|---|---|---|---|---|"]
+    L += ["## Per timestep (geodesic deg)", "",
+          "| t | phase | model | model MSE (deg^2) | zero velocity | AR | linear | z MAE (mm) |",
+          "|---|---|---|---|---|---|---|---|"]
     for i, t in enumerate(pt["t"]):
-        L.append(f"| {t} | {pt['phase'][i]} | {_f(pt['model_deg'][i])} | {_f(pt['zero_velocity_deg'][i])} | "
-                 f"{_f(pt['ar_deg'][i])} | {_f(pt['model_z_mae_mm'][i])} |")
+        lin = pt.get("lin_deg")
+        L.append(f"| {t} | {pt['phase'][i]} | {_f(pt['model_deg'][i])} | {_f(pt['model_mse_deg2'][i], 1)} | "
+                 f"{_f(pt['zero_velocity_deg'][i])} | {_f(pt['ar_deg'][i])} | "
+                 f"{_f(lin[i]) if lin else 'n/a'} | {_f(pt['model_z_mae_mm'][i])} |")
     L += ["", "Plots: `error_per_timestep.png`, `trajectory.png`.", ""]
     return "\n".join(L)
 
@@ -730,6 +733,8 @@ def _plots(m: dict, out: Path):
     tp = t[n_est - 1:]
     ax.plot(tp, pt["zero_velocity_deg"][n_est - 1:], "s--", label="zero velocity", color="C3")
     ax.plot(tp, pt["ar_deg"][n_est - 1:], "^--", label=f"AR({m['config']['ar_order']})", color="C2")
+    if "lin_deg" in pt:
+        ax.plot(tp, pt["lin_deg"][n_est - 1:], "v--", label="linear extrapolator", color="C4")
     ax.axvline(n_est + 0.5, color="grey", lw=0.8, ls=":")
     ax.set_xlabel("timestep (1-10 estimation, 11-20 prediction)")
     ax.set_ylabel("mean geodesic error (deg)")
@@ -754,7 +759,8 @@ def _plots(m: dict, out: Path):
     t = np.arange(1, T + 1)
     te, tpred = t[:n_est], t[n_est:]
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
-    names = ["rx (deg)", "ry (deg)", "rz (deg)", "z (mm)"]
+    names = ["rotation vector x (deg)", "rotation vector y (deg)", "rotation vector z (deg)",
+             "slice position z (mm)"]
     for c, ax in enumerate(axes.ravel()):
         sc = (lambda v: np.degrees(v)) if c < 3 else (lambda v: v)
         ax.plot(t, sc(truth[:, c]), "k-", lw=1.5, label="truth")
