@@ -100,6 +100,24 @@ int main(int argc, char** argv) {
   std::vector<std::vector<float>> raw(32, std::vector<float>(size_t(S) * S));
   for (auto& s : raw)
     for (float& v : s) v = d(g);
+  // Mask-centred models need each slice's brain mask: a disc off the canvas centre, so the
+  // timed push includes the centroid, the masking and the resampling onto the centred canvas.
+  std::vector<uint8_t> disc(size_t(S) * S);
+  for (int a = 0; a < S; ++a)
+    for (int b = 0; b < S; ++b) {
+      const double u = a + 0.5 - 0.55 * S, v = b + 0.5 - 0.45 * S;
+      disc[size_t(a) * S + b] = u * u + v * v < (0.35 * S) * (0.35 * S);
+    }
+  const bool by_mask = info.centring == DPMT_CENTRING_SLICE_MASK;
+  auto bench_slice = [&](const float* px) {
+    return dpmt_slice{px, S, S, S, 1, 128.f / S, 128.f / S, by_mask ? disc.data() : nullptr, 0, 0, 0.f, 0.f};
+  };
+  auto push_or_die = [](dpmt_session* ss, const dpmt_slice* sl, dpmt_result* r) {
+    if (dpmt_session_push(ss, sl, r) != DPMT_OK) {  // never time a failing push
+      std::fprintf(stderr, "dpmt_latency: push failed: %s\n", dpmt_last_error());
+      std::exit(2);
+    }
+  };
 
   // The sgemm rate before the engine runs as well as after: a large gap means the machine
   // changed speed during the run (a neighbour on a shared host), and its figures are suspect.
@@ -127,10 +145,10 @@ int main(int argc, char** argv) {
   std::vector<double> first;
   for (int i = 0; i < 20; ++i) {
     dpmt_session_create(m, &cfg, nullptr, 0, &s);
-    dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
+    const dpmt_slice sl = bench_slice(raw[size_t(i) % 32].data());
     dpmt_result r{};
     auto t0 = Clock::now();
-    dpmt_session_push(s, &sl, &r);
+    push_or_die(s, &sl, &r);
     first.push_back(ms_since(t0));
     dpmt_session_destroy(&s);
   }
@@ -161,15 +179,15 @@ int main(int argc, char** argv) {
     }
     dpmt_result r{};
     for (int i = 0; i < window + 2; ++i) {
-      dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
-      dpmt_session_push(s, &sl, &r);
+      const dpmt_slice sl = bench_slice(raw[size_t(i) % 32].data());
+      push_or_die(s, &sl, &r);
       dpmt_session_advance(s);
     }
     for (int i = 0; i < n; ++i, ++slice) {
-      dpmt_slice sl{raw[size_t(slice) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
+      const dpmt_slice sl = bench_slice(raw[size_t(slice) % 32].data());
       alloc_counter::start();
       auto t0 = Clock::now();
-      dpmt_session_push(s, &sl, &r);
+      push_or_die(s, &sl, &r);
       const double t = ms_since(t0);
       allocs += alloc_counter::stop();
       stream.push_back(t);
@@ -180,9 +198,9 @@ int main(int argc, char** argv) {
     if (blk + 1 == blocks) {
       // Without the explicit advance: the push does it first.
       for (int i = 0; i < std::min(pushes, 500); ++i) {
-        dpmt_slice sl{raw[size_t(i) % 32].data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
+        const dpmt_slice sl = bench_slice(raw[size_t(i) % 32].data());
         auto t0 = Clock::now();
-        dpmt_session_push(s, &sl, &r);
+        push_or_die(s, &sl, &r);
         no_advance.push_back(ms_since(t0));
       }
     }
