@@ -804,28 +804,33 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
       return std::min(std::max(f, -4.0), double(n) + 4.0);
     };
     const float inv_k = 1.f / float(ka * kb);
+    // Row by row: a row's ka sample rows (their coordinate along a) are computed once, and each
+    // pixel of the row accumulates its samples in the same order (qa, then qb) as one pixel at a
+    // time would. acc/macc hold the row's sums (S <= Limits::kMaxInputSize).
+    float acc[Limits::kMaxInputSize], macc[Limits::kMaxInputSize];
     for (int i = 0; i < S; ++i) {
-      for (int j = 0; j < S; ++j) {
-        float acc = 0.f, macc = 0.f;
-        for (int qa = 0; qa < ka; ++qa) {
-          const double u = (i + 0.5 - S / 2.0) * d + ca + ((qa + 0.5) / ka - 0.5) * d;
-          const double fa = coord(u, sl.spacing_a_mm, sl.size_a);
-          const int a0 = int(std::floor(fa));
-          const float wa = float(fa - a0);
+      std::fill(acc, acc + S, 0.f);
+      std::fill(macc, macc + S, 0.f);
+      for (int qa = 0; qa < ka; ++qa) {
+        const double u = (i + 0.5 - S / 2.0) * d + ca + ((qa + 0.5) / ka - 0.5) * d;
+        const double fa = coord(u, sl.spacing_a_mm, sl.size_a);
+        const int a0 = int(std::floor(fa));
+        const float wa = float(fa - a0);
+        for (int j = 0; j < S; ++j) {
           for (int qb = 0; qb < kb; ++qb) {
             const double v = (j + 0.5 - S / 2.0) * d + cb + ((qb + 0.5) / kb - 0.5) * d;
             const double fb = coord(v, sl.spacing_b_mm, sl.size_b);
             const int b0 = int(std::floor(fb));
             const float wb = float(fb - b0);
-            acc += (1 - wa) * ((1 - wb) * px(a0, b0) + wb * px(a0, b0 + 1)) +
-                   wa * ((1 - wb) * px(a0 + 1, b0) + wb * px(a0 + 1, b0 + 1));
+            acc[j] += (1 - wa) * ((1 - wb) * px(a0, b0) + wb * px(a0, b0 + 1)) +
+                      wa * ((1 - wb) * px(a0 + 1, b0) + wb * px(a0 + 1, b0 + 1));
             if (by_mask)
-              macc += (1 - wa) * ((1 - wb) * mk(a0, b0) + wb * mk(a0, b0 + 1)) +
-                      wa * ((1 - wb) * mk(a0 + 1, b0) + wb * mk(a0 + 1, b0 + 1));
+              macc[j] += (1 - wa) * ((1 - wb) * mk(a0, b0) + wb * mk(a0, b0 + 1)) +
+                         wa * ((1 - wb) * mk(a0 + 1, b0) + wb * mk(a0 + 1, b0 + 1));
           }
         }
-        canvas[i * S + j] = by_mask && macc * inv_k < 0.5f ? 0.f : acc * inv_k;
       }
+      for (int j = 0; j < S; ++j) canvas[i * S + j] = by_mask && macc[j] * inv_k < 0.5f ? 0.f : acc[j] * inv_k;
     }
   }
   // Mean and standard deviation in double, over 8 interleaved partial sums so the adds do not
