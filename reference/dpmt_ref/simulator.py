@@ -429,39 +429,19 @@ def plane_points(centre, offsets, size: int = 128, normal: str = "coronal",
 
 
 def render_slices(volume: Volume, rotations, offsets, size: int = 128, normal: str = "coronal",
-                  fov_mm: float = FOV_MM) -> np.ndarray:
+                  fov_mm: float = FOV_MM, scale: float = 1.0) -> np.ndarray:
     """Slices (T, S, S) float32: pixel [a, b] of slice t is
-    ``V(c + R_t^T (x - c))`` at the plane point x (module doc).  One
-    ``map_coordinates`` call for all slices."""
+    ``V(c + R_t^T (x - c) / scale)`` at the plane point x (module doc; ``scale`` scales the
+    anatomy about its centre). One ``map_coordinates`` call for all slices."""
     R = np.asarray(rotations, np.float64).reshape(-1, 3, 3)
     s = np.asarray(offsets, np.float64).reshape(-1)
     if R.shape[0] != s.shape[0]:
         raise ValueError(f"{R.shape[0]} rotations but {s.shape[0]} offsets")
-    n, eu, ev = plane_axes(normal)
-    g = _grid(size, fov_mm)
-    Minv = volume.inv_affine[:3, :3]
-    b = Minv @ volume.centre + volume.inv_affine[:3, 3]       # voxel of the centre
-    A = Minv[None] @ np.swapaxes(R, 1, 2)                      # (T, 3, 3) world offset -> voxel offset
-    An, Au, Av = A @ n, A @ eu, A @ ev                         # (T, 3) each
-    T = R.shape[0]
-    coords = (b[:, None, None, None]
-              + (s[:, None] * An).T[:, :, None, None]
-              + Au.T[:, :, None, None] * g[None, None, :, None]
-              + Av.T[:, :, None, None] * g[None, None, None, :])  # (3, T, S, S)
-    # Pixels farther from the centre than the volume's support radius are 0 for
-    # any rotation (|R^T q| = |q|): sample only the others (same values, faster).
-    r2 = (s * s)[:, None, None] + (g * g)[None, :, None] + (g * g)[None, None, :]
-    keep = r2 <= volume.support_radius ** 2
-    out = np.zeros((T, size, size), np.float32)
-    if keep.all():
-        out[...] = ndimage.map_coordinates(volume.data, coords.reshape(3, -1), order=1,
-                                           mode="constant", cval=0.0, output=np.float32,
-                                           prefilter=False).reshape(T, size, size)
-    elif keep.any():
-        out[keep] = ndimage.map_coordinates(volume.data, coords[:, keep], order=1,
-                                            mode="constant", cval=0.0, output=np.float32,
-                                            prefilter=False)
-    return out
+    zero = np.zeros((R.shape[0], 2))
+    # Pixels farther from the centre than the volume's support radius are 0 for any rotation
+    # (|R^T q| = |q|): only the others are sampled (same values, faster).
+    return _trilinear(volume.data, _plane_voxel_coords(volume, R, s, size, normal, fov_mm, zero, scale),
+                      _radius2(s, size, fov_mm, zero), (volume.support_radius * scale) ** 2)
 
 
 #: Canvas centring conventions (docs/DESIGN.md section 3): "slice_mask" centres each slice's canvas on
@@ -568,13 +548,6 @@ def render_acquisition(volume: Volume, rotations, offsets, pixel_mm: float, fov_
     return img, mask
 
 
-def _scaled_slices(volume: Volume, R, s, size, normal, fov_mm, scale):
-    """render_slices for an anatomy scaled by ``scale`` (brain_centre centring)."""
-    coords = _plane_voxel_coords(volume, R, s, size, normal, fov_mm, np.zeros((len(s), 2)), scale)
-    return ndimage.map_coordinates(volume.data, np.moveaxis(coords, -1, 0), order=1,
-                                   mode="constant", cval=0.0, output=np.float32, prefilter=False)
-
-
 # --------------------------------------------------------------------------- sequences
 
 @dataclass
@@ -659,10 +632,8 @@ def simulate_sequence(volume: Volume, rng: np.random.Generator, *, size: int = 1
     if centring == "slice_mask":
         imgs, masks, centres = render_centred(volume, R[:n_render], offsets[:n_render], size,
                                               normal, fov_mm, scale)
-    elif scale != 1.0:
-        imgs = _scaled_slices(volume, R[:n_render], offsets[:n_render], size, normal, fov_mm, scale)
     else:
-        imgs = render_slices(volume, R[:n_render], offsets[:n_render], size, normal, fov_mm)
+        imgs = render_slices(volume, R[:n_render], offsets[:n_render], size, normal, fov_mm, scale)
     for t in lost_t:
         if t < n_render:
             imgs[t] = 0.0

@@ -75,6 +75,28 @@ TEST(NoAllocation, PushAdvanceRunWindow) {
 #include <linux/seccomp.h>
 #include <unistd.h>
 
+// Runs `body` in a forked child under seccomp strict mode and checks that it exited 0: a
+// system call kills the child, `body` returning false (a failed call) makes it exit 1.
+template <typename Body>
+void expect_no_system_calls(Body body) {
+  const pid_t pid = fork();
+  ASSERT_GE(pid, 0);
+  if (pid == 0) {
+    if (prctl(PR_SET_SECCOMP, SECCOMP_MODE_STRICT) != 0) syscall(SYS_exit, 3);
+    const bool ok = body();
+    // DPMT_PROVE_SECCOMP=1 makes one deliberate system call: the test must then fail.
+    if (getenv("DPMT_PROVE_SECCOMP")) (void)getpid();
+    syscall(SYS_exit, ok ? 0 : 1);  // exit_group (std::exit) is not allowed in strict mode
+  }
+  int status = 0;
+  ASSERT_EQ(waitpid(pid, &status, 0), pid);
+  EXPECT_TRUE(WIFEXITED(status)) << "the child was killed (signal " << (WIFSIGNALED(status) ? WTERMSIG(status) : 0)
+                                 << "): push or advance made a system call";
+  if (WIFEXITED(status)) {
+    EXPECT_EQ(WEXITSTATUS(status), 0) << "3 = seccomp unavailable, 1 = push failed";
+  }
+}
+
 TEST(NoSystemCalls, PushUnderSeccompStrict) {
   dpmt_model* m = load_test_model("small");
   ASSERT_NE(m, nullptr);
@@ -86,29 +108,17 @@ TEST(NoSystemCalls, PushUnderSeccompStrict) {
   dpmt_slice sl{px.data(), 64, 64, 64, 1, 2.f, 2.f, nullptr, 0, 0, 0.f, 0.f};
   std::vector<float> coarse(32 * 32, 3.f);
   dpmt_slice other{coarse.data(), 32, 32, 32, 1, 4.f, 4.f, nullptr, 0, 0, 0.f, 0.f};
-  const pid_t pid = fork();
-  ASSERT_GE(pid, 0);
-  if (pid == 0) {
-    if (prctl(PR_SET_SECCOMP, SECCOMP_MODE_STRICT) != 0) syscall(SYS_exit, 3);
+  expect_no_system_calls([&] {
     dpmt_result r{};
     for (int t = 0; t < 30; ++t) {
       dpmt_status st = (t % 4 == 0) ? dpmt_session_push(s, &other, &r)
                        : (t % 5 == 0) ? dpmt_session_push_lost(s, &r)
                                       : dpmt_session_push(s, &sl, &r);
-      if (st != DPMT_OK) syscall(SYS_exit, 1);
+      if (st != DPMT_OK) return false;
       if (t % 2) dpmt_session_advance(s);
     }
-    // DPMT_PROVE_SECCOMP=1 makes one deliberate system call: the test must then fail.
-    if (getenv("DPMT_PROVE_SECCOMP")) (void)getpid();
-    syscall(SYS_exit, 0);  // exit_group (std::exit) is not allowed in strict mode
-  }
-  int status = 0;
-  ASSERT_EQ(waitpid(pid, &status, 0), pid);
-  EXPECT_TRUE(WIFEXITED(status)) << "the child was killed (signal " << (WIFSIGNALED(status) ? WTERMSIG(status) : 0)
-                                 << "): push or advance made a system call";
-  if (WIFEXITED(status)) {
-    EXPECT_EQ(WEXITSTATUS(status), 0) << "3 = seccomp unavailable, 1 = push failed";
-  }
+    return true;
+  });
   dpmt_session_destroy(&s);
   dpmt_model_destroy(&m);
 }
@@ -141,17 +151,11 @@ TEST(NoAllocation, MaskedPushOfAFineSlice) {
     ASSERT_EQ(st, DPMT_OK) << dpmt_last_error();
   }
   EXPECT_EQ(total, 0);
-  const pid_t pid = fork();
-  ASSERT_GE(pid, 0);
-  if (pid == 0) {
-    if (prctl(PR_SET_SECCOMP, SECCOMP_MODE_STRICT) != 0) syscall(SYS_exit, 3);
+  expect_no_system_calls([&] {
     for (int t = 0; t < 5; ++t)
-      if (dpmt_session_push(s, &sl, &r) != DPMT_OK) syscall(SYS_exit, 1);
-    syscall(SYS_exit, 0);
-  }
-  int status = 0;
-  ASSERT_EQ(waitpid(pid, &status, 0), pid);
-  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << "status " << status;
+      if (dpmt_session_push(s, &sl, &r) != DPMT_OK) return false;
+    return true;
+  });
   dpmt_session_destroy(&s);
   dpmt_model_destroy(&m);
 }
