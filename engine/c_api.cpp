@@ -12,19 +12,20 @@
 #include <vector>
 
 #include "dpmt/dpmt.h"
+#include "engine/fp_mode.h"
+#include "engine/handles.h"
 #include "engine/model.h"
 #include "engine/session.h"
 
+using dpmt::engine::BusyGuard;
 using dpmt::engine::Error;
+using dpmt::engine::FpModeGuard;
+using dpmt::engine::HandleKind;
+using dpmt::engine::HandleSlot;
+using dpmt::engine::HandleTable;
 using dpmt::engine::Model;
 using dpmt::engine::Session;
 using dpmt::engine::SessionPlan;
-
-struct dpmt_model {
-  static constexpr uint64_t kMagic = 0x44504d544d4f444cull;  // "DPMTMODL"
-  uint64_t magic = kMagic;
-  std::unique_ptr<Model> impl;
-};
 
 namespace {
 
@@ -38,17 +39,45 @@ dpmt_status set_error(dpmt_status st, const char* fmt, ...) {
   return st;
 }
 
+// Handles are looked up in the table (engine/handles.h), never dereferenced.
 const Model* model_of(const dpmt_model* m) {
-  return (m && m->magic == dpmt_model::kMagic && m->impl) ? m->impl.get() : nullptr;
+  HandleSlot* slot = HandleTable::find(reinterpret_cast<uintptr_t>(m), HandleKind::model);
+  return slot ? static_cast<const Model*>(slot->object.load(std::memory_order_acquire)) : nullptr;
 }
 
-Session* session_of(dpmt_session* s) {
-  Session* p = reinterpret_cast<Session*>(s);
-  return (p && p->magic == Session::kMagic) ? p : nullptr;
+HandleSlot* session_slot(const dpmt_session* s) {
+  HandleSlot* slot = HandleTable::find(reinterpret_cast<uintptr_t>(s), HandleKind::session);
+  return slot && slot->object.load(std::memory_order_acquire) ? slot : nullptr;
+}
+
+Session* session_in(HandleSlot* slot) { return static_cast<Session*>(slot->object.load(std::memory_order_acquire)); }
+
+dpmt_status session_error(const dpmt_session* s) {
+  if (!s) return set_error(DPMT_ERR_STATE, "session is null (not created, or destroyed)");
+  return set_error(DPMT_ERR_STATE, "not a live session handle (destroyed already, or not a session)");
+}
+
+dpmt_status busy_error() {
+  return set_error(DPMT_ERR_STATE, "the session is in use by another thread: calls on one session must not "
+                                   "overlap (use one session per thread)");
+}
+
+// Looks up a session handle and holds its busy flag for the call: `body(Session&)`.
+template <typename F>
+dpmt_status with_session(dpmt_session* handle, F&& body) {
+  HandleSlot* slot = session_slot(handle);
+  if (!slot) return session_error(handle);
+  BusyGuard busy(slot);
+  if (!busy.held()) return busy_error();
+  Session* s = session_in(slot);
+  if (!s) return session_error(handle);
+  FpModeGuard fp_mode;
+  return body(*s);
 }
 
 template <typename F>
 dpmt_status guarded(F&& f) {
+  FpModeGuard fp_mode;
   try {
     return f();
   } catch (const Error& e) {
@@ -63,17 +92,23 @@ dpmt_status guarded(F&& f) {
 }
 
 dpmt_status load_into(std::unique_ptr<Model> impl, dpmt_model** out) {
-  auto* m = new dpmt_model();
-  m->impl = std::move(impl);
-  *out = m;
+  const uintptr_t h = HandleTable::add(HandleKind::model, impl.get(), nullptr, 0, nullptr);
+  if (!h)
+    return set_error(DPMT_ERR_OUT_OF_MEMORY, "too many live handles (at most %d models and sessions)",
+                     DPMT_MAX_HANDLES);
+  impl.release();
+  *out = reinterpret_cast<dpmt_model*>(h);
   return DPMT_OK;
 }
+
+dpmt_status run_window_in(Session* s, const float* slices, int n, int horizon, float* estimates,
+                          float* predictions);
 
 }  // namespace
 
 extern "C" {
 
-const char* dpmt_status_name(dpmt_status s) {
+const char* dpmt_status_name(int s) {
   switch (s) {
     case DPMT_OK: return "DPMT_OK";
     case DPMT_ERR_INVALID_ARGUMENT: return "DPMT_ERR_INVALID_ARGUMENT";
@@ -97,6 +132,7 @@ dpmt_status dpmt_model_load_buffer(const void* data, size_t size, dpmt_model** o
   if (!out) return set_error(DPMT_ERR_INVALID_ARGUMENT, "out_model is null");
   *out = nullptr;
   if (!data) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model data is null");
+  if (size == 0) return set_error(DPMT_ERR_BAD_MODEL, "model buffer is empty (0 bytes)");
   return guarded([&] {
     return load_into(Model::load(static_cast<const uint8_t*>(data), size), out);
   });
@@ -117,11 +153,19 @@ dpmt_status dpmt_model_load_file(const char* path, dpmt_model** out) {
       return set_error(DPMT_ERR_IO, "cannot read model file '%s'", path);
     const long len = std::ftell(f);
     if (len < 0) return set_error(DPMT_ERR_IO, "cannot read model file '%s' (not a regular file?)", path);
+    if (len == 0) return set_error(DPMT_ERR_BAD_MODEL, "model file '%s' is empty (0 bytes)", path);
     if (size_t(len) > dpmt::engine::Limits::kMaxFileBytes)
       return set_error(DPMT_ERR_BAD_MODEL, "model file '%s' is larger than 2 GiB", path);
     std::fseek(f, 0, SEEK_SET);
+    // The file identifier first (a size-prefixed FlatBuffer: prefix, root offset, "DPMT"), so a
+    // large file of another kind is refused without reading it.
+    uint8_t head[12];
+    const size_t nhead = std::fread(head, 1, sizeof head, f);
+    if (nhead == sizeof head && std::memcmp(head + 8, "DPMT", 4) != 0)
+      return set_error(DPMT_ERR_BAD_MODEL, "'%s' is not a dpmt model file (no DPMT file identifier at byte 8)", path);
     std::vector<uint8_t> buf(static_cast<size_t>(len));
-    if (len > 0 && std::fread(buf.data(), 1, buf.size(), f) != buf.size())
+    std::memcpy(buf.data(), head, nhead);
+    if (nhead < buf.size() && std::fread(buf.data() + nhead, 1, buf.size() - nhead, f) != buf.size() - nhead)
       return set_error(DPMT_ERR_IO, "cannot read model file '%s'", path);
     try {
       return load_into(Model::load(buf.data(), buf.size()), out);
@@ -134,12 +178,12 @@ dpmt_status dpmt_model_load_file(const char* path, dpmt_model** out) {
 dpmt_status dpmt_model_destroy(dpmt_model** model) {
   if (!model || !*model) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null");
   const Model* m = model_of(*model);
-  if (!m) return set_error(DPMT_ERR_STATE, "not a live model handle");
+  if (!m) return set_error(DPMT_ERR_STATE, "not a live model handle (destroyed already, or not a model)");
   const int live = m->live_sessions.load();
   if (live > 0)
     return set_error(DPMT_ERR_STATE, "model still has %d session(s); destroy them first", live);
-  (*model)->magic = 0;
-  delete *model;
+  HandleTable::remove(reinterpret_cast<uintptr_t>(*model));
+  delete m;
   *model = nullptr;
   return DPMT_OK;
 }
@@ -256,13 +300,25 @@ dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_conf
       if (!owned) return set_error(DPMT_ERR_OUT_OF_MEMORY, "cannot allocate %zu bytes", p.total_bytes);
       memory = owned;
     }
+    // The slot is taken (with no object yet) before anything is written into the memory, so
+    // memory that a live session occupies is refused before it is touched.
+    bool overlap = false;
+    const uintptr_t h = HandleTable::add(HandleKind::session, nullptr, memory, p.total_bytes, &overlap);
+    if (!h) {
+      std::free(owned);
+      if (overlap)
+        return set_error(DPMT_ERR_INVALID_ARGUMENT, "session memory %p (%zu bytes) overlaps the memory of a "
+                         "live session", memory, p.total_bytes);
+      return set_error(DPMT_ERR_OUT_OF_MEMORY, "too many live handles (at most %d models and sessions)",
+                       DPMT_MAX_HANDLES);
+    }
     Session* s = Session::create_in(*m, p, memory);
     s->owned_memory = owned;
     if (p.threads > 1) {
       try {
         s->pool = new dpmt::engine::SpinPool(p.threads);
       } catch (...) {
-        *reinterpret_cast<volatile uint64_t*>(&s->magic) = 0;  // never handed out
+        HandleTable::remove(h);
         std::free(owned);
         throw;
       }
@@ -272,63 +328,70 @@ dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_conf
     // and buffer, then the session starts empty.
     s->push_canvas(nullptr, p.horizon, nullptr);
     s->reset();
-    *out = reinterpret_cast<dpmt_session*>(s);
+    HandleTable::find(h, HandleKind::session)->object.store(s, std::memory_order_release);
+    *out = reinterpret_cast<dpmt_session*>(h);
     return DPMT_OK;
   });
 }
 
 dpmt_status dpmt_session_destroy(dpmt_session** session) {
   if (!session || !*session) return set_error(DPMT_ERR_INVALID_ARGUMENT, "session is null");
-  Session* s = session_of(*session);
-  if (!s) return set_error(DPMT_ERR_STATE, "not a live session handle (destroyed already?)");
+  HandleSlot* slot = session_slot(*session);
+  if (!slot) return session_error(*session);
+  if (slot->busy.exchange(1, std::memory_order_acquire) != 0) return busy_error();
+  Session* s = session_in(slot);
+  HandleTable::remove(reinterpret_cast<uintptr_t>(*session));  // clears busy with the slot
   s->model->live_sessions.fetch_sub(1);
   void* owned = s->owned_memory;
   delete s->pool;  // joins the workers
   s->pool = nullptr;
-  // Session is trivially destructible; the volatile store survives so a stale handle into
-  // caller-owned memory is recognised afterwards.
   static_assert(std::is_trivially_destructible<Session>::value, "Session must stay trivial");
-  *reinterpret_cast<volatile uint64_t*>(&s->magic) = 0;
+  s->magic = 0;
   std::free(owned);
   *session = nullptr;
   return DPMT_OK;
 }
 
 dpmt_status dpmt_session_reset(dpmt_session* session) {
-  Session* s = session_of(session);
-  if (!s) return set_error(DPMT_ERR_STATE, "session is null or not a live session handle");
-  s->reset();
-  return DPMT_OK;
+  return with_session(session, [](Session& s) {
+    s.reset();
+    return DPMT_OK;
+  });
 }
 
 dpmt_status dpmt_session_push(dpmt_session* session, const dpmt_slice* slice, dpmt_result* result) {
-  Session* s = session_of(session);
-  if (!s) return set_error(DPMT_ERR_STATE, "session is null or not a live session handle");
-  if (!slice) return set_error(DPMT_ERR_INVALID_ARGUMENT, "slice is null");
-  bool lost = false;
-  const dpmt_status st = dpmt::engine::preprocess_slice(*s->model, *slice, s->canvas, &lost,
-                                                        g_error, sizeof g_error);
-  if (st != DPMT_OK) return st;
-  return s->push_canvas(lost ? nullptr : s->canvas, s->plan.horizon, result);
+  return with_session(session, [&](Session& s) {
+    if (!slice) return set_error(DPMT_ERR_INVALID_ARGUMENT, "slice is null");
+    bool lost = false;
+    const dpmt_status st = dpmt::engine::preprocess_slice(*s.model, *slice, s.canvas, &lost, g_error,
+                                                          sizeof g_error);
+    if (st != DPMT_OK) return st;
+    return s.push_canvas(lost ? nullptr : s.canvas, s.plan.horizon, result);
+  });
 }
 
 dpmt_status dpmt_session_push_lost(dpmt_session* session, dpmt_result* result) {
-  Session* s = session_of(session);
-  if (!s) return set_error(DPMT_ERR_STATE, "session is null or not a live session handle");
-  return s->push_canvas(nullptr, s->plan.horizon, result);
+  return with_session(session, [&](Session& s) { return s.push_canvas(nullptr, s.plan.horizon, result); });
 }
 
 dpmt_status dpmt_session_advance(dpmt_session* session) {
-  Session* s = session_of(session);
-  if (!s) return set_error(DPMT_ERR_STATE, "session is null or not a live session handle");
-  s->advance_prefix();
-  return DPMT_OK;
+  return with_session(session, [](Session& s) {
+    s.advance_prefix();
+    return DPMT_OK;
+  });
 }
 
 dpmt_status dpmt_session_run_window(dpmt_session* session, const float* slices, int n, int horizon,
                                     float* estimates, float* predictions) {
-  Session* s = session_of(session);
-  if (!s) return set_error(DPMT_ERR_STATE, "session is null or not a live session handle");
+  return with_session(session, [&](Session& ss) { return run_window_in(&ss, slices, n, horizon, estimates, predictions); });
+}
+
+}  // extern "C"
+
+namespace {
+
+dpmt_status run_window_in(Session* s, const float* slices, int n, int horizon, float* estimates,
+                          float* predictions) {
   if (!slices || !estimates || (horizon > 0 && !predictions))
     return set_error(DPMT_ERR_INVALID_ARGUMENT, "null buffer");
   if (n < 1 || n > s->plan.window)
@@ -343,15 +406,16 @@ dpmt_status dpmt_session_run_window(dpmt_session* session, const float* slices, 
       return set_error(DPMT_ERR_BAD_INPUT, "input slice %zu has a non-finite value", i / S2);
   s->reset();
   dpmt_result r{};
-  {
-    dpmt::engine::FlushDenormals ftz;
-    s->encode_window(slices, n);  // slots 0..n-1, the CNN's last block batched over the window
-  }
+  s->encode_window(slices, n);  // slots 0..n-1, the CNN's last block batched over the window
   for (int t = 0; t < n; ++t) s->push_canvas(nullptr, t == n - 1 ? horizon : 0, &r, true);
   std::memcpy(estimates, r.estimates, size_t(n) * DPMT_POSE_SIZE * sizeof(float));
   if (horizon > 0) std::memcpy(predictions, r.predictions, size_t(horizon) * DPMT_POSE_SIZE * sizeof(float));
   return DPMT_OK;
 }
+
+}  // namespace
+
+extern "C" {
 
 dpmt_status dpmt_model_preprocess(const dpmt_model* model, const dpmt_slice* slice, float* canvas,
                                   int* is_lost) {
@@ -359,6 +423,7 @@ dpmt_status dpmt_model_preprocess(const dpmt_model* model, const dpmt_slice* sli
   if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
   if (!slice || !canvas) return set_error(DPMT_ERR_INVALID_ARGUMENT, "null argument");
   bool lost = false;
+  FpModeGuard fp_mode;
   const dpmt_status st = dpmt::engine::preprocess_slice(*m, *slice, canvas, &lost, g_error, sizeof g_error);
   if (is_lost) *is_lost = lost;
   return st;

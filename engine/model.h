@@ -31,8 +31,8 @@ struct Limits {
   static constexpr int kMaxChannels = 4096;
   static constexpr int kMaxHidden = 4096;
   static constexpr int kMaxFeature = 1 << 20;
-  static constexpr int kMaxWindow = 4096;
-  static constexpr int kMaxHorizon = 1024;
+  static constexpr int kMaxWindow = DPMT_MAX_WINDOW;
+  static constexpr int kMaxHorizon = DPMT_MAX_HORIZON;
   static constexpr size_t kMaxFileBytes = size_t(2) << 30;
 };
 

@@ -1,5 +1,7 @@
 #include "engine/session.h"
 
+#include "engine/fp_mode.h"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -57,8 +59,9 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
     throw Error(DPMT_ERR_INVALID_ARGUMENT, "horizon must be in [0, " +
                                                std::to_string(Limits::kMaxHorizon) + "], got " +
                                                std::to_string(horizon));
-  if (threads < 0 || threads > 64)
-    throw Error(DPMT_ERR_INVALID_ARGUMENT, "threads must be in [0, 64]");
+  if (threads < 0 || threads > DPMT_MAX_THREADS)
+    throw Error(DPMT_ERR_INVALID_ARGUMENT, "threads must be in [0, " + std::to_string(DPMT_MAX_THREADS) +
+                                               "], got " + std::to_string(threads));
   if (precision != DPMT_PRECISION_FP32 && precision != DPMT_PRECISION_BF16)
     throw Error(DPMT_ERR_INVALID_ARGUMENT, "precision must be DPMT_PRECISION_FP32 (0) or DPMT_PRECISION_BF16 (1)");
   if (precision == DPMT_PRECISION_BF16 && !model.bf16)
@@ -542,7 +545,7 @@ void Session::head_outputs(const HeadsW& w, const float* h, float* out) const {
 
 void Session::advance_prefix() {
   if (prefix_ready && rec_ready) return;
-  FlushDenormals ftz;
+  FpModeGuard fp_mode;
   const LstmW& E = model->encoder;
   const int H = E.hidden;
   const int k = prefix_length();
@@ -646,7 +649,7 @@ void Session::decode(int horizon) {
 }
 
 dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* result, bool encoded) {
-  FlushDenormals ftz;
+  FpModeGuard fp_mode;
   const int W = plan.window;
   const int H = model->hidden();
   advance_prefix();  // no-op when the host already called it
@@ -710,10 +713,13 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
   if (sl.size_a < 1 || sl.size_b < 1 || sl.size_a > 8192 || sl.size_b > 8192)
     return fail(DPMT_ERR_INVALID_ARGUMENT, "slice size %d x %d is out of range [1, 8192]",
                 sl.size_a, sl.size_b);
-  if (!(sl.spacing_a_mm > 0.f && sl.spacing_a_mm < 1000.f && sl.spacing_b_mm > 0.f &&
-        sl.spacing_b_mm < 1000.f))
-    return fail(DPMT_ERR_INVALID_ARGUMENT, "slice pixel spacing (%g, %g) mm must be positive",
-                double(sl.spacing_a_mm), double(sl.spacing_b_mm));
+  // The range check keeps every later coordinate (mm / spacing) and sample count finite and
+  // small enough for its int casts.
+  auto spacing_ok = [](float s) { return s >= DPMT_MIN_SPACING_MM && s < DPMT_MAX_SPACING_MM; };
+  if (!spacing_ok(sl.spacing_a_mm) || !spacing_ok(sl.spacing_b_mm))
+    return fail(DPMT_ERR_INVALID_ARGUMENT, "slice pixel spacing (%g, %g) mm is outside the supported range "
+                "[%g, %g) mm", double(sl.spacing_a_mm), double(sl.spacing_b_mm), double(DPMT_MIN_SPACING_MM),
+                double(DPMT_MAX_SPACING_MM));
   const bool by_mask = model.slice_mask_centring;
   if (by_mask && !sl.mask)
     return fail(DPMT_ERR_INVALID_ARGUMENT,

@@ -1,5 +1,7 @@
 #include "engine/thread_pool.h"
 
+#include "engine/fp_mode.h"
+
 #if defined(__x86_64__) || defined(__i386__)
 #include <immintrin.h>
 #define DPMT_PAUSE() _mm_pause()
@@ -8,14 +10,6 @@
 #endif
 
 namespace dpmt::engine {
-
-#if defined(__x86_64__) || defined(__i386__)
-FlushDenormals::FlushDenormals() : saved_(_mm_getcsr()) { _mm_setcsr(saved_ | 0x8040u); }  // FTZ | DAZ
-FlushDenormals::~FlushDenormals() { _mm_setcsr(saved_); }
-#else
-FlushDenormals::FlushDenormals() : saved_(0) {}
-FlushDenormals::~FlushDenormals() {}
-#endif
 
 namespace {
 constexpr uint32_t kGenMask = (1u << 24) - 1;
@@ -66,7 +60,7 @@ int SpinPool::work(uint32_t g, int thread) {
 }
 
 void SpinPool::worker(int thread) {
-  FlushDenormals ftz;
+  FpModeGuard fp_mode;
   uint32_t seen = 0;
   for (;;) {
     uint32_t g;

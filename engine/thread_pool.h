@@ -11,20 +11,6 @@
 
 namespace dpmt::engine {
 
-// Flush-to-zero and denormals-are-zero for the scope of one engine call, so denormal
-// activations never take the slow microcode path (a latency spike); the caller's floating-point
-// mode is restored on exit. Worker threads run with it permanently.
-class FlushDenormals {
- public:
-  FlushDenormals();
-  ~FlushDenormals();
-  FlushDenormals(const FlushDenormals&) = delete;
-  FlushDenormals& operator=(const FlushDenormals&) = delete;
-
- private:
-  unsigned saved_;
-};
-
 class SpinPool {
  public:
   using Fn = void (*)(const void* ctx, int begin, int end, int thread);

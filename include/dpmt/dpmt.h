@@ -28,6 +28,15 @@ extern "C" {
 #define DPMT_VERSION_MAJOR 0
 #define DPMT_VERSION_MINOR 1
 #define DPMT_POSE_SIZE 4
+/* Ranges of dpmt_session_config (the engine refuses values outside them). */
+#define DPMT_MAX_WINDOW 4096
+#define DPMT_MAX_HORIZON 1024
+#define DPMT_MAX_THREADS 64
+/* Pixel spacing accepted by a push, in mm: [DPMT_MIN_SPACING_MM, DPMT_MAX_SPACING_MM). */
+#define DPMT_MIN_SPACING_MM 0.001f
+#define DPMT_MAX_SPACING_MM 1000.0f
+/* Live models and sessions at one time (all handles of the process). */
+#define DPMT_MAX_HANDLES 4096
 
 typedef enum dpmt_status {
   DPMT_OK = 0,
@@ -42,11 +51,23 @@ typedef enum dpmt_status {
   DPMT_ERR_INTERNAL = 9
 } dpmt_status;
 
-typedef struct dpmt_model dpmt_model;     /* read-only once loaded; shared by sessions */
-typedef struct dpmt_session dpmt_session; /* one tracked acquisition; one thread at a time */
+/* Handles. A handle is an opaque value, not the address of the object: every call looks it up
+ * in a table of slots with generation counters, so a destroyed handle, any copy of it, a
+ * handle of the other kind or a made-up value gives DPMT_ERR_STATE without touching freed
+ * memory (destroy and the model queries give DPMT_ERR_INVALID_ARGUMENT for NULL). At most DPMT_MAX_HANDLES
+ * are live at once. */
+typedef struct dpmt_model dpmt_model;     /* read-only once loaded; shared by sessions and threads */
+/* One tracked acquisition. Calls on one session must not overlap: a call made while another
+ * thread is inside a call on the same session returns DPMT_ERR_STATE (it does not wait). */
+typedef struct dpmt_session dpmt_session;
 
-/* Name of a status code ("DPMT_ERR_BAD_MODEL"). Never NULL. */
-DPMT_API const char* dpmt_status_name(dpmt_status status);
+/* Every call runs with round-to-nearest and flush-to-zero set for its own duration and restores
+ * the caller's floating-point control state afterwards, so results do not depend on the
+ * caller's rounding mode. */
+
+/* Name of a status code ("DPMT_ERR_BAD_MODEL"); "DPMT_ERR_UNKNOWN" for any other value.
+ * Takes an int so that any value may be passed. Never NULL. */
+DPMT_API const char* dpmt_status_name(int status);
 /* Message of the last failed call on this thread ("" if none). Valid until the next call. */
 DPMT_API const char* dpmt_last_error(void);
 DPMT_API const char* dpmt_version(void);
@@ -127,9 +148,9 @@ typedef enum dpmt_precision {
 } dpmt_precision;
 
 typedef struct dpmt_session_config {
-  int window;    /* W: slices kept (1..4096); 0 = the model's training window */
-  int horizon;   /* m: predictions per push (0..1024) */
-  int threads;   /* threads for one push; 0 or 1 = the calling thread only. More start
+  int window;    /* W: slices kept (1..DPMT_MAX_WINDOW); 0 = the model's training window */
+  int horizon;   /* m: predictions per push (0..DPMT_MAX_HORIZON) */
+  int threads;   /* threads for one push (0..DPMT_MAX_THREADS); 0 or 1 = the calling thread only. More start
                     spin-waiting workers at create, each keeping a core busy. */
   int precision; /* dpmt_precision; 0 = fp32 */
 } dpmt_session_config;
@@ -139,7 +160,8 @@ DPMT_API dpmt_status dpmt_session_memory_size(const dpmt_model* model,
                                               const dpmt_session_config* config,
                                               size_t* bytes, size_t* alignment);
 /* memory == NULL: the session allocates `bytes` once. Otherwise memory must be aligned and at
- * least dpmt_session_memory_size() bytes; it must outlive the session. */
+ * least dpmt_session_memory_size() bytes; it must outlive the session, and memory that a live
+ * session occupies is refused (DPMT_ERR_INVALID_ARGUMENT). */
 DPMT_API dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_config* config,
                                          void* memory, size_t memory_size, dpmt_session** out);
 /* Sets *session to NULL. */

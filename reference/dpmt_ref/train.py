@@ -75,8 +75,10 @@ DEFAULTS = {
     "aug_remap": 0.0,
     "aug_noise": 0.0,
     # Learning-rate cosine restarts at this many sequences (continuing a run with a larger
-    # total_sequences): the cosine then runs from lr at restart_at to lr_min at the new total.
+    # total_sequences): the cosine then runs from restart_lr (lr when null) at restart_at to
+    # lr_min at the new total.
     "restart_at": 0,
+    "restart_lr": None,
     # Rotation loss: "mse" (angle-axis components) or "geodesic" (4 sin^2 of half the
     # geodesic angle, / 3; for fine-tuning a converged run, as the paper did).
     "rot_loss": "mse",
@@ -220,8 +222,12 @@ def lr_at(train, seen):
     if train.get("schedule", "cosine") == "constant":
         return train["lr"]
     r = int(train["restart_at"])
-    progress = (seen - r) / max(1, int(train["total_sequences"]) - r) if seen >= r else 0.0
-    return train["lr_min"] + 0.5 * (train["lr"] - train["lr_min"]) * (1 + math.cos(math.pi * min(1.0, progress)))
+    if r > 0 and seen < r:
+        raise ValueError(f"lr_at: {seen} sequences is before the restart at {r}; the schedule of "
+                         f"the first phase is not recorded in this config")
+    peak = train["lr"] if r == 0 or train.get("restart_lr") is None else float(train["restart_lr"])
+    progress = (seen - r) / max(1, int(train["total_sequences"]) - r)
+    return train["lr_min"] + 0.5 * (peak - train["lr_min"]) * (1 + math.cos(math.pi * min(1.0, progress)))
 
 
 class AuxHead(torch.nn.Module):

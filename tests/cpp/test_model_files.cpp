@@ -78,7 +78,7 @@ TEST_F(ModelFiles, MissingFile) {
 }
 
 TEST_F(ModelFiles, TooSmall) {
-  EXPECT_LOAD_FAILS(std::vector<uint8_t>{}, DPMT_ERR_BAD_MODEL, "too small");
+  EXPECT_LOAD_FAILS(std::vector<uint8_t>{}, DPMT_ERR_BAD_MODEL, "empty");
   EXPECT_LOAD_FAILS(std::vector<uint8_t>(5, 0), DPMT_ERR_BAD_MODEL, "too small");
 }
 

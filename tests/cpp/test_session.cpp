@@ -162,14 +162,23 @@ TEST(Session, CallerProvidedMemory) {
   ASSERT_EQ(dpmt_session_memory_size(f.model, &cfg, &bytes, &align), DPMT_OK);
   ASSERT_GT(bytes, 0u);
   ASSERT_EQ(align, 64u);
-  std::vector<uint8_t> arena(bytes + 2 * align);
+  std::vector<uint8_t> arena(bytes + 2 * align, 0xab);
   uint8_t* base = arena.data() + (align - reinterpret_cast<uintptr_t>(arena.data()) % align);
   dpmt_session* s = nullptr;
   EXPECT_EQ(dpmt_session_create(f.model, &cfg, base, bytes - 1, &s), DPMT_ERR_INVALID_ARGUMENT);
   EXPECT_EQ(dpmt_session_create(f.model, &cfg, base + 4, bytes, &s), DPMT_ERR_INVALID_ARGUMENT);
   EXPECT_NE(std::string(dpmt_last_error()).find("aligned"), std::string::npos);
   ASSERT_EQ(dpmt_session_create(f.model, &cfg, base, bytes, &s), DPMT_OK) << dpmt_last_error();
-  EXPECT_EQ(reinterpret_cast<uint8_t*>(s), base);
+  // The session lives in the arena (the handle is an opaque table entry, not its address):
+  // create wrote into it, and nothing outside it.
+  EXPECT_NE(std::count(base, base + bytes, uint8_t(0xab)), std::ptrdiff_t(bytes));
+  EXPECT_EQ(std::count(base + bytes, arena.data() + arena.size(), uint8_t(0xab)),
+            arena.data() + arena.size() - (base + bytes));
+  // Memory that this live session occupies cannot host a second one.
+  dpmt_session* twin = nullptr;
+  EXPECT_EQ(dpmt_session_create(f.model, &cfg, base, bytes, &twin), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_NE(std::string(dpmt_last_error()).find("overlaps"), std::string::npos) << dpmt_last_error();
+  EXPECT_EQ(twin, nullptr);
   auto slices = make_slices(f.S, 12, 9);
   auto in_arena = run_stream(s, slices, f.S, true);
   dpmt_session* owned = make_session(f.model, 10, 10);

@@ -45,6 +45,13 @@ def test_curriculum_widens_to_the_protocol():
     r = dict(t, restart_at=t["total_sequences"], total_sequences=2 * t["total_sequences"])
     assert train.lr_at(r, r["restart_at"]) == pytest.approx(1e-3)
     assert train.lr_at(r, r["total_sequences"]) == pytest.approx(1e-5)
+    # a restart may start lower than the first phase's peak
+    q = dict(r, restart_lr=4e-4)
+    assert train.lr_at(q, q["restart_at"]) == pytest.approx(4e-4)
+    assert train.lr_at(q, q["total_sequences"]) == pytest.approx(1e-5)
+    # the first phase's schedule is not in a restarted config: asking for it is an error
+    with pytest.raises(ValueError, match="before the restart"):
+        train.lr_at(q, q["restart_at"] - 1)
 
 
 @pytest.mark.skipif(not ATLAS_DIR.exists(), reason=f"fetal atlas not found at {ATLAS_DIR}")
