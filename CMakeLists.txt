@@ -70,9 +70,14 @@ find_library(DPMT_NIFTI2_LIBRARY nifti2)
 find_library(DPMT_ZNZ_LIBRARY znz)
 find_package(ZLIB)
 if(DPMT_NIFTI_INCLUDE_DIR AND DPMT_NIFTI2_LIBRARY AND DPMT_ZNZ_LIBRARY AND ZLIB_FOUND)
-  target_include_directories(dpmt_cli SYSTEM PRIVATE ${DPMT_NIFTI_INCLUDE_DIR})
-  target_compile_definitions(dpmt_cli PRIVATE DPMT_HAVE_NIFTI=1 HAVE_ZLIB=1)
-  target_link_libraries(dpmt_cli PRIVATE ${DPMT_NIFTI2_LIBRARY} ${DPMT_ZNZ_LIBRARY} ZLIB::ZLIB m)
+  # The stack reader (its own checks over libnifti's header handling and zlib), shared by the
+  # CLI, its tests and the fuzzer.
+  add_library(dpmt_nifti STATIC cli/nifti_stack.cpp)
+  target_include_directories(dpmt_nifti SYSTEM PUBLIC ${DPMT_NIFTI_INCLUDE_DIR})
+  target_include_directories(dpmt_nifti PUBLIC ${CMAKE_SOURCE_DIR})
+  target_compile_definitions(dpmt_nifti PUBLIC DPMT_HAVE_NIFTI=1 HAVE_ZLIB=1)
+  target_link_libraries(dpmt_nifti PUBLIC ${DPMT_NIFTI2_LIBRARY} ${DPMT_ZNZ_LIBRARY} ZLIB::ZLIB m)
+  target_link_libraries(dpmt_cli PRIVATE dpmt_nifti)
 else()
   message(WARNING "nifti_clib (nifti2, znz) or zlib not found: `dpmt track` is built without NIfTI input "
                   "(install libnifti2-dev, libznz-dev, zlib1g-dev)")

@@ -29,7 +29,7 @@
 #define DPMT_HAVE_NIFTI 0
 #endif
 #if DPMT_HAVE_NIFTI
-#include <nifti2_io.h>
+#include "cli/nifti_stack.h"
 #endif
 
 namespace {
@@ -205,153 +205,28 @@ bool parse_options(int argc, char** argv, Options* o) {
 }
 
 // ------------------------------------------------------------------------------- stack
+#if DPMT_HAVE_NIFTI
+using dpmt::cli::Stack;
+
+Stack read_stack(const std::string& path) {
+  try {
+    return dpmt::cli::read_stack(path);
+  } catch (const dpmt::cli::StackError& e) {
+    fail(kRunError, "%s", e.message.c_str());
+  }
+}
+#else
 struct Stack {
   int64_t nx = 0, ny = 0, nz = 0;
-  std::vector<float> data;  // nx * ny * nz, a fastest (NIfTI order)
+  std::vector<float> data;
   float spacing_a = 1.f, spacing_b = 1.f, spacing_slice = 0.f;
-  std::string datatype;
+  std::string format, datatype;
   int slice_code = 0;
   int64_t slice_start = 0, slice_end = 0;
   int slice_dim = 0;
   const float* slice(int64_t k) const { return data.data() + k * nx * ny; }
 };
 
-#if DPMT_HAVE_NIFTI
-struct NiftiImage {
-  nifti_image* p = nullptr;
-  ~NiftiImage() {
-    if (p) nifti_image_free(p);
-  }
-};
-
-double unit_scale_to_mm(int xyz_units) {
-  switch (xyz_units) {
-    case NIFTI_UNITS_METER: return 1000.0;
-    case NIFTI_UNITS_MICRON: return 0.001;
-    default: return 1.0;  // NIFTI_UNITS_MM, or unknown: millimetres
-  }
-}
-
-template <typename T>
-void convert(const void* src, int64_t n, double slope, double inter, bool scale, float* dst) {
-  const T* s = static_cast<const T*>(src);
-  if (scale) {
-    for (int64_t i = 0; i < n; ++i) dst[i] = float(double(s[i]) * slope + inter);
-  } else {
-    for (int64_t i = 0; i < n; ++i) dst[i] = float(s[i]);
-  }
-}
-
-// The voxel bytes of the (single) volume, in CPU byte order. Read here rather than with
-// nifti_image_load(), because nifti_clib's loader silently replaces NaN and infinite float
-// voxels by 0 (nifti_read_buffer), which would hide bad input or fake a lost slice; docs/DESIGN.md
-// section 4 wants non-finite pixels reported, and the engine's push does so.
-std::vector<unsigned char> read_voxels(const nifti_image& h, int64_t nvox, const std::string& path) {
-  const int64_t nbytes = nvox * int64_t(h.nbyper);
-  if (!h.iname || h.nbyper < 1)
-    fail(kRunError, "cannot locate the image data of %s", path.c_str());
-  const bool gz = nifti_is_gzfile(h.iname) != 0;
-  int64_t offset = h.iname_offset;
-  if (offset < 0) {  // ANALYZE convention: data at the end of the file
-    const int64_t size = gz ? -1 : nifti_get_filesize(h.iname);
-    if (size < nbytes)
-      fail(kRunError, "cannot locate the image data of %s (bad vox_offset)", path.c_str());
-    offset = size - nbytes;
-  }
-  std::vector<unsigned char> raw(static_cast<size_t>(nbytes));
-  znzFile fp = znzopen(h.iname, "rb", gz ? 1 : 0);
-  if (znz_isnull(fp)) fail(kRunError, "cannot open the image data file %s", h.iname);
-  bool ok = znzseek(fp, znz_off_t(offset), SEEK_SET) >= 0;
-  size_t got = 0;
-  if (ok) got = znzread(raw.data(), 1, size_t(nbytes), fp);
-  znzclose(fp);
-  if (!ok || got != size_t(nbytes))
-    fail(kRunError, "cannot read the image data of %s: expected %" PRId64 " bytes from offset %" PRId64
-         ", got %zu (truncated or corrupt file?)", path.c_str(), nbytes, offset, got);
-  if (h.swapsize > 1 && h.byteorder != nifti_short_order()) nifti_swap_Nbytes(nvox, h.swapsize, raw.data());
-  return raw;
-}
-
-Stack read_stack(const std::string& path) {
-  if (!file_exists(path)) fail(kRunError, "input file %s does not exist", path.c_str());
-  if (is_directory(path)) fail(kRunError, "input %s is a directory, not a NIfTI file", path.c_str());
-  if (::access(path.c_str(), R_OK) != 0)
-    fail(kRunError, "cannot read input file %s: %s", path.c_str(), std::strerror(errno));
-  nifti_set_debug_level(0);  // the library's own messages would go to stderr; we report instead
-  if (is_nifti_file(path.c_str()) < 0)
-    fail(kRunError, "input %s is not a NIfTI file (no valid NIfTI-1/NIfTI-2 header)", path.c_str());
-  NiftiImage img;
-  img.p = nifti_image_read(path.c_str(), 0);
-  if (!img.p) fail(kRunError, "input %s is not a readable NIfTI file", path.c_str());
-  const nifti_image& h = *img.p;
-
-  const int64_t ndim = h.dim[0];
-  std::string dims;
-  for (int64_t i = 1; i <= ndim && i <= 7; ++i) {
-    dims += (i > 1 ? " x " : "");
-    dims += std::to_string(h.dim[i]);
-  }
-  const bool ok_dims = (ndim == 3) || (ndim == 4 && h.dim[4] == 1);
-  if (!ok_dims) {
-    if (ndim == 4)
-      fail(kRunError, "input %s is 4D (%s) with %" PRId64 " volumes; expected a 3D stack of slices "
-           "(a 4D image must have a single volume)", path.c_str(), dims.c_str(), h.dim[4]);
-    fail(kRunError, "input %s is %" PRId64 "D (%s); expected a 3D stack of slices (a x b x slice)",
-         path.c_str(), ndim, dims.c_str());
-  }
-  for (int i = 1; i <= 3; ++i)
-    if (h.dim[i] < 1) fail(kRunError, "input %s has a bad dimension %d (%s)", path.c_str(), i, dims.c_str());
-  if (h.dim[1] > 8192 || h.dim[2] > 8192)
-    fail(kRunError, "input %s slices are %" PRId64 " x %" PRId64 " pixels; at most 8192 x 8192 are supported",
-         path.c_str(), h.dim[1], h.dim[2]);
-
-  Stack st;
-  st.nx = h.dim[1];
-  st.ny = h.dim[2];
-  st.nz = h.dim[3];
-  st.datatype = nifti_datatype_string(h.datatype);
-  const double to_mm = unit_scale_to_mm(h.xyz_units);
-  const double da = h.pixdim[1] * to_mm, db = h.pixdim[2] * to_mm;
-  if (!(std::isfinite(da) && std::isfinite(db) && da > 0 && db > 0))
-    fail(kRunError, "input %s has a bad in-plane pixel size (%g, %g) mm", path.c_str(), da, db);
-  st.spacing_a = float(da);
-  st.spacing_b = float(db);
-  st.spacing_slice = float(std::fabs(h.pixdim[3] * to_mm));
-  st.slice_code = h.slice_code;
-  st.slice_start = h.slice_start;
-  st.slice_end = h.slice_end;
-  st.slice_dim = h.slice_dim;
-
-  switch (h.datatype) {
-    case DT_UINT8: case DT_INT8: case DT_INT16: case DT_UINT16: case DT_INT32: case DT_UINT32:
-    case DT_INT64: case DT_UINT64: case DT_FLOAT32: case DT_FLOAT64: break;
-    default:
-      fail(kRunError, "input %s has datatype %s, which cannot be read as real-valued pixels",
-           path.c_str(), st.datatype.c_str());
-  }
-  const int64_t n = st.nx * st.ny * st.nz;
-  const std::vector<unsigned char> raw = read_voxels(h, n, path);
-  st.data.resize(size_t(n));
-  const bool scale = h.scl_slope != 0.0 && std::isfinite(h.scl_slope);
-  const double slope = h.scl_slope;
-  const double inter = std::isfinite(h.scl_inter) ? h.scl_inter : 0.0;
-  float* d = st.data.data();
-  const void* s = raw.data();
-  switch (h.datatype) {
-    case DT_UINT8: convert<uint8_t>(s, n, slope, inter, scale, d); break;
-    case DT_INT8: convert<int8_t>(s, n, slope, inter, scale, d); break;
-    case DT_INT16: convert<int16_t>(s, n, slope, inter, scale, d); break;
-    case DT_UINT16: convert<uint16_t>(s, n, slope, inter, scale, d); break;
-    case DT_INT32: convert<int32_t>(s, n, slope, inter, scale, d); break;
-    case DT_UINT32: convert<uint32_t>(s, n, slope, inter, scale, d); break;
-    case DT_INT64: convert<int64_t>(s, n, slope, inter, scale, d); break;
-    case DT_UINT64: convert<uint64_t>(s, n, slope, inter, scale, d); break;
-    case DT_FLOAT32: convert<float>(s, n, slope, inter, scale, d); break;
-    case DT_FLOAT64: convert<double>(s, n, slope, inter, scale, d); break;
-  }
-  return st;
-}
-#else
 Stack read_stack(const std::string& path) {
   if (!file_exists(path)) fail(kRunError, "input file %s does not exist", path.c_str());
   fail(kRunError, "this dpmt was built without NIfTI support (libnifti2-dev, libznz-dev and zlib1g-dev "
@@ -722,6 +597,7 @@ int run(const Options& o) {
         std::to_string(stack.nz) + "],\n";
   js += "  \"pixel_spacing_mm\": [" + json_number(stack.spacing_a) + ", " + json_number(stack.spacing_b) +
         "],\n";
+  js += "  \"format\": " + json_string(stack.format) + ",\n";
   js += "  \"datatype\": " + json_string(stack.datatype) + ",\n";
   js += "  \"model_input_size\": " + std::to_string(info.input_size) + ",\n";
   js += "  \"kernels\": " + json_string(info.kernels ? info.kernels : "") + ",\n";

@@ -33,3 +33,9 @@ endif()
 # additionally checked for system calls under seccomp in dpmt_alloc_tests).
 add_test(NAME engine_imports_no_locks
   COMMAND sh -c "! nm -D --undefined-only $<TARGET_FILE:dpmt> | grep -E 'pthread_(mutex|cond|rwlock|spin)|sem_(wait|timedwait)|futex|mtx_lock'")
+
+# The NIfTI reader on its own, for the crafted-file and corpus tests (tests/python/test_nifti_reader.py).
+if(TARGET dpmt_nifti)
+  add_executable(dpmt_read_stack tools/read_stack.cpp)
+  target_link_libraries(dpmt_read_stack PRIVATE dpmt_nifti)
+endif()

@@ -1,0 +1,541 @@
+// NIfTI / ANALYZE stack reader (see nifti_stack.h). The header layouts, byte swapping and the
+// header-to-image conversion are libnifti's (nifti1.h, nifti2.h, nifti2_io.h); inflating is
+// zlib's. dpmt's own part is the rules: which values are refused, checked against which sizes,
+// before which allocation.
+#include "cli/nifti_stack.h"
+
+#include <algorithm>
+#include <cerrno>
+#include <cinttypes>
+#include <cmath>
+#include <cstdarg>
+#include <cstdio>
+#include <cstring>
+#include <memory>
+
+#include <sys/stat.h>
+#include <zlib.h>
+
+#include <nifti2_io.h>
+
+namespace dpmt::cli {
+namespace {
+
+[[noreturn]] void bad(const char* fmt, ...) __attribute__((format(printf, 1, 2)));
+[[noreturn]] void bad(const char* fmt, ...) {
+  char buf[1024];
+  va_list ap;
+  va_start(ap, fmt);
+  std::vsnprintf(buf, sizeof buf, fmt, ap);
+  va_end(ap);
+  throw StackError{buf};
+}
+
+// ------------------------------------------------------------------ byte sources
+// Raw bytes of a file or of a memory buffer.
+class Raw {
+ public:
+  virtual ~Raw() = default;
+  virtual size_t read(uint8_t* dst, size_t n) = 0;  // 0 at the end
+};
+
+class FileRaw : public Raw {
+ public:
+  FileRaw(const std::string& path, const std::string& name) : name_(name) {
+    f_ = std::fopen(path.c_str(), "rb");
+    if (!f_) bad("cannot open %s: %s", name.c_str(), std::strerror(errno));
+  }
+  ~FileRaw() override {
+    if (f_) std::fclose(f_);
+  }
+  size_t read(uint8_t* dst, size_t n) override {
+    const size_t got = std::fread(dst, 1, n, f_);
+    if (got < n && std::ferror(f_)) bad("cannot read %s: %s", name_.c_str(), std::strerror(errno));
+    return got;
+  }
+
+ private:
+  std::FILE* f_ = nullptr;
+  std::string name_;
+};
+
+class MemRaw : public Raw {
+ public:
+  MemRaw(const uint8_t* p, size_t n) : p_(p), n_(n) {}
+  size_t read(uint8_t* dst, size_t n) override {
+    const size_t k = std::min(n, n_ - pos_);
+    if (k) std::memcpy(dst, p_ + pos_, k);
+    pos_ += k;
+    return k;
+  }
+
+ private:
+  const uint8_t* p_;
+  size_t n_, pos_ = 0;
+};
+
+// The decoded byte stream: the raw bytes, or their gzip decompression (any number of
+// members, each with its CRC-32 and length checked by zlib).
+class Input {
+ public:
+  Input(Raw& raw, bool gz, std::string name) : raw_(raw), gz_(gz), name_(std::move(name)) {
+    if (gz_) {
+      std::memset(&zs_, 0, sizeof zs_);
+      if (inflateInit2(&zs_, 16 + MAX_WBITS) != Z_OK) bad("cannot start zlib for %s", name_.c_str());
+      zinit_ = true;
+    }
+  }
+  ~Input() {
+    if (zinit_) inflateEnd(&zs_);
+  }
+  Input(const Input&) = delete;
+  Input& operator=(const Input&) = delete;
+
+  // Up to n bytes; fewer only at the end of the stream.
+  size_t read(uint8_t* dst, size_t n) {
+    size_t got = 0;
+    if (!gz_) {
+      while (got < n) {
+        const size_t k = raw_.read(dst + got, n - got);
+        if (!k) break;
+        got += k;
+      }
+      consumed_ += got;
+      return got;
+    }
+    zs_.next_out = dst;
+    zs_.avail_out = uInt(std::min<size_t>(n, 1u << 30));
+    while (zs_.avail_out > 0) {
+      if (zs_.avail_in == 0 && !raw_end_) refill();
+      if (member_done_) {
+        if (zs_.avail_in == 0) break;  // the end of the last member
+        if (zs_.next_in[0] == 0) {  // zero padding after the last member (tape blocking; gzip accepts it)
+          skip_zero_padding();
+          if (zs_.avail_in == 0) break;
+        }
+        if (inflateReset(&zs_) != Z_OK) bad("cannot restart zlib for %s", name_.c_str());
+        member_done_ = false;
+      }
+      if (zs_.avail_in == 0 && raw_end_)
+        bad("%s: the gzip stream is truncated (it ends inside compressed data)", name_.c_str());
+      const int rc = inflate(&zs_, Z_NO_FLUSH);
+      if (rc == Z_STREAM_END) {
+        member_done_ = true;
+      } else if (rc == Z_BUF_ERROR) {
+        if (zs_.avail_in == 0 && raw_end_)
+          bad("%s: the gzip stream is truncated (it ends inside compressed data)", name_.c_str());
+      } else if (rc != Z_OK) {
+        bad("%s: corrupt gzip data (%s)", name_.c_str(), zs_.msg ? zs_.msg : "zlib error");
+      }
+    }
+    got = n - zs_.avail_out;
+    consumed_ += got;
+    return got;
+  }
+
+  void skip(uint64_t n) {
+    uint8_t buf[16384];
+    while (n > 0) {
+      const size_t want = size_t(std::min<uint64_t>(n, sizeof buf));
+      const size_t k = read(buf, want);
+      if (k < want) bad("%s is truncated: it ends before the image data (vox_offset)", name_.c_str());
+      n -= k;
+    }
+  }
+
+  // Reads what is left: a gzip stream is decoded to its end, which checks every member's
+  // CRC-32 and length. Bytes after the image data in a plain file are allowed (NIfTI permits
+  // them) and not read.
+  void finish() {
+    if (!gz_) return;
+    uint8_t buf[16384];
+    while (read(buf, sizeof buf) == sizeof buf) {
+    }
+  }
+
+  uint64_t consumed() const { return consumed_; }
+
+ private:
+  void refill() {
+    const size_t k = raw_.read(inbuf_, sizeof inbuf_);
+    if (k == 0) raw_end_ = true;
+    zs_.next_in = inbuf_;
+    zs_.avail_in = uInt(k);
+  }
+  void skip_zero_padding() {
+    for (;;) {
+      while (zs_.avail_in > 0 && zs_.next_in[0] == 0) ++zs_.next_in, --zs_.avail_in;
+      if (zs_.avail_in > 0) bad("%s: unexpected bytes after zero padding at the end of the gzip stream", name_.c_str());
+      if (raw_end_) return;
+      refill();
+      if (zs_.avail_in == 0) return;
+    }
+  }
+
+  Raw& raw_;
+  bool gz_;
+  std::string name_;
+  z_stream zs_;
+  bool zinit_ = false, raw_end_ = false, member_done_ = false;
+  uint8_t inbuf_[65536];
+  uint64_t consumed_ = 0;
+};
+
+// ------------------------------------------------------------------ header
+// The fields dpmt uses, from either header version, in CPU byte order.
+struct Header {
+  int version = 1;     // 1 or 2 (ANALYZE reads as version 1 without magic)
+  bool analyze = false;
+  bool one_file = true;  // n+1 / n+2: data in the same file
+  bool swapped = false;  // stored in the other byte order (header and voxels)
+  size_t header_bytes = 348;
+  int64_t dim[8] = {};
+  double pixdim[8] = {};
+  int datatype = 0, bitpix = 0;
+  double vox_offset = 0;
+  double scl_slope = 0, scl_inter = 0;
+  int xyzt_units = 0, slice_code = 0, dim_info = 0;
+  int64_t slice_start = 0, slice_end = 0;
+  nifti_1_header h1;
+  nifti_2_header h2;
+};
+
+int32_t swap32(int32_t v) {
+  uint32_t u = uint32_t(v);
+  u = (u >> 24) | ((u >> 8) & 0xff00u) | ((u << 8) & 0xff0000u) | (u << 24);
+  return int32_t(u);
+}
+
+Header read_header(Input& in, const std::string& name) {
+  Header h;
+  uint8_t first[4];
+  if (in.read(first, 4) < 4) bad("%s is not a NIfTI file (%" PRIu64 " bytes; a header has 348)", name.c_str(), in.consumed());
+  int32_t size;
+  std::memcpy(&size, first, 4);
+  bool swap = false;
+  if (size != 348 && size != 540 && (swap32(size) == 348 || swap32(size) == 540)) {
+    swap = true;
+    size = swap32(size);
+  }
+  h.swapped = swap;
+  if (size != 348 && size != 540)
+    bad("%s is not a NIfTI or ANALYZE file (its first 4 bytes are not sizeof_hdr 348 or 540)", name.c_str());
+  h.header_bytes = size_t(size);
+  uint8_t bytes[540];
+  std::memcpy(bytes, first, 4);
+  if (in.read(bytes + 4, h.header_bytes - 4) < h.header_bytes - 4)
+    bad("%s is truncated inside its %zu-byte header", name.c_str(), h.header_bytes);
+  if (size == 348) {
+    std::memcpy(&h.h1, bytes, sizeof h.h1);
+    if (swap) nifti_swap_as_nifti1(&h.h1);
+    const nifti_1_header& r = h.h1;
+    const int magic = NIFTI_VERSION(r);
+    if (magic == 0) {
+      h.analyze = true;
+      h.one_file = false;
+    } else if (magic != 1) {
+      bad("%s has the NIfTI magic '%.3s', which is not NIfTI-1 (sizeof_hdr 348)", name.c_str(), r.magic);
+    } else {
+      h.one_file = NIFTI_ONEFILE(r);
+    }
+    for (int i = 0; i < 8; ++i) h.dim[i] = r.dim[i], h.pixdim[i] = r.pixdim[i];
+    h.datatype = r.datatype;
+    h.bitpix = r.bitpix;
+    h.vox_offset = r.vox_offset;
+    h.scl_slope = h.analyze ? 0.0 : r.scl_slope;  // ANALYZE has no scaling fields there
+    h.scl_inter = h.analyze ? 0.0 : r.scl_inter;
+    h.xyzt_units = h.analyze ? NIFTI_UNITS_MM : r.xyzt_units;
+    h.slice_code = h.analyze ? 0 : r.slice_code;
+    h.slice_start = h.analyze ? 0 : r.slice_start;
+    h.slice_end = h.analyze ? 0 : r.slice_end;
+    h.dim_info = h.analyze ? 0 : r.dim_info;
+  } else {
+    std::memcpy(&h.h2, bytes, sizeof h.h2);
+    if (swap) nifti_swap_as_nifti2(&h.h2);
+    const nifti_2_header& r = h.h2;
+    static const char kTail[4] = {'\r', '\n', '\032', '\n'};
+    if (!(r.magic[0] == 'n' && (r.magic[1] == '+' || r.magic[1] == 'i') && r.magic[2] == '2' && r.magic[3] == 0 &&
+          std::memcmp(r.magic + 4, kTail, 4) == 0))
+      bad("%s has sizeof_hdr 540 but not the NIfTI-2 magic", name.c_str());
+    h.version = 2;
+    h.one_file = r.magic[1] == '+';
+    for (int i = 0; i < 8; ++i) h.dim[i] = r.dim[i], h.pixdim[i] = r.pixdim[i];
+    h.datatype = r.datatype;
+    h.bitpix = r.bitpix;
+    h.vox_offset = double(r.vox_offset);
+    h.scl_slope = r.scl_slope;
+    h.scl_inter = r.scl_inter;
+    h.xyzt_units = r.xyzt_units;
+    h.slice_code = r.slice_code;
+    h.slice_start = r.slice_start;
+    h.slice_end = r.slice_end;
+    h.dim_info = r.dim_info;
+  }
+  return h;
+}
+
+int datatype_bits(int dt) {
+  switch (dt) {
+    case DT_UINT8: case DT_INT8: return 8;
+    case DT_INT16: case DT_UINT16: return 16;
+    case DT_INT32: case DT_UINT32: case DT_FLOAT32: return 32;
+    case DT_INT64: case DT_UINT64: case DT_FLOAT64: return 64;
+    default: return 0;
+  }
+}
+
+double unit_scale_to_mm(int space_units) {
+  switch (space_units) {
+    case NIFTI_UNITS_METER: return 1000.0;
+    case NIFTI_UNITS_MICRON: return 0.001;
+    default: return 1.0;  // NIFTI_UNITS_MM, or 0 (unknown): millimetres
+  }
+}
+
+struct Geometry {
+  int64_t nx, ny, nz;
+  uint64_t voxel_bytes;
+  uint64_t data_offset;
+};
+
+// The rules. Everything here is checked before any allocation that the header sizes.
+Geometry check_header(const Header& h, const std::string& name) {
+  const int64_t nd = h.dim[0];
+  if (nd < 1 || nd > 7)
+    bad("%s: dim[0] = %" PRId64 " is not a number of dimensions (1..7); the header is corrupt", name.c_str(), nd);
+  std::string dims;
+  for (int64_t i = 1; i <= nd; ++i) dims += (i > 1 ? " x " : "") + std::to_string(h.dim[i]);
+  for (int64_t i = 1; i <= nd; ++i)
+    if (h.dim[i] < 1) bad("%s: dim[%" PRId64 "] = %" PRId64 " (dimensions %s); every dimension must be at least 1",
+                          name.c_str(), i, h.dim[i], dims.c_str());
+  if (nd < 3) bad("%s is %" PRId64 "D (%s); expected a 3D stack of slices (a x b x slice)", name.c_str(), nd, dims.c_str());
+  for (int64_t i = 4; i <= nd; ++i)
+    if (h.dim[i] != 1) {
+      if (i == 4)
+        bad("%s is 4D (%s) with %" PRId64 " volumes; expected a 3D stack of slices (a 4D image must have "
+            "a single volume)", name.c_str(), dims.c_str(), h.dim[4]);
+      bad("%s is %" PRId64 "D (%s); expected a 3D stack of slices (a x b x slice)", name.c_str(), nd, dims.c_str());
+    }
+  const int64_t nx = h.dim[1], ny = h.dim[2], nz = h.dim[3];
+  if (nx > StackLimits::kMaxInPlane || ny > StackLimits::kMaxInPlane)
+    bad("%s: slices are %" PRId64 " x %" PRId64 " pixels; at most %" PRId64 " x %" PRId64 " are supported",
+        name.c_str(), nx, ny, StackLimits::kMaxInPlane, StackLimits::kMaxInPlane);
+  if (nz > StackLimits::kMaxSlices)
+    bad("%s has %" PRId64 " slices; at most %" PRId64 " are supported", name.c_str(), nz, StackLimits::kMaxSlices);
+  const int bits = datatype_bits(h.datatype);
+  if (!bits)
+    bad("%s has datatype %d (%s), which cannot be read as real-valued pixels (supported: integers of 8-64 "
+        "bits, FLOAT32, FLOAT64)", name.c_str(), h.datatype, nifti_datatype_string(h.datatype));
+  if (h.bitpix != bits)
+    bad("%s: bitpix %d does not match datatype %s (%d bits); the header is corrupt", name.c_str(), h.bitpix,
+        nifti_datatype_string(h.datatype), bits);
+  // Sizes fit: nx, ny <= 2^13, nz <= 2^16, 8 bytes: at most 2^45.
+  const uint64_t voxel_bytes = uint64_t(nx) * uint64_t(ny) * uint64_t(nz) * uint64_t(bits / 8);
+  if (voxel_bytes > StackLimits::kMaxVoxelBytes)
+    bad("%s: %s voxels of %d bits are %.1f GiB; at most %.0f GiB are supported", name.c_str(), dims.c_str(), bits,
+        double(voxel_bytes) / double(1 << 30), double(StackLimits::kMaxVoxelBytes) / double(1 << 30));
+  const int space = h.xyzt_units & 0x07;
+  if (space != 0 && space != NIFTI_UNITS_METER && space != NIFTI_UNITS_MM && space != NIFTI_UNITS_MICRON)
+    bad("%s: xyzt_units %d names no spatial unit (m, mm or um)", name.c_str(), h.xyzt_units);
+  const double to_mm = unit_scale_to_mm(space);
+  for (int i = 1; i <= 2; ++i) {
+    const double d = h.pixdim[i] * to_mm;
+    if (!(std::isfinite(h.pixdim[i]) && h.pixdim[i] > 0 && d >= 1e-3 && d < 1000))
+      bad("%s: pixdim[%d] = %g (%g mm) is not a pixel size in [0.001, 1000) mm; the header is corrupt",
+          name.c_str(), i, h.pixdim[i], d);
+  }
+  if (!std::isfinite(h.pixdim[3]))
+    bad("%s: pixdim[3] (the slice spacing) is %g; the header is corrupt", name.c_str(), h.pixdim[3]);
+  if (!std::isfinite(h.scl_slope))
+    bad("%s: scl_slope is %g; a scale factor must be finite (0 means none)", name.c_str(), h.scl_slope);
+  if (h.scl_slope != 0 && !std::isfinite(h.scl_inter))
+    bad("%s: scl_inter is %g; a scale offset must be finite", name.c_str(), h.scl_inter);
+  if (!(std::isfinite(h.vox_offset) && h.vox_offset >= 0 && h.vox_offset == std::floor(h.vox_offset) &&
+        h.vox_offset < 1e15))
+    bad("%s: vox_offset %g is not a byte offset", name.c_str(), h.vox_offset);
+  const uint64_t off = uint64_t(h.vox_offset);
+  if (h.one_file && off < h.header_bytes + 4)
+    bad("%s: vox_offset %" PRIu64 " lies inside the header (a single-file NIfTI-%d image starts at %zu or later)",
+        name.c_str(), off, h.version, h.header_bytes + 4);
+  return Geometry{nx, ny, nz, voxel_bytes, off};
+}
+
+// libnifti's own reading of the same header must agree with the raw fields: any repair it
+// would make is an error here, never a silent change.
+void compare_with_libnifti(const Header& h, const std::string& name) {
+  nifti_image* nim = h.version == 2 ? nifti_convert_n2hdr2nim(h.h2, nullptr) : nifti_convert_n1hdr2nim(h.h1, nullptr);
+  if (!nim) bad("%s: libnifti cannot interpret the header", name.c_str());
+  std::unique_ptr<nifti_image, void (*)(nifti_image*)> guard(nim, nifti_image_free);
+  for (int i = 0; i <= 3; ++i)
+    if (nim->dim[i] != h.dim[i])
+      bad("%s: libnifti reads dim[%d] as %" PRId64 " where the header has %" PRId64 "; refusing the repaired value",
+          name.c_str(), i, int64_t(nim->dim[i]), h.dim[i]);
+  for (int i = 1; i <= 3; ++i)
+    if (double(nim->pixdim[i]) != double(float(h.pixdim[i])) && double(nim->pixdim[i]) != h.pixdim[i])
+      bad("%s: libnifti reads pixdim[%d] as %g where the header has %g; refusing the repaired value", name.c_str(), i,
+          double(nim->pixdim[i]), h.pixdim[i]);
+  if (nim->datatype != h.datatype)
+    bad("%s: libnifti reads datatype %d where the header has %d", name.c_str(), nim->datatype, h.datatype);
+  if (h.one_file && double(nim->iname_offset) != h.vox_offset)
+    bad("%s: libnifti reads vox_offset as %" PRId64 " where the header has %g; refusing the repaired value",
+        name.c_str(), int64_t(nim->iname_offset), h.vox_offset);
+}
+
+template <typename T>
+void convert(const uint8_t* src, int64_t n, bool swap, const Header& h, float* dst, const std::string& name) {
+  const bool scale = h.scl_slope != 0.0;
+  for (int64_t i = 0; i < n; ++i) {
+    T v;
+    std::memcpy(&v, src + size_t(i) * sizeof(T), sizeof(T));
+    if (swap && sizeof(T) > 1) {
+      uint8_t b[sizeof(T)];
+      std::memcpy(b, &v, sizeof(T));
+      std::reverse(b, b + sizeof(T));
+      std::memcpy(&v, b, sizeof(T));
+    }
+    const double x = double(v);
+    const double y = scale ? x * h.scl_slope + h.scl_inter : x;
+    // (float(y) of a finite y beyond float's range would be undefined: checked first)
+    if (std::isfinite(x) && !(std::fabs(y) <= 3.4028234663852886e38))
+      bad("%s: voxel %" PRId64 " (stored value %g) scaled by scl_slope %g and scl_inter %g is %g, beyond the range "
+          "of float", name.c_str(), i, x, h.scl_slope, h.scl_inter, y);
+    dst[i] = float(y);  // in range, or a non-finite stored value (left for the engine to report)
+  }
+}
+
+Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
+                const std::string& header_path, bool from_file) {
+  Input in(raw, gz, name);
+  Header h = read_header(in, name);
+  const Geometry g = check_header(h, name);
+  compare_with_libnifti(h, name);
+
+  std::unique_ptr<Raw> img_raw;
+  std::unique_ptr<Input> img_in;
+  Input* data = &in;
+  uint64_t data_raw_size = raw_size;
+  bool data_gz = gz;
+  std::string data_name = name;
+  if (!h.one_file) {
+    if (!from_file) bad("%s: a two-file (.hdr/.img) image cannot be read from memory", name.c_str());
+    // The .img beside the .hdr: X.hdr -> X.img, X.hdr.gz -> X.img.gz (or X.img).
+    std::string base = header_path;
+    std::string suffix;
+    for (const char* s : {".hdr.gz", ".HDR.gz", ".hdr", ".HDR"}) {
+      const size_t n = std::strlen(s);
+      if (base.size() > n && base.compare(base.size() - n, n, s) == 0) {
+        suffix = s;
+        base.resize(base.size() - n);
+        break;
+      }
+    }
+    if (suffix.empty())
+      bad("%s: a two-file image (%s) must be named by its .hdr file", name.c_str(),
+          h.analyze ? "ANALYZE 7.5" : "NIfTI 'ni' magic");
+    std::string img;
+    struct stat sb;
+    for (const char* s : {".img", ".img.gz", ".IMG"}) {
+      if (::stat((base + s).c_str(), &sb) == 0 && S_ISREG(sb.st_mode)) {
+        img = base + s;
+        break;
+      }
+    }
+    if (img.empty()) bad("%s: the image data file %s.img is missing", name.c_str(), base.c_str());
+    data_raw_size = uint64_t(sb.st_size);
+    img_raw = std::make_unique<FileRaw>(img, img);
+    uint8_t magic[2] = {0, 0};
+    {
+      FileRaw probe(img, img);
+      probe.read(magic, 2);
+    }
+    data_gz = magic[0] == 0x1f && magic[1] == 0x8b;
+    data_name = img;
+    img_in = std::make_unique<Input>(*img_raw, data_gz, img);
+    data = img_in.get();
+  }
+  // Before allocating: a plain file must hold the voxels; a gzip stream expands at most about
+  // 1032:1 (deflate's limit), so a small file cannot claim gigabytes.
+  const uint64_t start = g.data_offset;
+  const uint64_t need = start + g.voxel_bytes;
+  if (!data_gz && need > data_raw_size)
+    bad("%s is truncated: the header declares %" PRIu64 " bytes of voxels from offset %" PRIu64 ", the file has %" PRIu64
+        " bytes", data_name.c_str(), g.voxel_bytes, start, data_raw_size);
+  if (data_gz && need > data_raw_size * 1040 + 4096)
+    bad("%s is truncated: the header declares %" PRIu64 " bytes of voxels, more than a %" PRIu64
+        "-byte gzip file can hold", data_name.c_str(), g.voxel_bytes, data_raw_size);
+  data->skip(start - data->consumed());
+
+  // The voxels, read in pieces so that a stream that ends early is found before the whole
+  // declared size is allocated.
+  std::vector<uint8_t> bytes;
+  const size_t kPiece = size_t(64) << 20;
+  while (bytes.size() < g.voxel_bytes) {
+    const size_t want = size_t(std::min<uint64_t>(kPiece, g.voxel_bytes - bytes.size()));
+    const size_t at = bytes.size();
+    bytes.resize(at + want);
+    const size_t got = data->read(bytes.data() + at, want);
+    if (got < want)
+      bad("%s is truncated: %" PRIu64 " bytes of voxels expected from offset %" PRIu64 ", %zu found", data_name.c_str(),
+          g.voxel_bytes, start, at + got);
+  }
+  data->finish();
+  if (data != &in) in.finish();
+
+  Stack st;
+  st.nx = g.nx;
+  st.ny = g.ny;
+  st.nz = g.nz;
+  st.format = h.analyze ? "ANALYZE 7.5" : h.version == 2 ? "NIfTI-2" : "NIfTI-1";
+  st.datatype = nifti_datatype_string(h.datatype);
+  const double to_mm = unit_scale_to_mm(h.xyzt_units & 0x07);
+  st.spacing_a = float(h.pixdim[1] * to_mm);
+  st.spacing_b = float(h.pixdim[2] * to_mm);
+  st.spacing_slice = float(std::fabs(h.pixdim[3] * to_mm));
+  st.slice_code = h.slice_code;
+  st.slice_start = h.slice_start;
+  st.slice_end = h.slice_end;
+  st.slice_dim = (h.dim_info >> 4) & 3;
+  const int64_t n = g.nx * g.ny * g.nz;
+  st.data.resize(size_t(n));
+  // Voxels are in the header's byte order: swapped when sizeof_hdr was.
+  const bool swapped = h.swapped;
+  const uint8_t* s = bytes.data();
+  float* d = st.data.data();
+  switch (h.datatype) {
+    case DT_UINT8: convert<uint8_t>(s, n, swapped, h, d, name); break;
+    case DT_INT8: convert<int8_t>(s, n, swapped, h, d, name); break;
+    case DT_INT16: convert<int16_t>(s, n, swapped, h, d, name); break;
+    case DT_UINT16: convert<uint16_t>(s, n, swapped, h, d, name); break;
+    case DT_INT32: convert<int32_t>(s, n, swapped, h, d, name); break;
+    case DT_UINT32: convert<uint32_t>(s, n, swapped, h, d, name); break;
+    case DT_INT64: convert<int64_t>(s, n, swapped, h, d, name); break;
+    case DT_UINT64: convert<uint64_t>(s, n, swapped, h, d, name); break;
+    case DT_FLOAT32: convert<float>(s, n, swapped, h, d, name); break;
+    case DT_FLOAT64: convert<double>(s, n, swapped, h, d, name); break;
+  }
+  return st;
+}
+
+}  // namespace
+
+Stack read_stack(const std::string& path) {
+  struct stat sb;
+  if (::stat(path.c_str(), &sb) != 0) bad("input file %s does not exist", path.c_str());
+  if (S_ISDIR(sb.st_mode)) bad("input %s is a directory, not a NIfTI file", path.c_str());
+  if (!S_ISREG(sb.st_mode)) bad("input %s is not a regular file", path.c_str());
+  uint8_t magic[2] = {0, 0};
+  {
+    FileRaw probe(path, path);
+    probe.read(magic, 2);
+  }
+  FileRaw raw(path, path);
+  return read_from(raw, magic[0] == 0x1f && magic[1] == 0x8b, uint64_t(sb.st_size), path, path, true);
+}
+
+Stack read_stack_memory(const uint8_t* data, size_t size, const std::string& name) {
+  MemRaw raw(data, size);
+  const bool gz = size >= 2 && data[0] == 0x1f && data[1] == 0x8b;
+  return read_from(raw, gz, uint64_t(size), name, name, false);
+}
+
+}  // namespace dpmt::cli
