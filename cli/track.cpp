@@ -20,6 +20,10 @@
 #include <string>
 #include <vector>
 
+#include <csignal>
+#include <memory>
+#include <utility>
+
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -48,7 +52,10 @@ const char* const kUsage =
     "  --input PATH        NIfTI stack (.nii or .nii.gz), 3D (or 4D with one volume); slices on\n"
     "                      the third axis; pixel size from the header (resampled to the\n"
     "                      model's canvas when it differs, with a box prefilter)\n"
-    "  --output PATH       poses CSV (written atomically)\n"
+    "  --output PATH       poses CSV. Outputs are written under temporary names and renamed into\n"
+    "                      place only when all are complete (all replaced, or none); a path that\n"
+    "                      names an input, a directory, a symbolic link, a device or a read-only\n"
+    "                      file is refused\n"
     "  --mask PATH         the stack's brain mask (NIfTI, same grid; voxels > 0.5 = brain). Required\n"
     "                      by models trained with slice_mask centring (each slice is centred\n"
     "                      on its own mask and zeroed outside it; an empty mask is a lost\n"
@@ -65,9 +72,9 @@ const char* const kUsage =
     "                                     order (separated by spaces, commas or newlines; '#'\n"
     "                                     starts a comment); each index at most once; a subset\n"
     "                                     of the slices is allowed\n"
-    "  --window W          slices kept in the tracking window (default 10)\n"
-    "  --horizon M         predictions per slice (default 10; 0 = estimates only)\n"
-    "  --threads N         worker threads for one push (default 1)\n"
+    "  --window W          slices kept in the tracking window, 1..4096 (default 10)\n"
+    "  --horizon M         predictions per slice, 0..1024 (default 10; 0 = estimates only)\n"
+    "  --threads N         worker threads for one push, 1..64 (default 1)\n"
     "  --precision P       fp32 (default) or bf16 (needs AVX512-BF16)\n"
     "  --summary PATH      write the run summary (JSON) to PATH instead of standard output\n"
     "  --quiet             no progress or notes on standard error\n"
@@ -178,11 +185,11 @@ bool parse_options(int argc, char** argv, Options* o) {
       if (value.empty()) fail(kUsageError, "--order needs a value");
       o->order = value;
     } else if (name == "--window") {
-      o->window = parse_count(name, value, 1, 100000);
+      o->window = parse_count(name, value, 1, DPMT_MAX_WINDOW);
     } else if (name == "--horizon") {
-      o->horizon = parse_count(name, value, 0, 100000);
+      o->horizon = parse_count(name, value, 0, DPMT_MAX_HORIZON);
     } else if (name == "--threads") {
-      o->threads = parse_count(name, value, 1, 1024);
+      o->threads = parse_count(name, value, 1, DPMT_MAX_THREADS);
     } else if (name == "--precision") {
       if (value == "fp32") o->precision = DPMT_PRECISION_FP32;
       else if (value == "bf16") o->precision = DPMT_PRECISION_BF16;
@@ -364,37 +371,187 @@ std::vector<int> acquisition_order(const Options& o, const Stack& s, std::string
 }
 
 // ------------------------------------------------------------------------------- output
-// A file written under a temporary name and renamed into place by commit(); removed otherwise.
-class AtomicFile {
+// The outputs of a run (the CSV and, with --summary, the JSON) are written under temporary
+// names beside their targets, all of them flushed, synced and checked, and only then renamed
+// into place; when a rename fails, the targets already replaced are restored from hard-link
+// backups. So a run replaces all of its outputs or none. Temporary files are removed on every
+// exit the process controls: errors (destructors) and SIGINT, SIGTERM, SIGHUP, SIGQUIT (the
+// signal handler unlinks them, then the signal takes its default course).
+
+// Registry of live temporary files for the signal handler (fixed storage: async-signal-safe).
+constexpr int kMaxTemps = 4;
+char g_temp_paths[kMaxTemps][4096];
+volatile sig_atomic_t g_temp_live[kMaxTemps];
+
+extern "C" void remove_temps_and_reraise(int sig) {
+  for (int i = 0; i < kMaxTemps; ++i)
+    if (g_temp_live[i]) ::unlink(g_temp_paths[i]);
+  ::signal(sig, SIG_DFL);
+  ::raise(sig);
+}
+
+void install_temp_cleanup() {
+  static bool done = false;
+  if (done) return;
+  done = true;
+  for (int sig : {SIGINT, SIGTERM, SIGHUP, SIGQUIT}) {
+    struct sigaction sa {};
+    sa.sa_handler = remove_temps_and_reraise;
+    sigemptyset(&sa.sa_mask);
+    struct sigaction old {};
+    ::sigaction(sig, nullptr, &old);
+    if (old.sa_handler != SIG_IGN) ::sigaction(sig, &sa, nullptr);  // keep an inherited "ignore"
+  }
+}
+
+struct FileId {
+  dev_t dev = 0;
+  ino_t ino = 0;
+  bool exists = false;
+};
+
+FileId file_id(const std::string& path) {
+  struct stat sb;
+  FileId id;
+  if (::stat(path.c_str(), &sb) == 0) id = FileId{sb.st_dev, sb.st_ino, true};
+  return id;
+}
+
+// `path` with its directory resolved (the file itself need not exist): two spellings of one
+// output path compare equal.
+std::string canonical_output(const std::string& path) {
+  const size_t slash = path.find_last_of('/');
+  const std::string dir = slash == std::string::npos ? "." : (slash == 0 ? "/" : path.substr(0, slash));
+  const std::string base = slash == std::string::npos ? path : path.substr(slash + 1);
+  char* real = ::realpath(dir.c_str(), nullptr);
+  if (!real) fail(kRunError, "cannot write %s: directory %s: %s", path.c_str(), dir.c_str(), std::strerror(errno));
+  std::string out = std::string(real) + "/" + base;
+  std::free(real);
+  return out;
+}
+
+// Refuses an output path that would replace something it must not: an input (same device and
+// inode), a directory, a symbolic link, a device, FIFO or socket, or a read-only file.
+void check_output(const std::string& what, const std::string& path,
+                  const std::vector<std::pair<std::string, std::string>>& inputs) {
+  if (path.empty()) fail(kUsageError, "%s needs a path", what.c_str());
+  if (path.back() == '/') fail(kRunError, "%s %s names a directory", what.c_str(), path.c_str());
+  struct stat lsb;
+  if (::lstat(path.c_str(), &lsb) == 0) {
+    if (S_ISLNK(lsb.st_mode))
+      fail(kRunError, "%s %s is a symbolic link; refusing to replace it (name the file it points to)",
+           what.c_str(), path.c_str());
+    if (S_ISDIR(lsb.st_mode)) fail(kRunError, "%s %s is a directory", what.c_str(), path.c_str());
+    if (!S_ISREG(lsb.st_mode))
+      fail(kRunError, "%s %s is not a regular file (a device, FIFO or socket); refusing to replace it",
+           what.c_str(), path.c_str());
+    if (::access(path.c_str(), W_OK) != 0 || (lsb.st_mode & (S_IWUSR | S_IWGRP | S_IWOTH)) == 0)
+      fail(kRunError, "%s %s is read-only; refusing to replace it", what.c_str(), path.c_str());
+    for (const auto& in : inputs) {
+      const FileId id = file_id(in.second);
+      if (id.exists && id.dev == lsb.st_dev && id.ino == lsb.st_ino)
+        fail(kUsageError, "%s %s is the same file as the %s %s; refusing to overwrite an input", what.c_str(),
+             path.c_str(), in.first.c_str(), in.second.c_str());
+    }
+  }
+}
+
+class OutputFile {
  public:
-  explicit AtomicFile(const std::string& path) : path_(path) {
-    if (is_directory(path)) fail(kRunError, "output %s is a directory", path.c_str());
-    tmp_ = path + ".tmp." + std::to_string(::getpid());
-    f_ = std::fopen(tmp_.c_str(), "wb");
-    if (!f_) fail(kRunError, "cannot write %s: %s", path.c_str(), std::strerror(errno));
+  explicit OutputFile(const std::string& path) : path_(path) {
+    install_temp_cleanup();
+    for (slot_ = 0; slot_ < kMaxTemps && g_temp_live[slot_]; ++slot_) {
+    }
+    if (slot_ == kMaxTemps) fail(kRunError, "too many output files");
+    std::string tmpl = path + ".tmp.XXXXXX";
+    if (tmpl.size() >= sizeof g_temp_paths[0]) fail(kRunError, "output path %s is too long", path.c_str());
+    std::memcpy(g_temp_paths[slot_], tmpl.c_str(), tmpl.size() + 1);
+    const int fd = ::mkstemp(g_temp_paths[slot_]);  // O_EXCL: never follows or reuses a name
+    if (fd < 0) fail(kRunError, "cannot write %s: %s", path.c_str(), std::strerror(errno));
+    g_temp_live[slot_] = 1;
+    tmp_ = g_temp_paths[slot_];
+    ::fchmod(fd, mode_for_new_file());
+    f_ = ::fdopen(fd, "wb");
+    if (!f_) {
+      ::close(fd);
+      discard();
+      fail(kRunError, "cannot write %s: %s", path.c_str(), std::strerror(errno));
+    }
   }
-  ~AtomicFile() {
+  ~OutputFile() {
     if (f_) std::fclose(f_);
-    if (!committed_) std::remove(tmp_.c_str());
+    discard();
   }
-  AtomicFile(const AtomicFile&) = delete;
-  AtomicFile& operator=(const AtomicFile&) = delete;
+  OutputFile(const OutputFile&) = delete;
+  OutputFile& operator=(const OutputFile&) = delete;
   FILE* file() { return f_; }
-  void commit() {
-    const bool bad = std::ferror(f_) != 0;
-    const int rc = std::fclose(f_);
+  const std::string& path() const { return path_; }
+  const std::string& temp() const { return tmp_; }
+
+  // Flushes, syncs and closes the temporary file; an error names the target.
+  void finish() {
+    bool bad = std::fflush(f_) != 0 || std::ferror(f_) != 0;
+    const int err = errno;
+    bad = ::fsync(::fileno(f_)) != 0 || bad;
+    bad = std::fclose(f_) != 0 || bad;
     f_ = nullptr;
-    if (bad || rc != 0) fail(kRunError, "cannot write %s (disk full?)", path_.c_str());
-    if (std::rename(tmp_.c_str(), path_.c_str()) != 0)
-      fail(kRunError, "cannot rename %s to %s: %s", tmp_.c_str(), path_.c_str(), std::strerror(errno));
-    committed_ = true;
+    if (bad) fail(kRunError, "cannot write %s: %s", path_.c_str(), std::strerror(err ? err : EIO));
+  }
+  // After a successful rename the temporary name is gone.
+  void renamed() {
+    g_temp_live[slot_] = 0;
+    tmp_.clear();
   }
 
  private:
+  static mode_t mode_for_new_file() {
+    const mode_t mask = ::umask(0);
+    ::umask(mask);
+    return 0666 & ~mask;
+  }
+  void discard() {
+    if (!tmp_.empty()) ::unlink(tmp_.c_str());
+    tmp_.clear();
+    if (slot_ < kMaxTemps) g_temp_live[slot_] = 0;
+  }
+
   std::string path_, tmp_;
   FILE* f_ = nullptr;
-  bool committed_ = false;
+  int slot_ = kMaxTemps;
 };
+
+// All outputs into place, or none.
+void commit_all(const std::vector<OutputFile*>& files) {
+  for (OutputFile* f : files) f->finish();
+  struct Done {
+    std::string path, backup;
+  };
+  std::vector<Done> done;
+  auto roll_back = [&] {
+    for (auto it = done.rbegin(); it != done.rend(); ++it) {
+      if (!it->backup.empty()) ::rename(it->backup.c_str(), it->path.c_str());
+      else ::unlink(it->path.c_str());
+    }
+  };
+  for (OutputFile* f : files) {
+    std::string backup;
+    if (file_exists(f->path()) && files.size() > 1) {  // keep the old file until every rename succeeded
+      backup = f->path() + ".bak." + std::to_string(::getpid());
+      ::unlink(backup.c_str());
+      if (::link(f->path().c_str(), backup.c_str()) != 0) backup.clear();
+    }
+    if (std::rename(f->temp().c_str(), f->path().c_str()) != 0) {
+      const int err = errno;
+      if (!backup.empty()) ::unlink(backup.c_str());
+      roll_back();
+      fail(kRunError, "cannot replace %s: %s (no output was changed)", f->path().c_str(), std::strerror(err));
+    }
+    f->renamed();
+    done.push_back({f->path(), backup});
+  }
+  for (const auto& d : done)
+    if (!d.backup.empty()) ::unlink(d.backup.c_str());
+}
 
 std::string json_string(const std::string& s) {
   std::string out = "\"";
@@ -471,10 +628,37 @@ bool all_zero(const float* p, int64_t n) {
   return true;
 }
 
+// The inputs a run reads (an output must not be any of them): for a .hdr, its .img too.
+std::vector<std::pair<std::string, std::string>> run_inputs(const Options& o) {
+  std::vector<std::pair<std::string, std::string>> in = {{"--model", o.model}, {"--input", o.input}};
+  if (!o.mask.empty()) in.push_back({"--mask", o.mask});
+  if (!o.order.empty() && file_exists(o.order)) in.push_back({"--order file", o.order});
+  const size_t n = in.size();
+  for (size_t i = 0; i < n; ++i) {
+    for (const char* hdr : {".hdr", ".hdr.gz"}) {
+      const std::string& p = in[i].second;
+      const size_t k = std::strlen(hdr);
+      if (p.size() > k && p.compare(p.size() - k, k, hdr) == 0)
+        for (const char* img : {".img", ".img.gz"}) in.push_back({in[i].first + " image", p.substr(0, p.size() - k) + img});
+    }
+  }
+  return in;
+}
+
 int run(const Options& o) {
   using clock = std::chrono::steady_clock;
   // Fail early on what can be checked without work.
   if (!file_exists(o.input)) fail(kRunError, "input file %s does not exist", o.input.c_str());
+  const auto inputs = run_inputs(o);
+  check_output("--output", o.output, inputs);
+  if (!o.summary.empty()) {
+    check_output("--summary", o.summary, inputs);
+    const FileId a = file_id(o.output), b = file_id(o.summary);
+    if (canonical_output(o.output) == canonical_output(o.summary) ||
+        (a.exists && b.exists && a.dev == b.dev && a.ino == b.ino))
+      fail(kUsageError, "--summary and --output name the same file (%s); give two different paths",
+           o.summary.c_str());
+  }
 
   ModelHandle model;
   dpmt_status st = dpmt_model_load_file(o.model.c_str(), &model.m);
@@ -517,7 +701,9 @@ int run(const Options& o) {
     fail(kUsageError, "cannot create a session with --window %d, --horizon %d: %s", o.window, o.horizon,
          engine_error(st).c_str());
 
-  AtomicFile csv(o.output);  // opened now so that an unwritable output fails before the work
+  OutputFile csv(o.output);  // opened now so that an unwritable output fails before the work
+  std::unique_ptr<OutputFile> summary;
+  if (!o.summary.empty()) summary = std::make_unique<OutputFile>(o.summary);
 
   std::vector<float> newest(size_t(T) * DPMT_POSE_SIZE);
   std::vector<float> predictions(size_t(T) * size_t(m) * DPMT_POSE_SIZE);
@@ -621,13 +807,11 @@ int run(const Options& o) {
   js += "  \"advance_latency_ms\": " + latency_json(la) + "\n";
   js += "}\n";
 
-  if (!o.summary.empty()) {
-    AtomicFile sf(o.summary);
-    std::fputs(js.c_str(), sf.file());
-    csv.commit();
-    sf.commit();
+  if (summary) {
+    std::fputs(js.c_str(), summary->file());
+    commit_all({&csv, summary.get()});
   } else {
-    csv.commit();
+    commit_all({&csv});
     std::fputs(js.c_str(), stdout);
     std::fflush(stdout);
   }
