@@ -12,10 +12,25 @@ option(DPMT_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer
 option(DPMT_TSAN "Build with ThreadSanitizer" OFF)
 option(DPMT_BUILD_BENCH "Build the Google Benchmark harness" ON)
 option(DPMT_BUILD_TESTS "Build the GoogleTest suite" ON)
+option(DPMT_FUZZ "Build the libFuzzer targets in fuzz/ (clang; ASan + UBSan); see scripts/fuzz.sh" OFF)
 
-if(DPMT_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
-  add_link_options(-fsanitize=address,undefined)
+# The undefined-behaviour checks: UBSan's default group plus the float checks it leaves out
+# (a float-to-int conversion out of range, a float division by zero), and with clang the
+# bounds and nullability checks. Not enabled: unsigned-integer-overflow and
+# implicit-conversion, which flag well-defined arithmetic (hashes, RNGs in the standard library).
+set(DPMT_UBSAN_CHECKS undefined,float-cast-overflow,float-divide-by-zero)
+if(CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+  set(DPMT_UBSAN_CHECKS ${DPMT_UBSAN_CHECKS},local-bounds,nullability)
+endif()
+if(DPMT_SANITIZE OR DPMT_FUZZ)
+  add_compile_options(-fsanitize=address,${DPMT_UBSAN_CHECKS} -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  add_link_options(-fsanitize=address,${DPMT_UBSAN_CHECKS})
+endif()
+if(DPMT_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "DPMT_FUZZ needs clang (CXX=clang++-14); scripts/fuzz.sh sets it")
+  endif()
+  add_compile_options(-fsanitize=fuzzer-no-link)
 endif()
 if(DPMT_TSAN)
   add_compile_options(-fsanitize=thread -fno-omit-frame-pointer)
@@ -81,6 +96,17 @@ if(DPMT_NIFTI_INCLUDE_DIR AND DPMT_NIFTI2_LIBRARY AND DPMT_ZNZ_LIBRARY AND ZLIB_
 else()
   message(WARNING "nifti_clib (nifti2, znz) or zlib not found: `dpmt track` is built without NIfTI input "
                   "(install libnifti2-dev, libznz-dev, zlib1g-dev)")
+endif()
+
+if(DPMT_FUZZ)
+  add_executable(fuzz_model fuzz/fuzz_model.cpp)
+  target_link_libraries(fuzz_model PRIVATE dpmt_static)
+  target_link_options(fuzz_model PRIVATE -fsanitize=fuzzer)
+  if(TARGET dpmt_nifti)
+    add_executable(fuzz_nifti fuzz/fuzz_nifti.cpp)
+    target_link_libraries(fuzz_nifti PRIVATE dpmt_nifti)
+    target_link_options(fuzz_nifti PRIVATE -fsanitize=fuzzer)
+  endif()
 endif()
 
 enable_testing()

@@ -10,6 +10,7 @@ PACKAGES=(
   python3-torch python3-numpy python3-scipy python3-nibabel python3-flatbuffers
   python3-pytest python3-matplotlib libopenblas0-pthread
   mricron-data
+  clang-14 libclang-rt-14-dev
 )
 
 missing=()

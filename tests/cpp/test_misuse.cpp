@@ -6,6 +6,8 @@
 #include <atomic>
 #include <cfenv>
 #include <climits>
+#include <cstdio>
+#include <limits>
 #include <cstring>
 #include <random>
 #include <string>
@@ -210,4 +212,54 @@ TEST(Misuse, ResultsDoNotDependOnTheCallersRoundingMode) {
     }
     dpmt_model_destroy(&m);
   }
+}
+
+TEST(Misuse, SpacingsAndSizesOutsideTheRangeAreRefusedWithTheRange) {
+  dpmt_model* m = load_test_model("small");
+  ASSERT_NE(m, nullptr);
+  const int S = input_size(m);
+  std::vector<float> px(size_t(S) * S, 1.f);
+  std::vector<float> canvas(size_t(S) * S);
+  for (float sp : {0.f, -1.f, 1e-30f, 1e-4f, 1000.f, 1e30f, std::numeric_limits<float>::infinity(),
+                   std::numeric_limits<float>::quiet_NaN()}) {
+    dpmt_slice sl = canvas_slice(px, S);
+    sl.spacing_a_mm = sp;
+    int lost = 0;
+    EXPECT_EQ(dpmt_model_preprocess(m, &sl, canvas.data(), &lost), DPMT_ERR_INVALID_ARGUMENT) << sp;
+    EXPECT_NE(std::string(dpmt_last_error()).find("outside the supported range [0.001, 1000) mm"), std::string::npos)
+        << dpmt_last_error();
+  }
+  // The extremes of the range are fine (the resampling's coordinates stay in range; the UBSan
+  // build checks float-to-int conversions).
+  for (float sp : {0.001f, 999.f}) {
+    dpmt_slice sl = canvas_slice(px, S);
+    sl.spacing_a_mm = sl.spacing_b_mm = sp;
+    int lost = 0;
+    EXPECT_EQ(dpmt_model_preprocess(m, &sl, canvas.data(), &lost), DPMT_OK) << sp << ": " << dpmt_last_error();
+  }
+  dpmt_slice sl = canvas_slice(px, S);
+  sl.size_a = 8193;
+  int lost = 0;
+  EXPECT_EQ(dpmt_model_preprocess(m, &sl, canvas.data(), &lost), DPMT_ERR_INVALID_ARGUMENT);
+  dpmt_model_destroy(&m);
+}
+
+TEST(Misuse, AFileThatIsNotAModelIsRefusedByItsIdentifier) {
+  const std::string path = ::testing::TempDir() + "/not_a_model.bin";
+  {
+    std::FILE* f = std::fopen(path.c_str(), "wb");
+    ASSERT_NE(f, nullptr);
+    std::vector<uint8_t> junk(size_t(4) << 20, 0x5a);
+    std::fwrite(junk.data(), 1, junk.size(), f);
+    std::fclose(f);
+  }
+  dpmt_model* m = nullptr;
+  EXPECT_EQ(dpmt_model_load_file(path.c_str(), &m), DPMT_ERR_BAD_MODEL);
+  EXPECT_NE(std::string(dpmt_last_error()).find("no DPMT file identifier"), std::string::npos) << dpmt_last_error();
+  const std::string empty = ::testing::TempDir() + "/empty.dpmt";
+  std::fclose(std::fopen(empty.c_str(), "wb"));
+  EXPECT_EQ(dpmt_model_load_file(empty.c_str(), &m), DPMT_ERR_BAD_MODEL);
+  EXPECT_NE(std::string(dpmt_last_error()).find("empty"), std::string::npos) << dpmt_last_error();
+  std::remove(path.c_str());
+  std::remove(empty.c_str());
 }
