@@ -52,16 +52,21 @@ add_custom_command(
   COMMENT "flatc: generating dpmt_generated.h")
 add_custom_target(dpmt_schema DEPENDS ${DPMT_GEN_DIR}/dpmt_generated.h)
 
+# gcc's maybe-uninitialized is noisy on the intrinsics code (clang has no such warning).
+set(DPMT_NO_MAYBE_UNINIT "")
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  set(DPMT_NO_MAYBE_UNINIT "-Wno-maybe-uninitialized")
+endif()
 # Kernels: plain references and AVX-512 variants (dispatched at run time).
 add_library(dpmt_kernels OBJECT kernels/reference.cpp kernels/avx512.cpp kernels/avx512_bf16.cpp
   kernels/avx512_direct.cpp kernels/avx512_winograd.cpp kernels/avx512_winograd_bf16.cpp)
 target_include_directories(dpmt_kernels PUBLIC ${CMAKE_SOURCE_DIR} ${CMAKE_SOURCE_DIR}/include)
 set_source_files_properties(kernels/avx512.cpp PROPERTIES COMPILE_OPTIONS
-  "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;-Wno-maybe-uninitialized")
+  "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
 set_source_files_properties(kernels/avx512_direct.cpp kernels/avx512_winograd.cpp PROPERTIES COMPILE_OPTIONS
-  "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;-Wno-maybe-uninitialized")
+  "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
 set_source_files_properties(kernels/avx512_bf16.cpp kernels/avx512_winograd_bf16.cpp PROPERTIES COMPILE_OPTIONS
-  "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx512bf16;-mfma;-mavx2;-Wno-maybe-uninitialized")
+  "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx512bf16;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
 
 set(DPMT_ENGINE_SOURCES engine/model.cpp engine/session.cpp engine/thread_pool.cpp engine/handles.cpp engine/c_api.cpp)
 add_library(dpmt SHARED ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)
@@ -121,6 +126,10 @@ endif()
 add_executable(dpmt_example_host examples/host.c)
 set_target_properties(dpmt_example_host PROPERTIES C_STANDARD 11)
 target_link_libraries(dpmt_example_host PRIVATE dpmt m)
+if(DPMT_SANITIZE OR DPMT_FUZZ)
+  # The sanitizers' C++ runtime parts (UBSan's vptr checks in libdpmt) come with the C++ driver.
+  set_target_properties(dpmt_example_host PROPERTIES LINKER_LANGUAGE CXX)
+endif()
 if(DPMT_BUILD_TESTS)
   add_test(NAME example_host COMMAND dpmt_example_host ${CMAKE_BINARY_DIR}/test_models/small.dpmt 15)
   set_tests_properties(example_host PROPERTIES FIXTURES_REQUIRED test_models PASS_REGULAR_EXPRESSION "ok\n")

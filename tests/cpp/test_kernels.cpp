@@ -332,7 +332,8 @@ TEST(Kernels, Bf16ConvAndMatvecMatchRoundedReference) {
   for (const ConvCase& c : kConvCases) {
     const ConvShape s = shape_of(c);
     const ConvData d = random_conv(s, g);
-    const auto& [x, w, b, sl] = d;
+    // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
+    const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
     const size_t ny = size_t(s.out_channels) * s.P();
     const std::vector<float> ref = reference_conv(s, d, true);
     std::vector<float> opt(ny, NAN);
@@ -435,7 +436,8 @@ TEST(Kernels, DirectConvMatchesReference) {
     const ConvShape s = shape_of(c);
     ASSERT_TRUE(conv2d_direct_applicable(s));
     const ConvData d = random_conv(s, g);
-    const auto& [x, w, b, sl] = d;
+    // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
+    const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
     std::vector<float> ref = reference_conv(s, d);
     const std::vector<float> xp = padded_input(s, x);
     std::vector<float> packed(conv2d_packed_weight_floats(s));
@@ -499,7 +501,8 @@ TEST(Kernels, WinogradConvMatchesReference) {
     }
     ++cases;
     const ConvData d = random_conv(s, g);
-    const auto& [x, w, b, sl] = d;
+    // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
+    const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
     std::vector<float> ref = reference_conv(s, d);
     const std::vector<float> xp = padded_input(s, x);
     const DirectGeom geom = conv2d_direct_geom(s);
@@ -585,7 +588,8 @@ TEST(Kernels, WinogradConvMatchesReference) {
 // bf16; products summed in fp32; the output transform, bias and PReLU in fp32. Same
 // wide-output indexing as reference_conv (out_h x out_w planes).
 std::vector<float> wino_bf16_model(const ConvShape& s, const ConvData& d) {
-  const auto& [x, w, b, sl] = d;
+  // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
+  const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
   const double G[4][3] = {{1, 0, 0}, {0.5, 0.5, 0.5}, {0.5, -0.5, 0.5}, {0, 0, 1}};
   const int cin = s.in_channels, TH = (s.out_h + 1) / 2, TW = (s.out_w + 1) / 2;
   std::vector<float> U(size_t(s.out_channels) * cin * 16), V(size_t(TH) * TW * cin * 16);
@@ -662,7 +666,8 @@ TEST(Kernels, Bf16WinogradConvMatchesRoundedModel) {
     if (!conv2d_wino_applicable(s)) continue;
     ++cases;
     const ConvData d = random_conv(s, g);
-    const auto& [x, w, b, sl] = d;
+    // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
+    const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
     const std::vector<float> model = wino_bf16_model(s, d), exact = reference_conv(s, d);
     const DirectGeom geom = conv2d_direct_geom(s);
     const int C2 = (s.in_channels + 1) / 2;
@@ -753,7 +758,8 @@ TEST(Kernels, Bf16DirectConvMatchesRoundedReference) {
   for (const ConvCase& c : kDirectCases) {
     const ConvShape s = shape_of(c);
     const ConvData d = random_conv(s, g);
-    const auto& [x, w, b, sl] = d;
+    // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
+    const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
     const std::vector<float> ref = reference_conv(s, d, true);
     const DirectGeom geom = conv2d_direct_geom(s);
     const std::vector<uint32_t> xb = padded_pairs_input(s, x);
@@ -813,7 +819,8 @@ TEST(Kernels, PhaseSplitConvMatchesStridedReference) {
   for (const ConvCase& c : cases) {
     const ConvShape s = shape_of(c);
     const ConvData d = random_conv(s, g);
-    const auto& [x, w, b, sl] = d;
+    // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
+    const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
     std::vector<float> ref = reference_conv(s, d);
     const ConvShape p = conv2d_phase_shape(s);
     ASSERT_TRUE(conv2d_direct_applicable(p));
