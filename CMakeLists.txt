@@ -1,5 +1,12 @@
 cmake_minimum_required(VERSION 3.18)
-project(dpmt VERSION 0.1.0 LANGUAGES C CXX)
+# The version is defined once, in include/dpmt/dpmt.h.
+file(STRINGS ${CMAKE_CURRENT_SOURCE_DIR}/include/dpmt/dpmt.h DPMT_VERSION_LINES REGEX "^#define DPMT_VERSION_(MAJOR|MINOR|PATCH) ")
+foreach(part MAJOR MINOR PATCH)
+  string(REGEX MATCH "DPMT_VERSION_${part} ([0-9]+)" _ "${DPMT_VERSION_LINES}")
+  set(DPMT_VERSION_${part} ${CMAKE_MATCH_1})
+endforeach()
+project(dpmt VERSION ${DPMT_VERSION_MAJOR}.${DPMT_VERSION_MINOR}.${DPMT_VERSION_PATCH} LANGUAGES C CXX)
+include(GNUInstallDirs)
 
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -73,10 +80,14 @@ add_library(dpmt SHARED ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)
 add_library(dpmt_static STATIC ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)
 foreach(t dpmt dpmt_static)
   add_dependencies(${t} dpmt_schema)
-  target_include_directories(${t} PUBLIC ${CMAKE_SOURCE_DIR}/include PRIVATE ${CMAKE_SOURCE_DIR} ${DPMT_GEN_DIR})
+  target_include_directories(${t} PUBLIC $<BUILD_INTERFACE:${CMAKE_SOURCE_DIR}/include>
+                                         $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
+                                  PRIVATE ${CMAKE_SOURCE_DIR} ${DPMT_GEN_DIR})
   target_link_libraries(${t} PRIVATE flatbuffers::flatbuffers_shared PUBLIC Threads::Threads)
 endforeach()
-set_target_properties(dpmt PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+set_target_properties(dpmt PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON
+  VERSION ${PROJECT_VERSION} SOVERSION ${PROJECT_VERSION_MAJOR}.${PROJECT_VERSION_MINOR})
+add_library(dpmt::dpmt ALIAS dpmt)
 
 add_executable(dpmt_cli cli/dpmt_main.cpp cli/track.cpp)
 set_target_properties(dpmt_cli PROPERTIES OUTPUT_NAME dpmt)
@@ -114,6 +125,27 @@ if(DPMT_FUZZ)
   endif()
 endif()
 
+# Install: the shared library, the headers, the CLI, a CMake package (find_package(dpmt),
+# target dpmt::dpmt) and a pkg-config file (dpmt.pc).
+include(CMakePackageConfigHelpers)
+install(TARGETS dpmt EXPORT dpmtTargets
+  LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR} ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+  RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(DIRECTORY include/dpmt DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(TARGETS dpmt_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+set(DPMT_CMAKE_DIR ${CMAKE_INSTALL_LIBDIR}/cmake/dpmt)
+install(EXPORT dpmtTargets NAMESPACE dpmt:: DESTINATION ${DPMT_CMAKE_DIR})
+configure_package_config_file(cmake/dpmtConfig.cmake.in ${CMAKE_BINARY_DIR}/dpmtConfig.cmake
+  INSTALL_DESTINATION ${DPMT_CMAKE_DIR})
+write_basic_package_version_file(${CMAKE_BINARY_DIR}/dpmtConfigVersion.cmake COMPATIBILITY SameMinorVersion)
+install(FILES ${CMAKE_BINARY_DIR}/dpmtConfig.cmake ${CMAKE_BINARY_DIR}/dpmtConfigVersion.cmake
+  DESTINATION ${DPMT_CMAKE_DIR})
+# relocatable: the prefix is found from the .pc file's own location
+file(RELATIVE_PATH DPMT_PC_TO_PREFIX /${CMAKE_INSTALL_LIBDIR}/pkgconfig /)
+string(REGEX REPLACE "/$" "" DPMT_PC_TO_PREFIX "${DPMT_PC_TO_PREFIX}")
+configure_file(cmake/dpmt.pc.in ${CMAKE_BINARY_DIR}/dpmt.pc @ONLY)
+install(FILES ${CMAKE_BINARY_DIR}/dpmt.pc DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
+
 enable_testing()
 if(DPMT_BUILD_TESTS AND EXISTS ${CMAKE_SOURCE_DIR}/tests/CMakeLists.txt)
   add_subdirectory(tests)
@@ -133,4 +165,11 @@ endif()
 if(DPMT_BUILD_TESTS)
   add_test(NAME example_host COMMAND dpmt_example_host ${CMAKE_BINARY_DIR}/test_models/small.dpmt 15)
   set_tests_properties(example_host PROPERTIES FIXTURES_REQUIRED test_models PASS_REGULAR_EXPRESSION "ok\n")
+  # Install into a temporary prefix and build the example against the installed package.
+  # (Not in sanitizer builds: their libdpmt needs the sanitizer runtimes in every host.)
+  if(NOT DPMT_SANITIZE AND NOT DPMT_TSAN AND NOT DPMT_FUZZ)
+    add_test(NAME installed_package COMMAND ${CMAKE_SOURCE_DIR}/tests/install/run.sh ${CMAKE_BINARY_DIR}
+             ${CMAKE_BINARY_DIR}/test_models/small.dpmt)
+    set_tests_properties(installed_package PROPERTIES FIXTURES_REQUIRED test_models)
+  endif()
 endif()

@@ -126,7 +126,11 @@ const char* dpmt_status_name(int s) {
 
 const char* dpmt_last_error(void) { return g_error; }
 
-const char* dpmt_version(void) { return "0.1.0"; }
+#define DPMT_STR2(x) #x
+#define DPMT_STR(x) DPMT_STR2(x)
+const char* dpmt_version(void) {
+  return DPMT_STR(DPMT_VERSION_MAJOR) "." DPMT_STR(DPMT_VERSION_MINOR) "." DPMT_STR(DPMT_VERSION_PATCH);
+}
 
 dpmt_status dpmt_model_load_buffer(const void* data, size_t size, dpmt_model** out) {
   if (!out) return set_error(DPMT_ERR_INVALID_ARGUMENT, "out_model is null");

@@ -25,8 +25,11 @@ extern "C" {
 #define DPMT_API __attribute__((visibility("default")))
 #endif
 
+/* The version, defined here only: CMake's project version and dpmt_version() are read from
+ * these three lines. */
 #define DPMT_VERSION_MAJOR 0
 #define DPMT_VERSION_MINOR 1
+#define DPMT_VERSION_PATCH 0
 #define DPMT_POSE_SIZE 4
 /* Ranges of dpmt_session_config (the engine refuses values outside them). */
 #define DPMT_MAX_WINDOW 4096

@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Installs the build into a temporary prefix, then builds examples/host.c against it twice, as
+# a host would: with find_package(dpmt) (CMake) and with pkg-config, and runs both.
+#   tests/install/run.sh BUILD_DIR MODEL.dpmt
+set -euo pipefail
+build=$(cd "$1" && pwd)
+model=$2
+src=$(cd "$(dirname "$0")/../.." && pwd)
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+cmake --install "$build" --prefix "$tmp/prefix" >/dev/null
+test -f "$tmp/prefix/include/dpmt/dpmt.h" && test -x "$tmp/prefix/bin/dpmt"
+"$tmp/prefix/bin/dpmt" --version
+cmake -S "$src/tests/install" -B "$tmp/consumer" -DCMAKE_PREFIX_PATH="$tmp/prefix" \
+  -DDPMT_EXAMPLE="$src/examples/host.c" >/dev/null
+cmake --build "$tmp/consumer" >/dev/null
+"$tmp/consumer/host" "$model" 12 >/dev/null
+libdir=$(dirname "$(find "$tmp/prefix" -name dpmt.pc | head -1)")
+cc -o "$tmp/host_pc" "$src/examples/host.c" $(PKG_CONFIG_PATH="$libdir" pkg-config --cflags --libs dpmt) -lm \
+  -Wl,-rpath,"$(PKG_CONFIG_PATH="$libdir" pkg-config --variable=libdir dpmt)"
+"$tmp/host_pc" "$model" 12 >/dev/null
+echo "installed package OK: find_package(dpmt) and pkg-config builds of examples/host.c ran"
