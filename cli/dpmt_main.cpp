@@ -6,6 +6,8 @@
 #include <string>
 #include <vector>
 
+#include <CLI/CLI.hpp>
+
 #include "dpmt/dpmt.h"
 
 int track_main(int argc, char** argv);  // cli/track.cpp
@@ -18,7 +20,27 @@ void usage(FILE* f) {
                "  info MODEL [--window W] [--horizon M]   architecture, parameters, operations, memory plan\n"
                "  verify MODEL                            run the model's embedded self-tests\n"
                "  track --model M --input STACK.nii.gz --output POSES.csv [options]\n"
-               "                                          track an acquisition (dpmt track --help)\n");
+               "                                          track an acquisition\n"
+               "  help [COMMAND]                          this text, or a command's options\n"
+               "  -V, --version                           the version\n"
+               "`dpmt COMMAND --help` shows a command's options.\n");
+}
+
+// Parses a subcommand's arguments (argv without the program and command names) with CLI11.
+// Returns -1 to go on, otherwise the exit status (help printed: 0; usage error: 2).
+int parse(CLI::App& app, int argc, char** argv) {
+  try {
+    std::vector<std::string> args;
+    for (int i = argc - 1; i >= 0; --i) args.emplace_back(argv[i]);  // CLI11 takes them reversed
+    app.parse(args);
+  } catch (const CLI::CallForHelp&) {
+    std::fputs(app.help().c_str(), stdout);
+    return 0;
+  } catch (const CLI::ParseError& e) {
+    std::fprintf(stderr, "%s: error: %s (see %s --help)\n", app.get_name().c_str(), e.what(), app.get_name().c_str());
+    return 2;
+  }
+  return -1;
 }
 
 int fail(const char* what, dpmt_status st) {
@@ -26,31 +48,18 @@ int fail(const char* what, dpmt_status st) {
   return st == DPMT_ERR_SELF_TEST ? 1 : 2;
 }
 
-bool parse_int(const char* s, int* out) {
-  char* end = nullptr;
-  long v = std::strtol(s, &end, 10);
-  if (!s[0] || *end || v < -1000000 || v > 1000000) return false;
-  *out = int(v);
-  return true;
-}
-
 int info_main(int argc, char** argv) {
-  if (argc < 1) {
-    usage(stderr);
-    return 2;
-  }
-  const char* path = argv[0];
+  CLI::App app{"Architecture, kernels, parameters, multiply-adds and the session memory plan of a model.",
+               "dpmt info"};
+  std::string model;
   int window = 0, horizon = 10;
-  for (int i = 1; i < argc; ++i) {
-    if (!std::strcmp(argv[i], "--window") && i + 1 < argc && parse_int(argv[i + 1], &window)) {
-      ++i;
-    } else if (!std::strcmp(argv[i], "--horizon") && i + 1 < argc && parse_int(argv[i + 1], &horizon)) {
-      ++i;
-    } else {
-      std::fprintf(stderr, "dpmt info: unknown or incomplete option '%s'\n", argv[i]);
-      return 2;
-    }
-  }
+  app.add_option("MODEL", model, "the .dpmt model file")->required()->type_name("PATH");
+  app.add_option("--window", window, "window of the memory plan (default: the model's training window)")
+      ->check(CLI::Range(1, DPMT_MAX_WINDOW));
+  app.add_option("--horizon", horizon, "horizon of the memory plan")->check(CLI::Range(0, DPMT_MAX_HORIZON))
+      ->capture_default_str();
+  if (const int rc = parse(app, argc, argv); rc >= 0) return rc;
+  const char* path = model.c_str();
   dpmt_model* m = nullptr;
   dpmt_status st = dpmt_model_load_file(path, &m);
   if (st) return fail("cannot load model", st);
@@ -112,17 +121,19 @@ int info_main(int argc, char** argv) {
 }
 
 int verify_main(int argc, char** argv) {
-  if (argc != 1) {
-    usage(stderr);
-    return 2;
-  }
+  CLI::App app{"Runs a model's embedded self-tests (PyTorch outputs recorded by the converter) through this "
+               "engine and reports the largest error of each.", "dpmt verify"};
+  std::string model;
+  app.add_option("MODEL", model, "the .dpmt model file")->required()->type_name("PATH");
+  if (const int rc = parse(app, argc, argv); rc >= 0) return rc;
+  const char* path = model.c_str();
   dpmt_model* m = nullptr;
-  dpmt_status st = dpmt_model_load_file(argv[0], &m);
+  dpmt_status st = dpmt_model_load_file(path, &m);
   if (st) return fail("cannot load model", st);
   dpmt_model_info in{};
   dpmt_model_get_info(m, &in);
   if (in.num_self_tests == 0) {
-    std::fprintf(stderr, "dpmt verify: %s has no self-test vectors\n", argv[0]);
+    std::fprintf(stderr, "dpmt verify: %s has no self-test vectors\n", path);
     dpmt_model_destroy(&m);
     return 1;
   }
@@ -147,18 +158,33 @@ int verify_main(int argc, char** argv) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (argc < 2 || !std::strcmp(argv[1], "--help") || !std::strcmp(argv[1], "-h")) {
-    usage(argc < 2 ? stderr : stdout);
-    return argc < 2 ? 2 : 0;
+  if (argc < 2) {
+    usage(stderr);
+    return 2;
   }
-  const std::string cmd = argv[1];
-  if (cmd == "info") return info_main(argc - 2, argv + 2);
-  if (cmd == "verify") return verify_main(argc - 2, argv + 2);
-  if (cmd == "track") return track_main(argc - 2, argv + 2);
-  if (cmd == "--version") {
+  std::string cmd = argv[1];
+  if (cmd == "--help" || cmd == "-h" || (cmd == "help" && argc == 2)) {
+    usage(stdout);
+    return 0;
+  }
+  if (cmd == "--version" || cmd == "-V" || cmd == "version") {
     std::printf("dpmt %s\n", dpmt_version());
     return 0;
   }
+  if (cmd == "help") {  // dpmt help COMMAND = dpmt COMMAND --help
+    static char help_flag[] = "--help";
+    char* args[] = {help_flag, nullptr};
+    cmd = argv[2];
+    if (cmd == "info") return info_main(1, args);
+    if (cmd == "verify") return verify_main(1, args);
+    if (cmd == "track") return track_main(1, args);
+    std::fprintf(stderr, "dpmt: unknown command '%s'\n", cmd.c_str());
+    usage(stderr);
+    return 2;
+  }
+  if (cmd == "info") return info_main(argc - 2, argv + 2);
+  if (cmd == "verify") return verify_main(argc - 2, argv + 2);
+  if (cmd == "track") return track_main(argc - 2, argv + 2);
   std::fprintf(stderr, "dpmt: unknown command '%s'\n", cmd.c_str());
   usage(stderr);
   return 2;

@@ -196,6 +196,7 @@ struct Header {
   double scl_slope = 0, scl_inter = 0;
   int xyzt_units = 0, slice_code = 0, dim_info = 0;
   int64_t slice_start = 0, slice_end = 0;
+  double slice_duration = 0;
   nifti_1_header h1;
   nifti_2_header h2;
 };
@@ -249,6 +250,7 @@ Header read_header(Input& in, const std::string& name) {
     h.slice_start = h.analyze ? 0 : r.slice_start;
     h.slice_end = h.analyze ? 0 : r.slice_end;
     h.dim_info = h.analyze ? 0 : r.dim_info;
+    h.slice_duration = h.analyze ? 0.0 : r.slice_duration;
   } else {
     std::memcpy(&h.h2, bytes, sizeof h.h2);
     if (swap) nifti_swap_as_nifti2(&h.h2);
@@ -270,6 +272,7 @@ Header read_header(Input& in, const std::string& name) {
     h.slice_start = r.slice_start;
     h.slice_end = r.slice_end;
     h.dim_info = r.dim_info;
+    h.slice_duration = r.slice_duration;
   }
   return h;
 }
@@ -495,6 +498,11 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
   st.slice_start = h.slice_start;
   st.slice_end = h.slice_end;
   st.slice_dim = (h.dim_info >> 4) & 3;
+  // slice_duration in the header's time unit (unknown: seconds); unset, negative or
+  // non-finite durations are ignored
+  const int time_units = h.xyzt_units & 0x38;
+  const double to_s = time_units == NIFTI_UNITS_MSEC ? 1e-3 : time_units == NIFTI_UNITS_USEC ? 1e-6 : 1.0;
+  if (std::isfinite(h.slice_duration) && h.slice_duration > 0) st.slice_duration_s = h.slice_duration * to_s;
   const int64_t n = g.nx * g.ny * g.nz;
   st.data.resize(size_t(n));
   // Voxels are in the header's byte order: swapped when sizeof_hdr was.

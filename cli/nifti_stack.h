@@ -22,6 +22,7 @@ struct Stack {
   int slice_code = 0;
   int64_t slice_start = 0, slice_end = 0;
   int slice_dim = 0;
+  double slice_duration_s = 0;  // the header's slice_duration in seconds; 0 when unset
   const float* slice(int64_t k) const { return data.data() + k * nx * ny; }
 };
 

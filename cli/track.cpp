@@ -27,6 +27,9 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <CLI/CLI.hpp>
+#include <nlohmann/json.hpp>
+
 #include "dpmt/dpmt.h"
 
 #ifndef DPMT_HAVE_NIFTI
@@ -37,51 +40,6 @@
 #endif
 
 namespace {
-
-const char* const kUsage =
-    "usage: dpmt track --model MODEL.dpmt --input STACK.nii[.gz] --output POSES.csv [options]\n"
-    "\n"
-    "Tracks an acquisition: pushes the slices of a 3D NIfTI stack data[a, b, slice] through the\n"
-    "streaming engine in acquisition order and writes, for every acquired slice t, the pose\n"
-    "estimate of that slice (horizon 0) and the predictions for the next acquisitions\n"
-    "(horizon 1..M) as CSV with header t,slice,horizon,rx,ry,rz,z (rotation as angle-axis in\n"
-    "radians, z = slice offset from the brain centre in mm + 64).\n"
-    "\n"
-    "required:\n"
-    "  --model PATH        .dpmt model file\n"
-    "  --input PATH        NIfTI stack (.nii or .nii.gz), 3D (or 4D with one volume); slices on\n"
-    "                      the third axis; pixel size from the header (resampled to the\n"
-    "                      model's canvas when it differs, with a box prefilter)\n"
-    "  --output PATH       poses CSV. Outputs are written under temporary names and renamed into\n"
-    "                      place only when all are complete (all replaced, or none); a path that\n"
-    "                      names an input, a directory, a symbolic link, a device or a read-only\n"
-    "                      file is refused\n"
-    "  --mask PATH         the stack's brain mask (NIfTI, same grid; voxels > 0.5 = brain). Required\n"
-    "                      by models trained with slice_mask centring (each slice is centred\n"
-    "                      on its own mask and zeroed outside it; an empty mask is a lost\n"
-    "                      slice); refused by brain_centre models, whose slices must be\n"
-    "                      centred on the brain centre. `dpmt info` shows a model's centring.\n"
-    "options:\n"
-    "  --order ORDER       acquisition order of the stack's slices:\n"
-    "                        stored       slice index order 0..N-1 (the default, unless the\n"
-    "                                     header has a slice_code)\n"
-    "                        interleaved  indices 0,2,4,... then 1,3,5,...\n"
-    "                        slice_code   the header's NIfTI slice_code (with slice_start and\n"
-    "                                     slice_end); used by default when the header sets one\n"
-    "                        FILE         text file of 0-based slice indices in acquisition\n"
-    "                                     order (separated by spaces, commas or newlines; '#'\n"
-    "                                     starts a comment); each index at most once; a subset\n"
-    "                                     of the slices is allowed\n"
-    "  --window W          slices kept in the tracking window, 1..4096 (default 10)\n"
-    "  --horizon M         predictions per slice, 0..1024 (default 10; 0 = estimates only)\n"
-    "  --threads N         worker threads for one push, 1..64 (default 1)\n"
-    "  --precision P       fp32 (default) or bf16 (needs AVX512-BF16)\n"
-    "  --summary PATH      write the run summary (JSON) to PATH instead of standard output\n"
-    "  --quiet             no progress or notes on standard error\n"
-    "  -h, --help          this text\n"
-    "\n"
-    "Exit status: 0 on success, 2 for a usage error, 1 for any other error (one line on\n"
-    "standard error starting 'dpmt track: error:').\n";
 
 // An error that ends the command: message and exit status.
 struct Failure {
@@ -125,89 +83,93 @@ bool is_directory(const std::string& path) {
 struct Options {
   std::string model, input, output, summary, mask;
   std::string order;  // empty: not given
-  int window = 10;
+  int window = 0;     // 0: the model's training window
   int horizon = 10;
   int threads = 1;
   int precision = DPMT_PRECISION_FP32;
   bool quiet = false;
 };
 
-int parse_count(const std::string& opt, const std::string& value, int lo, int hi) {
-  errno = 0;
-  char* end = nullptr;
-  const char* s = value.c_str();
-  long v = std::strtol(s, &end, 10);
-  if (value.empty() || *end || errno == ERANGE || v < lo || v > hi)
-    fail(kUsageError, "%s must be an integer in [%d, %d], got '%s'", opt.c_str(), lo, hi, s);
-  return int(v);
-}
+const char* const kDescription =
+    "Tracks an acquisition: pushes the slices of a 3D NIfTI stack data[a, b, slice] through the\n"
+    "streaming engine in acquisition order and writes, for every acquired slice t, the pose\n"
+    "estimate of that slice (horizon 0) and the predictions for the next acquisitions\n"
+    "(horizon 1..M) as CSV with header t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z\n"
+    "(rotation as angle-axis in radians in the model's frame, z = slice offset from the brain\n"
+    "centre in mm + 64; the columns are described in cli/README.md).";
 
-// Returns false when --help was asked for.
+const char* const kFooter =
+    "Outputs are written under temporary names and renamed into place only when all are\n"
+    "complete (all replaced, or none); an output path that names an input, a directory, a\n"
+    "symbolic link, a device or a read-only file is refused.\n"
+    "\n"
+    "Exit status: 0 on success, 2 for a usage error, 1 for any other error (one line on\n"
+    "standard error starting 'dpmt track: error:').";
+
+const char* const kOrderHelp =
+    "acquisition order of the stack's slices:\n"
+    "  stored       slice index order 0..N-1 (the default, unless the header has a slice_code)\n"
+    "  interleaved  indices 0,2,4,... then 1,3,5,...\n"
+    "  slice_code   the header's NIfTI slice_code (with slice_start and slice_end); used by\n"
+    "               default when the header sets one\n"
+    "  FILE         text file of 0-based slice indices in acquisition order (separated by\n"
+    "               spaces, commas or newlines; '#' starts a comment); each index at most\n"
+    "               once; a subset of the slices is allowed";
+
+// Returns false when --help or --version was asked for (and printed).
 bool parse_options(int argc, char** argv, Options* o) {
-  bool have_model = false, have_input = false, have_output = false;
-  for (int i = 0; i < argc; ++i) {
-    std::string arg = argv[i];
-    if (arg == "-h" || arg == "--help") return false;
-    if (arg == "--quiet" || arg == "-q") {
-      o->quiet = true;
-      continue;
-    }
-    if (arg.size() < 3 || arg.compare(0, 2, "--") != 0)
-      fail(kUsageError, "unexpected argument '%s' (see dpmt track --help)", arg.c_str());
-    std::string name = arg, value;
-    bool inline_value = false;
-    const size_t eq = arg.find('=');
-    if (eq != std::string::npos) {
-      name = arg.substr(0, eq);
-      value = arg.substr(eq + 1);
-      inline_value = true;
-    }
-    static const char* const kWithValue[] = {"--model",   "--input",   "--output",
-                                             "--order",   "--window",  "--horizon",
-                                             "--threads", "--precision", "--summary", "--mask"};
-    bool known = false;
-    for (const char* k : kWithValue) known = known || name == k;
-    if (!known) fail(kUsageError, "unknown option '%s' (see dpmt track --help)", name.c_str());
-    if (!inline_value) {
-      if (i + 1 >= argc) fail(kUsageError, "option %s needs a value", name.c_str());
-      value = argv[++i];
-    }
-    if (name == "--model") {
-      o->model = value;
-      have_model = true;
-    } else if (name == "--input") {
-      o->input = value;
-      have_input = true;
-    } else if (name == "--output") {
-      o->output = value;
-      have_output = true;
-    } else if (name == "--order") {
-      if (value.empty()) fail(kUsageError, "--order needs a value");
-      o->order = value;
-    } else if (name == "--window") {
-      o->window = parse_count(name, value, 1, DPMT_MAX_WINDOW);
-    } else if (name == "--horizon") {
-      o->horizon = parse_count(name, value, 0, DPMT_MAX_HORIZON);
-    } else if (name == "--threads") {
-      o->threads = parse_count(name, value, 1, DPMT_MAX_THREADS);
-    } else if (name == "--precision") {
-      if (value == "fp32") o->precision = DPMT_PRECISION_FP32;
-      else if (value == "bf16") o->precision = DPMT_PRECISION_BF16;
-      else fail(kUsageError, "--precision must be fp32 or bf16, not '%s'", value.c_str());
-    } else if (name == "--mask") {
-      if (value.empty()) fail(kUsageError, "--mask needs a path");
-      o->mask = value;
-    } else if (name == "--summary") {
-      if (value.empty()) fail(kUsageError, "--summary needs a path");
-      o->summary = value;
-    }
+  CLI::App app{kDescription, "dpmt track"};
+  app.footer(kFooter);
+  app.get_formatter()->column_width(22);
+  const CLI::Validator non_empty([](std::string& v) { return v.empty() ? std::string("needs a value") : std::string(); },
+                                 "", "non-empty");
+  app.add_option("--model", o->model, "the .dpmt model file")->required()->type_name("PATH")->check(non_empty);
+  app.add_option("--input", o->input,
+                 "NIfTI stack (.nii, .nii.gz, or a .hdr/.img pair), 3D (or 4D with one volume); slices\n"
+                 "on the third axis; pixel size from the header (resampled to the model's canvas when\n"
+                 "it differs, with a box prefilter)")
+      ->required()->type_name("PATH")->check(non_empty);
+  app.add_option("--output", o->output, "poses CSV")->required()->type_name("PATH")->check(non_empty);
+  app.add_option("--mask", o->mask,
+                 "the stack's brain mask (NIfTI, same grid; voxels > 0.5 = brain). Required by models\n"
+                 "trained with slice_mask centring (each slice is centred on its own mask and zeroed\n"
+                 "outside it; an empty mask is a lost slice); refused by brain_centre models, whose\n"
+                 "slices must be centred on the brain centre. `dpmt info` shows a model's centring")
+      ->type_name("PATH")->check(non_empty);
+  app.add_option("--order", o->order, kOrderHelp)->type_name("ORDER")->check(non_empty);
+  app.add_option("--window", o->window,
+                 "slices kept in the tracking window (default: the model's training window; another\n"
+                 "value is a warning)")
+      ->check(CLI::Range(1, DPMT_MAX_WINDOW));
+  app.add_option("--horizon", o->horizon, "predictions per slice (0 = estimates only)")
+      ->check(CLI::Range(0, DPMT_MAX_HORIZON))->capture_default_str();
+  app.add_option("--threads", o->threads, "worker threads for one push")
+      ->check(CLI::Range(1, DPMT_MAX_THREADS))->capture_default_str();
+  std::string precision = "fp32";
+  app.add_option("--precision", precision, "fp32 or bf16 (bf16 needs AVX512-BF16)")
+      ->check(CLI::IsMember({"fp32", "bf16"}))->capture_default_str();
+  app.add_option("--summary", o->summary, "write the run summary (JSON) to PATH instead of standard output")
+      ->type_name("PATH")->check(non_empty);
+  app.add_flag("-q,--quiet", o->quiet, "no progress or notes on standard error");
+  bool version = false;
+  app.add_flag("-V,--version", version, "print the version and exit");
+  try {
+    // --version alone does not need the required options
+    for (int i = 0; i < argc; ++i)
+      if (!std::strcmp(argv[i], "--version") || !std::strcmp(argv[i], "-V")) {
+        std::printf("dpmt %s\n", dpmt_version());
+        return false;
+      }
+    std::vector<std::string> args;
+    for (int i = argc - 1; i >= 0; --i) args.emplace_back(argv[i]);  // CLI11 takes them reversed
+    app.parse(args);
+  } catch (const CLI::CallForHelp&) {
+    std::fputs(app.help().c_str(), stdout);
+    return false;
+  } catch (const CLI::ParseError& e) {
+    fail(kUsageError, "%s (see dpmt track --help)", e.what());
   }
-  std::string missing;
-  if (!have_model || o->model.empty()) missing += " --model";
-  if (!have_input || o->input.empty()) missing += " --input";
-  if (!have_output || o->output.empty()) missing += " --output";
-  if (!missing.empty())
-    fail(kUsageError, "missing required option(s):%s (see dpmt track --help)", missing.c_str());
+  o->precision = precision == "bf16" ? DPMT_PRECISION_BF16 : DPMT_PRECISION_FP32;
   return true;
 }
 
@@ -231,6 +193,7 @@ struct Stack {
   int slice_code = 0;
   int64_t slice_start = 0, slice_end = 0;
   int slice_dim = 0;
+  double slice_duration_s = 0;
   const float* slice(int64_t k) const { return data.data() + k * nx * ny; }
 };
 
@@ -553,35 +516,6 @@ void commit_all(const std::vector<OutputFile*>& files) {
     if (!d.backup.empty()) ::unlink(d.backup.c_str());
 }
 
-std::string json_string(const std::string& s) {
-  std::string out = "\"";
-  for (unsigned char c : s) {
-    switch (c) {
-      case '"': out += "\\\""; break;
-      case '\\': out += "\\\\"; break;
-      case '\n': out += "\\n"; break;
-      case '\r': out += "\\r"; break;
-      case '\t': out += "\\t"; break;
-      default:
-        if (c < 0x20) {
-          char b[8];
-          std::snprintf(b, sizeof b, "\\u%04x", c);
-          out += b;
-        } else {
-          out += char(c);
-        }
-    }
-  }
-  return out + "\"";
-}
-
-std::string json_number(double v) {
-  if (!std::isfinite(v)) return "null";
-  char b[32];
-  std::snprintf(b, sizeof b, "%.6g", v);
-  return b;
-}
-
 struct Latency {
   double p50 = 0, p99 = 0, max = 0, mean = 0;
 };
@@ -604,10 +538,6 @@ Latency latency(std::vector<double> ms) {
   return l;
 }
 
-std::string latency_json(const Latency& l) {
-  return "{\"p50\": " + json_number(l.p50) + ", \"p99\": " + json_number(l.p99) +
-         ", \"max\": " + json_number(l.max) + ", \"mean\": " + json_number(l.mean) + "}";
-}
 
 struct ModelHandle {
   dpmt_model* m = nullptr;
@@ -693,12 +623,22 @@ int run(const Options& o) {
   const std::vector<int> order = acquisition_order(o, stack, &order_desc);
   const int T = int(order.size());
   const int m = o.horizon;
+  const int window = o.window ? o.window : info.training_window;
+  std::vector<std::string> warnings;
+  if (window != info.training_window) {
+    char w[256];
+    std::snprintf(w, sizeof w, "--window %d differs from the model's training window %d: the model has not "
+                  "been trained or evaluated for it", window, info.training_window);
+    warnings.push_back(w);
+  }
+  for (const std::string& w : warnings)
+    if (!o.quiet) std::fprintf(stderr, "dpmt track: warning: %s\n", w.c_str());
 
-  dpmt_session_config cfg{o.window, o.horizon, o.threads, o.precision};
+  dpmt_session_config cfg{window, o.horizon, o.threads, o.precision};
   SessionHandle session;
   st = dpmt_session_create(model.m, &cfg, nullptr, 0, &session.s);
   if (st)
-    fail(kUsageError, "cannot create a session with --window %d, --horizon %d: %s", o.window, o.horizon,
+    fail(kUsageError, "cannot create a session with --window %d, --horizon %d: %s", window, o.horizon,
          engine_error(st).c_str());
 
   OutputFile csv(o.output);  // opened now so that an unwritable output fails before the work
@@ -712,6 +652,7 @@ int run(const Options& o) {
   advance_ms.reserve(size_t(T));
   int lost = 0;
   std::vector<int> lost_slices;
+  std::vector<char> lost_at(size_t(T), 0);
   const int64_t plane = stack.nx * stack.ny;
   for (int t = 0; t < T; ++t) {
     const int k = order[size_t(t)];
@@ -743,7 +684,7 @@ int run(const Options& o) {
       was_lost = true;  // lost unless some brain pixel is nonzero (the engine's rule)
       for (int64_t i = 0; i < plane && was_lost; ++i) was_lost = !(sl.mask[i] && sl.pixels[i] != 0.f);
     }
-    if (was_lost) ++lost, lost_slices.push_back(k);
+    if (was_lost) ++lost, lost_slices.push_back(k), lost_at[size_t(t)] = 1;
     std::memcpy(&newest[size_t(t) * DPMT_POSE_SIZE], r.newest, DPMT_POSE_SIZE * sizeof(float));
     if (m > 0)
       std::memcpy(&predictions[size_t(t) * size_t(m) * DPMT_POSE_SIZE], r.predictions,
@@ -761,51 +702,65 @@ int run(const Options& o) {
     }
   }
 
+  // CSV (cli/README.md, "Output"): one row per (acquisition t, horizon h).
+  const bool timed = stack.slice_duration_s > 0;
   FILE* f = csv.file();
-  std::fprintf(f, "t,slice,horizon,rx,ry,rz,z\n");
+  std::fprintf(f, "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z\n");
+  auto row = [&](int t, int h, const float* p) {
+    const int target = t + h;  // the acquisition this pose is for
+    char ts[32] = "", tt[32] = "";
+    if (target < T) std::snprintf(ts, sizeof ts, "%d", order[size_t(target)]);
+    if (timed) std::snprintf(tt, sizeof tt, "%.9g", double(target) * stack.slice_duration_s);
+    std::fprintf(f, "%d,%d,%d,%s,%d,%s,%.9g,%.9g,%.9g,%.9g\n", t, order[size_t(t)], h, ts, int(lost_at[size_t(t)]), tt,
+                 double(p[0]), double(p[1]), double(p[2]), double(p[3]));
+  };
   for (int t = 0; t < T; ++t) {
-    const float* p = &newest[size_t(t) * DPMT_POSE_SIZE];
-    std::fprintf(f, "%d,%d,0,%.9g,%.9g,%.9g,%.9g\n", t, order[size_t(t)], double(p[0]), double(p[1]),
-                 double(p[2]), double(p[3]));
-    for (int h = 1; h <= m; ++h) {
-      const float* q = &predictions[(size_t(t) * size_t(m) + size_t(h - 1)) * DPMT_POSE_SIZE];
-      std::fprintf(f, "%d,%d,%d,%.9g,%.9g,%.9g,%.9g\n", t, order[size_t(t)], h, double(q[0]),
-                   double(q[1]), double(q[2]), double(q[3]));
-    }
+    row(t, 0, &newest[size_t(t) * DPMT_POSE_SIZE]);
+    for (int h = 1; h <= m; ++h) row(t, h, &predictions[(size_t(t) * size_t(m) + size_t(h - 1)) * DPMT_POSE_SIZE]);
   }
 
   const Latency lp = latency(push_ms), la = latency(advance_ms);
-  std::string js = "{\n";
-  js += "  \"model\": " + json_string(o.model) + ",\n";
-  js += "  \"input\": " + json_string(o.input) + ",\n";
-  js += "  \"output\": " + json_string(o.output) + ",\n";
-  js += "  \"stack_size\": [" + std::to_string(stack.nx) + ", " + std::to_string(stack.ny) + ", " +
-        std::to_string(stack.nz) + "],\n";
-  js += "  \"pixel_spacing_mm\": [" + json_number(stack.spacing_a) + ", " + json_number(stack.spacing_b) +
-        "],\n";
-  js += "  \"format\": " + json_string(stack.format) + ",\n";
-  js += "  \"datatype\": " + json_string(stack.datatype) + ",\n";
-  js += "  \"model_input_size\": " + std::to_string(info.input_size) + ",\n";
-  js += "  \"kernels\": " + json_string(info.kernels ? info.kernels : "") + ",\n";
-  js += "  \"slices\": " + std::to_string(T) + ",\n";
-  js += "  \"lost_slices\": " + std::to_string(lost) + ",\n";
-  js += "  \"lost_slice_indices\": [";
-  for (size_t i = 0; i < lost_slices.size(); ++i) js += (i ? ", " : "") + std::to_string(lost_slices[i]);
-  js += "],\n";
-  js += std::string("  \"centring\": \"") + (by_mask ? "slice_mask" : "brain_centre") + "\",\n";
-  if (by_mask) js += "  \"mask\": " + json_string(o.mask) + ",\n";
-  js += "  \"order\": " + json_string(order_desc) + ",\n";
-  js += "  \"acquisition_order\": [";
-  for (int t = 0; t < T; ++t) js += (t ? ", " : "") + std::to_string(order[size_t(t)]);
-  js += "],\n";
-  js += "  \"window\": " + std::to_string(o.window) + ",\n";
-  js += "  \"horizon\": " + std::to_string(o.horizon) + ",\n";
-  js += "  \"threads\": " + std::to_string(o.threads) + ",\n";
-  js += std::string("  \"precision\": \"") + (o.precision == DPMT_PRECISION_BF16 ? "bf16" : "fp32") + "\",\n";
-  js += "  \"rows\": " + std::to_string(int64_t(T) * (m + 1)) + ",\n";
-  js += "  \"push_latency_ms\": " + latency_json(lp) + ",\n";
-  js += "  \"advance_latency_ms\": " + latency_json(la) + "\n";
-  js += "}\n";
+  auto lat = [](const Latency& l) {
+    return nlohmann::ordered_json{{"p50", l.p50}, {"p99", l.p99}, {"max", l.max}, {"mean", l.mean}};
+  };
+  nlohmann::ordered_json j;
+  j["version"] = dpmt_version();
+  j["model"] = o.model;
+  j["input"] = o.input;
+  j["output"] = o.output;
+  j["stack_size"] = {stack.nx, stack.ny, stack.nz};
+  j["pixel_spacing_mm"] = {stack.spacing_a, stack.spacing_b};
+  j["format"] = stack.format;
+  j["datatype"] = stack.datatype;
+  j["model_input_size"] = info.input_size;
+  j["kernels"] = info.kernels ? info.kernels : "";
+  j["slices"] = T;
+  j["lost_slices"] = lost;
+  j["lost_slice_indices"] = lost_slices;
+  j["centring"] = by_mask ? "slice_mask" : "brain_centre";
+  if (by_mask) j["mask"] = o.mask;
+  j["order"] = order_desc;
+  j["acquisition_order"] = order;
+  j["window"] = window;
+  j["training_window"] = info.training_window;
+  j["horizon"] = o.horizon;
+  j["threads"] = o.threads;
+  j["precision"] = o.precision == DPMT_PRECISION_BF16 ? "bf16" : "fp32";
+  j["rows"] = int64_t(T) * (m + 1);
+  j["slice_duration_s"] = timed ? nlohmann::ordered_json(stack.slice_duration_s) : nlohmann::ordered_json();
+  j["columns"] = {
+      {"t", "acquisition index (0 = the first slice pushed)"},
+      {"slice", "stack index (third axis) of acquisition t's slice"},
+      {"horizon", "0: the estimate for acquisition t; h >= 1: the prediction, made after acquisition t, for acquisition t + h"},
+      {"target_slice", "stack index of acquisition t + horizon; empty beyond the last acquisition"},
+      {"lost", "1 when acquisition t's slice was lost (all zero, or no nonzero pixel inside its mask)"},
+      {"time_s", "time of acquisition t + horizon after the first acquisition, from the header's slice_duration; empty when the header has none"},
+      {"rx,ry,rz", "rotation of the brain as an angle-axis vector (radians) in the model's frame (docs/DESIGN.md section 2)"},
+      {"z", "slice position: offset of the slice plane from the brain centre along the slice normal, mm, plus 64"}};
+  j["warnings"] = warnings;
+  j["push_latency_ms"] = lat(lp);
+  j["advance_latency_ms"] = lat(la);
+  const std::string js = j.dump(2) + "\n";
 
   if (summary) {
     std::fputs(js.c_str(), summary->file());
@@ -823,10 +778,7 @@ int run(const Options& o) {
 int track_main(int argc, char** argv) {
   try {
     Options o;
-    if (!parse_options(argc, argv, &o)) {
-      std::fputs(kUsage, stdout);
-      return 0;
-    }
+    if (!parse_options(argc, argv, &o)) return 0;
     return run(o);
   } catch (const Failure& f) {
     std::fprintf(stderr, "dpmt track: error: %s\n", f.message.c_str());

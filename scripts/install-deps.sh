@@ -6,7 +6,7 @@ set -euo pipefail
 PACKAGES=(
   build-essential cmake pkg-config
   libdnnl-dev libeigen3-dev libflatbuffers-dev flatbuffers-compiler
-  libbenchmark-dev libgtest-dev libnifti2-dev zlib1g-dev
+  libbenchmark-dev libgtest-dev libnifti2-dev zlib1g-dev libcli11-dev nlohmann-json3-dev
   python3-torch python3-numpy python3-scipy python3-nibabel python3-flatbuffers
   python3-pytest python3-matplotlib libopenblas0-pthread
   mricron-data

@@ -20,7 +20,8 @@ REPO = Path(__file__).resolve().parents[2]
 DPMT = REPO / "build" / "dpmt"
 LIB = Path(os.environ.get("DPMT_LIB") or REPO / "build" / "libdpmt.so")
 COLIN27 = Path("/usr/share/mricron/templates/ch2bet.nii.gz")
-HEADER = ["t", "slice", "horizon", "rx", "ry", "rz", "z"]
+HEADER = ["t", "slice", "horizon", "target_slice", "lost", "time_s", "rx", "ry", "rz", "z"]
+POSE_COLUMNS = ["t", "slice", "horizon", "rx", "ry", "rz", "z"]
 
 pytestmark = pytest.mark.skipif(
     not DPMT.exists(), reason=f"dpmt binary not built at {DPMT} (cmake -S . -B build && cmake --build build)")
@@ -76,11 +77,18 @@ def track(model, stack, out, *args, check=True):
 
 
 def read_csv(path):
+    """The columns t, slice, horizon, rx, ry, rz, z as an array (selected by name)."""
     with open(path, newline="") as f:
         rows = list(csv.reader(f))
     assert rows[0] == HEADER
-    body = np.array([[float(x) for x in row] for row in rows[1:]])
+    idx = [HEADER.index(c) for c in POSE_COLUMNS]
+    body = np.array([[float(row[i]) for i in idx] for row in rows[1:]])
     return body
+
+
+def read_rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
 
 
 def check_layout(body, order, m):
@@ -120,7 +128,8 @@ def test_help():
     r = subprocess.run([str(DPMT), "track", "--help"], capture_output=True, text=True)
     assert r.returncode == 0
     for word in ("--model", "--input", "--output", "--order", "--window", "--horizon", "--summary",
-                 "--quiet", "slice_code", "interleaved", "t,slice,horizon,rx,ry,rz,z"):
+                 "--quiet", "slice_code", "interleaved", "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z",
+                 "--version"):
         assert word in r.stdout
 
 
@@ -588,3 +597,58 @@ def test_mask_errors(mask_model, model, tmp_path):
     r = track(mask_model, stack, out, "--mask", tmp_path / "none.nii.gz", check=False)
     assert r.returncode == 1 and "does not exist" in r.stderr
     assert not out.exists()
+
+
+def test_target_slice_lost_and_time_columns(model, tmp_path):
+    """target_slice is the stack index of acquisition t + h (empty beyond the end); lost marks
+    acquisition t's lost slice; time_s comes from the header's slice_duration (in ms here)."""
+    data = random_stack(8)
+    data[:, :, 2] = 0  # stack index 2 is lost
+
+    def timing(img):
+        img.header["slice_duration"] = 250.0
+        img.header.set_xyzt_units("mm", "msec")
+
+    p = save_stack(tmp_path / "s.nii.gz", data, header_fn=timing)
+    out, summ = tmp_path / "p.csv", tmp_path / "s.json"
+    r = track(model, p, out, "--order", "interleaved", "--horizon", "3", "--summary", str(summ), "--quiet")
+    order = [0, 2, 4, 6, 1, 3, 5, 7]
+    rows = read_rows(out)
+    assert len(rows) == 8 * 4
+    for row in rows:
+        t, h = int(row["t"]), int(row["horizon"])
+        assert int(row["slice"]) == order[t]
+        assert row["target_slice"] == (str(order[t + h]) if t + h < 8 else "")
+        assert row["lost"] == ("1" if order[t] == 2 else "0")
+        assert float(row["time_s"]) == pytest.approx(0.25 * (t + h))
+    s = json.loads(summ.read_text())
+    assert s["lost_slice_indices"] == [2] and s["slice_duration_s"] == pytest.approx(0.25)
+    assert set(HEADER) <= set(",".join(s["columns"]).split(","))
+    # without timing in the header the column is empty
+    q = save_stack(tmp_path / "q.nii.gz", random_stack(4))
+    track(model, q, out, "--horizon", "1", "--quiet")
+    assert {row["time_s"] for row in read_rows(out)} == {""}
+
+
+def test_a_window_other_than_the_training_window_is_a_warning(model, tmp_path):
+    p = save_stack(tmp_path / "s.nii.gz", random_stack(12))
+    out, summ = tmp_path / "p.csv", tmp_path / "s.json"
+    r = track(model, p, out, "--window", "30", "--summary", str(summ))
+    assert "warning: --window 30 differs from the model's training window 10" in r.stderr
+    s = json.loads(summ.read_text())
+    assert s["window"] == 30 and s["training_window"] == 10 and len(s["warnings"]) == 1
+    track(model, p, out, "--summary", str(summ), "--quiet")
+    s = json.loads(summ.read_text())
+    assert s["window"] == 10 and s["warnings"] == []
+
+
+@pytest.mark.parametrize("args,out_words", [
+    (["--version"], ["dpmt 0."]), (["-V"], ["dpmt 0."]), (["help"], ["usage: dpmt"]),
+    (["help", "track"], ["--model"]), (["info", "--help"], ["MODEL"]), (["track", "--version"], ["dpmt 0."]),
+    (["verify", "--help"], ["self-tests"]),
+])
+def test_help_and_version_everywhere(args, out_words):
+    r = subprocess.run([str(DPMT), *args], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    for w in out_words:
+        assert w in r.stdout, (args, r.stdout[:300])
