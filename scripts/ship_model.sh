@@ -19,7 +19,7 @@ echo "ship_model: converting $run/checkpoint.pt (trained on atlas weeks $weeks)"
 cp "$run/checkpoint.pt" "$out/checkpoint.pt.tmp" && mv "$out/checkpoint.pt.tmp" "$out/checkpoint.pt"
 cp "$run/log.jsonl" "$out/training_log.jsonl"
 (cd reference && /usr/bin/python3 -m dpmt_ref.train_summary --run "../$run" > "../$out/training_log_summary.md")
-ev() { (cd reference && /usr/bin/python3 -m dpmt_ref.evaluate --model "../$out/$name.dpmt" "$@"); }
+ev() { (cd reference && /usr/bin/python3 -m dpmt_ref.evaluate --model "../$out/$name.dpmt" --force "$@"); }
 ev --out "../$out/eval"
 ev --out "../$out/eval-1mm" --input-pixel-mm 1.0 --probe-per-speed 0
 ev --out "../$out/eval-0.5mm" --input-pixel-mm 0.5 --probe-per-speed 0

@@ -828,9 +828,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="Evaluate a .dpmt model through the C engine on held-out simulated "
                     "acquisitions (estimation, one-step and multi-step prediction, baselines, "
                     "lost-slice probe). See reference/EVALUATION.md.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_HelpFormatter)
     p.add_argument("--model", required=True, metavar="M.dpmt", help="model file")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if needed)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output folder, created if needed (default: <repo>/out/eval/<model name>); a "
+                        "folder under models/ that already holds a report is refused without --force")
+    p.add_argument("--force", action="store_true",
+                   help="allow replacing a shipped report (a folder under models/ with metrics.json)")
     p.add_argument("--weeks", type=int, nargs="+", default=list(DEFAULT_WEEKS), metavar="W",
                    help="held-out atlas weeks")
     p.add_argument("--per-speed", type=int, default=32, metavar="N",
@@ -864,6 +868,28 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows a default only where there is one to show (not None or False) and the help text
+    does not already state it."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False) or "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
+def _output_folder(args):
+    """--out, or out/eval/<model name> in the repository; shipped reports need --force."""
+    repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    out = args.out or os.path.join(repo, "out", "eval", os.path.splitext(os.path.basename(args.model))[0])
+    shipped = os.path.join(repo, "models") + os.sep
+    if (os.path.abspath(out) + os.sep).startswith(shipped) and \
+            os.path.exists(os.path.join(out, "metrics.json")) and not args.force:
+        raise EvaluationError(f"{out} holds a shipped evaluation report (models/); give another --out, "
+                              f"or --force to replace it")
+    return out
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     weeks, per_speed, probe = args.weeks, args.per_speed, args.probe_per_speed
@@ -873,12 +899,13 @@ def main(argv=None) -> int:
         print(f"{PROG}: error: --batch must be >= 1", file=sys.stderr)
         return 1
     try:
+        out_dir = _output_folder(args)
         ev = evaluate(args.model, weeks=weeks, per_speed=per_speed, probe_per_speed=probe,
                       seed=args.seed, trajectories=args.trajectories, amplitude=args.amplitude,
                       atlas_dir=args.atlas_dir, batch=args.batch, init_range_deg=args.init_range,
                       motion_range_deg=args.motion_range, precision=args.precision,
                       input_pixel_mm=args.input_pixel_mm, resample=args.resample)
-        out = write_outputs(ev, args.out)
+        out = write_outputs(ev, out_dir)
     except (EvaluationError, FileNotFoundError, ValueError, OSError, RuntimeError) as e:
         msg = str(e).replace("\n", " ")
         print(f"{PROG}: error: {msg}", file=sys.stderr)

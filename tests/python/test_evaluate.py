@@ -4,6 +4,7 @@ end-to-end --quick runs through the C engine (synthetic and recorded motion)."""
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -363,3 +364,17 @@ def test_recorded_motion_file_is_converted_and_scaled(tmp_path):
                                p / np.linalg.norm(p, axis=1, keepdims=True), atol=1e-6)
     (tmp_path / "short.par").write_text("0 0 0 0 0 0\n")
     assert rm.main(["--out", str(tmp_path / "t2"), "--movpar", str(tmp_path / "short.par")]) == 1
+
+
+def test_a_shipped_report_is_not_replaced_without_force(tmp_path, monkeypatch):
+    """--out defaults to out/eval/<model>; a folder under models/ with a report needs --force."""
+    from dpmt_ref import evaluate as ev
+    repo = Path(ev.__file__).resolve().parents[2]
+    shipped = repo / "models" / "dpmt-fetal64m" / "eval"
+    assert (shipped / "metrics.json").exists()
+    before = (shipped / "metrics.json").read_bytes()
+    rc = ev.main(["--model", str(repo / "models" / "dpmt-fetal64m" / "dpmt-fetal64m.dpmt"),
+                  "--out", str(shipped), "--quick"])
+    assert rc == 1 and (shipped / "metrics.json").read_bytes() == before
+    args = ev.build_parser().parse_args(["--model", "x/m.dpmt"])
+    assert ev._output_folder(args) == str(repo / "out" / "eval" / "m")
