@@ -1,5 +1,6 @@
 // The C boundary: handles, status codes, messages. No exception leaves this file.
 #include <cmath>
+#include <cstddef>
 #include <cstdarg>
 #include <cstdio>
 #include <cstdlib>
@@ -130,6 +131,65 @@ const char* dpmt_last_error(void) { return g_error; }
 #define DPMT_STR(x) DPMT_STR2(x)
 const char* dpmt_version(void) {
   return DPMT_STR(DPMT_VERSION_MAJOR) "." DPMT_STR(DPMT_VERSION_MINOR) "." DPMT_STR(DPMT_VERSION_PATCH);
+}
+
+}  // extern "C"
+
+namespace {
+
+struct FieldLayout {
+  const char* type;
+  const char* field;
+  size_t offset;
+};
+struct TypeLayout {
+  const char* type;
+  size_t size;
+};
+
+#define DPMT_F(T, F) {#T, #F, offsetof(T, F)}
+const FieldLayout kFields[] = {
+    DPMT_F(dpmt_model_info, input_size), DPMT_F(dpmt_model_info, field_of_view_mm),
+    DPMT_F(dpmt_model_info, num_blocks), DPMT_F(dpmt_model_info, feature_size),
+    DPMT_F(dpmt_model_info, hidden_size), DPMT_F(dpmt_model_info, gate_hard_sigmoid),
+    DPMT_F(dpmt_model_info, split_heads), DPMT_F(dpmt_model_info, training_window),
+    DPMT_F(dpmt_model_info, num_self_tests), DPMT_F(dpmt_model_info, parameters),
+    DPMT_F(dpmt_model_info, conv_macs_per_slice), DPMT_F(dpmt_model_info, encoder_step_macs),
+    DPMT_F(dpmt_model_info, decoder_step_macs), DPMT_F(dpmt_model_info, kernels),
+    DPMT_F(dpmt_model_info, bf16_available), DPMT_F(dpmt_model_info, centring),
+    DPMT_F(dpmt_model_info, decoder_residual),
+    DPMT_F(dpmt_session_config, window), DPMT_F(dpmt_session_config, horizon),
+    DPMT_F(dpmt_session_config, threads), DPMT_F(dpmt_session_config, precision),
+    DPMT_F(dpmt_slice, pixels), DPMT_F(dpmt_slice, size_a), DPMT_F(dpmt_slice, size_b),
+    DPMT_F(dpmt_slice, stride_a), DPMT_F(dpmt_slice, stride_b), DPMT_F(dpmt_slice, spacing_a_mm),
+    DPMT_F(dpmt_slice, spacing_b_mm), DPMT_F(dpmt_slice, mask), DPMT_F(dpmt_slice, mask_stride_a),
+    DPMT_F(dpmt_slice, mask_stride_b), DPMT_F(dpmt_slice, centre_a_mm), DPMT_F(dpmt_slice, centre_b_mm),
+    DPMT_F(dpmt_result, slice_index), DPMT_F(dpmt_result, window_count), DPMT_F(dpmt_result, estimates),
+    DPMT_F(dpmt_result, newest), DPMT_F(dpmt_result, horizon), DPMT_F(dpmt_result, predictions),
+};
+#undef DPMT_F
+const TypeLayout kTypes[] = {
+    {"dpmt_model_info", sizeof(dpmt_model_info)}, {"dpmt_session_config", sizeof(dpmt_session_config)},
+    {"dpmt_slice", sizeof(dpmt_slice)},           {"dpmt_result", sizeof(dpmt_result)},
+    {"dpmt_block_info", sizeof(dpmt_block_info)}, {"dpmt_self_test_result", sizeof(dpmt_self_test_result)},
+};
+
+}  // namespace
+
+extern "C" {
+
+size_t dpmt_struct_size(const char* type) {
+  if (!type) return 0;
+  for (const auto& t : kTypes)
+    if (!std::strcmp(t.type, type)) return t.size;
+  return 0;
+}
+
+ptrdiff_t dpmt_field_offset(const char* type, const char* field) {
+  if (!type || !field) return -1;
+  for (const auto& f : kFields)
+    if (!std::strcmp(f.type, type) && !std::strcmp(f.field, field)) return ptrdiff_t(f.offset);
+  return -1;
 }
 
 dpmt_status dpmt_model_load_buffer(const void* data, size_t size, dpmt_model** out) {

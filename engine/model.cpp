@@ -10,6 +10,10 @@
 
 #include "dpmt_generated.h"
 
+namespace dpmt {
+namespace fb = ::dpmtfb;  // the schema's generated code
+}
+
 namespace dpmt::engine {
 
 namespace {

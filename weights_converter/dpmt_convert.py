@@ -44,7 +44,7 @@ class ConversionError(Exception):
 def load_schema_module():
     """Generates the FlatBuffers Python code from schema/dpmt.fbs (never committed)."""
     out = os.environ.get("DPMT_FBS_PY_DIR") or tempfile.mkdtemp(prefix="dpmt_fbs_")
-    if not os.path.exists(os.path.join(out, "dpmt", "fb", "Model.py")):
+    if not os.path.exists(os.path.join(out, "dpmtfb", "Model.py")):
         try:
             subprocess.run(["flatc", "--python", "-o", out, SCHEMA], check=True,
                            capture_output=True, text=True)
@@ -55,7 +55,7 @@ def load_schema_module():
             raise ConversionError(f"flatc failed on {SCHEMA}: {e.stderr.strip()}")
     if out not in sys.path:
         sys.path.insert(0, out)
-    return importlib.import_module("dpmt.fb")
+    return importlib.import_module("dpmtfb")
 
 
 def expected_shapes(cfg: ModelConfig) -> dict:
@@ -148,7 +148,7 @@ def _aligned_bytes(builder, data: bytes, alignment: int = 64) -> int:
 def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests) -> bytes:
     import flatbuffers
     load_schema_module()
-    from dpmt.fb import (Architecture, Centring, ConvBlock, DType, GateActivation, HeadVariant,
+    from dpmtfb import (Architecture, Centring, ConvBlock, DType, GateActivation, HeadVariant,
                          Lstm, Model, Provenance, SelfTest, Tensor)
 
     total = sum(a.nbytes for a in arrays.values()) + sum(t["slices"].nbytes for t in tests)

@@ -74,6 +74,12 @@ DPMT_API const char* dpmt_status_name(int status);
 /* Message of the last failed call on this thread ("" if none). Valid until the next call. */
 DPMT_API const char* dpmt_last_error(void);
 DPMT_API const char* dpmt_version(void);
+/* The layout of the public structs as this library was compiled, for bindings in other
+ * languages to check their copies against (the Python package does at import):
+ * dpmt_struct_size("dpmt_slice") is sizeof(dpmt_slice), dpmt_field_offset("dpmt_slice",
+ * "mask") is offsetof(dpmt_slice, mask). 0 / -1 for an unknown name. */
+DPMT_API size_t dpmt_struct_size(const char* struct_name);
+DPMT_API ptrdiff_t dpmt_field_offset(const char* struct_name, const char* field_name);
 
 /* ------------------------------------------------------------------ model */
 DPMT_API dpmt_status dpmt_model_load_file(const char* path, dpmt_model** out_model);

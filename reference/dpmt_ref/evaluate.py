@@ -407,7 +407,7 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
         groups = [(str(k), k, None, k) for k in SPEEDS]
         mode_tag = 0
 
-    from . import engine  # the ctypes binding; imported late so the metric helpers need no library
+    from . import engine  # the dpmt package; imported late so the metric helpers need no library
     model = engine.Model(str(model_path))
     size = int(model.input_size)
     fov = float(model.info["field_of_view_mm"])
@@ -430,7 +430,7 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
     if progress:
         _progress(f"fitting the linear extrapolator on {LIN_FIT_TRAJECTORIES} simulated trajectories")
     lin = LinearPredictor(n_est, n_pred)
-    session = model.session(n_est, n_pred, precision)
+    session = model.session(n_est, n_pred, precision=precision)
     specs, geo, mse, zerr = [], [], [], []
     zv_geo, zv_mse, ar_geo, ar_mse = [], [], [], []
     lin_geo, lin_mse, oracle_lin = [], [], []
@@ -906,7 +906,7 @@ def main(argv=None) -> int:
                       motion_range_deg=args.motion_range, precision=args.precision,
                       input_pixel_mm=args.input_pixel_mm, resample=args.resample)
         out = write_outputs(ev, out_dir)
-    except (EvaluationError, FileNotFoundError, ValueError, OSError, RuntimeError) as e:
+    except (EvaluationError, FileNotFoundError, ImportError, ValueError, OSError, RuntimeError) as e:
         msg = str(e).replace("\n", " ")
         print(f"{PROG}: error: {msg}", file=sys.stderr)
         return 1

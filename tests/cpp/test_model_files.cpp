@@ -7,6 +7,10 @@
 #include <random>
 
 #include "dpmt_generated.h"
+
+namespace dpmt {
+namespace fb = ::dpmtfb;
+}
 #include "dpmt/dpmt.hpp"
 #include "test_helpers.h"
 

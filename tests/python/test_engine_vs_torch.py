@@ -94,7 +94,7 @@ def test_bf16_close_to_fp32_and_two_threads_exact(tmp_path, name):
     net, path = make_model(tmp_path, name)
     eng = Model(str(path))
     try:
-        with eng.session(10, 10, "bf16") as _:
+        with eng.session(10, 10, precision="bf16") as _:
             pass
     except Exception as e:  # no AVX512-BF16 here
         pytest.skip(f"bf16 unavailable: {e}")
@@ -103,7 +103,7 @@ def test_bf16_close_to_fp32_and_two_threads_exact(tmp_path, name):
     est32, pred32 = eng.run_window(x, 10)
     outs = []
     for threads in (1, 2):
-        with eng.session(10, 10, "bf16", threads) as sess:
+        with eng.session(10, 10, threads=threads, precision="bf16") as sess:
             outs.append(sess.run_window(x, 10))
     for a, b in zip(outs[0], outs[1]):
         assert np.array_equal(a, b), f"{name}: bf16 with 2 threads differs from 1 thread"
@@ -124,7 +124,8 @@ def test_streaming_session_matches_pytorch(tmp_path):
     raw[4] = 0.0
     with eng.session(10, 10) as sess:
         for t in range(14):
-            est, pred = sess.push(raw[t], spacing_mm=(128 / s, 128 / s))
+            r = sess.push(raw[t], spacing_mm=(128 / s, 128 / s))
+            est, pred = r.estimates, r.predictions
             win = raw[max(0, t - 9):t + 1]
             with torch.no_grad():
                 et, pt = net(torch.from_numpy(whiten_stack(win))[None], horizon=10)
@@ -188,7 +189,8 @@ def test_streaming_masked_pushes_match_pytorch_on_reference_canvases(tmp_path):
                      for t in range(12)])
     with eng.session(10, 6) as sess:
         for t in range(12):
-            est, pred = sess.push(raws[t], (1.0, 1.0), mask=masks[t])
+            r = sess.push(raws[t], (1.0, 1.0), mask=masks[t])
+            est, pred = r.estimates, r.predictions
             with torch.no_grad():
                 et, pt = net(torch.from_numpy(canv[max(0, t - 9):t + 1])[None], horizon=6)
             assert np.abs(est - et[0].numpy()).max() <= 1e-4, t

@@ -125,10 +125,10 @@ def test_simulator_canvas_is_a_fixed_point(models, phantom_volume):
     assert np.corrcoef(got.ravel(), ref.ravel())[0, 1] > 0.97
 
 
-@pytest.mark.parametrize("spacing", [(1e-6, 2.0), (0.01, 0.013), (999.0, 0.5)])
+@pytest.mark.parametrize("spacing", [(0.001, 2.0), (0.01, 0.013), (999.0, 0.5)])
 def test_extreme_spacings_are_bounded_and_match(models, spacing):
-    """Absurdly fine pixels: at most 16 x 16 samples per canvas pixel (bounded time, no int
-    overflow); coarse ones: plain bilinear. Same result as the reference."""
+    """The finest accepted pixels: at most 16 x 16 samples per canvas pixel (bounded time, no
+    int overflow); coarse ones: plain bilinear. Same result as the reference."""
     rng = np.random.default_rng(6)
     img = rng.random((40, 50)).astype(np.float32) + 1
     mask = np.ones((40, 50), bool)
@@ -136,3 +136,11 @@ def test_extreme_spacings_are_bounded_and_match(models, spacing):
     want, lost_ref = preprocess_slice(img, spacing, 64, mask=mask, centring="slice_mask")
     assert lost == lost_ref
     assert np.abs(got - want).max() <= 1e-5
+
+
+@pytest.mark.parametrize("spacing", [(1e-6, 2.0), (2.0, 1000.0), (0.0, 1.0)])
+def test_spacings_outside_the_range_are_refused(models, spacing):
+    from dpmt_ref.engine import EngineError
+    img = np.ones((40, 50), np.float32)
+    with pytest.raises(EngineError, match=r"outside the supported range \[0.001, 1000\) mm"):
+        models["slice_mask"].preprocess(img, spacing, mask=np.ones((40, 50), bool))

@@ -116,7 +116,8 @@ def binding_run(model, data, order, window, horizon, spacing=(2.0, 2.0)):
     out = np.zeros((len(order), horizon + 1, 4))
     with mdl.session(window, horizon) as s:
         for t, k in enumerate(order):
-            est, pred = s.push(np.ascontiguousarray(data[:, :, k]), spacing)  # pixels[a, b]
+            r = s.push(np.ascontiguousarray(data[:, :, k]), spacing)  # pixels[a, b]
+            est, pred = r.estimates, r.predictions
             out[t, 0] = est[-1]
             out[t, 1:] = pred
             s.advance()
@@ -576,7 +577,8 @@ def test_mask_track_matches_binding(mask_model, tmp_path):
     want = np.zeros((6, 5, 4))
     with mdl.session(10, 4) as sess:
         for t in range(6):
-            est, pred = sess.push(data[:, :, t], (1.5, 1.5), mask=mask[:, :, t])
+            r = sess.push(data[:, :, t], (1.5, 1.5), mask=mask[:, :, t])
+            est, pred = r.estimates, r.predictions
             want[t, 0], want[t, 1:] = est[-1], pred
             sess.advance()
     np.testing.assert_allclose(poses(body, 4), want, atol=1e-5, rtol=0)

@@ -1,0 +1,302 @@
+"""dpmt: deep predictive motion tracking for fetal MRI, the C engine from Python (numpy in,
+numpy out).
+
+    import dpmt
+    model = dpmt.Model("models/dpmt-fetal64m/dpmt-fetal64m.dpmt")
+    with model.session(horizon=10) as session:
+        r = session.push(pixels, spacing_mm=(2.0, 2.0), mask=brain)  # pixels[a, b], mm per pixel
+        r.estimate       # (4,) pose of this slice: rx, ry, rz (angle-axis, rad), z (mm + 64)
+        r.predictions    # (horizon, 4) poses of the next acquisitions
+        session.advance()  # between slices: precompute the window's prefix
+
+Runs under Debian's /usr/bin/python3 (numpy from python3-numpy). The engine library is
+found at $DPMT_LIB, inside the installed package, at <repo>/build/libdpmt.so, or on the
+system library path; its struct layouts are checked against this binding at import.
+Errors raise dpmt.Error subclasses carrying the engine's status and message.
+"""
+from __future__ import annotations
+
+import ctypes as C
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _capi
+
+__all__ = ["Model", "Session", "Result", "Error", "InvalidArgument", "IOError_", "BadModel", "Unsupported",
+           "OutOfMemory", "BadInput", "StateError", "SelfTestFailed", "InternalError", "library_path",
+           "__version__"]
+
+_lib = _capi.library()
+__version__ = _lib.dpmt_version().decode()
+library_path = _lib.path
+
+PRECISIONS = {"fp32": 0, "bf16": 1}
+CENTRINGS = {0: "brain_centre", 1: "slice_mask"}
+
+
+# ------------------------------------------------------------------ errors
+class Error(RuntimeError):
+    """A failed engine call: ``status`` (the dpmt_status value), ``name`` ("DPMT_ERR_...") and
+    the engine's message."""
+
+    def __init__(self, status: int, name: str, message: str):
+        super().__init__(f"{message} ({name})")
+        self.status = status
+        self.name = name
+        self.message = message
+
+
+class InvalidArgument(Error, ValueError):
+    """DPMT_ERR_INVALID_ARGUMENT: an argument out of range (size, spacing, window, ...)."""
+
+
+class IOError_(Error, OSError):
+    """DPMT_ERR_IO: a file that cannot be opened or read."""
+
+
+class BadModel(Error, ValueError):
+    """DPMT_ERR_BAD_MODEL: a corrupt, truncated, foreign or inconsistent model file."""
+
+
+class Unsupported(Error):
+    """DPMT_ERR_UNSUPPORTED: a valid request this engine or CPU cannot run (e.g. bf16)."""
+
+
+class OutOfMemory(Error, MemoryError):
+    """DPMT_ERR_OUT_OF_MEMORY."""
+
+
+class BadInput(Error, ValueError):
+    """DPMT_ERR_BAD_INPUT: non-finite pixels or a wrong slice."""
+
+
+class StateError(Error):
+    """DPMT_ERR_STATE: a call out of order (closed handle, a session in use by another thread)."""
+
+
+class SelfTestFailed(Error):
+    """DPMT_ERR_SELF_TEST."""
+
+
+class InternalError(Error):
+    """DPMT_ERR_INTERNAL."""
+
+
+_ERRORS = {1: InvalidArgument, 2: IOError_, 3: BadModel, 4: Unsupported, 5: OutOfMemory, 6: BadInput,
+           7: StateError, 8: SelfTestFailed, 9: InternalError}
+
+
+def _check(status: int) -> None:
+    if status != 0:
+        cls = _ERRORS.get(status, Error)
+        raise cls(status, _lib.dpmt_status_name(status).decode(), _lib.dpmt_last_error().decode(errors="replace"))
+
+
+# ------------------------------------------------------------------ inputs
+def _as_slice(pixels, spacing_mm, mask, centre_mm):
+    """(the C slice, the arrays it points into, to keep alive while it is used)."""
+    a = np.asarray(pixels)
+    if a.ndim != 2:
+        raise ValueError(f"a slice is a 2-D array pixels[a, b], got shape {a.shape}"
+                         + (" (a colour or multi-channel image?)" if a.ndim == 3 else ""))
+    if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+        raise TypeError(f"slice pixels must be real numbers (integer or float), got dtype {a.dtype}")
+    if a.size == 0:
+        raise ValueError(f"the slice is empty (shape {a.shape})")
+    a = np.ascontiguousarray(a, dtype=np.float32)
+    if spacing_mm is None:
+        raise TypeError("spacing_mm is required: the slice's pixel size in mm, a number or (along a, along b)")
+    sp = np.asarray(spacing_mm, dtype=np.float64).reshape(-1)
+    if sp.size == 1:
+        sp = np.repeat(sp, 2)
+    if sp.size != 2:
+        raise ValueError(f"spacing_mm must be one number or two (along a, along b), got {spacing_mm!r}")
+    keep = [a]
+    mptr = None
+    if mask is not None:
+        m = np.asarray(mask)
+        if m.shape != a.shape:
+            raise ValueError(f"mask shape {m.shape} differs from the slice's {a.shape}")
+        m = np.ascontiguousarray(m != 0, dtype=np.uint8)
+        keep.append(m)
+        mptr = m.ctypes.data_as(C.POINTER(C.c_uint8))
+    c = (0.0, 0.0) if centre_mm is None else tuple(float(v) for v in centre_mm)
+    if len(c) != 2:
+        raise ValueError(f"centre_mm must be two numbers (along a, along b), got {centre_mm!r}")
+    sl = _capi.Slice(a.ctypes.data_as(C.POINTER(C.c_float)), a.shape[0], a.shape[1], a.shape[1], 1,
+                     float(sp[0]), float(sp[1]), mptr, 0, 0, c[0], c[1])
+    return sl, keep
+
+
+def _fptr(a: np.ndarray):
+    return a.ctypes.data_as(C.POINTER(C.c_float))
+
+
+# ------------------------------------------------------------------ results
+@dataclass(frozen=True)
+class Result:
+    """What one push returns (copies; the arrays stay valid).
+
+    estimate:    (4,) the pose of the slice just pushed: rx, ry, rz (angle-axis, radians, the
+                 model's frame) and z (slice offset from the brain centre in mm, plus 64)
+    estimates:   (k, 4) the poses of the k slices in the window, oldest first (the last is
+                 ``estimate``)
+    predictions: (horizon, 4) the predicted poses of the next ``horizon`` acquisitions
+    slice_index: acquisitions pushed since the session was created or reset, minus one
+    """
+    estimate: np.ndarray
+    estimates: np.ndarray
+    predictions: np.ndarray
+    slice_index: int
+
+
+def _result(r: _capi.Result) -> Result:
+    est = np.ctypeslib.as_array(r.estimates, shape=(r.window_count, 4)).copy()
+    pred = (np.ctypeslib.as_array(r.predictions, shape=(r.horizon, 4)).copy()
+            if r.horizon else np.zeros((0, 4), np.float32))
+    return Result(est[-1].copy(), est, pred, int(r.slice_index))
+
+
+# ------------------------------------------------------------------ model and session
+class Model:
+    """A loaded, verified .dpmt model; read-only and shared by any number of sessions.
+
+    ``info`` holds dpmt_model_info as a dict (input_size, field_of_view_mm, training_window,
+    centring, ...). ``centring`` is "slice_mask" (every push needs the slice's brain mask) or
+    "brain_centre" (pushes take the brain centre offset, centre_mm)."""
+
+    def __init__(self, path):
+        self._h = C.c_void_p()
+        _check(_lib.dpmt_model_load_file(str(path).encode(), C.byref(self._h)))
+        info = _capi.ModelInfo()
+        _check(_lib.dpmt_model_get_info(self._h, C.byref(info)))
+        self.path = str(path)
+        self.info = {f: getattr(info, f) for f, _ in _capi.ModelInfo._fields_}
+        self.info["kernels"] = self.info["kernels"].decode()
+        self.centring = CENTRINGS.get(info.centring, str(info.centring))
+        self.info["centring"] = self.centring
+        self.input_size = info.input_size
+        self.training_window = info.training_window
+        self.pixel_mm = info.field_of_view_mm / info.input_size
+
+    def close(self) -> None:
+        """Releases the model (its sessions must be closed first)."""
+        if self._h:
+            _check(_lib.dpmt_model_destroy(C.byref(self._h)))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def __repr__(self):
+        return (f"dpmt.Model({self.path!r}: {self.input_size} px canvas, centring {self.centring}, "
+                f"training window {self.training_window})")
+
+    def session(self, window: int = 0, horizon: int = 10, threads: int = 1, precision: str = "fp32") -> "Session":
+        """A streaming session: ``window`` slices kept (0 = the model's training window),
+        ``horizon`` predictions per push, ``threads`` for one push, ``precision`` "fp32" or
+        "bf16"."""
+        return Session(self, window=window, horizon=horizon, threads=threads, precision=precision)
+
+    def run_window(self, slices, horizon: int = 10, precision: str = "fp32"):
+        """Network inputs ``slices`` (n, S, S) (already canvases) -> (estimates (n, 4),
+        predictions (horizon, 4)), as one window from a fresh state."""
+        s = np.ascontiguousarray(slices, dtype=np.float32)
+        if s.ndim != 3 or s.shape[1:] != (self.input_size, self.input_size):
+            raise ValueError(f"run_window takes (n, {self.input_size}, {self.input_size}) canvases, got {s.shape}")
+        with self.session(max(1, s.shape[0]), horizon, precision=precision) as sess:
+            return sess.run_window(s, horizon)
+
+    def preprocess(self, pixels, spacing_mm, mask=None, centre_mm=None):
+        """The engine's preprocessing of one slice (centring, masking, resampling, whitening)
+        -> (canvas (S, S) float32, lost)."""
+        out = np.empty((self.input_size, self.input_size), np.float32)
+        sl, _keep = _as_slice(pixels, spacing_mm, mask, centre_mm)
+        lost = C.c_int()
+        _check(_lib.dpmt_model_preprocess(self._h, C.byref(sl), _fptr(out), C.byref(lost)))
+        return out, bool(lost.value)
+
+
+class Session:
+    """One tracked acquisition (see Model.session). Not for concurrent use: a call while
+    another thread is inside a call on the same session raises StateError."""
+
+    def __init__(self, model: Model, window: int = 0, horizon: int = 10, threads: int = 1, precision: str = "fp32"):
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
+        for name, v in (("window", window), ("horizon", horizon), ("threads", threads)):
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
+                raise TypeError(f"{name} must be an integer, got {v!r}")
+        self.model = model  # keeps the model alive
+        self._h = C.c_void_p()
+        cfg = _capi.SessionConfig(int(window), int(horizon), int(threads), PRECISIONS[precision])
+        _check(_lib.dpmt_session_create(model._h, C.byref(cfg), None, 0, C.byref(self._h)))
+        self.window = int(window) or model.training_window
+        self.horizon = int(horizon)
+
+    def close(self) -> None:
+        if self._h:
+            _check(_lib.dpmt_session_destroy(C.byref(self._h)))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def push(self, pixels, spacing_mm, mask=None, centre_mm=None) -> Result:
+        """Pushes one acquired slice and returns its Result.
+
+        pixels:     2-D array pixels[a, b] of any real dtype (converted to float32)
+        spacing_mm: pixel size in mm, one number or (along a, along b); required
+        mask:       same shape, nonzero = brain; required by slice_mask models, refused by
+                    brain_centre models
+        centre_mm:  brain_centre models: the brain centre's offset (along a, along b) in mm
+                    from the slice's centre
+        An all-zero slice or an empty mask is a lost slice. Non-finite pixels raise BadInput."""
+        sl, _keep = _as_slice(pixels, spacing_mm, mask, centre_mm)
+        r = _capi.Result()
+        _check(_lib.dpmt_session_push(self._h, C.byref(sl), C.byref(r)))
+        return _result(r)
+
+    def push_lost(self) -> Result:
+        """Records a lost acquisition (no usable slice) and returns the Result."""
+        r = _capi.Result()
+        _check(_lib.dpmt_session_push_lost(self._h, C.byref(r)))
+        return _result(r)
+
+    def advance(self) -> None:
+        """Between slices: precomputes the window's prefix so that the next push does only
+        the critical-path work. Optional; results are the same with or without it."""
+        _check(_lib.dpmt_session_advance(self._h))
+
+    def reset(self) -> None:
+        """Forgets all slices: the next push starts a new acquisition."""
+        _check(_lib.dpmt_session_reset(self._h))
+
+    def run_window(self, slices, horizon: int):
+        """Resets and runs ``slices`` (n, S, S) canvases (n <= window) as one window:
+        -> (estimates (n, 4), predictions (horizon, 4)). For evaluation; a scanner pushes."""
+        s = np.ascontiguousarray(slices, dtype=np.float32)
+        S = self.model.input_size
+        if s.ndim != 3 or s.shape[1:] != (S, S):
+            raise ValueError(f"run_window takes (n, {S}, {S}) canvases, got {s.shape}")
+        est = np.empty((s.shape[0], 4), np.float32)
+        pred = np.empty((max(horizon, 1), 4), np.float32)
+        _check(_lib.dpmt_session_run_window(self._h, _fptr(s), s.shape[0], horizon, _fptr(est), _fptr(pred)))
+        return est, pred[:horizon]

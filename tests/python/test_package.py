@@ -1,0 +1,151 @@
+"""The dpmt Python package (dpmt/): importable from the repository root and installable with pip
+into a virtual environment without a package index; numpy in, numpy out; typed errors; shape
+and dtype checks; the ctypes structs checked against the library's layout; the README's
+example runs."""
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+LIB = Path(os.environ.get("DPMT_LIB") or REPO / "build" / "libdpmt.so")
+TEST_MODELS = REPO / "build" / "test_models"
+
+pytestmark = pytest.mark.skipif(not LIB.exists(), reason=f"engine library not built at {LIB} (scripts/build.sh)")
+
+sys.path.insert(0, str(REPO))
+import dpmt  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def model_path(small_random_model):
+    return small_random_model
+
+
+def test_import_from_the_repository_root():
+    r = subprocess.run([sys.executable, "-c", "import dpmt; print(dpmt.__version__, dpmt.library_path)"],
+                       cwd=REPO, capture_output=True, text=True, env={k: v for k, v in os.environ.items()
+                                                                       if k != "PYTHONPATH"})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("0.") and "libdpmt.so" in r.stdout
+
+
+def test_pip_install_into_a_venv_without_an_index(tmp_path, model_path):
+    venv = tmp_path / "venv"
+    subprocess.run(["/usr/bin/python3", "-m", "venv", "--system-site-packages", str(venv)], check=True)
+    r = subprocess.run([str(venv / "bin" / "pip"), "install", "--no-build-isolation", "--no-index", "-q", str(REPO)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    code = (f"import dpmt, numpy as np; m = dpmt.Model({str(model_path)!r}); s = m.session(horizon=2); "
+            f"r = s.push(np.ones((64, 64)), spacing_mm=2.0); print(dpmt.library_path, r.predictions.shape)")
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "DPMT_LIB")}
+    r = subprocess.run([str(venv / "bin" / "python"), "-c", code], cwd=tmp_path, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert str(venv) in r.stdout and "(2, 4)" in r.stdout  # the package's own copy of the library
+
+
+def test_push_returns_numpy_results(model_path):
+    m = dpmt.Model(model_path)
+    assert m.input_size == 64 and m.centring == "brain_centre" and m.training_window == 10
+    with m.session(horizon=3) as s:
+        rng = np.random.default_rng(0)
+        for t in range(4):
+            r = s.push(rng.random((64, 64)) * 100, spacing_mm=(2.0, 2.0))
+            assert r.estimate.shape == (4,) and r.estimates.shape == (t + 1, 4) and r.predictions.shape == (3, 4)
+            assert r.slice_index == t and np.array_equal(r.estimate, r.estimates[-1])
+            s.advance()
+        lost = s.push_lost()
+        assert lost.slice_index == 4
+        s.reset()
+        assert s.push(np.ones((32, 48), np.int16), spacing_mm=4.0).slice_index == 0
+
+
+def test_inputs_are_checked(model_path):
+    m = dpmt.Model(model_path)
+    s = m.session()
+    with pytest.raises(TypeError, match="spacing_mm is required"):
+        s.push(np.ones((64, 64)), None)
+    with pytest.raises(TypeError):
+        s.push(np.ones((64, 64)))  # spacing is not optional
+    with pytest.raises(ValueError, match="2-D"):
+        s.push(np.ones((64, 64, 3)), 2.0)
+    with pytest.raises(TypeError, match="real numbers"):
+        s.push(np.ones((64, 64), bool), 2.0)
+    with pytest.raises(TypeError, match="real numbers"):
+        s.push(np.ones((64, 64), complex), 2.0)
+    with pytest.raises(ValueError, match="one number or two"):
+        s.push(np.ones((64, 64)), (1.0, 2.0, 3.0))
+    with pytest.raises(ValueError, match="mask shape"):
+        s.push(np.ones((64, 64)), 2.0, mask=np.ones((32, 32)))
+    with pytest.raises(ValueError, match="canvases"):
+        s.run_window(np.ones((3, 32, 32)), 2)
+    with pytest.raises(TypeError, match="window must be an integer"):
+        m.session(window=2.5)
+
+
+def test_engine_errors_are_typed_and_carry_the_message(model_path, tmp_path):
+    m = dpmt.Model(model_path)
+    s = m.session()
+    nan = np.ones((64, 64))
+    nan[3, 4] = np.nan
+    with pytest.raises(dpmt.BadInput, match="non-finite|not finite") as e:
+        s.push(nan, 2.0)
+    assert e.value.status == 6 and e.value.name == "DPMT_ERR_BAD_INPUT"
+    with pytest.raises(dpmt.InvalidArgument, match=r"\[0.001, 1000\) mm"):
+        s.push(np.ones((64, 64)), 1e6)
+    with pytest.raises(dpmt.InvalidArgument, match="centring slice_mask|brain_centre"):
+        s.push(np.ones((64, 64)), 2.0, mask=np.ones((64, 64)))
+    junk = tmp_path / "junk.dpmt"
+    junk.write_bytes(b"\0" * 100)
+    with pytest.raises(dpmt.BadModel):
+        dpmt.Model(junk)
+    with pytest.raises(dpmt.IOError_):
+        dpmt.Model(tmp_path / "missing.dpmt")
+    with pytest.raises(dpmt.InvalidArgument, match="window"):
+        m.session(window=100000)
+    with pytest.raises(dpmt.StateError, match="session"):  # destroy the model with a live session
+        m.close()
+    s.close()
+    with pytest.raises(dpmt.StateError):
+        s.push(np.ones((64, 64)), 2.0)
+
+
+def test_struct_layouts_are_checked_against_the_library(monkeypatch):
+    import ctypes as C
+    from dpmt import _capi
+    _capi.check_layout(_capi.library())  # the real ones agree
+
+    class Shifted(C.Structure):  # a binding out of step: mask one field early
+        _fields_ = [(n, t) for n, t in _capi.Slice._fields_ if n != "spacing_b_mm"] + [("spacing_b_mm", C.c_float)]
+
+    monkeypatch.setitem(_capi.STRUCTS, "dpmt_slice", Shifted)
+    with pytest.raises(ImportError, match=r"dpmt_slice(\.| is )"):
+        _capi.check_layout(_capi.library())
+
+
+def test_the_readme_example_tracks_a_nifti_stack(tmp_path):
+    """The README's example, run as written (with the shipped model) on a stack and mask made here."""
+    import nibabel as nib
+    text = (REPO / "README.md").read_text()
+    block = re.search(r"<!-- python-example -->\s*```python\n(.*?)```", text, re.S)
+    assert block, "README.md has no python example block"
+    code = block.group(1)
+    assert len(code.strip().splitlines()) <= 12
+    rng = np.random.default_rng(1)
+    data = (rng.random((64, 64, 6)) * 100).astype(np.float32)
+    u = np.arange(64) - 31.5
+    disc = (u[:, None] ** 2 + u[None, :] ** 2 < 20 ** 2).astype(np.uint8)
+    nib.save(nib.Nifti1Image(data, np.diag([2.0, 2.0, 4.0, 1.0])), str(tmp_path / "stack.nii.gz"))
+    nib.save(nib.Nifti1Image(np.repeat(disc[:, :, None], 6, 2), np.diag([2.0, 2.0, 4.0, 1.0])),
+             str(tmp_path / "mask.nii.gz"))
+    shipped = "models/dpmt-fetal64m/dpmt-fetal64m.dpmt"
+    assert shipped in code
+    code = code.replace(shipped, str(REPO / shipped))
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert r.returncode == 0, r.stderr
+    assert len(r.stdout.strip().splitlines()) == 6
