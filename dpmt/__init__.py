@@ -19,7 +19,11 @@ from __future__ import annotations
 import ctypes as C
 from dataclasses import dataclass
 
-import numpy as np
+try:
+    import numpy as np
+except ModuleNotFoundError as e:  # the python3 first on some PATHs does not see Debian's packages
+    raise ImportError("dpmt needs numpy: run it with Debian's /usr/bin/python3 (package python3-numpy), or "
+                      "in a venv made with /usr/bin/python3 -m venv --system-site-packages") from e
 
 from . import _capi
 

@@ -7,7 +7,9 @@
 # atlas present (../shared/data/crl-fetal-atlas or $DPMT_ATLAS_DIR), a held-out week (27) is
 # tracked too; --atlas-week W tracks that week only.
 set -euo pipefail
+user_dir="$(pwd)"   # paths are printed relative to where the demo was started
 cd "$(dirname "$0")/.."
+rel() { realpath -m --relative-to="$user_dir" "$1"; }
 seed=3; speed=6; out=out/demo; week=""; model=models/dpmt-fetal64m/dpmt-fetal64m.dpmt
 usage="usage: scripts/demo.sh [--seed N] [--speed K 4..8] [--out DIR] [--atlas-week W] [--model M.dpmt]"
 while [ $# -gt 0 ]; do
@@ -39,7 +41,7 @@ echo "[demo] What to expect: on held-out fetal atlas weeks the model reaches $fi
 ./scripts/build.sh >/dev/null
 [ -f "$model" ] || { echo "demo: model $model missing" >&2; exit 1; }
 size=$(./build/dpmt info "$model" | awk '/^input/ {print $4}')
-echo "[demo] model: $model (input ${size}x${size}); verifying it against its embedded PyTorch outputs"
+echo "[demo] model: $(rel "$model") (input ${size}x${size}); verifying it against its embedded PyTorch outputs"
 ./build/dpmt verify "$model" | tail -1
 
 run_case() {  # name, description, anatomy note, simulator source arguments...
@@ -57,8 +59,9 @@ run_case() {  # name, description, anatomy note, simulator source arguments...
   [ -f "$held_out" ] && ho=(--held-out "$held_out")
   (cd reference && /usr/bin/python3 -m dpmt_ref.demo_report --poses "$dir/poses.csv" \
      --truth "$dir/truth.csv" --plot "$dir/demo.png" --summary "$dir/track_summary.json" \
-     --anatomy "$note" --title "$desc, speed K=$speed, seed $seed" "${ho[@]}")
-  echo "[demo] wrote $dir/{stack,mask}.nii.gz, poses.csv, truth.csv, track_summary.json, demo.png"
+     --anatomy "$note" --title "$desc, speed K=$speed, seed $seed, model $(basename "$model" .dpmt)" \
+     --show-relative-to "$user_dir" "${ho[@]}")
+  echo "[demo] wrote $(rel "$dir")/{stack,mask}.nii.gz, poses.csv, truth.csv, track_summary.json, demo.png"
 }
 
 if [ -z "$week" ]; then

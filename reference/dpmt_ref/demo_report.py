@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import csv
 import sys
 
@@ -30,6 +31,8 @@ def main(argv=None) -> int:
     ap.add_argument("--anatomy", default="")
     ap.add_argument("--title", default="", help="plot title (anatomy, seed)")
     ap.add_argument("--summary", default=None, help="dpmt track's JSON summary (marks lost slices)")
+    ap.add_argument("--show-relative-to", default=None, metavar="DIR",
+                    help="print the plot's path relative to DIR (where the user started the demo)")
     ap.add_argument("--held-out", default=None, metavar="METRICS.json",
                     help="the model's held-out evaluation metrics, printed beside this run's errors")
     args = ap.parse_args(argv)
@@ -113,7 +116,8 @@ def main(argv=None) -> int:
         fig.suptitle(args.title, fontsize=10)
     fig.tight_layout()
     fig.savefig(args.plot, dpi=90)
-    print(f"plot: {args.plot}")
+    shown = os.path.relpath(os.path.abspath(args.plot), args.show_relative_to) if args.show_relative_to else args.plot
+    print(f"plot: {shown}")
     return 0
 
 

@@ -726,7 +726,9 @@ def _plots(m: dict, out: Path):
 
     pt = m["per_timestep"]
     n_est = m["config"]["n_est"]
-    t = np.asarray(pt["t"])
+    # Acquisitions counted from 0, as dpmt track and the demo count them (metrics.json keeps
+    # its 1-based "t").
+    t = np.asarray(pt["t"]) - 1
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     ax = axes[0]
     ax.plot(t, pt["model_deg"], "o-", label="dpmt (engine)", color="C0")
@@ -735,16 +737,16 @@ def _plots(m: dict, out: Path):
     ax.plot(tp, pt["ar_deg"][n_est - 1:], "^--", label=f"AR({m['config']['ar_order']})", color="C2")
     if "lin_deg" in pt:
         ax.plot(tp, pt["lin_deg"][n_est - 1:], "v--", label="linear extrapolator", color="C4")
-    ax.axvline(n_est + 0.5, color="grey", lw=0.8, ls=":")
-    ax.set_xlabel("timestep (1-10 estimation, 11-20 prediction)")
+    ax.axvline(n_est - 0.5, color="grey", lw=0.8, ls=":")
+    ax.set_xlabel(f"acquisition (from 0; 0-{n_est - 1} estimation, {n_est}-{len(t) - 1} prediction)")
     ax.set_ylabel("mean geodesic error (deg)")
     ax.set_xticks(t)
     ax.legend()
     ax.set_title(f"rotation error, {m['n_sequences']} sequences")
     ax = axes[1]
     ax.plot(t, pt["model_z_mae_mm"], "o-", color="C0")
-    ax.axvline(n_est + 0.5, color="grey", lw=0.8, ls=":")
-    ax.set_xlabel("timestep")
+    ax.axvline(n_est - 0.5, color="grey", lw=0.8, ls=":")
+    ax.set_xlabel("acquisition (from 0)")
     ax.set_ylabel("mean |z error| (mm)")
     ax.set_xticks(t)
     ax.set_title("slice position z")
@@ -756,7 +758,7 @@ def _plots(m: dict, out: Path):
     truth, est, pred = (np.asarray(ex[k]) for k in ("truth", "est", "pred"))
     zv, ar = np.asarray(ex["zero_velocity"]), np.asarray(ex["ar"])
     T = truth.shape[0]
-    t = np.arange(1, T + 1)
+    t = np.arange(T)  # acquisitions from 0, as in the demo
     te, tpred = t[:n_est], t[n_est:]
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     names = ["rotation vector x (deg)", "rotation vector y (deg)", "rotation vector z (deg)",
@@ -769,10 +771,10 @@ def _plots(m: dict, out: Path):
         if c < 3:
             ax.plot(tpred, sc(zv[:, c]), ":", color="C3", label="zero velocity")
             ax.plot(tpred, sc(ar[:, c]), "--", color="C2", lw=0.9, label="AR")
-        ax.axvline(n_est + 0.5, color="grey", lw=0.8, ls=":")
+        ax.axvline(n_est - 0.5, color="grey", lw=0.8, ls=":")
         ax.set_ylabel(names[c])
         if c >= 2:
-            ax.set_xlabel("timestep")
+            ax.set_xlabel("acquisition (from 0)")
     axes[0, 0].legend(fontsize=8)
     grp = "K" if m["config"]["mode"] == "synthetic" else "file"
     fig.suptitle(f"week {ex['week']}, {grp} {ex['group']}, sequence {ex['index']}: "
