@@ -56,8 +56,15 @@ class TensorTable {
     if (it == map_.end()) bad("missing tensor '" + name + "' (expected shape " + shape_str(shape) + ")");
     const fb::Tensor* t = it->second;
     used_++;
+    // The elements are copied bytewise: the FlatBuffers verifier checks a vector's 4-byte
+    // length for alignment, not its 8-byte elements, so a corrupt file can place them
+    // misaligned (a typed read would be undefined behaviour; found by fuzz/fuzz_model).
     std::vector<int64_t> got;
-    if (t->shape()) got.assign(t->shape()->begin(), t->shape()->end());
+    if (t->shape()) {
+      got.resize(t->shape()->size());
+      std::memcpy(got.data(), t->shape()->Data(), got.size() * sizeof(int64_t));
+      for (int64_t& v : got) v = flatbuffers::EndianScalar(v);
+    }
     if (got != shape)
       bad("tensor '" + name + "' has shape " + shape_str(got) + ", the architecture needs " +
           shape_str(shape));
@@ -150,6 +157,13 @@ size_t vec_size(const flatbuffers::Vector<T>* v) { return v ? v->size() : 0; }
 
 std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   if (!data) throw Error(DPMT_ERR_INVALID_ARGUMENT, "model buffer is null");
+  // The verifier checks alignment relative to the buffer's start, so the start itself must be
+  // aligned: a caller's buffer at any other address is read from an aligned copy.
+  if (reinterpret_cast<uintptr_t>(data) % alignof(uint64_t) != 0 && nbytes <= Limits::kMaxFileBytes) {
+    std::vector<uint64_t> aligned((nbytes + 7) / 8);
+    std::memcpy(aligned.data(), data, nbytes);
+    return load(reinterpret_cast<const uint8_t*>(aligned.data()), nbytes);
+  }
   if (nbytes < 12) bad("file is too small to be a dpmt model (" + std::to_string(nbytes) + " bytes)");
   if (nbytes > Limits::kMaxFileBytes) bad("file is larger than 2 GiB");
   if (!fb::SizePrefixedModelBufferHasIdentifier(data)) {

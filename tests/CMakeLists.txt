@@ -16,7 +16,8 @@ target_include_directories(dpmt_tests PRIVATE ${CMAKE_SOURCE_DIR} ${DPMT_GEN_DIR
 add_dependencies(dpmt_tests dpmt_schema)
 find_package(Threads REQUIRED)
 target_link_libraries(dpmt_tests PRIVATE Threads::Threads)
-target_compile_definitions(dpmt_tests PRIVATE DPMT_TEST_MODELS="${DPMT_TEST_MODELS}")
+target_compile_definitions(dpmt_tests PRIVATE DPMT_TEST_MODELS="${DPMT_TEST_MODELS}"
+                                             DPMT_TEST_DATA="${CMAKE_SOURCE_DIR}/tests/cpp/data")
 include(GoogleTest)
 gtest_discover_tests(dpmt_tests PROPERTIES FIXTURES_REQUIRED test_models DISCOVERY_TIMEOUT 60)
 

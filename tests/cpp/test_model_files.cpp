@@ -286,3 +286,28 @@ TEST(ModelApi, KernelOverrideEnvironment) {
   }
   unsetenv("DPMT_KERNELS");
 }
+
+TEST_F(ModelFiles, AModelInAMisalignedCallerBufferLoads) {
+  // The FlatBuffers verifier checks alignment relative to the buffer's start; the loader
+  // reads a buffer at an odd address from an aligned copy (the UBSan build checks the reads).
+  for (size_t shift : {1, 2, 4}) {
+    std::vector<uint8_t> buf(good_.size() + 8);
+    uint8_t* p = buf.data() + (8 - reinterpret_cast<uintptr_t>(buf.data()) % 8) % 8 + shift;
+    if (p + good_.size() > buf.data() + buf.size()) p -= 8;
+    std::memcpy(p, good_.data(), good_.size());
+    dpmt_model* m = nullptr;
+    ASSERT_EQ(dpmt_model_load_buffer(p, good_.size(), &m), DPMT_OK) << shift << ": " << dpmt_last_error();
+    dpmt_model_destroy(&m);
+  }
+}
+
+TEST_F(ModelFiles, FuzzFindingMisalignedInt64VectorIsNoLongerUndefined) {
+  // fuzz/fuzz_model found a file whose tensor shape vector ([long]) sits at an address that is
+  // 4- but not 8-aligned (the verifier checks only the length field); the loader read it
+  // with a typed 8-byte load. Now it copies the bytes; under UBSan this test would report.
+  const auto bytes = read_bytes(std::string(DPMT_TEST_DATA) + "/fuzz_misaligned_shape.dpmt");
+  ASSERT_GT(bytes.size(), 1000u);
+  LoadResult r = load_bytes(bytes);
+  EXPECT_TRUE(r.status == DPMT_OK || r.status == DPMT_ERR_BAD_MODEL || r.status == DPMT_ERR_UNSUPPORTED)
+      << r.status << " " << r.message;
+}
