@@ -917,7 +917,7 @@ def main(argv=None) -> int:
               f"(zero velocity {m['zero_velocity_msp_deg']:.2f}, AR {m['ar_msp_deg']:.2f}), "
               f"z MAE {m['z_mae_mm']:.2f} mm over {m['n_sequences']} sequences")
     _progress(f"wall time {m['wall_time_s']:.1f} s (simulation {m['timing_s']['simulation']:.1f} s, "
-              f"engine+metrics {m['timing_s']['engine_and_metrics']:.1f} s); wrote {out}/")
+              f"engine+metrics {m['timing_s']['engine_and_metrics']:.1f} s); wrote {os.path.relpath(out)}/")
     return 0
 
 
