@@ -62,7 +62,7 @@ class TensorTable {
     std::vector<int64_t> got;
     if (t->shape()) {
       got.resize(t->shape()->size());
-      std::memcpy(got.data(), t->shape()->Data(), got.size() * sizeof(int64_t));
+      if (!got.empty()) std::memcpy(got.data(), t->shape()->Data(), got.size() * sizeof(int64_t));
       for (int64_t& v : got) v = flatbuffers::EndianScalar(v);
     }
     if (got != shape)

@@ -311,3 +311,10 @@ TEST_F(ModelFiles, FuzzFindingMisalignedInt64VectorIsNoLongerUndefined) {
   EXPECT_TRUE(r.status == DPMT_OK || r.status == DPMT_ERR_BAD_MODEL || r.status == DPMT_ERR_UNSUPPORTED)
       << r.status << " " << r.message;
 }
+
+TEST_F(ModelFiles, AnEmptyShapeVectorIsABadModel) {
+  // fuzz/fuzz_model: an empty [long] shape vector (the bytewise copy must not be handed a null
+  // pointer; UBSan build).
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { tensor(m, "encoder.bias_ih")->shape.clear(); }),
+                    DPMT_ERR_BAD_MODEL, "has shape []");
+}
