@@ -438,6 +438,11 @@ def main(argv=None) -> int:
                 os.makedirs(args.out, exist_ok=True)
                 shutil.copyfile(args.resume_from, dst + ".tmp")
                 os.replace(dst + ".tmp", dst)
+                # the run's log so far travels with it (a shipped model keeps it beside the
+                # checkpoint as training_log.jsonl), so that the log stays whole
+                log = os.path.join(os.path.dirname(os.path.abspath(args.resume_from)), "training_log.jsonl")
+                if os.path.isfile(log) and not os.path.exists(os.path.join(args.out, "log.jsonl")):
+                    shutil.copyfile(log, os.path.join(args.out, "log.jsonl"))
                 print(f"[train] starting from {args.resume_from}", flush=True)
         rc = run(args.config, args.out, args.max_minutes, args.device)
     except (ValueError, OSError) as e:

@@ -31,7 +31,10 @@ def main(argv=None) -> int:
     train = ck["training_config"]["train"]
     print("# Training log summary\n")
     print(f"- sequences seen: {st['seen']:,} of a {train['total_sequences']:,}-sequence schedule "
-          f"(batch {train['batch']}, {train['optimizer']}, lr {train['lr']:g} cosine to {train['lr_min']:g})")
+          f"(batch {train['batch']}, {train['optimizer']}, lr {train['lr']:g} cosine to {train['lr_min']:g}"
+          + (f"; restarted at {int(train['restart_at']):,} sequences from "
+             f"{float(train.get('restart_lr') or train['lr']):g}" if int(train.get('restart_at', 0)) > 0 else "")
+          + ")")
     print(f"- training time: {st['elapsed_s'] / 60:.1f} minutes of optimisation steps on "
           f"{train['threads']} CPU threads (wall time a little longer: validation, checkpoints)")
     if steps:

@@ -70,6 +70,16 @@ def test_train_resumes_from_checkpoint(tmp_path, capsys):
     # A finished run resumed again does nothing more.
     assert train.run(cfg, str(out), None) == 0
     assert torch.load(out / "checkpoint.pt")["state"]["seen"] == 32
+    # A shipped run (checkpoint.pt + training_log.jsonl) continued in a fresh run directory
+    # keeps its whole log.
+    shipped = tmp_path / "shipped"
+    shipped.mkdir()
+    (shipped / "checkpoint.pt").write_bytes((out / "checkpoint.pt").read_bytes())
+    (shipped / "training_log.jsonl").write_bytes((out / "log.jsonl").read_bytes())
+    before = (out / "log.jsonl").read_text().splitlines()
+    assert train.main(["--config", cfg, "--out", str(tmp_path / "fresh"), "--resume-from",
+                       str(shipped / "checkpoint.pt")]) == 0
+    assert (tmp_path / "fresh" / "log.jsonl").read_text().splitlines()[:len(before)] == before
 
 
 def test_augment_intensity_keeps_the_background_zero():
