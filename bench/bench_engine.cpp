@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "dpmt/dpmt.h"
+#include "engine/fp_mode.h"
 #include "engine/model.h"
 #include "engine/session.h"
 
@@ -171,6 +172,9 @@ BENCHMARK(BM_PrefixAdvance)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 // Per-stage timings on a session built through the internal API.
 struct StageSession {
+  // The stages run below the C API, so they take its floating-point mode here (the API sets
+  // it once per call; the session's internals do not set it again).
+  dpmt::engine::FpModeGuard fp_mode;
   std::vector<uint8_t> arena;
   dpmt::engine::Session* s;
   StageSession() {

@@ -74,6 +74,13 @@ class MemRaw : public Raw {
   size_t n_, pos_ = 0;
 };
 
+// Whether the file starts with the gzip magic bytes.
+bool is_gzip_file(const std::string& path) {
+  uint8_t magic[2] = {0, 0};
+  FileRaw probe(path, path);
+  return probe.read(magic, 2) == 2 && magic[0] == 0x1f && magic[1] == 0x8b;
+}
+
 // The decoded byte stream: the raw bytes, or their gzip decompression (any number of
 // members, each with its CRC-32 and length checked by zlib).
 class Input {
@@ -446,12 +453,7 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
     if (img.empty()) bad("%s: the image data file %s.img is missing", name.c_str(), base.c_str());
     data_raw_size = uint64_t(sb.st_size);
     img_raw = std::make_unique<FileRaw>(img, img);
-    uint8_t magic[2] = {0, 0};
-    {
-      FileRaw probe(img, img);
-      probe.read(magic, 2);
-    }
-    data_gz = magic[0] == 0x1f && magic[1] == 0x8b;
+    data_gz = is_gzip_file(img);
     data_name = img;
     img_in = std::make_unique<Input>(*img_raw, data_gz, img);
     data = img_in.get();
@@ -531,13 +533,8 @@ Stack read_stack(const std::string& path) {
   if (::stat(path.c_str(), &sb) != 0) bad("input file %s does not exist", path.c_str());
   if (S_ISDIR(sb.st_mode)) bad("input %s is a directory, not a NIfTI file", path.c_str());
   if (!S_ISREG(sb.st_mode)) bad("input %s is not a regular file", path.c_str());
-  uint8_t magic[2] = {0, 0};
-  {
-    FileRaw probe(path, path);
-    probe.read(magic, 2);
-  }
   FileRaw raw(path, path);
-  return read_from(raw, magic[0] == 0x1f && magic[1] == 0x8b, uint64_t(sb.st_size), path, path, true);
+  return read_from(raw, is_gzip_file(path), uint64_t(sb.st_size), path, path, true);
 }
 
 Stack read_stack_memory(const uint8_t* data, size_t size, const std::string& name) {

@@ -163,12 +163,38 @@ def _result(r: _capi.Result) -> Result:
 
 
 # ------------------------------------------------------------------ model and session
-class Model:
+class _Handle:
+    """An engine handle released by close(), by leaving a with-block, or when collected.
+    Subclasses set ``_h`` and name their destroy function in ``_destroy``."""
+    _destroy = ""
+    _h = None
+
+    def close(self) -> None:
+        """Releases the engine object (a model's sessions must be closed first)."""
+        if self._h:
+            _check(getattr(_lib, self._destroy)(C.byref(self._h)))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+class Model(_Handle):
     """A loaded, verified .dpmt model; read-only and shared by any number of sessions.
 
     ``info`` holds dpmt_model_info as a dict (input_size, field_of_view_mm, training_window,
     centring, ...). ``centring`` is "slice_mask" (every push needs the slice's brain mask) or
     "brain_centre" (pushes take the brain centre offset, centre_mm)."""
+
+    _destroy = "dpmt_model_destroy"
 
     def __init__(self, path):
         self._h = C.c_void_p()
@@ -183,23 +209,6 @@ class Model:
         self.input_size = info.input_size
         self.training_window = info.training_window
         self.pixel_mm = info.field_of_view_mm / info.input_size
-
-    def close(self) -> None:
-        """Releases the model (its sessions must be closed first)."""
-        if self._h:
-            _check(_lib.dpmt_model_destroy(C.byref(self._h)))
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:
-            pass
 
     def __repr__(self):
         return (f"dpmt.Model({self.path!r}: {self.input_size} px canvas, centring {self.centring}, "
@@ -230,9 +239,11 @@ class Model:
         return out, bool(lost.value)
 
 
-class Session:
+class Session(_Handle):
     """One tracked acquisition (see Model.session). Not for concurrent use: a call while
     another thread is inside a call on the same session raises StateError."""
+
+    _destroy = "dpmt_session_destroy"
 
     def __init__(self, model: Model, window: int = 0, horizon: int = 10, threads: int = 1, precision: str = "fp32"):
         if precision not in PRECISIONS:
@@ -246,22 +257,6 @@ class Session:
         _check(_lib.dpmt_session_create(model._h, C.byref(cfg), None, 0, C.byref(self._h)))
         self.window = int(window) or model.training_window
         self.horizon = int(horizon)
-
-    def close(self) -> None:
-        if self._h:
-            _check(_lib.dpmt_session_destroy(C.byref(self._h)))
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:
-            pass
 
     def push(self, pixels, spacing_mm, mask=None, centre_mm=None) -> Result:
         """Pushes one acquired slice and returns its Result.

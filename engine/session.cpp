@@ -1,6 +1,5 @@
 #include "engine/session.h"
 
-#include "engine/fp_mode.h"
 
 #include <algorithm>
 #include <cmath>
@@ -545,7 +544,6 @@ void Session::head_outputs(const HeadsW& w, const float* h, float* out) const {
 
 void Session::advance_prefix() {
   if (prefix_ready && rec_ready) return;
-  FpModeGuard fp_mode;
   const LstmW& E = model->encoder;
   const int H = E.hidden;
   const int k = prefix_length();
@@ -649,7 +647,7 @@ void Session::decode(int horizon) {
 }
 
 dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* result, bool encoded) {
-  FpModeGuard fp_mode;
+  // (the floating-point mode is set once, at the C boundary: engine/fp_mode.h)
   const int W = plan.window;
   const int H = model->hidden();
   advance_prefix();  // no-op when the host already called it
