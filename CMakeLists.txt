@@ -49,6 +49,7 @@ find_package(FlatBuffers REQUIRED)
 find_program(FLATC flatc REQUIRED)
 find_package(PkgConfig REQUIRED)
 find_package(Threads REQUIRED)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 
 # FlatBuffers C++ code is generated at build time, never committed.
 set(DPMT_GEN_DIR ${CMAKE_BINARY_DIR}/generated)
@@ -75,7 +76,8 @@ set_source_files_properties(kernels/avx512_direct.cpp kernels/avx512_winograd.cp
 set_source_files_properties(kernels/avx512_bf16.cpp kernels/avx512_winograd_bf16.cpp PROPERTIES COMPILE_OPTIONS
   "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx512bf16;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
 
-set(DPMT_ENGINE_SOURCES engine/model.cpp engine/session.cpp engine/thread_pool.cpp engine/handles.cpp engine/c_api.cpp)
+set(DPMT_ENGINE_SOURCES engine/model.cpp engine/session.cpp engine/thread_pool.cpp engine/handles.cpp engine/geometry.cpp
+    engine/c_api.cpp)
 add_library(dpmt SHARED ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)
 add_library(dpmt_static STATIC ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)
 foreach(t dpmt dpmt_static)
@@ -83,7 +85,7 @@ foreach(t dpmt dpmt_static)
   target_include_directories(${t} PUBLIC $<BUILD_INTERFACE:${CMAKE_SOURCE_DIR}/include>
                                          $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
                                   PRIVATE ${CMAKE_SOURCE_DIR} ${DPMT_GEN_DIR})
-  target_link_libraries(${t} PRIVATE flatbuffers::flatbuffers_shared PUBLIC Threads::Threads)
+  target_link_libraries(${t} PRIVATE flatbuffers::flatbuffers_shared Eigen3::Eigen PUBLIC Threads::Threads)
 endforeach()
 set_target_properties(dpmt PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON
   VERSION ${PROJECT_VERSION} SOVERSION ${PROJECT_VERSION_MAJOR}.${PROJECT_VERSION_MINOR})

@@ -372,7 +372,8 @@ Geometry check_header(const Header& h, const std::string& name) {
 
 // libnifti's own reading of the same header must agree with the raw fields: any repair it
 // would make is an error here, never a silent change.
-void compare_with_libnifti(const Header& h, const std::string& name) {
+// Returns the voxel-to-world affine (mm, row-major) in `affine` and where it came from.
+void compare_with_libnifti(const Header& h, const std::string& name, double affine[16], std::string* source) {
   nifti_image* nim = h.version == 2 ? nifti_convert_n2hdr2nim(h.h2, nullptr) : nifti_convert_n1hdr2nim(h.h1, nullptr);
   if (!nim) bad("%s: libnifti cannot interpret the header", name.c_str());
   std::unique_ptr<nifti_image, void (*)(nifti_image*)> guard(nim, nifti_image_free);
@@ -389,6 +390,24 @@ void compare_with_libnifti(const Header& h, const std::string& name) {
   if (h.one_file && double(nim->iname_offset) != h.vox_offset)
     bad("%s: libnifti reads vox_offset as %" PRId64 " where the header has %g; refusing the repaired value",
         name.c_str(), int64_t(nim->iname_offset), h.vox_offset);
+  // The orientation: sform when its code is set, else qform, else the pixel sizes alone
+  // (libnifti's "method 1", which is also what it gives an ANALYZE header).
+  const bool sform = !h.analyze && nim->sform_code > 0;
+  const bool qform = !h.analyze && !sform && nim->qform_code > 0;
+  const nifti_dmat44& A = sform ? nim->sto_xyz : nim->qto_xyz;
+  const double to_mm = unit_scale_to_mm(h.xyzt_units & 0x07);
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) affine[4 * r + c] = r < 3 ? A.m[r][c] * to_mm : A.m[r][c];
+  if (!sform && !qform) {
+    for (int e = 0; e < 16; ++e) affine[e] = 0.0;
+    for (int i = 0; i < 3; ++i) affine[5 * i] = std::fabs(h.pixdim[i + 1]) * to_mm;
+    affine[15] = 1.0;
+  }
+  *source = sform ? "sform" : qform ? "qform" : "pixdim";
+  for (int e = 0; e < 16; ++e)
+    if (!std::isfinite(affine[e]))
+      bad("%s: the %s affine has a non-finite entry (row %d, column %d); the header is corrupt", name.c_str(),
+          source->c_str(), e / 4, e % 4);
 }
 
 template <typename T>
@@ -418,7 +437,9 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
   Input in(raw, gz, name);
   Header h = read_header(in, name);
   const Geometry g = check_header(h, name);
-  compare_with_libnifti(h, name);
+  double affine[16];
+  std::string affine_source;
+  compare_with_libnifti(h, name, affine, &affine_source);
 
   std::unique_ptr<Raw> img_raw;
   std::unique_ptr<Input> img_in;
@@ -496,6 +517,8 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
   st.spacing_a = float(h.pixdim[1] * to_mm);
   st.spacing_b = float(h.pixdim[2] * to_mm);
   st.spacing_slice = float(std::fabs(h.pixdim[3] * to_mm));
+  std::memcpy(st.affine, affine, sizeof affine);
+  st.affine_source = affine_source;
   st.slice_code = h.slice_code;
   st.slice_start = h.slice_start;
   st.slice_end = h.slice_end;

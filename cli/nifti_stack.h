@@ -23,6 +23,10 @@ struct Stack {
   int64_t slice_start = 0, slice_end = 0;
   int slice_dim = 0;
   double slice_duration_s = 0;  // the header's slice_duration in seconds; 0 when unset
+  // Voxel (i, j, k, 1) -> world mm (NIfTI RAS+), row-major 4 x 4: the sform when its code is
+  // set, else the qform, else diag(pixdim) ("pixdim": no orientation in the header).
+  double affine[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+  std::string affine_source = "pixdim";
   const float* slice(int64_t k) const { return data.data() + k * nx * ny; }
 };
 

@@ -94,9 +94,13 @@ const char* const kDescription =
     "Tracks an acquisition: pushes the slices of a 3D NIfTI stack data[a, b, slice] through the\n"
     "streaming engine in acquisition order and writes, for every acquired slice t, the pose\n"
     "estimate of that slice (horizon 0) and the predictions for the next acquisitions\n"
-    "(horizon 1..M) as CSV with header t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z\n"
-    "(rotation as angle-axis in radians in the model's frame, z = slice offset from the brain\n"
-    "centre in mm + 64; the columns are described in cli/README.md).";
+    "(horizon 1..M) as CSV with header\n"
+    "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z,wrx,wry,wrz,cx,cy,cz\n"
+    "(rx,ry,rz: rotation as angle-axis in radians in the slice frame, z = slice offset from the\n"
+    "brain centre in mm + 64; wrx,wry,wrz: the rotation in the stack's world frame, NIfTI RAS+;\n"
+    "cx,cy,cz: the brain centre in world mm; the columns are described in cli/README.md). The\n"
+    "stack's affine (sform, else qform) gives the slice frame and pixel size; in-plane flips and\n"
+    "swaps are undone before inference.";
 
 const char* const kFooter =
     "Outputs are written under temporary names and renamed into place only when all are\n"
@@ -189,6 +193,8 @@ struct Stack {
   int64_t nx = 0, ny = 0, nz = 0;
   std::vector<float> data;
   float spacing_a = 1.f, spacing_b = 1.f, spacing_slice = 0.f;
+  double affine[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+  std::string affine_source = "pixdim";
   std::string format, datatype;
   int slice_code = 0;
   int64_t slice_start = 0, slice_end = 0;
@@ -552,10 +558,51 @@ struct SessionHandle {
   }
 };
 
-bool all_zero(const float* p, int64_t n) {
-  for (int64_t i = 0; i < n; ++i)
-    if (p[i] != 0.f) return false;
-  return true;
+// ------------------------------------------------------------------------------- geometry
+const char* normal_name(int normal) {
+  switch (normal) {
+    case DPMT_SLICE_NORMAL_CORONAL: return "coronal";
+    case DPMT_SLICE_NORMAL_AXIAL: return "axial";
+    case DPMT_SLICE_NORMAL_SAGITTAL: return "sagittal";
+    default: return "unknown";
+  }
+}
+
+// A slice normal further than this from the training normal is a warning.
+constexpr double kNormalWarningDeg = 20.0;
+// An acquisition step (distance between consecutive acquisitions along the normal) that
+// differs from the training gap by more than this fraction is a warning.
+constexpr double kGapWarningFraction = 0.1;
+// The mask's affine may differ from the stack's by this much (mm, any entry).
+constexpr double kMaskAffineToleranceMm = 1e-3;
+
+// The header's pixel sizes must be the affine's (pixdim[1], pixdim[2] against the lengths of
+// its first two columns).
+void check_pixel_sizes(const Stack& s, const dpmt_stack_layout& L, const std::string& path) {
+  const double along_i = L.swap_ij ? L.spacing_b_mm : L.spacing_a_mm;
+  const double along_j = L.swap_ij ? L.spacing_a_mm : L.spacing_b_mm;
+  const double header[2] = {s.spacing_a, s.spacing_b}, affine[2] = {along_i, along_j};
+  for (int i = 0; i < 2; ++i)
+    if (std::fabs(header[i] - affine[i]) > 1e-3 * affine[i])
+      fail(kRunError, "%s: pixdim[%d] is %g mm but the %s affine's voxel size along axis %c is %g mm; the "
+           "header contradicts itself", path.c_str(), i + 1, header[i], s.affine_source.c_str(), "ij"[i], affine[i]);
+}
+
+dpmt_slice_frame frame_of_slice(const dpmt_stack_layout& L, int k) {
+  dpmt_slice_frame f = L.slice0;
+  for (int i = 0; i < 3; ++i) f.centre_mm[i] += double(k) * L.slice_step_mm[i];
+  return f;
+}
+
+// Median distance along the slice normal between consecutive acquisitions (0 for one slice).
+double acquisition_step_mm(const dpmt_stack_layout& L, const std::vector<int>& order) {
+  const double* n = L.slice0.e_n;
+  const double along = std::fabs(L.slice_step_mm[0] * n[0] + L.slice_step_mm[1] * n[1] + L.slice_step_mm[2] * n[2]);
+  std::vector<double> d;
+  for (size_t t = 1; t < order.size(); ++t) d.push_back(std::fabs(double(order[t] - order[t - 1])) * along);
+  if (d.empty()) return 0.0;
+  std::nth_element(d.begin(), d.begin() + d.size() / 2, d.end());
+  return d[d.size() / 2];
 }
 
 // The inputs a run reads (an output must not be any of them): for a .hdr, its .img too.
@@ -598,6 +645,12 @@ int run(const Options& o) {
   if (st) fail(kRunError, "cannot query model %s: %s", o.model.c_str(), engine_error(st).c_str());
 
   const Stack stack = read_stack(o.input);
+  dpmt_stack_layout layout{};
+  st = dpmt_stack_layout_from_affine(model.m, stack.affine, int(stack.nx), int(stack.ny), &layout);
+  if (st)
+    fail(kRunError, "%s: its %s affine cannot place the slices: %s", o.input.c_str(), stack.affine_source.c_str(),
+         engine_error(st).c_str());
+  check_pixel_sizes(stack, layout, o.input);
   const bool by_mask = info.centring == DPMT_CENTRING_SLICE_MASK;
   if (by_mask && o.mask.empty())
     fail(kUsageError, "model %s centres each slice on its brain mask (centring slice_mask): give the "
@@ -612,6 +665,11 @@ int run(const Options& o) {
       fail(kRunError, "mask %s is %" PRId64 " x %" PRId64 " x %" PRId64 ", the input %s is %" PRId64 " x %" PRId64
            " x %" PRId64 ": they must be on the same grid", o.mask.c_str(), ms.nx, ms.ny, ms.nz, o.input.c_str(),
            stack.nx, stack.ny, stack.nz);
+    double worst = 0.0;
+    for (int e = 0; e < 16; ++e) worst = std::fmax(worst, std::fabs(ms.affine[e] - stack.affine[e]));
+    if (!(worst <= kMaskAffineToleranceMm))
+      fail(kRunError, "mask %s and input %s have different affines (an entry differs by %g mm; at most %g allowed): "
+           "they must be on the same grid", o.mask.c_str(), o.input.c_str(), worst, kMaskAffineToleranceMm);
     mask.resize(ms.data.size());
     for (size_t i = 0; i < ms.data.size(); ++i) {
       const float v = ms.data[i];
@@ -629,6 +687,24 @@ int run(const Options& o) {
     char w[256];
     std::snprintf(w, sizeof w, "--window %d differs from the model's training window %d: the model has not "
                   "been trained or evaluated for it", window, info.training_window);
+    warnings.push_back(w);
+  }
+  if (stack.affine_source == "pixdim")
+    warnings.push_back("the input header has no orientation (no sform or qform): the slices are taken as stored, "
+                       "and world poses are in voxel axes scaled by the pixel sizes");
+  if (layout.normal_angle_deg > kNormalWarningDeg) {
+    char w[320];
+    std::snprintf(w, sizeof w, "the slice normal is %.1f degrees from the model's training slice normal (%s): the "
+                  "model was trained on %s slices only", layout.normal_angle_deg,
+                  normal_name(info.training_slice_normal), normal_name(info.training_slice_normal));
+    warnings.push_back(w);
+  }
+  const double step_mm = acquisition_step_mm(layout, order);
+  if (T > 1 && std::fabs(step_mm - info.training_gap_mm) > kGapWarningFraction * info.training_gap_mm) {
+    char w[320];
+    std::snprintf(w, sizeof w, "consecutive acquisitions are %.3g mm apart along the slice normal (median; slice "
+                  "spacing %.3g mm, order %s), the model was trained with %.3g mm", step_mm,
+                  double(layout.slice_spacing_mm), order_desc.c_str(), double(info.training_gap_mm));
     warnings.push_back(w);
   }
   for (const std::string& w : warnings)
@@ -653,21 +729,23 @@ int run(const Options& o) {
   int lost = 0;
   std::vector<int> lost_slices;
   std::vector<char> lost_at(size_t(T), 0);
+  std::vector<float> canvas_centre(size_t(T) * 2);
   const int64_t plane = stack.nx * stack.ny;
   for (int t = 0; t < T; ++t) {
     const int k = order[size_t(t)];
+    // The slice in the model's orientation: in-plane flips and swaps by strides (no resampling).
     dpmt_slice sl{};
-    sl.pixels = stack.slice(k);
-    sl.size_a = int(stack.nx);
-    sl.size_b = int(stack.ny);
-    sl.stride_a = 1;
-    sl.stride_b = ptrdiff_t(stack.nx);
-    sl.spacing_a_mm = stack.spacing_a;
-    sl.spacing_b_mm = stack.spacing_b;
+    sl.pixels = stack.slice(k) + layout.offset;
+    sl.size_a = layout.size_a;
+    sl.size_b = layout.size_b;
+    sl.stride_a = layout.stride_a;
+    sl.stride_b = layout.stride_b;
+    sl.spacing_a_mm = layout.spacing_a_mm;
+    sl.spacing_b_mm = layout.spacing_b_mm;
     if (by_mask) {
-      sl.mask = mask.data() + size_t(k) * size_t(plane);
-      sl.mask_stride_a = 1;
-      sl.mask_stride_b = ptrdiff_t(stack.nx);
+      sl.mask = mask.data() + size_t(k) * size_t(plane) + layout.offset;
+      sl.mask_stride_a = layout.stride_a;  // one byte per voxel: the same element strides
+      sl.mask_stride_b = layout.stride_b;
     }
     dpmt_result r{};
     const auto t0 = clock::now();
@@ -679,11 +757,9 @@ int run(const Options& o) {
     if (st)
       fail(kRunError, "push of slice %d (acquisition %d) failed: %s", k, t, engine_error(st).c_str());
     push_ms.push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
-    bool was_lost = all_zero(sl.pixels, plane);
-    if (by_mask && !was_lost) {
-      was_lost = true;  // lost unless some brain pixel is nonzero (the engine's rule)
-      for (int64_t i = 0; i < plane && was_lost; ++i) was_lost = !(sl.mask[i] && sl.pixels[i] != 0.f);
-    }
+    int was_lost = 0;
+    st = dpmt_session_newest_canvas(session.s, &canvas_centre[size_t(t) * 2], &was_lost);
+    if (st) fail(kRunError, "cannot query slice %d's canvas: %s", k, engine_error(st).c_str());
     if (was_lost) ++lost, lost_slices.push_back(k), lost_at[size_t(t)] = 1;
     std::memcpy(&newest[size_t(t) * DPMT_POSE_SIZE], r.newest, DPMT_POSE_SIZE * sizeof(float));
     if (m > 0)
@@ -705,14 +781,23 @@ int run(const Options& o) {
   // CSV (cli/README.md, "Output"): one row per (acquisition t, horizon h).
   const bool timed = stack.slice_duration_s > 0;
   FILE* f = csv.file();
-  std::fprintf(f, "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z\n");
+  std::fprintf(f, "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z,wrx,wry,wrz,cx,cy,cz\n");
   auto row = [&](int t, int h, const float* p) {
     const int target = t + h;  // the acquisition this pose is for
-    char ts[32] = "", tt[32] = "";
+    char ts[32] = "", tt[32] = "", centre[96] = ",,";
     if (target < T) std::snprintf(ts, sizeof ts, "%d", order[size_t(target)]);
     if (timed) std::snprintf(tt, sizeof tt, "%.9g", double(target) * stack.slice_duration_s);
-    std::fprintf(f, "%d,%d,%d,%s,%d,%s,%.9g,%.9g,%.9g,%.9g\n", t, order[size_t(t)], h, ts, int(lost_at[size_t(t)]), tt,
-                 double(p[0]), double(p[1]), double(p[2]), double(p[3]));
+    // World pose: the rotation F R on every row; the brain centre on the target acquisition's
+    // plane, with the in-plane position of acquisition t's canvas centre (none beyond the last
+    // acquisition, which has no plane).
+    const dpmt_slice_frame fr = frame_of_slice(layout, target < T ? order[size_t(target)] : order[size_t(t)]);
+    double wr[3], c[3];
+    const dpmt_status ws = dpmt_pose_to_world(&fr, &canvas_centre[size_t(t) * 2], p, wr, c);
+    if (ws) fail(kRunError, "cannot convert the pose of acquisition %d to world: %s", t, engine_error(ws).c_str());
+    if (target < T) std::snprintf(centre, sizeof centre, "%.9g,%.9g,%.9g", c[0], c[1], c[2]);
+    std::fprintf(f, "%d,%d,%d,%s,%d,%s,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%s\n", t, order[size_t(t)], h, ts,
+                 int(lost_at[size_t(t)]), tt, double(p[0]), double(p[1]), double(p[2]), double(p[3]), wr[0], wr[1],
+                 wr[2], centre);
   };
   for (int t = 0; t < T; ++t) {
     row(t, 0, &newest[size_t(t) * DPMT_POSE_SIZE]);
@@ -755,8 +840,24 @@ int run(const Options& o) {
       {"target_slice", "stack index of acquisition t + horizon; empty beyond the last acquisition"},
       {"lost", "1 when acquisition t's slice was lost (all zero, or no nonzero pixel inside its mask)"},
       {"time_s", "time of acquisition t + horizon after the first acquisition, from the header's slice_duration; empty when the header has none"},
-      {"rx,ry,rz", "rotation of the brain as an angle-axis vector (radians) in the model's frame (docs/DESIGN.md section 2)"},
-      {"z", "slice position: offset of the slice plane from the brain centre along the slice normal, mm, plus 64"}};
+      {"rx,ry,rz", "rotation of the brain as an angle-axis vector (radians) in the slice frame F = [e_u, e_n, e_v] (docs/DESIGN.md, Poses and units)"},
+      {"z", "slice position: offset of the slice plane from the brain centre along the slice normal e_n, mm, plus 64"},
+      {"wrx,wry,wrz", "rotation of the brain from its canonical (atlas) frame to the world frame, F R, as an angle-axis vector (radians)"},
+      {"cx,cy,cz", "brain centre in world mm: the target acquisition's plane at the in-plane position of acquisition t's canvas centre (its mask centroid), minus (z - 64) e_n; empty beyond the last acquisition"}};
+  auto v3 = [](const double* v) { return nlohmann::ordered_json{v[0], v[1], v[2]}; };
+  j["frame"] = {
+      {"world", "the input's world frame: NIfTI RAS+ (x to the right, y anterior, z superior), mm"},
+      {"affine_source", stack.affine_source},
+      {"in_plane", {{"swap_ij", bool(layout.swap_ij)}, {"flip_a", bool(layout.flip_a)}, {"flip_b", bool(layout.flip_b)}}},
+      {"e_u", v3(layout.slice0.e_u)},
+      {"e_n", v3(layout.slice0.e_n)},
+      {"e_v", v3(layout.slice0.e_v)},
+      {"pixel_spacing_mm", {layout.spacing_a_mm, layout.spacing_b_mm}},
+      {"slice_spacing_mm", layout.slice_spacing_mm},
+      {"acquisition_step_mm", step_mm},
+      {"normal_angle_deg", layout.normal_angle_deg},
+      {"training_slice_normal", normal_name(info.training_slice_normal)},
+      {"training_gap_mm", info.training_gap_mm}};
   j["warnings"] = warnings;
   j["push_latency_ms"] = lat(lp);
   j["advance_latency_ms"] = lat(la);

@@ -27,7 +27,7 @@ except ModuleNotFoundError as e:  # the python3 first on some PATHs does not see
 
 from . import _capi
 
-__all__ = ["Model", "Session", "Result", "Error", "InvalidArgument", "IOError_", "BadModel", "Unsupported",
+__all__ = ["Model", "Session", "Result", "SliceFrame", "StackLayout", "pose_to_world", "Error", "InvalidArgument", "IOError_", "BadModel", "Unsupported",
            "OutOfMemory", "BadInput", "StateError", "SelfTestFailed", "InternalError", "library_path",
            "__version__"]
 
@@ -37,6 +37,7 @@ library_path = _lib.path
 
 PRECISIONS = {"fp32": 0, "bf16": 1}
 CENTRINGS = {0: "brain_centre", 1: "slice_mask"}
+SLICE_NORMALS = {0: "coronal", 1: "axial", 2: "sagittal"}
 
 
 # ------------------------------------------------------------------ errors
@@ -162,6 +163,85 @@ def _result(r: _capi.Result) -> Result:
     return Result(est[-1].copy(), est, pred, int(r.slice_index))
 
 
+# ------------------------------------------------------------------ geometry
+@dataclass(frozen=True)
+class SliceFrame:
+    """A slice's place in world coordinates (the stack affine's frame; NIfTI: RAS+ mm):
+    ``centre_mm`` (3,) the slice centre, ``e_u``, ``e_v`` (3,) the unit directions of the canvas
+    axes a and b, ``e_n`` = e_v x e_u the normal. ``matrix`` is F = [e_u, e_n, e_v] (columns)."""
+    centre_mm: np.ndarray
+    e_u: np.ndarray
+    e_n: np.ndarray
+    e_v: np.ndarray
+
+    @property
+    def matrix(self) -> np.ndarray:
+        return np.stack([self.e_u, self.e_n, self.e_v], axis=1)
+
+    def _c(self) -> _capi.SliceFrame:
+        f = _capi.SliceFrame()
+        for name in ("centre_mm", "e_u", "e_n", "e_v"):
+            v = np.asarray(getattr(self, name), np.float64).reshape(-1)
+            if v.size != 3:
+                raise ValueError(f"SliceFrame.{name} must have 3 components, got {v.size}")
+            getattr(f, name)[:] = [float(x) for x in v]
+        return f
+
+
+def _frame(f: _capi.SliceFrame) -> SliceFrame:
+    return SliceFrame(*(np.array(getattr(f, n)[:], np.float64) for n in ("centre_mm", "e_u", "e_n", "e_v")))
+
+
+@dataclass(frozen=True)
+class StackLayout:
+    """How to show the model the slices of a stored stack (Model.stack_layout): which in-plane
+    swap and flips bring them to the model's training orientation, the pixel sizes along the
+    canvas axes and the world frame of every slice."""
+    swap_ij: bool
+    flip_a: bool
+    flip_b: bool
+    spacing_mm: tuple
+    slice_spacing_mm: float
+    slice_step_mm: np.ndarray
+    normal_angle_deg: float
+    slice0: SliceFrame
+
+    def orient(self, stored) -> np.ndarray:
+        """A stored slice data[i, j] (NIfTI order) as the canvas-oriented pixels[a, b] to push
+        (a view: transposed and flipped, never resampled)."""
+        a = np.asarray(stored)
+        if a.ndim != 2:
+            raise ValueError(f"a stored slice is a 2-D array data[i, j], got shape {a.shape}")
+        if self.swap_ij:
+            a = a.T
+        if self.flip_a:
+            a = a[::-1, :]
+        if self.flip_b:
+            a = a[:, ::-1]
+        return a
+
+    def frame(self, k: float) -> SliceFrame:
+        """The world frame of stack slice k (its centre moves by k slice steps)."""
+        f = self.slice0
+        return SliceFrame(f.centre_mm + float(k) * self.slice_step_mm, f.e_u, f.e_n, f.e_v)
+
+
+def pose_to_world(frame: SliceFrame, canvas_centre_mm, pose):
+    """A model pose on a slice of ``frame`` whose canvas was centred at ``canvas_centre_mm``
+    (Session.newest_canvas) -> (rotation (3,): angle-axis radians of F R, the anatomy's rotation
+    from its canonical frame to world; brain centre (3,) in world mm)."""
+    c = np.ascontiguousarray(np.asarray(canvas_centre_mm, np.float32).reshape(-1))
+    p = np.ascontiguousarray(np.asarray(pose, np.float32).reshape(-1))
+    if c.size != 2 or p.size != 4:
+        raise ValueError(f"pose_to_world takes a canvas centre of 2 and a pose of 4 numbers, got {c.size}, {p.size}")
+    rot, centre = np.empty(3, np.float64), np.empty(3, np.float64)
+    f = frame._c()
+    dp = C.POINTER(C.c_double)
+    _check(_lib.dpmt_pose_to_world(C.byref(f), _fptr(c), _fptr(p), rot.ctypes.data_as(dp),
+                                   centre.ctypes.data_as(dp)))
+    return rot, centre
+
+
 # ------------------------------------------------------------------ model and session
 class _Handle:
     """An engine handle released by close(), by leaving a with-block, or when collected.
@@ -208,6 +288,8 @@ class Model(_Handle):
         self.info["centring"] = self.centring
         self.input_size = info.input_size
         self.training_window = info.training_window
+        self.info["training_slice_normal"] = SLICE_NORMALS.get(info.training_slice_normal,
+                                                               str(info.training_slice_normal))
         self.pixel_mm = info.field_of_view_mm / info.input_size
 
     def __repr__(self):
@@ -228,6 +310,22 @@ class Model(_Handle):
             raise ValueError(f"run_window takes (n, {self.input_size}, {self.input_size}) canvases, got {s.shape}")
         with self.session(max(1, s.shape[0]), horizon, precision=precision) as sess:
             return sess.run_window(s, horizon)
+
+    def stack_layout(self, affine, shape) -> StackLayout:
+        """The layout of a stack with voxel-to-world ``affine`` (4 x 4, mm; nibabel's
+        ``img.affine``) and in-plane ``shape`` (size_i, size_j) for this model: see
+        dpmt_stack_layout_from_affine. Raises BadInput for a singular or sheared affine."""
+        A = np.ascontiguousarray(np.asarray(affine, np.float64))
+        if A.shape != (4, 4):
+            raise ValueError(f"affine must be 4 x 4, got shape {A.shape}")
+        if len(shape) < 2:
+            raise ValueError(f"shape must give the stack's in-plane size (size_i, size_j), got {shape!r}")
+        L = _capi.StackLayout()
+        _check(_lib.dpmt_stack_layout_from_affine(self._h, A.ctypes.data_as(C.POINTER(C.c_double)),
+                                                  int(shape[0]), int(shape[1]), C.byref(L)))
+        return StackLayout(bool(L.swap_ij), bool(L.flip_a), bool(L.flip_b), (L.spacing_a_mm, L.spacing_b_mm),
+                           float(L.slice_spacing_mm), np.array(L.slice_step_mm[:], np.float64),
+                           float(L.normal_angle_deg), _frame(L.slice0))
 
     def preprocess(self, pixels, spacing_mm, mask=None, centre_mm=None):
         """The engine's preprocessing of one slice (centring, masking, resampling, whitening)
@@ -272,6 +370,14 @@ class Session(_Handle):
         r = _capi.Result()
         _check(_lib.dpmt_session_push(self._h, C.byref(sl), C.byref(r)))
         return _result(r)
+
+    def newest_canvas(self):
+        """Where the last pushed slice's canvas was centred: (centre_mm (2,), offsets along a
+        and b from the slice centre; lost). StateError before the first push."""
+        c = np.empty(2, np.float32)
+        lost = C.c_int()
+        _check(_lib.dpmt_session_newest_canvas(self._h, _fptr(c), C.byref(lost)))
+        return c, bool(lost.value)
 
     def push_lost(self) -> Result:
         """Records a lost acquisition (no usable slice) and returns the Result."""

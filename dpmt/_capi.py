@@ -22,7 +22,8 @@ class ModelInfo(C.Structure):
                 ("parameters", C.c_int64), ("conv_macs_per_slice", C.c_int64),
                 ("encoder_step_macs", C.c_int64), ("decoder_step_macs", C.c_int64),
                 ("kernels", C.c_char_p), ("bf16_available", C.c_int), ("centring", C.c_int),
-                ("decoder_residual", C.c_int)]
+                ("decoder_residual", C.c_int), ("training_slice_normal", C.c_int),
+                ("training_gap_mm", C.c_float)]
 
 
 class SessionConfig(C.Structure):
@@ -43,8 +44,21 @@ class Result(C.Structure):
                 ("horizon", C.c_int), ("predictions", C.POINTER(C.c_float))]
 
 
+class SliceFrame(C.Structure):
+    _fields_ = [("centre_mm", C.c_double * 3), ("e_u", C.c_double * 3), ("e_n", C.c_double * 3),
+                ("e_v", C.c_double * 3)]
+
+
+class StackLayout(C.Structure):
+    _fields_ = [("swap_ij", C.c_int), ("flip_a", C.c_int), ("flip_b", C.c_int), ("size_a", C.c_int),
+                ("size_b", C.c_int), ("offset", C.c_ssize_t), ("stride_a", C.c_ssize_t),
+                ("stride_b", C.c_ssize_t), ("spacing_a_mm", C.c_float), ("spacing_b_mm", C.c_float),
+                ("slice_spacing_mm", C.c_float), ("slice_step_mm", C.c_double * 3),
+                ("normal_angle_deg", C.c_double), ("slice0", SliceFrame)]
+
+
 STRUCTS = {"dpmt_model_info": ModelInfo, "dpmt_session_config": SessionConfig, "dpmt_slice": Slice,
-           "dpmt_result": Result}
+           "dpmt_result": Result, "dpmt_slice_frame": SliceFrame, "dpmt_stack_layout": StackLayout}
 
 _lib = None
 
@@ -108,9 +122,14 @@ def library(path: str | None = None):
     lib.dpmt_session_advance.argtypes = [P]
     lib.dpmt_session_run_window.argtypes = [P, F, I, I, F, F]
     lib.dpmt_model_preprocess.argtypes = [P, C.POINTER(Slice), F, C.POINTER(I)]
+    D = C.POINTER(C.c_double)
+    lib.dpmt_session_newest_canvas.argtypes = [P, F, C.POINTER(I)]
+    lib.dpmt_stack_layout_from_affine.argtypes = [P, D, I, I, C.POINTER(StackLayout)]
+    lib.dpmt_pose_to_world.argtypes = [C.POINTER(SliceFrame), F, F, D, D]
     for fn in ("dpmt_model_load_file", "dpmt_model_destroy", "dpmt_model_get_info", "dpmt_session_create",
                "dpmt_session_destroy", "dpmt_session_reset", "dpmt_session_push", "dpmt_session_push_lost",
-               "dpmt_session_advance", "dpmt_session_run_window", "dpmt_model_preprocess"):
+               "dpmt_session_advance", "dpmt_session_run_window", "dpmt_model_preprocess",
+               "dpmt_session_newest_canvas", "dpmt_stack_layout_from_affine", "dpmt_pose_to_world"):
         getattr(lib, fn).restype = I
     check_layout(lib)
     lib.path = chosen

@@ -14,6 +14,7 @@
 
 #include "dpmt/dpmt.h"
 #include "engine/fp_mode.h"
+#include "engine/geometry.h"
 #include "engine/handles.h"
 #include "engine/model.h"
 #include "engine/session.h"
@@ -157,7 +158,8 @@ const FieldLayout kFields[] = {
     DPMT_F(dpmt_model_info, conv_macs_per_slice), DPMT_F(dpmt_model_info, encoder_step_macs),
     DPMT_F(dpmt_model_info, decoder_step_macs), DPMT_F(dpmt_model_info, kernels),
     DPMT_F(dpmt_model_info, bf16_available), DPMT_F(dpmt_model_info, centring),
-    DPMT_F(dpmt_model_info, decoder_residual),
+    DPMT_F(dpmt_model_info, decoder_residual), DPMT_F(dpmt_model_info, training_slice_normal),
+    DPMT_F(dpmt_model_info, training_gap_mm),
     DPMT_F(dpmt_session_config, window), DPMT_F(dpmt_session_config, horizon),
     DPMT_F(dpmt_session_config, threads), DPMT_F(dpmt_session_config, precision),
     DPMT_F(dpmt_slice, pixels), DPMT_F(dpmt_slice, size_a), DPMT_F(dpmt_slice, size_b),
@@ -166,12 +168,21 @@ const FieldLayout kFields[] = {
     DPMT_F(dpmt_slice, mask_stride_b), DPMT_F(dpmt_slice, centre_a_mm), DPMT_F(dpmt_slice, centre_b_mm),
     DPMT_F(dpmt_result, slice_index), DPMT_F(dpmt_result, window_count), DPMT_F(dpmt_result, estimates),
     DPMT_F(dpmt_result, newest), DPMT_F(dpmt_result, horizon), DPMT_F(dpmt_result, predictions),
+    DPMT_F(dpmt_slice_frame, centre_mm), DPMT_F(dpmt_slice_frame, e_u), DPMT_F(dpmt_slice_frame, e_n),
+    DPMT_F(dpmt_slice_frame, e_v),
+    DPMT_F(dpmt_stack_layout, swap_ij), DPMT_F(dpmt_stack_layout, flip_a), DPMT_F(dpmt_stack_layout, flip_b),
+    DPMT_F(dpmt_stack_layout, size_a), DPMT_F(dpmt_stack_layout, size_b), DPMT_F(dpmt_stack_layout, offset),
+    DPMT_F(dpmt_stack_layout, stride_a), DPMT_F(dpmt_stack_layout, stride_b),
+    DPMT_F(dpmt_stack_layout, spacing_a_mm), DPMT_F(dpmt_stack_layout, spacing_b_mm),
+    DPMT_F(dpmt_stack_layout, slice_spacing_mm), DPMT_F(dpmt_stack_layout, slice_step_mm),
+    DPMT_F(dpmt_stack_layout, normal_angle_deg), DPMT_F(dpmt_stack_layout, slice0),
 };
 #undef DPMT_F
 const TypeLayout kTypes[] = {
     {"dpmt_model_info", sizeof(dpmt_model_info)}, {"dpmt_session_config", sizeof(dpmt_session_config)},
     {"dpmt_slice", sizeof(dpmt_slice)},           {"dpmt_result", sizeof(dpmt_result)},
     {"dpmt_block_info", sizeof(dpmt_block_info)}, {"dpmt_self_test_result", sizeof(dpmt_self_test_result)},
+    {"dpmt_slice_frame", sizeof(dpmt_slice_frame)}, {"dpmt_stack_layout", sizeof(dpmt_stack_layout)},
 };
 
 }  // namespace
@@ -273,6 +284,8 @@ dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info) 
   info->bf16_available = m->bf16;
   info->centring = m->slice_mask_centring ? DPMT_CENTRING_SLICE_MASK : DPMT_CENTRING_BRAIN_CENTRE;
   info->decoder_residual = m->decoder_residual ? 1 : 0;
+  info->training_slice_normal = m->training_slice_normal;
+  info->training_gap_mm = m->training_gap_mm;
   return DPMT_OK;
 }
 
@@ -427,15 +440,36 @@ dpmt_status dpmt_session_push(dpmt_session* session, const dpmt_slice* slice, dp
   return with_session(session, [&](Session& s) {
     if (!slice) return set_error(DPMT_ERR_INVALID_ARGUMENT, "slice is null");
     bool lost = false;
+    float centre[2];
     const dpmt_status st = dpmt::engine::preprocess_slice(*s.model, *slice, s.canvas, &lost, g_error,
-                                                          sizeof g_error);
+                                                          sizeof g_error, centre);
     if (st != DPMT_OK) return st;
-    return s.push_canvas(lost ? nullptr : s.canvas, s.plan.horizon, result);
+    const dpmt_status pst = s.push_canvas(lost ? nullptr : s.canvas, s.plan.horizon, result);
+    if (pst == DPMT_OK) s.note_newest(centre, lost);
+    return pst;
   });
 }
 
 dpmt_status dpmt_session_push_lost(dpmt_session* session, dpmt_result* result) {
-  return with_session(session, [&](Session& s) { return s.push_canvas(nullptr, s.plan.horizon, result); });
+  return with_session(session, [&](Session& s) {
+    const dpmt_status st = s.push_canvas(nullptr, s.plan.horizon, result);
+    const float centre[2] = {0.f, 0.f};
+    if (st == DPMT_OK) s.note_newest(centre, true);
+    return st;
+  });
+}
+
+dpmt_status dpmt_session_newest_canvas(dpmt_session* session, float centre_mm[2], int* is_lost) {
+  if (!centre_mm) return set_error(DPMT_ERR_INVALID_ARGUMENT, "centre_mm is null");
+  return with_session(session, [&](Session& s) {
+    if (!s.newest_known)
+      return set_error(DPMT_ERR_STATE, s.pushed ? "the window was filled by dpmt_session_run_window (preprocessed "
+                                                  "input): there is no canvas centre" : "no slice pushed yet");
+    centre_mm[0] = s.newest_centre[0];
+    centre_mm[1] = s.newest_centre[1];
+    if (is_lost) *is_lost = s.newest_lost;
+    return DPMT_OK;
+  });
 }
 
 dpmt_status dpmt_session_advance(dpmt_session* session) {
@@ -521,6 +555,26 @@ dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index, dpmt_se
   return res->passed ? DPMT_OK
                      : set_error(DPMT_ERR_SELF_TEST, "self-test %d: max error %g / %g above tolerance %g",
                                  index, double(e1), double(e2), double(t.tolerance));
+}
+
+}  // extern "C"
+
+extern "C" {
+
+dpmt_status dpmt_stack_layout_from_affine(const dpmt_model* model, const double affine[16], int size_i, int size_j,
+                                          dpmt_stack_layout* layout) {
+  const Model* m = model_of(model);
+  if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
+  if (!affine || !layout) return set_error(DPMT_ERR_INVALID_ARGUMENT, "null argument");
+  return dpmt::engine::stack_layout(m->training_slice_normal, affine, size_i, size_j, layout, g_error,
+                                    sizeof g_error);
+}
+
+dpmt_status dpmt_pose_to_world(const dpmt_slice_frame* frame, const float canvas_centre_mm[2], const float pose[4],
+                               double rotation_world[3], double brain_centre_mm[3]) {
+  if (!frame || !canvas_centre_mm || !pose) return set_error(DPMT_ERR_INVALID_ARGUMENT, "null argument");
+  return dpmt::engine::pose_to_world(*frame, canvas_centre_mm, pose, rotation_world, brain_centre_mm, g_error,
+                                     sizeof g_error);
 }
 
 }  // extern "C"

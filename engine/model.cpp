@@ -207,6 +207,14 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
     throw Error(DPMT_ERR_UNSUPPORTED, "unknown canvas centring " + std::to_string(int(a->centring())));
   model->slice_mask_centring = a->centring() == fb::Centring_slice_mask;
   model->decoder_residual = a->decoder_residual();
+  const int normal = int(a->training_slice_normal());
+  if (normal < int(fb::SliceNormal_MIN) || normal > int(fb::SliceNormal_MAX))
+    throw Error(DPMT_ERR_UNSUPPORTED, "unknown training slice normal " + std::to_string(normal));
+  model->training_slice_normal = normal;
+  const float gap = a->training_gap_mm();
+  if (!(std::isfinite(gap) && gap > 0.f && gap < 1000.f))
+    bad("training gap must be a positive number of mm below 1000");
+  model->training_gap_mm = gap;
 
   TensorTable tt(m->tensors());
   int size = model->input_size, cin = 1;

@@ -98,6 +98,8 @@ struct Model {
   int training_window = 10;
   bool decoder_residual = false;     // predictions = decoder input + heads (schema 2)
   bool slice_mask_centring = false;  // pushes carry the slice's brain mask (schema 2)
+  int training_slice_normal = 0;     // dpmt_slice_normal of the training slices
+  float training_gap_mm = 5.f;       // offset between consecutive training acquisitions
   std::vector<ConvBlockW> blocks;
   LstmW encoder, decoder;
   HeadsW enc_heads, dec_heads;

@@ -210,6 +210,7 @@ Session* Session::create_in(const Model& model, const SessionPlan& plan, void* m
 
 void Session::reset() {
   pushed = 0;
+  newest_known = false;
   prefix_ready = true;  // the empty prefix: zero state
   rec_ready = false;
   const size_t H = size_t(model->hidden());
@@ -702,7 +703,7 @@ dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* r
 constexpr int kMaxBoxSamples = 16;
 
 dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* canvas, bool* lost,
-                             char* message, size_t message_size) {
+                             char* message, size_t message_size, float* centre) {
   auto fail = [&](dpmt_status st, const char* fmt, auto... args) {
     if (message) std::snprintf(message, message_size, fmt, args...);
     return st;
@@ -770,6 +771,10 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
     }
   }
   *lost = all_zero;
+  if (centre) {
+    centre[0] = all_zero ? 0.f : float(ca);
+    centre[1] = all_zero ? 0.f : float(cb);
+  }
   if (all_zero) {
     std::memset(canvas, 0, S2 * sizeof(float));
     return DPMT_OK;

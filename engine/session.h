@@ -51,6 +51,9 @@ struct Session {
   bool prefix_ready;   // prefix_h/c/est describe the last min(pushed, W-1) slices
   bool rec_ready;      // prefix_rec = W_hh prefix_h (encoder), for the next push's step
   bool lost_cached;    // lost_features/lost_xproj hold the (constant) encoding of an all-zero slice
+  bool newest_known;   // newest_centre/newest_lost describe the last push (not after run_window)
+  bool newest_lost;
+  float newest_centre[2];  // canvas centre of the last push, mm from the slice centre (a, b)
   uint32_t *colb, *xb;  // bf16 pairs: channel-major im2col, matrix-vector input
   char* buffer_base;  // the arena after the header (plan offsets count floats from here)
   float *canvas, *act0, *act1, *scratch, *col, *features, *xproj, *enc_h, *enc_c, *gates, *prefix_h,
@@ -59,6 +62,12 @@ struct Session {
   // Places a session at the start of `memory` (aligned, plan.total_bytes long).
   static Session* create_in(const Model& model, const SessionPlan& plan, void* memory);
   void reset();
+  void note_newest(const float centre[2], bool lost) {
+    newest_centre[0] = centre[0];
+    newest_centre[1] = centre[1];
+    newest_lost = lost;
+    newest_known = true;
+  }
 
   // Push path (no allocation). `canvas` is the preprocessed slice; a null pointer means a lost
   // slice.
@@ -146,7 +155,8 @@ struct Session {
 
 // Resamples one acquired slice onto the model's canvas and whitens it (docs/DESIGN.md section 4).
 // Returns DPMT_OK, or DPMT_ERR_INVALID_ARGUMENT / DPMT_ERR_BAD_INPUT with `message` filled.
+// `centre` (optional): where the canvas was centred, mm from the slice centre along a and b.
 dpmt_status preprocess_slice(const Model& model, const dpmt_slice& slice, float* canvas,
-                             bool* lost, char* message, size_t message_size);
+                             bool* lost, char* message, size_t message_size, float* centre = nullptr);
 
 }  // namespace dpmt::engine

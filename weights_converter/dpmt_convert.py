@@ -31,6 +31,7 @@ sys.path.insert(0, os.path.join(REPO, "reference"))
 import torch  # noqa: E402
 
 from dpmt_ref.model import POSE_SIZE, DpmtNet, ModelConfig, randomize_for_test, small_config  # noqa: E402
+from dpmt_ref.simulator import DEFAULT_GAP_MM  # noqa: E402
 
 CONVERTER_VERSION = "1.0.0"
 SCHEMA_VERSION = 2
@@ -148,7 +149,7 @@ def _aligned_bytes(builder, data: bytes, alignment: int = 64) -> int:
 def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests) -> bytes:
     import flatbuffers
     load_schema_module()
-    from dpmtfb import (Architecture, Centring, ConvBlock, DType, GateActivation, HeadVariant,
+    from dpmtfb import (Architecture, Centring, ConvBlock, DType, GateActivation, HeadVariant, SliceNormal,
                          Lstm, Model, Provenance, SelfTest, Tensor)
 
     total = sum(a.nbytes for a in arrays.values()) + sum(t["slices"].nbytes for t in tests)
@@ -236,6 +237,10 @@ def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests) -> bytes
     Architecture.AddDecoderResidual(b, bool(cfg.decoder_residual))
     Architecture.AddCentring(b, Centring.Centring.slice_mask if cfg.centring == "slice_mask"
                              else Centring.Centring.brain_centre)
+    # dpmt_ref.train trains on the simulator's coronal slices DEFAULT_GAP_MM apart (equal to
+    # the schema's defaults, so FlatBuffers stores nothing for them: the bytes do not change)
+    Architecture.AddTrainingSliceNormal(b, SliceNormal.SliceNormal.coronal)
+    Architecture.AddTrainingGapMm(b, float(DEFAULT_GAP_MM))
     arch = Architecture.End(b)
 
     strs = {k: b.CreateString(str(v)) for k, v in provenance.items()}

@@ -31,6 +31,8 @@ extern "C" {
 #define DPMT_VERSION_MINOR 1
 #define DPMT_VERSION_PATCH 0
 #define DPMT_POSE_SIZE 4
+/* z = slice offset from the brain centre along the slice normal, mm, plus this. */
+#define DPMT_Z_OFFSET_MM 64.0
 /* Ranges of dpmt_session_config (the engine refuses values outside them). */
 #define DPMT_MAX_WINDOW 4096
 #define DPMT_MAX_HORIZON 1024
@@ -107,7 +109,18 @@ typedef struct dpmt_model_info {
    * models need every slice's brain mask, DPMT_CENTRING_BRAIN_CENTRE models a known centre. */
   int centring;
   int decoder_residual;      /* 1 if each prediction is the previous pose plus an increment */
+  int training_slice_normal; /* dpmt_slice_normal of the training slices */
+  float training_gap_mm;     /* offset between consecutive training acquisitions, mm */
 } dpmt_model_info;
+
+/* Slice orientations, by their world frame (RAS+, x right, y anterior, z superior): coronal
+ * slices have the canvas axes e_u = +x, e_v = +z and the normal +y; axial e_u = +x, e_v = +y;
+ * sagittal e_u = +y, e_v = +z. */
+typedef enum dpmt_slice_normal {
+  DPMT_SLICE_NORMAL_CORONAL = 0,
+  DPMT_SLICE_NORMAL_AXIAL = 1,
+  DPMT_SLICE_NORMAL_SAGITTAL = 2
+} dpmt_slice_normal;
 
 typedef enum dpmt_centring {
   DPMT_CENTRING_BRAIN_CENTRE = 0,
@@ -225,6 +238,65 @@ DPMT_API dpmt_status dpmt_session_advance(dpmt_session* session);
  * to estimates and `horizon` poses to predictions. */
 DPMT_API dpmt_status dpmt_session_run_window(dpmt_session* session, const float* slices, int n,
                                              int horizon, float* estimates, float* predictions);
+
+/* Where the newest pushed slice's canvas was centred: the offsets (mm) of the canvas centre
+ * from the slice's centre along the slice's axes a and b (the mask centroid for
+ * DPMT_CENTRING_SLICE_MASK models, the given centre otherwise; 0, 0 for a lost slice) and
+ * whether the slice was lost. DPMT_ERR_STATE before the first push after create or reset. */
+DPMT_API dpmt_status dpmt_session_newest_canvas(dpmt_session* session, float centre_mm[2],
+                                                int* is_lost);
+
+/* ------------------------------------------------------------------ geometry
+ * World coordinates are those of the stack's affine (NIfTI: RAS+ mm; ISMRMRD/DICOM: LPS mm):
+ * the functions below only compose rotations and points, so poses come out in the frame the
+ * affine is in. See docs/DESIGN.md, "Poses, frames and world coordinates". */
+
+/* A slice's place in world coordinates: its centre (the point at in-plane offsets 0, 0) and
+ * the unit directions of the canvas axes a (e_u) and b (e_v) and of the normal e_n = e_v x e_u
+ * (a right-handed frame F = [e_u, e_n, e_v]). */
+typedef struct dpmt_slice_frame {
+  double centre_mm[3];
+  double e_u[3], e_n[3], e_v[3];
+} dpmt_slice_frame;
+
+/* How to push the slices of a stored stack so that the model sees them in its training
+ * orientation. A stack is voxels data[i + size_i * (j + size_j * k)] (NIfTI order) with a
+ * voxel-to-world affine; slice k's canvas pixel (a, b) is
+ * data[k * size_i * size_j + offset + a * stride_a + b * stride_b]. The in-plane axes are
+ * swapped and flipped (never resampled) so that (e_u, e_v) is, of the eight choices among
+ * +-i, +-j, the one closest to the model's training axes: storing a stack with its in-plane
+ * axes flipped or swapped (and the affine saying so) gives the same canvases, bit for bit. */
+typedef struct dpmt_stack_layout {
+  int swap_ij;                 /* 1: canvas axis a runs along the stack's axis j */
+  int flip_a, flip_b;          /* 1: canvas axis a (b) runs against its storage axis */
+  int size_a, size_b;          /* slice size in canvas axes */
+  ptrdiff_t offset;            /* element of canvas pixel (0, 0) within a stored slice */
+  ptrdiff_t stride_a, stride_b;
+  float spacing_a_mm, spacing_b_mm;
+  float slice_spacing_mm;      /* length of the affine's third column */
+  double slice_step_mm[3];     /* world step from slice k to k + 1 (the third column) */
+  double normal_angle_deg;     /* angle between e_n and the training slice normal, 0..180 */
+  dpmt_slice_frame slice0;     /* frame of slice k = 0; slice k's centre adds k * slice_step_mm */
+} dpmt_stack_layout;
+
+/* Tolerance on the affine: the cosine between any two of its columns at most this. */
+#define DPMT_AFFINE_ORTHOGONALITY_TOLERANCE 1e-3
+
+/* affine: 4 x 4, row-major, voxel (i, j, k, 1) -> world mm (the last row 0 0 0 1). Errors
+ * (DPMT_ERR_BAD_INPUT, with the reason): a non-finite entry, a last row other than 0 0 0 1, a
+ * singular matrix, columns not orthogonal within the tolerance, pixel sizes outside
+ * [DPMT_MIN_SPACING_MM, DPMT_MAX_SPACING_MM), sizes outside 1..8192. */
+DPMT_API dpmt_status dpmt_stack_layout_from_affine(const dpmt_model* model, const double affine[16],
+                                                   int size_i, int size_j, dpmt_stack_layout* layout);
+
+/* The world pose of a model pose estimated (or predicted) on a slice of `frame`, whose canvas
+ * was centred at offsets canvas_centre_mm (dpmt_session_newest_canvas) from the slice centre:
+ * rotation_world = F * R(pose) (the anatomy's rotation from its canonical frame to world) as
+ * angle-axis radians in [0, pi], and the brain centre in world mm,
+ * centre + ca e_u + cb e_v - (z - 64) e_n. Either output may be NULL. */
+DPMT_API dpmt_status dpmt_pose_to_world(const dpmt_slice_frame* frame, const float canvas_centre_mm[2],
+                                        const float pose[4], double rotation_world[3],
+                                        double brain_centre_mm[3]);
 
 /* Preprocess one slice onto the model's canvas (S x S floats, row-major [a][b]) exactly as
  * push does; for checking and for hosts that cache inputs. On an error the canvas contents

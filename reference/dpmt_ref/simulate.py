@@ -77,6 +77,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pixel size of the written stack (default: 128 / --size, the model canvas's)")
     p.add_argument("--fov", metavar="MM", type=float, default=128.0,
                    help="field of view of the written stack (square, mm)")
+    p.add_argument("--fov-shift", metavar=("DU", "DV"), type=float, nargs=2, default=(0.0, 0.0),
+                   help="move the field of view's centre from the brain centre's projection by DU, DV mm "
+                        "along the slice axes (an off-centre brain)")
+    p.add_argument("--storage", choices=STORAGES, default="canonical",
+                   help="in-plane storage of the written stack (flips and swaps of its first two axes; the "
+                        "affine keeps every voxel's world position)")
+    p.add_argument("--scene-rotation", metavar=("RX", "RY", "RZ"), type=float, nargs=3, default=None,
+                   help="rotate the whole scene (anatomy and slice planes) by these Euler angles (degrees, "
+                        "scipy 'xyz'): same voxels, affine G A; world truth in truth_world.csv")
     p.add_argument("--scale", metavar="F", type=float, default=1.0,
                    help="scale the anatomy about its centre (e.g. 0.55 brings an adult brain to "
                         "about fetal week 30 size)")
@@ -86,37 +95,76 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _stack_affine(seq: sim.SimulatedSequence, pixel_mm: float, n_pixels: int) -> np.ndarray:
+STORAGES = ("canonical", "flip_i", "flip_j", "flip_ij", "swap", "swap_flip_i", "swap_flip_j", "swap_flip_ij")
+
+
+def _stack_affine(seq: sim.SimulatedSequence, pixel_mm: float, n_pixels: int, shift_mm=(0.0, 0.0)) -> np.ndarray:
     n, eu, ev = sim.plane_axes(seq.normal)
     d, S = pixel_mm, n_pixels
     A = np.eye(4)
     A[:3, 0] = d * eu
     A[:3, 1] = d * ev
     A[:3, 2] = seq.gap * n
-    A[:3, 3] = seq.centre + (0.5 - S / 2.0) * d * (eu + ev) + seq.s0 * n
+    A[:3, 3] = (seq.centre + (0.5 - S / 2.0) * d * (eu + ev) + seq.s0 * n
+                + shift_mm[0] * eu + shift_mm[1] * ev)
     return A
 
 
+def reorient_storage(data: np.ndarray, affine: np.ndarray, storage: str):
+    """The same stack stored another way (one of STORAGES: the first two axes flipped and/or
+    swapped, slice axis kept), with the affine that says so: every voxel keeps its world
+    position. Returns (data, affine)."""
+    if storage not in STORAGES:
+        raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
+    d, A = np.asarray(data), np.asarray(affine, np.float64).copy()
+    if storage.startswith("swap"):
+        d = np.swapaxes(d, 0, 1)
+        A[:, [0, 1]] = A[:, [1, 0]]
+    for axis, flag in ((0, "i"), (1, "j")):
+        if storage.endswith("flip_" + flag) or storage.endswith("flip_ij"):
+            d = np.flip(d, axis)
+            A[:3, 3] += (d.shape[axis] - 1) * A[:3, axis]  # new index 0 = old index n - 1
+            A[:3, axis] = -A[:3, axis]
+    return np.ascontiguousarray(d), A
+
+
 def write_acquisition(seq: sim.SimulatedSequence, out_dir, meta: dict | None = None, *,
-                      volume: sim.Volume, pixel_mm: float | None = None, fov_mm: float = 128.0) -> dict:
-    """Write stack.nii.gz, mask.nii.gz, truth.csv and meta.json for ``seq`` (the acquisition
-    of ``volume``, re-rendered as a scanner acquires it: :func:`simulator.render_acquisition`);
-    returns the paths."""
+                      volume: sim.Volume, pixel_mm: float | None = None, fov_mm: float = 128.0,
+                      fov_shift_mm=(0.0, 0.0), storage: str = "canonical", scene_rotation=None) -> dict:
+    """Write stack.nii.gz, mask.nii.gz, truth.csv, truth_world.csv and meta.json for ``seq``
+    (the acquisition of ``volume``, re-rendered as a scanner acquires it:
+    :func:`simulator.render_acquisition`); returns the paths.
+
+    ``fov_shift_mm``: the field of view's centre moved from the projection of the brain centre
+    (along e_u, e_v; an off-centre brain). ``storage``: the in-plane storage (STORAGES; same
+    world geometry). ``scene_rotation``: a 3 x 3 rotation G applied to the whole scene (the
+    same voxels with the affine G A: an oblique acquisition of an equally rotated anatomy), so
+    the world poses are G R_t and the centre G c."""
     import nibabel as nib
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pixel = seq.pixel_mm if pixel_mm is None else float(pixel_mm)
+    shift = tuple(float(v) for v in fov_shift_mm)
+    G = np.eye(3) if scene_rotation is None else np.asarray(scene_rotation, np.float64)
+    if G.shape != (3, 3) or not np.allclose(G.T @ G, np.eye(3), atol=1e-9) or np.linalg.det(G) < 0:
+        raise ValueError("scene_rotation must be a 3 x 3 rotation matrix")
     imgs, masks = sim.render_acquisition(volume, seq.rotations[:seq.n_est], seq.offsets[:seq.n_est],
-                                         pixel, fov_mm, seq.normal)
+                                         pixel, fov_mm, seq.normal, shift)
     for t in seq.lost:
         if t < seq.n_est:
             imgs[t] = 0.0
             masks[t] = False
     npx = imgs.shape[-1]
     data = np.ascontiguousarray(np.transpose(imgs, (1, 2, 0)), dtype=np.float32)  # (n, n, N)
-    aff = _stack_affine(seq, pixel, npx)
+    mdata = np.ascontiguousarray(np.transpose(masks, (1, 2, 0)), dtype=np.uint8)
+    aff = _stack_affine(seq, pixel, npx, shift)
+    data, aff_s = reorient_storage(data, aff, storage)
+    mdata, _ = reorient_storage(mdata, aff, storage)
+    G4 = np.eye(4)
+    G4[:3, :3] = G
+    aff = G4 @ aff_s
     img = nib.Nifti1Image(data, aff)
-    mimg = nib.Nifti1Image(np.ascontiguousarray(np.transpose(masks, (1, 2, 0)), dtype=np.uint8), aff)
+    mimg = nib.Nifti1Image(mdata, aff)
     for im in (img, mimg):
         im.header.set_zooms((pixel, pixel, seq.gap))
         im.header.set_xyzt_units("mm", "sec")
@@ -127,19 +175,28 @@ def write_acquisition(seq: sim.SimulatedSequence, out_dir, meta: dict | None = N
                              f"n{seq.n_est}+{seq.n_pred}")[:79]
     mimg.header["descrip"] = b"dpmt sim brain mask"
     paths = {"stack": out / "stack.nii.gz", "mask": out / "mask.nii.gz", "truth": out / "truth.csv",
-             "meta": out / "meta.json"}
+             "truth_world": out / "truth_world.csv", "meta": out / "meta.json"}
     nib.save(img, str(paths["stack"]))
     nib.save(mimg, str(paths["mask"]))
     with open(paths["truth"], "w") as f:
         f.write("t,rx,ry,rz,z\n")
         for t, (rx, ry, rz, z) in enumerate(seq.poses.astype(np.float64)):
             f.write(f"{t},{rx:.9g},{ry:.9g},{rz:.9g},{z:.9g}\n")
+    from .geometry import matrix_to_rotvec
+    world_rot = matrix_to_rotvec(G[None] @ seq.rotations)
+    world_centre = G @ seq.centre
+    with open(paths["truth_world"], "w") as f:
+        f.write("t,wrx,wry,wrz,cx,cy,cz\n")
+        for t, (wx, wy, wz) in enumerate(world_rot):
+            f.write(f"{t},{wx:.9g},{wy:.9g},{wz:.9g},{world_centre[0]:.9g},{world_centre[1]:.9g},"
+                    f"{world_centre[2]:.9g}\n")
     m = {"n_est": seq.n_est, "n_pred": seq.n_pred, "size": seq.size, "pixel_mm": pixel,
          "fov_mm": npx * pixel, "stack_pixels": npx,
          "gap_mm": seq.gap, "normal": seq.normal, "s0_mm": seq.s0, "speed": seq.speed,
          "lost": list(seq.lost), "centre_mm": seq.centre.tolist(),
          "init_euler_deg_xyz": np.asarray(seq.init_euler_deg).tolist(),
-         "trajectory_start": seq.trajectory_start}
+         "trajectory_start": seq.trajectory_start, "fov_shift_mm": list(shift), "storage": storage,
+         "scene_rotation": G.tolist(), "brain_centre_world_mm": world_centre.tolist()}
     m.update(meta or {})
     with open(paths["meta"], "w") as f:
         json.dump(m, f, indent=2)
@@ -188,7 +245,10 @@ def main(argv=None) -> int:
             "trajectory": args.trajectory, "amplitude": args.amplitude,
             "init_range_deg": args.init_range, "motion_range_deg": args.motion_range,
             "scale": args.scale, "contrast": args.contrast},
-            volume=vol, pixel_mm=args.pixel_mm, fov_mm=args.fov)
+            volume=vol, pixel_mm=args.pixel_mm, fov_mm=args.fov, fov_shift_mm=args.fov_shift,
+            storage=args.storage,
+            scene_rotation=(None if args.scene_rotation is None
+                            else sim.euler_to_matrix(np.asarray(args.scene_rotation, np.float64))))
     except (OSError, ValueError) as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1
@@ -197,7 +257,7 @@ def main(argv=None) -> int:
     print(f"{PROG}: {source}: {seq.n_est} slices {npx}x{npx} "
           f"({px:g} mm), {seq.n_est + seq.n_pred} timesteps, speed "
           f"{'recorded' if seq.speed is None else seq.speed}, lost {list(seq.lost) or 'none'}")
-    for k in ("stack", "mask", "truth", "meta"):
+    for k in ("stack", "mask", "truth", "truth_world", "meta"):
         print(f"wrote {paths[k]}")
     return 0
 

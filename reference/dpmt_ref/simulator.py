@@ -527,18 +527,19 @@ def render_centred(volume: Volume, rotations, offsets, size: int = 128, normal: 
 
 
 def render_acquisition(volume: Volume, rotations, offsets, pixel_mm: float, fov_mm: float = 160.0,
-                       normal: str = "coronal"):
+                       normal: str = "coronal", shift_mm=(0.0, 0.0)):
     """Slices as a scanner acquires them: ``pixel_mm`` pixels over a ``fov_mm`` square field of
     view (rounded to whole pixels) on the fixed planes, centred on the projection of the brain
-    centre, with their brain masks (trilinear >= 0.5) and no centring or masking applied (the
-    engine's preprocessing does both). Sampled from :meth:`Volume.canvas_volume` of the pixel
-    size. Returns ``(slices (T, n, n) float32, masks (T, n, n) bool)``."""
+    centre moved by ``shift_mm`` (along e_u, e_v: an off-centre brain), with their brain masks
+    (trilinear >= 0.5) and no centring or masking applied (the engine's preprocessing does
+    both). Sampled from :meth:`Volume.canvas_volume` of the pixel size. Returns
+    ``(slices (T, n, n) float32, masks (T, n, n) bool)``."""
     R = np.asarray(rotations, np.float64).reshape(-1, 3, 3)
     s = np.asarray(offsets, np.float64).reshape(-1)
     if not (pixel_mm > 0 and fov_mm > 0):
         raise ValueError(f"pixel size and field of view must be positive, got {pixel_mm}, {fov_mm}")
     n = max(2, int(round(fov_mm / pixel_mm)))
-    zero = np.zeros((len(s), 2))
+    zero = np.zeros((len(s), 2)) + np.asarray(shift_mm, np.float64).reshape(1, 2)
     vol = volume.canvas_volume(pixel_mm)
     coords = _plane_voxel_coords(vol, R, s, n, normal, n * pixel_mm, zero, 1.0)
     r2 = _radius2(s, n, n * pixel_mm, zero)

@@ -29,6 +29,7 @@ from .preprocess import whiten_stack
 from .simulator import atlas_volume, draw_speed, simulate_sequence
 
 TEST_WEEKS = {26, 27, 28, 36, 37}
+MOTION_RANGE_DEG = 30.0   # the protocol's spline control range (simulator default)
 
 DEFAULTS = {
     "weeks": [29, 30, 31, 32, 33, 34, 35],
@@ -79,6 +80,15 @@ DEFAULTS = {
     # lr_min at the new total.
     "restart_at": 0,
     "restart_lr": None,
+    # Earlier restarts of a run continued more than once, oldest first, each
+    # {"at": sequences, "lr": peak, "until": sequences where its cosine reaches lr_min}: the
+    # record of the schedule before restart_at (the first phase runs from lr to lr_min over
+    # the first restart's "at").
+    "restarts": [],
+    # Slow motion: this fraction of training sequences draws its spline control values in
+    # +-(motion_range * u), u uniform in [0, 1), instead of the full +-30 degrees, so the
+    # decoder also sees slow and near-static motion (recorded head motion is slow).
+    "slow_motion_fraction": 0.0,
     # Rotation loss: "mse" (angle-axis components) or "geodesic" (4 sin^2 of half the
     # geodesic angle, / 3; for fine-tuning a converged run, as the paper did).
     "rot_loss": "mse",
@@ -97,6 +107,9 @@ def load_config(path: str) -> dict:
     train.update(cfg.get("train", {}))
     if train["rot_loss"] not in ("mse", "geodesic"):
         raise ValueError(f"{path}: train.rot_loss must be mse or geodesic, not {train['rot_loss']!r}")
+    if not 0.0 <= float(train["slow_motion_fraction"]) <= 1.0:
+        raise ValueError(f"{path}: train.slow_motion_fraction must be in [0, 1], "
+                         f"not {train['slow_motion_fraction']!r}")
     bad = TEST_WEEKS & (set(train["weeks"]) | set(train["val_weeks"]))
     if bad:
         raise ValueError(f"{path}: weeks {sorted(bad)} are held out for the final test and may "
@@ -145,9 +158,13 @@ def make_batch(volumes, rng, n, size, train, init_range, speed_max, centring="br
         scale = 1.0
         if augment and train["aug_scale"] > 0:
             scale = float(rng.uniform(1 - train["aug_scale"], 1 + train["aug_scale"]))
+        motion_range = MOTION_RANGE_DEG
+        # training batches only: validation keeps the full motion, comparable over the run
+        if augment and train["slow_motion_fraction"] > 0 and rng.random() < train["slow_motion_fraction"]:
+            motion_range = MOTION_RANGE_DEG * float(rng.uniform(0.0, 1.0))
         seq = simulate_sequence(vol, rng, size=size, n_est=train["n_est"], n_pred=train["n_pred"],
                                 speed=k, init_range_deg=init_range, lost=lost, centring=centring,
-                                scale=scale)
+                                scale=scale, motion_range_deg=motion_range)
         img = seq.slices
         if augment:
             mask = seq.masks if seq.masks is not None else img > 0
@@ -218,15 +235,29 @@ def evaluate(net, val, n_pred, device="cpu"):
             "z_mae_mm": float(np.abs(est[..., 3] - poses[:, :n, 3]).mean())}
 
 
+def _phases(train):
+    """The run's learning-rate phases, oldest first: (start, peak, end) in sequences."""
+    restarts = [(int(r["at"]), r.get("lr"), int(r["until"])) for r in train.get("restarts") or []]
+    if int(train["restart_at"]) > 0:
+        restarts.append((int(train["restart_at"]), train.get("restart_lr"), int(train["total_sequences"])))
+    elif restarts:
+        raise ValueError("train.restarts records earlier restarts; restart_at must name the latest")
+    if not restarts:
+        return [(0, float(train["lr"]), int(train["total_sequences"]))]
+    phases = [(0, float(train["lr"]), restarts[0][0])]
+    for at, peak, until in restarts:
+        if at <= phases[-1][0] or until <= at:
+            raise ValueError(f"train.restarts: a restart at {at} (until {until}) does not follow the "
+                             f"phase starting at {phases[-1][0]}")
+        phases.append((at, float(train["lr"] if peak is None else peak), until))
+    return phases
+
+
 def lr_at(train, seen):
     if train.get("schedule", "cosine") == "constant":
         return train["lr"]
-    r = int(train["restart_at"])
-    if r > 0 and seen < r:
-        raise ValueError(f"lr_at: {seen} sequences is before the restart at {r}; the schedule of "
-                         f"the first phase is not recorded in this config")
-    peak = train["lr"] if r == 0 or train.get("restart_lr") is None else float(train["restart_lr"])
-    progress = (seen - r) / max(1, int(train["total_sequences"]) - r)
+    start, peak, end = next(p for p in reversed(_phases(train)) if seen >= p[0])
+    progress = (seen - start) / max(1, end - start)
     return train["lr_min"] + 0.5 * (peak - train["lr_min"]) * (1 + math.cos(math.pi * min(1.0, progress)))
 
 

@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[2]
 DPMT = REPO / "build" / "dpmt"
 LIB = Path(os.environ.get("DPMT_LIB") or REPO / "build" / "libdpmt.so")
 COLIN27 = Path("/usr/share/mricron/templates/ch2bet.nii.gz")
-HEADER = ["t", "slice", "horizon", "target_slice", "lost", "time_s", "rx", "ry", "rz", "z"]
+HEADER = ["t", "slice", "horizon", "target_slice", "lost", "time_s", "rx", "ry", "rz", "z", "wrx", "wry", "wrz", "cx", "cy", "cz"]
 POSE_COLUMNS = ["t", "slice", "horizon", "rx", "ry", "rz", "z"]
 
 pytestmark = pytest.mark.skipif(
@@ -33,9 +33,16 @@ def model(small_random_model):
     return small_random_model
 
 
+def coronal_affine(zooms):
+    """Voxel (i, j, k) -> RAS: i to the right, j superior, k anterior (the training slices')."""
+    A = np.zeros((4, 4))
+    A[0, 0], A[2, 1], A[1, 2], A[3, 3] = zooms[0], zooms[1], zooms[2], 1.0
+    return A
+
+
 def save_stack(path, data, zooms=(2.0, 2.0, 5.0), dtype=None, header_fn=None):
     data = np.asarray(data)
-    img = nib.Nifti1Image(data if dtype is None else data.astype(dtype), np.diag(list(zooms[:3]) + [1.0]))
+    img = nib.Nifti1Image(data if dtype is None else data.astype(dtype), coronal_affine(zooms))
     z = list(zooms) + [1.0] * max(0, data.ndim - len(zooms))
     img.header.set_zooms(tuple(z[:data.ndim]))
     img.header.set_xyzt_units("mm", "sec")
@@ -129,7 +136,7 @@ def test_help():
     r = subprocess.run([str(DPMT), "track", "--help"], capture_output=True, text=True)
     assert r.returncode == 0
     for word in ("--model", "--input", "--output", "--order", "--window", "--horizon", "--summary",
-                 "--quiet", "slice_code", "interleaved", "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z",
+                 "--quiet", "slice_code", "interleaved", "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z,wrx,wry,wrz,cx,cy,cz",
                  "--version"):
         assert word in r.stdout
 

@@ -49,9 +49,22 @@ def test_curriculum_widens_to_the_protocol():
     q = dict(r, restart_lr=4e-4)
     assert train.lr_at(q, q["restart_at"]) == pytest.approx(4e-4)
     assert train.lr_at(q, q["total_sequences"]) == pytest.approx(1e-5)
-    # the first phase's schedule is not in a restarted config: asking for it is an error
-    with pytest.raises(ValueError, match="before the restart"):
-        train.lr_at(q, q["restart_at"] - 1)
+    # before the restart: the first phase, a cosine from lr that reaches lr_min at restart_at
+    assert train.lr_at(q, 0) == pytest.approx(1e-3)
+    assert train.lr_at(q, q["restart_at"] // 2) == pytest.approx(0.5 * (1e-3 + 1e-5))
+    # a run restarted twice keeps its earlier restart in `restarts`; each phase has its own
+    # cosine, and the earlier one may have been cut short (until beyond the next restart)
+    n = t["total_sequences"]
+    m = dict(t, restarts=[{"at": n, "lr": 5e-4, "until": 3 * n}], restart_at=2 * n,
+             restart_lr=3e-4, total_sequences=4 * n)
+    assert train.lr_at(m, n) == pytest.approx(5e-4)
+    assert train.lr_at(m, 2 * n - 1) == pytest.approx(1e-5 + 0.5 * (5e-4 - 1e-5) * 1.0, rel=1e-3)
+    assert train.lr_at(m, 2 * n) == pytest.approx(3e-4)
+    assert train.lr_at(m, 4 * n) == pytest.approx(1e-5)
+    with pytest.raises(ValueError, match="does not follow"):
+        train.lr_at(dict(m, restart_at=n), 2 * n)
+    with pytest.raises(ValueError, match="restart_at must name the latest"):
+        train.lr_at(dict(m, restart_at=0), 0)
 
 
 @pytest.mark.skipif(not ATLAS_DIR.exists(), reason=f"fetal atlas not found at {ATLAS_DIR}")
@@ -94,6 +107,30 @@ def test_augment_intensity_keeps_the_background_zero():
     assert out.dtype == np.float32 and np.all(np.isfinite(out))
     assert not out[~mask].any() and out[mask].std() > 0
     assert not train.augment_intensity(np.zeros_like(img), mask, rng, t, 16).any()
+
+
+def test_slow_motion_fraction_slows_training_motion_only(phantom_volume, tmp_path):
+    """slow_motion_fraction 1: every training sequence draws its spline range in +-30 u; the
+    mean rotation change per timestep drops. Validation batches (augment off) keep the full
+    range, so they are the same with or without it."""
+    import numpy as np
+    from dpmt_ref.geometry import rotvec_geodesic_deg
+    t = dict(train.DEFAULTS)
+
+    def step_deg(frac, augment, seed=5):
+        rng = np.random.default_rng(seed)
+        _, poses, _ = train.make_batch([phantom_volume], rng, 24, 16, dict(t, slow_motion_fraction=frac), 60.0, 8,
+                                       "slice_mask", augment=augment)
+        return float(rotvec_geodesic_deg(poses[:, 1:, :3], poses[:, :-1, :3]).mean()), poses
+
+    fast, _ = step_deg(0.0, True)
+    slow, _ = step_deg(1.0, True)
+    assert slow < 0.7 * fast, (slow, fast)
+    _, v0 = step_deg(0.0, False)
+    _, v1 = step_deg(1.0, False)
+    np.testing.assert_array_equal(v0, v1)
+    with pytest.raises(ValueError, match="slow_motion_fraction"):
+        train.load_config(write(tmp_path, {"model": TINY["model"], "train": {"slow_motion_fraction": 1.5}}))
 
 
 @pytest.mark.skipif(not ATLAS_DIR.exists(), reason=f"fetal atlas not found at {ATLAS_DIR}")

@@ -1,0 +1,159 @@
+#include "engine/geometry.h"
+
+#include <cmath>
+#include <cstdio>
+
+#include <Eigen/Geometry>
+
+namespace dpmt::engine {
+namespace {
+
+using Eigen::Matrix3d;
+using Eigen::Vector3d;
+
+template <typename... A>
+dpmt_status fail(char* message, size_t size, const char* fmt, A... args) {
+  if (message) std::snprintf(message, size, fmt, args...);
+  return DPMT_ERR_BAD_INPUT;
+}
+
+Vector3d vec(const double v[3]) { return Vector3d(v[0], v[1], v[2]); }
+void put(const Vector3d& v, double out[3]) {
+  for (int i = 0; i < 3; ++i) out[i] = v[i];
+}
+
+// Angle-axis vector of a rotation matrix, angle in [0, pi].
+Vector3d rotvec_of(const Matrix3d& R) {
+  const Eigen::AngleAxisd aa(R);
+  return aa.angle() * aa.axis();
+}
+
+Matrix3d rotation_of(const Vector3d& r) {
+  const double theta = r.norm();
+  if (theta == 0.0) return Matrix3d::Identity();
+  return Eigen::AngleAxisd(theta, r / theta).toRotationMatrix();
+}
+
+}  // namespace
+
+void training_axes(int normal, double e_u[3], double e_v[3]) {
+  // (e_u, e_v) per dpmt_slice_normal: coronal (x, z), axial (x, y), sagittal (y, z)
+  static const int kAxes[3][2] = {{0, 2}, {0, 1}, {1, 2}};
+  const int n = normal >= 0 && normal < 3 ? normal : 0;
+  for (int i = 0; i < 3; ++i) {
+    e_u[i] = i == kAxes[n][0] ? 1.0 : 0.0;
+    e_v[i] = i == kAxes[n][1] ? 1.0 : 0.0;
+  }
+}
+
+dpmt_status stack_layout(int training_normal, const double affine[16], int size_i, int size_j,
+                         dpmt_stack_layout* layout, char* message, size_t message_size) {
+  auto bad = [&](const char* fmt, auto... args) { return fail(message, message_size, fmt, args...); };
+  if (size_i < 1 || size_j < 1 || size_i > 8192 || size_j > 8192)
+    return bad("slice size %d x %d is out of range [1, 8192]", size_i, size_j);
+  for (int e = 0; e < 16; ++e)
+    if (!std::isfinite(affine[e])) return bad("affine entry (%d, %d) is not finite", e / 4, e % 4);
+  if (affine[12] != 0.0 || affine[13] != 0.0 || affine[14] != 0.0 || affine[15] != 1.0)
+    return bad("affine's last row is (%g, %g, %g, %g), not (0, 0, 0, 1)", affine[12], affine[13], affine[14],
+               affine[15]);
+  Matrix3d M;
+  Vector3d origin;
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < 3; ++c) M(r, c) = affine[4 * r + c];
+    origin[r] = affine[4 * r + 3];
+  }
+  const Vector3d len = M.colwise().norm().transpose();
+  for (int c = 0; c < 3; ++c)
+    if (!(len[c] > 0.0)) return bad("affine is singular: column %d (voxel axis %c) is zero", c, "ijk"[c]);
+  const Matrix3d U = M * len.cwiseInverse().asDiagonal();  // unit columns
+  for (int c = 0; c < 3; ++c)
+    for (int d = c + 1; d < 3; ++d) {
+      const double cosine = U.col(c).dot(U.col(d));
+      if (std::fabs(cosine) > DPMT_AFFINE_ORTHOGONALITY_TOLERANCE)
+        return bad("affine's voxel axes %c and %c are not orthogonal (cosine %.3g, angle %.3f degrees; "
+                   "the cosine may be at most %g): a sheared stack cannot be tracked", "ijk"[c], "ijk"[d], cosine,
+                   std::acos(std::fmax(-1.0, std::fmin(1.0, cosine))) * 180.0 / M_PI,
+                   DPMT_AFFINE_ORTHOGONALITY_TOLERANCE);
+    }
+  for (int c = 0; c < 3; ++c)
+    if (!(len[c] >= DPMT_MIN_SPACING_MM && len[c] < DPMT_MAX_SPACING_MM))
+      return bad("affine's voxel size along %c is %g mm, outside [%g, %g) mm", "ijk"[c], len[c],
+                 double(DPMT_MIN_SPACING_MM), double(DPMT_MAX_SPACING_MM));
+
+  double tu[3], tv[3];
+  training_axes(training_normal, tu, tv);
+  const Vector3d Tu = vec(tu), Tv = vec(tv);
+  // Of the eight in-plane storages (swap, flip a, flip b), the one whose axes are closest to
+  // the training axes; ties go to the first in this order (no swap, no flips first).
+  int best_swap = 0, best_fa = 0, best_fb = 0;
+  double best = -1e300;
+  for (int swap = 0; swap < 2; ++swap)
+    for (int fa = 0; fa < 2; ++fa)
+      for (int fb = 0; fb < 2; ++fb) {
+        const Vector3d eu = (fa ? -1.0 : 1.0) * U.col(swap ? 1 : 0);
+        const Vector3d ev = (fb ? -1.0 : 1.0) * U.col(swap ? 0 : 1);
+        const double score = eu.dot(Tu) + ev.dot(Tv);
+        if (score > best + 1e-12) best = score, best_swap = swap, best_fa = fa, best_fb = fb;
+      }
+  Vector3d eu = (best_fa ? -1.0 : 1.0) * U.col(best_swap ? 1 : 0);
+  Vector3d ev = (best_fb ? -1.0 : 1.0) * U.col(best_swap ? 0 : 1);
+  ev = (ev - ev.dot(eu) * eu).normalized();  // exactly orthonormal (within the tolerance before)
+  const Vector3d en = ev.cross(eu);
+
+  dpmt_stack_layout L{};
+  L.swap_ij = best_swap;
+  L.flip_a = best_fa;
+  L.flip_b = best_fb;
+  const ptrdiff_t si = 1, sj = size_i;  // element strides of the storage axes i, j
+  const ptrdiff_t ni = size_i, nj = size_j;
+  const ptrdiff_t step_a = best_swap ? sj : si, step_b = best_swap ? si : sj;
+  const ptrdiff_t n_a = best_swap ? nj : ni, n_b = best_swap ? ni : nj;
+  L.size_a = int(n_a);
+  L.size_b = int(n_b);
+  L.stride_a = best_fa ? -step_a : step_a;
+  L.stride_b = best_fb ? -step_b : step_b;
+  L.offset = (best_fa ? (n_a - 1) * step_a : 0) + (best_fb ? (n_b - 1) * step_b : 0);
+  L.spacing_a_mm = float(len[best_swap ? 1 : 0]);
+  L.spacing_b_mm = float(len[best_swap ? 0 : 1]);
+  L.slice_spacing_mm = float(len[2]);
+  put(M.col(2), L.slice_step_mm);
+  const Vector3d Tn = Tv.cross(Tu);
+  L.normal_angle_deg = std::acos(std::fmax(-1.0, std::fmin(1.0, en.dot(Tn)))) * 180.0 / M_PI;
+  // slice 0's centre: voxel ((size_i - 1) / 2, (size_j - 1) / 2, 0)
+  const Vector3d centre = origin + M.col(0) * (0.5 * (size_i - 1)) + M.col(1) * (0.5 * (size_j - 1));
+  put(centre, L.slice0.centre_mm);
+  put(eu, L.slice0.e_u);
+  put(en, L.slice0.e_n);
+  put(ev, L.slice0.e_v);
+  *layout = L;
+  return DPMT_OK;
+}
+
+dpmt_status pose_to_world(const dpmt_slice_frame& frame, const float canvas_centre_mm[2], const float pose[4],
+                          double rotation_world[3], double brain_centre_mm[3], char* message,
+                          size_t message_size) {
+  auto bad = [&](const char* fmt, auto... args) { return fail(message, message_size, fmt, args...); };
+  for (int i = 0; i < 4; ++i)
+    if (!std::isfinite(pose[i])) return bad("pose component %d is not finite", i);
+  for (int i = 0; i < 2; ++i)
+    if (!std::isfinite(canvas_centre_mm[i])) return bad("canvas centre component %d is not finite", i);
+  Matrix3d F;
+  F.col(0) = vec(frame.e_u);
+  F.col(1) = vec(frame.e_n);
+  F.col(2) = vec(frame.e_v);
+  const Vector3d c = vec(frame.centre_mm);
+  if (!F.allFinite() || !c.allFinite()) return bad("slice frame has a non-finite entry");
+  const double off = (F.transpose() * F - Matrix3d::Identity()).cwiseAbs().maxCoeff();
+  if (off > 1e-6 || F.determinant() < 0.0)
+    return bad("slice frame (e_u, e_n, e_v) is not a right-handed orthonormal frame (|F^T F - I| = %.3g, "
+               "det %.3g); e_n must be e_v x e_u", off, F.determinant());
+  const Vector3d r(pose[0], pose[1], pose[2]);
+  if (rotation_world) put(rotvec_of(F * rotation_of(r)), rotation_world);
+  if (brain_centre_mm) {
+    const Vector3d canvas = c + double(canvas_centre_mm[0]) * F.col(0) + double(canvas_centre_mm[1]) * F.col(2);
+    put(canvas - (double(pose[3]) - DPMT_Z_OFFSET_MM) * F.col(1), brain_centre_mm);
+  }
+  return DPMT_OK;
+}
+
+}  // namespace dpmt::engine

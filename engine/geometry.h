@@ -1,0 +1,23 @@
+// Slice geometry in world coordinates (docs/DESIGN.md, "Poses, frames and world coordinates"):
+// the stack layout that shows the model its training orientation, and world poses. Eigen does
+// the linear algebra; the C API (c_api.cpp) only checks arguments and translates.
+#pragma once
+
+#include "dpmt/dpmt.h"
+
+namespace dpmt::engine {
+
+// The canvas axes (e_u, e_v) of slices of orientation `normal` (dpmt_slice_normal) in world.
+void training_axes(int normal, double e_u[3], double e_v[3]);
+
+// dpmt_stack_layout_from_affine without the handle checks. On an error returns the status and
+// writes a message.
+dpmt_status stack_layout(int training_normal, const double affine[16], int size_i, int size_j,
+                         dpmt_stack_layout* layout, char* message, size_t message_size);
+
+// dpmt_pose_to_world (arguments already checked for null).
+dpmt_status pose_to_world(const dpmt_slice_frame& frame, const float canvas_centre_mm[2],
+                          const float pose[4], double rotation_world[3], double brain_centre_mm[3],
+                          char* message, size_t message_size);
+
+}  // namespace dpmt::engine
