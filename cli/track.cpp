@@ -88,6 +88,7 @@ struct Options {
   int threads = 1;
   int precision = DPMT_PRECISION_FP32;
   bool quiet = false;
+  int reference = -1;  // acquisition whose estimate is the prescription's reference; -1: the first not lost
 };
 
 const char* const kDescription =
@@ -98,7 +99,8 @@ const char* const kDescription =
     "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z,wrx,wry,wrz,cx,cy,cz\n"
     "(rx,ry,rz: rotation as angle-axis in radians in the slice frame, z = slice offset from the\n"
     "brain centre in mm + 64; wrx,wry,wrz: the rotation in the stack's world frame, NIfTI RAS+;\n"
-    "cx,cy,cz: the brain centre in world mm; the columns are described in cli/README.md). The\n"
+    "cx,cy,cz: the brain centre in world mm; px..uz: the plane to excite for a predicted\n"
+    "acquisition; the columns are described in cli/README.md). The\n"
     "stack's affine (sform, else qform) gives the slice frame and pixel size; in-plane flips and\n"
     "swaps are undone before inference.";
 
@@ -152,6 +154,10 @@ bool parse_options(int argc, char** argv, Options* o) {
   std::string precision = "fp32";
   app.add_option("--precision", precision, "fp32 or bf16 (bf16 needs AVX512-BF16)")
       ->check(CLI::IsMember({"fp32", "bf16"}))->capture_default_str();
+  app.add_option("--reference", o->reference,
+                 "acquisition index whose estimate is the reference pose of the next-slice prescription\n"
+                 "(px..uz columns; default: the first acquisition that is not lost)")
+      ->check(CLI::NonNegativeNumber);
   app.add_option("--summary", o->summary, "write the run summary (JSON) to PATH instead of standard output")
       ->type_name("PATH")->check(non_empty);
   app.add_flag("-q,--quiet", o->quiet, "no progress or notes on standard error");
@@ -778,10 +784,33 @@ int run(const Options& o) {
     }
   }
 
+  // The prescription's reference: the world pose estimated for one acquisition.
+  int ref = o.reference;
+  if (ref >= T)
+    fail(kUsageError, "--reference %d: the acquisition has only %d slices (0..%d)", ref, T, T - 1);
+  if (ref >= 0 && lost_at[size_t(ref)])
+    fail(kRunError, "--reference %d: that acquisition's slice was lost; choose another", ref);
+  if (ref < 0)
+    for (int t = 0; t < T && ref < 0; ++t)
+      if (!lost_at[size_t(t)]) ref = t;
+  double ref_rot[3] = {0, 0, 0}, ref_centre[3] = {0, 0, 0};
+  if (ref >= 0) {
+    const dpmt_slice_frame fr = frame_of_slice(layout, order[size_t(ref)]);
+    st = dpmt_pose_to_world(&fr, &canvas_centre[size_t(ref) * 2], &newest[size_t(ref) * DPMT_POSE_SIZE], ref_rot,
+                            ref_centre);
+    if (st) fail(kRunError, "cannot convert the reference pose to world: %s", engine_error(st).c_str());
+  } else if (!o.quiet) {
+    std::fprintf(stderr, "dpmt track: note: every slice was lost; no prescription\n");
+  }
+  // The stack's read direction (voxel axis i) in frame coordinates (e_u, e_n, e_v).
+  const double read_in_frame[3] = {layout.swap_ij ? 0.0 : (layout.flip_a ? -1.0 : 1.0), 0.0,
+                                   layout.swap_ij ? (layout.flip_b ? -1.0 : 1.0) : 0.0};
+
   // CSV (cli/README.md, "Output"): one row per (acquisition t, horizon h).
   const bool timed = stack.slice_duration_s > 0;
   FILE* f = csv.file();
-  std::fprintf(f, "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z,wrx,wry,wrz,cx,cy,cz\n");
+  std::fprintf(f, "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z,wrx,wry,wrz,cx,cy,cz,px,py,pz,nx,ny,nz,ux,uy,"
+               "uz\n");
   auto row = [&](int t, int h, const float* p) {
     const int target = t + h;  // the acquisition this pose is for
     char ts[32] = "", tt[32] = "", centre[96] = ",,";
@@ -795,9 +824,21 @@ int run(const Options& o) {
     const dpmt_status ws = dpmt_pose_to_world(&fr, &canvas_centre[size_t(t) * 2], p, wr, c);
     if (ws) fail(kRunError, "cannot convert the pose of acquisition %d to world: %s", t, engine_error(ws).c_str());
     if (target < T) std::snprintf(centre, sizeof centre, "%.9g,%.9g,%.9g", c[0], c[1], c[2]);
-    std::fprintf(f, "%d,%d,%d,%s,%d,%s,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%s\n", t, order[size_t(t)], h, ts,
+    // The plane to excite for a predicted acquisition of the plan, made after the reference.
+    char plan[320] = ",,,,,,,,";
+    if (h >= 1 && target < T && ref >= 0 && t >= ref) {
+      dpmt_slice_frame ex{};
+      const dpmt_status ps = dpmt_prescribe(&fr, ref_rot, wr, ref_centre, &ex);
+      if (ps) fail(kRunError, "cannot prescribe acquisition %d: %s", target, engine_error(ps).c_str());
+      double read[3];
+      for (int i = 0; i < 3; ++i)
+        read[i] = read_in_frame[0] * ex.e_u[i] + read_in_frame[1] * ex.e_n[i] + read_in_frame[2] * ex.e_v[i];
+      std::snprintf(plan, sizeof plan, "%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g", ex.centre_mm[0], ex.centre_mm[1],
+                    ex.centre_mm[2], ex.e_n[0], ex.e_n[1], ex.e_n[2], read[0], read[1], read[2]);
+    }
+    std::fprintf(f, "%d,%d,%d,%s,%d,%s,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%s,%s\n", t, order[size_t(t)], h, ts,
                  int(lost_at[size_t(t)]), tt, double(p[0]), double(p[1]), double(p[2]), double(p[3]), wr[0], wr[1],
-                 wr[2], centre);
+                 wr[2], centre, plan);
   };
   for (int t = 0; t < T; ++t) {
     row(t, 0, &newest[size_t(t) * DPMT_POSE_SIZE]);
@@ -844,6 +885,9 @@ int run(const Options& o) {
       {"z", "slice position: offset of the slice plane from the brain centre along the slice normal e_n, mm, plus 64"},
       {"wrx,wry,wrz", "rotation of the brain from its canonical (atlas) frame to the world frame, F R, as an angle-axis vector (radians)"},
       {"cx,cy,cz", "brain centre in world mm: the target acquisition's plane at the in-plane position of acquisition t's canvas centre (its mask centroid), minus (z - 64) e_n; empty beyond the last acquisition"}};
+  j["columns"]["px,py,pz"] = "prediction rows (horizon >= 1) after the reference: centre of the plane to excite (world mm) so that acquisition t + horizon images the anatomical slice its planned plane held at the reference pose; empty otherwise";
+  j["columns"]["nx,ny,nz"] = "that plane's normal (unit, world)";
+  j["columns"]["ux,uy,uz"] = "that plane's read direction: the stack's voxel axis i, moved with the plane (unit, world)";
   auto v3 = [](const double* v) { return nlohmann::ordered_json{v[0], v[1], v[2]}; };
   j["frame"] = {
       {"world", "the input's world frame: NIfTI RAS+ (x to the right, y anterior, z superior), mm"},
@@ -858,6 +902,11 @@ int run(const Options& o) {
       {"normal_angle_deg", layout.normal_angle_deg},
       {"training_slice_normal", normal_name(info.training_slice_normal)},
       {"training_gap_mm", info.training_gap_mm}};
+  if (ref >= 0)
+    j["prescription_reference"] = {{"acquisition", ref}, {"slice", order[size_t(ref)]},
+                                   {"rotation_world", v3(ref_rot)}, {"brain_centre_mm", v3(ref_centre)}};
+  else
+    j["prescription_reference"] = nullptr;
   j["warnings"] = warnings;
   j["push_latency_ms"] = lat(lp);
   j["advance_latency_ms"] = lat(la);

@@ -27,7 +27,7 @@ except ModuleNotFoundError as e:  # the python3 first on some PATHs does not see
 
 from . import _capi
 
-__all__ = ["Model", "Session", "Result", "SliceFrame", "StackLayout", "pose_to_world", "Error", "InvalidArgument", "IOError_", "BadModel", "Unsupported",
+__all__ = ["Model", "Session", "Result", "SliceFrame", "StackLayout", "pose_to_world", "prescribe", "Error", "InvalidArgument", "IOError_", "BadModel", "Unsupported",
            "OutOfMemory", "BadInput", "StateError", "SelfTestFailed", "InternalError", "library_path",
            "__version__"]
 
@@ -240,6 +240,27 @@ def pose_to_world(frame: SliceFrame, canvas_centre_mm, pose):
     _check(_lib.dpmt_pose_to_world(C.byref(f), _fptr(c), _fptr(p), rot.ctypes.data_as(dp),
                                    centre.ctypes.data_as(dp)))
     return rot, centre
+
+
+def _d3(v, what):
+    a = np.ascontiguousarray(np.asarray(v, np.float64).reshape(-1))
+    if a.size != 3:
+        raise ValueError(f"{what} must have 3 components, got {a.size}")
+    return a
+
+
+def prescribe(planned: SliceFrame, reference_rotation_world, predicted_rotation_world, brain_centre_mm) -> SliceFrame:
+    """The plane to excite so that the acquisition imaging ``planned`` at the reference pose
+    images the same anatomical slice at the predicted pose (dpmt_prescribe): rotations are the
+    world angle-axis vectors of pose_to_world, the centre the reference's brain centre."""
+    r0, r1, c = (_d3(reference_rotation_world, "reference_rotation_world"),
+                 _d3(predicted_rotation_world, "predicted_rotation_world"), _d3(brain_centre_mm, "brain_centre_mm"))
+    dp = C.POINTER(C.c_double)
+    f = planned._c()
+    out = _capi.SliceFrame()
+    _check(_lib.dpmt_prescribe(C.byref(f), r0.ctypes.data_as(dp), r1.ctypes.data_as(dp), c.ctypes.data_as(dp),
+                               C.byref(out)))
+    return _frame(out)
 
 
 # ------------------------------------------------------------------ model and session

@@ -577,4 +577,13 @@ dpmt_status dpmt_pose_to_world(const dpmt_slice_frame* frame, const float canvas
                                      sizeof g_error);
 }
 
+dpmt_status dpmt_prescribe(const dpmt_slice_frame* planned, const double reference_rotation_world[3],
+                           const double predicted_rotation_world[3], const double brain_centre_mm[3],
+                           dpmt_slice_frame* excite) {
+  if (!planned || !reference_rotation_world || !predicted_rotation_world || !brain_centre_mm || !excite)
+    return set_error(DPMT_ERR_INVALID_ARGUMENT, "null argument");
+  return dpmt::engine::prescribe(*planned, reference_rotation_world, predicted_rotation_world, brain_centre_mm,
+                                 excite, g_error, sizeof g_error);
+}
+
 }  // extern "C"

@@ -34,6 +34,33 @@ Matrix3d rotation_of(const Vector3d& r) {
   return Eigen::AngleAxisd(theta, r / theta).toRotationMatrix();
 }
 
+// F = [e_u, e_n, e_v] of a frame, checked: finite, orthonormal and right-handed.
+dpmt_status frame_matrix(const dpmt_slice_frame& frame, Matrix3d* out, char* message, size_t message_size) {
+  Matrix3d F;
+  F.col(0) = vec(frame.e_u);
+  F.col(1) = vec(frame.e_n);
+  F.col(2) = vec(frame.e_v);
+  if (!F.allFinite() || !vec(frame.centre_mm).allFinite())
+    return fail(message, message_size, "slice frame has a non-finite entry");
+  const double off = (F.transpose() * F - Matrix3d::Identity()).cwiseAbs().maxCoeff();
+  if (off > 1e-6 || F.determinant() < 0.0)
+    return fail(message, message_size,
+                "slice frame (e_u, e_n, e_v) is not a right-handed orthonormal frame (|F^T F - I| = %.3g, "
+                "det %.3g); e_n must be e_v x e_u", off, F.determinant());
+  *out = F;
+  return DPMT_OK;
+}
+
+// A finite angle-axis vector of angle at most pi (plus rounding) as a matrix.
+dpmt_status rotation_arg(const double r[3], const char* what, Matrix3d* out, char* message, size_t message_size) {
+  const Vector3d v = vec(r);
+  if (!v.allFinite()) return fail(message, message_size, "%s rotation has a non-finite component", what);
+  if (v.norm() > M_PI + 1e-6)
+    return fail(message, message_size, "%s rotation's angle %.9g rad is beyond pi", what, v.norm());
+  *out = rotation_of(v);
+  return DPMT_OK;
+}
+
 }  // namespace
 
 void training_axes(int normal, double e_u[3], double e_v[3]) {
@@ -138,21 +165,36 @@ dpmt_status pose_to_world(const dpmt_slice_frame& frame, const float canvas_cent
   for (int i = 0; i < 2; ++i)
     if (!std::isfinite(canvas_centre_mm[i])) return bad("canvas centre component %d is not finite", i);
   Matrix3d F;
-  F.col(0) = vec(frame.e_u);
-  F.col(1) = vec(frame.e_n);
-  F.col(2) = vec(frame.e_v);
+  const dpmt_status fs = frame_matrix(frame, &F, message, message_size);
+  if (fs != DPMT_OK) return fs;
   const Vector3d c = vec(frame.centre_mm);
-  if (!F.allFinite() || !c.allFinite()) return bad("slice frame has a non-finite entry");
-  const double off = (F.transpose() * F - Matrix3d::Identity()).cwiseAbs().maxCoeff();
-  if (off > 1e-6 || F.determinant() < 0.0)
-    return bad("slice frame (e_u, e_n, e_v) is not a right-handed orthonormal frame (|F^T F - I| = %.3g, "
-               "det %.3g); e_n must be e_v x e_u", off, F.determinant());
   const Vector3d r(pose[0], pose[1], pose[2]);
   if (rotation_world) put(rotvec_of(F * rotation_of(r)), rotation_world);
   if (brain_centre_mm) {
     const Vector3d canvas = c + double(canvas_centre_mm[0]) * F.col(0) + double(canvas_centre_mm[1]) * F.col(2);
     put(canvas - (double(pose[3]) - DPMT_Z_OFFSET_MM) * F.col(1), brain_centre_mm);
   }
+  return DPMT_OK;
+}
+
+dpmt_status prescribe(const dpmt_slice_frame& planned, const double reference_rotation[3],
+                      const double predicted_rotation[3], const double centre[3], dpmt_slice_frame* excite,
+                      char* message, size_t message_size) {
+  Matrix3d F, Wref, Wpred;
+  dpmt_status st = frame_matrix(planned, &F, message, message_size);
+  if (st == DPMT_OK) st = rotation_arg(reference_rotation, "reference", &Wref, message, message_size);
+  if (st == DPMT_OK) st = rotation_arg(predicted_rotation, "predicted", &Wpred, message, message_size);
+  if (st != DPMT_OK) return st;
+  const Vector3d c = vec(centre);
+  if (!c.allFinite()) return fail(message, message_size, "brain centre has a non-finite component");
+  const Matrix3d D = Wpred * Wref.transpose();
+  const Matrix3d E = D * F;
+  dpmt_slice_frame out{};
+  put(c + D * (vec(planned.centre_mm) - c), out.centre_mm);
+  put(E.col(0), out.e_u);
+  put(E.col(1), out.e_n);
+  put(E.col(2), out.e_v);
+  *excite = out;
   return DPMT_OK;
 }
 

@@ -20,4 +20,9 @@ dpmt_status pose_to_world(const dpmt_slice_frame& frame, const float canvas_cent
                           const float pose[4], double rotation_world[3], double brain_centre_mm[3],
                           char* message, size_t message_size);
 
+// dpmt_prescribe (arguments already checked for null).
+dpmt_status prescribe(const dpmt_slice_frame& planned, const double reference_rotation[3],
+                      const double predicted_rotation[3], const double centre[3], dpmt_slice_frame* excite,
+                      char* message, size_t message_size);
+
 }  // namespace dpmt::engine

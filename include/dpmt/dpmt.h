@@ -298,6 +298,16 @@ DPMT_API dpmt_status dpmt_pose_to_world(const dpmt_slice_frame* frame, const flo
                                         const float pose[4], double rotation_world[3],
                                         double brain_centre_mm[3]);
 
+/* Next-slice prescription: the plane to excite so that the slice acquired is the anatomical
+ * slice `planned` was at the reference pose. With the world rotations W = F R of the reference
+ * and of the prediction (dpmt_pose_to_world) and D = W_pred W_ref^T, the anatomy has turned by D
+ * about the brain centre c (the reference's; the tracker's motion model is rotation about
+ * the brain centre): the excited plane has centre c + D (planned.centre - c) and axes D e_u,
+ * D e_n, D e_v. Rotations are angle-axis radians; centre in world mm. */
+DPMT_API dpmt_status dpmt_prescribe(const dpmt_slice_frame* planned, const double reference_rotation_world[3],
+                                    const double predicted_rotation_world[3], const double brain_centre_mm[3],
+                                    dpmt_slice_frame* excite);
+
 /* Preprocess one slice onto the model's canvas (S x S floats, row-major [a][b]) exactly as
  * push does; for checking and for hosts that cache inputs. On an error the canvas contents
  * are unspecified (a non-finite pixel is found while the slice is being copied). */

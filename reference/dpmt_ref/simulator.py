@@ -549,6 +549,24 @@ def render_acquisition(volume: Volume, rotations, offsets, pixel_mm: float, fov_
     return img, mask
 
 
+def render_plane(volume: Volume, rotation, plane_centre, e_u, e_v, pixel_mm: float, n_pixels: int):
+    """One slice on an arbitrary plane of the moving anatomy (closed-loop acquisition): pixel
+    (a, b) lies at ``plane_centre + (a + 0.5 - n/2) d e_u + (b + 0.5 - n/2) d e_v`` (world mm)
+    and samples the anatomy rotated by ``rotation`` about the brain centre, V(c + R^T (x - c)),
+    from :meth:`Volume.canvas_volume` of the pixel size, as :func:`render_acquisition` does.
+    Returns ``(slice (n, n) float32, mask (n, n) bool)``."""
+    R = np.asarray(rotation, np.float64).reshape(3, 3)
+    g = _grid(int(n_pixels), n_pixels * pixel_mm)
+    x = (np.asarray(plane_centre, np.float64)[None, None, :] + g[:, None, None] * np.asarray(e_u, np.float64)
+         + g[None, :, None] * np.asarray(e_v, np.float64))
+    vol = volume.canvas_volume(pixel_mm)
+    anatomy = volume.centre + (x - volume.centre) @ R          # c + R^T (x - c), row vectors
+    coords = np.moveaxis(vol.world_to_voxel(anatomy), -1, 0).reshape(3, -1)
+    sample = lambda a: ndimage.map_coordinates(a, coords, order=1, mode="constant", cval=0.0,  # noqa: E731
+                                               output=np.float32, prefilter=False).reshape(x.shape[:2])
+    return sample(vol.data), sample(vol.mask) > 0.5
+
+
 # --------------------------------------------------------------------------- sequences
 
 @dataclass

@@ -295,3 +295,91 @@ def test_world_poses_track_the_true_world_poses(tmp_path):
           f"normal {np.mean(np.abs(normal_err)):.2f} mm")
     assert np.mean(errs) < 20.0
     assert np.mean(np.abs(normal_err)) < 3.0
+
+
+# ------------------------------------------------------------------------------- prescription
+def test_prescription_columns_move_the_planned_plane_by_the_predicted_motion(canonical):
+    """px..uz on a prediction row = the target slice's planned plane turned by
+    D = W_pred W_ref^T about the reference's brain centre (checked with numpy from the CSV's own
+    world columns and the affine); the reference is acquisition 0 (the first not lost)."""
+    acq, base, summary = canonical
+    A = nib.load(str(acq / "stack.nii.gz")).affine
+    ref = summary["prescription_reference"]
+    assert ref["acquisition"] == 0
+    r0 = [r for r in base if r["t"] == "0" and r["horizon"] == "0"][0]
+    np.testing.assert_allclose(ref["rotation_world"], floats([r0], WROT)[0], atol=1e-8)
+    Wr = rotvec_to_matrix(np.array(ref["rotation_world"]))
+    c = np.array(ref["brain_centre_mm"])
+    checked = 0
+    img_shape = nib.load(str(acq / "stack.nii.gz")).shape
+    for r in base:
+        h = int(r["horizon"])
+        if h == 0 or r["target_slice"] == "":
+            assert r["px"] == "" and r["ux"] == ""
+            continue
+        k = int(r["target_slice"])
+        D = rotvec_to_matrix(floats([r], WROT)[0]) @ Wr.T
+        planned_centre = A[:3, :3] @ np.array([(img_shape[0] - 1) / 2, (img_shape[1] - 1) / 2, k]) + A[:3, 3]
+        e_n = A[:3, 2] / np.linalg.norm(A[:3, 2])
+        e_i = A[:3, 0] / np.linalg.norm(A[:3, 0])
+        np.testing.assert_allclose(floats([r], ["px", "py", "pz"])[0], c + D @ (planned_centre - c), atol=1e-4)
+        np.testing.assert_allclose(floats([r], ["nx", "ny", "nz"])[0], D @ e_n, atol=1e-6)
+        np.testing.assert_allclose(floats([r], ["ux", "uy", "uz"])[0], D @ e_i, atol=1e-6)
+        checked += 1
+    assert checked == sum(range(1, 10))  # predictions whose target lies inside the acquisition
+
+
+def test_reference_option(canonical, tmp_path):
+    acq, _, _ = canonical
+    track(acq, tmp_path / "p.csv", "--reference", "3", "--summary", str(tmp_path / "s.json"))
+    got = rows(tmp_path / "p.csv")
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["prescription_reference"]["acquisition"] == 3
+    assert all(r["px"] == "" for r in got if int(r["t"]) < 3)  # made before the reference existed
+    r = track(acq, tmp_path / "q.csv", "--reference", "10", check=False)
+    assert r.returncode == 2 and "--reference 10" in r.stderr
+
+
+def test_prescribe_binding_matches_numpy_and_checks_arguments():
+    import dpmt
+    rng = np.random.default_rng(4)
+    frame = dpmt.SliceFrame(np.array([3.0, -20.0, 7.0]), np.eye(3)[0], np.eye(3)[1], np.eye(3)[2])
+    for _ in range(5):
+        w0, w1 = rng.normal(size=3), rng.normal(size=3)
+        w0 *= 2.5 / max(2.5, np.linalg.norm(w0))
+        w1 *= 2.5 / max(2.5, np.linalg.norm(w1))
+        c = rng.normal(size=3) * 10
+        ex = dpmt.prescribe(frame, w0, w1, c)
+        D = rotvec_to_matrix(w1) @ rotvec_to_matrix(w0).T
+        np.testing.assert_allclose(ex.centre_mm, c + D @ (frame.centre_mm - c), atol=1e-9)
+        np.testing.assert_allclose(ex.matrix, D @ frame.matrix, atol=1e-12)
+    with pytest.raises(dpmt.BadInput, match="beyond pi"):
+        dpmt.prescribe(frame, [4.0, 0, 0], [0, 0, 0], [0, 0, 0])
+    with pytest.raises(dpmt.BadInput, match="non-finite"):
+        dpmt.prescribe(frame, [0, 0, 0], [np.inf, 0, 0], [0, 0, 0])
+
+
+def test_closed_loop_oracle_is_exact_and_the_modes_run(phantom_volume):
+    """The closed-loop simulation (dpmt_ref.closed_loop): prescribing from the true poses
+    images exactly the planned anatomical slices; the fixed plan does not (the anatomy moves)."""
+    import dpmt
+    from dpmt_ref import closed_loop
+    model = dpmt.Model(MODEL)
+    errs, motion = closed_loop.run_sequence(model, phantom_volume, np.random.default_rng(2))
+    assert errs["oracle"].shape == (9, 2) and np.abs(errs["oracle"]).max() < 1e-5  # (arccos near 1: ~1e-6 deg of rounding)
+    assert errs["fixed"][:, 0].mean() > 1.0 and motion.mean() > 1.0
+    for m in ("prescribed", closed_loop.OPEN_LOOP):
+        assert errs[m].shape == (9, 2) and np.all(np.isfinite(errs[m]))
+
+
+def test_render_plane_matches_the_fixed_acquisition(phantom_volume):
+    """simulator.render_plane on a planned plane gives render_acquisition's slice."""
+    rng = np.random.default_rng(1)
+    seq = sim.simulate_sequence(phantom_volume, rng, size=64, n_est=3, n_pred=7)
+    imgs, masks = sim.render_acquisition(phantom_volume, seq.rotations[:3], seq.offsets[:3], 2.0, 128.0)
+    n, eu, ev = sim.plane_axes("coronal")
+    for t in range(3):
+        img, mask = sim.render_plane(phantom_volume, seq.rotations[t], phantom_volume.centre + seq.offsets[t] * n,
+                                     eu, ev, 2.0, 64)
+        np.testing.assert_allclose(img, imgs[t], atol=1e-4)
+        assert (mask == masks[t]).mean() > 0.999
