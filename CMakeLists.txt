@@ -118,6 +118,17 @@ else()
   message(WARNING "nifti_clib (nifti2, znz) or zlib not found: `dpmt track` is built without NIfTI input "
                   "(install libnifti2-dev, libznz-dev, zlib1g-dev)")
 endif()
+# ISMRMRD image input (Debian: libismrmrd-dev, which brings HDF5).
+find_package(ISMRMRD CONFIG QUIET)
+if(ISMRMRD_FOUND OR TARGET ISMRMRD::ISMRMRD)
+  add_library(dpmt_ismrmrd STATIC cli/ismrmrd_stack.cpp)
+  target_include_directories(dpmt_ismrmrd PUBLIC ${CMAKE_SOURCE_DIR})
+  target_compile_definitions(dpmt_ismrmrd PUBLIC DPMT_HAVE_ISMRMRD=1)
+  target_link_libraries(dpmt_ismrmrd PUBLIC ISMRMRD::ISMRMRD)
+  target_link_libraries(dpmt_cli PRIVATE dpmt_ismrmrd)
+else()
+  message(WARNING "libismrmrd not found: `dpmt track` is built without ISMRMRD input (install libismrmrd-dev)")
+endif()
 
 if(DPMT_FUZZ)
   add_executable(fuzz_model fuzz/fuzz_model.cpp)

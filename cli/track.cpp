@@ -38,6 +38,12 @@
 #if DPMT_HAVE_NIFTI
 #include "cli/nifti_stack.h"
 #endif
+#ifndef DPMT_HAVE_ISMRMRD
+#define DPMT_HAVE_ISMRMRD 0
+#endif
+#if DPMT_HAVE_ISMRMRD
+#include "cli/ismrmrd_stack.h"
+#endif
 
 namespace {
 
@@ -89,6 +95,7 @@ struct Options {
   int precision = DPMT_PRECISION_FP32;
   bool quiet = false;
   int reference = -1;  // acquisition whose estimate is the prescription's reference; -1: the first not lost
+  std::string ismrmrd_group = "dataset", ismrmrd_images;  // ISMRMRD input: dataset group, image variable
 };
 
 const char* const kDescription =
@@ -96,7 +103,7 @@ const char* const kDescription =
     "streaming engine in acquisition order and writes, for every acquired slice t, the pose\n"
     "estimate of that slice (horizon 0) and the predictions for the next acquisitions\n"
     "(horizon 1..M) as CSV with header\n"
-    "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z,wrx,wry,wrz,cx,cy,cz\n"
+    "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z,wrx,wry,wrz,cx,cy,cz,px,py,pz,nx,ny,nz,ux,uy,uz\n"
     "(rx,ry,rz: rotation as angle-axis in radians in the slice frame, z = slice offset from the\n"
     "brain centre in mm + 64; wrx,wry,wrz: the rotation in the stack's world frame, NIfTI RAS+;\n"
     "cx,cy,cz: the brain centre in world mm; px..uz: the plane to excite for a predicted\n"
@@ -132,12 +139,14 @@ bool parse_options(int argc, char** argv, Options* o) {
   app.add_option("--model", o->model, "the .dpmt model file")->required()->type_name("PATH")->check(non_empty);
   app.add_option("--input", o->input,
                  "NIfTI stack (.nii, .nii.gz, or a .hdr/.img pair), 3D (or 4D with one volume); slices\n"
-                 "on the third axis; pixel size from the header (resampled to the model's canvas when\n"
-                 "it differs, with a box prefilter)")
+                 "on the third axis; geometry and pixel size from the header (resampled to the model's\n"
+                 "canvas when it differs, with a box prefilter). Or an ISMRMRD file (HDF5) of 2-D\n"
+                 "images, each with its own geometry, tracked in the order of their time stamps")
       ->required()->type_name("PATH")->check(non_empty);
   app.add_option("--output", o->output, "poses CSV")->required()->type_name("PATH")->check(non_empty);
   app.add_option("--mask", o->mask,
-                 "the stack's brain mask (NIfTI, same grid; voxels > 0.5 = brain). Required by models\n"
+                 "the stack's brain mask (NIfTI, same grid, or for ISMRMRD input an ISMRMRD file of the\n"
+                 "same images; voxels > 0.5 = brain). Required by models\n"
                  "trained with slice_mask centring (each slice is centred on its own mask and zeroed\n"
                  "outside it; an empty mask is a lost slice); refused by brain_centre models, whose\n"
                  "slices must be centred on the brain centre. `dpmt info` shows a model's centring")
@@ -154,6 +163,11 @@ bool parse_options(int argc, char** argv, Options* o) {
   std::string precision = "fp32";
   app.add_option("--precision", precision, "fp32 or bf16 (bf16 needs AVX512-BF16)")
       ->check(CLI::IsMember({"fp32", "bf16"}))->capture_default_str();
+  app.add_option("--ismrmrd-group", o->ismrmrd_group, "ISMRMRD input: the dataset group holding the images")
+      ->type_name("NAME")->check(non_empty)->capture_default_str();
+  app.add_option("--ismrmrd-images", o->ismrmrd_images,
+                 "ISMRMRD input: the image variable to track (default: the group's only one)")
+      ->type_name("NAME")->check(non_empty);
   app.add_option("--reference", o->reference,
                  "acquisition index whose estimate is the reference pose of the next-slice prescription\n"
                  "(px..uz columns; default: the first acquisition that is not lost)")
@@ -600,15 +614,186 @@ dpmt_slice_frame frame_of_slice(const dpmt_stack_layout& L, int k) {
   return f;
 }
 
+// ------------------------------------------------------------------------------- sources
+// The acquisition as slices with their geometry, whichever file it came from. Slice `id` (a
+// stack index, or an image's position in an ISMRMRD variable) has its pixels, its mask and
+// a layout: NIfTI slices share the stack's (slice k's frame moves by k slice steps), ISMRMRD
+// images each have their own (k = 0).
+struct Source {
+  std::string format, datatype, world, affine_source;
+  int64_t size[3] = {0, 0, 0};  // in-plane size of slice 0, number of slices
+  double slice_duration_s = 0;
+  std::vector<int> order;        // ids in acquisition order
+  std::string order_desc;
+  std::vector<const float*> pixels;
+  std::vector<const uint8_t*> masks;  // empty without a mask
+  std::vector<dpmt_stack_layout> layouts;
+  std::vector<int> layout_k;
+  Stack stack;                        // NIfTI storage
+  std::vector<uint8_t> mask_storage;  // 0/1 per voxel, in the input's layout
+#if DPMT_HAVE_ISMRMRD
+  dpmt::cli::IsmrmrdSeries series;
+#endif
+  dpmt_slice_frame frame(int id) const { return frame_of_slice(layouts[size_t(id)], layout_k[size_t(id)]); }
+};
+
+void binarise(const std::vector<float>& v, const std::string& path, std::vector<uint8_t>* out) {
+  out->resize(v.size());
+  for (size_t i = 0; i < v.size(); ++i) {
+    if (!std::isfinite(v[i])) fail(kRunError, "mask %s has a non-finite voxel", path.c_str());
+    (*out)[i] = v[i] > 0.5f ? 1 : 0;
+  }
+}
+
+void read_nifti_source(const Options& o, dpmt_model* model, bool by_mask, Source* src) {
+  src->stack = read_stack(o.input);
+  const Stack& stack = src->stack;
+  dpmt_stack_layout layout{};
+  const dpmt_status st =
+      dpmt_stack_layout_from_affine(model, stack.affine, DPMT_WORLD_RAS, int(stack.nx), int(stack.ny), &layout);
+  if (st)
+    fail(kRunError, "%s: its %s affine cannot place the slices: %s", o.input.c_str(), stack.affine_source.c_str(),
+         engine_error(st).c_str());
+  check_pixel_sizes(stack, layout, o.input);
+  if (by_mask) {
+    const Stack ms = read_stack(o.mask);
+    if (ms.nx != stack.nx || ms.ny != stack.ny || ms.nz != stack.nz)
+      fail(kRunError, "mask %s is %" PRId64 " x %" PRId64 " x %" PRId64 ", the input %s is %" PRId64 " x %" PRId64
+           " x %" PRId64 ": they must be on the same grid", o.mask.c_str(), ms.nx, ms.ny, ms.nz, o.input.c_str(),
+           stack.nx, stack.ny, stack.nz);
+    double worst = 0.0;
+    for (int e = 0; e < 16; ++e) worst = std::fmax(worst, std::fabs(ms.affine[e] - stack.affine[e]));
+    if (!(worst <= kMaskAffineToleranceMm))
+      fail(kRunError, "mask %s and input %s have different affines (an entry differs by %g mm; at most %g allowed): "
+           "they must be on the same grid", o.mask.c_str(), o.input.c_str(), worst, kMaskAffineToleranceMm);
+    binarise(ms.data, o.mask, &src->mask_storage);
+  }
+  src->format = stack.format;
+  src->datatype = stack.datatype;
+  src->world = "NIfTI RAS+ (x to the right, y anterior, z superior), mm";
+  src->affine_source = stack.affine_source;
+  src->size[0] = stack.nx, src->size[1] = stack.ny, src->size[2] = stack.nz;
+  src->slice_duration_s = stack.slice_duration_s;
+  src->order = acquisition_order(o, stack, &src->order_desc);
+  const size_t plane = size_t(stack.nx) * size_t(stack.ny);
+  for (int64_t k = 0; k < stack.nz; ++k) {
+    src->pixels.push_back(stack.slice(k));
+    if (by_mask) src->masks.push_back(src->mask_storage.data() + size_t(k) * plane);
+    src->layouts.push_back(layout);
+    src->layout_k.push_back(int(k));
+  }
+}
+
+#if DPMT_HAVE_ISMRMRD
+dpmt::cli::IsmrmrdSeries read_series(const std::string& path, const Options& o) {
+  try {
+    return dpmt::cli::read_ismrmrd(path, o.ismrmrd_group, o.ismrmrd_images);
+  } catch (const dpmt::cli::IsmrmrdError& e) {
+    fail(kRunError, "%s", e.message.c_str());
+  }
+}
+
+void read_ismrmrd_source(const Options& o, dpmt_model* model, bool by_mask, Source* src) {
+  if (!o.order.empty())
+    fail(kUsageError, "--order does not apply to ISMRMRD input: its images are tracked in the order of their "
+         "acquisition_time_stamp");
+  src->series = read_series(o.input, o);
+  const auto& images = src->series.images;
+  for (const auto& im : images) {
+    try {
+      dpmt::cli::check_geometry(im);
+    } catch (const dpmt::cli::IsmrmrdError& e) {
+      fail(kRunError, "%s", e.message.c_str());
+    }
+  }
+  const std::string where = o.input + " '" + src->series.group + "/" + src->series.variable + "'";
+  std::vector<uint8_t>& ms = src->mask_storage;
+  std::vector<size_t> mask_at;
+  if (by_mask) {
+    if (!dpmt::cli::is_hdf5_file(o.mask))
+      fail(kRunError, "--mask %s: for ISMRMRD input the mask is an ISMRMRD file of the same images (this is not "
+           "an HDF5 file)", o.mask.c_str());
+    const auto mseries = read_series(o.mask, o);
+    if (mseries.images.size() != images.size())
+      fail(kRunError, "mask %s has %zu images, the input %s has %zu", o.mask.c_str(), mseries.images.size(),
+           where.c_str(), images.size());
+    for (size_t i = 0; i < images.size(); ++i) {
+      const auto& a = images[i];
+      const auto& b = mseries.images[i];
+      double worst = 0.0;
+      for (int e = 0; e < 16; ++e) worst = std::fmax(worst, std::fabs(a.affine[e] - b.affine[e]));
+      if (a.nx != b.nx || a.ny != b.ny || !(worst <= kMaskAffineToleranceMm))
+        fail(kRunError, "mask image %zu (%d x %d) does not have the geometry of input image %zu (%d x %d; matrix, "
+             "position and directions must agree)", i, b.nx, b.ny, i, a.nx, a.ny);
+      mask_at.push_back(ms.size());
+      std::vector<uint8_t> bin;
+      binarise(b.pixels, o.mask, &bin);
+      ms.insert(ms.end(), bin.begin(), bin.end());
+    }
+  }
+  for (size_t i = 0; i < images.size(); ++i) {
+    const auto& im = images[i];
+    dpmt_stack_layout L{};
+    const dpmt_status st = dpmt_stack_layout_from_affine(model, im.affine, DPMT_WORLD_LPS, im.nx, im.ny, &L);
+    if (st) fail(kRunError, "%s image %zu: its geometry cannot place the slice: %s", where.c_str(), i,
+                 engine_error(st).c_str());
+    src->pixels.push_back(im.pixels.data());
+    if (by_mask) src->masks.push_back(ms.data() + mask_at[i]);
+    src->layouts.push_back(L);
+    src->layout_k.push_back(0);
+  }
+  // acquisition order: by time stamp (missing or repeated stamps leave it undefined)
+  std::vector<int> order(images.size());
+  for (size_t i = 0; i < images.size(); ++i) {
+    if (images[i].time_stamp == 0)
+      fail(kRunError, "%s image %zu: acquisition_time_stamp is 0 (missing); the acquisition order is taken from "
+           "the time stamps", where.c_str(), i);
+    order[i] = int(i);
+  }
+  std::stable_sort(order.begin(), order.end(),
+                   [&](int a, int b) { return images[size_t(a)].time_stamp < images[size_t(b)].time_stamp; });
+  for (size_t t = 1; t < order.size(); ++t)
+    if (images[size_t(order[t])].time_stamp == images[size_t(order[t - 1])].time_stamp)
+      fail(kRunError, "%s images %d and %d have the same acquisition_time_stamp %u; the acquisition order is "
+           "undefined", where.c_str(), order[t - 1], order[t], images[size_t(order[t])].time_stamp);
+  src->order = order;
+  src->order_desc = "acquisition_time_stamp";
+  src->format = "ISMRMRD";
+  src->datatype = images[0].data_type;
+  src->world = "ISMRMRD patient coordinates, DICOM LPS (x to the patient's left, y posterior, z superior), mm";
+  src->affine_source = "ISMRMRD image headers (position, read_dir, phase_dir, slice_dir, field_of_view)";
+  src->size[0] = images[0].nx, src->size[1] = images[0].ny, src->size[2] = int64_t(images.size());
+}
+#endif
+
 // Median distance along the slice normal between consecutive acquisitions (0 for one slice).
-double acquisition_step_mm(const dpmt_stack_layout& L, const std::vector<int>& order) {
-  const double* n = L.slice0.e_n;
-  const double along = std::fabs(L.slice_step_mm[0] * n[0] + L.slice_step_mm[1] * n[1] + L.slice_step_mm[2] * n[2]);
+double acquisition_step_mm(const Source& src) {
   std::vector<double> d;
-  for (size_t t = 1; t < order.size(); ++t) d.push_back(std::fabs(double(order[t] - order[t - 1])) * along);
+  for (size_t t = 1; t < src.order.size(); ++t) {
+    const dpmt_slice_frame a = src.frame(src.order[t - 1]), b = src.frame(src.order[t]);
+    double along = 0.0;
+    for (int i = 0; i < 3; ++i) along += (b.centre_mm[i] - a.centre_mm[i]) * a.e_n[i];
+    d.push_back(std::fabs(along));
+  }
   if (d.empty()) return 0.0;
-  std::nth_element(d.begin(), d.begin() + d.size() / 2, d.end());
+  std::nth_element(d.begin(), d.begin() + ptrdiff_t(d.size() / 2), d.end());
   return d[d.size() / 2];
+}
+
+Source read_source(const Options& o, dpmt_model* model, bool by_mask) {
+  Source src;
+#if DPMT_HAVE_ISMRMRD
+  if (dpmt::cli::is_hdf5_file(o.input)) {
+    read_ismrmrd_source(o, model, by_mask, &src);
+    return src;
+  }
+#else
+  if (o.input.size() > 3 && o.input.compare(o.input.size() - 3, 3, ".h5") == 0)
+    fail(kRunError, "this dpmt was built without ISMRMRD support (libismrmrd-dev was not found at configure "
+         "time); cannot read %s", o.input.c_str());
+#endif
+  read_nifti_source(o, model, by_mask, &src);
+  return src;
 }
 
 // The inputs a run reads (an output must not be any of them): for a .hdr, its .img too.
@@ -650,13 +835,6 @@ int run(const Options& o) {
   st = dpmt_model_get_info(model.m, &info);
   if (st) fail(kRunError, "cannot query model %s: %s", o.model.c_str(), engine_error(st).c_str());
 
-  const Stack stack = read_stack(o.input);
-  dpmt_stack_layout layout{};
-  st = dpmt_stack_layout_from_affine(model.m, stack.affine, int(stack.nx), int(stack.ny), &layout);
-  if (st)
-    fail(kRunError, "%s: its %s affine cannot place the slices: %s", o.input.c_str(), stack.affine_source.c_str(),
-         engine_error(st).c_str());
-  check_pixel_sizes(stack, layout, o.input);
   const bool by_mask = info.centring == DPMT_CENTRING_SLICE_MASK;
   if (by_mask && o.mask.empty())
     fail(kUsageError, "model %s centres each slice on its brain mask (centring slice_mask): give the "
@@ -664,27 +842,10 @@ int run(const Options& o) {
   if (!by_mask && !o.mask.empty())
     fail(kUsageError, "model %s was trained on slices centred on the brain centre (centring "
          "brain_centre) and takes no --mask", o.model.c_str());
-  std::vector<uint8_t> mask;
-  if (by_mask) {
-    const Stack ms = read_stack(o.mask);
-    if (ms.nx != stack.nx || ms.ny != stack.ny || ms.nz != stack.nz)
-      fail(kRunError, "mask %s is %" PRId64 " x %" PRId64 " x %" PRId64 ", the input %s is %" PRId64 " x %" PRId64
-           " x %" PRId64 ": they must be on the same grid", o.mask.c_str(), ms.nx, ms.ny, ms.nz, o.input.c_str(),
-           stack.nx, stack.ny, stack.nz);
-    double worst = 0.0;
-    for (int e = 0; e < 16; ++e) worst = std::fmax(worst, std::fabs(ms.affine[e] - stack.affine[e]));
-    if (!(worst <= kMaskAffineToleranceMm))
-      fail(kRunError, "mask %s and input %s have different affines (an entry differs by %g mm; at most %g allowed): "
-           "they must be on the same grid", o.mask.c_str(), o.input.c_str(), worst, kMaskAffineToleranceMm);
-    mask.resize(ms.data.size());
-    for (size_t i = 0; i < ms.data.size(); ++i) {
-      const float v = ms.data[i];
-      if (!std::isfinite(v)) fail(kRunError, "mask %s has a non-finite voxel", o.mask.c_str());
-      mask[i] = v > 0.5f ? 1 : 0;
-    }
-  }
-  std::string order_desc;
-  const std::vector<int> order = acquisition_order(o, stack, &order_desc);
+  const Source src = read_source(o, model.m, by_mask);
+  const std::vector<int>& order = src.order;
+  const std::string& order_desc = src.order_desc;
+  const dpmt_stack_layout& layout = src.layouts[size_t(order[0])];  // the first acquisition's
   const int T = int(order.size());
   const int m = o.horizon;
   const int window = o.window ? o.window : info.training_window;
@@ -695,7 +856,7 @@ int run(const Options& o) {
                   "been trained or evaluated for it", window, info.training_window);
     warnings.push_back(w);
   }
-  if (stack.affine_source == "pixdim")
+  if (src.affine_source == "pixdim")
     warnings.push_back("the input header has no orientation (no sform or qform): the slices are taken as stored, "
                        "and world poses are in voxel axes scaled by the pixel sizes");
   if (layout.normal_angle_deg > kNormalWarningDeg) {
@@ -705,12 +866,21 @@ int run(const Options& o) {
                   normal_name(info.training_slice_normal), normal_name(info.training_slice_normal));
     warnings.push_back(w);
   }
-  const double step_mm = acquisition_step_mm(layout, order);
+  const double step_mm = acquisition_step_mm(src);
   if (T > 1 && std::fabs(step_mm - info.training_gap_mm) > kGapWarningFraction * info.training_gap_mm) {
     char w[320];
     std::snprintf(w, sizeof w, "consecutive acquisitions are %.3g mm apart along the slice normal (median; slice "
                   "spacing %.3g mm, order %s), the model was trained with %.3g mm", step_mm,
                   double(layout.slice_spacing_mm), order_desc.c_str(), double(info.training_gap_mm));
+    warnings.push_back(w);
+  }
+  bool frames_vary = false;
+  for (int id : order)
+    for (int i = 0; i < 3; ++i)
+      frames_vary = frames_vary || std::fabs(src.layouts[size_t(id)].slice0.e_n[i] - layout.slice0.e_n[i]) > 1e-6;
+  if (frames_vary) {
+    char w[320];
+    std::snprintf(w, sizeof w, "the slices do not share one orientation: the model was trained on parallel slices");
     warnings.push_back(w);
   }
   for (const std::string& w : warnings)
@@ -736,22 +906,22 @@ int run(const Options& o) {
   std::vector<int> lost_slices;
   std::vector<char> lost_at(size_t(T), 0);
   std::vector<float> canvas_centre(size_t(T) * 2);
-  const int64_t plane = stack.nx * stack.ny;
   for (int t = 0; t < T; ++t) {
     const int k = order[size_t(t)];
     // The slice in the model's orientation: in-plane flips and swaps by strides (no resampling).
+    const dpmt_stack_layout& L = src.layouts[size_t(k)];
     dpmt_slice sl{};
-    sl.pixels = stack.slice(k) + layout.offset;
-    sl.size_a = layout.size_a;
-    sl.size_b = layout.size_b;
-    sl.stride_a = layout.stride_a;
-    sl.stride_b = layout.stride_b;
-    sl.spacing_a_mm = layout.spacing_a_mm;
-    sl.spacing_b_mm = layout.spacing_b_mm;
+    sl.pixels = src.pixels[size_t(k)] + L.offset;
+    sl.size_a = L.size_a;
+    sl.size_b = L.size_b;
+    sl.stride_a = L.stride_a;
+    sl.stride_b = L.stride_b;
+    sl.spacing_a_mm = L.spacing_a_mm;
+    sl.spacing_b_mm = L.spacing_b_mm;
     if (by_mask) {
-      sl.mask = mask.data() + size_t(k) * size_t(plane) + layout.offset;
-      sl.mask_stride_a = layout.stride_a;  // one byte per voxel: the same element strides
-      sl.mask_stride_b = layout.stride_b;
+      sl.mask = src.masks[size_t(k)] + L.offset;
+      sl.mask_stride_a = L.stride_a;  // one byte per voxel: the same element strides
+      sl.mask_stride_b = L.stride_b;
     }
     dpmt_result r{};
     const auto t0 = clock::now();
@@ -795,19 +965,22 @@ int run(const Options& o) {
       if (!lost_at[size_t(t)]) ref = t;
   double ref_rot[3] = {0, 0, 0}, ref_centre[3] = {0, 0, 0};
   if (ref >= 0) {
-    const dpmt_slice_frame fr = frame_of_slice(layout, order[size_t(ref)]);
+    const dpmt_slice_frame fr = src.frame(order[size_t(ref)]);
     st = dpmt_pose_to_world(&fr, &canvas_centre[size_t(ref) * 2], &newest[size_t(ref) * DPMT_POSE_SIZE], ref_rot,
                             ref_centre);
     if (st) fail(kRunError, "cannot convert the reference pose to world: %s", engine_error(st).c_str());
   } else if (!o.quiet) {
     std::fprintf(stderr, "dpmt track: note: every slice was lost; no prescription\n");
   }
-  // The stack's read direction (voxel axis i) in frame coordinates (e_u, e_n, e_v).
-  const double read_in_frame[3] = {layout.swap_ij ? 0.0 : (layout.flip_a ? -1.0 : 1.0), 0.0,
-                                   layout.swap_ij ? (layout.flip_b ? -1.0 : 1.0) : 0.0};
+  // A slice's read direction (its voxel axis i) in frame coordinates (e_u, e_n, e_v).
+  auto read_in_frame = [](const dpmt_stack_layout& L, double out[3]) {
+    out[0] = L.swap_ij ? 0.0 : (L.flip_a ? -1.0 : 1.0);
+    out[1] = 0.0;
+    out[2] = L.swap_ij ? (L.flip_b ? -1.0 : 1.0) : 0.0;
+  };
 
   // CSV (cli/README.md, "Output"): one row per (acquisition t, horizon h).
-  const bool timed = stack.slice_duration_s > 0;
+  const bool timed = src.slice_duration_s > 0;
   FILE* f = csv.file();
   std::fprintf(f, "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z,wrx,wry,wrz,cx,cy,cz,px,py,pz,nx,ny,nz,ux,uy,"
                "uz\n");
@@ -815,11 +988,12 @@ int run(const Options& o) {
     const int target = t + h;  // the acquisition this pose is for
     char ts[32] = "", tt[32] = "", centre[96] = ",,";
     if (target < T) std::snprintf(ts, sizeof ts, "%d", order[size_t(target)]);
-    if (timed) std::snprintf(tt, sizeof tt, "%.9g", double(target) * stack.slice_duration_s);
+    if (timed) std::snprintf(tt, sizeof tt, "%.9g", double(target) * src.slice_duration_s);
     // World pose: the rotation F R on every row; the brain centre on the target acquisition's
     // plane, with the in-plane position of acquisition t's canvas centre (none beyond the last
     // acquisition, which has no plane).
-    const dpmt_slice_frame fr = frame_of_slice(layout, target < T ? order[size_t(target)] : order[size_t(t)]);
+    const int plane_id = target < T ? order[size_t(target)] : order[size_t(t)];
+    const dpmt_slice_frame fr = src.frame(plane_id);
     double wr[3], c[3];
     const dpmt_status ws = dpmt_pose_to_world(&fr, &canvas_centre[size_t(t) * 2], p, wr, c);
     if (ws) fail(kRunError, "cannot convert the pose of acquisition %d to world: %s", t, engine_error(ws).c_str());
@@ -830,9 +1004,9 @@ int run(const Options& o) {
       dpmt_slice_frame ex{};
       const dpmt_status ps = dpmt_prescribe(&fr, ref_rot, wr, ref_centre, &ex);
       if (ps) fail(kRunError, "cannot prescribe acquisition %d: %s", target, engine_error(ps).c_str());
-      double read[3];
-      for (int i = 0; i < 3; ++i)
-        read[i] = read_in_frame[0] * ex.e_u[i] + read_in_frame[1] * ex.e_n[i] + read_in_frame[2] * ex.e_v[i];
+      double rf[3], read[3];
+      read_in_frame(src.layouts[size_t(plane_id)], rf);
+      for (int i = 0; i < 3; ++i) read[i] = rf[0] * ex.e_u[i] + rf[1] * ex.e_n[i] + rf[2] * ex.e_v[i];
       std::snprintf(plan, sizeof plan, "%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g", ex.centre_mm[0], ex.centre_mm[1],
                     ex.centre_mm[2], ex.e_n[0], ex.e_n[1], ex.e_n[2], read[0], read[1], read[2]);
     }
@@ -854,10 +1028,11 @@ int run(const Options& o) {
   j["model"] = o.model;
   j["input"] = o.input;
   j["output"] = o.output;
-  j["stack_size"] = {stack.nx, stack.ny, stack.nz};
-  j["pixel_spacing_mm"] = {stack.spacing_a, stack.spacing_b};
-  j["format"] = stack.format;
-  j["datatype"] = stack.datatype;
+  j["stack_size"] = {src.size[0], src.size[1], src.size[2]};
+  j["pixel_spacing_mm"] = {layout.swap_ij ? layout.spacing_b_mm : layout.spacing_a_mm,
+                           layout.swap_ij ? layout.spacing_a_mm : layout.spacing_b_mm};
+  j["format"] = src.format;
+  j["datatype"] = src.datatype;
   j["model_input_size"] = info.input_size;
   j["kernels"] = info.kernels ? info.kernels : "";
   j["slices"] = T;
@@ -873,7 +1048,7 @@ int run(const Options& o) {
   j["threads"] = o.threads;
   j["precision"] = o.precision == DPMT_PRECISION_BF16 ? "bf16" : "fp32";
   j["rows"] = int64_t(T) * (m + 1);
-  j["slice_duration_s"] = timed ? nlohmann::ordered_json(stack.slice_duration_s) : nlohmann::ordered_json();
+  j["slice_duration_s"] = timed ? nlohmann::ordered_json(src.slice_duration_s) : nlohmann::ordered_json();
   j["columns"] = {
       {"t", "acquisition index (0 = the first slice pushed)"},
       {"slice", "stack index (third axis) of acquisition t's slice"},
@@ -890,8 +1065,9 @@ int run(const Options& o) {
   j["columns"]["ux,uy,uz"] = "that plane's read direction: the stack's voxel axis i, moved with the plane (unit, world)";
   auto v3 = [](const double* v) { return nlohmann::ordered_json{v[0], v[1], v[2]}; };
   j["frame"] = {
-      {"world", "the input's world frame: NIfTI RAS+ (x to the right, y anterior, z superior), mm"},
-      {"affine_source", stack.affine_source},
+      {"world", src.world},
+      {"affine_source", src.affine_source},
+      {"frames_vary", frames_vary},
       {"in_plane", {{"swap_ij", bool(layout.swap_ij)}, {"flip_a", bool(layout.flip_a)}, {"flip_b", bool(layout.flip_b)}}},
       {"e_u", v3(layout.slice0.e_u)},
       {"e_n", v3(layout.slice0.e_n)},

@@ -38,6 +38,7 @@ library_path = _lib.path
 PRECISIONS = {"fp32": 0, "bf16": 1}
 CENTRINGS = {0: "brain_centre", 1: "slice_mask"}
 SLICE_NORMALS = {0: "coronal", 1: "axial", 2: "sagittal"}
+WORLD_FRAMES = {"RAS": 0, "LPS": 1}
 
 
 # ------------------------------------------------------------------ errors
@@ -332,10 +333,13 @@ class Model(_Handle):
         with self.session(max(1, s.shape[0]), horizon, precision=precision) as sess:
             return sess.run_window(s, horizon)
 
-    def stack_layout(self, affine, shape) -> StackLayout:
+    def stack_layout(self, affine, shape, world: str = "RAS") -> StackLayout:
         """The layout of a stack with voxel-to-world ``affine`` (4 x 4, mm; nibabel's
         ``img.affine``) and in-plane ``shape`` (size_i, size_j) for this model: see
-        dpmt_stack_layout_from_affine. Raises BadInput for a singular or sheared affine."""
+        dpmt_stack_layout_from_affine. ``world``: "RAS" (NIfTI) or "LPS" (ISMRMRD, DICOM).
+        Raises BadInput for a singular or sheared affine."""
+        if world not in WORLD_FRAMES:
+            raise ValueError(f"world must be one of {sorted(WORLD_FRAMES)}, got {world!r}")
         A = np.ascontiguousarray(np.asarray(affine, np.float64))
         if A.shape != (4, 4):
             raise ValueError(f"affine must be 4 x 4, got shape {A.shape}")
@@ -343,7 +347,7 @@ class Model(_Handle):
             raise ValueError(f"shape must give the stack's in-plane size (size_i, size_j), got {shape!r}")
         L = _capi.StackLayout()
         _check(_lib.dpmt_stack_layout_from_affine(self._h, A.ctypes.data_as(C.POINTER(C.c_double)),
-                                                  int(shape[0]), int(shape[1]), C.byref(L)))
+                                                  WORLD_FRAMES[world], int(shape[0]), int(shape[1]), C.byref(L)))
         return StackLayout(bool(L.swap_ij), bool(L.flip_a), bool(L.flip_b), (L.spacing_a_mm, L.spacing_b_mm),
                            float(L.slice_spacing_mm), np.array(L.slice_step_mm[:], np.float64),
                            float(L.normal_angle_deg), _frame(L.slice0))

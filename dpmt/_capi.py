@@ -124,7 +124,7 @@ def library(path: str | None = None):
     lib.dpmt_model_preprocess.argtypes = [P, C.POINTER(Slice), F, C.POINTER(I)]
     D = C.POINTER(C.c_double)
     lib.dpmt_session_newest_canvas.argtypes = [P, F, C.POINTER(I)]
-    lib.dpmt_stack_layout_from_affine.argtypes = [P, D, I, I, C.POINTER(StackLayout)]
+    lib.dpmt_stack_layout_from_affine.argtypes = [P, D, I, I, I, C.POINTER(StackLayout)]
     lib.dpmt_pose_to_world.argtypes = [C.POINTER(SliceFrame), F, F, D, D]
     lib.dpmt_prescribe.argtypes = [C.POINTER(SliceFrame), D, D, D, C.POINTER(SliceFrame)]
     for fn in ("dpmt_model_load_file", "dpmt_model_destroy", "dpmt_model_get_info", "dpmt_session_create",

@@ -561,12 +561,12 @@ dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index, dpmt_se
 
 extern "C" {
 
-dpmt_status dpmt_stack_layout_from_affine(const dpmt_model* model, const double affine[16], int size_i, int size_j,
-                                          dpmt_stack_layout* layout) {
+dpmt_status dpmt_stack_layout_from_affine(const dpmt_model* model, const double affine[16], int world_frame,
+                                          int size_i, int size_j, dpmt_stack_layout* layout) {
   const Model* m = model_of(model);
   if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
   if (!affine || !layout) return set_error(DPMT_ERR_INVALID_ARGUMENT, "null argument");
-  return dpmt::engine::stack_layout(m->training_slice_normal, affine, size_i, size_j, layout, g_error,
+  return dpmt::engine::stack_layout(m->training_slice_normal, world_frame, affine, size_i, size_j, layout, g_error,
                                     sizeof g_error);
 }
 

@@ -63,19 +63,25 @@ dpmt_status rotation_arg(const double r[3], const char* what, Matrix3d* out, cha
 
 }  // namespace
 
-void training_axes(int normal, double e_u[3], double e_v[3]) {
-  // (e_u, e_v) per dpmt_slice_normal: coronal (x, z), axial (x, y), sagittal (y, z)
+void training_axes(int normal, int world, double e_u[3], double e_v[3]) {
+  // (e_u, e_v) per dpmt_slice_normal in RAS: coronal (x, z), axial (x, y), sagittal (y, z);
+  // LPS negates x and y
   static const int kAxes[3][2] = {{0, 2}, {0, 1}, {1, 2}};
   const int n = normal >= 0 && normal < 3 ? normal : 0;
   for (int i = 0; i < 3; ++i) {
-    e_u[i] = i == kAxes[n][0] ? 1.0 : 0.0;
-    e_v[i] = i == kAxes[n][1] ? 1.0 : 0.0;
+    const double sign = world == DPMT_WORLD_LPS && i < 2 ? -1.0 : 1.0;
+    e_u[i] = i == kAxes[n][0] ? sign : 0.0;
+    e_v[i] = i == kAxes[n][1] ? sign : 0.0;
   }
 }
 
-dpmt_status stack_layout(int training_normal, const double affine[16], int size_i, int size_j,
+dpmt_status stack_layout(int training_normal, int world, const double affine[16], int size_i, int size_j,
                          dpmt_stack_layout* layout, char* message, size_t message_size) {
   auto bad = [&](const char* fmt, auto... args) { return fail(message, message_size, fmt, args...); };
+  if (world != DPMT_WORLD_RAS && world != DPMT_WORLD_LPS) {
+    if (message) std::snprintf(message, message_size, "world frame %d is neither DPMT_WORLD_RAS nor DPMT_WORLD_LPS", world);
+    return DPMT_ERR_INVALID_ARGUMENT;
+  }
   if (size_i < 1 || size_j < 1 || size_i > 8192 || size_j > 8192)
     return bad("slice size %d x %d is out of range [1, 8192]", size_i, size_j);
   for (int e = 0; e < 16; ++e)
@@ -108,7 +114,7 @@ dpmt_status stack_layout(int training_normal, const double affine[16], int size_
                  double(DPMT_MIN_SPACING_MM), double(DPMT_MAX_SPACING_MM));
 
   double tu[3], tv[3];
-  training_axes(training_normal, tu, tv);
+  training_axes(training_normal, world, tu, tv);
   const Vector3d Tu = vec(tu), Tv = vec(tv);
   // Of the eight in-plane storages (swap, flip a, flip b), the one whose axes are closest to
   // the training axes; ties go to the first in this order (no swap, no flips first).

@@ -7,12 +7,13 @@
 
 namespace dpmt::engine {
 
-// The canvas axes (e_u, e_v) of slices of orientation `normal` (dpmt_slice_normal) in world.
-void training_axes(int normal, double e_u[3], double e_v[3]);
+// The canvas axes (e_u, e_v) of slices of orientation `normal` (dpmt_slice_normal) in the
+// world frame `world` (dpmt_world_frame).
+void training_axes(int normal, int world, double e_u[3], double e_v[3]);
 
 // dpmt_stack_layout_from_affine without the handle checks. On an error returns the status and
 // writes a message.
-dpmt_status stack_layout(int training_normal, const double affine[16], int size_i, int size_j,
+dpmt_status stack_layout(int training_normal, int world, const double affine[16], int size_i, int size_j,
                          dpmt_stack_layout* layout, char* message, size_t message_size);
 
 // dpmt_pose_to_world (arguments already checked for null).

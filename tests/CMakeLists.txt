@@ -40,3 +40,9 @@ if(TARGET dpmt_nifti)
   add_executable(dpmt_read_stack tools/read_stack.cpp)
   target_link_libraries(dpmt_read_stack PRIVATE dpmt_nifti)
 endif()
+
+# The ISMRMRD reader on its own (tests/python/test_ismrmrd.py).
+if(TARGET dpmt_ismrmrd)
+  add_executable(dpmt_read_ismrmrd tools/read_ismrmrd.cpp)
+  target_link_libraries(dpmt_read_ismrmrd PRIVATE dpmt_ismrmrd)
+endif()

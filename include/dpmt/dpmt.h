@@ -279,15 +279,24 @@ typedef struct dpmt_stack_layout {
   dpmt_slice_frame slice0;     /* frame of slice k = 0; slice k's centre adds k * slice_step_mm */
 } dpmt_stack_layout;
 
+/* The world frame an affine maps into: it decides which world directions the model's training
+ * axes are (coronal e_u = right, e_v = superior). */
+typedef enum dpmt_world_frame {
+  DPMT_WORLD_RAS = 0, /* NIfTI: x to the right, y anterior, z superior */
+  DPMT_WORLD_LPS = 1  /* ISMRMRD and DICOM patient coordinates: x to the left, y posterior, z superior */
+} dpmt_world_frame;
+
 /* Tolerance on the affine: the cosine between any two of its columns at most this. */
 #define DPMT_AFFINE_ORTHOGONALITY_TOLERANCE 1e-3
 
-/* affine: 4 x 4, row-major, voxel (i, j, k, 1) -> world mm (the last row 0 0 0 1). Errors
+/* affine: 4 x 4, row-major, voxel (i, j, k, 1) -> world mm (the last row 0 0 0 1), in the
+ * dpmt_world_frame `world_frame`; the layout's frames are in that world frame too. Errors
  * (DPMT_ERR_BAD_INPUT, with the reason): a non-finite entry, a last row other than 0 0 0 1, a
  * singular matrix, columns not orthogonal within the tolerance, pixel sizes outside
  * [DPMT_MIN_SPACING_MM, DPMT_MAX_SPACING_MM), sizes outside 1..8192. */
 DPMT_API dpmt_status dpmt_stack_layout_from_affine(const dpmt_model* model, const double affine[16],
-                                                   int size_i, int size_j, dpmt_stack_layout* layout);
+                                                   int world_frame, int size_i, int size_j,
+                                                   dpmt_stack_layout* layout);
 
 /* The world pose of a model pose estimated (or predicted) on a slice of `frame`, whose canvas
  * was centred at offsets canvas_centre_mm (dpmt_session_newest_canvas) from the slice centre:

@@ -2,7 +2,8 @@
 
     cd reference && /usr/bin/python3 -m dpmt_ref.simulate --colin27 --out /tmp/acq --seed 1
 
-Outputs in --out:
+Outputs in --out (with --ismrmrd also stack.h5 and mask.h5, the same slices as ISMRMRD
+images; truth_world.csv: t,wrx,wry,wrz,cx,cy,cz, the world poses and brain centre):
   stack.nii.gz  (n, n, N) float32 slices as acquired, in acquisition order, data[a, b, t]:
                 n = fov / pixel pixels of --pixel-mm (default 128 / --size) over a --fov
                 (default 128 mm) square centred on the projection of the brain centre, not
@@ -86,6 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene-rotation", metavar=("RX", "RY", "RZ"), type=float, nargs=3, default=None,
                    help="rotate the whole scene (anatomy and slice planes) by these Euler angles (degrees, "
                         "scipy 'xyz'): same voxels, affine G A; world truth in truth_world.csv")
+    p.add_argument("--ismrmrd", action="store_true",
+                   help="also write stack.h5 and mask.h5: the slices as ISMRMRD images with their geometry "
+                        "(LPS), stored in reverse acquisition order with time stamps")
     p.add_argument("--scale", metavar="F", type=float, default=1.0,
                    help="scale the anatomy about its centre (e.g. 0.55 brings an adult brain to "
                         "about fetal week 30 size)")
@@ -130,7 +134,8 @@ def reorient_storage(data: np.ndarray, affine: np.ndarray, storage: str):
 
 def write_acquisition(seq: sim.SimulatedSequence, out_dir, meta: dict | None = None, *,
                       volume: sim.Volume, pixel_mm: float | None = None, fov_mm: float = 128.0,
-                      fov_shift_mm=(0.0, 0.0), storage: str = "canonical", scene_rotation=None) -> dict:
+                      fov_shift_mm=(0.0, 0.0), storage: str = "canonical", scene_rotation=None,
+                      ismrmrd: bool = False) -> dict:
     """Write stack.nii.gz, mask.nii.gz, truth.csv, truth_world.csv and meta.json for ``seq``
     (the acquisition of ``volume``, re-rendered as a scanner acquires it:
     :func:`simulator.render_acquisition`); returns the paths.
@@ -139,7 +144,10 @@ def write_acquisition(seq: sim.SimulatedSequence, out_dir, meta: dict | None = N
     (along e_u, e_v; an off-centre brain). ``storage``: the in-plane storage (STORAGES; same
     world geometry). ``scene_rotation``: a 3 x 3 rotation G applied to the whole scene (the
     same voxels with the affine G A: an oblique acquisition of an equally rotated anatomy), so
-    the world poses are G R_t and the centre G c."""
+    the world poses are G R_t and the centre G c. ``ismrmrd``: also write stack.h5 and mask.h5,
+    the same slices as ISMRMRD images with their geometry in LPS (:mod:`dpmt_ref.ismrmrd_io`;
+    time stamps 1.5 s apart in 2.5 ms ticks, stored in the file in reverse acquisition order so
+    that a reader must order them by time stamp)."""
     import nibabel as nib
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -178,6 +186,12 @@ def write_acquisition(seq: sim.SimulatedSequence, out_dir, meta: dict | None = N
              "truth_world": out / "truth_world.csv", "meta": out / "meta.json"}
     nib.save(img, str(paths["stack"]))
     nib.save(mimg, str(paths["mask"]))
+    if ismrmrd:
+        from . import ismrmrd_io
+        rev = list(range(data.shape[2]))[::-1]
+        paths["stack_h5"], paths["mask_h5"] = out / "stack.h5", out / "mask.h5"
+        ismrmrd_io.write_stack(paths["stack_h5"], data, aff, seq.gap, file_order=rev)
+        ismrmrd_io.write_stack(paths["mask_h5"], mdata.astype(np.float32), aff, seq.gap, file_order=rev)
     with open(paths["truth"], "w") as f:
         f.write("t,rx,ry,rz,z\n")
         for t, (rx, ry, rz, z) in enumerate(seq.poses.astype(np.float64)):
@@ -246,7 +260,7 @@ def main(argv=None) -> int:
             "init_range_deg": args.init_range, "motion_range_deg": args.motion_range,
             "scale": args.scale, "contrast": args.contrast},
             volume=vol, pixel_mm=args.pixel_mm, fov_mm=args.fov, fov_shift_mm=args.fov_shift,
-            storage=args.storage,
+            storage=args.storage, ismrmrd=args.ismrmrd,
             scene_rotation=(None if args.scene_rotation is None
                             else sim.euler_to_matrix(np.asarray(args.scene_rotation, np.float64))))
     except (OSError, ValueError) as e:
@@ -257,8 +271,9 @@ def main(argv=None) -> int:
     print(f"{PROG}: {source}: {seq.n_est} slices {npx}x{npx} "
           f"({px:g} mm), {seq.n_est + seq.n_pred} timesteps, speed "
           f"{'recorded' if seq.speed is None else seq.speed}, lost {list(seq.lost) or 'none'}")
-    for k in ("stack", "mask", "truth", "truth_world", "meta"):
-        print(f"wrote {paths[k]}")
+    for k in ("stack", "mask", "stack_h5", "mask_h5", "truth", "truth_world", "meta"):
+        if k in paths:
+            print(f"wrote {paths[k]}")
     return 0
 
 
