@@ -28,8 +28,11 @@
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
+#include <Eigen/Geometry>
 #include <nlohmann/json.hpp>
+#include <dirent.h>
 
+#include "cli/recon_export.h"
 #include "dpmt/dpmt.h"
 
 #ifndef DPMT_HAVE_NIFTI
@@ -96,6 +99,7 @@ struct Options {
   bool quiet = false;
   int reference = -1;  // acquisition whose estimate is the prescription's reference; -1: the first not lost
   std::string ismrmrd_group = "dataset", ismrmrd_images;  // ISMRMRD input: dataset group, image variable
+  std::string export_tfm, export_dof;  // reconstruction hand-off directories
 };
 
 const char* const kDescription =
@@ -168,6 +172,16 @@ bool parse_options(int argc, char** argv, Options* o) {
   app.add_option("--ismrmrd-images", o->ismrmrd_images,
                  "ISMRMRD input: the image variable to track (default: the group's only one)")
       ->type_name("NAME")->check(non_empty);
+  app.add_option("--export-tfm", o->export_tfm,
+                 "write one ITK Euler3DTransform file per tracked slice, DIR/<stack>_slice<k>.tfm, as\n"
+                 "NiftyMIC's --dir-input-mc reads them (slice to reference-pose volume, LPS; lost slices\n"
+                 "are left out). DIR must not exist or be empty")
+      ->type_name("DIR")->check(non_empty);
+  app.add_option("--export-dof", o->export_dof,
+                 "write one MIRTK rigid transformation per stack slice, DIR/transformation<k>.dof, as\n"
+                 "SVRTK's -transformations reads them (slice to reference-pose volume, NIfTI world).\n"
+                 "DIR must not exist or be empty")
+      ->type_name("DIR")->check(non_empty);
   app.add_option("--reference", o->reference,
                  "acquisition index whose estimate is the reference pose of the next-slice prescription\n"
                  "(px..uz columns; default: the first acquisition that is not lost)")
@@ -796,6 +810,105 @@ Source read_source(const Options& o, dpmt_model* model, bool by_mask) {
   return src;
 }
 
+// ------------------------------------------------------------------------------- exports
+// A directory of exported files, written under a temporary name beside the target and renamed
+// into place with the other outputs. The target must not exist, or be an empty directory.
+class OutputDir {
+ public:
+  OutputDir(const std::string& what, const std::string& path) : what_(what), path_(path) {
+    while (path_.size() > 1 && path_.back() == '/') path_.pop_back();
+    struct stat sb;
+    if (::lstat(path_.c_str(), &sb) == 0) {
+      if (!S_ISDIR(sb.st_mode)) fail(kRunError, "%s %s exists and is not a directory", what.c_str(), path.c_str());
+      if (!empty_dir(path_))
+        fail(kRunError, "%s %s is not empty; give a new or empty directory (nothing is overwritten)", what.c_str(),
+             path.c_str());
+      existed_ = true;
+    }
+    std::string tmpl = path_ + ".tmp.XXXXXX";
+    std::vector<char> buf(tmpl.begin(), tmpl.end());
+    buf.push_back('\0');
+    if (!::mkdtemp(buf.data())) fail(kRunError, "cannot create %s %s: %s", what.c_str(), path.c_str(), std::strerror(errno));
+    tmp_ = buf.data();
+  }
+  ~OutputDir() {
+    if (tmp_.empty()) return;
+    for (const auto& f : files_) ::unlink((tmp_ + "/" + f).c_str());
+    ::rmdir(tmp_.c_str());
+  }
+  OutputDir(const OutputDir&) = delete;
+  OutputDir& operator=(const OutputDir&) = delete;
+
+  void write(const std::string& name, const std::string& bytes) {
+    const std::string p = tmp_ + "/" + name;
+    files_.push_back(name);
+    FILE* f = std::fopen(p.c_str(), "wb");
+    bool ok = f && std::fwrite(bytes.data(), 1, bytes.size(), f) == bytes.size();
+    ok = f && std::fflush(f) == 0 && ::fsync(::fileno(f)) == 0 && ok;
+    if (f) ok = std::fclose(f) == 0 && ok;
+    if (!ok) fail(kRunError, "cannot write %s %s/%s: %s", what_.c_str(), path_.c_str(), name.c_str(), std::strerror(errno));
+  }
+  void commit() {
+    if (existed_ && ::rmdir(path_.c_str()) != 0)
+      fail(kRunError, "cannot replace %s %s: %s", what_.c_str(), path_.c_str(), std::strerror(errno));
+    if (std::rename(tmp_.c_str(), path_.c_str()) != 0)
+      fail(kRunError, "cannot create %s %s: %s", what_.c_str(), path_.c_str(), std::strerror(errno));
+    tmp_.clear();
+  }
+  // After a failed commit of the other outputs: the directory's files removed again (an
+  // empty directory that was there before stays).
+  void uncommit() {
+    for (const auto& f : files_) ::unlink((path_ + "/" + f).c_str());
+    if (!existed_) ::rmdir(path_.c_str());
+  }
+  size_t count() const { return files_.size(); }
+  const std::string& path() const { return path_; }
+
+ private:
+  static bool empty_dir(const std::string& p) {
+    DIR* d = ::opendir(p.c_str());
+    if (!d) return false;
+    bool empty = true;
+    while (struct dirent* e = ::readdir(d))
+      if (std::strcmp(e->d_name, ".") && std::strcmp(e->d_name, "..")) empty = false;
+    ::closedir(d);
+    return empty;
+  }
+  std::string what_, path_, tmp_;
+  std::vector<std::string> files_;
+  bool existed_ = false;
+};
+
+Eigen::Matrix3d rotation_of(const double r[3]) {
+  const Eigen::Vector3d v(r[0], r[1], r[2]);
+  const double theta = v.norm();
+  return theta > 0.0 ? Eigen::AngleAxisd(theta, v / theta).toRotationMatrix() : Eigen::Matrix3d::Identity();
+}
+
+// The slice-to-reference transform T(x) = c + D^T (x - c), D = W W_ref^T, in the world frame
+// of the input; `to_lps` / `to_ras` change it to the other frame (P = diag(-1, -1, 1)).
+struct SliceTransform {
+  Eigen::Matrix3d R;  // D^T
+  Eigen::Vector3d c;
+  SliceTransform in_other_frame() const {
+    const Eigen::Matrix3d P = Eigen::Vector3d(-1.0, -1.0, 1.0).asDiagonal();
+    return {P * R * P, P * c};
+  }
+  void row_major(double out[9]) const {
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) out[3 * i + j] = R(i, j);
+  }
+};
+
+std::string stack_name(const std::string& path) {
+  std::string base = path.substr(path.find_last_of('/') == std::string::npos ? 0 : path.find_last_of('/') + 1);
+  for (const char* ext : {".nii.gz", ".nii", ".hdr.gz", ".hdr", ".h5", ".mrd"}) {
+    const size_t n = std::strlen(ext);
+    if (base.size() > n && base.compare(base.size() - n, n, ext) == 0) return base.substr(0, base.size() - n);
+  }
+  return base;
+}
+
 // The inputs a run reads (an output must not be any of them): for a .hdr, its .img too.
 std::vector<std::pair<std::string, std::string>> run_inputs(const Options& o) {
   std::vector<std::pair<std::string, std::string>> in = {{"--model", o.model}, {"--input", o.input}};
@@ -893,6 +1006,9 @@ int run(const Options& o) {
     fail(kUsageError, "cannot create a session with --window %d, --horizon %d: %s", window, o.horizon,
          engine_error(st).c_str());
 
+  std::unique_ptr<OutputDir> tfm_dir, dof_dir;  // created now: an unusable directory fails before the work
+  if (!o.export_tfm.empty()) tfm_dir = std::make_unique<OutputDir>("--export-tfm", o.export_tfm);
+  if (!o.export_dof.empty()) dof_dir = std::make_unique<OutputDir>("--export-dof", o.export_dof);
   OutputFile csv(o.output);  // opened now so that an unwritable output fails before the work
   std::unique_ptr<OutputFile> summary;
   if (!o.summary.empty()) summary = std::make_unique<OutputFile>(o.summary);
@@ -1086,13 +1202,78 @@ int run(const Options& o) {
   j["warnings"] = warnings;
   j["push_latency_ms"] = lat(lp);
   j["advance_latency_ms"] = lat(la);
+  // Reconstruction hand-off: per slice, T(x) = c + D^T (x - c) to the reference pose.
+  if ((tfm_dir || dof_dir) && ref < 0) fail(kRunError, "every slice was lost: nothing to export");
+  if (tfm_dir || dof_dir) {
+    const bool lps_input = src.format == "ISMRMRD";
+    const Eigen::Matrix3d Wref = rotation_of(ref_rot);
+    const Eigen::Vector3d cref(ref_centre[0], ref_centre[1], ref_centre[2]);
+    std::vector<int> acq_of(src.pixels.size(), -1);
+    for (int t = 0; t < T; ++t) acq_of[size_t(order[size_t(t)])] = t;
+    const std::string name = stack_name(o.input);
+    for (size_t id = 0; id < src.pixels.size(); ++id) {
+      const int t = acq_of[id];
+      // the pose of the slice: its estimate; for a lost slice the prediction made one
+      // acquisition before it (none: the reference pose)
+      const float* pose = nullptr;
+      dpmt_slice_frame fr{};
+      if (t >= 0 && !lost_at[size_t(t)]) {
+        pose = &newest[size_t(t) * DPMT_POSE_SIZE], fr = src.frame(int(id));
+      } else if (t >= 1 && m >= 1 && !lost_at[size_t(t - 1)]) {
+        pose = &predictions[(size_t(t - 1) * size_t(m)) * DPMT_POSE_SIZE], fr = src.frame(int(id));
+      }
+      Eigen::Matrix3d D = Eigen::Matrix3d::Identity();
+      if (pose) {
+        double w[3];
+        const float cc[2] = {0.f, 0.f};
+        st = dpmt_pose_to_world(&fr, cc, pose, w, nullptr);
+        if (st) fail(kRunError, "cannot convert slice %zu's pose: %s", id, engine_error(st).c_str());
+        D = rotation_of(w) * Wref.transpose();
+      }
+      const SliceTransform native{D.transpose(), cref};
+      double R9[9];
+      if (tfm_dir && t >= 0 && !lost_at[size_t(t)]) {  // NiftyMIC: lost slices are left out
+        const SliceTransform lps = lps_input ? native : native.in_other_frame();
+        lps.row_major(R9);
+        const double c[3] = {lps.c[0], lps.c[1], lps.c[2]}, zero[3] = {0, 0, 0};
+        tfm_dir->write(name + "_slice" + std::to_string(id) + ".tfm", dpmt::cli::itk_euler_tfm(R9, c, zero));
+      }
+      if (dof_dir) {  // SVRTK reads one per stack slice: transformation<k>.dof, x -> R x + (c - R c)
+        const SliceTransform ras = lps_input ? native.in_other_frame() : native;
+        ras.row_major(R9);
+        const Eigen::Vector3d tr = ras.c - ras.R * ras.c;
+        const double tv[3] = {tr[0], tr[1], tr[2]};
+        double params[6];
+        dpmt::cli::mirtk_rigid_parameters(R9, tv, params);
+        dof_dir->write("transformation" + std::to_string(id) + ".dof", dpmt::cli::mirtk_rigid_dof(params));
+      }
+    }
+  }
+  if (tfm_dir)
+    j["export_tfm"] = {{"directory", tfm_dir->path()}, {"files", tfm_dir->count()},
+                       {"convention", "ITK Euler3DTransform, LPS, slice to reference-pose volume (NiftyMIC --dir-input-mc)"}};
+  if (dof_dir)
+    j["export_dof"] = {{"directory", dof_dir->path()}, {"files", dof_dir->count()},
+                       {"convention", "MIRTK rigid, NIfTI world, slice to reference-pose volume (SVRTK -transformations)"}};
   const std::string js = j.dump(2) + "\n";
 
-  if (summary) {
-    std::fputs(js.c_str(), summary->file());
-    commit_all({&csv, summary.get()});
-  } else {
-    commit_all({&csv});
+  // The directories first, then the files; if the files cannot be committed, the directories
+  // are taken back, so a run still replaces all of its outputs or none.
+  if (tfm_dir) tfm_dir->commit();
+  if (dof_dir) dof_dir->commit();
+  try {
+    if (summary) {
+      std::fputs(js.c_str(), summary->file());
+      commit_all({&csv, summary.get()});
+    } else {
+      commit_all({&csv});
+    }
+  } catch (const Failure&) {
+    if (tfm_dir) tfm_dir->uncommit();
+    if (dof_dir) dof_dir->uncommit();
+    throw;
+  }
+  if (!summary) {
     std::fputs(js.c_str(), stdout);
     std::fflush(stdout);
   }

@@ -46,3 +46,11 @@ if(TARGET dpmt_ismrmrd)
   add_executable(dpmt_read_ismrmrd tools/read_ismrmrd.cpp)
   target_link_libraries(dpmt_read_ismrmrd PRIVATE dpmt_ismrmrd)
 endif()
+
+# ITK's own reader of the exported .tfm files (its own directory: ITK's use-file adds include
+# paths and IO factory registration to everything in the directory it is included from).
+add_subdirectory(itk)
+
+# The transform file writers on their own (tests/python/test_recon_export.py).
+add_executable(dpmt_export_roundtrip tools/export_roundtrip.cpp ${CMAKE_SOURCE_DIR}/cli/recon_export.cpp)
+target_include_directories(dpmt_export_roundtrip PRIVATE ${CMAKE_SOURCE_DIR})
