@@ -96,6 +96,11 @@ int info_main(int argc, char** argv) {
   std::printf("centring         %s\n", in.centring == DPMT_CENTRING_SLICE_MASK
                                           ? "slice_mask (each slice on its brain mask's centroid; push needs the mask)"
                                           : "brain_centre (slices centred on the brain centre)");
+  static const char* const kNormals[] = {"coronal", "axial", "sagittal"};
+  std::printf("training slices  %s, %g mm between consecutive acquisitions\n",
+              in.training_slice_normal >= 0 && in.training_slice_normal < 3 ? kNormals[in.training_slice_normal]
+                                                                            : "unknown",
+              double(in.training_gap_mm));
   std::printf("parameters       %" PRId64 " (%.2f M)\n", in.parameters, double(in.parameters) / 1e6);
   const int64_t per_window = int64_t(window) * (in.conv_macs_per_slice + in.encoder_step_macs) +
                              int64_t(horizon) * in.decoder_step_macs;
