@@ -263,3 +263,99 @@ TEST(Misuse, AFileThatIsNotAModelIsRefusedByItsIdentifier) {
   std::remove(path.c_str());
   std::remove(empty.c_str());
 }
+
+// Geometry calls (engine/geometry.cpp): every storage of the same stack shows the model the
+// same canvas axes, and bad arguments are refused with a status, never a crash.
+TEST(Geometry, EveryInPlaneStorageGivesTheSameCanvasAxes) {
+  dpmt_model* m = load_test_model("small");
+  ASSERT_NE(m, nullptr);
+  // a coronal stack: i -> +x (1.5 mm), j -> +z (2 mm), k -> +y (5 mm); 6 x 4 pixels
+  const int ni = 6, nj = 4;
+  std::vector<float> stack(size_t(ni) * nj);
+  for (size_t e = 0; e < stack.size(); ++e) stack[e] = float(e);
+  const double A[16] = {1.5, 0, 0, 10, 0, 0, 5, -20, 0, 2, 0, 3, 0, 0, 0, 1};
+  dpmt_stack_layout ref{};
+  ASSERT_EQ(dpmt_stack_layout_from_affine(m, A, DPMT_WORLD_RAS, ni, nj, &ref), DPMT_OK) << dpmt_last_error();
+  EXPECT_EQ(ref.swap_ij + ref.flip_a + ref.flip_b, 0);
+  EXPECT_DOUBLE_EQ(ref.normal_angle_deg, 0.0);
+  for (int storage = 1; storage < 8; ++storage) {
+    const bool swap = storage & 4, fi = storage & 1, fj = storage & 2;
+    // the same voxels stored otherwise, with the affine that says so
+    const int mi = swap ? nj : ni, mj = swap ? ni : nj;
+    std::vector<float> other(stack.size());
+    double B[16];
+    std::memcpy(B, A, sizeof B);
+    if (swap)
+      for (int r = 0; r < 3; ++r) std::swap(B[4 * r], B[4 * r + 1]);
+    for (int ax = 0; ax < 2; ++ax)
+      if (ax == 0 ? fi : fj)
+        for (int r = 0; r < 3; ++r) {
+          B[4 * r + 3] += ((ax == 0 ? mi : mj) - 1) * B[4 * r + ax];
+          B[4 * r + ax] = -B[4 * r + ax];
+        }
+    for (int i = 0; i < mi; ++i)
+      for (int j = 0; j < mj; ++j) {
+        const int si = fi ? mi - 1 - i : i, sj = fj ? mj - 1 - j : j;  // storage index before the flips
+        const int oi = swap ? sj : si, oj = swap ? si : sj;            // ... and before the swap
+        other[size_t(i) + size_t(mi) * size_t(j)] = stack[size_t(oi) + size_t(ni) * size_t(oj)];
+      }
+    dpmt_stack_layout L{};
+    ASSERT_EQ(dpmt_stack_layout_from_affine(m, B, DPMT_WORLD_RAS, mi, mj, &L), DPMT_OK) << dpmt_last_error();
+    ASSERT_EQ(L.size_a, ref.size_a);
+    ASSERT_EQ(L.size_b, ref.size_b);
+    EXPECT_EQ(L.spacing_a_mm, ref.spacing_a_mm);
+    EXPECT_EQ(L.spacing_b_mm, ref.spacing_b_mm);
+    for (int a = 0; a < L.size_a; ++a)
+      for (int b = 0; b < L.size_b; ++b)
+        ASSERT_EQ(other[size_t(L.offset + a * L.stride_a + b * L.stride_b)],
+                  stack[size_t(ref.offset + a * ref.stride_a + b * ref.stride_b)])
+            << "storage " << storage << " pixel " << a << "," << b;
+    for (int i = 0; i < 3; ++i) {
+      EXPECT_NEAR(L.slice0.centre_mm[i], ref.slice0.centre_mm[i], 1e-12);
+      EXPECT_NEAR(L.slice0.e_u[i], ref.slice0.e_u[i], 1e-12);
+      EXPECT_NEAR(L.slice0.e_n[i], ref.slice0.e_n[i], 1e-12);
+    }
+  }
+  dpmt_model_destroy(&m);
+}
+
+TEST(Geometry, BadArgumentsAreRefused) {
+  dpmt_model* m = load_test_model("small");
+  ASSERT_NE(m, nullptr);
+  const double I[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+  dpmt_stack_layout L{};
+  EXPECT_EQ(dpmt_stack_layout_from_affine(nullptr, I, DPMT_WORLD_RAS, 4, 4, &L), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_stack_layout_from_affine(m, nullptr, DPMT_WORLD_RAS, 4, 4, &L), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_stack_layout_from_affine(m, I, 7, 4, 4, &L), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_stack_layout_from_affine(m, I, DPMT_WORLD_RAS, 0, 4, &L), DPMT_ERR_BAD_INPUT);
+  double sheared[16];
+  std::memcpy(sheared, I, sizeof sheared);
+  sheared[1] = 0.01;
+  EXPECT_EQ(dpmt_stack_layout_from_affine(m, sheared, DPMT_WORLD_RAS, 4, 4, &L), DPMT_ERR_BAD_INPUT);
+  EXPECT_NE(std::string(dpmt_last_error()).find("not orthogonal"), std::string::npos);
+  ASSERT_EQ(dpmt_stack_layout_from_affine(m, I, DPMT_WORLD_LPS, 4, 4, &L), DPMT_OK);
+  const float centre[2] = {0.f, 0.f}, pose[4] = {0.f, 0.f, 0.f, 64.f};
+  const float bad_pose[4] = {std::numeric_limits<float>::quiet_NaN(), 0.f, 0.f, 64.f};
+  double rot[3], c[3];
+  EXPECT_EQ(dpmt_pose_to_world(&L.slice0, centre, pose, rot, c), DPMT_OK);
+  EXPECT_EQ(dpmt_pose_to_world(&L.slice0, centre, bad_pose, rot, c), DPMT_ERR_BAD_INPUT);
+  EXPECT_EQ(dpmt_pose_to_world(nullptr, centre, pose, rot, c), DPMT_ERR_INVALID_ARGUMENT);
+  dpmt_slice_frame ex{};
+  const double r0[3] = {0, 0, 0}, big[3] = {4, 0, 0};
+  EXPECT_EQ(dpmt_prescribe(&L.slice0, r0, big, c, &ex), DPMT_ERR_BAD_INPUT);
+  EXPECT_EQ(dpmt_prescribe(&L.slice0, r0, r0, c, nullptr), DPMT_ERR_INVALID_ARGUMENT);
+  dpmt_session_config cfg{4, 1, 1, DPMT_PRECISION_FP32};
+  dpmt_session* s = nullptr;
+  ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);
+  float cc[2];
+  int lost = 0;
+  EXPECT_EQ(dpmt_session_newest_canvas(s, cc, &lost), DPMT_ERR_STATE);
+  EXPECT_EQ(dpmt_session_newest_canvas(s, nullptr, &lost), DPMT_ERR_INVALID_ARGUMENT);
+  dpmt_result r{};
+  ASSERT_EQ(dpmt_session_push_lost(s, &r), DPMT_OK);
+  EXPECT_EQ(dpmt_session_newest_canvas(s, cc, &lost), DPMT_OK);
+  EXPECT_EQ(lost, 1);
+  dpmt_session_destroy(&s);
+  EXPECT_EQ(dpmt_session_newest_canvas(s, cc, &lost), DPMT_ERR_STATE);
+  dpmt_model_destroy(&m);
+}
