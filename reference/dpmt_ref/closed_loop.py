@@ -66,9 +66,13 @@ def plane_errors(R_true, plane_centre, normal, R_ref, planned_centre, planned_no
     return float(np.degrees(np.arccos(cosang))), float(abs(m_a @ (a0 - b0)))
 
 
-def run_sequence(model, vol, rng, n_slices=10, pixel_mm=2.0, fov_mm=128.0, normal="coronal"):
+def run_sequence(model, vol, rng, n_slices=10, pixel_mm=2.0, fov_mm=128.0, normal="coronal", trajectory=None):
+    """Errors per slice 1..n-1 for each mode (and the open-loop prescription), and the motion
+    from the reference. ``trajectory``: recorded motion (simulator.load_trajectory), drawn at
+    a random start; None for the synthetic motion."""
     dpmt = _dpmt()
-    seq = sim.simulate_sequence(vol, rng, size=64, n_est=n_slices, n_pred=0, centring="slice_mask", normal=normal)
+    seq = sim.simulate_sequence(vol, rng, size=64, n_est=n_slices, n_pred=0, centring="slice_mask", normal=normal,
+                                trajectory=trajectory, trajectory_start=None if trajectory is not None else 0)
     R = seq.rotations[:n_slices]
     n_hat, e_u, e_v = sim.plane_axes(normal)
     c = vol.centre
@@ -108,8 +112,9 @@ def run_sequence(model, vol, rng, n_slices=10, pixel_mm=2.0, fov_mm=128.0, norma
     return out, np.array(motion)
 
 
-def evaluate(model_path, weeks=HELD_OUT, per_week=4, seed=0, n_slices=10):
+def evaluate(model_path, weeks=HELD_OUT, per_week=4, seed=0, n_slices=10, trajectory=None):
     dpmt = _dpmt()
+    traj = sim.load_trajectory(trajectory) if trajectory else None
     model = dpmt.Model(model_path)
     rng = np.random.default_rng(seed)
     acc = {m: [] for m in MODES + (OPEN_LOOP,)}
@@ -117,12 +122,12 @@ def evaluate(model_path, weeks=HELD_OUT, per_week=4, seed=0, n_slices=10):
     for w in weeks:
         vol = sim.atlas_volume(w)
         for _ in range(per_week):
-            errs, mot = run_sequence(model, vol, rng, n_slices)
+            errs, mot = run_sequence(model, vol, rng, n_slices, trajectory=traj)
             for m in MODES + (OPEN_LOOP,):
                 acc[m].append(errs[m])
             motion.append(mot)
     res = {"model": str(model_path), "weeks": list(weeks), "sequences": len(motion), "slices_per_sequence": n_slices,
-           "seed": seed,
+           "seed": seed, "motion": str(trajectory) if trajectory else "synthetic",
            "motion_from_reference_deg": {"mean": float(np.mean(motion)), "per_t": np.mean(motion, 0).tolist()}}
     for m in MODES + (OPEN_LOOP,):
         a = np.stack(acc[m])  # (sequences, t, 2)
@@ -137,7 +142,7 @@ def evaluate(model_path, weeks=HELD_OUT, per_week=4, seed=0, n_slices=10):
 def report(res) -> str:
     lines = [f"# Closed-loop prescription ({res['sequences']} sequences, weeks {res['weeks']}, "
              f"{res['slices_per_sequence']} slices each)", "",
-             f"Model `{res['model']}`. Motion of the anatomy from the reference pose: "
+             f"Model `{res['model']}`, {res['motion']} motion. Motion of the anatomy from the reference pose: "
              f"{res['motion_from_reference_deg']['mean']:.1f} degrees mean over slices 1..9.", "",
              "| acquisition | orientation error (deg) mean / median / p90 | position error (mm) mean / median / p90 |",
              "|---|---|---|"]
@@ -159,12 +164,15 @@ def main(argv=None) -> int:
     ap.add_argument("--weeks", type=int, nargs="+", default=list(HELD_OUT), help="atlas weeks")
     ap.add_argument("--per-week", type=int, default=4, help="sequences per week")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--trajectory", metavar="CSV", default=None,
+                    help="recorded motion (t,rx,ry,rz per timestep; dpmt_ref.recorded_motion writes one) "
+                         "instead of the synthetic motion, each sequence from a random start")
     args = ap.parse_args(argv)
     try:
         if args.per_week < 1:
             raise ValueError("--per-week must be at least 1")
         t0 = time.time()
-        res = evaluate(args.model, args.weeks, args.per_week, args.seed)
+        res = evaluate(args.model, args.weeks, args.per_week, args.seed, trajectory=args.trajectory)
         res["seconds"] = round(time.time() - t0, 1)
     except Exception as e:  # noqa: BLE001 - one line for any failure
         print(f"{PROG}: error: {e}", file=sys.stderr)
