@@ -18,7 +18,7 @@ namespace dpmt::engine {
 
 namespace {
 
-constexpr uint32_t kSchemaVersion = 2;     // the newest version this engine reads
+constexpr uint32_t kSchemaVersion = fb::SchemaVersion_current;  // the newest version this engine reads (the schema's)
 constexpr uint32_t kOldestSchemaVersion = 1;
 
 [[noreturn]] void bad(const std::string& msg) { throw Error(DPMT_ERR_BAD_MODEL, msg); }

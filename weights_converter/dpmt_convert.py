@@ -34,7 +34,6 @@ from dpmt_ref.model import POSE_SIZE, DpmtNet, ModelConfig, randomize_for_test, 
 from dpmt_ref.simulator import DEFAULT_GAP_MM  # noqa: E402
 
 CONVERTER_VERSION = "1.0.0"
-SCHEMA_VERSION = 2
 SCHEMA = os.path.join(REPO, "schema", "dpmt.fbs")
 
 
@@ -149,8 +148,8 @@ def _aligned_bytes(builder, data: bytes, alignment: int = 64) -> int:
 def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests) -> bytes:
     import flatbuffers
     load_schema_module()
-    from dpmtfb import (Architecture, Centring, ConvBlock, DType, GateActivation, HeadVariant, SliceNormal,
-                         Lstm, Model, Provenance, SelfTest, Tensor)
+    from dpmtfb import (Architecture, Centring, ConvBlock, DType, GateActivation, HeadVariant, SchemaVersion,
+                         SliceNormal, Lstm, Model, Provenance, SelfTest, Tensor)
 
     total = sum(a.nbytes for a in arrays.values()) + sum(t["slices"].nbytes for t in tests)
     b = flatbuffers.Builder(total + (1 << 20))
@@ -254,7 +253,7 @@ def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests) -> bytes
     prov = Provenance.End(b)
 
     Model.Start(b)
-    Model.AddSchemaVersion(b, SCHEMA_VERSION)
+    Model.AddSchemaVersion(b, SchemaVersion.SchemaVersion.current)  # the schema's own number
     Model.AddArchitecture(b, arch)
     Model.AddTensors(b, tensors_vec)
     Model.AddProvenance(b, prov)
