@@ -2,6 +2,7 @@
 something that is not a regular file, and leaves no temporary file behind on any exit it
 controls (errors, SIGINT, SIGTERM, SIGHUP, SIGQUIT)."""
 import os
+import re
 import signal
 import subprocess
 import time
@@ -139,9 +140,16 @@ def test_a_signal_leaves_no_temporary_file(model, tmp_path, sig):
     out.write_text(PREVIOUS)
     cmd = [str(DPMT), "track", "--model", str(model), "--input", str(stack), "--output", str(out),
            "--summary", str(tmp_path / "s.json")]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = p.stderr.readline()  # the first progress line: the pushes (and the temporary files) have started
-    assert "slices" in line, line
+    # The child starts with the signal's default action: a shell that runs the tests in the
+    # background (nohup, `&`) hands SIGHUP, SIGINT and SIGQUIT down as ignored, and dpmt keeps an
+    # inherited "ignore" (it is the caller's choice).
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(sig, signal.SIG_DFL))
+    for line in p.stderr:  # the first progress line: the pushes (and the temporary files) have started
+        if re.match(r"dpmt track: \d+/\d+ slices", line):
+            break
+    else:
+        raise AssertionError("no progress line on stderr")
     assert [q for q in tmp_path.iterdir() if ".tmp." in q.name], "expected the temporary outputs to exist"
     p.send_signal(sig)
     p.communicate(timeout=60)
