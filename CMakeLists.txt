@@ -96,7 +96,7 @@ set_target_properties(dpmt_cli PROPERTIES OUTPUT_NAME dpmt)
 # Option parsing and JSON output: CLI11 and nlohmann-json (Debian: libcli11-dev, nlohmann-json3-dev).
 find_package(CLI11 CONFIG REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
-target_link_libraries(dpmt_cli PRIVATE dpmt_static CLI11::CLI11 nlohmann_json::nlohmann_json Eigen3::Eigen)
+target_link_libraries(dpmt_cli PRIVATE dpmt_static CLI11::CLI11 nlohmann_json::nlohmann_json)
 target_include_directories(dpmt_cli PRIVATE ${CMAKE_SOURCE_DIR})
 # `dpmt track` reads NIfTI-1/NIfTI-2 stacks (.nii, .nii.gz) with nifti_clib's nifti2 library
 # (Debian: libnifti2-dev, libznz-dev, zlib1g-dev). Its shipped NIFTIConfig.cmake points at

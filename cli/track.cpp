@@ -28,7 +28,6 @@
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
-#include <Eigen/Geometry>
 #include <nlohmann/json.hpp>
 #include <dirent.h>
 
@@ -879,26 +878,15 @@ class OutputDir {
   bool existed_ = false;
 };
 
-Eigen::Matrix3d rotation_of(const double r[3]) {
-  const Eigen::Vector3d v(r[0], r[1], r[2]);
-  const double theta = v.norm();
-  return theta > 0.0 ? Eigen::AngleAxisd(theta, v / theta).toRotationMatrix() : Eigen::Matrix3d::Identity();
+// A rigid transform x -> R x + t (R row-major) in the other world frame: with
+// P = diag(-1, -1, 1), R' = P R P and t' = P t (RAS <-> LPS).
+void to_other_frame(double R[9], double t[3]) {
+  const double p[3] = {-1.0, -1.0, 1.0};
+  for (int i = 0; i < 3; ++i) {
+    t[i] *= p[i];
+    for (int j = 0; j < 3; ++j) R[3 * i + j] *= p[i] * p[j];
+  }
 }
-
-// The slice-to-reference transform T(x) = c + D^T (x - c), D = W W_ref^T, in the world frame
-// of the input; `to_lps` / `to_ras` change it to the other frame (P = diag(-1, -1, 1)).
-struct SliceTransform {
-  Eigen::Matrix3d R;  // D^T
-  Eigen::Vector3d c;
-  SliceTransform in_other_frame() const {
-    const Eigen::Matrix3d P = Eigen::Vector3d(-1.0, -1.0, 1.0).asDiagonal();
-    return {P * R * P, P * c};
-  }
-  void row_major(double out[9]) const {
-    for (int i = 0; i < 3; ++i)
-      for (int j = 0; j < 3; ++j) out[3 * i + j] = R(i, j);
-  }
-};
 
 std::string stack_name(const std::string& path) {
   std::string base = path.substr(path.find_last_of('/') == std::string::npos ? 0 : path.find_last_of('/') + 1);
@@ -1206,45 +1194,37 @@ int run(const Options& o) {
   if ((tfm_dir || dof_dir) && ref < 0) fail(kRunError, "every slice was lost: nothing to export");
   if (tfm_dir || dof_dir) {
     const bool lps_input = src.format == "ISMRMRD";
-    const Eigen::Matrix3d Wref = rotation_of(ref_rot);
-    const Eigen::Vector3d cref(ref_centre[0], ref_centre[1], ref_centre[2]);
     std::vector<int> acq_of(src.pixels.size(), -1);
     for (int t = 0; t < T; ++t) acq_of[size_t(order[size_t(t)])] = t;
     const std::string name = stack_name(o.input);
     for (size_t id = 0; id < src.pixels.size(); ++id) {
       const int t = acq_of[id];
       // the pose of the slice: its estimate; for a lost slice the prediction made one
-      // acquisition before it (none: the reference pose)
+      // acquisition before it (none: the reference pose, the identity)
       const float* pose = nullptr;
-      dpmt_slice_frame fr{};
-      if (t >= 0 && !lost_at[size_t(t)]) {
-        pose = &newest[size_t(t) * DPMT_POSE_SIZE], fr = src.frame(int(id));
-      } else if (t >= 1 && m >= 1 && !lost_at[size_t(t - 1)]) {
-        pose = &predictions[(size_t(t - 1) * size_t(m)) * DPMT_POSE_SIZE], fr = src.frame(int(id));
-      }
-      Eigen::Matrix3d D = Eigen::Matrix3d::Identity();
+      if (t >= 0 && !lost_at[size_t(t)]) pose = &newest[size_t(t) * DPMT_POSE_SIZE];
+      else if (t >= 1 && m >= 1 && !lost_at[size_t(t - 1)]) pose = &predictions[(size_t(t - 1) * size_t(m)) * DPMT_POSE_SIZE];
+      double w[3] = {ref_rot[0], ref_rot[1], ref_rot[2]}, R[9], tr[3];
       if (pose) {
-        double w[3];
-        const float cc[2] = {0.f, 0.f};
+        const dpmt_slice_frame fr = src.frame(int(id));
+        const float cc[2] = {0.f, 0.f};  // (only the rotation is used)
         st = dpmt_pose_to_world(&fr, cc, pose, w, nullptr);
         if (st) fail(kRunError, "cannot convert slice %zu's pose: %s", id, engine_error(st).c_str());
-        D = rotation_of(w) * Wref.transpose();
       }
-      const SliceTransform native{D.transpose(), cref};
-      double R9[9];
-      if (tfm_dir && t >= 0 && !lost_at[size_t(t)]) {  // NiftyMIC: lost slices are left out
-        const SliceTransform lps = lps_input ? native : native.in_other_frame();
-        lps.row_major(R9);
-        const double c[3] = {lps.c[0], lps.c[1], lps.c[2]}, zero[3] = {0, 0, 0};
-        tfm_dir->write(name + "_slice" + std::to_string(id) + ".tfm", dpmt::cli::itk_euler_tfm(R9, c, zero));
+      st = dpmt_slice_to_reference(ref_rot, w, ref_centre, R, tr);
+      if (st) fail(kRunError, "cannot compute slice %zu's transform: %s", id, engine_error(st).c_str());
+      if (tfm_dir && t >= 0 && !lost_at[size_t(t)]) {  // NiftyMIC: LPS; lost slices are left out
+        double Rl[9], tl[3];
+        std::memcpy(Rl, R, sizeof R);
+        std::memcpy(tl, tr, sizeof tr);
+        if (!lps_input) to_other_frame(Rl, tl);
+        const double origin[3] = {0, 0, 0};
+        tfm_dir->write(name + "_slice" + std::to_string(id) + ".tfm", dpmt::cli::itk_euler_tfm(Rl, origin, tl));
       }
-      if (dof_dir) {  // SVRTK reads one per stack slice: transformation<k>.dof, x -> R x + (c - R c)
-        const SliceTransform ras = lps_input ? native.in_other_frame() : native;
-        ras.row_major(R9);
-        const Eigen::Vector3d tr = ras.c - ras.R * ras.c;
-        const double tv[3] = {tr[0], tr[1], tr[2]};
+      if (dof_dir) {  // SVRTK: NIfTI world; one per stack slice, transformation<k>.dof
+        if (lps_input) to_other_frame(R, tr);
         double params[6];
-        dpmt::cli::mirtk_rigid_parameters(R9, tv, params);
+        dpmt::cli::mirtk_rigid_parameters(R, tr, params);
         dof_dir->write("transformation" + std::to_string(id) + ".dof", dpmt::cli::mirtk_rigid_dof(params));
       }
     }

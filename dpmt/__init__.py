@@ -27,7 +27,7 @@ except ModuleNotFoundError as e:  # the python3 first on some PATHs does not see
 
 from . import _capi
 
-__all__ = ["Model", "Session", "Result", "SliceFrame", "StackLayout", "pose_to_world", "prescribe", "Error", "InvalidArgument", "IOError_", "BadModel", "Unsupported",
+__all__ = ["Model", "Session", "Result", "SliceFrame", "StackLayout", "pose_to_world", "prescribe", "slice_to_reference", "Error", "InvalidArgument", "IOError_", "BadModel", "Unsupported",
            "OutOfMemory", "BadInput", "StateError", "SelfTestFailed", "InternalError", "library_path",
            "__version__"]
 
@@ -262,6 +262,18 @@ def prescribe(planned: SliceFrame, reference_rotation_world, predicted_rotation_
     _check(_lib.dpmt_prescribe(C.byref(f), r0.ctypes.data_as(dp), r1.ctypes.data_as(dp), c.ctypes.data_as(dp),
                                C.byref(out)))
     return _frame(out)
+
+
+def slice_to_reference(reference_rotation_world, slice_rotation_world, brain_centre_mm):
+    """The rigid transform from a slice as acquired to its anatomy at the reference pose
+    (dpmt_slice_to_reference): -> (R (3, 3), t (3,)) with T(x) = R x + t."""
+    r0, r1, c = (_d3(reference_rotation_world, "reference_rotation_world"),
+                 _d3(slice_rotation_world, "slice_rotation_world"), _d3(brain_centre_mm, "brain_centre_mm"))
+    R, t = np.empty(9, np.float64), np.empty(3, np.float64)
+    dp = C.POINTER(C.c_double)
+    _check(_lib.dpmt_slice_to_reference(r0.ctypes.data_as(dp), r1.ctypes.data_as(dp), c.ctypes.data_as(dp),
+                                        R.ctypes.data_as(dp), t.ctypes.data_as(dp)))
+    return R.reshape(3, 3), t
 
 
 # ------------------------------------------------------------------ model and session

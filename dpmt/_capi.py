@@ -127,10 +127,12 @@ def library(path: str | None = None):
     lib.dpmt_stack_layout_from_affine.argtypes = [P, D, I, I, I, C.POINTER(StackLayout)]
     lib.dpmt_pose_to_world.argtypes = [C.POINTER(SliceFrame), F, F, D, D]
     lib.dpmt_prescribe.argtypes = [C.POINTER(SliceFrame), D, D, D, C.POINTER(SliceFrame)]
+    lib.dpmt_slice_to_reference.argtypes = [D, D, D, D, D]
     for fn in ("dpmt_model_load_file", "dpmt_model_destroy", "dpmt_model_get_info", "dpmt_session_create",
                "dpmt_session_destroy", "dpmt_session_reset", "dpmt_session_push", "dpmt_session_push_lost",
                "dpmt_session_advance", "dpmt_session_run_window", "dpmt_model_preprocess",
-               "dpmt_session_newest_canvas", "dpmt_stack_layout_from_affine", "dpmt_pose_to_world", "dpmt_prescribe"):
+               "dpmt_session_newest_canvas", "dpmt_stack_layout_from_affine", "dpmt_pose_to_world", "dpmt_prescribe",
+               "dpmt_slice_to_reference"):
         getattr(lib, fn).restype = I
     check_layout(lib)
     lib.path = chosen

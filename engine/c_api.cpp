@@ -586,4 +586,12 @@ dpmt_status dpmt_prescribe(const dpmt_slice_frame* planned, const double referen
                                  excite, g_error, sizeof g_error);
 }
 
+dpmt_status dpmt_slice_to_reference(const double reference_rotation_world[3], const double slice_rotation_world[3],
+                                    const double brain_centre_mm[3], double rotation[9], double translation_mm[3]) {
+  if (!reference_rotation_world || !slice_rotation_world || !brain_centre_mm || !rotation || !translation_mm)
+    return set_error(DPMT_ERR_INVALID_ARGUMENT, "null argument");
+  return dpmt::engine::slice_to_reference(reference_rotation_world, slice_rotation_world, brain_centre_mm, rotation,
+                                          translation_mm, g_error, sizeof g_error);
+}
+
 }  // extern "C"

@@ -204,4 +204,20 @@ dpmt_status prescribe(const dpmt_slice_frame& planned, const double reference_ro
   return DPMT_OK;
 }
 
+dpmt_status slice_to_reference(const double reference_rotation[3], const double slice_rotation[3],
+                               const double centre[3], double rotation[9], double translation[3], char* message,
+                               size_t message_size) {
+  Matrix3d Wref, W;
+  dpmt_status st = rotation_arg(reference_rotation, "reference", &Wref, message, message_size);
+  if (st == DPMT_OK) st = rotation_arg(slice_rotation, "slice", &W, message, message_size);
+  if (st != DPMT_OK) return st;
+  const Vector3d c = vec(centre);
+  if (!c.allFinite()) return fail(message, message_size, "brain centre has a non-finite component");
+  const Matrix3d R = (W * Wref.transpose()).transpose();
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) rotation[3 * i + j] = R(i, j);
+  put(c - R * c, translation);
+  return DPMT_OK;
+}
+
 }  // namespace dpmt::engine

@@ -26,4 +26,9 @@ dpmt_status prescribe(const dpmt_slice_frame& planned, const double reference_ro
                       const double predicted_rotation[3], const double centre[3], dpmt_slice_frame* excite,
                       char* message, size_t message_size);
 
+// dpmt_slice_to_reference (arguments already checked for null).
+dpmt_status slice_to_reference(const double reference_rotation[3], const double slice_rotation[3],
+                               const double centre[3], double rotation[9], double translation[3], char* message,
+                               size_t message_size);
+
 }  // namespace dpmt::engine

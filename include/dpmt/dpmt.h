@@ -317,6 +317,14 @@ DPMT_API dpmt_status dpmt_prescribe(const dpmt_slice_frame* planned, const doubl
                                     const double predicted_rotation_world[3], const double brain_centre_mm[3],
                                     dpmt_slice_frame* excite);
 
+/* Reconstruction hand-off: the rigid transform from a slice as acquired to where its anatomy
+ * lay at the reference pose, T(x) = R x + t with R = D^T, D = W_slice W_ref^T, and
+ * t = c - R c about the reference's brain centre c (world rotations from dpmt_pose_to_world;
+ * R row-major). */
+DPMT_API dpmt_status dpmt_slice_to_reference(const double reference_rotation_world[3],
+                                             const double slice_rotation_world[3], const double brain_centre_mm[3],
+                                             double rotation[9], double translation_mm[3]);
+
 /* Preprocess one slice onto the model's canvas (S x S floats, row-major [a][b]) exactly as
  * push does; for checking and for hosts that cache inputs. On an error the canvas contents
  * are unspecified (a non-finite pixel is found while the slice is being copied). */

@@ -353,10 +353,15 @@ def test_prescribe_binding_matches_numpy_and_checks_arguments():
         D = rotvec_to_matrix(w1) @ rotvec_to_matrix(w0).T
         np.testing.assert_allclose(ex.centre_mm, c + D @ (frame.centre_mm - c), atol=1e-9)
         np.testing.assert_allclose(ex.matrix, D @ frame.matrix, atol=1e-12)
+        R, t = dpmt.slice_to_reference(w0, w1, c)  # the inverse motion about c
+        np.testing.assert_allclose(R, D.T, atol=1e-12)
+        np.testing.assert_allclose(t, c - D.T @ c, atol=1e-9)
     with pytest.raises(dpmt.BadInput, match="beyond pi"):
         dpmt.prescribe(frame, [4.0, 0, 0], [0, 0, 0], [0, 0, 0])
     with pytest.raises(dpmt.BadInput, match="non-finite"):
         dpmt.prescribe(frame, [0, 0, 0], [np.inf, 0, 0], [0, 0, 0])
+    with pytest.raises(dpmt.BadInput, match="beyond pi"):
+        dpmt.slice_to_reference([0, 0, 0], [0, 4.0, 0], [0, 0, 0])
 
 
 def test_closed_loop_oracle_is_exact_and_the_modes_run(phantom_volume):
