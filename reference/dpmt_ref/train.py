@@ -92,6 +92,10 @@ DEFAULTS = {
     # Rotation loss: "mse" (angle-axis components) or "geodesic" (4 sin^2 of half the
     # geodesic angle, / 3; for fine-tuning a converged run, as the paper did).
     "rot_loss": "mse",
+    # Geodesic fine-tuning of a continued run: from this many sequences on, the rotation loss
+    # is "geodesic" whatever rot_loss says (null: rot_loss throughout). Keeps the record of a
+    # run that trained on the component MSE first.
+    "geodesic_from": None,
 }
 
 
@@ -107,6 +111,10 @@ def load_config(path: str) -> dict:
     train.update(cfg.get("train", {}))
     if train["rot_loss"] not in ("mse", "geodesic"):
         raise ValueError(f"{path}: train.rot_loss must be mse or geodesic, not {train['rot_loss']!r}")
+    if train["geodesic_from"] is not None and (not isinstance(train["geodesic_from"], int)
+                                               or train["geodesic_from"] < 0):
+        raise ValueError(f"{path}: train.geodesic_from must be null or a sequence count >= 0, "
+                         f"not {train['geodesic_from']!r}")
     if not 0.0 <= float(train["slow_motion_fraction"]) <= 1.0:
         raise ValueError(f"{path}: train.slow_motion_fraction must be in [0, 1], "
                          f"not {train['slow_motion_fraction']!r}")
@@ -253,6 +261,12 @@ def _phases(train):
     return phases
 
 
+def rot_loss_at(train, seen):
+    """The rotation loss in force after `seen` sequences (see geodesic_from)."""
+    g = train.get("geodesic_from")
+    return "geodesic" if g is not None and seen >= g else train["rot_loss"]
+
+
 def lr_at(train, seen):
     if train.get("schedule", "cosine") == "constant":
         return train["lr"]
@@ -396,8 +410,9 @@ def _run(cfg, out, max_minutes, device, stop):
             aux_out = aux(feats) if aux is not None else None
         est, pred = est.float(), pred.float()
         yt = torch.from_numpy(y).to(device)
-        loss_e = pose_loss(est, yt[:, :n], train["z_loss_scale_mm"], w, train["rot_loss"])
-        loss_p = pose_loss(pred, yt[:, n:], train["z_loss_scale_mm"], w, train["rot_loss"])
+        rot_kind = rot_loss_at(train, state["seen"])
+        loss_e = pose_loss(est, yt[:, :n], train["z_loss_scale_mm"], w, rot_kind)
+        loss_p = pose_loss(pred, yt[:, n:], train["z_loss_scale_mm"], w, rot_kind)
         loss = loss_e + train["pred_loss_weight"] * loss_p
         loss_a = None
         if aux_out is not None:
@@ -422,7 +437,7 @@ def _run(cfg, out, max_minutes, device, stop):
             eta = (total - state["seen"]) / max(rate, 1e-9) / 60
             rec = {"seen": state["seen"], "loss_est": float(loss_e), "loss_pred": float(loss_p),
                    "loss_aux": None if loss_a is None else float(loss_a),
-                   "lr": opt.param_groups[0]["lr"], "init_range": init_range, "speed_max": speed_max,
+                   "lr": opt.param_groups[0]["lr"], "rot_loss": rot_kind, "init_range": init_range, "speed_max": speed_max,
                    "seq_per_s": rate, "data_share": t_data / max(1e-9, now - t0),
                    "minutes": state["elapsed_s"] / 60}
             logf.write(json.dumps(rec) + "\n")

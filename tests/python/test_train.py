@@ -67,6 +67,24 @@ def test_curriculum_widens_to_the_protocol():
         train.lr_at(dict(m, restart_at=0), 0)
 
 
+def test_geodesic_from_switches_the_rotation_loss(tmp_path):
+    t = dict(train.DEFAULTS, geodesic_from=1000)
+    assert train.rot_loss_at(t, 999) == "mse"
+    assert train.rot_loss_at(t, 1000) == "geodesic"
+    assert train.rot_loss_at(dict(train.DEFAULTS), 10 ** 9) == "mse"
+    assert train.rot_loss_at(dict(train.DEFAULTS, rot_loss="geodesic"), 0) == "geodesic"
+    cfg = json.loads(json.dumps(TINY))
+    cfg["train"]["geodesic_from"] = -5
+    with pytest.raises(ValueError, match="geodesic_from"):
+        train.load_config(write(tmp_path, cfg))
+    # the two losses agree for small angles and differ for large ones
+    a = torch.tensor([[0.01, -0.02, 0.015]])
+    b = torch.tensor([[0.0, 0.0, 0.0]])
+    assert float(train.rotation_loss(a, b, "geodesic")) == pytest.approx(float(train.rotation_loss(a, b, "mse")), rel=1e-3)
+    big = torch.tensor([[2.5, 0.0, 0.0]])
+    assert float(train.rotation_loss(big, b, "geodesic")) < 0.8 * float(train.rotation_loss(big, b, "mse"))
+
+
 @pytest.mark.skipif(not ATLAS_DIR.exists(), reason=f"fetal atlas not found at {ATLAS_DIR}")
 def test_train_resumes_from_checkpoint(tmp_path, capsys):
     cfg = write(tmp_path, TINY)
