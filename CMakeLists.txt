@@ -66,7 +66,7 @@ if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   set(DPMT_NO_MAYBE_UNINIT "-Wno-maybe-uninitialized")
 endif()
 # Kernels: plain references and AVX-512 variants (dispatched at run time).
-add_library(dpmt_kernels OBJECT kernels/reference.cpp kernels/avx512.cpp kernels/avx512_bf16.cpp
+add_library(dpmt_kernels OBJECT kernels/conv_table.cpp kernels/reference.cpp kernels/avx512.cpp kernels/avx512_bf16.cpp
   kernels/avx512_direct.cpp kernels/avx512_winograd.cpp kernels/avx512_winograd_bf16.cpp)
 target_include_directories(dpmt_kernels PUBLIC ${CMAKE_SOURCE_DIR} ${CMAKE_SOURCE_DIR}/include)
 set_source_files_properties(kernels/avx512.cpp PROPERTIES COMPILE_OPTIONS
@@ -76,7 +76,8 @@ set_source_files_properties(kernels/avx512_direct.cpp kernels/avx512_winograd.cp
 set_source_files_properties(kernels/avx512_bf16.cpp kernels/avx512_winograd_bf16.cpp PROPERTIES COMPILE_OPTIONS
   "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx512bf16;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
 
-set(DPMT_ENGINE_SOURCES engine/model.cpp engine/session.cpp engine/thread_pool.cpp engine/handles.cpp engine/geometry.cpp
+set(DPMT_ENGINE_SOURCES engine/model_file.cpp engine/prepare.cpp engine/plan.cpp engine/spatial_encoder.cpp
+    engine/recurrent.cpp engine/preprocess.cpp engine/session.cpp engine/thread_pool.cpp engine/handles.cpp engine/geometry.cpp
     engine/c_api.cpp)
 add_library(dpmt SHARED ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)
 add_library(dpmt_static STATIC ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)

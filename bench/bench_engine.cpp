@@ -185,11 +185,10 @@ struct StageSession {
                                                                                         : DPMT_PRECISION_FP32);
     arena.resize(plan.total_bytes + 64);
     void* base = arena.data() + (64 - reinterpret_cast<uintptr_t>(arena.data()) % 64) % 64;
-    s = dpmt::engine::Session::create_in(M, plan, base);
-    if (plan.threads > 1) s->pool = new dpmt::engine::SpinPool(plan.threads);
+    s = dpmt::engine::Session::create(M, plan, base, nullptr);  // as dpmt_session_create does
     for (int i = 0; i < 10; ++i) s->push_canvas(nullptr, 10, nullptr);
   }
-  ~StageSession() { delete s->pool; }
+  ~StageSession() { s->destroy(); }
 };
 
 // One conv block (+ its pool) through the session's kernel choice (`dpmt info`);
@@ -219,13 +218,7 @@ void BM_ConvBlock(benchmark::State& st) {
     benchmark::DoNotOptimize(ss.s->act0);
   }
   st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(b.macs()), benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
-  st.SetLabel("block " + std::to_string(bi + 1) +
-              (b.winograd                          ? " winograd"
-               : b.winograd_cv                     ? " winograd-cv"
-               : b.direct             ? " direct"
-               : b.channel_major      ? " channel-major"
-                                      : " pixel-tiles") +
-              (ss.s->plan.bf16 ? " bf16" : ""));
+  st.SetLabel("block " + std::to_string(bi + 1) + " " + b.kernel_name + (ss.s->plan.bf16 ? " bf16" : ""));
 }
 BENCHMARK(BM_ConvBlock)->DenseRange(0, 5)->Unit(benchmark::kMicrosecond)->UseRealTime();
 

@@ -103,9 +103,6 @@ dpmt_status load_into(std::unique_ptr<Model> impl, dpmt_model** out) {
   return DPMT_OK;
 }
 
-dpmt_status run_window_in(Session* s, const float* slices, int n, int horizon, float* estimates,
-                          float* predictions);
-
 }  // namespace
 
 extern "C" {
@@ -280,7 +277,7 @@ dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info) 
   info->conv_macs_per_slice = m->conv_macs();
   info->encoder_step_macs = m->encoder_step_macs();
   info->decoder_step_macs = m->decoder_step_macs();
-  info->kernels = m->avx512 ? "avx512" : "reference";
+  info->kernels = m->ops->name;
   info->bf16_available = m->bf16;
   info->centring = m->slice_mask_centring ? DPMT_CENTRING_SLICE_MASK : DPMT_CENTRING_BRAIN_CENTRE;
   info->decoder_residual = m->decoder_residual ? 1 : 0;
@@ -324,12 +321,7 @@ const char* dpmt_model_block_kernel(const dpmt_model* model, int index) {
     set_error(DPMT_ERR_INVALID_ARGUMENT, "block index %d out of range [0, %d)", index, int(m->blocks.size()));
     return nullptr;
   }
-  const auto& b = m->blocks[size_t(index)];
-  if (!m->avx512) return "reference";
-  if (b.winograd) return "winograd";
-  if (b.winograd_cv) return "winograd-cv";
-  if (b.direct) return b.phase ? "direct-phase" : "direct";
-  return b.channel_major ? "channel-major" : "pixel-tiles";
+  return m->blocks[size_t(index)].kernel_name.c_str();
 }
 
 dpmt_status dpmt_model_get_provenance(const dpmt_model* model, const char* key, const char** value) {
@@ -389,22 +381,15 @@ dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_conf
       return set_error(DPMT_ERR_OUT_OF_MEMORY, "too many live handles (at most %d models and sessions)",
                        DPMT_MAX_HANDLES);
     }
-    Session* s = Session::create_in(*m, p, memory);
-    s->owned_memory = owned;
-    if (p.threads > 1) {
-      try {
-        s->pool = new dpmt::engine::SpinPool(p.threads);
-      } catch (...) {
-        HandleTable::remove(h);
-        std::free(owned);
-        throw;
-      }
+    Session* s = nullptr;
+    try {
+      s = Session::create(*m, p, memory, owned);
+    } catch (...) {
+      HandleTable::remove(h);
+      std::free(owned);
+      throw;
     }
     m->live_sessions.fetch_add(1);
-    // Warm up at create, not on the first slice: one lost-slice pass touches every weight
-    // and buffer, then the session starts empty.
-    s->push_canvas(nullptr, p.horizon, nullptr);
-    s->reset();
     HandleTable::find(h, HandleKind::session)->object.store(s, std::memory_order_release);
     *out = reinterpret_cast<dpmt_session*>(h);
     return DPMT_OK;
@@ -420,10 +405,8 @@ dpmt_status dpmt_session_destroy(dpmt_session** session) {
   HandleTable::remove(reinterpret_cast<uintptr_t>(*session));  // clears busy with the slot
   s->model->live_sessions.fetch_sub(1);
   void* owned = s->owned_memory;
-  delete s->pool;  // joins the workers
-  s->pool = nullptr;
+  s->destroy();
   static_assert(std::is_trivially_destructible<Session>::value, "Session must stay trivial");
-  s->magic = 0;
   std::free(owned);
   *session = nullptr;
   return DPMT_OK;
@@ -439,14 +422,7 @@ dpmt_status dpmt_session_reset(dpmt_session* session) {
 dpmt_status dpmt_session_push(dpmt_session* session, const dpmt_slice* slice, dpmt_result* result) {
   return with_session(session, [&](Session& s) {
     if (!slice) return set_error(DPMT_ERR_INVALID_ARGUMENT, "slice is null");
-    bool lost = false;
-    float centre[2];
-    const dpmt_status st = dpmt::engine::preprocess_slice(*s.model, *slice, s.canvas, &lost, g_error,
-                                                          sizeof g_error, centre);
-    if (st != DPMT_OK) return st;
-    const dpmt_status pst = s.push_canvas(lost ? nullptr : s.canvas, s.plan.horizon, result);
-    if (pst == DPMT_OK) s.note_newest(centre, lost);
-    return pst;
+    return s.push_slice(*slice, result, g_error, sizeof g_error);
   });
 }
 
@@ -481,37 +457,12 @@ dpmt_status dpmt_session_advance(dpmt_session* session) {
 
 dpmt_status dpmt_session_run_window(dpmt_session* session, const float* slices, int n, int horizon,
                                     float* estimates, float* predictions) {
-  return with_session(session, [&](Session& ss) { return run_window_in(&ss, slices, n, horizon, estimates, predictions); });
+  return with_session(session, [&](Session& s) {
+    return s.run_window(slices, n, horizon, estimates, predictions, g_error, sizeof g_error);
+  });
 }
 
 }  // extern "C"
-
-namespace {
-
-dpmt_status run_window_in(Session* s, const float* slices, int n, int horizon, float* estimates,
-                          float* predictions) {
-  if (!slices || !estimates || (horizon > 0 && !predictions))
-    return set_error(DPMT_ERR_INVALID_ARGUMENT, "null buffer");
-  if (n < 1 || n > s->plan.window)
-    return set_error(DPMT_ERR_INVALID_ARGUMENT, "window of %d slices; this session holds 1..%d", n,
-                     s->plan.window);
-  if (horizon < 0 || horizon > s->plan.horizon)
-    return set_error(DPMT_ERR_INVALID_ARGUMENT, "horizon %d; this session predicts 0..%d", horizon,
-                     s->plan.horizon);
-  const size_t S2 = size_t(s->model->input_size) * s->model->input_size;
-  for (size_t i = 0; i < size_t(n) * S2; ++i)
-    if (!std::isfinite(slices[i]))
-      return set_error(DPMT_ERR_BAD_INPUT, "input slice %zu has a non-finite value", i / S2);
-  s->reset();
-  dpmt_result r{};
-  s->encode_window(slices, n);  // slots 0..n-1, the CNN's last block batched over the window
-  for (int t = 0; t < n; ++t) s->push_canvas(nullptr, t == n - 1 ? horizon : 0, &r, true);
-  std::memcpy(estimates, r.estimates, size_t(n) * DPMT_POSE_SIZE * sizeof(float));
-  if (horizon > 0) std::memcpy(predictions, r.predictions, size_t(horizon) * DPMT_POSE_SIZE * sizeof(float));
-  return DPMT_OK;
-}
-
-}  // namespace
 
 extern "C" {
 

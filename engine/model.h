@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "dpmt/dpmt.h"
+#include "kernels/conv_table.h"
 #include "kernels/kernels.h"
 
 namespace dpmt::engine {
@@ -43,18 +44,21 @@ struct ConvBlockW {
   float bn_epsilon;
   int out_h, out_w;         // after the optional pool
   std::vector<float> weight;  // folded, [out][in][k][k]
-  std::vector<float> packed;  // for the optimised kernel
-  bool channel_major = false;  // packed for conv2d_cm (few pixels, many channels)
-  bool direct = false;         // conv2d_direct over a zero-padded input (packed as pixel tiles)
-  bool phase = false;          // strided, direct over the phase split (space to depth); implies direct
-  bool winograd = false;       // Winograd F(2x2, 3x3) on the direct layouts (`packed` and `packed_bf16`
-                               // hold its transformed weights), its pool fused. Implies direct.
-  bool winograd_cv = false;    // the channel-vector Winograd (few tiles; `packed` and `packed_bf16` in its
-                               // layout), its pool fused. Implies direct.
-  kernels::ConvShape run_shape{};  // the shape the kernel runs: shape, or the phase split's
-  // bf16 pairs (when bf16 is available): the same layout as `packed` along K, or for direct
-  // blocks along input-channel pairs.
-  std::vector<uint32_t> packed_bf16;
+  // Chosen at load (engine/prepare.cpp): the kernel that runs the block in fp32 sessions and its
+  // bf16 variant (null without AVX512-BF16), their packed weights, and whether the block runs
+  // as a stride-1 convolution over the phase split of its input (space to depth).
+  const kernels::ConvKernel* kernel = nullptr;
+  const kernels::ConvKernel* kernel_bf16 = nullptr;
+  std::string kernel_name;  // the kernel's name, "-phase" appended for a phase split
+  bool phase = false;
+  kernels::ConvShape run_shape{};  // the shape the kernel runs: shape (odd rows a pool skips
+                                   // left out), or the phase split's
+  std::vector<float> packed;         // for `kernel`
+  std::vector<uint32_t> packed_bf16;  // for `kernel_bf16`
+  const kernels::ConvKernel& kernel_for(bool bf16) const { return bf16 ? *kernel_bf16 : *kernel; }
+  const void* packed_for(bool bf16) const {
+    return bf16 ? static_cast<const void*>(packed_bf16.data()) : static_cast<const void*>(packed.data());
+  }
   std::vector<float> bias;    // folded
   std::vector<float> slope;   // PReLU
   int64_t macs() const { return int64_t(shape.K()) * shape.out_channels * shape.P(); }
@@ -106,20 +110,21 @@ struct Model {
   std::vector<SelfTestData> self_tests;
   std::map<std::string, std::string> provenance;
   int64_t parameters = 0;
-  bool avx512 = false;
+  const kernels::Ops* ops = nullptr;  // the operation set for this CPU (engine/prepare.cpp)
   bool bf16 = false;  // bf16 weights packed; sessions may choose DPMT_PRECISION_BF16
   mutable std::atomic<int> live_sessions{0};
 
-  static std::unique_ptr<Model> load(const uint8_t* data, size_t size);  // throws Error
+  // Reads and verifies a model file (engine/model_file.cpp), then prepares it for this CPU
+  // (prepare_model). Throws Error.
+  static std::unique_ptr<Model> load(const uint8_t* data, size_t size);
   int hidden() const { return encoder.hidden; }
   int64_t conv_macs() const;
   int64_t encoder_step_macs() const;
   int64_t decoder_step_macs() const;
-  size_t max_activation_floats() const;
-  // Per-thread scratch of a session of that precision (pixel-tile and Winograd kernels).
-  size_t conv_scratch_floats(bool bf16) const;
-  size_t conv_col_floats() const;      // shared, channel-major path
-  size_t conv_bf16_col_words() const;       // shared, bf16 channel-major path
 };
+
+// Chooses the operation set and each block's kernel (DPMT_KERNELS may restrict the choice, for
+// A/B measurements) and packs the weights for them (engine/prepare.cpp). Throws Error.
+void prepare_model(Model& model);
 
 }  // namespace dpmt::engine

@@ -6,11 +6,19 @@
 #include <cstddef>
 #include <cstdint>
 
+#include <vector>
+
 #include "dpmt/dpmt.h"
 #include "engine/model.h"
 #include "engine/thread_pool.h"
 
 namespace dpmt::engine {
+
+// Compact planes of h x w, and whether two layouts are the same.
+inline kernels::Strided compact(int h, int w) { return kernels::Strided{w, size_t(h) * size_t(w), 0, false}; }
+inline bool same(const kernels::Strided& x, const kernels::Strided& y) {
+  return x.row == y.row && x.plane == y.plane && x.offset == y.offset && x.pairs == y.pairs;
+}
 
 // Where one conv block reads its input and writes its conv output (before the pool).
 struct BlockPlan {
@@ -19,19 +27,34 @@ struct BlockPlan {
   size_t in_buffer = kNoBuffer;  // float offset of a dedicated zero-padded input buffer
 };
 
+// The session's buffers, in arena order: type and name (SessionPlan holds each one's offset,
+// Session its pointer; plan_session gives each its size).
+#define DPMT_SESSION_BUFFERS(X)                                                                   \
+  X(float, canvas) X(float, act0) X(float, act1) X(float, scratch) X(float, batch_in)           \
+  X(float, batch_out) X(uint32_t, batch_xb) X(float, shared) X(uint32_t, xb) X(float, features) \
+  X(float, xproj) X(float, enc_h) X(float, enc_c) X(float, gates) X(float, prefix_h)            \
+  X(float, prefix_c) X(float, prefix_rec) X(float, prefix_est) X(float, est) X(float, pred)      \
+  X(float, dec_h) X(float, dec_c) X(float, h_next) X(float, head_tmp) X(float, lost_features)    \
+  X(float, lost_xproj)
+
 struct SessionPlan {
   int window = 0, horizon = 0, threads = 1;
   BlockPlan block[Limits::kMaxBlocks];
-  // run_window batches the last conv block, when it is channel-major, and the input projection
-  // over the window's slices, so their weights are read once per window instead of per slice.
+  // run_window batches the last conv block, when its kernel stacks slices, and the input
+  // projection over the window's slices, so their weights are read once per window instead of
+  // per slice: batch_in holds the last block's inputs, batch_out its outputs, batch_xb the bf16
+  // features.
   static constexpr int kWindowBatch = 10;  // slices per batch (bounds the batch buffers)
-  size_t batch_in = 0, batch_out = 0, batch_xb = 0;  // last block's inputs (W slices), its outputs, bf16 features
+  bool batch_last_block = false;
   bool bf16 = false;
+  size_t scratch_per_thread = 0;  // floats of conv scratch per thread
   size_t header_bytes = 0;  // the Session object itself, rounded up
   size_t total_bytes = 0;   // header + buffers
   // Buffer offsets in floats from the buffer base; each 64-byte aligned.
-  size_t canvas, act0, act1, scratch, scratch_per_thread, col, colb, xb, features, xproj, enc_h, enc_c, gates, prefix_h, prefix_c,
-      prefix_rec, prefix_est, est, pred, dec_h, dec_c, h_next, head_tmp, lost_features, lost_xproj, buffer_floats;
+#define DPMT_OFFSET(T, name) size_t name = 0;
+  DPMT_SESSION_BUFFERS(DPMT_OFFSET)
+#undef DPMT_OFFSET
+  size_t buffer_floats = 0;
 };
 
 // Validates (window, horizon, threads) and lays out the arena. Throws Error.
@@ -40,9 +63,31 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
 
 constexpr size_t kArenaAlignment = 64;
 
+// One matrix-vector product y = W x + bias in the session's precision: bf16 when the session
+// runs bf16 and the matrix has bf16 pairs (x converted into the session's xb once, by
+// Session::product), else fp32 through the model's operation set.
+struct Product {
+  const float* W;
+  const uint32_t* Wb;  // null: fp32
+  int cols;
+  const float* x;
+  const uint32_t* xb;
+  const float* bias;
+  // Rows [r0, r1) of y (see matvec_*: `reverse` visits them from the last; same results).
+  void rows(const kernels::Ops& ops, float* y, int r0, int r1, bool reverse = false) const {
+    if (Wb)
+      kernels::matvec_bf16_avx512(Wb, cols, xb, bias, y, r0, r1, reverse);
+    else
+      ops.matvec(W, cols, x, bias, y, r0, r1, reverse);
+  }
+};
+
+// The streaming state of one tracker. The phases live in their own files: the memory plan
+// (engine/plan.cpp), the spatial encoder (engine/spatial_encoder.cpp), the recurrent part
+// (engine/recurrent.cpp), preprocessing (engine/preprocess.cpp) and the state machine: create,
+// push, advance, run_window (engine/session.cpp). Errors inside are thrown (Error) before a
+// session exists and returned as a status after; messages go to the C boundary's buffer.
 struct Session {
-  static constexpr uint64_t kMagic = 0x44504d5453455353ull;  // "DPMTSESS"
-  uint64_t magic;
   const Model* model;
   SessionPlan plan;
   void* owned_memory;  // non-null when create allocated the arena
@@ -54,13 +99,18 @@ struct Session {
   bool newest_known;   // newest_centre/newest_lost describe the last push (not after run_window)
   bool newest_lost;
   float newest_centre[2];  // canvas centre of the last push, mm from the slice centre (a, b)
-  uint32_t *colb, *xb;  // bf16 pairs: channel-major im2col, matrix-vector input
   char* buffer_base;  // the arena after the header (plan offsets count floats from here)
-  float *canvas, *act0, *act1, *scratch, *col, *features, *xproj, *enc_h, *enc_c, *gates, *prefix_h,
-      *prefix_c, *prefix_rec, *prefix_est, *est, *pred, *dec_h, *dec_c, *h_next, *head_tmp, *lost_features, *lost_xproj;
+#define DPMT_POINTER(T, name) T* name;
+  DPMT_SESSION_BUFFERS(DPMT_POINTER)
+#undef DPMT_POINTER
 
-  // Places a session at the start of `memory` (aligned, plan.total_bytes long).
-  static Session* create_in(const Model& model, const SessionPlan& plan, void* memory);
+  // ------------------------------------------------------------ state machine (session.cpp)
+  // Creates a session in `memory` (aligned, plan.total_bytes long; null: allocated and owned),
+  // starts its pool and warms it up (one lost-slice pass touches every weight and buffer, then
+  // the session starts empty). Throws Error.
+  static Session* create(const Model& model, const SessionPlan& plan, void* memory, void* owned);
+  // Stops the pool; the memory is the caller's to free (owned_memory when create allocated it).
+  void destroy();
   void reset();
   void note_newest(const float centre[2], bool lost) {
     newest_centre[0] = centre[0];
@@ -68,11 +118,14 @@ struct Session {
     newest_lost = lost;
     newest_known = true;
   }
-
   // Push path (no allocation). `canvas` is the preprocessed slice; a null pointer means a lost
-  // slice.
-  // With `encoded`, slot (pushed % W) already holds the slice's features and projection.
+  // slice. With `encoded`, slot (pushed % W) already holds the slice's features and projection.
   dpmt_status push_canvas(const float* canvas, int horizon, dpmt_result* result, bool encoded = false);
+  // Preprocesses and pushes one acquired slice; message: where an error is described.
+  dpmt_status push_slice(const dpmt_slice& slice, dpmt_result* result, char* message, size_t message_size);
+  // The whole window from preprocessed canvases: estimates (n x 4) and predictions (horizon x 4).
+  dpmt_status run_window(const float* slices, int n, int horizon, float* estimates, float* predictions,
+                         char* message, size_t message_size);
   // Brings the prefix (the window's W-1 older slices, encoded from zero state) up to date and
   // computes its recurrent product W_hh h (prefix_rec): all of the next push's encoder step
   // that does not depend on the new slice. Off the critical path when the host calls it
@@ -85,7 +138,8 @@ struct Session {
   int prefix_length() const { return window_count() < plan.window ? window_count() : plan.window - 1; }
   int slot_of(int64_t t) const { return int(t % plan.window); }
 
-  // Stages of a push, public for the per-stage benchmarks.
+  // ------------------------------------------------------------ spatial encoder (spatial_encoder.cpp)
+  // Public for the per-stage benchmarks.
   void encode_slice(const float* canvas, int slot);
   // Runs conv blocks [0, count) on `input`; with count == all blocks the result lands compact in
   // `out`, else the return value is block `count`'s input in its layout (compact, in an act buffer).
@@ -94,15 +148,20 @@ struct Session {
   void encode_window(const float* canvases, int n);
   void encode_batch(const float* canvases, int slot0, int n);  // slots slot0 .. slot0 + n - 1
   void* block_input(int bi) const;  // block bi's dedicated padded input buffer, or null
-  // conv + bias + PReLU of block `bi`: input in plan.block[bi].in layout, output in .out layout
-  // With `pooled`, the block's 2x2 pool is fused into the convolution and `out` receives the
-  // pooled output in that layout (only where fuses_pool(bi); bf16 channel pairs when
-  // pooled->pairs, though `out` is typed float*).
-  void conv_block(int bi, const void* in, float* out, const kernels::Strided* pooled = nullptr);
-  bool fuses_pool(int bi) const;
+  const kernels::ConvKernel& block_kernel(int bi) const { return model->blocks[size_t(bi)].kernel_for(plan.bf16); }
+  // conv + bias + PReLU of block `bi` through its kernel: input in plan.block[bi].in layout,
+  // output in .out layout. With `pooled`, the block's 2x2 pool is fused into the convolution and
+  // `out` receives the pooled output in that layout (only where fuses_pool(bi); bf16 channel
+  // pairs when pooled->pairs, though `out` is typed float*). `slices` > 1: stacked inputs
+  // (kernels that stack slices), x_slice floats apart.
+  void conv_block(int bi, const void* in, float* out, const kernels::Strided* pooled = nullptr, int slices = 1,
+                  size_t x_slice = 0);
+  bool fuses_pool(int bi) const { return model->blocks[size_t(bi)].pool && block_kernel(bi).fuses_pool; }
   // Copy or pool channels of an h x w activation between layouts, split across the pool.
   void relayout(int channels, int h, int w, bool pool, const float* x, const kernels::Strided& xs, void* y,
                 const kernels::Strided& ys) const;
+
+  // ------------------------------------------------------------ recurrent part (recurrent.cpp)
   // rec: W_hh h already computed (prefix_rec), see lstm_step.
   void encoder_step(int slot, float* h, float* c, const float* rec = nullptr);
   // One encoder LSTM step split over the pool by hidden units: each thread computes the four
@@ -115,12 +174,21 @@ struct Session {
   // The heads' output layers (and activations) from h and, for split heads, the hidden layers
   // already in head_tmp.
   void head_outputs(const HeadsW& w, const float* h, float* out) const;
-  // Runs f(begin, end, thread) over [0, n): split across the pool, or on this thread. With the
-  // pool, f is called for several sub-ranges per thread, and which thread runs which depends on
-  // timing (SpinPool::run), so an item's result must not depend on either.
+  void decode(int horizon);
+  // The product W x + bias in this session's precision (see Product; converts x when bf16).
+  Product product(const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x,
+                  const float* bias) const;
+  // All `rows` rows of a product, split across the pool's threads when it is worth it.
+  void multiply(const Product& p, float* y, int rows) const;
+
+  // ------------------------------------------------------------ splitting work over the pool
+  // Runs f(begin, end, thread) over [0, n): split across the pool, or on this thread (one item
+  // always runs here). With the pool, f is called for several sub-ranges per thread, and which
+  // thread runs which depends on timing (SpinPool::run), so an item's result must not depend on
+  // either.
   template <typename F>
   void parallel(int n, const F& f) const {
-    if (pool)
+    if (pool && n > 1)
       pool->parallel_for(n, f);
     else if (n > 0)
       f(0, n, 0);
@@ -134,23 +202,9 @@ struct Session {
     else if (n > 0)
       f(0, n, 0);
   }
-  // Channel-major conv of block b from the im2col already in `col` (shape S, possibly a
-  // stacked window), bf16 or fp32 per the plan.
-  void conv_cm_from_col(const kernels::ConvShape& S, const ConvBlockW& b, float* dst);
   // Below this many multiply-adds handing a matrix-vector product to the pool costs more than
   // it saves.
   static constexpr int64_t kParallelMacs = 65536;
-  // y = W x + bias over `rows`, split across the pool's threads when it is worth it.
-  void mv(const float* W, int cols, const float* x, const float* bias, float* y, int rows) const;
-  // True (and x converted into xb) when this session runs bf16 and Wb is packed.
-  bool use_bf16(const std::vector<uint32_t>& Wb, const float* x, int cols) const;
-  // Rows [r0, r1) of W x + bias: bf16 from xb when b16, else fp32 from x.
-  void mv_rows(bool b16, const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x,
-               const float* bias, float* y, int r0, int r1, bool reverse = false) const;
-  // The same in bf16 when this session runs bf16 and Wb is packed, else fp32 with W.
-  void mvb(const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x, const float* bias,
-           float* y, int rows) const;
-  void decode(int horizon);
 };
 
 // Resamples one acquired slice onto the model's canvas and whitens it (docs/DESIGN.md section 4).

@@ -1,5 +1,6 @@
-// Model loading: FlatBuffers verifier first, then semantic checks that bound every size,
-// then batch-norm folding and weight packing. Nothing here runs on the push path.
+// Reading a model file: FlatBuffers verifier first, then semantic checks that bound every size,
+// then the tensors (batch norm folded into the convolutions). prepare_model (engine/prepare.cpp)
+// then chooses the kernels and packs the weights. Nothing here runs on the push path.
 #include "engine/model.h"
 
 #include <algorithm>
@@ -354,119 +355,7 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
                       h->pos_w.size() + h->pos_b.size());
   model->parameters = params;
 
-  const char* force = std::getenv("DPMT_KERNELS");
-  if (force && force[0] == '\0') force = nullptr;
-  if (force && std::strcmp(force, "reference") != 0 && std::strcmp(force, "pixel-tiles") != 0 &&
-      std::strcmp(force, "no-direct") != 0 && std::strcmp(force, "direct-first") != 0 &&
-      std::strcmp(force, "no-winograd") != 0)
-    throw Error(DPMT_ERR_INVALID_ARGUMENT, std::string("DPMT_KERNELS=") + force +
-                                               " is not one of reference, pixel-tiles, no-direct, direct-first, "
-                                               "no-winograd "
-                                               "(unset it for the default choice)");
-  model->avx512 = kernels::cpu_has_avx512() && !(force && std::strcmp(force, "reference") == 0);
-  // A 2x2 pool (floor) never reads an odd last output row or column, so the convolution does not
-  // compute them: the paper's block 6 computes 2 x 2 of its 3 x 3 outputs, block 5 6 x 6 of 7 x 7.
-  // (A phase-split block computes its full shape.)
-  for (ConvBlockW& b : model->blocks) {
-    b.run_shape = b.shape;
-    if (b.pool && b.shape.out_h >= 2 && b.shape.out_w >= 2) {
-      b.run_shape.out_h = b.shape.out_h / 2 * 2;
-      b.run_shape.out_w = b.shape.out_w / 2 * 2;
-    }
-  }
-  model->bf16 = model->avx512 && kernels::cpu_has_avx512_bf16();
-  if (model->avx512) {
-    // DPMT_KERNELS=pixel-tiles: im2col pixel tiles everywhere; no-direct: the pixel-tile and
-    // channel-major kernels without the direct one; direct-first: direct wherever it applies.
-    // All for A/B measurements; the default picks per block.
-    const bool only_tiles = force && std::strcmp(force, "pixel-tiles") == 0;
-    const bool allow_direct = !only_tiles && !(force && std::strcmp(force, "no-direct") == 0);
-    const bool direct_first = force && std::strcmp(force, "direct-first") == 0;
-    const bool allow_winograd = allow_direct && !(force && std::strcmp(force, "no-winograd") == 0);
-    // The direct kernel computes 32-pixel tiles of wide rows; where most of a tile would be
-    // junk (a 3x3 output: 9 of 32 pixels), the channel-major kernel wastes less. Measured with
-    // bench/dpmt_bench BM_ConvBlock: direct 194 vs channel-major 251 us on block 5 (49 of 64
-    // pixels useful), 361 vs 149 us on block 6 (9 of 32).
-    auto prefer_direct = [&](const kernels::ConvShape& S) {
-      if (!allow_direct || !kernels::conv2d_direct_applicable(S)) return false;
-      const int wide = S.out_h * kernels::conv2d_direct_geom(S).Wp;
-      return direct_first || !kernels::conv2d_cm_applicable(S) || 2 * S.P() >= (wide + 31) / 32 * 32;
-    };
-    for (ConvBlockW& b : model->blocks) {
-      // One layout decision per block; the bf16 weights use the matching layout in pairs.
-      // A strided block runs as a stride-1 direct conv over the phase split of its input when
-      // the split kernel wastes little (ceil(k/s)^2 s^2 taps against k^2: 64 vs 49 for the
-      // paper's 7x7/2 block 1) and the direct kernel suits the split's shape; otherwise it keeps
-      // its own shape and weights.
-      if (allow_direct && b.shape.stride > 1) {
-        const kernels::ConvShape P = kernels::conv2d_phase_shape(b.shape);
-        const int kp = P.kernel, st = b.shape.stride, k = b.shape.kernel;
-        if (2 * (kp * st) * (kp * st) <= 3 * k * k && P.in_w <= 1024 && prefer_direct(P)) {
-          b.phase = true;
-          b.run_shape = P;
-        }
-      }
-      const auto& S = b.run_shape;
-      std::vector<float> phase_w;
-      if (b.phase) {
-        phase_w.resize(size_t(S.out_channels) * S.K());
-        kernels::conv2d_phase_weights(b.shape, b.weight.data(), phase_w.data());
-      }
-      const std::vector<float>& W = b.phase ? phase_w : b.weight;
-      b.direct = prefer_direct(S);  // always true for a phase split
-      b.channel_major = !b.direct && !only_tiles && kernels::conv2d_cm_applicable(S);
-      // Winograd on the direct layouts where it applies: tile blocks for layers of at least 32
-      // tiles, the channel-vector variant for fewer.
-      const bool wino_ok = b.direct && !b.phase && allow_winograd;
-      b.winograd = wino_ok && kernels::conv2d_wino_preferred(S);
-      b.winograd_cv = wino_ok && !b.winograd && kernels::conv2d_wino_cv_applicable(S);
-      // fp32 weights in the layout of the kernel that runs
-      if (b.winograd) {
-        b.packed.resize(kernels::conv2d_wino_packed_weight_floats(S));
-        kernels::conv2d_wino_pack_weights(S, W.data(), b.packed.data());
-      } else if (b.winograd_cv) {
-        b.packed.resize(kernels::conv2d_wino_cv_packed_weight_floats(S));
-        kernels::conv2d_wino_cv_pack_weights(S, W.data(), b.packed.data());
-      } else {
-        b.packed.resize(b.channel_major ? kernels::conv2d_cm_packed_weight_floats(S)
-                                        : kernels::conv2d_packed_weight_floats(S));
-        (b.channel_major ? kernels::conv2d_cm_pack_weights : kernels::conv2d_pack_weights)(S, W.data(),
-                                                                                          b.packed.data());
-      }
-      if (!model->bf16) continue;
-      if (b.winograd) {
-        b.packed_bf16.resize(kernels::conv2d_wino_bf16_packed_weight_words(S));
-        kernels::conv2d_wino_bf16_pack_weights(S, W.data(), b.packed_bf16.data());
-        continue;
-      }
-      if (b.winograd_cv) {
-        b.packed_bf16.resize(kernels::conv2d_wino_cv_bf16_packed_weight_words(S));
-        kernels::conv2d_wino_cv_bf16_pack_weights(S, W.data(), b.packed_bf16.data());
-        continue;
-      }
-      if (b.direct) {
-        b.packed_bf16.resize(kernels::conv2d_direct_bf16_packed_weight_words(S));
-        kernels::conv2d_direct_bf16_pack_weights(S, W.data(), b.packed_bf16.data());
-        continue;
-      }
-      b.packed_bf16.resize(b.channel_major ? kernels::conv2d_cm_bf16_packed_weight_words(S)
-                                           : kernels::conv2d_bf16_packed_weight_words(S));
-      (b.channel_major ? kernels::conv2d_cm_bf16_pack_weights : kernels::conv2d_bf16_pack_weights)(
-          S, b.weight.data(), b.packed_bf16.data());
-    }
-  }
-  if (model->bf16) {
-    auto pack = [](const std::vector<float>& W, int rows, int cols, std::vector<uint32_t>& out) {
-      out.resize(size_t(rows) * kernels::matvec_bf16_row_words(cols));
-      kernels::matvec_bf16_pack(W.data(), rows, cols, out.data());
-    };
-    for (LstmW* l : {&model->encoder, &model->decoder}) {
-      if (l->input >= 64) pack(l->w_ih, 4 * l->hidden, l->input, l->w_ih_bf16);
-      pack(l->w_hh, 4 * l->hidden, l->hidden, l->w_hh_bf16);
-    }
-    for (HeadsW* h : {&model->enc_heads, &model->dec_heads})
-      if (h->split) pack(h->hidden_w, 2 * H, H, h->hidden_w_bf16);
-  }
+  prepare_model(*model);
   return model;
 }
 
@@ -484,43 +373,6 @@ int64_t Model::encoder_step_macs() const {
 int64_t Model::decoder_step_macs() const {
   const int64_t H = hidden();
   return 4 * H * (decoder.input + H) + dec_heads.macs(int(H));
-}
-
-size_t Model::max_activation_floats() const {
-  size_t m = size_t(input_size) * input_size;
-  for (const ConvBlockW& b : blocks)
-    m = std::max(m, size_t(b.shape.out_channels) * b.shape.out_h * b.shape.out_w);
-  return m;
-}
-
-size_t Model::conv_scratch_floats(bool bf16) const {
-  size_t m = 0;
-  for (const ConvBlockW& b : blocks) {
-    const auto& S = b.run_shape;
-    if (b.winograd)
-      m = std::max(m, bf16 ? kernels::conv2d_wino_bf16_scratch_floats(S) : kernels::conv2d_wino_scratch_floats(S));
-    else if (b.winograd_cv)
-      m = std::max(m, kernels::conv2d_wino_cv_scratch_floats(S));
-    else if (!b.channel_major && !b.direct)  // the bf16 tile holds the fp32 one too
-      m = std::max(m, bf16 ? kernels::conv2d_bf16_scratch_floats(S) : kernels::conv2d_f32_avx512_scratch_floats(S));
-  }
-  return m;
-}
-
-size_t Model::conv_bf16_col_words() const {
-  size_t m = 0;
-  for (const ConvBlockW& b : blocks)
-    if (b.channel_major) m = std::max(m, kernels::conv2d_cm_bf16_col_words(b.shape));
-  return m;
-}
-
-size_t Model::conv_col_floats() const {
-  size_t m = 0;
-  for (const ConvBlockW& b : blocks) {
-    if (b.channel_major) m = std::max(m, kernels::conv2d_cm_col_floats(b.shape));
-    if (b.winograd_cv) m = std::max(m, kernels::conv2d_wino_cv_v_floats(b.run_shape));  // its shared V
-  }
-  return m;
 }
 
 }  // namespace dpmt::engine

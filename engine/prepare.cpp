@@ -1,0 +1,137 @@
+// Preparing a read model for this CPU: the operation set, one convolution kernel per block from
+// the tables (kernels/conv_table.h), the phase split of strided blocks, and the weights packed in
+// the layouts of the chosen kernels. Runs once at load; nothing here runs on the push path.
+#include <cstdlib>
+#include <cstring>
+#include <string>
+
+#include "engine/model.h"
+
+namespace dpmt::engine {
+
+namespace {
+
+// DPMT_KERNELS, for A/B measurements: which table entries may run. Unset or empty: all.
+struct KernelPolicy {
+  bool reference = false;      // "reference": the plain scalar kernels only
+  bool only_tiles = false;     // "pixel-tiles": im2col pixel tiles everywhere
+  bool allow_padded = true;    // "no-direct": no kernel on the direct (padded) layouts
+  bool allow_winograd = true;  // "no-winograd"
+  bool direct_first = false;   // "direct-first": the direct layouts wherever they apply
+
+  bool allows(const kernels::ConvKernel& k) const {
+    if (only_tiles) return std::strcmp(k.name, "pixel-tiles") == 0;
+    if (!allow_padded && k.input == kernels::ConvInput::padded) return false;
+    if (!allow_winograd && std::strncmp(k.name, "winograd", 8) == 0) return false;
+    return true;
+  }
+};
+
+KernelPolicy kernel_policy() {
+  const char* v = std::getenv("DPMT_KERNELS");
+  KernelPolicy p;
+  if (!v || !*v) return p;
+  const std::string s = v;
+  if (s == "reference")
+    p.reference = true;
+  else if (s == "pixel-tiles")
+    p.only_tiles = true;
+  else if (s == "no-direct")
+    p.allow_padded = false;
+  else if (s == "no-winograd")
+    p.allow_winograd = false;
+  else if (s == "direct-first")
+    p.direct_first = true;
+  else
+    throw Error(DPMT_ERR_INVALID_ARGUMENT, "DPMT_KERNELS=" + s +
+                                               " is not one of reference, pixel-tiles, no-direct, direct-first, "
+                                               "no-winograd (unset it for the default choice)");
+  return p;
+}
+
+// The first entry of the fp32 table that the policy allows and that suits S (and, for a phase
+// split, takes one); null when none does.
+const kernels::ConvKernel* choose(const KernelPolicy& policy, const kernels::ConvShape& S, bool phase_split) {
+  for (int i = 0; i < kernels::kConvKernelsF32Count; ++i) {
+    const kernels::ConvKernel* k = kernels::kConvKernelsF32[i];
+    if (policy.allows(*k) && (!phase_split || k->takes_phase_split) && k->suits(S, policy.direct_first)) return k;
+  }
+  return nullptr;
+}
+
+template <typename T>
+void pack(const kernels::ConvKernel& k, const kernels::ConvShape& S, const std::vector<float>& W,
+          std::vector<T>& out) {
+  out.resize(k.packed_words(S));
+  k.pack(S, W.data(), out.data());
+}
+
+}  // namespace
+
+void prepare_model(Model& model) {
+  const KernelPolicy policy = kernel_policy();
+  const bool avx512 = kernels::cpu_has_avx512() && !policy.reference;
+  model.ops = avx512 ? &kernels::kOpsAvx512 : &kernels::kOpsReference;
+  model.bf16 = avx512 && kernels::cpu_has_avx512_bf16();
+  for (ConvBlockW& b : model.blocks) {
+    // A 2x2 pool (floor) never reads an odd last output row or column, so the convolution does
+    // not compute them: the paper's block 6 computes 2 x 2 of its 3 x 3 outputs, block 5 6 x 6
+    // of 7 x 7. (A phase-split block computes its full shape.)
+    b.run_shape = b.shape;
+    if (b.pool && b.shape.out_h >= 2 && b.shape.out_w >= 2) {
+      b.run_shape.out_h = b.shape.out_h / 2 * 2;
+      b.run_shape.out_w = b.shape.out_w / 2 * 2;
+    }
+    b.phase = false;
+    if (!avx512) {
+      b.kernel = &kernels::kConvReference;
+      b.kernel_bf16 = nullptr;
+      b.kernel_name = b.kernel->name;
+      pack(*b.kernel, b.run_shape, b.weight, b.packed);
+      continue;
+    }
+    // A strided block runs as a stride-1 kernel over the phase split of its input (space to
+    // depth) when the split wastes little (ceil(k/s)^2 s^2 taps against k^2: 64 against 49 for
+    // the paper's 7x7/2 block 1) and a kernel that takes a split suits the split's shape;
+    // otherwise it keeps its own shape and weights.
+    std::vector<float> phase_w;
+    const kernels::ConvKernel* k = nullptr;
+    if (b.shape.stride > 1) {
+      const kernels::ConvShape P = kernels::conv2d_phase_shape(b.shape);
+      const int kp = P.kernel, st = b.shape.stride, kk = b.shape.kernel;
+      if (2 * (kp * st) * (kp * st) <= 3 * kk * kk && P.in_w <= 1024) k = choose(policy, P, true);
+      if (k) {
+        b.phase = true;
+        b.run_shape = P;
+        phase_w.resize(size_t(P.out_channels) * P.K());
+        kernels::conv2d_phase_weights(b.shape, b.weight.data(), phase_w.data());
+      }
+    }
+    if (!k) k = choose(policy, b.run_shape, false);
+    if (!k) throw Error(DPMT_ERR_INTERNAL, "no convolution kernel suits a block");  // the tables end with one that suits all
+    b.kernel = k;
+    b.kernel_name = b.phase ? std::string(k->name) + "-phase" : std::string(k->name);
+    const std::vector<float>& W = b.phase ? phase_w : b.weight;
+    pack(*k, b.run_shape, W, b.packed);
+    b.kernel_bf16 = model.bf16 ? kernels::conv_bf16_variant(*k) : nullptr;
+    if (b.kernel_bf16) pack(*b.kernel_bf16, b.run_shape, W, b.packed_bf16);
+  }
+  // A bf16 session needs every block's bf16 variant.
+  for (const ConvBlockW& b : model.blocks)
+    if (!b.kernel_bf16) model.bf16 = false;
+  if (model.bf16) {
+    auto pack_mv = [](const std::vector<float>& W, int rows, int cols, std::vector<uint32_t>& out) {
+      out.resize(size_t(rows) * kernels::matvec_bf16_row_words(cols));
+      kernels::matvec_bf16_pack(W.data(), rows, cols, out.data());
+    };
+    const int H = model.hidden();
+    for (LstmW* l : {&model.encoder, &model.decoder}) {
+      if (l->input >= 64) pack_mv(l->w_ih, 4 * l->hidden, l->input, l->w_ih_bf16);
+      pack_mv(l->w_hh, 4 * l->hidden, l->hidden, l->w_hh_bf16);
+    }
+    for (HeadsW* h : {&model.enc_heads, &model.dec_heads})
+      if (h->split) pack_mv(h->hidden_w, 2 * H, H, h->hidden_w_bf16);
+  }
+}
+
+}  // namespace dpmt::engine

@@ -1,0 +1,221 @@
+// The kernel tables (conv_table.h): each entry adapts one kernel's functions (kernels.h) to the
+// common call; the tables rank them.
+#include "kernels/conv_table.h"
+
+#include <cstring>
+
+namespace dpmt::kernels {
+
+namespace {
+
+size_t none(const ConvShape&) { return 0; }
+size_t no_shared(const ConvShape&, int) { return 0; }
+int one_item(const ConvShape&, int, bool) { return 1; }
+bool always(const ConvShape&, bool) { return true; }
+int one_prepare_item(const ConvShape&) { return 1; }
+
+const float* fx(const ConvCall& c) { return static_cast<const float*>(c.x); }
+const uint32_t* wx(const ConvCall& c) { return static_cast<const uint32_t*>(c.x); }
+const float* fp(const ConvCall& c) { return static_cast<const float*>(c.packed); }
+const uint32_t* wp(const ConvCall& c) { return static_cast<const uint32_t*>(c.packed); }
+float* fy(const ConvCall& c) { return static_cast<float*>(c.y); }
+float* tile(const ConvCall& c, int thread) { return c.scratch + size_t(thread) * c.scratch_stride; }
+size_t align16(size_t n) { return (n + 15) / 16 * 16; }
+
+// The slices of a call stacked along the output rows (channel-major: pixel-major im2col rows).
+ConvShape stacked(const ConvShape& s, int slices) {
+  ConvShape t = s;
+  t.out_h *= slices;
+  return t;
+}
+
+// ---------------------------------------------------------------- reference (any shape)
+size_t ref_packed(const ConvShape& s) { return size_t(s.out_channels) * size_t(s.K()); }
+void ref_pack(const ConvShape& s, const float* w, void* packed) {
+  std::memcpy(packed, w, ref_packed(s) * sizeof(float));
+}
+void ref_run(const ConvCall& c, int, int, int) { conv2d_f32_ref(c.s, fx(c), fp(c), c.bias, c.slope, fy(c)); }
+
+// ---------------------------------------------------------------- im2col pixel tiles
+size_t tiles_packed(const ConvShape& s) { return conv2d_packed_weight_floats(s); }
+void tiles_pack(const ConvShape& s, const float* w, void* p) { conv2d_pack_weights(s, w, static_cast<float*>(p)); }
+int tiles_items(const ConvShape& s, int, bool) { return conv2d_f32_avx512_work_items(s); }
+void tiles_run(const ConvCall& c, int b, int e, int t) {
+  conv2d_f32_avx512(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), tile(c, t), b, e);
+}
+size_t tiles_bf16_packed(const ConvShape& s) { return conv2d_bf16_packed_weight_words(s); }
+void tiles_bf16_pack(const ConvShape& s, const float* w, void* p) {
+  conv2d_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
+}
+void tiles_bf16_run(const ConvCall& c, int b, int e, int t) {
+  conv2d_bf16_avx512(c.s, fx(c), wp(c), c.bias, c.slope, fy(c), tile(c, t), b, e);
+}
+
+// ---------------------------------------------------------------- channel-major (few pixels)
+bool cm_suits(const ConvShape& s, bool) { return conv2d_cm_applicable(s); }
+size_t cm_packed(const ConvShape& s) { return conv2d_cm_packed_weight_floats(s); }
+void cm_pack(const ConvShape& s, const float* w, void* p) { conv2d_cm_pack_weights(s, w, static_cast<float*>(p)); }
+size_t cm_shared(const ConvShape& s, int slices) { return conv2d_cm_col_floats(stacked(s, slices)); }
+// One pixel-major im2col per slice, one after the other: the stacked slices' im2col.
+void cm_prepare(const ConvCall& c, int, int) {
+  const size_t PK = size_t(c.s.P()) * size_t(c.s.K());
+  for (int t = 0; t < c.slices; ++t) conv2d_cm_im2col(c.s, fx(c) + size_t(t) * c.x_slice, c.shared + size_t(t) * PK);
+}
+int cm_items(const ConvShape& s, int slices, bool) { return conv2d_cm_f32_avx512_work_items(stacked(s, slices)); }
+void cm_run(const ConvCall& c, int b, int e, int) {
+  conv2d_cm_f32_avx512(stacked(c.s, c.slices), c.shared, fp(c), c.bias, c.slope, fy(c), b, e);
+}
+// bf16: the fp32 im2col, then its bf16 pairs after it in the shared buffer.
+size_t cm_bf16_packed(const ConvShape& s) { return conv2d_cm_bf16_packed_weight_words(s); }
+void cm_bf16_pack(const ConvShape& s, const float* w, void* p) {
+  conv2d_cm_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
+}
+size_t cm_bf16_shared(const ConvShape& s, int slices) {
+  return align16(cm_shared(s, slices)) + conv2d_cm_bf16_col_words(stacked(s, slices));
+}
+uint32_t* cm_bf16_col(const ConvCall& c) {
+  return reinterpret_cast<uint32_t*>(c.shared + align16(cm_shared(c.s, c.slices)));
+}
+void cm_bf16_prepare(const ConvCall& c, int b, int e) {
+  cm_prepare(c, b, e);
+  conv2d_cm_bf16_convert_col(stacked(c.s, c.slices), c.shared, cm_bf16_col(c));
+}
+void cm_bf16_run(const ConvCall& c, int b, int e, int) {
+  conv2d_cm_bf16_avx512(stacked(c.s, c.slices), cm_bf16_col(c), wp(c), c.bias, c.slope, fy(c), b, e);
+}
+
+// ---------------------------------------------------------------- direct (stride 1, padded input)
+// The direct kernel computes 32-pixel tiles of wide rows; where most of a tile would be junk (a
+// 3 x 3 output: 9 of 32 pixels) the channel-major kernel wastes less (bench/README.md, "Where the
+// direct kernel loses"): direct where at least half of its tiles' pixels are useful.
+bool direct_suits(const ConvShape& s, bool direct_first) {
+  if (!conv2d_direct_applicable(s)) return false;
+  const int wide = s.out_h * conv2d_direct_geom(s).Wp;
+  return direct_first || !conv2d_cm_applicable(s) || 2 * s.P() >= (wide + 31) / 32 * 32;
+}
+int direct_items(const ConvShape& s, int, bool) { return conv2d_direct_work_items(s); }
+void direct_run(const ConvCall& c, int b, int e, int) {
+  conv2d_direct_f32_avx512(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), b, e);
+}
+size_t direct_bf16_packed(const ConvShape& s) { return conv2d_direct_bf16_packed_weight_words(s); }
+void direct_bf16_pack(const ConvShape& s, const float* w, void* p) {
+  conv2d_direct_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
+}
+void direct_bf16_run(const ConvCall& c, int b, int e, int) {
+  conv2d_direct_bf16_avx512(c.s, wx(c), wp(c), c.bias, c.slope, fy(c), b, e);
+}
+
+// ---------------------------------------------------------------- Winograd F(2x2, 3x3), tile blocks
+bool wino_suits(const ConvShape& s, bool direct_first) { return direct_suits(s, direct_first) && conv2d_wino_preferred(s); }
+size_t wino_packed(const ConvShape& s) { return conv2d_wino_packed_weight_floats(s); }
+void wino_pack(const ConvShape& s, const float* w, void* p) { conv2d_wino_pack_weights(s, w, static_cast<float*>(p)); }
+int wino_items(const ConvShape& s, int, bool pooled) { return conv2d_wino_work_items(s, pooled); }
+void wino_run(const ConvCall& c, int b, int e, int t) {
+  conv2d_wino_f32_avx512(c.s, fx(c), c.in.row, c.in.plane, fp(c), c.bias, c.slope, fy(c), c.pool, tile(c, t), b, e);
+}
+size_t wino_bf16_packed(const ConvShape& s) { return conv2d_wino_bf16_packed_weight_words(s); }
+void wino_bf16_pack(const ConvShape& s, const float* w, void* p) {
+  conv2d_wino_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
+}
+void wino_bf16_run(const ConvCall& c, int b, int e, int t) {
+  conv2d_wino_bf16_avx512(c.s, wx(c), wp(c), c.bias, c.slope, c.y, c.pool, tile(c, t), b, e);
+}
+
+// ---------------------------------------------------------------- Winograd, channel-vector (few tiles)
+bool wino_cv_suits(const ConvShape& s, bool direct_first) {
+  return direct_suits(s, direct_first) && conv2d_wino_cv_applicable(s);
+}
+size_t wino_cv_packed(const ConvShape& s) { return conv2d_wino_cv_packed_weight_floats(s); }
+void wino_cv_pack(const ConvShape& s, const float* w, void* p) {
+  conv2d_wino_cv_pack_weights(s, w, static_cast<float*>(p));
+}
+size_t wino_cv_shared(const ConvShape& s, int) { return conv2d_wino_cv_v_floats(s); }
+int wino_cv_prepare_items(const ConvShape& s) { return s.in_channels; }
+void wino_cv_prepare(const ConvCall& c, int b, int e) {
+  conv2d_wino_cv_input_f32_avx512(c.s, fx(c), c.pool != nullptr, c.shared, b, e);
+}
+int wino_cv_items(const ConvShape& s, int, bool) { return conv2d_wino_cv_work_items(s); }
+void wino_cv_run(const ConvCall& c, int b, int e, int t) {
+  conv2d_wino_cv_f32_avx512(c.s, c.shared, fp(c), c.bias, c.slope, fy(c), c.pool, tile(c, t), b, e);
+}
+size_t wino_cv_bf16_packed(const ConvShape& s) { return conv2d_wino_cv_bf16_packed_weight_words(s); }
+void wino_cv_bf16_pack(const ConvShape& s, const float* w, void* p) {
+  conv2d_wino_cv_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
+}
+int wino_cv_bf16_prepare_items(const ConvShape& s) { return (s.in_channels + 1) / 2; }  // channel pairs
+void wino_cv_bf16_prepare(const ConvCall& c, int b, int e) {
+  conv2d_wino_cv_input_bf16_avx512(c.s, wx(c), c.pool != nullptr, reinterpret_cast<uint32_t*>(c.shared), b, e);
+}
+void wino_cv_bf16_run(const ConvCall& c, int b, int e, int t) {
+  conv2d_wino_cv_bf16_avx512(c.s, reinterpret_cast<const uint32_t*>(c.shared), wp(c), c.bias, c.slope, c.y, c.pool,
+                             tile(c, t), b, e);
+}
+
+// name, bf16, input, fuses_pool, stacks_slices, any_input_stride, takes_phase_split,
+// suits, packed_words, pack, scratch_floats, shared_floats, prepare_items, prepare, work_items, run
+constexpr ConvInput C = ConvInput::compact, P = ConvInput::padded;
+const ConvKernel kTilesF32 = {"pixel-tiles", false, C, false, false, false, false, always, tiles_packed, tiles_pack,
+                              conv2d_f32_avx512_scratch_floats, no_shared, nullptr, nullptr, tiles_items, tiles_run};
+const ConvKernel kTilesBf16 = {"pixel-tiles", true, C, false, false, false, false, always, tiles_bf16_packed,
+                               tiles_bf16_pack, conv2d_bf16_scratch_floats, no_shared, nullptr, nullptr, tiles_items,
+                               tiles_bf16_run};
+const ConvKernel kCmF32 = {"channel-major", false, C, false, true, false, false, cm_suits, cm_packed, cm_pack, none,
+                           cm_shared, one_prepare_item, cm_prepare, cm_items, cm_run};
+const ConvKernel kCmBf16 = {"channel-major", true, C, false, true, false, false, cm_suits, cm_bf16_packed,
+                            cm_bf16_pack, none, cm_bf16_shared, one_prepare_item, cm_bf16_prepare, cm_items,
+                            cm_bf16_run};
+const ConvKernel kDirectF32 = {"direct", false, P, false, false, false, true, direct_suits, tiles_packed, tiles_pack,
+                               none, no_shared, nullptr, nullptr, direct_items, direct_run};
+const ConvKernel kDirectBf16 = {"direct", true, P, false, false, false, true, direct_suits, direct_bf16_packed,
+                                direct_bf16_pack, none, no_shared, nullptr, nullptr, direct_items, direct_bf16_run};
+const ConvKernel kWinoF32 = {"winograd", false, P, true, false, true, false, wino_suits, wino_packed, wino_pack,
+                             conv2d_wino_scratch_floats, no_shared, nullptr, nullptr, wino_items, wino_run};
+const ConvKernel kWinoBf16 = {"winograd", true, P, true, false, false, false, wino_suits, wino_bf16_packed,
+                              wino_bf16_pack, conv2d_wino_bf16_scratch_floats, no_shared, nullptr, nullptr, wino_items,
+                              wino_bf16_run};
+const ConvKernel kWinoCvF32 = {"winograd-cv", false, P, true, false, false, false, wino_cv_suits, wino_cv_packed,
+                               wino_cv_pack, conv2d_wino_cv_scratch_floats, wino_cv_shared, wino_cv_prepare_items,
+                               wino_cv_prepare, wino_cv_items, wino_cv_run};
+const ConvKernel kWinoCvBf16 = {"winograd-cv", true, P, true, false, false, false, wino_cv_suits,
+                                wino_cv_bf16_packed, wino_cv_bf16_pack, conv2d_wino_cv_scratch_floats,
+                                wino_cv_shared, wino_cv_bf16_prepare_items, wino_cv_bf16_prepare, wino_cv_items,
+                                wino_cv_bf16_run};
+
+}  // namespace
+
+const ConvKernel kConvReference = {"reference", false, C, false, false, false, false, always, ref_packed, ref_pack,
+                                   none, no_shared, nullptr, nullptr, one_item, ref_run};
+
+// Best first: the first entry that suits a block's shape runs it.
+const ConvKernel* const kConvKernelsF32[] = {&kWinoF32, &kWinoCvF32, &kDirectF32, &kCmF32, &kTilesF32};
+const int kConvKernelsF32Count = int(sizeof kConvKernelsF32 / sizeof kConvKernelsF32[0]);
+const ConvKernel* const kConvKernelsBf16[] = {&kWinoBf16, &kWinoCvBf16, &kDirectBf16, &kCmBf16, &kTilesBf16};
+const int kConvKernelsBf16Count = int(sizeof kConvKernelsBf16 / sizeof kConvKernelsBf16[0]);
+
+const ConvKernel* conv_bf16_variant(const ConvKernel& fp32) {
+  for (int i = 0; i < kConvKernelsBf16Count; ++i)
+    if (std::strcmp(kConvKernelsBf16[i]->name, fp32.name) == 0) return kConvKernelsBf16[i];
+  return nullptr;
+}
+
+// ---------------------------------------------------------------- the other operations
+namespace {
+void matvec_ref(const float* W, int cols, const float* x, const float* bias, float* y, int r0, int r1, bool) {
+  matvec_f32_ref(W, cols, x, bias, y, r0, r1);  // the order of the rows does not change them
+}
+}  // namespace
+
+const Ops kOpsReference = {"reference",         matvec_ref,         lstm_pointwise_f32_ref,
+                           lstm_input_add_f32_ref, tanh_f32_ref,    relayout_f32_ref,
+                           slice_copy_check_f32_ref, mean_sd_f64_ref, whiten_f32_ref};
+const Ops kOpsAvx512 = {"avx512",
+                        matvec_f32_avx512,
+                        lstm_pointwise_f32_avx512,
+                        lstm_input_add_f32_avx512,
+                        tanh_f32_avx512,
+                        relayout_f32_avx512,
+                        slice_copy_check_f32_avx512,
+                        mean_sd_f64_avx512,
+                        whiten_f32_avx512};
+
+}  // namespace dpmt::kernels

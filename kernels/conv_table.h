@@ -1,0 +1,94 @@
+// The kernel tables: every convolution kernel as one entry (its name, when it applies, its
+// packed weights, scratch, input layout, work items and run), one table per precision, and the
+// function-pointer set for the other operations of each instruction set. The engine chooses
+// one entry per block and one operation set at load (engine/prepare.cpp) and calls only
+// through them; `dpmt info`, the benchmarks and the docs read the names from here.
+//
+// Adding a convolution kernel: write it (its own file, the contract of kernels.h), give it an
+// entry in conv_table.cpp and one line in the table of its precision, ranked by preference.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+#include "kernels/kernels.h"
+
+namespace dpmt::kernels {
+
+// How a kernel wants its input.
+enum class ConvInput {
+  compact,  // planes of in_h x in_w floats
+  padded,   // the direct layout (conv2d_direct_geom): zero-padded planes, kConvDirectSlack after the
+            // last; fp32, or in a bf16 session channel pairs (Strided::pairs). Output: wide rows.
+};
+
+// One call of a block's kernel.
+struct ConvCall {
+  ConvShape s{};          // the shape the kernel runs (one slice)
+  int slices = 1;         // stacked slices (kernels with stacks_slices), their inputs x_slice floats apart
+  size_t x_slice = 0;
+  const void* x = nullptr;  // input in the kernel's layout: float, or uint32_t pairs (padded, bf16)
+  Strided in{};           // the input's row and plane strides (kernels with any_input_stride read them)
+  const void* packed = nullptr;  // weights packed by the entry's pack
+  const float* bias = nullptr;
+  const float* slope = nullptr;
+  void* y = nullptr;      // conv output (compact planes, or wide rows for padded input; stacked
+                          // slices: plane t * P .. of planes slices * P long)
+  const Strided* pool = nullptr;  // fused 2x2 pool: the pooled output's layout (then y is that output)
+  float* scratch = nullptr;       // per-thread scratch: thread t at scratch + t * scratch_stride
+  size_t scratch_stride = 0;
+  float* shared = nullptr;        // shared by the threads: an im2col or a transformed input
+};
+
+struct ConvKernel {
+  const char* name;   // as `dpmt info` shows it; a kernel's bf16 variant has its fp32 name
+  bool bf16;          // weights as bf16 pairs; runs only in bf16 sessions
+  ConvInput input;
+  bool fuses_pool;        // may write the block's 2x2 pool itself (ConvCall::pool)
+  bool stacks_slices;     // one run covers several slices stacked along the pixels (run_window)
+  bool any_input_stride;  // reads a padded input at the row and plane strides of ConvCall::in
+  bool takes_phase_split; // may run a strided block's phase split (the split's stride-1 shape)
+  // Applies to shape s and suits it (the choice of the first suitable entry of the table).
+  // `direct_first`: the direct layouts wherever they apply (DPMT_KERNELS=direct-first).
+  bool (*suits)(const ConvShape& s, bool direct_first);
+  size_t (*packed_words)(const ConvShape& s);  // 4-byte words: floats or bf16 pairs
+  void (*pack)(const ConvShape& s, const float* weight, void* packed);  // weight: [out][in][k][k]
+  size_t (*scratch_floats)(const ConvShape& s);             // per thread
+  size_t (*shared_floats)(const ConvShape& s, int slices);  // shared
+  // The shared step before the work items (an im2col, an input transform), in items split over
+  // the threads; null when there is none. One item runs on the calling thread.
+  int (*prepare_items)(const ConvShape& s);
+  void (*prepare)(const ConvCall& c, int begin, int end);
+  int (*work_items)(const ConvShape& s, int slices, bool pooled);
+  void (*run)(const ConvCall& c, int begin, int end, int thread);
+};
+
+// The tables, best first; each ends with an entry that suits every shape (fp32) or with the
+// bf16 variant of every fp32 optimised entry.
+extern const ConvKernel* const kConvKernelsF32[];
+extern const int kConvKernelsF32Count;
+extern const ConvKernel* const kConvKernelsBf16[];
+extern const int kConvKernelsBf16Count;
+extern const ConvKernel kConvReference;  // the plain reference (conv2d_f32_ref), any shape
+// The bf16 entry of the same name as `fp32`, or null.
+const ConvKernel* conv_bf16_variant(const ConvKernel& fp32);
+
+// The other operations, chosen once per model (the contracts of kernels.h).
+struct Ops {
+  const char* name;  // "avx512" or "reference"
+  void (*matvec)(const float* W, int cols, const float* x, const float* bias, float* y, int row_begin, int row_end,
+                 bool reverse);
+  void (*lstm_pointwise)(int n, int stride, const float* gates, Gate gate, float* c, float* h);
+  void (*lstm_input_add)(int rows, int in, const float* w_t, const float* bias, const float* x, float* gates, int r0,
+                         int r1);
+  void (*tanh)(float* x, int n);
+  void (*relayout)(int channels, int h, int w, bool pool, const float* x, const Strided& xs, void* y,
+                   const Strided& ys, int c_begin, int c_end);
+  long (*slice_copy_check)(const float* src, int rows, int cols, long row_stride, float* dst, bool* all_zero);
+  void (*mean_sd)(const float* x, size_t n, double* mean, double* sd);
+  void (*whiten)(float* x, size_t n, float mean, float inv);
+};
+extern const Ops kOpsReference;
+extern const Ops kOpsAvx512;
+
+}  // namespace dpmt::kernels
