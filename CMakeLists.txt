@@ -65,16 +65,28 @@ set(DPMT_NO_MAYBE_UNINIT "")
 if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   set(DPMT_NO_MAYBE_UNINIT "-Wno-maybe-uninitialized")
 endif()
-# Kernels: plain references and AVX-512 variants (dispatched at run time).
-add_library(dpmt_kernels OBJECT kernels/conv_table.cpp kernels/reference.cpp kernels/avx512.cpp kernels/avx512_bf16.cpp
-  kernels/avx512_direct.cpp kernels/avx512_winograd.cpp kernels/avx512_winograd_bf16.cpp)
+# Kernels, one file per operation, instruction set and tile (kernels/conv_table.h ranks the
+# convolutions): plain references, *_avx512.cpp compiled for AVX-512F and *_avx512_bf16.cpp for
+# AVX512-BF16 (dispatched at run time).
+set(DPMT_KERNEL_SOURCES kernels/conv_table.cpp kernels/cpu.cpp kernels/conv_phase_split.cpp
+  kernels/conv_ref.cpp kernels/relayout_ref.cpp kernels/matvec_ref.cpp kernels/lstm_ref.cpp kernels/preprocess_ref.cpp
+  kernels/conv_pixel_tiles_8x32_avx512.cpp kernels/conv_channel_major_32_avx512.cpp kernels/conv_direct_8x32_avx512.cpp
+  kernels/conv_winograd_2x2_3x3_avx512.cpp kernels/relayout_avx512.cpp kernels/matvec_avx512.cpp
+  kernels/lstm_avx512.cpp kernels/preprocess_avx512.cpp
+  kernels/conv_pixel_tiles_8x32_avx512_bf16.cpp kernels/conv_channel_major_32_avx512_bf16.cpp
+  kernels/conv_direct_8x32_avx512_bf16.cpp kernels/conv_winograd_2x2_3x3_avx512_bf16.cpp
+  kernels/relayout_avx512_bf16.cpp kernels/matvec_avx512_bf16.cpp)
+add_library(dpmt_kernels OBJECT ${DPMT_KERNEL_SOURCES})
 target_include_directories(dpmt_kernels PUBLIC ${CMAKE_SOURCE_DIR} ${CMAKE_SOURCE_DIR}/include)
-set_source_files_properties(kernels/avx512.cpp PROPERTIES COMPILE_OPTIONS
-  "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
-set_source_files_properties(kernels/avx512_direct.cpp kernels/avx512_winograd.cpp PROPERTIES COMPILE_OPTIONS
-  "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
-set_source_files_properties(kernels/avx512_bf16.cpp kernels/avx512_winograd_bf16.cpp PROPERTIES COMPILE_OPTIONS
-  "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx512bf16;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
+foreach(f ${DPMT_KERNEL_SOURCES})
+  if(f MATCHES "_avx512_bf16\\.cpp$")
+    set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS
+      "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx512bf16;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
+  elseif(f MATCHES "_avx512\\.cpp$")
+    set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS
+      "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
+  endif()
+endforeach()
 
 set(DPMT_ENGINE_SOURCES engine/model_file.cpp engine/prepare.cpp engine/plan.cpp engine/spatial_encoder.cpp
     engine/recurrent.cpp engine/preprocess.cpp engine/session.cpp engine/thread_pool.cpp engine/handles.cpp engine/geometry.cpp

@@ -1,8 +1,14 @@
-// AVX512-BF16 helpers shared by avx512_bf16.cpp and avx512_winograd_bf16.cpp. Include only
+// AVX512-BF16 helpers shared by the *_avx512_bf16.cpp kernels. Include only
 // from files compiled with -mavx512bf16; internal linkage (see avx512_inline.h).
 #pragma once
 
 #include <immintrin.h>
+
+#include <cstddef>
+#include <cstdint>
+
+#include "bf16_scalar.h"
+#include "kernels.h"
 
 namespace dpmt::kernels {
 namespace {
@@ -14,6 +20,21 @@ inline __m512i pair_rows(__m512 even, __m512 odd) {
   const __m512i idx = _mm512_set_epi16(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8,
                                        23, 7, 22, 6, 21, 5, 20, 4, 19, 3, 18, 2, 17, 1, 16, 0);
   return _mm512_permutexvar_epi16(idx, packed);
+}
+
+
+// Output channels in panels of `width`: packed[panel][k2][lane] = (w[n][2k2], w[n][2k2+1]),
+// zero for channels and taps beyond the layer.
+inline void pack_pairs(const ConvShape& s, const float* weight, uint32_t* packed, int width) {
+  const int K = s.K(), K2 = (K + 1) / 2, np = (s.out_channels + width - 1) / width;
+  for (int pn = 0; pn < np; ++pn)
+    for (int k2 = 0; k2 < K2; ++k2)
+      for (int j = 0; j < width; ++j) {
+        const int n = pn * width + j;
+        const float lo = n < s.out_channels ? weight[size_t(n) * K + 2 * k2] : 0.f;
+        const float hi = (n < s.out_channels && 2 * k2 + 1 < K) ? weight[size_t(n) * K + 2 * k2 + 1] : 0.f;
+        packed[(size_t(pn) * K2 + k2) * width + j] = bf16_pair(lo, hi);
+      }
 }
 
 }  // namespace

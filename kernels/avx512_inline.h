@@ -1,5 +1,5 @@
-// Small AVX-512F helpers shared by the optimised kernel files (avx512.cpp, avx512_direct.cpp,
-// avx512_bf16.cpp). Include only from files compiled with AVX-512 flags. Everything is in an
+// Small AVX-512F helpers shared by the optimised kernel files (*_avx512.cpp and
+// *_avx512_bf16.cpp). Include only from files compiled with AVX-512 flags. Everything is in an
 // unnamed namespace, so each file gets its own copy and nothing compiled with AVX-512 can be
 // picked by the linker for a caller in a generic file.
 #pragma once
@@ -22,6 +22,17 @@ inline int panels_of(const ConvShape& s) { return (s.out_channels + kConvPanelRo
 // with few tiles are split over output-panel chunks as well, so two threads always find work.
 inline int pixel_tiles(const ConvShape& s) { return (s.P() + conv_tile_pixels(s) - 1) / conv_tile_pixels(s); }
 inline int pixel_tile_chunks(const ConvShape& s) { return pixel_tiles(s) >= 4 ? 1 : imin(panels_of(s), 4); }
+
+// Output channels in panels of `width`: packed[panel][k][lane], zero beyond the layer.
+inline void pack_panels(const ConvShape& s, const float* weight, float* packed, int width) {
+  const int K = s.K(), np = (s.out_channels + width - 1) / width;
+  for (int pn = 0; pn < np; ++pn)
+    for (int k = 0; k < K; ++k)
+      for (int j = 0; j < width; ++j) {
+        const int n = pn * width + j;
+        packed[(size_t(pn) * K + k) * width + j] = n < s.out_channels ? weight[size_t(n) * K + k] : 0.f;
+      }
+}
 
 // Lanes [0, left) of a 16-lane vector; empty for left <= 0.
 inline __mmask16 mask16(int left) {

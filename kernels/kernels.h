@@ -118,7 +118,7 @@ void conv2d_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint
                                const float* slope, float* y, int item_begin, int item_end);
 
 // ---------------------------------------------------------------- Winograd F(2x2, 3x3)
-// (kernels/avx512_winograd.cpp) Stride-1 3x3 convolutions on the direct kernel's padded input:
+// (kernels/conv_winograd_2x2_3x3_avx512.cpp) Stride-1 3x3 convolutions on the direct kernel's padded input:
 // 16 products per input channel and 2x2 outputs instead of 36. Output: the direct
 // kernel's wide rows (valid pixels only are written), or with `pool` the 2x2/stride-2 max pool
 // (floor) of the PReLU output, written in layout *pool (fp32: not pairs) - the pool that would
@@ -159,7 +159,7 @@ void conv2d_wino_cv_f32_avx512(const ConvShape& s, const float* V, const float* 
                                const float* slope, float* y, const Strided* pool, float* scratch, int item_begin,
                                int item_end);
 
-// The bf16 variant (kernels/avx512_winograd_bf16.cpp, AVX512-BF16): input as bf16 channel pairs
+// The bf16 variant (kernels/conv_winograd_2x2_3x3_avx512_bf16.cpp, AVX512-BF16): input as bf16 channel pairs
 // (the direct bf16 kernel's input), the transformed patches and weights rounded to bf16 pairs,
 // fp32 accumulation and output transform. y is float* except for a pooled output with
 // pool->pairs (uint32_t*, the next bf16 block's input). Same work items as fp32.

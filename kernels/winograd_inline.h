@@ -1,5 +1,5 @@
-// Pieces of Winograd F(2x2, 3x3) shared by the fp32 (avx512_winograd.cpp) and bf16
-// (avx512_winograd_bf16.cpp) kernels: tile geometry, the input and output transforms on
+// Pieces of Winograd F(2x2, 3x3) shared by the fp32 (conv_winograd_2x2_3x3_avx512.cpp) and bf16
+// (conv_winograd_2x2_3x3_avx512_bf16.cpp) kernels: tile geometry, the input and output transforms on
 // registers, their stores, and the weight transform. Include only from files compiled with
 // AVX-512 flags; everything has internal linkage (see avx512_inline.h).
 //

@@ -1,5 +1,5 @@
 // Winograd F(2x2, 3x3) convolution in bf16 (the shared pieces: winograd_inline.h). The same
-// steps as the fp32 kernel (avx512_winograd.cpp), with:
+// steps as the fp32 kernel (conv_winograd_2x2_3x3_avx512.cpp), with:
 //   - input: bf16 channel pairs (the direct bf16 kernel's input); the transform runs in fp32 on
 //     both channels of a pair and rounds the transformed patch to bf16 pairs, V[pair][xi][32];
 //   - transformed weights rounded to bf16 pairs along the input channels, [panel][xi][pair][8];

@@ -1,0 +1,22 @@
+// Matrix-vector product, reference (matvec_avx512*.cpp optimised).
+// Plain scalar reference: slow on purpose, the ground truth for the optimised kernels, and what
+// runs where AVX-512 is missing (or DPMT_KERNELS=reference).
+#include <algorithm>
+#include <cmath>
+
+#include "bf16_scalar.h"
+#include "kernels.h"
+
+namespace dpmt::kernels {
+
+void matvec_f32_ref(const float* W, int cols, const float* x, const float* bias, float* y,
+                    int row_begin, int row_end) {
+  for (int r = row_begin; r < row_end; ++r) {
+    const float* w = W + static_cast<size_t>(r) * cols;
+    float acc = 0.f;
+    for (int c = 0; c < cols; ++c) acc += w[c] * x[c];
+    y[r] = acc + (bias ? bias[r] : 0.f);
+  }
+}
+
+}  // namespace dpmt::kernels
