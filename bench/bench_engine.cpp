@@ -16,6 +16,7 @@
 #include "engine/fp_mode.h"
 #include "engine/model.h"
 #include "engine/session.h"
+#include "kernels/conv_cases.h"
 
 namespace {
 
@@ -218,7 +219,7 @@ void BM_ConvBlock(benchmark::State& st) {
     benchmark::DoNotOptimize(ss.s->act0);
   }
   st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(b.macs()), benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
-  st.SetLabel("block " + std::to_string(bi + 1) + " " + b.kernel_name + (ss.s->plan.bf16 ? " bf16" : ""));
+  st.SetLabel("block " + std::to_string(bi + 1) + " " + std::string(b.kernel_name) + (ss.s->plan.bf16 ? " bf16" : ""));
 }
 BENCHMARK(BM_ConvBlock)->DenseRange(0, 5)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
@@ -293,6 +294,49 @@ void BM_DecoderCold(benchmark::State& st) {
 }
 BENCHMARK(BM_DecoderCold)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
+// Each kernel table entry on each case of the kernel tests' list (kernels/conv_cases.h, the
+// first kBenchConvCases: the paper's blocks), one thread, through the engine's call: registered
+// for the entries that suit the case (or, with direct_first, can run it). Arguments: case index.
+void register_kernel_benchmarks() {
+  using namespace dpmt::kernels;
+  if (!cpu_has_avx512()) return;
+  std::vector<const ConvKernel*> entries(kConvKernelsF32, kConvKernelsF32 + kConvKernelsF32Count);
+  if (cpu_has_avx512_bf16()) entries.insert(entries.end(), kConvKernelsBf16, kConvKernelsBf16 + kConvKernelsBf16Count);
+  for (const ConvKernel* k : entries)
+    for (int ci = 0; ci < kBenchConvCases; ++ci) {
+      const ConvShape s = conv_case_shape(kConvCases[ci]);
+      if (!k->suits(s, true)) continue;
+      const std::string name = std::string("BM_ConvKernel/") + k->name + (k->bf16 ? "/bf16/" : "/fp32/") +
+                               std::to_string(ci);
+      benchmark::RegisterBenchmark(name.c_str(), [k, s](benchmark::State& st) {
+        std::mt19937 g(5);
+        std::uniform_real_distribution<float> u(-1.f, 1.f);
+        std::vector<float> x(size_t(s.in_channels) * s.in_h * s.in_w), w(size_t(s.out_channels) * s.K()),
+            b(size_t(s.out_channels)), sl(size_t(s.out_channels), 0.1f);
+        for (float& v : x) v = u(g);
+        for (float& v : w) v = 0.1f * u(g);
+        ConvKernelRun r(*k, s, x, w, b.data(), sl.data());
+        for (auto _ : st) {
+          r.run();
+          benchmark::DoNotOptimize(r.y.data());
+        }
+        st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(s.K()) * s.out_channels * s.P(),
+                                                    benchmark::Counter::kIsIterationInvariantRate,
+                                                    benchmark::Counter::kIs1000);
+        st.SetLabel(std::to_string(s.in_channels) + "->" + std::to_string(s.out_channels) + " " +
+                    std::to_string(s.kernel) + "x" + std::to_string(s.kernel) + "/" + std::to_string(s.stride) +
+                    " on " + std::to_string(s.in_h) + "x" + std::to_string(s.in_w));
+      })->Unit(benchmark::kMicrosecond)->UseRealTime();
+    }
+}
+
 }  // namespace
 
-BENCHMARK_MAIN();
+int main(int argc, char** argv) {
+  register_kernel_benchmarks();
+  benchmark::Initialize(&argc, argv);
+  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+  benchmark::RunSpecifiedBenchmarks();
+  benchmark::Shutdown();
+  return 0;
+}

@@ -120,6 +120,9 @@ int info_main(int argc, char** argv) {
   std::printf("                 + %" PRId64 " bytes of weights shared by all sessions\n",
               in.parameters * int64_t(sizeof(float)));
   std::printf("kernels          %s (bf16 sessions %s)\n", in.kernels, in.bf16_available ? "available" : "not available on this CPU");
+  std::printf("conv kernels    ");
+  for (int i = 0; dpmt_conv_kernel_name(i); ++i) std::printf(" %s%s", i ? "> " : "", dpmt_conv_kernel_name(i));
+  std::printf("  (best first: a block runs the first that suits it)\n");
   std::printf("self-tests       %d\n", in.num_self_tests);
   dpmt_model_destroy(&m);
   return 0;

@@ -321,7 +321,13 @@ const char* dpmt_model_block_kernel(const dpmt_model* model, int index) {
     set_error(DPMT_ERR_INVALID_ARGUMENT, "block index %d out of range [0, %d)", index, int(m->blocks.size()));
     return nullptr;
   }
-  return m->blocks[size_t(index)].kernel_name.c_str();
+  return m->blocks[size_t(index)].kernel_name;
+}
+
+const char* dpmt_conv_kernel_name(int index) {
+  if (index >= 0 && index < dpmt::kernels::kConvKernelsF32Count) return dpmt::kernels::kConvKernelsF32[index]->name;
+  if (index == dpmt::kernels::kConvKernelsF32Count) return dpmt::kernels::kConvReference.name;
+  return nullptr;
 }
 
 dpmt_status dpmt_model_get_provenance(const dpmt_model* model, const char* key, const char** value) {

@@ -49,7 +49,7 @@ struct ConvBlockW {
   // as a stride-1 convolution over the phase split of its input (space to depth).
   const kernels::ConvKernel* kernel = nullptr;
   const kernels::ConvKernel* kernel_bf16 = nullptr;
-  std::string kernel_name;  // the kernel's name, "-phase" appended for a phase split
+  const char* kernel_name = nullptr;  // the kernel's name, or its phase_name for a phase split
   bool phase = false;
   kernels::ConvShape run_shape{};  // the shape the kernel runs: shape (odd rows a pool skips
                                    // left out), or the phase split's

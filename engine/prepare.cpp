@@ -54,7 +54,7 @@ KernelPolicy kernel_policy() {
 const kernels::ConvKernel* choose(const KernelPolicy& policy, const kernels::ConvShape& S, bool phase_split) {
   for (int i = 0; i < kernels::kConvKernelsF32Count; ++i) {
     const kernels::ConvKernel* k = kernels::kConvKernelsF32[i];
-    if (policy.allows(*k) && (!phase_split || k->takes_phase_split) && k->suits(S, policy.direct_first)) return k;
+    if (policy.allows(*k) && (!phase_split || k->phase_name) && k->suits(S, policy.direct_first)) return k;
   }
   return nullptr;
 }
@@ -110,7 +110,7 @@ void prepare_model(Model& model) {
     if (!k) k = choose(policy, b.run_shape, false);
     if (!k) throw Error(DPMT_ERR_INTERNAL, "no convolution kernel suits a block");  // the tables end with one that suits all
     b.kernel = k;
-    b.kernel_name = b.phase ? std::string(k->name) + "-phase" : std::string(k->name);
+    b.kernel_name = b.phase ? k->phase_name : k->name;
     const std::vector<float>& W = b.phase ? phase_w : b.weight;
     pack(*k, b.run_shape, W, b.packed);
     b.kernel_bf16 = model.bf16 ? kernels::conv_bf16_variant(*k) : nullptr;

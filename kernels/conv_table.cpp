@@ -57,7 +57,8 @@ size_t cm_packed(const ConvShape& s) { return conv2d_cm_packed_weight_floats(s);
 void cm_pack(const ConvShape& s, const float* w, void* p) { conv2d_cm_pack_weights(s, w, static_cast<float*>(p)); }
 size_t cm_shared(const ConvShape& s, int slices) { return conv2d_cm_col_floats(stacked(s, slices)); }
 // One pixel-major im2col per slice, one after the other: the stacked slices' im2col.
-void cm_prepare(const ConvCall& c, int, int) {
+void cm_prepare(const ConvCall& c, int begin, int end) {
+  if (begin >= end) return;
   const size_t PK = size_t(c.s.P()) * size_t(c.s.K());
   for (int t = 0; t < c.slices; ++t) conv2d_cm_im2col(c.s, fx(c) + size_t(t) * c.x_slice, c.shared + size_t(t) * PK);
 }
@@ -77,6 +78,7 @@ uint32_t* cm_bf16_col(const ConvCall& c) {
   return reinterpret_cast<uint32_t*>(c.shared + align16(cm_shared(c.s, c.slices)));
 }
 void cm_bf16_prepare(const ConvCall& c, int b, int e) {
+  if (b >= e) return;
   cm_prepare(c, b, e);
   conv2d_cm_bf16_convert_col(stacked(c.s, c.slices), c.shared, cm_bf16_col(c));
 }
@@ -151,39 +153,39 @@ void wino_cv_bf16_run(const ConvCall& c, int b, int e, int t) {
                              tile(c, t), b, e);
 }
 
-// name, bf16, input, fuses_pool, stacks_slices, any_input_stride, takes_phase_split,
+// name, bf16, input, fuses_pool, stacks_slices, any_input_stride, phase_name,
 // suits, packed_words, pack, scratch_floats, shared_floats, prepare_items, prepare, work_items, run
 constexpr ConvInput C = ConvInput::compact, P = ConvInput::padded;
-const ConvKernel kTilesF32 = {"pixel-tiles", false, C, false, false, false, false, always, tiles_packed, tiles_pack,
+const ConvKernel kTilesF32 = {"pixel-tiles", false, C, false, false, false, nullptr, always, tiles_packed, tiles_pack,
                               conv2d_f32_avx512_scratch_floats, no_shared, nullptr, nullptr, tiles_items, tiles_run};
-const ConvKernel kTilesBf16 = {"pixel-tiles", true, C, false, false, false, false, always, tiles_bf16_packed,
+const ConvKernel kTilesBf16 = {"pixel-tiles", true, C, false, false, false, nullptr, always, tiles_bf16_packed,
                                tiles_bf16_pack, conv2d_bf16_scratch_floats, no_shared, nullptr, nullptr, tiles_items,
                                tiles_bf16_run};
-const ConvKernel kCmF32 = {"channel-major", false, C, false, true, false, false, cm_suits, cm_packed, cm_pack, none,
+const ConvKernel kCmF32 = {"channel-major", false, C, false, true, false, nullptr, cm_suits, cm_packed, cm_pack, none,
                            cm_shared, one_prepare_item, cm_prepare, cm_items, cm_run};
-const ConvKernel kCmBf16 = {"channel-major", true, C, false, true, false, false, cm_suits, cm_bf16_packed,
+const ConvKernel kCmBf16 = {"channel-major", true, C, false, true, false, nullptr, cm_suits, cm_bf16_packed,
                             cm_bf16_pack, none, cm_bf16_shared, one_prepare_item, cm_bf16_prepare, cm_items,
                             cm_bf16_run};
-const ConvKernel kDirectF32 = {"direct", false, P, false, false, false, true, direct_suits, tiles_packed, tiles_pack,
+const ConvKernel kDirectF32 = {"direct", false, P, false, false, false, "direct-phase", direct_suits, tiles_packed, tiles_pack,
                                none, no_shared, nullptr, nullptr, direct_items, direct_run};
-const ConvKernel kDirectBf16 = {"direct", true, P, false, false, false, true, direct_suits, direct_bf16_packed,
+const ConvKernel kDirectBf16 = {"direct", true, P, false, false, false, "direct-phase", direct_suits, direct_bf16_packed,
                                 direct_bf16_pack, none, no_shared, nullptr, nullptr, direct_items, direct_bf16_run};
-const ConvKernel kWinoF32 = {"winograd", false, P, true, false, true, false, wino_suits, wino_packed, wino_pack,
+const ConvKernel kWinoF32 = {"winograd", false, P, true, false, true, nullptr, wino_suits, wino_packed, wino_pack,
                              conv2d_wino_scratch_floats, no_shared, nullptr, nullptr, wino_items, wino_run};
-const ConvKernel kWinoBf16 = {"winograd", true, P, true, false, false, false, wino_suits, wino_bf16_packed,
+const ConvKernel kWinoBf16 = {"winograd", true, P, true, false, false, nullptr, wino_suits, wino_bf16_packed,
                               wino_bf16_pack, conv2d_wino_bf16_scratch_floats, no_shared, nullptr, nullptr, wino_items,
                               wino_bf16_run};
-const ConvKernel kWinoCvF32 = {"winograd-cv", false, P, true, false, false, false, wino_cv_suits, wino_cv_packed,
+const ConvKernel kWinoCvF32 = {"winograd-cv", false, P, true, false, false, nullptr, wino_cv_suits, wino_cv_packed,
                                wino_cv_pack, conv2d_wino_cv_scratch_floats, wino_cv_shared, wino_cv_prepare_items,
                                wino_cv_prepare, wino_cv_items, wino_cv_run};
-const ConvKernel kWinoCvBf16 = {"winograd-cv", true, P, true, false, false, false, wino_cv_suits,
+const ConvKernel kWinoCvBf16 = {"winograd-cv", true, P, true, false, false, nullptr, wino_cv_suits,
                                 wino_cv_bf16_packed, wino_cv_bf16_pack, conv2d_wino_cv_scratch_floats,
                                 wino_cv_shared, wino_cv_bf16_prepare_items, wino_cv_bf16_prepare, wino_cv_items,
                                 wino_cv_bf16_run};
 
 }  // namespace
 
-const ConvKernel kConvReference = {"reference", false, C, false, false, false, false, always, ref_packed, ref_pack,
+const ConvKernel kConvReference = {"reference", false, C, false, false, false, nullptr, always, ref_packed, ref_pack,
                                    none, no_shared, nullptr, nullptr, one_item, ref_run};
 
 // Best first: the first entry that suits a block's shape runs it.

@@ -47,7 +47,8 @@ struct ConvKernel {
   bool fuses_pool;        // may write the block's 2x2 pool itself (ConvCall::pool)
   bool stacks_slices;     // one run covers several slices stacked along the pixels (run_window)
   bool any_input_stride;  // reads a padded input at the row and plane strides of ConvCall::in
-  bool takes_phase_split; // may run a strided block's phase split (the split's stride-1 shape)
+  const char* phase_name; // non-null: may run a strided block's phase split (the split's stride-1
+                          // shape), and is then called so ("direct-phase")
   // Applies to shape s and suits it (the choice of the first suitable entry of the table).
   // `direct_first`: the direct layouts wherever they apply (DPMT_KERNELS=direct-first).
   bool (*suits)(const ConvShape& s, bool direct_first);

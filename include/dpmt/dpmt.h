@@ -140,10 +140,16 @@ typedef struct dpmt_block_info {
   int64_t macs;
 } dpmt_block_info;
 DPMT_API dpmt_status dpmt_model_get_block(const dpmt_model* model, int index, dpmt_block_info* info);
-/* The convolution kernel this machine runs for block `index`: "direct" (stride 1, no im2col),
- * "direct-phase" (strided, direct over the input's phase split), "channel-major",
- * "pixel-tiles" or "reference". Static string; NULL (and an error) for a bad index. */
+/* The convolution kernel this machine runs for block `index`: one of dpmt_conv_kernel_name's
+ * names ("winograd", "winograd-cv", "direct", "channel-major", "pixel-tiles", "reference"),
+ * with "-phase" appended for a strided block run over its input's phase split
+ * ("direct-phase"). Static string; NULL (and an error) for a bad index. */
 DPMT_API const char* dpmt_model_block_kernel(const dpmt_model* model, int index);
+/* The convolution kernels of this engine, best first: index 0, 1, ... names the kernel that a
+ * block runs when it is the first that suits the block's shape (on a CPU with AVX-512), the
+ * last one "reference" (the plain scalar kernel, run without AVX-512 or with
+ * DPMT_KERNELS=reference); NULL past the last. Static strings. */
+DPMT_API const char* dpmt_conv_kernel_name(int index);
 
 /* Provenance strings ("converter_version", "source_file", "source_sha256",
  * "training_config", "created_utc", "notes"); pointer valid while the model lives. */

@@ -44,7 +44,8 @@ class Model {
     check(dpmt_model_get_block(m_, index, &b));
     return b;
   }
-  // The kernel this machine runs for the block ("direct", "direct-phase", "channel-major", ...).
+  // The kernel this machine runs for the block (a dpmt_conv_kernel_name, "-phase" appended for a
+  // phase split: "winograd", "direct-phase", "channel-major", ...).
   std::string block_kernel(int index) const {
     const char* k = dpmt_model_block_kernel(m_, index);
     if (!k) check(DPMT_ERR_INVALID_ARGUMENT);

@@ -9,6 +9,8 @@
 #include <random>
 #include <vector>
 
+#include "kernels/conv_cases.h"
+#include "kernels/conv_table.h"
 #include "kernels/kernels.h"
 
 using namespace dpmt::kernels;
@@ -22,21 +24,7 @@ std::vector<float> randv(size_t n, std::mt19937& g, float lo = -1.f, float hi = 
   return v;
 }
 
-struct ConvCase {
-  int cin, size, cout, k, stride, pt, pb;
-};
-
-ConvShape shape_of(const ConvCase& c) {
-  ConvShape s{};
-  s.in_channels = c.cin;
-  s.in_h = s.in_w = c.size;
-  s.out_channels = c.cout;
-  s.kernel = c.k;
-  s.stride = c.stride;
-  s.pad_top = s.pad_left = c.pt;
-  s.out_h = s.out_w = (c.size + c.pt + c.pb - c.k) / c.stride + 1;
-  return s;
-}
+ConvShape shape_of(const ConvCase& c) { return conv_case_shape(c); }
 
 // Random input, weights, bias and PReLU slopes (some negative) for one layer.
 struct ConvData {
@@ -74,20 +62,6 @@ std::vector<float> reference_conv(const ConvShape& s, const ConvData& d, bool bf
   return y;
 }
 
-// The one list that drives the conv kernel tests (and mirrors bench/ shapes).
-const ConvCase kConvCases[] = {
-    {1, 128, 32, 7, 2, 2, 3},   // paper block 1 (Keras same, stride 2)
-    {1, 128, 32, 7, 2, 3, 3},   // PyTorch-style symmetric padding
-    {32, 64, 32, 3, 1, 0, 0},   // block 2 (valid)
-    {32, 31, 64, 3, 1, 1, 1},   // block 3
-    {64, 15, 128, 3, 1, 1, 1},  // block 4
-    {128, 7, 256, 3, 1, 1, 1},  // block 5
-    {256, 3, 512, 3, 1, 1, 1},  // block 6
-    {3, 17, 5, 5, 3, 2, 1},     // odd sizes: channels not a multiple of 8, stride 3
-    {8, 9, 13, 3, 2, 0, 2},
-    {2, 5, 7, 1, 1, 0, 0},
-};
-
 }  // namespace
 
 TEST(Kernels, ConvAvx512MatchesReference) {
@@ -122,10 +96,7 @@ TEST(Kernels, ConvChannelMajorAvx512MatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(6);
   int covered = 0;
-  const ConvCase extra[] = {{16, 5, 48, 3, 1, 1, 1}, {8, 11, 16, 3, 1, 0, 0}, {4, 2, 32, 3, 1, 1, 1}};
-  std::vector<ConvCase> cases(std::begin(kConvCases), std::end(kConvCases));
-  cases.insert(cases.end(), std::begin(extra), std::end(extra));
-  for (const ConvCase& c : cases) {
+  for (const ConvCase& c : kConvCases) {
     const ConvShape s = shape_of(c);
     if (!conv2d_cm_applicable(s)) continue;
     ++covered;
@@ -378,15 +349,13 @@ TEST(Kernels, Bf16ConvAndMatvecMatchRoundedReference) {
 
 // ---------------------------------------------------------------- direct stride-1 convolution
 namespace {
-const ConvCase kDirectCases[] = {
-    {32, 64, 32, 3, 1, 0, 0},    // paper block 2 (valid)
-    {32, 31, 64, 3, 1, 1, 1},    // block 3
-    {64, 15, 128, 3, 1, 1, 1},   // block 4
-    {128, 7, 256, 3, 1, 1, 1},   // block 5
-    {3, 17, 13, 5, 1, 2, 1},     // odd channels (a half-empty bf16 pair), 5x5, asymmetric padding
-    {5, 9, 7, 1, 1, 0, 0},       // 1x1
-    {2, 6, 9, 3, 1, 2, 3},       // padding wider than the kernel reach
-};
+// The cases the direct kernel (and the Winograd kernels on its layouts) can run.
+std::vector<ConvCase> direct_cases() {
+  std::vector<ConvCase> v;
+  for (const ConvCase& c : kConvCases)
+    if (conv2d_direct_applicable(conv_case_shape(c))) v.push_back(c);
+  return v;
+}
 
 // Zero-padded direct-kernel input built from a compact one with the reference relayout; the
 // slack after the last plane holds a large finite value that no valid output may see.
@@ -432,9 +401,8 @@ void expect_wide_matches(const ConvShape& s, const std::vector<float>& wide, con
 TEST(Kernels, DirectConvMatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(11);
-  for (const ConvCase& c : kDirectCases) {
+  for (const ConvCase& c : direct_cases()) {
     const ConvShape s = shape_of(c);
-    ASSERT_TRUE(conv2d_direct_applicable(s));
     const ConvData d = random_conv(s, g);
     // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
     const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
@@ -485,14 +453,7 @@ TEST(Kernels, WinogradConvMatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(13);
   int cases = 0, cv_cases = 0;
-  std::vector<ConvCase> all(std::begin(kDirectCases), std::end(kDirectCases));
-  all.push_back({7, 4, 9, 3, 1, 1, 1});    // 2 x 2 tiles
-  all.push_back({16, 3, 24, 3, 1, 0, 0});  // a single output pixel (one tile, three quarters padding)
-  all.push_back({4, 40, 3, 3, 1, 2, 0});   // 20 tiles per row: blocks of 32 start inside tile rows
-  all.push_back({3, 17, 13, 3, 1, 2, 0});  // odd size, asymmetric padding
-  all.push_back({5, 6, 32, 3, 1, 1, 1});   // 3 x 3 tiles, one channel chunk (channel vectors)
-  all.push_back({3, 9, 64, 3, 1, 0, 1});   // 8 x 8 outputs, 16 tiles, two chunks (channel vectors)
-  all.push_back({2, 10, 32, 3, 1, 1, 2});  // 11 x 11 outputs: 36 tiles, 25 under the pool
+  const std::vector<ConvCase> all = direct_cases();
   for (const ConvCase& c : all) {
     const ConvShape s = shape_of(c);
     if (!conv2d_wino_applicable(s)) {
@@ -656,10 +617,7 @@ std::vector<float> wino_bf16_model(const ConvShape& s, const ConvData& d) {
 TEST(Kernels, Bf16WinogradConvMatchesRoundedModel) {
   if (!cpu_has_avx512_bf16()) GTEST_SKIP() << "CPU has no AVX512-BF16";
   std::mt19937 g(14);
-  std::vector<ConvCase> all(std::begin(kDirectCases), std::end(kDirectCases));
-  all.push_back({7, 4, 9, 3, 1, 1, 1});
-  all.push_back({3, 17, 13, 3, 1, 2, 0});  // odd channels: a half-empty input pair, odd output pairs
-  all.push_back({5, 6, 32, 3, 1, 1, 1});   // 3 x 3 tiles, odd input channels (channel vectors)
+  const std::vector<ConvCase> all = direct_cases();
   int cases = 0, cv_cases = 0;
   for (const ConvCase& c : all) {
     const ConvShape s = shape_of(c);
@@ -755,7 +713,7 @@ TEST(Kernels, Bf16WinogradConvMatchesRoundedModel) {
 TEST(Kernels, Bf16DirectConvMatchesRoundedReference) {
   if (!cpu_has_avx512_bf16()) GTEST_SKIP() << "CPU has no AVX512-BF16";
   std::mt19937 g(12);
-  for (const ConvCase& c : kDirectCases) {
+  for (const ConvCase& c : direct_cases()) {
     const ConvShape s = shape_of(c);
     const ConvData d = random_conv(s, g);
     // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
@@ -923,4 +881,61 @@ TEST(Kernels, SlicePreprocessMatchesReference) {
     EXPECT_EQ(slice_copy_check_f32_avx512(zeros.data(), c.rows, c.cols, c.stride, opt.data(), &zo), -1);
     EXPECT_FALSE(zo);
   }
+}
+
+// ---------------------------------------------------------------- every table entry
+// Every entry of both kernel tables (kernels/conv_table.h) on every case it can run (its `suits`
+// with direct_first, i.e. wherever it applies), through the same call the engine makes
+// (ConvKernelRun: the entry's input layout, packing, scratch, shared buffer, prepare and work
+// items split over two threads), against the reference convolution. A new table entry is tested
+// here without a line of its own. fp32 entries: within 1e-4 relative; bf16 entries: within
+// bf16's rounding of the inputs and weights (1e-2 relative to the output's scale).
+TEST(Kernels, EveryTableEntryMatchesReference) {
+  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512: only the reference table entry runs here";
+  std::mt19937 g(21);
+  int runs = 0;
+  std::vector<const ConvKernel*> entries(kConvKernelsF32, kConvKernelsF32 + kConvKernelsF32Count);
+  if (cpu_has_avx512_bf16()) entries.insert(entries.end(), kConvKernelsBf16, kConvKernelsBf16 + kConvKernelsBf16Count);
+  entries.push_back(&kConvReference);
+  for (const ConvKernel* k : entries) {
+    int cases = 0;
+    for (const ConvCase& c : kConvCases) {
+      const ConvShape s = shape_of(c);
+      if (!k->suits(s, true)) continue;
+      const ConvData d = random_conv(s, g);
+      const std::vector<float> ref = reference_conv(s, d);
+      ConvKernelRun r(*k, s, d.x, d.w, d.b.data(), d.sl.data());
+      r.run();
+      const std::vector<float> out = r.output();
+      float scale = 0.f;
+      for (float v : ref) scale = std::max(scale, std::fabs(v));
+      const float tol = k->bf16 ? 1e-2f * (1.f + scale) : 0.f;
+      for (size_t i = 0; i < out.size(); ++i)
+        ASSERT_NEAR(out[i], ref[i], k->bf16 ? tol : 1e-4f * (1.f + std::fabs(ref[i])))
+            << k->name << (k->bf16 ? " (bf16)" : "") << ": element " << i << " (channel " << i / s.P()
+            << "), case cin=" << c.cin << " size=" << c.size << " cout=" << c.cout << " k=" << c.k
+            << " stride=" << c.stride;
+      ++cases;
+      ++runs;
+    }
+    EXPECT_GE(cases, 1) << k->name << (k->bf16 ? " (bf16)" : "") << " ran on no case of the list";
+  }
+  EXPECT_GE(runs, 20);
+}
+
+// The tables themselves: each optimised fp32 entry has a bf16 variant of the same name, the
+// last fp32 entry suits every shape (so every block gets a kernel), and the names are unique.
+TEST(Kernels, KernelTablesAreComplete) {
+  for (int i = 0; i < kConvKernelsF32Count; ++i) {
+    const ConvKernel& k = *kConvKernelsF32[i];
+    EXPECT_FALSE(k.bf16) << k.name;
+    const ConvKernel* b = conv_bf16_variant(k);
+    ASSERT_NE(b, nullptr) << k.name << " has no bf16 variant";
+    EXPECT_TRUE(b->bf16);
+    EXPECT_EQ(b->input, k.input) << k.name << ": the bf16 variant reads another layout";
+    for (int j = 0; j < i; ++j) EXPECT_STRNE(kConvKernelsF32[j]->name, k.name);
+  }
+  for (const ConvCase& c : kConvCases)
+    EXPECT_TRUE(kConvKernelsF32[kConvKernelsF32Count - 1]->suits(shape_of(c), false));
+  EXPECT_EQ(kConvKernelsBf16Count, kConvKernelsF32Count);
 }
