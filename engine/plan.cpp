@@ -61,8 +61,8 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   }
   // A kernel that takes any input stride, without padding, reads the previous unpooled
   // padded-input block's wide rows in place (only its Hp x Wp extent), so the copy between them
-  // goes (the fp32 Winograd kernel, paper blocks 1 -> 2: 16 us per slice; bf16 needs its input
-  // as pairs).
+  // goes (the fp32 Winograd kernel after the paper's block 1; bf16 needs its input as pairs;
+  // measured in bench/README.md).
   for (size_t i = 1; i < model.blocks.size(); ++i) {
     const ConvBlockW& b = model.blocks[i];
     const ConvBlockW& prev = model.blocks[i - 1];

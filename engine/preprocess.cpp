@@ -152,7 +152,7 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
     }
   }
   // Mean and standard deviation in double, over 8 interleaved partial sums so the adds do not
-  // wait on each other (one dependent chain of 16384 adds took ~20 us per pass).
+  // wait on each other (bench/README.md, "Preprocessing").
   double mean = 0.0, sd = 0.0;
   model.ops->mean_sd(canvas, S2, &mean, &sd);
   const float inv = sd > 0.0 ? float(1.0 / sd) : 0.f;

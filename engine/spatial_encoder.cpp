@@ -11,9 +11,9 @@ void Session::relayout(int channels, int h, int w, bool pool, const float* x, co
                        const kernels::Strided& ys) const {
   // Split across the pool only when the layer is big enough to pay for the hand-off. A copy is
   // split by rows: the convolution before it split its output by pixel rows the same way, so
-  // each thread copies rows it wrote itself, from its own L2 (block 1 -> 2 of the paper
-  // configuration: 34 -> 15-18 us). A pool is split by channels: its few output rows (3-31)
-  // balance badly, and by rows it was no faster (bench/README.md).
+  // each thread copies rows it wrote itself, from its own L2. A pool is split by channels: its
+  // few output rows (3-31) balance badly, and by rows it was no faster (both measured in
+  // bench/README.md).
   if (int64_t(channels) * h * w < 16384) {
     model->ops->relayout(channels, h, w, pool, x, xs, y, ys, 0, channels);
   } else if (!pool) {

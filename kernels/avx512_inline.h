@@ -104,9 +104,8 @@ inline __m512 pool16(const float* r0, const float* r1, int left) {
 // Software prefetch distance, in bytes, for a kernel that streams four consecutive rows of
 // `row_bytes` each, one cache line per row per iteration: the same column of the next group of
 // four rows while that is at most 16 KB ahead (rows up to 4 KB), else 8 KB further along the
-// same row. The hardware prefetchers alone leave a matrix-vector product over L3-resident rows
-// at about 130 GB/s on two cores of this machine (AMD EPYC, Zen 5); with this hint a probe of
-// the decoder's pattern ran 435 -> 388 us and the push 1.44 -> 1.28 ms p50 (bench/README.md).
+// same row. The hardware prefetchers alone leave the decoder's matrix-vector products short of
+// the read rate; the figures are in bench/README.md ("Matrix-vector prefetch").
 inline size_t row_group_prefetch_bytes(size_t row_bytes) {
   return row_bytes <= 4096 ? 4 * row_bytes : 8192;
 }

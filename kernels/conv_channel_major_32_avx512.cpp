@@ -27,8 +27,7 @@ size_t conv2d_cm_col_floats(const ConvShape& s) { return size_t(s.P()) * size_t(
 
 void conv2d_cm_im2col(const ConvShape& s, const float* x, float* col) {
   // Each pixel's taps read the same offsets in every input channel: computed once per pixel
-  // (-1 for padding), so the copy has no bounds tests. (The paper's block 6: 9,216 values,
-  // 10-14 us with the tests per value.)
+  // (-1 for padding), so the copy has no bounds tests (bench/README.md).
   const int kk = s.kernel, taps = kk * kk, K = s.K();
   const size_t plane = size_t(s.in_h) * s.in_w;
   constexpr int kGatherTaps = 49;

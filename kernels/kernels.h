@@ -127,8 +127,8 @@ void conv2d_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint
 // differs from the direct kernel's (tested against the reference within 1e-4 relative).
 bool conv2d_wino_applicable(const ConvShape& s);
 // Applicable and at least 32 tiles, a full block: with fewer, the products run half-empty
-// vectors (the paper's block 5 at its full 7 x 7 outputs, 4 x 4 tiles: 180-186 -> 221-231 us
-// on one thread against direct; it now runs the channel-vector variant below).
+// vectors and lose to the direct kernel (bench/README.md; the paper's block 5 runs the
+// channel-vector variant below).
 bool conv2d_wino_preferred(const ConvShape& s);
 size_t conv2d_wino_packed_weight_floats(const ConvShape& s);
 void conv2d_wino_pack_weights(const ConvShape& s, const float* weight, float* packed);

@@ -50,8 +50,8 @@ inline WinoGeom wino_geom(const ConvShape& s, bool pooled) {
   w.per_block = whole >= 24 ? whole : kWinoTiles;
   w.blocks = (w.T + w.per_block - 1) / w.per_block;
   // A single block is split over output panels as well so two threads find work. Each chunk
-  // repeats the block's input transform, so only then: splitting the paper's block 4 (two
-  // blocks) into 4 chunks each took 80 us on 2 threads against 55 us unsplit.
+  // repeats the block's input transform, so only then (splitting the paper's block 4, two
+  // blocks, into chunks was slower: bench/README.md).
   w.chunks = w.blocks >= 2 ? 1 : imin(panels_of(s), 2);
   return w;
 }
