@@ -142,15 +142,7 @@ void Session::decode(int horizon) {
       const int64_t macs = int64_t(rows) * H;
       const int T = pool && macs >= kParallelMacs ? pool->threads() : 1;
       auto sweep = [&](int i0, int i1, int) {
-        if (reverse) {  // mirror the chunk inside its share (chunks never cross shares)
-          int t = 0;
-          while (t + 1 < T && SpinPool::share_begin(items, t + 1, T) <= i0) ++t;
-          int b = SpinPool::share_begin(items, t, T), e = SpinPool::share_begin(items, t + 1, T);
-          if (i1 > e) b = 0, e = items;  // run in one piece after all: mirror the whole range
-          const int j0 = b + e - i1;
-          i1 = b + e - i0;
-          i0 = j0;
-        }
+        if (reverse) SpinPool::mirror_in_share(items, T, &i0, &i1);
         const int r0 = i0 * 16, r1 = std::min(rows, i1 * 16);
         auto gate_part = [&] {
           if (r0 < g_rows)

@@ -40,6 +40,20 @@ class SpinPool {
   // First item of thread t's share of n items (t == threads gives n).
   static int share_begin(int n, int t, int threads) { return int(int64_t(n) * t / threads); }
 
+  // Mirrors the range [*begin, *end) of n items inside the share (of `threads`) that it starts
+  // in, or inside [0, n) when it runs past that share's end (a region run in one piece): a
+  // caller that walks its items backwards every other region with the mirrored ranges keeps
+  // each thread on the items of its own share (the decoder's alternating sweeps).
+  static void mirror_in_share(int n, int threads, int* begin, int* end) {
+    int t = 0;
+    while (t + 1 < threads && share_begin(n, t + 1, threads) <= *begin) ++t;
+    int b = share_begin(n, t, threads), e = share_begin(n, t + 1, threads);
+    if (*end > e) b = 0, e = n;
+    const int j0 = b + e - *end;
+    *end = b + e - *begin;
+    *begin = j0;
+  }
+
   static constexpr int kChunksPerShare = 4;
   static constexpr int kMaxItems = 1 << 20;
 

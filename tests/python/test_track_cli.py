@@ -662,3 +662,18 @@ def test_help_and_version_everywhere(args, out_words):
     assert r.returncode == 0, r.stderr
     for w in out_words:
         assert w in r.stdout, (args, r.stdout[:300])
+
+
+def test_docs_name_every_kernel_of_the_table(model):
+    """The kernel names a user reads (dpmt.h, cli/README.md, the README) are the engine's table:
+    `dpmt info` prints it (dpmt_conv_kernel_name), and each name appears in each document."""
+    out = subprocess.run([str(DPMT), "info", str(model)], capture_output=True, text=True, check=True).stdout
+    line = next(l for l in out.splitlines() if l.startswith("conv kernels"))
+    names = [n.strip() for n in line.split("(")[0][len("conv kernels"):].split(">")]
+    assert names[-1] == "reference" and "direct" in names and len(names) >= 3, line
+    runs_as = [l.split()[-1] for l in out.splitlines() if l[:1] == " " and l.split()[0].isdigit()]
+    assert runs_as and all(r in names or (r.endswith("-phase") and r[:-6] in names) for r in runs_as), runs_as
+    for doc in ("include/dpmt/dpmt.h", "cli/README.md", "README.md", "docs/DESIGN.md"):
+        text = (REPO / doc).read_text()
+        missing = [n for n in names if f'"{n}"' not in text and f"`{n}`" not in text and n not in text.split()]
+        assert not missing, f"{doc} does not name the kernels {missing}"
