@@ -24,6 +24,17 @@ struct ConvShape {
 // Weights as stored: [out][in][k][k].
 void conv2d_f32_ref(const ConvShape& s, const float* x, const float* weight, const float* bias,
                     const float* slope, float* y);
+// The same on bf16-rounded (nearest even) inputs and weights, fp32 accumulation: what every bf16
+// convolution kernel computes up to the order of its sums (the Winograd one: below).
+void conv2d_bf16_ref(const ConvShape& s, const float* x, const float* weight, const float* bias,
+                     const float* slope, float* y);
+// The bf16 Winograd F(2x2, 3x3) kernel's arithmetic, scalar: the fp32 transform of each 4x4
+// patch of the bf16-rounded input, rounded to bf16; the transformed weights (double, then
+// float) rounded to bf16; products summed in fp32; the output transform, bias and PReLU in fp32.
+// 3x3 stride-1 shapes; compact output; scratch of conv2d_wino_bf16_ref_scratch_floats.
+size_t conv2d_wino_bf16_ref_scratch_floats(const ConvShape& s);
+void conv2d_wino_bf16_ref(const ConvShape& s, const float* x, const float* weight, const float* bias,
+                          const float* slope, float* y, float* scratch);
 
 // Packed variant: output-channel panels of kConvPanelRows, weights [panel][K][rows].
 constexpr int kConvPanelRows = 8;

@@ -52,13 +52,8 @@ float round_bf16(float f) {  // round to nearest even, as the engine packs weigh
 // The scalar reference output of layer s on d; with bf16, on bf16-rounded inputs and weights
 // (what the bf16 kernels must reproduce up to summation order).
 std::vector<float> reference_conv(const ConvShape& s, const ConvData& d, bool bf16 = false) {
-  std::vector<float> x = d.x, w = d.w;
-  if (bf16) {
-    for (float& v : x) v = round_bf16(v);
-    for (float& v : w) v = round_bf16(v);
-  }
   std::vector<float> y(size_t(s.out_channels) * s.P(), std::numeric_limits<float>::quiet_NaN());
-  conv2d_f32_ref(s, x.data(), w.data(), d.b.data(), d.sl.data(), y.data());
+  (bf16 ? conv2d_bf16_ref : conv2d_f32_ref)(s, d.x.data(), d.w.data(), d.b.data(), d.sl.data(), y.data());
   return y;
 }
 
@@ -544,71 +539,11 @@ TEST(Kernels, WinogradConvMatchesReference) {
   EXPECT_FALSE(conv2d_wino_applicable(shape_of({5, 9, 7, 1, 1, 0, 0})));   // 1x1
 }
 
-// A scalar model of the bf16 Winograd kernel: the fp32 transform of each 4x4 patch of the
-// bf16-rounded input, rounded to bf16; the transformed weights (double -> float) rounded to
-// bf16; products summed in fp32; the output transform, bias and PReLU in fp32. Same
-// wide-output indexing as reference_conv (out_h x out_w planes).
+// The bf16 Winograd kernel's scalar model (conv2d_wino_bf16_ref, kernels/conv_ref.cpp), with
+// reference_conv's indexing (out_h x out_w planes).
 std::vector<float> wino_bf16_model(const ConvShape& s, const ConvData& d) {
-  // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
-  const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
-  const double G[4][3] = {{1, 0, 0}, {0.5, 0.5, 0.5}, {0.5, -0.5, 0.5}, {0, 0, 1}};
-  const int cin = s.in_channels, TH = (s.out_h + 1) / 2, TW = (s.out_w + 1) / 2;
-  std::vector<float> U(size_t(s.out_channels) * cin * 16), V(size_t(TH) * TW * cin * 16);
-  for (int co = 0; co < s.out_channels; ++co)
-    for (int ci = 0; ci < cin; ++ci) {
-      const float* gk = w.data() + (size_t(co) * cin + ci) * 9;
-      for (int i = 0; i < 4; ++i)
-        for (int j = 0; j < 4; ++j) {
-          double u = 0;
-          for (int a = 0; a < 3; ++a)
-            for (int c = 0; c < 3; ++c) u += G[i][a] * double(gk[a * 3 + c]) * G[j][c];
-          U[(size_t(co) * cin + ci) * 16 + 4 * i + j] = round_bf16(float(u));
-        }
-    }
-  auto at = [&](int ci, int r, int c) {  // zero-padded, bf16-rounded input
-    const int iy = r - s.pad_top, ix = c - s.pad_left;
-    if (iy < 0 || ix < 0 || iy >= s.in_h || ix >= s.in_w) return 0.f;
-    return round_bf16(x[(size_t(ci) * s.in_h + iy) * s.in_w + ix]);
-  };
-  for (int ty = 0; ty < TH; ++ty)
-    for (int tx = 0; tx < TW; ++tx)
-      for (int ci = 0; ci < cin; ++ci) {
-        float h[4][4];
-        for (int r = 0; r < 4; ++r) {
-          float dd[4];
-          for (int c = 0; c < 4; ++c) dd[c] = at(ci, 2 * ty + r, 2 * tx + c);
-          h[r][0] = dd[0] - dd[2], h[r][1] = dd[1] + dd[2], h[r][2] = dd[2] - dd[1], h[r][3] = dd[1] - dd[3];
-        }
-        float* v = &V[((size_t(ty) * TW + tx) * cin + ci) * 16];
-        for (int j = 0; j < 4; ++j) {
-          v[0 + j] = round_bf16(h[0][j] - h[2][j]);
-          v[4 + j] = round_bf16(h[1][j] + h[2][j]);
-          v[8 + j] = round_bf16(h[2][j] - h[1][j]);
-          v[12 + j] = round_bf16(h[1][j] - h[3][j]);
-        }
-      }
-  std::vector<float> y(size_t(s.out_channels) * s.out_h * s.out_w);
-  for (int co = 0; co < s.out_channels; ++co)
-    for (int ty = 0; ty < TH; ++ty)
-      for (int tx = 0; tx < TW; ++tx) {
-        float m[16] = {};
-        for (int ci = 0; ci < cin; ++ci)
-          for (int k = 0; k < 16; ++k)
-            m[k] += U[(size_t(co) * cin + ci) * 16 + k] * V[((size_t(ty) * TW + tx) * cin + ci) * 16 + k];
-        float t[2][4];
-        for (int j = 0; j < 4; ++j) {
-          t[0][j] = m[j] + m[4 + j] + m[8 + j];
-          t[1][j] = m[4 + j] - m[8 + j] - m[12 + j];
-        }
-        for (int a = 0; a < 2; ++a)
-          for (int c = 0; c < 2; ++c) {
-            const int oy = 2 * ty + a, ox = 2 * tx + c;
-            if (oy >= s.out_h || ox >= s.out_w) continue;
-            float o = (c == 0 ? t[a][0] + t[a][1] + t[a][2] : t[a][1] - t[a][2] - t[a][3]) + b[co];
-            if (o < 0) o *= sl[co];
-            y[(size_t(co) * s.out_h + oy) * s.out_w + ox] = o;
-          }
-      }
+  std::vector<float> y(size_t(s.out_channels) * s.out_h * s.out_w), scratch(conv2d_wino_bf16_ref_scratch_floats(s));
+  conv2d_wino_bf16_ref(s, d.x.data(), d.w.data(), d.b.data(), d.sl.data(), y.data(), scratch.data());
   return y;
 }
 
@@ -887,9 +822,10 @@ TEST(Kernels, SlicePreprocessMatchesReference) {
 // Every entry of both kernel tables (kernels/conv_table.h) on every case it can run (its `suits`
 // with direct_first, i.e. wherever it applies), through the same call the engine makes
 // (ConvKernelRun: the entry's input layout, packing, scratch, shared buffer, prepare and work
-// items split over two threads), against the reference convolution. A new table entry is tested
-// here without a line of its own. fp32 entries: within 1e-4 relative; bf16 entries: within
-// bf16's rounding of the inputs and weights (1e-2 relative to the output's scale).
+// items split over two threads), against the reference with the same arithmetic: fp32 entries
+// against conv2d_f32_ref, bf16 ones against conv2d_bf16_ref (bf16-rounded inputs and weights) or,
+// for the Winograd family, conv2d_wino_bf16_ref; only the order of the sums may differ (1e-4
+// relative). A new table entry is tested here without a line of its own.
 TEST(Kernels, EveryTableEntryMatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512: only the reference table entry runs here";
   std::mt19937 g(21);
@@ -903,15 +839,13 @@ TEST(Kernels, EveryTableEntryMatchesReference) {
       const ConvShape s = shape_of(c);
       if (!k->suits(s, true)) continue;
       const ConvData d = random_conv(s, g);
-      const std::vector<float> ref = reference_conv(s, d);
+      const bool winograd = std::strncmp(k->name, "winograd", 8) == 0;
+      const std::vector<float> ref = k->bf16 && winograd ? wino_bf16_model(s, d) : reference_conv(s, d, k->bf16);
       ConvKernelRun r(*k, s, d.x, d.w, d.b.data(), d.sl.data());
       r.run();
       const std::vector<float> out = r.output();
-      float scale = 0.f;
-      for (float v : ref) scale = std::max(scale, std::fabs(v));
-      const float tol = k->bf16 ? 1e-2f * (1.f + scale) : 0.f;
       for (size_t i = 0; i < out.size(); ++i)
-        ASSERT_NEAR(out[i], ref[i], k->bf16 ? tol : 1e-4f * (1.f + std::fabs(ref[i])))
+        ASSERT_NEAR(out[i], ref[i], 1e-4f * (1.f + std::fabs(ref[i])))
             << k->name << (k->bf16 ? " (bf16)" : "") << ": element " << i << " (channel " << i / s.P()
             << "), case cin=" << c.cin << " size=" << c.size << " cout=" << c.cout << " k=" << c.k
             << " stride=" << c.stride;
