@@ -37,5 +37,16 @@ inline void pack_pairs(const ConvShape& s, const float* weight, uint32_t* packed
       }
 }
 
+// bf16 multiply-accumulate for the shared tiles (conv_tiles_inline.h): elements are bf16 pairs
+// of consecutive channels or taps, vdpbf16ps adds both products of a pair to an fp32 lane.
+struct MaccBf16 {
+  using T = uint32_t;
+  using V = __m512bh;
+  static V load(const uint32_t* p) { return (__m512bh)_mm512_loadu_si512(p); }
+  static V broadcast(uint32_t v) { return (__m512bh)_mm512_set1_epi32(int(v)); }
+  static __m512 madd(__m512 acc, V x, V w) { return _mm512_dpbf16_ps(acc, x, w); }
+  static int planes(int channels) { return (channels + 1) / 2; }
+};
+
 }  // namespace
 }  // namespace dpmt::kernels

@@ -34,6 +34,16 @@ inline void pack_panels(const ConvShape& s, const float* weight, float* packed, 
       }
 }
 
+// fp32 multiply-accumulate for the shared tiles (conv_tiles_inline.h).
+struct MaccF32 {
+  using T = float;
+  using V = __m512;
+  static V load(const float* p) { return _mm512_loadu_ps(p); }
+  static V broadcast(float v) { return _mm512_set1_ps(v); }
+  static __m512 madd(__m512 acc, V x, V w) { return _mm512_fmadd_ps(w, x, acc); }
+  static int planes(int channels) { return channels; }
+};
+
 // Lanes [0, left) of a 16-lane vector; empty for left <= 0.
 inline __mmask16 mask16(int left) {
   return left >= 16 ? __mmask16(0xFFFF) : __mmask16(left > 0 ? (1u << left) - 1 : 0);

@@ -6,6 +6,7 @@
 #include <cstring>
 
 #include "avx512_inline.h"
+#include "conv_tiles_inline.h"
 #include "kernels.h"
 
 namespace dpmt::kernels {
@@ -77,59 +78,10 @@ int conv2d_cm_f32_avx512_work_items(const ConvShape& s) {
   return (s.out_channels + kConvCmChannels - 1) / kConvCmChannels;
 }
 
-namespace {
-template <int MR>
-void cm_tile(int K, const float* col, const float* w, __m512 b0, __m512 b1, __m512 s0, __m512 s1,
-             float* y, int P, int p0, int n0, int n_valid) {
-  __m512 acc[MR][2];
-  for (int r = 0; r < MR; ++r) acc[r][0] = acc[r][1] = _mm512_setzero_ps();
-  for (int k = 0; k < K; ++k) {
-    const __m512 w0 = _mm512_loadu_ps(w + size_t(k) * kConvCmChannels);
-    const __m512 w1 = _mm512_loadu_ps(w + size_t(k) * kConvCmChannels + 16);
-#pragma GCC unroll 12
-    for (int r = 0; r < MR; ++r) {
-      const __m512 a = _mm512_set1_ps(col[size_t(p0 + r) * K + k]);
-      acc[r][0] = _mm512_fmadd_ps(a, w0, acc[r][0]);
-      acc[r][1] = _mm512_fmadd_ps(a, w1, acc[r][1]);
-    }
-  }
-  const __m512i lane = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
-  const __m512i idx0 = _mm512_mullo_epi32(_mm512_add_epi32(lane, _mm512_set1_epi32(n0)), _mm512_set1_epi32(P));
-  const __m512i idx1 = _mm512_mullo_epi32(_mm512_add_epi32(lane, _mm512_set1_epi32(n0 + 16)), _mm512_set1_epi32(P));
-  const __mmask16 m0 = mask16(n_valid), m1 = mask16(n_valid - 16);
-  for (int r = 0; r < MR; ++r) {
-    _mm512_mask_i32scatter_ps(y + p0 + r, m0, idx0, prelu_bias(acc[r][0], b0, s0), 4);
-    _mm512_mask_i32scatter_ps(y + p0 + r, m1, idx1, prelu_bias(acc[r][1], b1, s1), 4);
-  }
-}
-}  // namespace
 
 void conv2d_cm_f32_avx512(const ConvShape& s, const float* col, const float* packed, const float* bias,
                           const float* slope, float* y, int item_begin, int item_end) {
-  const int K = s.K(), P = s.P();
-  const int ntiles = (P + 11) / 12;
-  for (int pn = item_begin; pn < item_end; ++pn) {
-    const int n0 = pn * kConvCmChannels;
-    const int n_valid = imin(kConvCmChannels, s.out_channels - n0);
-    const __mmask16 bm0 = mask16(n_valid), bm1 = mask16(n_valid - 16);
-    const __m512 b0 = _mm512_maskz_loadu_ps(bm0, bias + n0), b1 = _mm512_maskz_loadu_ps(bm1, bias + n0 + 16);
-    const __m512 s0 = _mm512_maskz_loadu_ps(bm0, slope + n0), s1 = _mm512_maskz_loadu_ps(bm1, slope + n0 + 16);
-    const float* w = packed + size_t(pn) * K * kConvCmChannels;
-    for (int t = 0; t < ntiles; ++t) {
-      // Even tiles: P pixels in ntiles tiles of at most 12.
-      const int p0 = int(int64_t(P) * t / ntiles), p1 = int(int64_t(P) * (t + 1) / ntiles);
-      switch (p1 - p0) {
-#define DPMT_CM_CASE(n) \
-  case n:               \
-    cm_tile<n>(K, col, w, b0, b1, s0, s1, y, P, p0, n0, n_valid); \
-    break;
-        DPMT_CM_CASE(1) DPMT_CM_CASE(2) DPMT_CM_CASE(3) DPMT_CM_CASE(4) DPMT_CM_CASE(5) DPMT_CM_CASE(6)
-        DPMT_CM_CASE(7) DPMT_CM_CASE(8) DPMT_CM_CASE(9) DPMT_CM_CASE(10) DPMT_CM_CASE(11) DPMT_CM_CASE(12)
-#undef DPMT_CM_CASE
-        default: break;
-      }
-    }
-  }
+  cm_run<MaccF32>(s, s.K(), col, packed, bias, slope, y, item_begin, item_end);
 }
 
 }  // namespace dpmt::kernels
