@@ -45,14 +45,6 @@ void input_transform(const DirectGeom& g, int in_row, size_t in_plane, const flo
   }
 }
 
-// fp32 arithmetic of the products (winograd_inline.h): one FMA per element.
-struct F32 {
-  using E = float;
-  using V = __m512;
-  static V load(const float* p) { return _mm512_loadu_ps(p); }
-  static V bcast(float e) { return _mm512_set1_ps(e); }
-  static __m512 fma(__m512 acc, V b, V a) { return _mm512_fmadd_ps(a, b, acc); }
-};
 }  // namespace
 
 bool conv2d_wino_applicable(const ConvShape& s) {
@@ -107,7 +99,7 @@ void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, int in_row, size
           input_transform(g, in_row, in_plane, x, ty, tx0, n, lane, V, 0, cin);
         });
       },
-      [&](int pn) { wino_products<F32>(cin, V, packed + size_t(pn) * kWinoXi * cin * kConvPanelRows, M); },
+      [&](int pn) { wino_products<MaccF32>(cin, V, packed + size_t(pn) * kWinoXi * cin * kConvPanelRows, M); },
       [&](int n0, int rows, int ty, int tx0, int n, int lane) {
         for (int r = 0; r < rows; ++r) {
           __m512 out[2][2];
@@ -172,7 +164,7 @@ void conv2d_wino_cv_f32_avx512(const ConvShape& s, const float* V, const float* 
   for_wino_cv_chunks(
       w, packed, size_t(kWinoXi) * cin * kWinoCvChannels, bias, slope, scratch, item_begin, item_end,
       [&](const float* U, int t0, int nt) {
-        wino_products_cv_n<F32>(nt, cin, V, t0, U, scratch, std::make_integer_sequence<int, 12>{});
+        wino_products_cv_n<MaccF32>(nt, cin, V, t0, U, scratch, std::make_integer_sequence<int, 12>{});
       },
       [&](int c0, int ty, int tx, const __m512 (&out)[2][2]) {
         wino_cv_store_f32(s, g, pool, vplane, y + size_t(c0) * plane, ty, tx, out);

@@ -64,15 +64,6 @@ void input_transform_pairs(const DirectGeom& g, const uint32_t* x, int ty, int t
   }
 }
 
-// bf16 arithmetic of the products (winograd_inline.h): each element a pair word, one
-// vdpbf16ps multiplies two channels and adds both products.
-struct Bf16 {
-  using E = uint32_t;
-  using V = __m512bh;
-  static V load(const uint32_t* p) { return (__m512bh)_mm512_loadu_si512(p); }
-  static V bcast(uint32_t e) { return (__m512bh)_mm512_set1_epi32(int(e)); }
-  static __m512 fma(__m512 acc, V b, V a) { return _mm512_dpbf16_ps(acc, b, a); }
-};
 }  // namespace
 
 size_t conv2d_wino_bf16_packed_weight_words(const ConvShape& s) {
@@ -114,7 +105,7 @@ void conv2d_wino_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32
           input_transform_pairs(g, x, ty, tx0, n, lane, V, 0, cpairs);
         });
       },
-      [&](int pn) { wino_products<Bf16>(cpairs, V, packed + size_t(pn) * kWinoXi * cpairs * kConvPanelRows, M); },
+      [&](int pn) { wino_products<MaccBf16>(cpairs, V, packed + size_t(pn) * kWinoXi * cpairs * kConvPanelRows, M); },
       [&](int n0, int rows, int ty, int tx0, int n, int lane) {
         const __mmask16 mv = mask16(n);  // M's lanes past the run may lie past the scratch
         auto outputs = [&](int r, __m512 (&out)[2][2]) {
@@ -188,7 +179,7 @@ void conv2d_wino_cv_bf16_avx512(const ConvShape& s, const uint32_t* V, const uin
   for_wino_cv_chunks(
       w, packed, size_t(kWinoXi) * cpairs * kWinoCvChannels, bias, slope, scratch, item_begin, item_end,
       [&](const uint32_t* U, int t0, int nt) {
-        wino_products_cv_n<Bf16>(nt, cpairs, V, t0, U, scratch, std::make_integer_sequence<int, 12>{});
+        wino_products_cv_n<MaccBf16>(nt, cpairs, V, t0, U, scratch, std::make_integer_sequence<int, 12>{});
       },
       [&](int c0, int ty, int tx, const __m512 (&out)[2][2]) {
         if (pool && pool->pairs) {  // 16 channels = 8 pair words (channels 2k, 2k + 1 adjacent)

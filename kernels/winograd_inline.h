@@ -151,12 +151,11 @@ inline void wino_store_f32(const ConvShape& s, const DirectGeom& g, const Stride
 // ---------------------------------------------------------------- the products
 // Both variants' products are one register tile: R accumulator pairs (32 lanes each) that
 // gain, at each of K steps, the broadcast element a[r] times the two vectors b[0..15],
-// b[16..31]; a advances a_step elements per step, b b_step. Ar is the arithmetic: fp32
-// (E = float, an FMA per element) or bf16 (E = uint32_t pair words, vdpbf16ps, two channels per
-// element), defined in the kernel file that may use its instructions. out[r * 32 ..] gets the
-// sums.
+// b[16..31]; a advances a_step elements per step, b b_step. Ar is the multiply-accumulate type
+// of conv_tiles_inline.h: MaccF32 (T = float, an FMA per element) or MaccBf16 (T = uint32_t
+// pair words, vdpbf16ps, two channels per element). out[r * 32 ..] gets the sums.
 template <class Ar, int R>
-inline void rank1_tile(int K, const typename Ar::E* a, size_t a_step, const typename Ar::E* b, size_t b_step,
+inline void rank1_tile(int K, const typename Ar::T* a, size_t a_step, const typename Ar::T* b, size_t b_step,
                        float* out) {
   __m512 acc[R][2];
   for (int r = 0; r < R; ++r) acc[r][0] = acc[r][1] = _mm512_setzero_ps();
@@ -164,9 +163,9 @@ inline void rank1_tile(int K, const typename Ar::E* a, size_t a_step, const type
     const typename Ar::V b0 = Ar::load(b), b1 = Ar::load(b + 16);
 #pragma GCC unroll 12
     for (int r = 0; r < R; ++r) {
-      const typename Ar::V w = Ar::bcast(a[r]);
-      acc[r][0] = Ar::fma(acc[r][0], b0, w);
-      acc[r][1] = Ar::fma(acc[r][1], b1, w);
+      const typename Ar::V w = Ar::broadcast(a[r]);
+      acc[r][0] = Ar::madd(acc[r][0], b0, w);
+      acc[r][1] = Ar::madd(acc[r][1], b1, w);
     }
     a += a_step;
     b += b_step;
@@ -180,7 +179,7 @@ inline void rank1_tile(int K, const typename Ar::E* a, size_t a_step, const type
 // Tile blocks: M[xi][r][32] = sum_k U[xi][k][r] V[k][xi][32] for one panel of 8 output
 // channels (U: the panel's weights; k runs over channels, or channel pairs in bf16).
 template <class Ar>
-inline void wino_products(int K, const typename Ar::E* V, const typename Ar::E* U, float* M) {
+inline void wino_products(int K, const typename Ar::T* V, const typename Ar::T* U, float* M) {
   for (int xi = 0; xi < kWinoXi; ++xi)
     rank1_tile<Ar, kConvPanelRows>(K, U + size_t(xi) * K * kConvPanelRows, kConvPanelRows, V + size_t(xi) * kWinoTiles,
                                    kWinoVStride, M + size_t(xi) * kConvPanelRows * kWinoTiles);
@@ -189,13 +188,13 @@ inline void wino_products(int K, const typename Ar::E* V, const typename Ar::E* 
 // Channel vectors: M[xi][t][32] = sum_k V[k][xi][t] U[xi][k][32] for nt <= 12 tiles from t0
 // (U: the weights of one chunk of 32 output channels).
 template <class Ar, int NT>
-inline void wino_products_cv(int K, const typename Ar::E* V, int t0, const typename Ar::E* U, float* M) {
+inline void wino_products_cv(int K, const typename Ar::T* V, int t0, const typename Ar::T* U, float* M) {
   for (int xi = 0; xi < kWinoXi; ++xi)
     rank1_tile<Ar, NT>(K, V + size_t(xi) * kWinoTiles + t0, kWinoVStride, U + size_t(xi) * K * kWinoCvChannels,
                        kWinoCvChannels, M + (size_t(xi) * kWinoCvMaxTiles + t0) * kWinoCvChannels);
 }
 template <class Ar, int... NT>
-inline void wino_products_cv_n(int nt, int K, const typename Ar::E* V, int t0, const typename Ar::E* U, float* M,
+inline void wino_products_cv_n(int nt, int K, const typename Ar::T* V, int t0, const typename Ar::T* U, float* M,
                                std::integer_sequence<int, NT...>) {
   ((nt == NT + 1 ? wino_products_cv<Ar, NT + 1>(K, V, t0, U, M) : void()), ...);
 }
