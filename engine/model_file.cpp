@@ -154,17 +154,8 @@ HeadsW read_heads(TensorTable& tt, const std::string& p, bool split, int H) {
 template <typename T>
 size_t vec_size(const flatbuffers::Vector<T>* v) { return v ? v->size() : 0; }
 
-}  // namespace
-
-std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
-  if (!data) throw Error(DPMT_ERR_INVALID_ARGUMENT, "model buffer is null");
-  // The verifier checks alignment relative to the buffer's start, so the start itself must be
-  // aligned: a caller's buffer at any other address is read from an aligned copy.
-  if (reinterpret_cast<uintptr_t>(data) % alignof(uint64_t) != 0 && nbytes <= Limits::kMaxFileBytes) {
-    std::vector<uint64_t> aligned((nbytes + 7) / 8);
-    std::memcpy(aligned.data(), data, nbytes);
-    return load(reinterpret_cast<const uint8_t*>(aligned.data()), nbytes);
-  }
+// The size prefix, identifier, FlatBuffers verification and schema version; the root table.
+const fb::Model* verified_root(const uint8_t* data, size_t nbytes) {
   if (nbytes < 12) bad("file is too small to be a dpmt model (" + std::to_string(nbytes) + " bytes)");
   if (nbytes > Limits::kMaxFileBytes) bad("file is larger than 2 GiB");
   if (!fb::SizePrefixedModelBufferHasIdentifier(data)) {
@@ -189,36 +180,40 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
                     ", this engine reads versions " + std::to_string(kOldestSchemaVersion) + " to " +
                     std::to_string(kSchemaVersion));
   }
-  const fb::Architecture* a = m->architecture();
-  if (!a) bad("the file has no architecture");
-  auto model = std::make_unique<Model>();
+  return m;
+}
+
+// The architecture's scalar fields, each checked.
+void read_architecture(const fb::Architecture* a, Model& model) {
   check_range("input size", a->input_size(), 4, Limits::kMaxInputSize);
-  model->input_size = a->input_size();
+  model.input_size = a->input_size();
   if (!std::isfinite(a->field_of_view_mm()) || a->field_of_view_mm() <= 0.f ||
       a->field_of_view_mm() > 1000.f)
     bad("field of view must be a positive number of mm");
-  model->fov_mm = a->field_of_view_mm();
+  model.fov_mm = a->field_of_view_mm();
   check_range("training window", a->training_window(), 1, Limits::kMaxWindow);
-  model->training_window = a->training_window();
+  model.training_window = a->training_window();
   check_range("pose size", a->pose_size(), DPMT_POSE_SIZE, DPMT_POSE_SIZE);
   check_range("number of conv blocks", int64_t(vec_size(a->blocks())), 1, Limits::kMaxBlocks);
   if (a->head_variant() != fb::HeadVariant_split && a->head_variant() != fb::HeadVariant_single)
     throw Error(DPMT_ERR_UNSUPPORTED, "unknown head variant");
   if (a->centring() != fb::Centring_brain_centre && a->centring() != fb::Centring_slice_mask)
     throw Error(DPMT_ERR_UNSUPPORTED, "unknown canvas centring " + std::to_string(int(a->centring())));
-  model->slice_mask_centring = a->centring() == fb::Centring_slice_mask;
-  model->decoder_residual = a->decoder_residual();
+  model.slice_mask_centring = a->centring() == fb::Centring_slice_mask;
+  model.decoder_residual = a->decoder_residual();
   const int normal = int(a->training_slice_normal());
   if (normal < int(fb::SliceNormal_MIN) || normal > int(fb::SliceNormal_MAX))
     throw Error(DPMT_ERR_UNSUPPORTED, "unknown training slice normal " + std::to_string(normal));
-  model->training_slice_normal = normal;
+  model.training_slice_normal = normal;
   const float gap = a->training_gap_mm();
   if (!(std::isfinite(gap) && gap > 0.f && gap < 1000.f))
     bad("training gap must be a positive number of mm below 1000");
-  model->training_gap_mm = gap;
+  model.training_gap_mm = gap;
+}
 
-  TensorTable tt(m->tensors());
-  int size = model->input_size, cin = 1;
+// The conv blocks: shapes checked against each other, tensors read, batch norm folded.
+void read_blocks(const fb::Architecture* a, TensorTable& tt, Model& model) {
+  int size = model.input_size, cin = 1;
   for (size_t i = 0; i < a->blocks()->size(); ++i) {
     const fb::ConvBlock* b = a->blocks()->Get(i);
     const std::string p = "cnn." + std::to_string(i) + ".";
@@ -273,8 +268,8 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
       for (size_t j = 0; j < K; ++j) w.weight[n * K + j] = float(double(cw[n * K + j]) * scale);
       w.bias[n] = float((double(cb[n]) - double(mu[n])) * scale + double(be[n]));
     }
-    model->blocks.push_back(std::move(w));
-    size = model->blocks.back().out_h;
+    model.blocks.push_back(std::move(w));
+    size = model.blocks.back().out_h;
     cin = O;
   }
   const int64_t feat = int64_t(cin) * size * size;
@@ -282,8 +277,12 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   if (a->feature_size() != feat)
     bad("feature size is " + std::to_string(a->feature_size()) + ", the conv blocks give " +
         std::to_string(feat));
-  model->feature_size = int(feat);
+  model.feature_size = int(feat);
+}
 
+// The two LSTMs and their heads.
+void read_recurrent(const fb::Architecture* a, TensorTable& tt, Model& model) {
+  const int64_t feat = model.feature_size;
   const fb::Lstm* enc = a->encoder();
   const fb::Lstm* dec = a->decoder();
   if (!enc || !dec) bad("the architecture lacks an encoder or decoder LSTM");
@@ -297,17 +296,18 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   if (dec->input_size() != DPMT_POSE_SIZE)
     bad("decoder LSTM input size is " + std::to_string(dec->input_size()) + ", must be 4 (a pose)");
   const int H = enc->hidden_size();
-  model->encoder = read_lstm(tt, "encoder", int(feat), H, read_gate(enc, "encoder"));
-  model->decoder = read_lstm(tt, "decoder", DPMT_POSE_SIZE, H, read_gate(dec, "decoder"));
+  model.encoder = read_lstm(tt, "encoder", int(feat), H, read_gate(enc, "encoder"));
+  model.decoder = read_lstm(tt, "decoder", DPMT_POSE_SIZE, H, read_gate(dec, "decoder"));
   const bool split = a->head_variant() == fb::HeadVariant_split;
-  model->enc_heads = read_heads(tt, "enc_heads", split, H);
-  model->dec_heads = read_heads(tt, "dec_heads", split, H);
-  model->dec_heads.z_relu = !model->decoder_residual;
-  tt.check_all_used();
+  model.enc_heads = read_heads(tt, "enc_heads", split, H);
+  model.dec_heads = read_heads(tt, "dec_heads", split, H);
+  model.dec_heads.z_relu = !model.decoder_residual;
+}
 
+void read_provenance(const fb::Model* m, Model& model) {
   if (const fb::Provenance* pv = m->provenance()) {
     auto put = [&](const char* key, const flatbuffers::String* s) {
-      model->provenance[key] = s ? s->str() : "";
+      model.provenance[key] = s ? s->str() : "";
     };
     put("converter_version", pv->converter_version());
     put("source_file", pv->source_file());
@@ -316,9 +316,12 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
     put("created_utc", pv->created_utc());
     put("notes", pv->notes());
   }
+}
 
+// The embedded self-tests (inputs and the PyTorch reference's outputs), checked.
+void read_self_tests(const fb::Model* m, Model& model) {
   if (const auto* tests = m->self_tests()) {
-    const size_t S2 = size_t(model->input_size) * model->input_size;
+    const size_t S2 = size_t(model.input_size) * model.input_size;
     for (size_t i = 0; i < tests->size(); ++i) {
       const fb::SelfTest* t = tests->Get(i);
       const std::string where = "self-test " + std::to_string(i) + ": ";
@@ -341,20 +344,46 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
       for (int l : d.lost) check_range((where + "lost slice index").c_str(), l, 0, d.window - 1);
       for (float v : d.slices)
         if (!std::isfinite(v)) bad(where + "input contains non-finite values");
-      model->self_tests.push_back(std::move(d));
+      model.self_tests.push_back(std::move(d));
     }
   }
+}
 
+int64_t count_parameters(const Model& model) {
   int64_t params = 0;
-  for (const ConvBlockW& b : model->blocks) params += int64_t(b.weight.size()) + 6 * int64_t(b.bias.size());
-  for (const LstmW* l : {&model->encoder, &model->decoder})
+  for (const ConvBlockW& b : model.blocks) params += int64_t(b.weight.size()) + 6 * int64_t(b.bias.size());
+  for (const LstmW* l : {&model.encoder, &model.decoder})
     params += int64_t(l->w_ih.size() + l->w_hh.size() + 2 * l->bias.size());
-  for (const HeadsW* h : {&model->enc_heads, &model->dec_heads})
+  for (const HeadsW* h : {&model.enc_heads, &model.dec_heads})
     params += int64_t(h->hidden_w.size() + h->hidden_b.size() + h->xy_w.size() + h->xy_b.size() +
                       h->z_w.size() + h->z_b.size() + h->rot_w.size() + h->rot_b.size() +
                       h->pos_w.size() + h->pos_b.size());
-  model->parameters = params;
+  return params;
+}
 
+}  // namespace
+
+std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
+  if (!data) throw Error(DPMT_ERR_INVALID_ARGUMENT, "model buffer is null");
+  // The verifier checks alignment relative to the buffer's start, so the start itself must be
+  // aligned: a caller's buffer at any other address is read from an aligned copy.
+  if (reinterpret_cast<uintptr_t>(data) % alignof(uint64_t) != 0 && nbytes <= Limits::kMaxFileBytes) {
+    std::vector<uint64_t> aligned((nbytes + 7) / 8);
+    std::memcpy(aligned.data(), data, nbytes);
+    return load(reinterpret_cast<const uint8_t*>(aligned.data()), nbytes);
+  }
+  const fb::Model* m = verified_root(data, nbytes);
+  const fb::Architecture* a = m->architecture();
+  if (!a) bad("the file has no architecture");
+  auto model = std::make_unique<Model>();
+  read_architecture(a, *model);
+  TensorTable tt(m->tensors());
+  read_blocks(a, tt, *model);
+  read_recurrent(a, tt, *model);
+  tt.check_all_used();
+  read_provenance(m, *model);
+  read_self_tests(m, *model);
+  model->parameters = count_parameters(*model);
   prepare_model(*model);
   return model;
 }
