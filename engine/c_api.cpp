@@ -5,11 +5,9 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
-#include <fstream>
 #include <memory>
 #include <new>
 #include <type_traits>
-#include <sys/stat.h>
 #include <vector>
 
 #include "dpmt/dpmt.h"
@@ -214,37 +212,7 @@ dpmt_status dpmt_model_load_file(const char* path, dpmt_model** out) {
   if (!out) return set_error(DPMT_ERR_INVALID_ARGUMENT, "out_model is null");
   *out = nullptr;
   if (!path) return set_error(DPMT_ERR_INVALID_ARGUMENT, "path is null");
-  return guarded([&]() -> dpmt_status {
-    struct stat st;
-    if (::stat(path, &st) == 0 && !S_ISREG(st.st_mode))
-      return set_error(DPMT_ERR_IO, "model path '%s' is not a regular file", path);
-    std::FILE* f = std::fopen(path, "rb");
-    if (!f) return set_error(DPMT_ERR_IO, "cannot open model file '%s': %s", path, std::strerror(errno));
-    std::unique_ptr<std::FILE, int (*)(std::FILE*)> guard(f, std::fclose);
-    if (std::fseek(f, 0, SEEK_END) != 0)
-      return set_error(DPMT_ERR_IO, "cannot read model file '%s'", path);
-    const long len = std::ftell(f);
-    if (len < 0) return set_error(DPMT_ERR_IO, "cannot read model file '%s' (not a regular file?)", path);
-    if (len == 0) return set_error(DPMT_ERR_BAD_MODEL, "model file '%s' is empty (0 bytes)", path);
-    if (size_t(len) > dpmt::engine::Limits::kMaxFileBytes)
-      return set_error(DPMT_ERR_BAD_MODEL, "model file '%s' is larger than 2 GiB", path);
-    std::fseek(f, 0, SEEK_SET);
-    // The file identifier first (a size-prefixed FlatBuffer: prefix, root offset, "DPMT"), so a
-    // large file of another kind is refused without reading it.
-    uint8_t head[12];
-    const size_t nhead = std::fread(head, 1, sizeof head, f);
-    if (nhead == sizeof head && std::memcmp(head + 8, "DPMT", 4) != 0)
-      return set_error(DPMT_ERR_BAD_MODEL, "'%s' is not a dpmt model file (no DPMT file identifier at byte 8)", path);
-    std::vector<uint8_t> buf(static_cast<size_t>(len));
-    std::memcpy(buf.data(), head, nhead);
-    if (nhead < buf.size() && std::fread(buf.data() + nhead, 1, buf.size() - nhead, f) != buf.size() - nhead)
-      return set_error(DPMT_ERR_IO, "cannot read model file '%s'", path);
-    try {
-      return load_into(Model::load(buf.data(), buf.size()), out);
-    } catch (const Error& e) {
-      return set_error(e.status, "%s: %s", path, e.what());
-    }
-  });
+  return guarded([&] { return load_into(Model::load_file(path), out); });
 }
 
 dpmt_status dpmt_model_destroy(dpmt_model** model) {
@@ -491,27 +459,13 @@ dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index, dpmt_se
   if (index < 0 || index >= int(m->self_tests.size()))
     return set_error(DPMT_ERR_INVALID_ARGUMENT, "self-test %d out of range [0, %d)", index,
                      int(m->self_tests.size()));
-  const auto& t = m->self_tests[size_t(index)];
-  dpmt_session_config cfg{t.window, t.horizon, 1, DPMT_PRECISION_FP32};
-  dpmt_session* s = nullptr;
-  dpmt_status st = dpmt_session_create(model, &cfg, nullptr, 0, &s);
-  if (st != DPMT_OK) return st;
-  std::vector<float> est(size_t(t.window) * DPMT_POSE_SIZE), pred(size_t(t.horizon) * DPMT_POSE_SIZE);
-  st = dpmt_session_run_window(s, t.slices.data(), t.window, t.horizon, est.data(), pred.data());
-  dpmt_session_destroy(&s);
-  if (st != DPMT_OK) return st;
-  float e1 = 0.f, e2 = 0.f;
-  for (size_t i = 0; i < est.size(); ++i) e1 = std::fmax(e1, std::fabs(est[i] - t.estimates[i]));
-  for (size_t i = 0; i < pred.size(); ++i) e2 = std::fmax(e2, std::fabs(pred[i] - t.predictions[i]));
-  res->window = t.window;
-  res->horizon = t.horizon;
-  res->max_abs_error_estimates = e1;
-  res->max_abs_error_predictions = e2;
-  res->tolerance = t.tolerance;
-  res->passed = std::isfinite(e1) && std::isfinite(e2) && e1 <= t.tolerance && e2 <= t.tolerance;
-  return res->passed ? DPMT_OK
-                     : set_error(DPMT_ERR_SELF_TEST, "self-test %d: max error %g / %g above tolerance %g",
-                                 index, double(e1), double(e2), double(t.tolerance));
+  return guarded([&] {
+    *res = dpmt::engine::run_self_test(*m, index);
+    return res->passed ? DPMT_OK
+                       : set_error(DPMT_ERR_SELF_TEST, "self-test %d: max error %g / %g above tolerance %g", index,
+                                   double(res->max_abs_error_estimates), double(res->max_abs_error_predictions),
+                                   double(res->tolerance));
+  });
 }
 
 }  // extern "C"

@@ -117,6 +117,7 @@ struct Model {
   // Reads and verifies a model file (engine/model_file.cpp), then prepares it for this CPU
   // (prepare_model). Throws Error.
   static std::unique_ptr<Model> load(const uint8_t* data, size_t size);
+  static std::unique_ptr<Model> load_file(const char* path);  // the same from a file (messages name it)
   int hidden() const { return encoder.hidden; }
   int64_t conv_macs() const;
   int64_t encoder_step_macs() const;

@@ -5,9 +5,13 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cerrno>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <sstream>
+
+#include <sys/stat.h>
 
 #include "dpmt_generated.h"
 
@@ -386,6 +390,37 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   model->parameters = count_parameters(*model);
   prepare_model(*model);
   return model;
+}
+
+std::unique_ptr<Model> Model::load_file(const char* path) {
+  auto io = [&](const std::string& msg) { return Error(DPMT_ERR_IO, msg); };
+  const std::string p = path;
+  struct stat st;
+  if (::stat(path, &st) == 0 && !S_ISREG(st.st_mode)) throw io("model path '" + p + "' is not a regular file");
+  std::FILE* f = std::fopen(path, "rb");
+  if (!f) throw io("cannot open model file '" + p + "': " + std::strerror(errno));
+  std::unique_ptr<std::FILE, int (*)(std::FILE*)> guard(f, std::fclose);
+  if (std::fseek(f, 0, SEEK_END) != 0) throw io("cannot read model file '" + p + "'");
+  const long len = std::ftell(f);
+  if (len < 0) throw io("cannot read model file '" + p + "' (not a regular file?)");
+  if (len == 0) bad("model file '" + p + "' is empty (0 bytes)");
+  if (size_t(len) > Limits::kMaxFileBytes) bad("model file '" + p + "' is larger than 2 GiB");
+  std::fseek(f, 0, SEEK_SET);
+  // The file identifier first (a size-prefixed FlatBuffer: prefix, root offset, "DPMT"), so a
+  // large file of another kind is refused without reading it.
+  uint8_t head[12];
+  const size_t nhead = std::fread(head, 1, sizeof head, f);
+  if (nhead == sizeof head && std::memcmp(head + 8, "DPMT", 4) != 0)
+    bad("'" + p + "' is not a dpmt model file (no DPMT file identifier at byte 8)");
+  std::vector<uint8_t> buf(static_cast<size_t>(len));
+  std::memcpy(buf.data(), head, nhead);
+  if (nhead < buf.size() && std::fread(buf.data() + nhead, 1, buf.size() - nhead, f) != buf.size() - nhead)
+    throw io("cannot read model file '" + p + "'");
+  try {
+    return load(buf.data(), buf.size());
+  } catch (const Error& e) {
+    throw Error(e.status, p + ": " + e.what());
+  }
 }
 
 int64_t Model::conv_macs() const {

@@ -7,6 +7,8 @@
 #include <cstdio>
 #include <cstring>
 #include <new>
+#include <string>
+#include <vector>
 
 namespace dpmt::engine {
 
@@ -131,6 +133,35 @@ dpmt_status Session::run_window(const float* slices, int n, int horizon, float* 
   std::memcpy(estimates, r.estimates, size_t(n) * DPMT_POSE_SIZE * sizeof(float));
   if (horizon > 0) std::memcpy(predictions, r.predictions, size_t(horizon) * DPMT_POSE_SIZE * sizeof(float));
   return DPMT_OK;
+}
+
+dpmt_self_test_result run_self_test(const Model& model, int index) {
+  if (index < 0 || index >= int(model.self_tests.size()))
+    throw Error(DPMT_ERR_INVALID_ARGUMENT, "self-test " + std::to_string(index) + " out of range [0, " +
+                                               std::to_string(model.self_tests.size()) + ")");
+  const SelfTestData& t = model.self_tests[size_t(index)];
+  const SessionPlan plan = plan_session(model, t.window, t.horizon, 1, DPMT_PRECISION_FP32);
+  std::vector<uint64_t> arena((plan.total_bytes + sizeof(uint64_t) - 1) / sizeof(uint64_t) + kArenaAlignment / 8);
+  void* memory = reinterpret_cast<void*>((reinterpret_cast<uintptr_t>(arena.data()) + kArenaAlignment - 1) /
+                                         kArenaAlignment * kArenaAlignment);
+  Session* s = Session::create(model, plan, memory, nullptr);
+  std::vector<float> est(size_t(t.window) * DPMT_POSE_SIZE), pred(size_t(t.horizon) * DPMT_POSE_SIZE);
+  char message[256] = "";
+  const dpmt_status st = s->run_window(t.slices.data(), t.window, t.horizon, est.data(), pred.data(), message,
+                                       sizeof message);
+  s->destroy();
+  if (st != DPMT_OK) throw Error(st, message);
+  float e1 = 0.f, e2 = 0.f;
+  for (size_t i = 0; i < est.size(); ++i) e1 = std::fmax(e1, std::fabs(est[i] - t.estimates[i]));
+  for (size_t i = 0; i < pred.size(); ++i) e2 = std::fmax(e2, std::fabs(pred[i] - t.predictions[i]));
+  dpmt_self_test_result r{};
+  r.window = t.window;
+  r.horizon = t.horizon;
+  r.max_abs_error_estimates = e1;
+  r.max_abs_error_predictions = e2;
+  r.tolerance = t.tolerance;
+  r.passed = std::isfinite(e1) && std::isfinite(e2) && e1 <= t.tolerance && e2 <= t.tolerance;
+  return r;
 }
 
 }  // namespace dpmt::engine

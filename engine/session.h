@@ -105,9 +105,9 @@ struct Session {
 #undef DPMT_POINTER
 
   // ------------------------------------------------------------ state machine (session.cpp)
-  // Creates a session in `memory` (aligned, plan.total_bytes long; null: allocated and owned),
-  // starts its pool and warms it up (one lost-slice pass touches every weight and buffer, then
-  // the session starts empty). Throws Error.
+  // Creates a session in `memory` (aligned, plan.total_bytes long; `owned`: the same memory when
+  // the library allocated it, to be freed after destroy), starts its pool and warms it up (one
+  // lost-slice pass touches every weight and buffer, then the session starts empty). Throws Error.
   static Session* create(const Model& model, const SessionPlan& plan, void* memory, void* owned);
   // Stops the pool; the memory is the caller's to free (owned_memory when create allocated it).
   void destroy();
@@ -206,6 +206,10 @@ struct Session {
   // it saves.
   static constexpr int64_t kParallelMacs = 65536;
 };
+
+// Runs the model's embedded self-test `index` (its window through a fresh fp32 session, one
+// thread) and compares the outputs with the reference's. Throws Error (bad index, no memory).
+dpmt_self_test_result run_self_test(const Model& model, int index);
 
 // Resamples one acquired slice onto the model's canvas and whitens it (docs/DESIGN.md section 4).
 // Returns DPMT_OK, or DPMT_ERR_INVALID_ARGUMENT / DPMT_ERR_BAD_INPUT with `message` filled.

@@ -210,6 +210,10 @@ void matvec_bf16_pack(const float* W, int rows, int cols, uint32_t* packed);
 void matvec_bf16_convert_x(const float* x, int cols, uint32_t* xb);
 void matvec_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* xb, const float* bias, float* y,
                         int row_begin, int row_end, bool reverse = false);
+// Its reference: matvec_f32_ref's sums of bf16-rounded (nearest even) weights and inputs, from the
+// fp32 W and x (the optimised kernel agrees up to the order of its sums).
+void matvec_bf16_ref(const float* W, int cols, const float* x, const float* bias, float* y, int row_begin,
+                     int row_end);
 
 // ---------------------------------------------------------------- matrix-vector
 // y[r] = bias[r] + sum_c W[r][c] x[c] for r in [row_begin, row_end); W row-major [rows][cols].

@@ -327,11 +327,8 @@ TEST(Kernels, Bf16ConvAndMatvecMatchRoundedReference) {
   for (int rows : {1, 5, 64, 2048}) {
     for (int cols : {1, 4, 31, 32, 33, 512}) {
       auto W = randv(size_t(rows) * cols, g), x = randv(size_t(cols), g), b = randv(size_t(rows), g);
-      std::vector<float> Wr = W, xr = x;
-      for (float& v : Wr) v = round_bf16(v);
-      for (float& v : xr) v = round_bf16(v);
       std::vector<float> ref(size_t(rows), NAN), opt(size_t(rows), NAN);
-      matvec_f32_ref(Wr.data(), cols, xr.data(), b.data(), ref.data(), 0, rows);
+      matvec_bf16_ref(W.data(), cols, x.data(), b.data(), ref.data(), 0, rows);
       std::vector<uint32_t> Wb(size_t(rows) * matvec_bf16_row_words(cols)), xb(matvec_bf16_row_words(cols) + 16);
       matvec_bf16_pack(W.data(), rows, cols, Wb.data());
       matvec_bf16_convert_x(x.data(), cols, xb.data());
