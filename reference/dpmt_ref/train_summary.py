@@ -46,7 +46,7 @@ def main(argv=None) -> int:
               f"lr {last['lr']:.2e}, initial-rotation range +-{last['init_range']:.0f} deg, K <= {last['speed_max']}")
     recipe = [f"bf16 autocast {'on' if train.get('amp_bf16') else 'off'}",
               f"aux per-slice loss weight {train.get('aux_loss_weight', 0)}",
-              f"rotation loss {train.get('rot_loss', 'mse')}",
+              f"rotation loss {train.get('rot_loss', 'mse')}" + (f" (geodesic from {train['geodesic_from']:,} sequences)" if train.get('geodesic_from') is not None else ""),
               "augmentation " + ", ".join(f"{k[4:]} {train[k]}" for k in
                                           ("aug_scale", "aug_gamma", "aug_bias", "aug_remap", "aug_noise")
                                           if train.get(k)) if any(train.get(k) for k in
