@@ -176,7 +176,6 @@ struct StageSession {
   // The stages run below the C API, so they take its floating-point mode here (the API sets
   // it once per call; the session's internals do not set it again).
   dpmt::engine::FpModeGuard fp_mode;
-  std::vector<uint8_t> arena;
   dpmt::engine::Session* s;
   StageSession() {
     const auto& M = internal_model();
@@ -184,9 +183,9 @@ struct StageSession {
     auto plan = dpmt::engine::plan_session(M, 10, 10, bench_threads(),
                                            bf16 && *bf16 && std::strcmp(bf16, "0") != 0 ? DPMT_PRECISION_BF16
                                                                                         : DPMT_PRECISION_FP32);
-    arena.resize(plan.total_bytes + 64);
-    void* base = arena.data() + (64 - reinterpret_cast<uintptr_t>(arena.data()) % 64) % 64;
-    s = dpmt::engine::Session::create(M, plan, base, nullptr);  // as dpmt_session_create does
+    void* memory = dpmt::engine::Session::allocate(plan);
+    if (!memory) throw std::bad_alloc();
+    s = dpmt::engine::Session::create(M, plan, memory, memory);  // as dpmt_session_create does
     for (int i = 0; i < 10; ++i) s->push_canvas(nullptr, 10, nullptr);
   }
   ~StageSession() { s->destroy(); }
@@ -219,7 +218,7 @@ void BM_ConvBlock(benchmark::State& st) {
     benchmark::DoNotOptimize(ss.s->act0);
   }
   st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(b.macs()), benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
-  st.SetLabel("block " + std::to_string(bi + 1) + " " + std::string(b.kernel_name) + (ss.s->plan.bf16 ? " bf16" : ""));
+  st.SetLabel("block " + std::to_string(bi + 1) + " " + std::string(b.kernel_name()) + (ss.s->plan.bf16 ? " bf16" : ""));
 }
 BENCHMARK(BM_ConvBlock)->DenseRange(0, 5)->Unit(benchmark::kMicrosecond)->UseRealTime();
 

@@ -289,7 +289,7 @@ const char* dpmt_model_block_kernel(const dpmt_model* model, int index) {
     set_error(DPMT_ERR_INVALID_ARGUMENT, "block index %d out of range [0, %d)", index, int(m->blocks.size()));
     return nullptr;
   }
-  return m->blocks[size_t(index)].kernel_name;
+  return m->blocks[size_t(index)].kernel_name();
 }
 
 const char* dpmt_conv_kernel_name(int index) {
@@ -339,7 +339,7 @@ dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_conf
         return set_error(DPMT_ERR_INVALID_ARGUMENT, "session memory must be %zu-byte aligned",
                          dpmt::engine::kArenaAlignment);
     } else {
-      owned = std::aligned_alloc(dpmt::engine::kArenaAlignment, p.total_bytes);
+      owned = Session::allocate(p);
       if (!owned) return set_error(DPMT_ERR_OUT_OF_MEMORY, "cannot allocate %zu bytes", p.total_bytes);
       memory = owned;
     }
@@ -378,10 +378,8 @@ dpmt_status dpmt_session_destroy(dpmt_session** session) {
   Session* s = session_in(slot);
   HandleTable::remove(reinterpret_cast<uintptr_t>(*session));  // clears busy with the slot
   s->model->live_sessions.fetch_sub(1);
-  void* owned = s->owned_memory;
-  s->destroy();
   static_assert(std::is_trivially_destructible<Session>::value, "Session must stay trivial");
-  std::free(owned);
+  s->destroy();  // frees the arena when the library allocated it
   *session = nullptr;
   return DPMT_OK;
 }

@@ -49,13 +49,14 @@ struct ConvBlockW {
   // as a stride-1 convolution over the phase split of its input (space to depth).
   const kernels::ConvKernel* kernel = nullptr;
   const kernels::ConvKernel* kernel_bf16 = nullptr;
-  const char* kernel_name = nullptr;  // the kernel's name, or its phase_name for a phase split
   bool phase = false;
   kernels::ConvShape run_shape{};  // the shape the kernel runs: shape (odd rows a pool skips
                                    // left out), or the phase split's
   std::vector<float> packed;         // for `kernel`
   std::vector<uint32_t> packed_bf16;  // for `kernel_bf16`
   const kernels::ConvKernel& kernel_for(bool bf16) const { return bf16 ? *kernel_bf16 : *kernel; }
+  // The kernel's name, or its phase_name for a phase split (dpmt_model_block_kernel).
+  const char* kernel_name() const { return phase ? kernel->phase_name : kernel->name; }
   const void* packed_for(bool bf16) const {
     return bf16 ? static_cast<const void*>(packed_bf16.data()) : static_cast<const void*>(packed.data());
   }

@@ -47,16 +47,10 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
     const ConvBlockW& b = model.blocks[i];
     BlockPlan& bp = p.block[i];
     const auto& S = b.run_shape;  // a phase-split block reads its phase images
-    if (b.kernel->input == kernels::ConvInput::padded) {
-      const kernels::DirectGeom g = kernels::conv2d_direct_geom(S);
-      bp.in = kernels::Strided{g.Wp, g.in_plane, size_t(S.pad_top) * g.Wp + size_t(S.pad_left), p.bf16};
-      bp.out = kernels::Strided{g.Wp, g.out_plane, 0, false};
-      act = std::max(act, size_t(S.out_channels) * g.out_plane);
-    } else {
-      bp.in = compact(S.in_h, S.in_w);
-      bp.out = compact(S.out_h, S.out_w);
-      act = std::max(act, size_t(S.out_channels) * S.P());
-    }
+    const kernels::ConvKernel& k = b.kernel_for(p.bf16);
+    bp.in = kernels::conv_input_layout(k, S);
+    bp.out = kernels::conv_output_layout(k, S);
+    act = std::max(act, size_t(S.out_channels) * bp.out.plane);
     act = std::max(act, size_t(S.out_channels) * b.out_h * b.out_w);
   }
   // A kernel that takes any input stride, without padding, reads the previous unpooled
@@ -112,7 +106,7 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
     shared = std::max(shared, last.kernel_for(p.bf16).shared_floats(S, batch));
     batch_in = size_t(batch) * S.in_channels * S.in_h * S.in_w;
     batch_out = size_t(S.out_channels) * S.P() * batch;
-    batch_xb = p.bf16 ? size_t(batch) * (F / 2 + 16) : 0;
+    batch_xb = p.bf16 ? size_t(batch) * bf16_vector_words(F) : 0;
   }
   p.scratch_per_thread = align_floats(scratch);
   // The buffers in arena order (DPMT_SESSION_BUFFERS), each with its size in floats.
@@ -122,7 +116,7 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
       p.scratch_per_thread * size_t(p.threads),  // scratch
       batch_in, batch_out, batch_xb,       // the batched last block
       shared,                              // shared
-      p.bf16 ? size_t(std::max(model.feature_size, 2 * model.hidden())) / 2 + 16 : 0,  // xb: bf16 x
+      p.bf16 ? bf16_vector_words(std::max(F, 2 * H)) : 0,  // xb: one bf16 x
       size_t(window) * F,                  // features, per slot
       size_t(window) * 4 * H,              // xproj: input projections, per slot
       H, H, 4 * H,                         // enc_h, enc_c, gates

@@ -22,7 +22,7 @@ struct KernelPolicy {
   bool allows(const kernels::ConvKernel& k) const {
     if (only_tiles) return std::strcmp(k.name, "pixel-tiles") == 0;
     if (!allow_padded && k.input == kernels::ConvInput::padded) return false;
-    if (!allow_winograd && std::strncmp(k.name, "winograd", 8) == 0) return false;
+    if (!allow_winograd && k.algorithm == kernels::ConvAlgorithm::winograd) return false;
     return true;
   }
 };
@@ -86,7 +86,6 @@ void prepare_model(Model& model) {
     if (!avx512) {
       b.kernel = &kernels::kConvReference;
       b.kernel_bf16 = nullptr;
-      b.kernel_name = b.kernel->name;
       pack(*b.kernel, b.run_shape, b.weight, b.packed);
       continue;
     }
@@ -110,7 +109,6 @@ void prepare_model(Model& model) {
     if (!k) k = choose(policy, b.run_shape, false);
     if (!k) throw Error(DPMT_ERR_INTERNAL, "no convolution kernel suits a block");  // the tables end with one that suits all
     b.kernel = k;
-    b.kernel_name = b.phase ? k->phase_name : k->name;
     const std::vector<float>& W = b.phase ? phase_w : b.weight;
     pack(*k, b.run_shape, W, b.packed);
     b.kernel_bf16 = model.bf16 ? kernels::conv_bf16_variant(*k) : nullptr;

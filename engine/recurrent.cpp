@@ -30,8 +30,8 @@ void Session::multiply(const Product& p, float* y, int rows) const {
 void Session::lstm_step(const LstmW& L, const float* base, float* h, float* c, const float* rec) {
   const Model& m = *model;
   const int H = L.hidden;
-  // (with rec the product is not needed: no bf16 conversion of h)
-  const Product hh = rec ? Product{L.w_hh.data(), nullptr, H, h, xb, base} : product(L.w_hh_bf16, L.w_hh.data(), H, h, base);
+  Product hh{};  // with rec the product is known already: no pass over W_hh, no bf16 conversion of h
+  if (!rec) hh = product(L.w_hh_bf16, L.w_hh.data(), H, h, base);
   auto run = [&](int u0, int u1, int) {
     const int j0 = u0 * 16, j1 = std::min(H, u1 * 16);
     for (int g = 0; g < 4; ++g) {

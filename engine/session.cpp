@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <new>
 #include <string>
@@ -24,6 +25,19 @@ Session* Session::create(const Model& model, const SessionPlan& plan, void* memo
 #define DPMT_PLACE(T, name) s->name = reinterpret_cast<T*>(base + plan.name);
   DPMT_SESSION_BUFFERS(DPMT_PLACE)
 #undef DPMT_PLACE
+  for (size_t bi = 0; bi < model.blocks.size(); ++bi) {
+    const ConvBlockW& b = model.blocks[bi];
+    kernels::ConvCall& c = s->block_call[bi];
+    c = kernels::ConvCall{};
+    c.s = b.run_shape;
+    c.in = plan.block[bi].in;
+    c.packed = b.packed_for(plan.bf16);
+    c.bias = b.bias.data();
+    c.slope = b.slope.data();
+    c.scratch = s->scratch;
+    c.scratch_stride = plan.scratch_per_thread;
+    c.shared = s->shared;
+  }
   s->lost_cached = false;
   s->reset();
   if (plan.threads > 1) s->pool = new SpinPool(plan.threads);  // may throw: nothing to undo yet
@@ -34,9 +48,14 @@ Session* Session::create(const Model& model, const SessionPlan& plan, void* memo
   return s;
 }
 
+void* Session::allocate(const SessionPlan& plan) {
+  return std::aligned_alloc(kArenaAlignment, plan.total_bytes);  // a multiple of the alignment (plan_session)
+}
+
 void Session::destroy() {
   delete pool;  // joins the workers
   pool = nullptr;
+  std::free(owned_memory);
 }
 
 void Session::reset() {
@@ -141,15 +160,20 @@ dpmt_self_test_result run_self_test(const Model& model, int index) {
                                                std::to_string(model.self_tests.size()) + ")");
   const SelfTestData& t = model.self_tests[size_t(index)];
   const SessionPlan plan = plan_session(model, t.window, t.horizon, 1, DPMT_PRECISION_FP32);
-  std::vector<uint64_t> arena((plan.total_bytes + sizeof(uint64_t) - 1) / sizeof(uint64_t) + kArenaAlignment / 8);
-  void* memory = reinterpret_cast<void*>((reinterpret_cast<uintptr_t>(arena.data()) + kArenaAlignment - 1) /
-                                         kArenaAlignment * kArenaAlignment);
-  Session* s = Session::create(model, plan, memory, nullptr);
+  void* memory = Session::allocate(plan);
+  if (!memory) throw std::bad_alloc();
+  Session* s = nullptr;
+  try {
+    s = Session::create(model, plan, memory, memory);
+  } catch (...) {
+    std::free(memory);
+    throw;
+  }
   std::vector<float> est(size_t(t.window) * DPMT_POSE_SIZE), pred(size_t(t.horizon) * DPMT_POSE_SIZE);
   char message[256] = "";
   const dpmt_status st = s->run_window(t.slices.data(), t.window, t.horizon, est.data(), pred.data(), message,
                                        sizeof message);
-  s->destroy();
+  s->destroy();  // frees the arena
   if (st != DPMT_OK) throw Error(st, message);
   float e1 = 0.f, e2 = 0.f;
   for (size_t i = 0; i < est.size(); ++i) e1 = std::fmax(e1, std::fabs(est[i] - t.estimates[i]));

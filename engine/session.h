@@ -20,6 +20,10 @@ inline bool same(const kernels::Strided& x, const kernels::Strided& y) {
   return x.row == y.row && x.plane == y.plane && x.offset == y.offset && x.pairs == y.pairs;
 }
 
+// Words of one bf16 vector of `cols` floats (matvec_bf16_convert_x's output), with the slack the
+// bf16 matrix-vector kernels may read past it.
+inline size_t bf16_vector_words(size_t cols) { return cols / 2 + 16; }
+
 // Where one conv block reads its input and writes its conv output (before the pool).
 struct BlockPlan {
   static constexpr size_t kNoBuffer = ~size_t(0);
@@ -103,13 +107,19 @@ struct Session {
 #define DPMT_POINTER(T, name) T* name;
   DPMT_SESSION_BUFFERS(DPMT_POINTER)
 #undef DPMT_POINTER
+  // Each block's kernel call with what does not change from push to push (shape, weights,
+  // scratch, shared buffer, input strides), filled at create; conv_block sets the rest.
+  kernels::ConvCall block_call[Limits::kMaxBlocks];
 
   // ------------------------------------------------------------ state machine (session.cpp)
   // Creates a session in `memory` (aligned, plan.total_bytes long; `owned`: the same memory when
   // the library allocated it, to be freed after destroy), starts its pool and warms it up (one
   // lost-slice pass touches every weight and buffer, then the session starts empty). Throws Error.
   static Session* create(const Model& model, const SessionPlan& plan, void* memory, void* owned);
-  // Stops the pool; the memory is the caller's to free (owned_memory when create allocated it).
+  // Arena memory for a plan (kArenaAlignment-aligned, plan.total_bytes), or null; free it with
+  // std::free, or let destroy do it for a session created with it as `owned`.
+  static void* allocate(const SessionPlan& plan);
+  // Stops the pool and frees owned_memory (the session itself lives there: do not touch it after).
   void destroy();
   void reset();
   void note_newest(const float centre[2], bool lost) {

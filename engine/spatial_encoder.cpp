@@ -33,22 +33,13 @@ void Session::relayout(int channels, int h, int w, bool pool, const float* x, co
 
 void Session::conv_block(int bi, const void* in, float* dst, const kernels::Strided* pooled, int slices,
                          size_t x_slice) {
-  const ConvBlockW& b = model->blocks[size_t(bi)];
-  const kernels::ConvKernel& k = b.kernel_for(plan.bf16);
-  kernels::ConvCall c;
-  c.s = b.run_shape;
+  const kernels::ConvKernel& k = block_kernel(bi);
+  kernels::ConvCall c = block_call[bi];  // the invariant part, filled at create
   c.slices = slices;
   c.x_slice = x_slice;
   c.x = in;
-  c.in = plan.block[bi].in;
-  c.packed = b.packed_for(plan.bf16);
-  c.bias = b.bias.data();
-  c.slope = b.slope.data();
   c.y = dst;
   c.pool = pooled;
-  c.scratch = scratch;
-  c.scratch_stride = plan.scratch_per_thread;
-  c.shared = shared;
   if (k.prepare) parallel(k.prepare_items(c.s), [&](int i0, int i1, int) { k.prepare(c, i0, i1); });
   parallel(k.work_items(c.s, slices, pooled != nullptr), [&](int i0, int i1, int t) { k.run(c, i0, i1, t); });
 }
@@ -164,12 +155,11 @@ void Session::encode_batch(const float* canvases, int slot0, int n) {
   // Input projections of all n slices in one pass over W_ih.
   const LstmW& E = m.encoder;
   if (plan.bf16 && !E.w_ih_bf16.empty()) {
-    uint32_t* xbt = batch_xb;
-    const size_t ld = F / 2 + 16;
+    const size_t ld = bf16_vector_words(F);
     for (int t = 0; t < n; ++t)
-      kernels::matvec_bf16_convert_x(features + size_t(slot0 + t) * F, int(F), xbt + size_t(t) * ld);
+      kernels::matvec_bf16_convert_x(features + size_t(slot0 + t) * F, int(F), batch_xb + size_t(t) * ld);
     parallel(int(H4), [&](int r0, int r1, int) {
-      kernels::matmat_bf16_avx512(E.w_ih_bf16.data(), int(F), xbt, ld, n, E.bias.data(), xproj + size_t(slot0) * H4,
+      kernels::matmat_bf16_avx512(E.w_ih_bf16.data(), int(F), batch_xb, ld, n, E.bias.data(), xproj + size_t(slot0) * H4,
                                   H4, r0, r1);
     });
   } else {

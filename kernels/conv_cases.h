@@ -74,23 +74,15 @@ struct ConvKernelRun {
   ConvKernelRun(const ConvKernel& kernel, const ConvShape& shape, const std::vector<float>& x,
                 const std::vector<float>& weight, const float* bias, const float* slope)
       : k(kernel), s(shape) {
-    const size_t P = size_t(s.P());
     call.s = s;
-    if (k.input == ConvInput::padded) {
-      const DirectGeom g = conv2d_direct_geom(s);
-      const size_t planes = k.bf16 ? size_t(s.in_channels + 1) / 2 : size_t(s.in_channels);
-      in.assign(planes * g.in_plane + kConvDirectSlack, 0u);
-      call.in = Strided{g.Wp, g.in_plane, size_t(s.pad_top) * g.Wp + size_t(s.pad_left), k.bf16};
-      const Strided src{s.in_w, size_t(s.in_h) * s.in_w, 0, false};
-      relayout_f32_ref(s.in_channels, s.in_h, s.in_w, false, x.data(), src, in.data(), call.in, 0, s.in_channels);
-      call.in.offset = 0;  // the kernel reads the padded planes from their start
-      y.assign(size_t(s.out_channels) * g.out_plane, std::numeric_limits<float>::quiet_NaN());
-    } else {
-      in.resize(x.size());
-      std::memcpy(in.data(), x.data(), x.size() * sizeof(float));
-      call.in = Strided{s.in_w, size_t(s.in_h) * s.in_w, 0, false};
-      y.assign(size_t(s.out_channels) * P, std::numeric_limits<float>::quiet_NaN());
-    }
+    // The input in the entry's layout (zero padding, slack after the last plane), as the
+    // session plan lays it out.
+    call.in = conv_input_layout(k, s);
+    const size_t planes = call.in.pairs ? size_t(s.in_channels + 1) / 2 : size_t(s.in_channels);
+    in.assign(planes * call.in.plane + call.in.offset + kConvDirectSlack, 0u);
+    const Strided src{s.in_w, size_t(s.in_h) * s.in_w, 0, false};
+    relayout_f32_ref(s.in_channels, s.in_h, s.in_w, false, x.data(), src, in.data(), call.in, 0, s.in_channels);
+    y.assign(size_t(s.out_channels) * conv_output_layout(k, s).plane, std::numeric_limits<float>::quiet_NaN());
     packed.resize(k.packed_words(s));
     k.pack(s, weight.data(), packed.data());
     call.scratch_stride = k.scratch_floats(s) + 16;
@@ -118,13 +110,12 @@ struct ConvKernelRun {
 
   // The output as compact planes (the valid pixels of wide rows).
   std::vector<float> output() const {
-    if (k.input != ConvInput::padded) return y;
-    const DirectGeom g = conv2d_direct_geom(s);
+    const Strided l = conv_output_layout(k, s);
     std::vector<float> o(size_t(s.out_channels) * s.P());
     for (int n = 0; n < s.out_channels; ++n)
       for (int r = 0; r < s.out_h; ++r)
         for (int c = 0; c < s.out_w; ++c)
-          o[(size_t(n) * s.out_h + r) * s.out_w + c] = y[n * g.out_plane + size_t(r) * g.Wp + c];
+          o[(size_t(n) * s.out_h + r) * s.out_w + c] = y[n * l.plane + size_t(r) * l.row + c];
     return o;
   }
 };

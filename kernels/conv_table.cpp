@@ -154,39 +154,39 @@ void wino_cv_bf16_run(const ConvCall& c, int b, int e, int t) {
 }
 
 // name, bf16, input, fuses_pool, stacks_slices, any_input_stride, phase_name,
-// suits, packed_words, pack, scratch_floats, shared_floats, prepare_items, prepare, work_items, run
+// suits, packed_words, pack, scratch_floats, shared_floats, prepare_items, prepare, work_items, run, algorithm
 constexpr ConvInput C = ConvInput::compact, P = ConvInput::padded;
 const ConvKernel kTilesF32 = {"pixel-tiles", false, C, false, false, false, nullptr, always, tiles_packed, tiles_pack,
-                              conv2d_f32_avx512_scratch_floats, no_shared, nullptr, nullptr, tiles_items, tiles_run};
+                              conv2d_f32_avx512_scratch_floats, no_shared, nullptr, nullptr, tiles_items, tiles_run, ConvAlgorithm::im2col};
 const ConvKernel kTilesBf16 = {"pixel-tiles", true, C, false, false, false, nullptr, always, tiles_bf16_packed,
                                tiles_bf16_pack, conv2d_bf16_scratch_floats, no_shared, nullptr, nullptr, tiles_items,
-                               tiles_bf16_run};
+                               tiles_bf16_run, ConvAlgorithm::im2col};
 const ConvKernel kCmF32 = {"channel-major", false, C, false, true, false, nullptr, cm_suits, cm_packed, cm_pack, none,
-                           cm_shared, one_prepare_item, cm_prepare, cm_items, cm_run};
+                           cm_shared, one_prepare_item, cm_prepare, cm_items, cm_run, ConvAlgorithm::im2col};
 const ConvKernel kCmBf16 = {"channel-major", true, C, false, true, false, nullptr, cm_suits, cm_bf16_packed,
                             cm_bf16_pack, none, cm_bf16_shared, one_prepare_item, cm_bf16_prepare, cm_items,
-                            cm_bf16_run};
+                            cm_bf16_run, ConvAlgorithm::im2col};
 const ConvKernel kDirectF32 = {"direct", false, P, false, false, false, "direct-phase", direct_suits, tiles_packed, tiles_pack,
-                               none, no_shared, nullptr, nullptr, direct_items, direct_run};
+                               none, no_shared, nullptr, nullptr, direct_items, direct_run, ConvAlgorithm::direct};
 const ConvKernel kDirectBf16 = {"direct", true, P, false, false, false, "direct-phase", direct_suits, direct_bf16_packed,
-                                direct_bf16_pack, none, no_shared, nullptr, nullptr, direct_items, direct_bf16_run};
+                                direct_bf16_pack, none, no_shared, nullptr, nullptr, direct_items, direct_bf16_run, ConvAlgorithm::direct};
 const ConvKernel kWinoF32 = {"winograd", false, P, true, false, true, nullptr, wino_suits, wino_packed, wino_pack,
-                             conv2d_wino_scratch_floats, no_shared, nullptr, nullptr, wino_items, wino_run};
+                             conv2d_wino_scratch_floats, no_shared, nullptr, nullptr, wino_items, wino_run, ConvAlgorithm::winograd};
 const ConvKernel kWinoBf16 = {"winograd", true, P, true, false, false, nullptr, wino_suits, wino_bf16_packed,
                               wino_bf16_pack, conv2d_wino_bf16_scratch_floats, no_shared, nullptr, nullptr, wino_items,
-                              wino_bf16_run};
+                              wino_bf16_run, ConvAlgorithm::winograd};
 const ConvKernel kWinoCvF32 = {"winograd-cv", false, P, true, false, false, nullptr, wino_cv_suits, wino_cv_packed,
                                wino_cv_pack, conv2d_wino_cv_scratch_floats, wino_cv_shared, wino_cv_prepare_items,
-                               wino_cv_prepare, wino_cv_items, wino_cv_run};
+                               wino_cv_prepare, wino_cv_items, wino_cv_run, ConvAlgorithm::winograd};
 const ConvKernel kWinoCvBf16 = {"winograd-cv", true, P, true, false, false, nullptr, wino_cv_suits,
                                 wino_cv_bf16_packed, wino_cv_bf16_pack, conv2d_wino_cv_scratch_floats,
                                 wino_cv_shared, wino_cv_bf16_prepare_items, wino_cv_bf16_prepare, wino_cv_items,
-                                wino_cv_bf16_run};
+                                wino_cv_bf16_run, ConvAlgorithm::winograd};
 
 }  // namespace
 
 const ConvKernel kConvReference = {"reference", false, C, false, false, false, nullptr, always, ref_packed, ref_pack,
-                                   none, no_shared, nullptr, nullptr, one_item, ref_run};
+                                   none, no_shared, nullptr, nullptr, one_item, ref_run, ConvAlgorithm::reference};
 
 // Best first: the first entry that suits a block's shape runs it.
 const ConvKernel* const kConvKernelsF32[] = {&kWinoF32, &kWinoCvF32, &kDirectF32, &kCmF32, &kTilesF32};

@@ -22,6 +22,14 @@ enum class ConvInput {
             // last; fp32, or in a bf16 session channel pairs (Strided::pairs). Output: wide rows.
 };
 
+// How a kernel computes the convolution.
+enum class ConvAlgorithm {
+  reference,  // the plain loops
+  im2col,     // an im2col (pixel tiles or the whole layer) times packed weights
+  direct,     // the taps read straight from a zero-padded input
+  winograd,   // Winograd F(2x2, 3x3) transforms
+};
+
 // One call of a block's kernel.
 struct ConvCall {
   ConvShape s{};          // the shape the kernel runs (one slice)
@@ -62,7 +70,23 @@ struct ConvKernel {
   void (*prepare)(const ConvCall& c, int begin, int end);
   int (*work_items)(const ConvShape& s, int slices, bool pooled);
   void (*run)(const ConvCall& c, int begin, int end, int thread);
+  ConvAlgorithm algorithm;  // what DPMT_KERNELS filters on, and which reference the tests hold it to
 };
+
+// The layouts an entry reads its input in and writes its conv output in (before any pool):
+// compact planes, or for a padded-input entry the direct layout of conv2d_direct_geom (the
+// input's interior at the padding offset, bf16 channel pairs for a bf16 entry; wide output
+// rows). The engine's session plan and the kernel tests' runner both take them from here.
+inline Strided conv_input_layout(const ConvKernel& k, const ConvShape& s) {
+  if (k.input != ConvInput::padded) return Strided{s.in_w, size_t(s.in_h) * size_t(s.in_w), 0, false};
+  const DirectGeom g = conv2d_direct_geom(s);
+  return Strided{g.Wp, g.in_plane, size_t(s.pad_top) * g.Wp + size_t(s.pad_left), k.bf16};
+}
+inline Strided conv_output_layout(const ConvKernel& k, const ConvShape& s) {
+  if (k.input != ConvInput::padded) return Strided{s.out_w, size_t(s.out_h) * size_t(s.out_w), 0, false};
+  const DirectGeom g = conv2d_direct_geom(s);
+  return Strided{g.Wp, g.out_plane, 0, false};
+}
 
 // The tables, best first; each ends with an entry that suits every shape (fp32) or with the
 // bf16 variant of every fp32 optimised entry.

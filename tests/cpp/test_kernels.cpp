@@ -836,7 +836,7 @@ TEST(Kernels, EveryTableEntryMatchesReference) {
       const ConvShape s = shape_of(c);
       if (!k->suits(s, true)) continue;
       const ConvData d = random_conv(s, g);
-      const bool winograd = std::strncmp(k->name, "winograd", 8) == 0;
+      const bool winograd = k->algorithm == ConvAlgorithm::winograd;
       const std::vector<float> ref = k->bf16 && winograd ? wino_bf16_model(s, d) : reference_conv(s, d, k->bf16);
       ConvKernelRun r(*k, s, d.x, d.w, d.b.data(), d.sl.data());
       r.run();
@@ -864,6 +864,7 @@ TEST(Kernels, KernelTablesAreComplete) {
     ASSERT_NE(b, nullptr) << k.name << " has no bf16 variant";
     EXPECT_TRUE(b->bf16);
     EXPECT_EQ(b->input, k.input) << k.name << ": the bf16 variant reads another layout";
+    EXPECT_EQ(b->algorithm, k.algorithm) << k.name;
     for (int j = 0; j < i; ++j) EXPECT_STRNE(kConvKernelsF32[j]->name, k.name);
   }
   for (const ConvCase& c : kConvCases)
