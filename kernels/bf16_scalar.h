@@ -18,6 +18,14 @@ inline uint16_t float_to_bf16(float f) {
   return uint16_t(u >> 16);
 }
 
+// f rounded to bf16 (as float_to_bf16), back in a float: what a bf16 kernel multiplies.
+inline float round_to_bf16(float f) {
+  const uint32_t u = uint32_t(float_to_bf16(f)) << 16;
+  float r;
+  std::memcpy(&r, &u, 4);
+  return r;
+}
+
 // One 32-bit word holding bf16(lo) in the low half and bf16(hi) in the high half.
 inline uint32_t bf16_pair(float lo, float hi) {
   return uint32_t(float_to_bf16(lo)) | (uint32_t(float_to_bf16(hi)) << 16);

@@ -12,13 +12,6 @@ namespace dpmt::kernels {
 
 namespace {
 
-float to_bf16(float f) {  // bf16 rounding (nearest even), back in a float
-  const uint32_t u = uint32_t(float_to_bf16(f)) << 16;
-  float r;
-  std::memcpy(&r, &u, 4);
-  return r;
-}
-
 // The reference convolution; `Round` applied to every weight and input value.
 template <typename Round>
 void conv2d_ref_impl(const ConvShape& s, const float* x, const float* weight, const float* bias, const float* slope,
@@ -56,7 +49,7 @@ void conv2d_f32_ref(const ConvShape& s, const float* x, const float* weight, con
 
 void conv2d_bf16_ref(const ConvShape& s, const float* x, const float* weight, const float* bias,
                      const float* slope, float* y) {
-  conv2d_ref_impl(s, x, weight, bias, slope, y, to_bf16);
+  conv2d_ref_impl(s, x, weight, bias, slope, y, round_to_bf16);
 }
 
 size_t conv2d_wino_bf16_ref_scratch_floats(const ConvShape& s) {
@@ -78,13 +71,13 @@ void conv2d_wino_bf16_ref(const ConvShape& s, const float* x, const float* w, co
           double u = 0;
           for (int a = 0; a < 3; ++a)
             for (int c = 0; c < 3; ++c) u += G[i][a] * double(gk[a * 3 + c]) * G[j][c];
-          U[(size_t(co) * cin + ci) * 16 + 4 * i + j] = to_bf16(float(u));
+          U[(size_t(co) * cin + ci) * 16 + 4 * i + j] = round_to_bf16(float(u));
         }
     }
   auto at = [&](int ci, int r, int c) {  // zero-padded, bf16-rounded input
     const int iy = r - s.pad_top, ix = c - s.pad_left;
     if (iy < 0 || ix < 0 || iy >= s.in_h || ix >= s.in_w) return 0.f;
-    return to_bf16(x[(size_t(ci) * s.in_h + iy) * s.in_w + ix]);
+    return round_to_bf16(x[(size_t(ci) * s.in_h + iy) * s.in_w + ix]);
   };
   for (int ty = 0; ty < TH; ++ty)
     for (int tx = 0; tx < TW; ++tx)
@@ -97,10 +90,10 @@ void conv2d_wino_bf16_ref(const ConvShape& s, const float* x, const float* w, co
         }
         float* v = &V[((size_t(ty) * TW + tx) * cin + ci) * 16];
         for (int j = 0; j < 4; ++j) {
-          v[0 + j] = to_bf16(h[0][j] - h[2][j]);
-          v[4 + j] = to_bf16(h[1][j] + h[2][j]);
-          v[8 + j] = to_bf16(h[2][j] - h[1][j]);
-          v[12 + j] = to_bf16(h[1][j] - h[3][j]);
+          v[0 + j] = round_to_bf16(h[0][j] - h[2][j]);
+          v[4 + j] = round_to_bf16(h[1][j] + h[2][j]);
+          v[8 + j] = round_to_bf16(h[2][j] - h[1][j]);
+          v[12 + j] = round_to_bf16(h[1][j] - h[3][j]);
         }
       }
   for (int co = 0; co < s.out_channels; ++co)

@@ -20,21 +20,12 @@ void matvec_f32_ref(const float* W, int cols, const float* x, const float* bias,
   }
 }
 
-namespace {
-float to_bf16(float f) {
-  const uint32_t u = uint32_t(float_to_bf16(f)) << 16;
-  float r;
-  std::memcpy(&r, &u, 4);
-  return r;
-}
-}  // namespace
-
 void matvec_bf16_ref(const float* W, int cols, const float* x, const float* bias, float* y, int row_begin,
                      int row_end) {
   for (int r = row_begin; r < row_end; ++r) {
     const float* w = W + static_cast<size_t>(r) * cols;
     float acc = 0.f;
-    for (int c = 0; c < cols; ++c) acc += to_bf16(w[c]) * to_bf16(x[c]);
+    for (int c = 0; c < cols; ++c) acc += round_to_bf16(w[c]) * round_to_bf16(x[c]);
     y[r] = acc + (bias ? bias[r] : 0.f);
   }
 }

@@ -9,6 +9,7 @@
 #include <random>
 #include <vector>
 
+#include "kernels/bf16_scalar.h"
 #include "kernels/conv_cases.h"
 #include "kernels/conv_table.h"
 #include "kernels/kernels.h"
@@ -37,16 +38,6 @@ ConvData random_conv(const ConvShape& s, std::mt19937& g) {
   d.b = randv(size_t(s.out_channels), g);
   d.sl = randv(size_t(s.out_channels), g, -0.2f, 0.5f);
   return d;
-}
-
-float round_bf16(float f) {  // round to nearest even, as the engine packs weights
-  uint32_t u;
-  std::memcpy(&u, &f, 4);
-  u += 0x7fffu + ((u >> 16) & 1u);
-  u &= 0xffff0000u;
-  float r;
-  std::memcpy(&r, &u, 4);
-  return r;
 }
 
 // The scalar reference output of layer s on d; with bf16, on bf16-rounded inputs and weights
@@ -599,7 +590,7 @@ TEST(Kernels, Bf16WinogradConvMatchesRoundedModel) {
             const uint32_t bits = (n % 2 ? pooled[at] & 0xFFFF0000u : pooled[at] << 16);
             float o;
             std::memcpy(&o, &bits, 4);
-            ASSERT_NEAR(o, round_bf16(r), 1e-2f * (1.f + std::fabs(r)))
+            ASSERT_NEAR(o, round_to_bf16(r), 1e-2f * (1.f + std::fabs(r)))
                 << what << ": channel " << n << " pixel (" << py << ", " << px << ")";
           }
       for (size_t i = 0; i < pooled.size(); ++i)
