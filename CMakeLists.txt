@@ -66,18 +66,29 @@ if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   set(DPMT_NO_MAYBE_UNINIT "-Wno-maybe-uninitialized")
 endif()
 # Kernels, one file per operation, instruction set and tile (kernels/conv_table.h ranks the
-# convolutions): plain references, *_avx512.cpp compiled for AVX-512F and *_avx512_bf16.cpp for
-# AVX512-BF16 (dispatched at run time).
-set(DPMT_KERNEL_SOURCES kernels/conv_table.cpp kernels/cpu.cpp kernels/conv_phase_split.cpp
-  kernels/conv_ref.cpp kernels/relayout_ref.cpp kernels/matvec_ref.cpp kernels/lstm_ref.cpp kernels/preprocess_ref.cpp
-  kernels/conv_pixel_tiles_8x32_avx512.cpp kernels/conv_channel_major_32_avx512.cpp kernels/conv_direct_8x32_avx512.cpp
-  kernels/conv_winograd_2x2_3x3_avx512.cpp kernels/relayout_avx512.cpp kernels/matvec_avx512.cpp
-  kernels/lstm_avx512.cpp kernels/preprocess_avx512.cpp
-  kernels/conv_pixel_tiles_8x32_avx512_bf16.cpp kernels/conv_channel_major_32_avx512_bf16.cpp
-  kernels/conv_direct_8x32_avx512_bf16.cpp kernels/conv_winograd_2x2_3x3_avx512_bf16.cpp
-  kernels/relayout_avx512_bf16.cpp kernels/matvec_avx512_bf16.cpp)
+# convolutions and lists the instruction sets): plain references and layouts, *_avx512.cpp
+# compiled for AVX-512F and *_avx512_bf16.cpp for AVX512-BF16 (x86-64 only), and *_hwy.cpp, the
+# portable vector path written with Google Highway, compiled for AVX2 + FMA on x86-64 and for
+# NEON on aarch64 (all dispatched at run time, kernels/conv_table.cpp).
+set(DPMT_KERNEL_SOURCES kernels/conv_table.cpp kernels/hwy_table.cpp kernels/cpu.cpp kernels/conv_phase_split.cpp
+  kernels/conv_layouts.cpp kernels/conv_ref.cpp kernels/relayout_ref.cpp kernels/matvec_ref.cpp kernels/lstm_ref.cpp
+  kernels/preprocess_ref.cpp kernels/conv_hwy.cpp kernels/ops_hwy.cpp)
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64")
+  set(DPMT_X86 ON)
+  list(APPEND DPMT_KERNEL_SOURCES
+    kernels/conv_pixel_tiles_8x32_avx512.cpp kernels/conv_channel_major_32_avx512.cpp kernels/conv_direct_8x32_avx512.cpp
+    kernels/conv_winograd_2x2_3x3_avx512.cpp kernels/relayout_avx512.cpp kernels/matvec_avx512.cpp
+    kernels/lstm_avx512.cpp kernels/preprocess_avx512.cpp
+    kernels/conv_pixel_tiles_8x32_avx512_bf16.cpp kernels/conv_channel_major_32_avx512_bf16.cpp
+    kernels/conv_direct_8x32_avx512_bf16.cpp kernels/conv_winograd_2x2_3x3_avx512_bf16.cpp
+    kernels/relayout_avx512_bf16.cpp kernels/matvec_avx512_bf16.cpp)
+else()
+  set(DPMT_X86 OFF)
+endif()
+find_path(DPMT_HWY_INCLUDE hwy/highway.h REQUIRED)
 add_library(dpmt_kernels OBJECT ${DPMT_KERNEL_SOURCES})
 target_include_directories(dpmt_kernels PUBLIC ${CMAKE_SOURCE_DIR} ${CMAKE_SOURCE_DIR}/include)
+target_include_directories(dpmt_kernels PRIVATE ${DPMT_HWY_INCLUDE})
 foreach(f ${DPMT_KERNEL_SOURCES})
   if(f MATCHES "_avx512_bf16\\.cpp$")
     set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS
@@ -85,6 +96,12 @@ foreach(f ${DPMT_KERNEL_SOURCES})
   elseif(f MATCHES "_avx512\\.cpp$")
     set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS
       "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
+  elseif(f MATCHES "_hwy\\.cpp$" AND DPMT_X86)
+    # Highway's AVX2 target: AVX2, FMA, F16C, BMI1/2 and LZCNT (cpu_has_avx2 checks them all).
+    set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS
+      "-mavx2;-mfma;-mf16c;-mbmi;-mbmi2;-mlzcnt;-ffp-contract=off;${DPMT_NO_MAYBE_UNINIT}")
+  elseif(f MATCHES "_hwy\\.cpp$")
+    set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS "-ffp-contract=off;${DPMT_NO_MAYBE_UNINIT}")
   endif()
 endforeach()
 

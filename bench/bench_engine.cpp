@@ -298,9 +298,10 @@ BENCHMARK(BM_DecoderCold)->Unit(benchmark::kMicrosecond)->UseRealTime();
 // for the entries that suit the case (or, with direct_first, can run it). Arguments: case index.
 void register_kernel_benchmarks() {
   using namespace dpmt::kernels;
-  if (!cpu_has_avx512()) return;
-  std::vector<const ConvKernel*> entries(kConvKernelsF32, kConvKernelsF32 + kConvKernelsF32Count);
-  if (cpu_has_avx512_bf16()) entries.insert(entries.end(), kConvKernelsBf16, kConvKernelsBf16 + kConvKernelsBf16Count);
+  const Isa* isa = select_isa(std::getenv("DPMT_ISA"));  // the set the engine would run here
+  if (!isa || isa == &kIsaReference) return;
+  std::vector<const ConvKernel*> entries(isa->conv_f32, isa->conv_f32 + isa->conv_f32_count);
+  if (isa_runs_bf16(*isa)) entries.insert(entries.end(), isa->conv_bf16, isa->conv_bf16 + isa->conv_bf16_count);
   for (const ConvKernel* k : entries)
     for (int ci = 0; ci < kBenchConvCases; ++ci) {
       const ConvShape s = conv_case_shape(kConvCases[ci]);

@@ -293,8 +293,12 @@ const char* dpmt_model_block_kernel(const dpmt_model* model, int index) {
 }
 
 const char* dpmt_conv_kernel_name(int index) {
-  if (index >= 0 && index < dpmt::kernels::kConvKernelsF32Count) return dpmt::kernels::kConvKernelsF32[index]->name;
-  if (index == dpmt::kernels::kConvKernelsF32Count) return dpmt::kernels::kConvReference.name;
+  // The table of the instruction set a model loaded now would use (this CPU, DPMT_ISA), then the reference.
+  const dpmt::kernels::Isa* isa = dpmt::kernels::select_isa(std::getenv("DPMT_ISA"));
+  if (!isa) isa = dpmt::kernels::select_isa(nullptr);
+  const int n = isa == &dpmt::kernels::kIsaReference ? 0 : isa->conv_f32_count;
+  if (index >= 0 && index < n) return isa->conv_f32[index]->name;
+  if (index == n) return dpmt::kernels::kConvReference.name;
   return nullptr;
 }
 

@@ -51,9 +51,10 @@ KernelPolicy kernel_policy() {
 
 // The first entry of the fp32 table that the policy allows and that suits S (and, for a phase
 // split, takes one); null when none does.
-const kernels::ConvKernel* choose(const KernelPolicy& policy, const kernels::ConvShape& S, bool phase_split) {
-  for (int i = 0; i < kernels::kConvKernelsF32Count; ++i) {
-    const kernels::ConvKernel* k = kernels::kConvKernelsF32[i];
+const kernels::ConvKernel* choose(const kernels::Isa& isa, const KernelPolicy& policy, const kernels::ConvShape& S,
+                                  bool phase_split) {
+  for (int i = 0; i < isa.conv_f32_count; ++i) {
+    const kernels::ConvKernel* k = isa.conv_f32[i];
     if (policy.allows(*k) && (!phase_split || k->phase_name) && k->suits(S, policy.direct_first)) return k;
   }
   return nullptr;
@@ -66,13 +67,29 @@ void pack(const kernels::ConvKernel& k, const kernels::ConvShape& S, const std::
   k.pack(S, W.data(), out.data());
 }
 
+// DPMT_ISA: the highest instruction set the engine may use (as on a CPU without the higher
+// ones); unset or empty: the best this CPU runs. DPMT_KERNELS=reference means the reference set.
+const kernels::Isa& instruction_set(const KernelPolicy& policy) {
+  if (policy.reference) return kernels::kIsaReference;
+  const char* cap = std::getenv("DPMT_ISA");
+  const kernels::Isa* isa = kernels::select_isa(cap);
+  if (!isa) {
+    std::string names;
+    for (int i = 0; i < kernels::kIsaCount; ++i) names += std::string(i ? ", " : "") + kernels::kIsas[i]->name;
+    throw Error(DPMT_ERR_INVALID_ARGUMENT,
+                std::string("DPMT_ISA=") + cap + " is not one of " + names + " (unset it for the best this CPU runs)");
+  }
+  return *isa;
+}
+
 }  // namespace
 
 void prepare_model(Model& model) {
   const KernelPolicy policy = kernel_policy();
-  const bool avx512 = kernels::cpu_has_avx512() && !policy.reference;
-  model.ops = avx512 ? &kernels::kOpsAvx512 : &kernels::kOpsReference;
-  model.bf16 = avx512 && kernels::cpu_has_avx512_bf16();
+  const kernels::Isa& isa = instruction_set(policy);
+  model.isa = &isa;
+  model.ops = isa.ops;
+  model.bf16 = kernels::isa_runs_bf16(isa);
   for (ConvBlockW& b : model.blocks) {
     // A 2x2 pool (floor) never reads an odd last output row or column, so the convolution does
     // not compute them: the paper's block 6 computes 2 x 2 of its 3 x 3 outputs, block 5 6 x 6
@@ -83,7 +100,7 @@ void prepare_model(Model& model) {
       b.run_shape.out_w = b.shape.out_w / 2 * 2;
     }
     b.phase = false;
-    if (!avx512) {
+    if (&isa == &kernels::kIsaReference) {
       b.kernel = &kernels::kConvReference;
       b.kernel_bf16 = nullptr;
       pack(*b.kernel, b.run_shape, b.weight, b.packed);
@@ -98,7 +115,7 @@ void prepare_model(Model& model) {
     if (b.shape.stride > 1) {
       const kernels::ConvShape P = kernels::conv2d_phase_shape(b.shape);
       const int kp = P.kernel, st = b.shape.stride, kk = b.shape.kernel;
-      if (2 * (kp * st) * (kp * st) <= 3 * kk * kk && P.in_w <= 1024) k = choose(policy, P, true);
+      if (2 * (kp * st) * (kp * st) <= 3 * kk * kk && P.in_w <= 1024) k = choose(isa, policy, P, true);
       if (k) {
         b.phase = true;
         b.run_shape = P;
@@ -106,12 +123,12 @@ void prepare_model(Model& model) {
         kernels::conv2d_phase_weights(b.shape, b.weight.data(), phase_w.data());
       }
     }
-    if (!k) k = choose(policy, b.run_shape, false);
+    if (!k) k = choose(isa, policy, b.run_shape, false);
     if (!k) throw Error(DPMT_ERR_INTERNAL, "no convolution kernel suits a block");  // the tables end with one that suits all
     b.kernel = k;
     const std::vector<float>& W = b.phase ? phase_w : b.weight;
     pack(*k, b.run_shape, W, b.packed);
-    b.kernel_bf16 = model.bf16 ? kernels::conv_bf16_variant(*k) : nullptr;
+    b.kernel_bf16 = model.bf16 ? kernels::conv_bf16_variant(isa, *k) : nullptr;
     if (b.kernel_bf16) pack(*b.kernel_bf16, b.run_shape, W, b.packed_bf16);
   }
   // A bf16 session needs every block's bf16 variant.

@@ -164,8 +164,8 @@ void Session::encode_batch(const float* canvases, int slot0, int n) {
     });
   } else {
     parallel(int(H4), [&](int r0, int r1, int) {
-      kernels::matmat_f32_avx512(E.w_ih.data(), int(F), features + size_t(slot0) * F, F, n, E.bias.data(),
-                                 xproj + size_t(slot0) * H4, H4, r0, r1);
+      m.ops->matmat(E.w_ih.data(), int(F), features + size_t(slot0) * F, F, n, E.bias.data(),
+                    xproj + size_t(slot0) * H4, H4, r0, r1);
     });
   }
 }

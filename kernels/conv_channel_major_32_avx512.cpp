@@ -11,21 +11,6 @@
 
 namespace dpmt::kernels {
 
-bool conv2d_cm_applicable(const ConvShape& s) {
-  return s.P() <= kConvCmMaxPixels && s.out_channels % 16 == 0 && s.kernel <= kConvCmMaxKernel;
-}
-
-size_t conv2d_cm_packed_weight_floats(const ConvShape& s) {
-  const int panels_cm = (s.out_channels + kConvCmChannels - 1) / kConvCmChannels;
-  return size_t(panels_cm) * kConvCmChannels * size_t(s.K());
-}
-
-void conv2d_cm_pack_weights(const ConvShape& s, const float* weight, float* packed) {
-  pack_panels(s, weight, packed, kConvCmChannels);
-}
-
-size_t conv2d_cm_col_floats(const ConvShape& s) { return size_t(s.P()) * size_t(s.K()); }
-
 void conv2d_cm_im2col(const ConvShape& s, const float* x, float* col) {
   // Each pixel's taps read the same offsets in every input channel: computed once per pixel
   // (-1 for padding), so the copy has no bounds tests (bench/README.md).

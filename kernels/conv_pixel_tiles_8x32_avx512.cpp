@@ -10,49 +10,6 @@
 
 namespace dpmt::kernels {
 
-namespace {
-inline int imax(int a, int b) { return a > b ? a : b; }
-inline int floor_div(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
-inline int ceil_div(int a, int b) { return -floor_div(-a, b); }
-
-}  // namespace
-
-// col[k][j] = input pixel feeding output pixel p0 + j through kernel tap k (zero padded).
-void conv2d_f32_im2col_tile(const ConvShape& s, const float* x, int p0, float* col) {
-  const int kk = s.kernel, P = s.P(), K = s.K();
-  for (int k = 0; k < K; ++k) {
-    const int ci = k / (kk * kk), ky = (k / kk) % kk, kx = k % kk;
-    float* dst = col + static_cast<size_t>(k) * conv_tile_pixels(s);
-    int j = 0, p = p0;
-    while (j < conv_tile_pixels(s)) {
-      if (p >= P) {
-        std::memset(dst + j, 0, sizeof(float) * (conv_tile_pixels(s) - j));
-        break;
-      }
-      const int oy = p / s.out_w, ox = p % s.out_w;
-      const int seg = imin(s.out_w - ox, conv_tile_pixels(s) - j);
-      const int iy = oy * s.stride - s.pad_top + ky;
-      float* d = dst + j;
-      if (iy < 0 || iy >= s.in_h) {
-        std::memset(d, 0, sizeof(float) * seg);
-      } else {
-        const float* src = x + (static_cast<size_t>(ci) * s.in_h + iy) * s.in_w;
-        const int base = ox * s.stride - s.pad_left + kx;  // input column of t = 0
-        const int lo = imin(seg, imax(0, ceil_div(-base, s.stride)));
-        const int hi = imax(lo, imin(seg, floor_div(s.in_w - 1 - base, s.stride) + 1));
-        for (int t = 0; t < lo; ++t) d[t] = 0.f;
-        if (s.stride == 1) {
-          std::memcpy(d + lo, src + base + lo, sizeof(float) * (hi - lo));
-        } else {
-          for (int t = lo; t < hi; ++t) d[t] = src[base + t * s.stride];
-        }
-        for (int t = hi; t < seg; ++t) d[t] = 0.f;
-      }
-      j += seg;
-      p += seg;
-    }
-  }
-}
 
 namespace {
 
@@ -76,14 +33,6 @@ void microkernel_8x32(int K, int tp, const float* a, const float* col, int rows,
 }
 
 }  // namespace
-
-size_t conv2d_packed_weight_floats(const ConvShape& s) {
-  return static_cast<size_t>(panels_of(s)) * kConvPanelRows * s.K();
-}
-
-void conv2d_pack_weights(const ConvShape& s, const float* weight, float* packed) {
-  pack_panels(s, weight, packed, kConvPanelRows);
-}
 
 size_t conv2d_f32_avx512_scratch_floats(const ConvShape& s) {
   return static_cast<size_t>(s.K()) * conv_tile_pixels(s);

@@ -1,33 +1,13 @@
 // The kernel tables (conv_table.h): each entry adapts one kernel's functions (kernels.h) to the
 // common call; the tables rank them.
 #include "kernels/conv_table.h"
+#include "kernels/conv_table_inline.h"
 
 #include <cstring>
 
 namespace dpmt::kernels {
 
 namespace {
-
-size_t none(const ConvShape&) { return 0; }
-size_t no_shared(const ConvShape&, int) { return 0; }
-int one_item(const ConvShape&, int, bool) { return 1; }
-bool always(const ConvShape&, bool) { return true; }
-int one_prepare_item(const ConvShape&) { return 1; }
-
-const float* fx(const ConvCall& c) { return static_cast<const float*>(c.x); }
-const uint32_t* wx(const ConvCall& c) { return static_cast<const uint32_t*>(c.x); }
-const float* fp(const ConvCall& c) { return static_cast<const float*>(c.packed); }
-const uint32_t* wp(const ConvCall& c) { return static_cast<const uint32_t*>(c.packed); }
-float* fy(const ConvCall& c) { return static_cast<float*>(c.y); }
-float* tile(const ConvCall& c, int thread) { return c.scratch + size_t(thread) * c.scratch_stride; }
-size_t align16(size_t n) { return (n + 15) / 16 * 16; }
-
-// The slices of a call stacked along the output rows (channel-major: pixel-major im2col rows).
-ConvShape stacked(const ConvShape& s, int slices) {
-  ConvShape t = s;
-  t.out_h *= slices;
-  return t;
-}
 
 // ---------------------------------------------------------------- reference (any shape)
 size_t ref_packed(const ConvShape& s) { return size_t(s.out_channels) * size_t(s.K()); }
@@ -36,6 +16,14 @@ void ref_pack(const ConvShape& s, const float* w, void* packed) {
 }
 void ref_run(const ConvCall& c, int, int, int) { conv2d_f32_ref(c.s, fx(c), fp(c), c.bias, c.slope, fy(c)); }
 
+}  // namespace
+
+const ConvKernel kConvReference = {"reference", false, ConvInput::compact, false, false, false, nullptr, always,
+                                   ref_packed, ref_pack, none, no_shared, nullptr, nullptr, one_item, ref_run,
+                                   ConvAlgorithm::reference};
+
+#if defined(__x86_64__)
+namespace {
 // ---------------------------------------------------------------- im2col pixel tiles
 size_t tiles_packed(const ConvShape& s) { return conv2d_packed_weight_floats(s); }
 void tiles_pack(const ConvShape& s, const float* w, void* p) { conv2d_pack_weights(s, w, static_cast<float*>(p)); }
@@ -87,14 +75,6 @@ void cm_bf16_run(const ConvCall& c, int b, int e, int) {
 }
 
 // ---------------------------------------------------------------- direct (stride 1, padded input)
-// The direct kernel computes 32-pixel tiles of wide rows; where most of a tile would be junk (a
-// 3 x 3 output: 9 of 32 pixels) the channel-major kernel wastes less (bench/README.md, "Where the
-// direct kernel loses"): direct where at least half of its tiles' pixels are useful.
-bool direct_suits(const ConvShape& s, bool direct_first) {
-  if (!conv2d_direct_applicable(s)) return false;
-  const int wide = s.out_h * conv2d_direct_geom(s).Wp;
-  return direct_first || !conv2d_cm_applicable(s) || 2 * s.P() >= (wide + 31) / 32 * 32;
-}
 int direct_items(const ConvShape& s, int, bool) { return conv2d_direct_work_items(s); }
 void direct_run(const ConvCall& c, int b, int e, int) {
   conv2d_direct_f32_avx512(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), b, e);
@@ -183,33 +163,10 @@ const ConvKernel kWinoCvBf16 = {"winograd-cv", true, P, true, false, false, null
                                 wino_cv_shared, wino_cv_bf16_prepare_items, wino_cv_bf16_prepare, wino_cv_items,
                                 wino_cv_bf16_run, ConvAlgorithm::winograd};
 
-}  // namespace
-
-const ConvKernel kConvReference = {"reference", false, C, false, false, false, nullptr, always, ref_packed, ref_pack,
-                                   none, no_shared, nullptr, nullptr, one_item, ref_run, ConvAlgorithm::reference};
-
 // Best first: the first entry that suits a block's shape runs it.
-const ConvKernel* const kConvKernelsF32[] = {&kWinoF32, &kWinoCvF32, &kDirectF32, &kCmF32, &kTilesF32};
-const int kConvKernelsF32Count = int(sizeof kConvKernelsF32 / sizeof kConvKernelsF32[0]);
-const ConvKernel* const kConvKernelsBf16[] = {&kWinoBf16, &kWinoCvBf16, &kDirectBf16, &kCmBf16, &kTilesBf16};
-const int kConvKernelsBf16Count = int(sizeof kConvKernelsBf16 / sizeof kConvKernelsBf16[0]);
+const ConvKernel* const kConvF32[] = {&kWinoF32, &kWinoCvF32, &kDirectF32, &kCmF32, &kTilesF32};
+const ConvKernel* const kConvBf16[] = {&kWinoBf16, &kWinoCvBf16, &kDirectBf16, &kCmBf16, &kTilesBf16};
 
-const ConvKernel* conv_bf16_variant(const ConvKernel& fp32) {
-  for (int i = 0; i < kConvKernelsBf16Count; ++i)
-    if (std::strcmp(kConvKernelsBf16[i]->name, fp32.name) == 0) return kConvKernelsBf16[i];
-  return nullptr;
-}
-
-// ---------------------------------------------------------------- the other operations
-namespace {
-void matvec_ref(const float* W, int cols, const float* x, const float* bias, float* y, int r0, int r1, bool) {
-  matvec_f32_ref(W, cols, x, bias, y, r0, r1);  // the order of the rows does not change them
-}
-}  // namespace
-
-const Ops kOpsReference = {"reference",         matvec_ref,         lstm_pointwise_f32_ref,
-                           lstm_input_add_f32_ref, tanh_f32_ref,    relayout_f32_ref,
-                           slice_copy_check_f32_ref, mean_sd_f64_ref, whiten_f32_ref};
 const Ops kOpsAvx512 = {"avx512",
                         matvec_f32_avx512,
                         lstm_pointwise_f32_avx512,
@@ -218,6 +175,65 @@ const Ops kOpsAvx512 = {"avx512",
                         relayout_f32_avx512,
                         slice_copy_check_f32_avx512,
                         mean_sd_f64_avx512,
-                        whiten_f32_avx512};
+                        whiten_f32_avx512,
+                        matmat_f32_avx512};
+
+}  // namespace
+
+const Isa kIsaAvx512 = {"avx512", cpu_has_avx512, &kOpsAvx512, kConvF32, int(sizeof kConvF32 / sizeof kConvF32[0]),
+                        kConvBf16, int(sizeof kConvBf16 / sizeof kConvBf16[0]), cpu_has_avx512_bf16};
+#endif  // __x86_64__
+
+// ---------------------------------------------------------------- the reference set
+namespace {
+void matvec_ref(const float* W, int cols, const float* x, const float* bias, float* y, int r0, int r1, bool) {
+  matvec_f32_ref(W, cols, x, bias, y, r0, r1);  // the order of the rows does not change them
+}
+void matmat_ref(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y, size_t ldy,
+                int r0, int r1) {
+  for (int j = 0; j < nx; ++j) matvec_f32_ref(W, cols, X + size_t(j) * ldx, bias, Y + size_t(j) * ldy, r0, r1);
+}
+bool always_supported() { return true; }
+const ConvKernel* const kConvReferenceTable[] = {&kConvReference};
+}  // namespace
+
+const Ops kOpsReference = {"reference",         matvec_ref,         lstm_pointwise_f32_ref,
+                           lstm_input_add_f32_ref, tanh_f32_ref,    relayout_f32_ref,
+                           slice_copy_check_f32_ref, mean_sd_f64_ref, whiten_f32_ref, matmat_ref};
+const Isa kIsaReference = {"reference", always_supported, &kOpsReference, kConvReferenceTable, 1, nullptr, 0, nullptr};
+
+// ---------------------------------------------------------------- the sets, best first
+extern const Isa kIsaHwy;  // kernels/hwy_table.cpp: avx2 on x86-64, neon on aarch64
+
+const Isa* const kIsas[] = {
+#if defined(__x86_64__)
+    &kIsaAvx512,
+#endif
+    &kIsaHwy, &kIsaReference};
+const int kIsaCount = int(sizeof kIsas / sizeof kIsas[0]);
+
+const Isa* isa_named(const char* name) {
+  for (int i = 0; i < kIsaCount; ++i)
+    if (name && std::strcmp(kIsas[i]->name, name) == 0) return kIsas[i];
+  return nullptr;
+}
+
+const Isa* select_isa(const char* cap) {
+  int first = 0;
+  if (cap && *cap) {
+    const Isa* c = isa_named(cap);
+    if (!c) return nullptr;
+    while (kIsas[first] != c) ++first;
+  }
+  for (int i = first; i < kIsaCount; ++i)
+    if (kIsas[i]->supported()) return kIsas[i];
+  return &kIsaReference;
+}
+
+const ConvKernel* conv_bf16_variant(const Isa& isa, const ConvKernel& fp32) {
+  for (int i = 0; i < isa.conv_bf16_count; ++i)
+    if (std::strcmp(isa.conv_bf16[i]->name, fp32.name) == 0) return isa.conv_bf16[i];
+  return nullptr;
+}
 
 }  // namespace dpmt::kernels

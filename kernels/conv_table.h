@@ -88,15 +88,7 @@ inline Strided conv_output_layout(const ConvKernel& k, const ConvShape& s) {
   return Strided{g.Wp, g.out_plane, 0, false};
 }
 
-// The tables, best first; each ends with an entry that suits every shape (fp32) or with the
-// bf16 variant of every fp32 optimised entry.
-extern const ConvKernel* const kConvKernelsF32[];
-extern const int kConvKernelsF32Count;
-extern const ConvKernel* const kConvKernelsBf16[];
-extern const int kConvKernelsBf16Count;
 extern const ConvKernel kConvReference;  // the plain reference (conv2d_f32_ref), any shape
-// The bf16 entry of the same name as `fp32`, or null.
-const ConvKernel* conv_bf16_variant(const ConvKernel& fp32);
 
 // The other operations, chosen once per model (the contracts of kernels.h).
 struct Ops {
@@ -112,8 +104,37 @@ struct Ops {
   long (*slice_copy_check)(const float* src, int rows, int cols, long row_stride, float* dst, bool* all_zero);
   void (*mean_sd)(const float* x, size_t n, double* mean, double* sd);
   void (*whiten)(float* x, size_t n, float mean, float inv);
+  // Y[j] = bias + W X[j] for nx vectors, each bit-identical to this set's matvec of X[j].
+  void (*matmat)(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
+                 size_t ldy, int row_begin, int row_end);
 };
 extern const Ops kOpsReference;
-extern const Ops kOpsAvx512;
+
+// One instruction set: its operation set and convolution tables. The engine runs the first set
+// of kIsas that this CPU supports and DPMT_ISA allows (engine/prepare.cpp). Adding an
+// instruction set means its kernel files, an Isa (its tables) and one line in kIsas
+// (kernels/conv_table.cpp); nothing in engine/ (docs/DESIGN.md, "Adding a kernel or an ISA").
+struct Isa {
+  const char* name;       // what DPMT_ISA names and `dpmt info` prints: avx512, avx2, neon, reference
+  bool (*supported)();    // this CPU runs it
+  const Ops* ops;
+  const ConvKernel* const* conv_f32;  // best first; the last suits every shape
+  int conv_f32_count;
+  const ConvKernel* const* conv_bf16;  // the bf16 variants (bf16 sessions), or none
+  int conv_bf16_count;
+  bool (*bf16_supported)();  // this CPU runs the bf16 variants (null: never)
+};
+extern const Isa* const kIsas[];  // best first; the reference last
+extern const int kIsaCount;
+extern const Isa kIsaReference;
+// The set called `name`, or null.
+const Isa* isa_named(const char* name);
+// The best set this CPU supports, at most `cap` (a name from kIsas; null or empty: no cap), or
+// null when cap names no set.
+const Isa* select_isa(const char* cap);
+// Whether the bf16 variants of `isa` run here.
+inline bool isa_runs_bf16(const Isa& isa) { return isa.conv_bf16_count > 0 && isa.bf16_supported && isa.bf16_supported(); }
+// The bf16 entry of `isa` with the name of `fp32`, or null.
+const ConvKernel* conv_bf16_variant(const Isa& isa, const ConvKernel& fp32);
 
 }  // namespace dpmt::kernels

@@ -64,6 +64,8 @@ size_t conv2d_cm_packed_weight_floats(const ConvShape& s);
 void conv2d_cm_pack_weights(const ConvShape& s, const float* weight, float* packed);
 size_t conv2d_cm_col_floats(const ConvShape& s);  // P * K
 void conv2d_cm_im2col(const ConvShape& s, const float* x, float* col);
+// The same im2col in plain loops (the kernels of the other instruction sets).
+void conv2d_cm_im2col_ref(const ConvShape& s, const float* x, float* col);
 int conv2d_cm_f32_avx512_work_items(const ConvShape& s);  // channel panels
 void conv2d_cm_f32_avx512(const ConvShape& s, const float* col, const float* packed, const float* bias,
                           const float* slope, float* y, int item_begin, int item_end);
@@ -272,6 +274,8 @@ void whiten_f32_avx512(float* x, size_t n, float mean, float inv);
 
 // ---------------------------------------------------------------- dispatch
 bool cpu_has_avx512();
+// AVX2 + FMA (+ F16C, BMI1/2, LZCNT) on x86-64: the Highway path's target; always true on aarch64 (NEON).
+bool cpu_has_avx2();
 bool cpu_has_avx512_bf16();
 
 }  // namespace dpmt::kernels

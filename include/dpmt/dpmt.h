@@ -103,7 +103,7 @@ typedef struct dpmt_model_info {
   int64_t conv_macs_per_slice;
   int64_t encoder_step_macs; /* one LSTM step + estimation heads */
   int64_t decoder_step_macs; /* one decoder LSTM step + prediction heads */
-  const char* kernels;       /* "avx512" or "reference" */
+  const char* kernels;       /* the instruction set in use: "avx512", "avx2", "neon" or "reference" (DPMT_ISA caps it) */
   int bf16_available;        /* 1 if sessions may use DPMT_PRECISION_BF16 */
   /* Canvas centring the model was trained for (see dpmt_slice): DPMT_CENTRING_SLICE_MASK
    * models need every slice's brain mask, DPMT_CENTRING_BRAIN_CENTRE models a known centre. */
@@ -145,10 +145,12 @@ DPMT_API dpmt_status dpmt_model_get_block(const dpmt_model* model, int index, dp
  * with "-phase" appended for a strided block run over its input's phase split
  * ("direct-phase"). Static string; NULL (and an error) for a bad index. */
 DPMT_API const char* dpmt_model_block_kernel(const dpmt_model* model, int index);
-/* The convolution kernels of this engine, best first: index 0, 1, ... names the kernel that a
- * block runs when it is the first that suits the block's shape (on a CPU with AVX-512), the
- * last one "reference" (the plain scalar kernel, run without AVX-512 or with
- * DPMT_KERNELS=reference); NULL past the last. Static strings. */
+/* The convolution kernels of the instruction set a model loaded now would use (the best this
+ * CPU runs, at most DPMT_ISA), best first: index 0, 1, ... names the kernel that a block runs
+ * when it is the first that suits the block's shape; the last one "reference" (the plain scalar
+ * kernel, run by the reference set or with DPMT_KERNELS=reference); NULL past the last. The
+ * sets: "avx512" (winograd, winograd-cv, direct, channel-major, pixel-tiles), "avx2" on x86-64
+ * and "neon" on aarch64 (direct, channel-major, pixel-tiles), "reference". Static strings. */
 DPMT_API const char* dpmt_conv_kernel_name(int index);
 
 /* Provenance strings ("converter_version", "source_file", "source_sha256",

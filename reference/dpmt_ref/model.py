@@ -246,6 +246,46 @@ class DpmtNet(nn.Module):
             x = block(x)
         return x.reshape(b, n, -1)
 
+    def forward_prefixes(self, window: torch.Tensor, horizon: int = 10, return_features: bool = False):
+        """Predictions from every prefix of the window, as a streaming session makes them.
+
+        window (B, n, S, S) -> estimates (B, n, 4), predictions (B, n, horizon, 4): row t is what
+        the decoder predicts for slices t + 1 .. t + horizon after seeing slices 0 .. t (the
+        encoder state after slice t, the decoder's first input estimate t). Row n - 1 equals
+        ``forward``'s predictions. The n decoder runs are batched (they are cheap beside the CNN).
+        """
+        if window.dim() == 3:
+            window = window.unsqueeze(0)
+        feats = self.encode_slices(window)
+        b, n, _ = feats.shape
+        hid = self.config.hidden
+        proj = self.encoder.project(feats)
+        h = feats.new_zeros(b, hid)
+        c = feats.new_zeros(b, hid)
+        hs, cs = [], []
+        for t in range(n):
+            h, c = self.encoder.step(proj[:, t], h, c)
+            hs.append(h)
+            cs.append(c)
+        hs_t = torch.stack(hs, dim=1)
+        est = self.enc_heads(hs_t)
+        h = hs_t.reshape(b * n, hid)
+        c = torch.stack(cs, dim=1).reshape(b * n, hid)
+        y = est.reshape(b * n, POSE_SIZE)
+        preds = []
+        for _ in range(horizon):
+            x = y
+            h, c = self.decoder.step(self.decoder.project(x), h, c)
+            y = self.dec_heads(h)
+            if self.config.decoder_residual:
+                y = x + y
+            preds.append(y)
+        pred = (torch.stack(preds, dim=1) if preds else est.new_zeros(b * n, 0, POSE_SIZE))
+        pred = pred.reshape(b, n, horizon, POSE_SIZE)
+        if return_features:
+            return est, pred, feats
+        return est, pred
+
     def forward(self, window: torch.Tensor, horizon: int = 10, teacher: Optional[torch.Tensor] = None,
                 return_features: bool = False):
         """window (B, n, S, S) preprocessed slices -> estimates (B, n, 4), predictions (B, m, 4).

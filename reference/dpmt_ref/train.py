@@ -96,6 +96,12 @@ DEFAULTS = {
     # is "geodesic" whatever rot_loss says (null: rot_loss throughout). Keeps the record of a
     # run that trained on the component MSE first.
     "geodesic_from": None,
+    # Streaming from the first slice: train the decoder from every prefix of the window (the
+    # encoder state after slice t predicts slices t + 1 .. t + n_pred), as a streaming session
+    # predicts after each push, not only from the full window. The prediction loss is then the
+    # mean over prefixes, the full window's weighted prefix_full_weight against 1 for each other.
+    "prefix_loss": False,
+    "prefix_full_weight": 1.0,
 }
 
 
@@ -229,18 +235,40 @@ def pose_loss(pred, true, z_scale, weights, rot_kind="mse"):
     return ((rot + z) * weights).sum() / weights.sum()
 
 
+def prefix_targets(poses, n, horizon):
+    """(B, n + horizon, 4) poses -> (B, n, horizon, 4): row t holds poses t + 1 .. t + horizon."""
+    idx = torch.arange(n, device=poses.device)[:, None] + 1 + torch.arange(horizon, device=poses.device)[None]
+    return poses[:, idx]
+
+
+def prefix_pose_loss(pred, true, z_scale, weights, rot_kind, full_weight):
+    """pose_loss over every prefix (pred, true: (B, n, horizon, 4)), the prefixes weighted 1 each
+    and the full window full_weight."""
+    n = pred.shape[1]
+    rot = rotation_loss(pred[..., :3], true[..., :3], rot_kind).mean(dim=-1)  # (B, n)
+    z = (((pred[..., 3] - true[..., 3]) / z_scale) ** 2).mean(dim=-1)
+    pw = torch.ones(n, device=pred.device)
+    pw[-1] = full_weight
+    per = ((rot + z) * pw).sum(dim=1) / pw.sum()
+    return (per * weights).sum() / weights.sum()
+
+
 def evaluate(net, val, n_pred, device="cpu"):
+    """Validation figures; osp_prefix_deg[t] is the one-step error after t + 1 slices."""
     slices, poses = val
     net.eval()
     with torch.no_grad():
-        est, pred = net(torch.from_numpy(slices).to(device), horizon=n_pred)
+        est, pred = net.forward_prefixes(torch.from_numpy(slices).to(device), horizon=n_pred)
     net.train()
     est, pred = est.cpu().numpy(), pred.cpu().numpy()
     n = slices.shape[1]
     e = rotvec_geodesic_deg(est[..., :3], poses[:, :n, :3])
-    p = rotvec_geodesic_deg(pred[..., :3], poses[:, n:, :3])
+    p = rotvec_geodesic_deg(pred[:, -1, :, :3], poses[:, n:, :3])
+    tgt = prefix_targets(torch.from_numpy(poses), n, n_pred).numpy()
+    pp = rotvec_geodesic_deg(pred[..., 0, :3], tgt[..., 0, :3])  # (B, n)
     return {"est_deg": float(e.mean()), "osp_deg": float(p[:, 0].mean()), "msp_deg": float(p.mean()),
-            "z_mae_mm": float(np.abs(est[..., 3] - poses[:, :n, 3]).mean())}
+            "z_mae_mm": float(np.abs(est[..., 3] - poses[:, :n, 3]).mean()),
+            "osp_prefix_deg": [round(float(v), 2) for v in pp.mean(axis=0)]}
 
 
 def _phases(train):
@@ -289,6 +317,18 @@ class AuxHead(torch.nn.Module):
         return self.out(torch.tanh(self.hidden(f)))
 
 
+def cpu_has_avx512_bf16() -> bool:
+    """Whether this CPU runs bf16 natively (the avx512_bf16 flag of /proc/cpuinfo)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return "avx512_bf16" in line.split()
+    except OSError:
+        pass
+    return False
+
+
 def save_checkpoint(path, state):
     tmp = path + ".tmp"
     torch.save(state, tmp)
@@ -335,6 +375,11 @@ def _run(cfg, out, max_minutes, device, stop):
     opt = opt_cls(params, lr=train["lr"], weight_decay=train["weight_decay"])
     centring = mcfg.centring
     amp = bool(train["amp_bf16"])
+    if amp and not str(device).startswith("cuda") and not cpu_has_avx512_bf16():
+        # Without native bf16 autocast converts in software: no faster, often slower (measured
+        # 4 against 7.5 sequences/s on an Ice Lake). Train in fp32 instead, and say so.
+        print("[train] warning: amp_bf16 is set but this CPU has no AVX512-BF16; training in fp32", flush=True)
+        amp = False
     print(f"[train] centring {centring}, decoder {'residual' if mcfg.decoder_residual else 'absolute'}, "
           f"bf16 autocast {'on' if amp else 'off'}, aux loss {train['aux_loss_weight']}", flush=True)
     state = {"seen": 0, "elapsed_s": 0.0, "best_val": None, "history": []}
@@ -405,14 +450,19 @@ def _run(cfg, out, max_minutes, device, stop):
         w = torch.from_numpy(1.0 + train["fast_motion_weight"] * (k - 4) / 4.0).float().to(device)
         with torch.autocast("cuda" if str(device).startswith("cuda") else "cpu", dtype=torch.bfloat16,
                             enabled=amp):
-            est, pred, feats = net(torch.from_numpy(x).to(device), horizon=train["n_pred"],
-                                   return_features=True)
+            forward = net.forward_prefixes if train["prefix_loss"] else net
+            est, pred, feats = forward(torch.from_numpy(x).to(device), horizon=train["n_pred"],
+                                       return_features=True)
             aux_out = aux(feats) if aux is not None else None
         est, pred = est.float(), pred.float()
         yt = torch.from_numpy(y).to(device)
         rot_kind = rot_loss_at(train, state["seen"])
         loss_e = pose_loss(est, yt[:, :n], train["z_loss_scale_mm"], w, rot_kind)
-        loss_p = pose_loss(pred, yt[:, n:], train["z_loss_scale_mm"], w, rot_kind)
+        if train["prefix_loss"]:
+            loss_p = prefix_pose_loss(pred, prefix_targets(yt, n, train["n_pred"]), train["z_loss_scale_mm"], w,
+                                      rot_kind, train["prefix_full_weight"])
+        else:
+            loss_p = pose_loss(pred, yt[:, n:], train["z_loss_scale_mm"], w, rot_kind)
         loss = loss_e + train["pred_loss_weight"] * loss_p
         loss_a = None
         if aux_out is not None:
@@ -452,7 +502,9 @@ def _run(cfg, out, max_minutes, device, stop):
             logf.write(json.dumps({"val": m}) + "\n")
             logf.flush()
             print(f"[train] validation (weeks {train['val_weeks']}): est {m['est_deg']:.2f} deg  "
-                  f"OSP {m['osp_deg']:.2f}  MSP {m['msp_deg']:.2f}  z {m['z_mae_mm']:.2f} mm", flush=True)
+                  f"OSP {m['osp_deg']:.2f}  MSP {m['msp_deg']:.2f}  z {m['z_mae_mm']:.2f} mm\n"
+                  f"[train]   one-step by slices seen 1..{len(m['osp_prefix_deg'])}: "
+                  f"{' '.join(f'{v:.1f}' for v in m['osp_prefix_deg'])}", flush=True)
         if now - t_last_ckpt > train["checkpoint_minutes"] * 60:
             checkpoint()
             t_last_ckpt = now

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <limits>
 #include <random>
@@ -26,6 +27,19 @@ std::vector<float> randv(size_t n, std::mt19937& g, float lo = -1.f, float hi = 
 }
 
 ConvShape shape_of(const ConvCase& c) { return conv_case_shape(c); }
+
+// The instruction sets this CPU runs, from the one DPMT_ISA caps at (the best when unset) down to
+// the reference: what a CPU without the higher sets would run.
+std::vector<const Isa*> isas_under_test() {
+  const Isa* top = select_isa(std::getenv("DPMT_ISA"));
+  std::vector<const Isa*> out;
+  bool on = false;
+  for (int i = 0; i < kIsaCount; ++i) {
+    on = on || kIsas[i] == top;
+    if (on && kIsas[i]->supported()) out.push_back(kIsas[i]);
+  }
+  return out;
+}
 
 // Random input, weights, bias and PReLU slopes (some negative) for one layer.
 struct ConvData {
@@ -168,8 +182,10 @@ TEST(Kernels, MatvecReverseEqualsForwardBitForBit) {
     auto W = randv(size_t(rows) * cols, g), x = randv(size_t(cols), g), b = randv(size_t(rows), g);
     const size_t w2 = matvec_bf16_row_words(cols);
     std::vector<uint32_t> Wb(size_t(rows) * w2), xb(w2 + 16, 0u);
-    matvec_bf16_pack(W.data(), rows, cols, Wb.data());
-    matvec_bf16_convert_x(x.data(), cols, xb.data());
+    if (cpu_has_avx512_bf16()) {  // the packing is compiled for AVX512-BF16 (SIGILL without it)
+      matvec_bf16_pack(W.data(), rows, cols, Wb.data());
+      matvec_bf16_convert_x(x.data(), cols, xb.data());
+    }
     for (auto [r0, r1] : {std::pair{0, 43}, std::pair{3, 40}, std::pair{5, 6}, std::pair{8, 16}}) {
       for (int bf16 = 0; bf16 < (cpu_has_avx512_bf16() ? 2 : 1); ++bf16) {
         std::vector<float> fwd(size_t(rows), NAN), rev(size_t(rows), NAN);
@@ -815,11 +831,15 @@ TEST(Kernels, SlicePreprocessMatchesReference) {
 // for the Winograd family, conv2d_wino_bf16_ref; only the order of the sums may differ (1e-4
 // relative). A new table entry is tested here without a line of its own.
 TEST(Kernels, EveryTableEntryMatchesReference) {
-  if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512: only the reference table entry runs here";
   std::mt19937 g(21);
   int runs = 0;
-  std::vector<const ConvKernel*> entries(kConvKernelsF32, kConvKernelsF32 + kConvKernelsF32Count);
-  if (cpu_has_avx512_bf16()) entries.insert(entries.end(), kConvKernelsBf16, kConvKernelsBf16 + kConvKernelsBf16Count);
+  std::vector<const ConvKernel*> entries;
+  for (const Isa* isa : isas_under_test()) {
+    if (isa == &kIsaReference) continue;
+    entries.insert(entries.end(), isa->conv_f32, isa->conv_f32 + isa->conv_f32_count);
+    if (isa_runs_bf16(*isa)) entries.insert(entries.end(), isa->conv_bf16, isa->conv_bf16 + isa->conv_bf16_count);
+  }
+  if (entries.empty()) GTEST_SKIP() << "no vector instruction set runs here: only the reference table entry";
   entries.push_back(&kConvReference);
   for (const ConvKernel* k : entries) {
     int cases = 0;
@@ -848,17 +868,131 @@ TEST(Kernels, EveryTableEntryMatchesReference) {
 // The tables themselves: each optimised fp32 entry has a bf16 variant of the same name, the
 // last fp32 entry suits every shape (so every block gets a kernel), and the names are unique.
 TEST(Kernels, KernelTablesAreComplete) {
-  for (int i = 0; i < kConvKernelsF32Count; ++i) {
-    const ConvKernel& k = *kConvKernelsF32[i];
-    EXPECT_FALSE(k.bf16) << k.name;
-    const ConvKernel* b = conv_bf16_variant(k);
-    ASSERT_NE(b, nullptr) << k.name << " has no bf16 variant";
-    EXPECT_TRUE(b->bf16);
-    EXPECT_EQ(b->input, k.input) << k.name << ": the bf16 variant reads another layout";
-    EXPECT_EQ(b->algorithm, k.algorithm) << k.name;
-    for (int j = 0; j < i; ++j) EXPECT_STRNE(kConvKernelsF32[j]->name, k.name);
+  ASSERT_GE(kIsaCount, 2);
+  EXPECT_EQ(kIsas[kIsaCount - 1], &kIsaReference) << "the reference set comes last";
+  for (int n = 0; n < kIsaCount; ++n) {
+    const Isa& isa = *kIsas[n];
+    EXPECT_STREQ(isa.ops->name, isa.name);
+    EXPECT_EQ(isa_named(isa.name), &isa);
+    for (int m = 0; m < n; ++m) EXPECT_STRNE(kIsas[m]->name, isa.name);
+    ASSERT_GE(isa.conv_f32_count, 1) << isa.name;
+    for (int i = 0; i < isa.conv_f32_count; ++i) {
+      const ConvKernel& k = *isa.conv_f32[i];
+      EXPECT_FALSE(k.bf16) << isa.name << " " << k.name;
+      for (int j = 0; j < i; ++j) EXPECT_STRNE(isa.conv_f32[j]->name, k.name) << isa.name;
+      if (isa.conv_bf16_count == 0) continue;
+      const ConvKernel* b = conv_bf16_variant(isa, k);
+      ASSERT_NE(b, nullptr) << isa.name << " " << k.name << " has no bf16 variant";
+      EXPECT_TRUE(b->bf16);
+      EXPECT_EQ(b->input, k.input) << k.name << ": the bf16 variant reads another layout";
+      EXPECT_EQ(b->algorithm, k.algorithm) << k.name;
+    }
+    for (const ConvCase& c : kConvCases)
+      EXPECT_TRUE(isa.conv_f32[isa.conv_f32_count - 1]->suits(shape_of(c), false)) << isa.name;
+    if (isa.conv_bf16_count) EXPECT_EQ(isa.conv_bf16_count, isa.conv_f32_count) << isa.name;
   }
-  for (const ConvCase& c : kConvCases)
-    EXPECT_TRUE(kConvKernelsF32[kConvKernelsF32Count - 1]->suits(shape_of(c), false));
-  EXPECT_EQ(kConvKernelsBf16Count, kConvKernelsF32Count);
+  EXPECT_EQ(select_isa("no-such-set"), nullptr);
+  EXPECT_EQ(select_isa("reference"), &kIsaReference);
+  EXPECT_TRUE(select_isa(nullptr)->supported());
+}
+
+// ---------------------------------------------------------------- every operation set
+// Each instruction set's operations (kernels/conv_table.h Ops) against the reference set, for every
+// set this CPU runs (at most DPMT_ISA): the products within rounding, and bit for bit where the
+// contract says so (reverse rows, several vectors, the decoder's few-input term, the mean and
+// whitening); every kernel writes exactly its range.
+TEST(Kernels, EveryOperationSetMatchesReference) {
+  std::mt19937 g(33);
+  const Ops& R = kOpsReference;
+  int sets = 0;
+  for (const Isa* isa : isas_under_test()) {
+    const Ops& O = *isa->ops;
+    ++sets;
+    SCOPED_TRACE(isa->name);
+    for (int rows : {1, 3, 4, 7, 43, 256}) {
+      for (int cols : {1, 4, 7, 8, 17, 100, 512}) {
+        auto W = randv(size_t(rows) * cols, g), x = randv(size_t(cols), g), b = randv(size_t(rows), g);
+        std::vector<float> ref(size_t(rows), NAN), fwd(size_t(rows), NAN), rev(size_t(rows), NAN);
+        R.matvec(W.data(), cols, x.data(), b.data(), ref.data(), 0, rows, false);
+        O.matvec(W.data(), cols, x.data(), b.data(), fwd.data(), 0, rows / 2, false);
+        O.matvec(W.data(), cols, x.data(), b.data(), fwd.data(), rows / 2, rows, false);
+        O.matvec(W.data(), cols, x.data(), b.data(), rev.data(), 0, rows, true);
+        for (int r = 0; r < rows; ++r) {
+          ASSERT_NEAR(fwd[r], ref[r], 1e-4f * (1.f + std::fabs(ref[r]))) << rows << "x" << cols << " row " << r;
+          ASSERT_EQ(0, std::memcmp(&fwd[r], &rev[r], sizeof(float))) << "reverse, " << rows << "x" << cols;
+        }
+        const int nx = 5;
+        auto X = randv(size_t(nx) * cols, g);
+        std::vector<float> one(size_t(nx) * rows, NAN), many(size_t(nx) * rows, NAN);
+        for (int j = 0; j < nx; ++j)
+          O.matvec(W.data(), cols, X.data() + size_t(j) * cols, b.data(), one.data() + size_t(j) * rows, 0, rows, false);
+        O.matmat(W.data(), cols, X.data(), size_t(cols), nx, b.data(), many.data(), size_t(rows), 0, rows / 2);
+        O.matmat(W.data(), cols, X.data(), size_t(cols), nx, b.data(), many.data(), size_t(rows), rows / 2, rows);
+        ASSERT_EQ(0, std::memcmp(one.data(), many.data(), one.size() * sizeof(float))) << "matmat " << rows << "x" << cols;
+      }
+    }
+    // LSTM pointwise (both gates), tanh, the few-input term
+    for (Gate gate : {Gate::sigmoid, Gate::hard_sigmoid}) {
+      for (int n : {1, 7, 8, 33, 256}) {
+        auto gates = randv(size_t(4) * n, g, -6.f, 6.f), c0 = randv(size_t(n), g, -2.f, 2.f);
+        std::vector<float> cr = c0, co = c0, hr(size_t(n), NAN), ho(size_t(n), NAN);
+        R.lstm_pointwise(n, n, gates.data(), gate, cr.data(), hr.data());
+        O.lstm_pointwise(n, n, gates.data(), gate, co.data(), ho.data());
+        for (int j = 0; j < n; ++j) {
+          ASSERT_NEAR(co[j], cr[j], 2e-6f * (1.f + std::fabs(cr[j]))) << "c, n=" << n;
+          ASSERT_NEAR(ho[j], hr[j], 2e-6f) << "h, n=" << n;
+        }
+        auto t = randv(size_t(n), g, -9.f, 9.f), tr = t;
+        R.tanh(tr.data(), n);
+        O.tanh(t.data(), n);
+        for (int j = 0; j < n; ++j) ASSERT_NEAR(t[j], tr[j], 2e-6f);
+      }
+    }
+    for (int rows : {4, 20, 1024}) {
+      const int in = 4;
+      auto wt = randv(size_t(in) * rows, g), bias = randv(size_t(rows), g), xin = randv(size_t(in), g);
+      auto gr = randv(size_t(rows), g), go = gr;
+      R.lstm_input_add(rows, in, wt.data(), bias.data(), xin.data(), gr.data(), 1, rows - 1);
+      O.lstm_input_add(rows, in, wt.data(), bias.data(), xin.data(), go.data(), 1, rows - 1);
+      ASSERT_EQ(0, std::memcmp(gr.data(), go.data(), gr.size() * sizeof(float))) << "input add, rows=" << rows;
+    }
+    // relayouts: copy and 2x2 pool between strided fp32 layouts, channel ranges
+    for (bool pool : {false, true}) {
+      const int ch = 5, h = 13, w = 19;
+      const Strided xs{w + 3, size_t(h) * (w + 3) + 7, 5, false};
+      auto x = randv(xs.offset + ch * xs.plane, g);
+      const int oh = pool ? h / 2 : h, ow = pool ? w / 2 : w;
+      const Strided ys{ow + 2, size_t(oh) * (ow + 2) + 3, 2, false};
+      std::vector<float> yr(ys.offset + ch * ys.plane, -7.f), yo = yr;
+      R.relayout(ch, h, w, pool, x.data(), xs, yr.data(), ys, 1, ch);
+      O.relayout(ch, h, w, pool, x.data(), xs, yo.data(), ys, 1, ch);
+      ASSERT_EQ(yr, yo) << (pool ? "pool" : "copy");
+    }
+    // preprocessing: checked copy, mean and sd (the same sums), whitening
+    for (int n : {5, 64, 1000}) {
+      auto src = randv(size_t(n) * 3, g, -2.f, 5.f);
+      std::vector<float> dr(size_t(n) * 2, NAN), dopt(size_t(n) * 2, NAN);
+      bool zr = true, zo = true;
+      ASSERT_EQ(R.slice_copy_check(src.data(), n, 2, 3, dr.data(), &zr), -1);
+      ASSERT_EQ(O.slice_copy_check(src.data(), n, 2, 3, dopt.data(), &zo), -1);
+      ASSERT_EQ(dr, dopt);
+      EXPECT_EQ(zr, zo);
+      auto bad = src;
+      bad[size_t(n / 2) * 3 + 1] = NAN;
+      EXPECT_EQ(O.slice_copy_check(bad.data(), n, 2, 3, dopt.data(), &zo), long(n / 2) * 2 + 1);
+      std::vector<float> zeros(size_t(n) * 3, 0.f), zout(size_t(n) * 2);
+      EXPECT_EQ(O.slice_copy_check(zeros.data(), n, 2, 3, zout.data(), &zo), -1);
+      EXPECT_TRUE(zo);
+      double mr, sr, mo, so;
+      R.mean_sd(dr.data(), dr.size(), &mr, &sr);
+      O.mean_sd(dopt.data(), dopt.size(), &mo, &so);
+      EXPECT_EQ(mr, mo) << "same partial sums in the same order";
+      EXPECT_NEAR(so, sr, 1e-12 * sr);
+      std::vector<float> wr = dr, wo = dopt;
+      R.whiten(wr.data(), wr.size(), float(mr), float(1.0 / sr));
+      O.whiten(wo.data(), wo.size(), float(mr), float(1.0 / sr));
+      EXPECT_EQ(wr, wo);
+    }
+  }
+  EXPECT_GE(sets, 1);
 }

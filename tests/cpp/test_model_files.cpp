@@ -231,9 +231,10 @@ TEST(ModelApi, SelfTestsPass) {
   }
 }
 
-// The kernel each block runs: on an AVX-512 machine the paper configuration's strided block 1
-// goes through its phase split, blocks 2-4 run Winograd F(2x2, 3x3) (fp32 and bf16), block 5
-// (3 x 3 tiles) its channel-vector variant and the 3 x 3 block 6 channel-major.
+// The kernel each block runs: with AVX-512 the paper configuration's strided block 1 goes through
+// its phase split, blocks 2-4 run Winograd F(2x2, 3x3) (fp32 and bf16), block 5 (3 x 3 tiles) its
+// channel-vector variant and the 3 x 3 block 6 channel-major; with AVX2 or NEON the direct
+// kernel runs blocks 1-5 (block 1 over its phase split) and block 6 channel-major.
 TEST(ModelApi, BlockKernelChoice) {
   dpmt_model* m = load_test_model("paper");
   ASSERT_NE(m, nullptr);
@@ -243,12 +244,16 @@ TEST(ModelApi, BlockKernelChoice) {
   EXPECT_EQ(dpmt_model_block_kernel(m, info.num_blocks), nullptr);
   EXPECT_NE(std::string(dpmt_last_error()).find("out of range"), std::string::npos);
   EXPECT_EQ(dpmt_model_block_kernel(nullptr, 0), nullptr);
-  if (std::string(info.kernels) != "avx512") {
+  const std::string isa = info.kernels;
+  ASSERT_EQ(info.num_blocks, 6);
+  if (isa == "reference") {
     for (int i = 0; i < info.num_blocks; ++i) EXPECT_STREQ(dpmt_model_block_kernel(m, i), "reference");
   } else {
-    const char* expect[6] = {"direct-phase", "winograd", "winograd", "winograd", "winograd-cv", "channel-major"};
-    ASSERT_EQ(info.num_blocks, 6);
-    for (int i = 0; i < 6; ++i) EXPECT_STREQ(dpmt_model_block_kernel(m, i), expect[i]) << "block " << i + 1;
+    // avx2 / neon have no Winograd entries: the direct kernel takes those blocks
+    const bool wino = isa == "avx512";
+    const char* expect[6] = {"direct-phase", wino ? "winograd" : "direct", wino ? "winograd" : "direct",
+                             wino ? "winograd" : "direct", wino ? "winograd-cv" : "direct", "channel-major"};
+    for (int i = 0; i < 6; ++i) EXPECT_STREQ(dpmt_model_block_kernel(m, i), expect[i]) << isa << ", block " << i + 1;
   }
   dpmt_model_destroy(&m);
 }

@@ -178,7 +178,11 @@ def test_recipe_options_and_signal_stop(tmp_path, capsys):
     killer.join()
     assert rc == 3   # stopped before the end of the schedule
     printed = capsys.readouterr().out
-    assert "centring slice_mask, decoder residual, bf16 autocast on, aux loss 0.5" in printed
+    if train.cpu_has_avx512_bf16():
+        assert "centring slice_mask, decoder residual, bf16 autocast on, aux loss 0.5" in printed
+    else:  # no native bf16: autocast would only slow training down, so the trainer says so and runs fp32
+        assert "amp_bf16 is set but this CPU has no AVX512-BF16" in printed
+        assert "centring slice_mask, decoder residual, bf16 autocast off, aux loss 0.5" in printed
     ck = torch.load(out / "checkpoint.pt")
     assert ck["aux_head"] is not None and ck["state"]["seen"] > 0
     assert "signal" in printed
@@ -210,3 +214,45 @@ def test_geodesic_rotation_loss_matches_the_angle():
     r = torch.tensor([[0.0, 0.0, 3.0]], dtype=torch.float64)
     r2 = r - 2 * np.pi * r / r.norm()
     assert float(train.rotation_loss(r, r2, "geodesic")) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_prefix_predictions_are_what_a_stream_predicts():
+    """forward_prefixes row t equals forward on the first t + 1 slices (what a streaming session
+    predicts after slice t), and its last row equals forward on the whole window."""
+    from dpmt_ref.model import DpmtNet, small_config, randomize_for_test
+    net = randomize_for_test(DpmtNet(small_config(input_size=32, channels=(4, 4, 8, 8), kernels=(7, 3, 3, 3),
+                                                  strides=(2, 1, 1, 1), paddings=("same", "valid", "same", "same"),
+                                                  pools=(False, True, True, True), hidden=8, decoder_residual=True)))
+    x = torch.randn(2, 5, 32, 32)
+    with torch.no_grad():
+        est, pred = net.forward_prefixes(x, horizon=3)
+        assert pred.shape == (2, 5, 3, 4)
+        for t in range(5):
+            e, p = net(x[:, :t + 1], horizon=3)
+            torch.testing.assert_close(p, pred[:, t], rtol=1e-5, atol=1e-5)
+            torch.testing.assert_close(e, est[:, :t + 1], rtol=1e-5, atol=1e-5)
+
+
+def test_prefix_loss_trains_and_reports_one_step_by_prefix(tmp_path, capsys):
+    cfg = json.loads(json.dumps(TINY))
+    cfg["train"].update(prefix_loss=True, prefix_full_weight=2.0)
+    out = tmp_path / "run"
+    assert train.run(write(tmp_path, cfg), str(out), None) == 0
+    hist = torch.load(out / "checkpoint.pt")["state"]["history"]
+    assert hist and len(hist[-1]["osp_prefix_deg"]) == 10
+    assert "one-step by slices seen 1..10" in capsys.readouterr().out
+
+
+def test_prefix_targets_and_loss():
+    poses = torch.arange(2 * 6 * 4, dtype=torch.float32).reshape(2, 6, 4)
+    tgt = train.prefix_targets(poses, 3, 3)
+    assert tgt.shape == (2, 3, 3, 4)
+    assert torch.equal(tgt[:, 0], poses[:, 1:4]) and torch.equal(tgt[:, 2], poses[:, 3:6])
+    w = torch.ones(2)
+    assert float(train.prefix_pose_loss(tgt, tgt, 10.0, w, "mse", 1.0)) == 0.0
+    # an error in the full window's prediction only counts full_weight / (n - 1 + full_weight)
+    bad = tgt.clone()
+    bad[:, -1, :, 3] += 10.0
+    l1 = float(train.prefix_pose_loss(bad, tgt, 10.0, w, "mse", 1.0))
+    l3 = float(train.prefix_pose_loss(bad, tgt, 10.0, w, "mse", 3.0))
+    assert abs(l1 - 1.0 / 3.0) < 1e-6 and abs(l3 - 3.0 / 5.0) < 1e-6

@@ -1,0 +1,36 @@
+// The portable vector path's kernels (Google Highway, kernels/*_hwy.cpp): the contracts of
+// kernels.h, compiled for AVX2 + FMA on x86-64 and NEON on aarch64. Reached through the entries
+// and the operation set of kernels/isa_hwy.cpp; never call them on an x86-64 CPU without AVX2.
+#pragma once
+
+#include <cstddef>
+
+#include "kernels/kernels.h"
+
+namespace dpmt::kernels {
+
+void conv2d_direct_f32_hwy(const ConvShape& s, const float* x, const float* packed, const float* bias,
+                           const float* slope, float* y, int item_begin, int item_end);
+size_t conv2d_f32_hwy_scratch_floats(const ConvShape& s);
+int conv2d_f32_hwy_work_items(const ConvShape& s);
+void conv2d_f32_hwy(const ConvShape& s, const float* x, const float* packed, const float* bias, const float* slope,
+                    float* y, float* scratch, int item_begin, int item_end);
+int conv2d_cm_f32_hwy_work_items(const ConvShape& s);
+void conv2d_cm_f32_hwy(const ConvShape& s, const float* col, const float* packed, const float* bias,
+                       const float* slope, float* y, int item_begin, int item_end);
+
+void matvec_f32_hwy(const float* W, int cols, const float* x, const float* bias, float* y, int row_begin,
+                    int row_end, bool reverse);
+void matmat_f32_hwy(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
+                    size_t ldy, int row_begin, int row_end);
+void lstm_pointwise_f32_hwy(int n, int stride, const float* gates, Gate gate, float* c, float* h);
+void lstm_input_add_f32_hwy(int rows, int in, const float* w_t, const float* bias, const float* x, float* gates,
+                            int r0, int r1);
+void tanh_f32_hwy(float* x, int n);
+void relayout_f32_hwy(int channels, int h, int w, bool pool, const float* x, const Strided& xs, void* y,
+                      const Strided& ys, int c_begin, int c_end);
+long slice_copy_check_f32_hwy(const float* src, int rows, int cols, long row_stride, float* dst, bool* all_zero);
+void mean_sd_f64_hwy(const float* x, size_t n, double* mean, double* sd);
+void whiten_f32_hwy(float* x, size_t n, float mean, float inv);
+
+}  // namespace dpmt::kernels

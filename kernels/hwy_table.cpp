@@ -1,0 +1,70 @@
+// The portable vector path's set (Google Highway, kernels/*_hwy.cpp): "avx2" on x86-64 (AVX2 +
+// FMA, checked at run time), "neon" on aarch64. Its convolution table has the AVX-512 table's
+// direct, channel-major and pixel-tiles entries on the same packed weights and layouts; the
+// Winograd entries and the bf16 variants are AVX-512 only (their tiles are zmm-sized; bf16
+// needs AVX512-BF16). Compiled without instruction-set flags: it only names the kernels.
+#include <cstring>
+
+#include "kernels/conv_table.h"
+#include "kernels/conv_table_inline.h"
+#include "kernels/hwy_kernels.h"
+
+namespace dpmt::kernels {
+
+namespace {
+
+size_t tiles_packed(const ConvShape& s) { return conv2d_packed_weight_floats(s); }
+void tiles_pack(const ConvShape& s, const float* w, void* p) { conv2d_pack_weights(s, w, static_cast<float*>(p)); }
+int tiles_items(const ConvShape& s, int, bool) { return conv2d_f32_hwy_work_items(s); }
+void tiles_run(const ConvCall& c, int b, int e, int t) {
+  conv2d_f32_hwy(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), tile(c, t), b, e);
+}
+
+bool cm_suits(const ConvShape& s, bool) { return conv2d_cm_applicable(s); }
+size_t cm_packed(const ConvShape& s) { return conv2d_cm_packed_weight_floats(s); }
+void cm_pack(const ConvShape& s, const float* w, void* p) { conv2d_cm_pack_weights(s, w, static_cast<float*>(p)); }
+size_t cm_shared(const ConvShape& s, int slices) { return conv2d_cm_col_floats(stacked(s, slices)); }
+void cm_prepare(const ConvCall& c, int begin, int end) {
+  if (begin >= end) return;
+  const size_t PK = size_t(c.s.P()) * size_t(c.s.K());
+  for (int t = 0; t < c.slices; ++t) conv2d_cm_im2col_ref(c.s, fx(c) + size_t(t) * c.x_slice, c.shared + size_t(t) * PK);
+}
+int cm_items(const ConvShape& s, int slices, bool) { return conv2d_cm_f32_hwy_work_items(stacked(s, slices)); }
+void cm_run(const ConvCall& c, int b, int e, int) {
+  conv2d_cm_f32_hwy(stacked(c.s, c.slices), c.shared, fp(c), c.bias, c.slope, fy(c), b, e);
+}
+
+int direct_items(const ConvShape& s, int, bool) { return conv2d_direct_work_items(s); }
+void direct_run(const ConvCall& c, int b, int e, int) {
+  conv2d_direct_f32_hwy(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), b, e);
+}
+
+constexpr ConvInput C = ConvInput::compact, P = ConvInput::padded;
+// name, bf16, input, fuses_pool, stacks_slices, any_input_stride, phase_name,
+// suits, packed_words, pack, scratch_floats, shared_floats, prepare_items, prepare, work_items, run, algorithm
+const ConvKernel kTiles = {"pixel-tiles", false, C, false, false, false, nullptr, always, tiles_packed, tiles_pack,
+                           conv2d_f32_hwy_scratch_floats, no_shared, nullptr, nullptr, tiles_items, tiles_run,
+                           ConvAlgorithm::im2col};
+const ConvKernel kCm = {"channel-major", false, C, false, true, false, nullptr, cm_suits, cm_packed, cm_pack, none,
+                        cm_shared, one_prepare_item, cm_prepare, cm_items, cm_run, ConvAlgorithm::im2col};
+const ConvKernel kDirect = {"direct", false, P, false, false, false, "direct-phase", direct_suits, tiles_packed,
+                            tiles_pack, none, no_shared, nullptr, nullptr, direct_items, direct_run,
+                            ConvAlgorithm::direct};
+const ConvKernel* const kConvHwy[] = {&kDirect, &kCm, &kTiles};
+
+const Ops kOpsHwy = {
+#if defined(__x86_64__)
+    "avx2",
+#else
+    "neon",
+#endif
+    matvec_f32_hwy,    lstm_pointwise_f32_hwy,   lstm_input_add_f32_hwy, tanh_f32_hwy,   relayout_f32_hwy,
+    slice_copy_check_f32_hwy, mean_sd_f64_hwy, whiten_f32_hwy,         matmat_f32_hwy};
+
+}  // namespace
+
+extern const Isa kIsaHwy;
+const Isa kIsaHwy = {kOpsHwy.name, cpu_has_avx2, &kOpsHwy, kConvHwy, int(sizeof kConvHwy / sizeof kConvHwy[0]),
+                     nullptr, 0, nullptr};
+
+}  // namespace dpmt::kernels

@@ -1,0 +1,314 @@
+// The other operations of the portable vector path (Google Highway, one static target per build:
+// AVX2 + FMA on x86-64, NEON on aarch64): matrix-vector and matrix-several-vectors products, the
+// LSTM pointwise update, its few-input term, tanh, the relayouts (copy and 2x2 pool, fp32) and
+// the slice preprocessing. Called only through kOpsHwy (kernels/isa_hwy.cpp).
+//
+// Compiled with -ffp-contract=off: a multiply and an add fuse only where MulAdd says so, so the
+// operations that promise the reference's bits (lstm_input_add, mean_sd's sums, whiten) keep them.
+#include <hwy/cache_control.h>
+#include <hwy/highway.h>
+
+#include <cmath>
+#include <cstring>
+
+#include "conv_layout_inline.h"
+#include "kernels.h"
+#include "kernels/hwy_kernels.h"
+
+namespace dpmt::kernels {
+namespace {
+
+namespace hn = hwy::HWY_NAMESPACE;
+using D = hn::ScalableTag<float>;
+using V = hn::Vec<D>;
+constexpr size_t kL = hn::MaxLanes(D());
+
+inline float sum_lanes(V v) { return hn::GetLane(hn::SumOfLanes(D(), v)); }
+
+// exp(x) = 2^n e^r, n = round(x / ln 2), |r| <= ln 2 / 2, the same degree-7 polynomial as the
+// AVX-512 kernel; 2^n built in the exponent field (x clamped to +-88: n in [-127, 127]).
+inline V exp_v(V x) {
+  const D d;
+  const hn::RebindToSigned<D> di;
+  x = hn::Max(hn::Min(x, hn::Set(d, 88.0f)), hn::Set(d, -88.0f));
+  const V n = hn::Round(hn::Mul(x, hn::Set(d, 1.44269504088896341f)));
+  V r = hn::NegMulAdd(n, hn::Set(d, 0.693359375f), x);
+  r = hn::NegMulAdd(n, hn::Set(d, -2.12194440e-4f), r);
+  V p = hn::Set(d, 1.f / 5040.f);
+  p = hn::MulAdd(p, r, hn::Set(d, 1.f / 720.f));
+  p = hn::MulAdd(p, r, hn::Set(d, 1.f / 120.f));
+  p = hn::MulAdd(p, r, hn::Set(d, 1.f / 24.f));
+  p = hn::MulAdd(p, r, hn::Set(d, 1.f / 6.f));
+  p = hn::MulAdd(p, r, hn::Set(d, 0.5f));
+  p = hn::MulAdd(p, r, hn::Set(d, 1.f));
+  p = hn::MulAdd(p, r, hn::Set(d, 1.f));
+  const auto bits = hn::ShiftLeft<23>(hn::Add(hn::ConvertTo(di, n), hn::Set(di, 127)));
+  return hn::Mul(p, hn::BitCast(d, bits));
+}
+
+inline V sigmoid_v(V x) {
+  const D d;
+  const V one = hn::Set(d, 1.f);
+  return hn::Div(one, hn::Add(one, exp_v(hn::Neg(x))));
+}
+
+// tanh(x) = sign(x) (1 - e) / (1 + e), e = exp(-2 |x|), as the AVX-512 kernel.
+inline V tanh_v(V x) {
+  const D d;
+  const V e = exp_v(hn::Mul(hn::Abs(x), hn::Set(d, -2.f)));
+  const V one = hn::Set(d, 1.f);
+  const V t = hn::Div(hn::Sub(one, e), hn::Add(one, e));
+  return hn::IfThenElse(hn::Lt(x, hn::Zero(d)), hn::Neg(t), t);
+}
+
+inline V gate_v(V x, Gate g) {
+  const D d;
+  if (g == Gate::hard_sigmoid)
+    return hn::Min(hn::Set(d, 1.f), hn::Max(hn::Zero(d), hn::MulAdd(x, hn::Set(d, 0.2f), hn::Set(d, 0.5f))));
+  return sigmoid_v(x);
+}
+
+// n floats from p, zero past n (n < kL): no read past the end.
+inline V load_partial(const float* p, size_t n) {
+  const D d;
+  alignas(64) float tmp[kL] = {};
+  std::memcpy(tmp, p, n * sizeof(float));
+  return hn::Load(d, tmp);
+}
+
+inline void store_partial(V v, float* p, size_t n) {
+  alignas(64) float tmp[kL];
+  hn::Store(v, D(), tmp);
+  std::memcpy(p, tmp, n * sizeof(float));
+}
+
+// One product row: the same lanes and order wherever a row is computed (matvec's groups and
+// singles, matmat), so all of them give the same bits.
+inline float row_dot(const float* w, const float* x, int cols) {
+  const D d;
+  const size_t full = size_t(cols) / kL * kL;
+  V a = hn::Zero(d);
+  for (size_t c = 0; c < full; c += kL) a = hn::MulAdd(hn::LoadU(d, w + c), hn::LoadU(d, x + c), a);
+  if (full < size_t(cols)) a = hn::MulAdd(load_partial(w + full, cols - full), load_partial(x + full, cols - full), a);
+  return sum_lanes(a);
+}
+
+}  // namespace
+
+void matvec_f32_hwy(const float* W, int cols, const float* x, const float* bias, float* y, int row_begin,
+                    int row_end, bool reverse) {
+  const D d;
+  const size_t full = size_t(cols) / kL * kL;
+  const ptrdiff_t pf = ptrdiff_t(row_group_prefetch_bytes(size_t(cols) * sizeof(float))) * (reverse ? -1 : 1);
+  auto group = [&](int r) {
+    const float* w0 = W + size_t(r) * cols;
+    const float* w1 = w0 + cols;
+    const float* w2 = w1 + cols;
+    const float* w3 = w2 + cols;
+    V a0 = hn::Zero(d), a1 = a0, a2 = a0, a3 = a0;
+    for (size_t c = 0; c < full; c += kL) {
+      if (c % 16 == 0) {  // one prefetch per cache line of each row
+        hwy::Prefetch(reinterpret_cast<const char*>(w0 + c) + pf);
+        hwy::Prefetch(reinterpret_cast<const char*>(w1 + c) + pf);
+        hwy::Prefetch(reinterpret_cast<const char*>(w2 + c) + pf);
+        hwy::Prefetch(reinterpret_cast<const char*>(w3 + c) + pf);
+      }
+      const V xv = hn::LoadU(d, x + c);
+      a0 = hn::MulAdd(hn::LoadU(d, w0 + c), xv, a0);
+      a1 = hn::MulAdd(hn::LoadU(d, w1 + c), xv, a1);
+      a2 = hn::MulAdd(hn::LoadU(d, w2 + c), xv, a2);
+      a3 = hn::MulAdd(hn::LoadU(d, w3 + c), xv, a3);
+    }
+    if (full < size_t(cols)) {
+      const size_t t = cols - full;
+      const V xv = load_partial(x + full, t);
+      a0 = hn::MulAdd(load_partial(w0 + full, t), xv, a0);
+      a1 = hn::MulAdd(load_partial(w1 + full, t), xv, a1);
+      a2 = hn::MulAdd(load_partial(w2 + full, t), xv, a2);
+      a3 = hn::MulAdd(load_partial(w3 + full, t), xv, a3);
+    }
+    y[r] = sum_lanes(a0) + (bias ? bias[r] : 0.f);
+    y[r + 1] = sum_lanes(a1) + (bias ? bias[r + 1] : 0.f);
+    y[r + 2] = sum_lanes(a2) + (bias ? bias[r + 2] : 0.f);
+    y[r + 3] = sum_lanes(a3) + (bias ? bias[r + 3] : 0.f);
+  };
+  auto single = [&](int r) { y[r] = row_dot(W + size_t(r) * cols, x, cols) + (bias ? bias[r] : 0.f); };
+  visit_rows(row_begin, row_end, reverse, group, single);
+}
+
+void matmat_f32_hwy(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
+                    size_t ldy, int row_begin, int row_end) {
+  for (int r = row_begin; r < row_end; ++r) {
+    const float* w = W + size_t(r) * cols;
+    for (int j = 0; j < nx; ++j) Y[size_t(j) * ldy + r] = row_dot(w, X + size_t(j) * ldx, cols) + (bias ? bias[r] : 0.f);
+  }
+}
+
+void lstm_pointwise_f32_hwy(int n, int stride, const float* gates, Gate gate, float* c, float* h) {
+  const D d;
+  int j = 0;
+  // gate pre-activations i, f, g, o of units j .., cnt of them
+  auto unit = [&](V i, V f, V g, V o, V cv, float* cj, float* hj, size_t cnt) {
+    const V cn = hn::MulAdd(gate_v(f, gate), cv, hn::Mul(gate_v(i, gate), tanh_v(g)));
+    const V hv = hn::Mul(gate_v(o, gate), tanh_v(cn));
+    if (cnt == kL) {
+      hn::StoreU(cn, d, cj);
+      hn::StoreU(hv, d, hj);
+    } else {
+      store_partial(cn, cj, cnt);
+      store_partial(hv, hj, cnt);
+    }
+  };
+  for (; j + int(kL) <= n; j += int(kL))
+    unit(hn::LoadU(d, gates + j), hn::LoadU(d, gates + stride + j), hn::LoadU(d, gates + 2 * stride + j),
+         hn::LoadU(d, gates + 3 * stride + j), hn::LoadU(d, c + j), c + j, h + j, kL);
+  if (j < n) {
+    const size_t t = size_t(n - j);
+    unit(load_partial(gates + j, t), load_partial(gates + stride + j, t),
+         load_partial(gates + 2 * stride + j, t), load_partial(gates + 3 * stride + j, t), load_partial(c + j, t),
+         c + j, h + j, t);
+  }
+}
+
+void lstm_input_add_f32_hwy(int rows, int in, const float* w_t, const float* bias, const float* x, float* gates,
+                            int r0, int r1) {
+  const D d;
+  int r = r0;
+  for (; r + int(kL) <= r1; r += int(kL)) {
+    V acc = hn::LoadU(d, bias + r);
+    for (int i = 0; i < in; ++i) acc = hn::Add(acc, hn::Mul(hn::LoadU(d, w_t + size_t(i) * rows + r), hn::Set(d, x[i])));
+    hn::StoreU(hn::Add(hn::LoadU(d, gates + r), acc), d, gates + r);
+  }
+  if (r < r1) lstm_input_add_f32_ref(rows, in, w_t, bias, x, gates, r, r1);  // same operations, same bits
+}
+
+void tanh_f32_hwy(float* x, int n) {
+  const D d;
+  int j = 0;
+  for (; j + int(kL) <= n; j += int(kL)) hn::StoreU(tanh_v(hn::LoadU(d, x + j)), d, x + j);
+  if (j < n) store_partial(tanh_v(load_partial(x + j, size_t(n - j))), x + j, size_t(n - j));
+}
+
+// fp32 layouts only: channel pairs (Strided::pairs) exist in bf16 sessions, which this path has not.
+void relayout_f32_hwy(int channels, int h, int w, bool pool, const float* x, const Strided& xs, void* yv,
+                      const Strided& ys, int c_begin, int c_end) {
+  if (ys.pairs) {
+    relayout_f32_ref(channels, h, w, pool, x, xs, yv, ys, c_begin, c_end);
+    return;
+  }
+  const D d;
+  float* y = static_cast<float*>(yv);
+  const int oh = pool ? h / 2 : h, ow = pool ? w / 2 : w;
+  for (int c = c_begin; c < c_end; ++c) {
+    float* yc = y + ys.offset + size_t(c) * ys.plane;
+    if (c >= channels) {
+      for (int oy = 0; oy < oh; ++oy) std::memset(yc + size_t(oy) * ys.row, 0, sizeof(float) * size_t(ow));
+      continue;
+    }
+    const float* xc = x + xs.offset + size_t(c) * xs.plane;
+    for (int oy = 0; oy < oh; ++oy) {
+      float* yr = yc + size_t(oy) * ys.row;
+      if (!pool) {
+        std::memcpy(yr, xc + size_t(oy) * xs.row, sizeof(float) * size_t(ow));
+        continue;
+      }
+      const float* a = xc + size_t(2 * oy) * xs.row;
+      const float* b = a + xs.row;
+      int ox = 0;
+      for (; ox + int(kL) <= ow; ox += int(kL)) {
+        const V lo = hn::Max(hn::LoadU(d, a + 2 * ox), hn::LoadU(d, b + 2 * ox));
+        const V hi = hn::Max(hn::LoadU(d, a + 2 * ox + kL), hn::LoadU(d, b + 2 * ox + kL));
+        hn::StoreU(hn::Max(hn::ConcatEven(d, hi, lo), hn::ConcatOdd(d, hi, lo)), d, yr + ox);
+      }
+      for (; ox < ow; ++ox) {
+        const float m0 = a[2 * ox] > a[2 * ox + 1] ? a[2 * ox] : a[2 * ox + 1];
+        const float m1 = b[2 * ox] > b[2 * ox + 1] ? b[2 * ox] : b[2 * ox + 1];
+        yr[ox] = m0 > m1 ? m0 : m1;
+      }
+    }
+  }
+}
+
+long slice_copy_check_f32_hwy(const float* src, int rows, int cols, long row_stride, float* dst, bool* all_zero) {
+  const D d;
+  auto nonzero = hn::Lt(hn::Zero(d), hn::Zero(d));  // all false
+  for (int r = 0; r < rows; ++r) {
+    const float* s = src + r * row_stride;
+    float* o = dst + size_t(r) * cols;
+    int c = 0;
+    for (; c + int(kL) <= cols; c += int(kL)) {
+      const V v = hn::LoadU(d, s + c);
+      if (!hn::AllTrue(d, hn::IsFinite(v))) {
+        *all_zero = false;
+        return long(r) * cols + c + long(hn::FindFirstTrue(d, hn::Not(hn::IsFinite(v))));
+      }
+      nonzero = hn::Or(nonzero, hn::Ne(v, hn::Zero(d)));
+      hn::StoreU(v, d, o + c);
+    }
+    for (; c < cols; ++c) {
+      const float v = s[c];
+      if (!std::isfinite(v)) {
+        *all_zero = false;
+        return long(r) * cols + c;
+      }
+      if (v != 0.f) nonzero = hn::Or(nonzero, hn::Eq(hn::Zero(d), hn::Zero(d)));
+      o[c] = v;
+    }
+  }
+  *all_zero = hn::AllFalse(d, nonzero);
+  return -1;
+}
+
+namespace {
+// The reference's eight partial sums: sum k takes x[i + k] for each full block of 8, in order.
+using DD = hn::ScalableTag<double>;
+constexpr size_t kLD = hn::MaxLanes(DD());
+static_assert(8 % kLD == 0, "eight partial sums must fill whole double vectors");
+constexpr int kParts = int(8 / kLD);
+using DF = hn::Rebind<float, DD>;
+
+inline double combine8(const hn::Vec<DD> (&ps)[kParts], double tail) {
+  alignas(64) double p[8];
+  for (int k = 0; k < kParts; ++k) hn::Store(ps[k], DD(), p + k * kLD);
+  p[0] += tail;
+  return ((p[0] + p[1]) + (p[2] + p[3])) + ((p[4] + p[5]) + (p[6] + p[7]));
+}
+}  // namespace
+
+void mean_sd_f64_hwy(const float* x, size_t n, double* mean, double* sd) {
+  const DD dd;
+  const DF df;
+  hn::Vec<DD> ps[kParts];
+  for (auto& v : ps) v = hn::Zero(dd);
+  size_t i = 0;
+  for (; i + 8 <= n; i += 8)
+    for (int k = 0; k < kParts; ++k) ps[k] = hn::Add(ps[k], hn::PromoteTo(dd, hn::LoadU(df, x + i + k * kLD)));
+  // the leftovers go into sum 0 one by one, after its block sums (as the reference adds them)
+  alignas(64) double p0[kLD];
+  hn::Store(ps[0], dd, p0);
+  for (size_t j = i; j < n; ++j) p0[0] += x[j];
+  ps[0] = hn::Load(dd, p0);
+  const double m = combine8(ps, 0.0) / double(n);
+  const hn::Vec<DD> mv = hn::Set(dd, m);
+  for (auto& v : ps) v = hn::Zero(dd);
+  for (i = 0; i + 8 <= n; i += 8)
+    for (int k = 0; k < kParts; ++k) {
+      const hn::Vec<DD> dv = hn::Sub(hn::PromoteTo(dd, hn::LoadU(df, x + i + k * kLD)), mv);
+      ps[k] = hn::Add(ps[k], hn::Mul(dv, dv));
+    }
+  hn::Store(ps[0], dd, p0);
+  for (size_t j = i; j < n; ++j) p0[0] += (double(x[j]) - m) * (double(x[j]) - m);
+  ps[0] = hn::Load(dd, p0);
+  *mean = m;
+  *sd = std::sqrt(combine8(ps, 0.0) / double(n));
+}
+
+void whiten_f32_hwy(float* x, size_t n, float mean, float inv) {
+  const D d;
+  const V m = hn::Set(d, mean), s = hn::Set(d, inv);
+  size_t i = 0;
+  for (; i + kL <= n; i += kL) hn::StoreU(hn::Mul(hn::Sub(hn::LoadU(d, x + i), m), s), d, x + i);
+  for (; i < n; ++i) x[i] = (x[i] - mean) * inv;
+}
+
+}  // namespace dpmt::kernels
