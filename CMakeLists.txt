@@ -97,9 +97,10 @@ foreach(f ${DPMT_KERNEL_SOURCES})
     set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS
       "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
   elseif(f MATCHES "_hwy\\.cpp$" AND DPMT_X86)
-    # Highway's AVX2 target: AVX2, FMA, F16C, BMI1/2 and LZCNT (cpu_has_avx2 checks them all).
+    # Highway's AVX2 target: AVX2, FMA, F16C, BMI1/2, LZCNT, PCLMUL and AES (cpu_has_avx2 checks them;
+    # without PCLMUL and AES Highway silently falls back to SSSE3, 4 lanes and no FMA).
     set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS
-      "-mavx2;-mfma;-mf16c;-mbmi;-mbmi2;-mlzcnt;-ffp-contract=off;${DPMT_NO_MAYBE_UNINIT}")
+      "-mavx2;-mfma;-mf16c;-mbmi;-mbmi2;-mlzcnt;-mpclmul;-maes;-ffp-contract=off;${DPMT_NO_MAYBE_UNINIT}")
   elseif(f MATCHES "_hwy\\.cpp$")
     set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS "-ffp-contract=off;${DPMT_NO_MAYBE_UNINIT}")
   endif()

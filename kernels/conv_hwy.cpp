@@ -22,11 +22,14 @@ namespace dpmt::kernels {
 namespace {
 
 namespace hn = hwy::HWY_NAMESPACE;
+#if defined(__x86_64__)
+static_assert(HWY_STATIC_TARGET == HWY_AVX2, "the x86-64 build of this file must target Highway's AVX2 (CMake flags)");
+#endif
 using D = hn::ScalableTag<float>;
 using V = hn::Vec<D>;
 constexpr size_t kL = hn::MaxLanes(D());
 constexpr int kRows = 4;                       // output channels per step (half a panel)
-constexpr int kVecs = 2;                       // pixel vectors per step
+constexpr int kVecs = 2;                       // pixel vectors per step (the steps below are written out for 4 x 2)
 constexpr int kStep = kVecs * int(kL);         // pixels per step: 16 on AVX2, 8 on NEON
 static_assert(32 % kStep == 0, "a 32-pixel direct tile must split into whole steps");
 constexpr int kCmVecs = kConvCmChannels / int(kL);  // vectors per 32 output channels
@@ -62,41 +65,60 @@ template <int KK>
 void direct_step(int planes, int kk_rt, int Wp, size_t in_plane, const float* x, const float* a, int r0, V (&acc)[kRows][kVecs]) {
   const D d;
   const int kk = KK > 0 ? KK : kk_rt;
-  for (int r = 0; r < kRows; ++r)
-    for (int v = 0; v < kVecs; ++v) acc[r][v] = hn::Zero(d);
+  // Local accumulators, written out once: acc's vectors may alias the float inputs, so
+  // accumulating in it directly would store and reload it at every tap.
+  V a00 = hn::Zero(d), a01 = a00, a10 = a00, a11 = a00, a20 = a00, a21 = a00, a30 = a00, a31 = a00;
   const float* ak = a + r0;
   for (int cp = 0; cp < planes; ++cp) {
     const float* xc = x + size_t(cp) * in_plane;
     for (int ky = 0; ky < kk; ++ky) {
       const float* xr = xc + size_t(ky) * Wp;
+#pragma GCC unroll 7
       for (int kx = 0; kx < kk; ++kx) {
-        V c[kVecs];
-        for (int v = 0; v < kVecs; ++v) c[v] = hn::LoadU(d, xr + kx + v * kL);
-        for (int r = 0; r < kRows; ++r) {
-          const V w = hn::Set(d, ak[r]);
-          for (int v = 0; v < kVecs; ++v) acc[r][v] = hn::MulAdd(w, c[v], acc[r][v]);
-        }
+        const V c0 = hn::LoadU(d, xr + kx), c1 = hn::LoadU(d, xr + kx + kL);
+        V w = hn::Set(d, ak[0]);
+        a00 = hn::MulAdd(w, c0, a00);
+        a01 = hn::MulAdd(w, c1, a01);
+        w = hn::Set(d, ak[1]);
+        a10 = hn::MulAdd(w, c0, a10);
+        a11 = hn::MulAdd(w, c1, a11);
+        w = hn::Set(d, ak[2]);
+        a20 = hn::MulAdd(w, c0, a20);
+        a21 = hn::MulAdd(w, c1, a21);
+        w = hn::Set(d, ak[3]);
+        a30 = hn::MulAdd(w, c0, a30);
+        a31 = hn::MulAdd(w, c1, a31);
         ak += kConvPanelRows;
       }
     }
   }
+  acc[0][0] = a00; acc[0][1] = a01; acc[1][0] = a10; acc[1][1] = a11;
+  acc[2][0] = a20; acc[2][1] = a21; acc[3][0] = a30; acc[3][1] = a31;
 }
 
 // im2col step: rows r0 .. of a panel (weights a: [K][kConvPanelRows]) times kStep columns of the
 // tile col ([K][tp]) from column j.
 void tiles_step(int K, int tp, const float* a, const float* col, int r0, V (&acc)[kRows][kVecs]) {
   const D d;
-  for (int r = 0; r < kRows; ++r)
-    for (int v = 0; v < kVecs; ++v) acc[r][v] = hn::Zero(d);
+  V a00 = hn::Zero(d), a01 = a00, a10 = a00, a11 = a00, a20 = a00, a21 = a00, a30 = a00, a31 = a00;
   for (int k = 0; k < K; ++k) {
-    V c[kVecs];
-    for (int v = 0; v < kVecs; ++v) c[v] = hn::LoadU(d, col + size_t(k) * tp + v * kL);
+    const V c0 = hn::LoadU(d, col + size_t(k) * tp), c1 = hn::LoadU(d, col + size_t(k) * tp + kL);
     const float* ak = a + size_t(k) * kConvPanelRows + r0;
-    for (int r = 0; r < kRows; ++r) {
-      const V w = hn::Set(d, ak[r]);
-      for (int v = 0; v < kVecs; ++v) acc[r][v] = hn::MulAdd(w, c[v], acc[r][v]);
-    }
+    V w = hn::Set(d, ak[0]);
+    a00 = hn::MulAdd(w, c0, a00);
+    a01 = hn::MulAdd(w, c1, a01);
+    w = hn::Set(d, ak[1]);
+    a10 = hn::MulAdd(w, c0, a10);
+    a11 = hn::MulAdd(w, c1, a11);
+    w = hn::Set(d, ak[2]);
+    a20 = hn::MulAdd(w, c0, a20);
+    a21 = hn::MulAdd(w, c1, a21);
+    w = hn::Set(d, ak[3]);
+    a30 = hn::MulAdd(w, c0, a30);
+    a31 = hn::MulAdd(w, c1, a31);
   }
+  acc[0][0] = a00; acc[0][1] = a01; acc[1][0] = a10; acc[1][1] = a11;
+  acc[2][0] = a20; acc[2][1] = a21; acc[3][0] = a30; acc[3][1] = a31;
 }
 
 // Channel-major tile: MR pixels from p0 x 32 output channels from n0.
@@ -109,9 +131,12 @@ void cm_tile(int K, const float* col, const float* w, const float* bias, const f
     for (int v = 0; v < kCmVecs; ++v) acc[r][v] = hn::Zero(d);
   for (int k = 0; k < K; ++k) {
     V wv[kCmVecs];
+#pragma GCC unroll 8
     for (int v = 0; v < kCmVecs; ++v) wv[v] = hn::LoadU(d, w + size_t(k) * kConvCmChannels + v * kL);
+#pragma GCC unroll 4
     for (int r = 0; r < MR; ++r) {
       const V a = hn::Set(d, col[size_t(p0 + r) * K + k]);
+#pragma GCC unroll 8
       for (int v = 0; v < kCmVecs; ++v) acc[r][v] = hn::MulAdd(a, wv[v], acc[r][v]);
     }
   }

@@ -274,7 +274,7 @@ void whiten_f32_avx512(float* x, size_t n, float mean, float inv);
 
 // ---------------------------------------------------------------- dispatch
 bool cpu_has_avx512();
-// AVX2 + FMA (+ F16C, BMI1/2, LZCNT) on x86-64: the Highway path's target; always true on aarch64 (NEON).
+// AVX2 + FMA (+ F16C, BMI1/2, LZCNT, AES, PCLMUL: Highway's AVX2 target) on x86-64: the Highway path's target; always true on aarch64 (NEON).
 bool cpu_has_avx2();
 bool cpu_has_avx512_bf16();
 

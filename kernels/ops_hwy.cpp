@@ -19,6 +19,9 @@ namespace dpmt::kernels {
 namespace {
 
 namespace hn = hwy::HWY_NAMESPACE;
+#if defined(__x86_64__)
+static_assert(HWY_STATIC_TARGET == HWY_AVX2, "the x86-64 build of this file must target Highway's AVX2 (CMake flags)");
+#endif
 using D = hn::ScalableTag<float>;
 using V = hn::Vec<D>;
 constexpr size_t kL = hn::MaxLanes(D());
