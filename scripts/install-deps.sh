@@ -13,6 +13,7 @@ PACKAGES=(
   python3-venv python3-pip python3-setuptools python3-wheel
   mricron-data
   clang-14 libclang-rt-14-dev
+  libhwy-dev
 )
 
 missing=()

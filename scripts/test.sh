@@ -2,6 +2,8 @@
 # Runs every test from a fresh clone: installs dependencies, builds, then
 #   1. GoogleTest through ctest (Release),
 #   2. pytest (reference model, simulator, converter, engine vs PyTorch, CLI, evaluation),
+#      then, for every lower instruction set this CPU runs (DPMT_ISA), ctest and the engine-level
+#      pytest again,
 #   3. the C++ tests again under AddressSanitizer + UndefinedBehaviorSanitizer (clang 14, with
 #      float-cast-overflow, float-divide-by-zero, local-bounds and nullability),
 #   4. the concurrency tests under ThreadSanitizer,
@@ -18,6 +20,18 @@ echo "[test] 1/5 ctest (Release)"
 
 echo "[test] 2/5 pytest"
 $PYTHON -m pytest -q tests/python
+
+# Every lower instruction set this CPU runs (DPMT_ISA caps the engine as a CPU without the higher
+# sets would): the C++ tests and the engine-level Python tests again, so each path is tested on
+# whatever machine this runs on.
+best=$(./build/dpmt info build/test_models/small.dpmt | awk '$1 == "kernels" {print $2}')
+for isa in avx512 avx2 neon reference; do
+  got=$(DPMT_ISA=$isa ./build/dpmt info build/test_models/small.dpmt 2>/dev/null | awk '$1 == "kernels" {print $2}' || true)
+  if [ "$got" != "$isa" ] || [ "$isa" = "$best" ]; then continue; fi
+  echo "[test] 2b/5 DPMT_ISA=$isa: ctest and the engine-level pytest (the default run used $best)"
+  (cd build && DPMT_ISA=$isa ctest --output-on-failure -j"$jobs")
+  DPMT_ISA=$isa $PYTHON -m pytest -q tests/python/test_engine_vs_torch.py tests/python/test_preprocess.py
+done
 
 echo "[test] 3/5 ctest under ASan + UBSan"
 CC=clang-14 CXX=clang++-14 cmake -S . -B build-asan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DDPMT_SANITIZE=ON \
