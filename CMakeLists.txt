@@ -19,6 +19,7 @@ option(DPMT_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer
 option(DPMT_TSAN "Build with ThreadSanitizer" OFF)
 option(DPMT_BUILD_BENCH "Build the Google Benchmark harness" ON)
 option(DPMT_BUILD_TESTS "Build the GoogleTest suite" ON)
+option(DPMT_ENGINE_ONLY "Only the engine library and its C++ tests (cross builds: scripts/cross-test.sh)" OFF)
 option(DPMT_FUZZ "Build the libFuzzer targets in fuzz/ (clang; ASan + UBSan); see scripts/fuzz.sh" OFF)
 
 # The undefined-behaviour checks: UBSan's default group plus the float checks it leaves out
@@ -45,7 +46,9 @@ if(DPMT_TSAN)
 endif()
 add_compile_options(-Wall -Wextra)
 
-find_package(FlatBuffers REQUIRED)
+if(NOT DPMT_ENGINE_ONLY)
+  find_package(FlatBuffers REQUIRED)
+endif()
 find_program(FLATC flatc REQUIRED)
 find_package(PkgConfig REQUIRED)
 find_package(Threads REQUIRED)
@@ -81,7 +84,7 @@ if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64")
     kernels/lstm_avx512.cpp kernels/preprocess_avx512.cpp
     kernels/conv_pixel_tiles_8x32_avx512_bf16.cpp kernels/conv_channel_major_32_avx512_bf16.cpp
     kernels/conv_direct_8x32_avx512_bf16.cpp kernels/conv_winograd_2x2_3x3_avx512_bf16.cpp
-    kernels/relayout_avx512_bf16.cpp kernels/matvec_avx512_bf16.cpp)
+    kernels/relayout_avx512_bf16.cpp kernels/matvec_avx512_bf16.cpp kernels/matvec_w16_avx512.cpp)
 else()
   set(DPMT_X86 OFF)
 endif()
@@ -101,7 +104,9 @@ foreach(f ${DPMT_KERNEL_SOURCES})
     # without PCLMUL and AES Highway silently falls back to SSSE3, 4 lanes and no FMA).
     set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS
       "-mavx2;-mfma;-mf16c;-mbmi;-mbmi2;-mlzcnt;-mpclmul;-maes;-ffp-contract=off;${DPMT_NO_MAYBE_UNINIT}")
-  elseif(f MATCHES "_hwy\\.cpp$")
+  else()
+    # The plain references and the generic files: every product and sum rounded on its own, as
+    # their contracts say (aarch64 compilers otherwise fuse them into multiply-adds).
     set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS "-ffp-contract=off;${DPMT_NO_MAYBE_UNINIT}")
   endif()
 endforeach()
@@ -116,12 +121,18 @@ foreach(t dpmt dpmt_static)
   target_include_directories(${t} PUBLIC $<BUILD_INTERFACE:${CMAKE_SOURCE_DIR}/include>
                                          $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
                                   PRIVATE ${CMAKE_SOURCE_DIR} ${DPMT_GEN_DIR})
-  target_link_libraries(${t} PRIVATE flatbuffers::flatbuffers_shared Eigen3::Eigen PUBLIC Threads::Threads)
+  if(DPMT_ENGINE_ONLY)  # the generated reader is header-only: only flatbuffers' headers are needed
+    target_include_directories(${t} SYSTEM PRIVATE ${DPMT_FLATBUFFERS_INCLUDE})
+    target_link_libraries(${t} PRIVATE Eigen3::Eigen PUBLIC Threads::Threads)
+  else()
+    target_link_libraries(${t} PRIVATE flatbuffers::flatbuffers_shared Eigen3::Eigen PUBLIC Threads::Threads)
+  endif()
 endforeach()
 set_target_properties(dpmt PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON
   VERSION ${PROJECT_VERSION} SOVERSION ${PROJECT_VERSION_MAJOR}.${PROJECT_VERSION_MINOR})
 add_library(dpmt::dpmt ALIAS dpmt)
 
+if(NOT DPMT_ENGINE_ONLY)
 add_executable(dpmt_cli cli/dpmt_main.cpp cli/track.cpp cli/recon_export.cpp)
 set_target_properties(dpmt_cli PROPERTIES OUTPUT_NAME dpmt)
 # Option parsing and JSON output: CLI11 and nlohmann-json (Debian: libcli11-dev, nlohmann-json3-dev).
@@ -193,12 +204,17 @@ string(REGEX REPLACE "/$" "" DPMT_PC_TO_PREFIX "${DPMT_PC_TO_PREFIX}")
 configure_file(cmake/dpmt.pc.in ${CMAKE_BINARY_DIR}/dpmt.pc @ONLY)
 install(FILES ${CMAKE_BINARY_DIR}/dpmt.pc DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
 
+endif()  # NOT DPMT_ENGINE_ONLY
+
 enable_testing()
 if(DPMT_BUILD_TESTS AND EXISTS ${CMAKE_SOURCE_DIR}/tests/CMakeLists.txt)
   add_subdirectory(tests)
 endif()
-if(DPMT_BUILD_BENCH AND EXISTS ${CMAKE_SOURCE_DIR}/bench/CMakeLists.txt)
+if(DPMT_BUILD_BENCH AND NOT DPMT_ENGINE_ONLY AND EXISTS ${CMAKE_SOURCE_DIR}/bench/CMakeLists.txt)
   add_subdirectory(bench)
+endif()
+if(DPMT_ENGINE_ONLY)
+  return()
 endif()
 
 # Example host program: C only, against the shared library.

@@ -120,6 +120,8 @@ int info_main(int argc, char** argv) {
   std::printf("                 + %" PRId64 " bytes of weights shared by all sessions\n",
               in.parameters * int64_t(sizeof(float)));
   std::printf("kernels          %s (bf16 sessions %s)\n", in.kernels, in.bf16_available ? "available" : "not available on this CPU");
+  std::printf("precisions       fp32, bf16w%s  (session precision modes this CPU runs; bf16w: bf16-stored matrices)\n",
+              in.bf16_available ? ", bf16" : "");
   std::printf("conv kernels    ");
   for (int i = 0; dpmt_conv_kernel_name(i); ++i) std::printf(" %s%s", i ? "> " : "", dpmt_conv_kernel_name(i));
   std::printf("  (best first: a block runs the first that suits it)\n");
@@ -131,9 +133,16 @@ int info_main(int argc, char** argv) {
 int verify_main(int argc, char** argv) {
   CLI::App app{"Runs a model's embedded self-tests (PyTorch outputs recorded by the converter) through this "
                "engine and reports the largest error of each.", "dpmt verify"};
-  std::string model;
+  std::string model, precision_name = "fp32";
   app.add_option("MODEL", model, "the .dpmt model file")->required()->type_name("PATH");
+  app.add_option("--precision", precision_name,
+                 "session precision: fp32, bf16w (bf16-stored matrices, any CPU) or bf16 (AVX512-BF16); each is "
+                 "held to its own tolerance")
+      ->check(CLI::IsMember({"fp32", "bf16w", "bf16"}));
   if (const int rc = parse(app, argc, argv); rc >= 0) return rc;
+  const int precision = precision_name == "bf16"    ? DPMT_PRECISION_BF16
+                        : precision_name == "bf16w" ? DPMT_PRECISION_BF16_WEIGHTS
+                                                    : DPMT_PRECISION_FP32;
   const char* path = model.c_str();
   dpmt_model* m = nullptr;
   dpmt_status st = dpmt_model_load_file(path, &m);
@@ -148,7 +157,7 @@ int verify_main(int argc, char** argv) {
   int failed = 0;
   for (int i = 0; i < in.num_self_tests; ++i) {
     dpmt_self_test_result r{};
-    st = dpmt_model_run_self_test(m, i, &r);
+    st = dpmt_model_run_self_test_precision(m, i, precision, &r);
     if (st != DPMT_OK && st != DPMT_ERR_SELF_TEST) {
       dpmt_model_destroy(&m);
       return fail("self-test", st);
@@ -159,7 +168,7 @@ int verify_main(int argc, char** argv) {
     failed += !r.passed;
   }
   dpmt_model_destroy(&m);
-  std::printf("%s (%s kernels)\n", failed ? "FAILED" : "all self-tests passed", in.kernels);
+  std::printf("%s (%s kernels, %s)\n", failed ? "FAILED" : "all self-tests passed", in.kernels, precision_name.c_str());
   return failed ? 1 : 0;
 }
 

@@ -35,7 +35,7 @@ _lib = _capi.library()
 __version__ = _lib.dpmt_version().decode()
 library_path = _lib.path
 
-PRECISIONS = {"fp32": 0, "bf16": 1}
+PRECISIONS = {"fp32": 0, "bf16": 1, "bf16w": 2}  # bf16w: bf16-stored matrices, fp32 arithmetic (any CPU)
 CENTRINGS = {0: "brain_centre", 1: "slice_mask"}
 SLICE_NORMALS = {0: "coronal", 1: "axial", 2: "sagittal"}
 WORLD_FRAMES = {"RAS": 0, "LPS": 1}
@@ -332,8 +332,8 @@ class Model(_Handle):
 
     def session(self, window: int = 0, horizon: int = 10, threads: int = 1, precision: str = "fp32") -> "Session":
         """A streaming session: ``window`` slices kept (0 = the model's training window),
-        ``horizon`` predictions per push, ``threads`` for one push, ``precision`` "fp32" or
-        "bf16"."""
+        ``horizon`` predictions per push, ``threads`` for one push, ``precision`` "fp32",
+        "bf16w" (bf16-stored matrices, fp32 arithmetic, any CPU) or "bf16" (AVX512-BF16)."""
         return Session(self, window=window, horizon=horizon, threads=threads, precision=precision)
 
     def run_window(self, slices, horizon: int = 10, precision: str = "fp32"):

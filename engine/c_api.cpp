@@ -455,6 +455,11 @@ dpmt_status dpmt_model_preprocess(const dpmt_model* model, const dpmt_slice* sli
 }
 
 dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index, dpmt_self_test_result* res) {
+  return dpmt_model_run_self_test_precision(model, index, DPMT_PRECISION_FP32, res);
+}
+
+dpmt_status dpmt_model_run_self_test_precision(const dpmt_model* model, int index, int precision,
+                                               dpmt_self_test_result* res) {
   const Model* m = model_of(model);
   if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
   if (!res) return set_error(DPMT_ERR_INVALID_ARGUMENT, "result is null");
@@ -462,7 +467,7 @@ dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index, dpmt_se
     return set_error(DPMT_ERR_INVALID_ARGUMENT, "self-test %d out of range [0, %d)", index,
                      int(m->self_tests.size()));
   return guarded([&] {
-    *res = dpmt::engine::run_self_test(*m, index);
+    *res = dpmt::engine::run_self_test(*m, index, precision);
     return res->passed ? DPMT_OK
                        : set_error(DPMT_ERR_SELF_TEST, "self-test %d: max error %g / %g above tolerance %g", index,
                                    double(res->max_abs_error_estimates), double(res->max_abs_error_predictions),

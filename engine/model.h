@@ -74,6 +74,7 @@ struct LstmW {
   std::vector<float> w_hh;  // [4H][H]
   std::vector<float> bias;  // b_ih + b_hh, [4H]
   std::vector<uint32_t> w_ih_bf16, w_hh_bf16;  // bf16 pairs (w_ih only when input >= 64)
+  std::vector<uint16_t> w_ih_w16, w_hh_w16;    // bf16-stored (DPMT_PRECISION_BF16_WEIGHTS; w_ih when input >= 64)
 };
 
 struct HeadsW {
@@ -85,6 +86,7 @@ struct HeadsW {
   std::vector<float> rot_w, rot_b;        // single variant: [3][H]
   std::vector<float> pos_w, pos_b;        // [1][H]
   std::vector<uint32_t> hidden_w_bf16;    // bf16 pairs of hidden_w
+  std::vector<uint16_t> hidden_w_w16;     // bf16-stored hidden_w (DPMT_PRECISION_BF16_WEIGHTS)
   bool z_relu = true;                     // false for a residual decoder's increments
   int64_t macs(int H) const { return split ? int64_t(2) * H * H + 4 * H : int64_t(4) * H; }
 };

@@ -29,12 +29,14 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   if (threads < 0 || threads > DPMT_MAX_THREADS)
     throw Error(DPMT_ERR_INVALID_ARGUMENT, "threads must be in [0, " + std::to_string(DPMT_MAX_THREADS) +
                                                "], got " + std::to_string(threads));
-  if (precision != DPMT_PRECISION_FP32 && precision != DPMT_PRECISION_BF16)
-    throw Error(DPMT_ERR_INVALID_ARGUMENT, "precision must be DPMT_PRECISION_FP32 (0) or DPMT_PRECISION_BF16 (1)");
+  if (precision != DPMT_PRECISION_FP32 && precision != DPMT_PRECISION_BF16 && precision != DPMT_PRECISION_BF16_WEIGHTS)
+    throw Error(DPMT_ERR_INVALID_ARGUMENT, "precision must be DPMT_PRECISION_FP32 (0), DPMT_PRECISION_BF16 (1) or "
+                                           "DPMT_PRECISION_BF16_WEIGHTS (2), got " + std::to_string(precision));
   if (precision == DPMT_PRECISION_BF16 && !model.bf16)
     throw Error(DPMT_ERR_UNSUPPORTED, "bf16 precision needs a CPU with AVX512-BF16 (and the optimised kernels)");
   SessionPlan p;
   p.bf16 = precision == DPMT_PRECISION_BF16;
+  p.w16 = precision == DPMT_PRECISION_BF16_WEIGHTS;
   p.window = window;
   p.horizon = horizon;
   p.threads = threads < 1 ? 1 : threads;

@@ -131,6 +131,20 @@ void prepare_model(Model& model) {
     b.kernel_bf16 = model.bf16 ? kernels::conv_bf16_variant(isa, *k) : nullptr;
     if (b.kernel_bf16) pack(*b.kernel_bf16, b.run_shape, W, b.packed_bf16);
   }
+  // bf16-stored matrices (DPMT_PRECISION_BF16_WEIGHTS, any CPU): the same matrices as the bf16
+  // pairs below, one uint16 per element.
+  {
+    auto pack_w16 = [](const std::vector<float>& W, std::vector<uint16_t>& out) {
+      out.resize(W.size());
+      kernels::matvec_w16_pack(W.data(), W.size(), out.data());
+    };
+    for (LstmW* l : {&model.encoder, &model.decoder}) {
+      if (l->input >= 64) pack_w16(l->w_ih, l->w_ih_w16);
+      pack_w16(l->w_hh, l->w_hh_w16);
+    }
+    for (HeadsW* h : {&model.enc_heads, &model.dec_heads})
+      if (h->split) pack_w16(h->hidden_w, h->hidden_w_w16);
+  }
   // A bf16 session needs every block's bf16 variant.
   for (const ConvBlockW& b : model.blocks)
     if (!b.kernel_bf16) model.bf16 = false;

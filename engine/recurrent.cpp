@@ -16,11 +16,11 @@ Product fp32(const float* W, int cols, const float* x, const float* bias) { retu
 
 }  // namespace
 
-Product Session::product(const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x,
-                         const float* bias) const {
+Product Session::product(const std::vector<uint32_t>& Wb, const std::vector<uint16_t>& Wh, const float* W, int cols,
+                         const float* x, const float* bias) const {
   const bool b16 = plan.bf16 && !Wb.empty();
-  if (b16) kernels::matvec_bf16_convert_x(x, cols, xb);
-  return Product{W, b16 ? Wb.data() : nullptr, cols, x, xb, bias};
+  if (b16) model->ops->bf16_convert_x(x, cols, xb);
+  return Product{W, b16 ? Wb.data() : nullptr, cols, x, xb, bias, plan.w16 && !Wh.empty() ? Wh.data() : nullptr};
 }
 
 void Session::multiply(const Product& p, float* y, int rows) const {
@@ -31,7 +31,7 @@ void Session::lstm_step(const LstmW& L, const float* base, float* h, float* c, c
   const Model& m = *model;
   const int H = L.hidden;
   Product hh{};  // with rec the product is known already: no pass over W_hh, no bf16 conversion of h
-  if (!rec) hh = product(L.w_hh_bf16, L.w_hh.data(), H, h, base);
+  if (!rec) hh = product(L.w_hh_bf16, L.w_hh_w16, L.w_hh.data(), H, h, base);
   auto run = [&](int u0, int u1, int) {
     const int j0 = u0 * 16, j1 = std::min(H, u1 * 16);
     for (int g = 0; g < 4; ++g) {
@@ -60,7 +60,7 @@ void Session::heads(const HeadsW& w, const float* h, float* out) const {
   const int H = m.hidden();
   if (w.split) {
     // Both hidden layers in one pass, each thread applying tanh to its own rows.
-    const Product hid = product(w.hidden_w_bf16, w.hidden_w.data(), H, h, w.hidden_b.data());
+    const Product hid = product(w.hidden_w_bf16, w.hidden_w_w16, w.hidden_w.data(), H, h, w.hidden_b.data());
     parallel_macs(int64_t(2) * H * H, (2 * H + 15) / 16, [&](int u0, int u1, int) {
       const int r0 = u0 * 16, r1 = std::min(2 * H, u1 * 16);
       hid.rows(*m.ops, head_tmp, r0, r1);
@@ -104,7 +104,7 @@ void Session::advance_prefix() {
   }
   // The recurrent half of the next push's encoder step depends on the prefix alone.
   if (k > 0) {  // else the prefix is empty: zero state
-    const Product hh = product(E.w_hh_bf16, E.w_hh.data(), H, prefix_h, nullptr);
+    const Product hh = product(E.w_hh_bf16, E.w_hh_w16, E.w_hh.data(), H, prefix_h, nullptr);
     parallel_macs(int64_t(4) * H * H, (4 * H + 15) / 16, [&](int u0, int u1, int) {
       hh.rows(*model->ops, prefix_rec, u0 * 16, std::min(4 * H, u1 * 16));
     });
@@ -133,10 +133,12 @@ void Session::decode(int horizon) {
       // Both matrices multiply dec_h: one bf16 conversion serves the pass.
       const bool b16g = g_rows > 0 && plan.bf16 && !L.w_hh_bf16.empty();
       const bool b16h = h_rows > 0 && plan.bf16 && !hw.hidden_w_bf16.empty();
-      if (b16g || b16h) kernels::matvec_bf16_convert_x(dec_h, H, xb);
-      const Product gate_p{L.w_hh.data(), b16g ? L.w_hh_bf16.data() : nullptr, H, dec_h, xb, nullptr};
+      if (b16g || b16h) m.ops->bf16_convert_x(dec_h, H, xb);
+      const bool w16g = plan.w16 && !L.w_hh_w16.empty(), w16h = plan.w16 && !hw.hidden_w_w16.empty();
+      const Product gate_p{L.w_hh.data(), b16g ? L.w_hh_bf16.data() : nullptr, H, dec_h, xb, nullptr,
+                           w16g ? L.w_hh_w16.data() : nullptr};
       const Product head_p{hw.hidden_w.data(), b16h ? hw.hidden_w_bf16.data() : nullptr, H, dec_h, xb,
-                           hw.hidden_b.data()};
+                           hw.hidden_b.data(), w16h ? hw.hidden_w_w16.data() : nullptr};
       const bool reverse = (k & 1) != 0;
       const int items = (rows + 15) / 16;
       const int64_t macs = int64_t(rows) * H;

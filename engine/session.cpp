@@ -1,6 +1,7 @@
 // The streaming state machine: create (arena, pool, warm-up), reset, push, run_window. The
 // work of a push is in the spatial encoder (spatial_encoder.cpp) and the recurrent part
 // (recurrent.cpp).
+#include <algorithm>
 #include "engine/session.h"
 
 #include <cmath>
@@ -154,12 +155,21 @@ dpmt_status Session::run_window(const float* slices, int n, int horizon, float* 
   return DPMT_OK;
 }
 
-dpmt_self_test_result run_self_test(const Model& model, int index) {
+float self_test_tolerance(const Model& model, int index, int precision) {
+  const float t = model.self_tests[size_t(index)].tolerance;
+  // The recorded outputs are PyTorch's fp32: a reduced precision is held to the error its own
+  // rounding makes (measured on the shipped and the random paper models: bench/README.md).
+  if (precision == DPMT_PRECISION_BF16_WEIGHTS) return std::max(t, 0.01f);
+  if (precision == DPMT_PRECISION_BF16) return std::max(t, 0.1f);
+  return t;
+}
+
+dpmt_self_test_result run_self_test(const Model& model, int index, int precision) {
   if (index < 0 || index >= int(model.self_tests.size()))
     throw Error(DPMT_ERR_INVALID_ARGUMENT, "self-test " + std::to_string(index) + " out of range [0, " +
                                                std::to_string(model.self_tests.size()) + ")");
   const SelfTestData& t = model.self_tests[size_t(index)];
-  const SessionPlan plan = plan_session(model, t.window, t.horizon, 1, DPMT_PRECISION_FP32);
+  const SessionPlan plan = plan_session(model, t.window, t.horizon, 1, precision);
   void* memory = Session::allocate(plan);
   if (!memory) throw std::bad_alloc();
   Session* s = nullptr;
@@ -183,8 +193,8 @@ dpmt_self_test_result run_self_test(const Model& model, int index) {
   r.horizon = t.horizon;
   r.max_abs_error_estimates = e1;
   r.max_abs_error_predictions = e2;
-  r.tolerance = t.tolerance;
-  r.passed = std::isfinite(e1) && std::isfinite(e2) && e1 <= t.tolerance && e2 <= t.tolerance;
+  r.tolerance = self_test_tolerance(model, index, precision);
+  r.passed = std::isfinite(e1) && std::isfinite(e2) && e1 <= r.tolerance && e2 <= r.tolerance;
   return r;
 }
 

@@ -51,6 +51,7 @@ struct SessionPlan {
   static constexpr int kWindowBatch = 10;  // slices per batch (bounds the batch buffers)
   bool batch_last_block = false;
   bool bf16 = false;
+  bool w16 = false;  // DPMT_PRECISION_BF16_WEIGHTS: bf16-stored matrices, fp32 arithmetic
   size_t scratch_per_thread = 0;  // floats of conv scratch per thread
   size_t header_bytes = 0;  // the Session object itself, rounded up
   size_t total_bytes = 0;   // header + buffers
@@ -72,15 +73,18 @@ constexpr size_t kArenaAlignment = 64;
 // Session::product), else fp32 through the model's operation set.
 struct Product {
   const float* W;
-  const uint32_t* Wb;  // null: fp32
+  const uint32_t* Wb;  // null: not bf16
   int cols;
   const float* x;
   const uint32_t* xb;
   const float* bias;
+  const uint16_t* Wh = nullptr;  // bf16-stored W (DPMT_PRECISION_BF16_WEIGHTS), x in fp32
   // Rows [r0, r1) of y (see matvec_*: `reverse` visits them from the last; same results).
   void rows(const kernels::Ops& ops, float* y, int r0, int r1, bool reverse = false) const {
     if (Wb)
-      kernels::matvec_bf16_avx512(Wb, cols, xb, bias, y, r0, r1, reverse);
+      ops.matvec_bf16(Wb, cols, xb, bias, y, r0, r1, reverse);
+    else if (Wh)
+      ops.matvec_w16(Wh, cols, x, bias, y, r0, r1, reverse);
     else
       ops.matvec(W, cols, x, bias, y, r0, r1, reverse);
   }
@@ -186,8 +190,8 @@ struct Session {
   void head_outputs(const HeadsW& w, const float* h, float* out) const;
   void decode(int horizon);
   // The product W x + bias in this session's precision (see Product; converts x when bf16).
-  Product product(const std::vector<uint32_t>& Wb, const float* W, int cols, const float* x,
-                  const float* bias) const;
+  Product product(const std::vector<uint32_t>& Wb, const std::vector<uint16_t>& Wh, const float* W, int cols,
+                  const float* x, const float* bias) const;
   // All `rows` rows of a product, split across the pool's threads when it is worth it.
   void multiply(const Product& p, float* y, int rows) const;
 
@@ -219,7 +223,8 @@ struct Session {
 
 // Runs the model's embedded self-test `index` (its window through a fresh fp32 session, one
 // thread) and compares the outputs with the reference's. Throws Error (bad index, no memory).
-dpmt_self_test_result run_self_test(const Model& model, int index);
+// Self-test `index` in a session of `precision`, held to that precision's tolerance.
+dpmt_self_test_result run_self_test(const Model& model, int index, int precision = DPMT_PRECISION_FP32);
 
 // Resamples one acquired slice onto the model's canvas and whitens it (docs/DESIGN.md section 4).
 // Returns DPMT_OK, or DPMT_ERR_INVALID_ARGUMENT / DPMT_ERR_BAD_INPUT with `message` filled.

@@ -72,7 +72,7 @@ const void* Session::run_blocks(const float* input, int count, float* out) {
       const int phases = b.run_shape.in_channels, unit = bp.in.pairs ? 2 : 1;
       const float* src = static_cast<const float*>(cur);
       parallel((phases + unit - 1) / unit, [&](int u0, int u1, int) {
-        kernels::space_to_depth_f32(S, src, own, bp.in, u0 * unit, std::min(phases, u1 * unit));
+        m.ops->space_to_depth(S, src, own, bp.in, u0 * unit, std::min(phases, u1 * unit));
       });
       cur = own;
       cur_l = bp.in;
@@ -117,7 +117,7 @@ void Session::encode_slice(const float* input, int slot) {
   float* f = features + size_t(slot) * F;
   run_blocks(input, int(m.blocks.size()), f);
   // The input projection depends on the slice alone: computed once, kept with the slice.
-  multiply(product(m.encoder.w_ih_bf16, m.encoder.w_ih.data(), int(F), f, m.encoder.bias.data()),
+  multiply(product(m.encoder.w_ih_bf16, m.encoder.w_ih_w16, m.encoder.w_ih.data(), int(F), f, m.encoder.bias.data()),
            xproj + size_t(slot) * H4, int(H4));
 }
 
@@ -157,10 +157,15 @@ void Session::encode_batch(const float* canvases, int slot0, int n) {
   if (plan.bf16 && !E.w_ih_bf16.empty()) {
     const size_t ld = bf16_vector_words(F);
     for (int t = 0; t < n; ++t)
-      kernels::matvec_bf16_convert_x(features + size_t(slot0 + t) * F, int(F), batch_xb + size_t(t) * ld);
+      m.ops->bf16_convert_x(features + size_t(slot0 + t) * F, int(F), batch_xb + size_t(t) * ld);
     parallel(int(H4), [&](int r0, int r1, int) {
-      kernels::matmat_bf16_avx512(E.w_ih_bf16.data(), int(F), batch_xb, ld, n, E.bias.data(), xproj + size_t(slot0) * H4,
-                                  H4, r0, r1);
+      m.ops->matmat_bf16(E.w_ih_bf16.data(), int(F), batch_xb, ld, n, E.bias.data(), xproj + size_t(slot0) * H4, H4,
+                         r0, r1);
+    });
+  } else if (plan.w16 && !E.w_ih_w16.empty()) {
+    parallel(int(H4), [&](int r0, int r1, int) {
+      m.ops->matmat_w16(E.w_ih_w16.data(), int(F), features + size_t(slot0) * F, F, n, E.bias.data(),
+                        xproj + size_t(slot0) * H4, H4, r0, r1);
     });
   } else {
     parallel(int(H4), [&](int r0, int r1, int) {

@@ -18,6 +18,8 @@
 #include "kernels.h"
 #include "kernels/hwy_kernels.h"
 
+// Highway's target attributes for everything below (its ops are always_inline with them).
+HWY_BEFORE_NAMESPACE();
 namespace dpmt::kernels {
 namespace {
 
@@ -216,3 +218,4 @@ void conv2d_cm_f32_hwy(const ConvShape& s, const float* col, const float* packed
 }
 
 }  // namespace dpmt::kernels
+HWY_AFTER_NAMESPACE();

@@ -4,6 +4,7 @@
 // kernel table may call it on any CPU.
 #include <cstring>
 
+#include "bf16_scalar.h"
 #include "conv_layout_inline.h"
 #include "kernels.h"
 
@@ -103,6 +104,21 @@ void conv2d_cm_pack_weights(const ConvShape& s, const float* weight, float* pack
 
 size_t conv2d_cm_col_floats(const ConvShape& s) { return size_t(s.P()) * size_t(s.K()); }
 
+
+// The bf16 matrix layout (matvec_avx512_bf16.cpp): plain C++, so packing runs on any CPU.
+size_t matvec_bf16_row_words(int cols) { return size_t((cols + 1) / 2); }
+
+void matvec_bf16_pack(const float* W, int rows, int cols, uint32_t* packed) {
+  const int C2 = (cols + 1) / 2;
+  for (int r = 0; r < rows; ++r)
+    for (int c2 = 0; c2 < C2; ++c2)
+      packed[size_t(r) * C2 + c2] =
+          bf16_pair(W[size_t(r) * cols + 2 * c2], 2 * c2 + 1 < cols ? W[size_t(r) * cols + 2 * c2 + 1] : 0.f);
+}
+
+void matvec_w16_pack(const float* W, size_t n, uint16_t* packed) {
+  for (size_t i = 0; i < n; ++i) packed[i] = float_to_bf16(W[i]);
+}
 
 void conv2d_cm_im2col_ref(const ConvShape& s, const float* x, float* col) {
   const int kk = s.kernel, K = s.K();

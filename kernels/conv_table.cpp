@@ -176,7 +176,13 @@ const Ops kOpsAvx512 = {"avx512",
                         slice_copy_check_f32_avx512,
                         mean_sd_f64_avx512,
                         whiten_f32_avx512,
-                        matmat_f32_avx512};
+                        matmat_f32_avx512,
+                        space_to_depth_f32,
+                        matvec_bf16_avx512,
+                        matmat_bf16_avx512,
+                        matvec_bf16_convert_x,
+                        matvec_w16_avx512,
+                        matmat_w16_avx512};
 
 }  // namespace
 
@@ -193,13 +199,22 @@ void matmat_ref(const float* W, int cols, const float* X, size_t ldx, int nx, co
                 int r0, int r1) {
   for (int j = 0; j < nx; ++j) matvec_f32_ref(W, cols, X + size_t(j) * ldx, bias, Y + size_t(j) * ldy, r0, r1);
 }
+void matvec_w16_ref_rows(const uint16_t* W, int cols, const float* x, const float* bias, float* y, int r0, int r1, bool) {
+  matvec_w16_ref(W, cols, x, bias, y, r0, r1);
+}
+void matmat_w16_ref(const uint16_t* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
+                    size_t ldy, int r0, int r1) {
+  for (int j = 0; j < nx; ++j) matvec_w16_ref(W, cols, X + size_t(j) * ldx, bias, Y + size_t(j) * ldy, r0, r1);
+}
 bool always_supported() { return true; }
 const ConvKernel* const kConvReferenceTable[] = {&kConvReference};
 }  // namespace
 
 const Ops kOpsReference = {"reference",         matvec_ref,         lstm_pointwise_f32_ref,
                            lstm_input_add_f32_ref, tanh_f32_ref,    relayout_f32_ref,
-                           slice_copy_check_f32_ref, mean_sd_f64_ref, whiten_f32_ref, matmat_ref};
+                           slice_copy_check_f32_ref, mean_sd_f64_ref, whiten_f32_ref, matmat_ref,
+                           space_to_depth_f32,       nullptr,         nullptr,        nullptr,
+                           matvec_w16_ref_rows,      matmat_w16_ref};
 const Isa kIsaReference = {"reference", always_supported, &kOpsReference, kConvReferenceTable, 1, nullptr, 0, nullptr};
 
 // ---------------------------------------------------------------- the sets, best first

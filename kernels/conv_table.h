@@ -107,6 +107,20 @@ struct Ops {
   // Y[j] = bias + W X[j] for nx vectors, each bit-identical to this set's matvec of X[j].
   void (*matmat)(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
                  size_t ldy, int row_begin, int row_end);
+  // The phase split of a strided block's input (space_to_depth_f32; plain C++ in every set).
+  void (*space_to_depth)(const ConvShape& s, const float* x, void* y, const Strided& ys, int c_begin, int c_end);
+  // bf16 sessions (sets whose Isa::bf16_supported says yes; null elsewhere): the bf16 products on
+  // matvec_bf16_pack's weights and the conversion of their input vector.
+  void (*matvec_bf16)(const uint32_t* Wb, int cols, const uint32_t* xb, const float* bias, float* y, int row_begin,
+                      int row_end, bool reverse);
+  void (*matmat_bf16)(const uint32_t* Wb, int cols, const uint32_t* XB, size_t ldx, int nx, const float* bias,
+                      float* Y, size_t ldy, int row_begin, int row_end);
+  void (*bf16_convert_x)(const float* x, int cols, uint32_t* xb);
+  // DPMT_PRECISION_BF16_WEIGHTS (every set): products on matvec_w16_pack's bf16-stored weights.
+  void (*matvec_w16)(const uint16_t* W, int cols, const float* x, const float* bias, float* y, int row_begin,
+                     int row_end, bool reverse);
+  void (*matmat_w16)(const uint16_t* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
+                     size_t ldy, int row_begin, int row_end);
 };
 extern const Ops kOpsReference;
 

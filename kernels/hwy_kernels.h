@@ -32,5 +32,9 @@ void relayout_f32_hwy(int channels, int h, int w, bool pool, const float* x, con
 long slice_copy_check_f32_hwy(const float* src, int rows, int cols, long row_stride, float* dst, bool* all_zero);
 void mean_sd_f64_hwy(const float* x, size_t n, double* mean, double* sd);
 void whiten_f32_hwy(float* x, size_t n, float mean, float inv);
+void matvec_w16_hwy(const uint16_t* W, int cols, const float* x, const float* bias, float* y, int row_begin,
+                    int row_end, bool reverse);
+void matmat_w16_hwy(const uint16_t* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
+                    size_t ldy, int row_begin, int row_end);
 
 }  // namespace dpmt::kernels

@@ -234,6 +234,20 @@ void matmat_f32_avx512(const float* W, int cols, const float* X, size_t ldx, int
 void matmat_bf16_avx512(const uint32_t* Wb, int cols, const uint32_t* XB, size_t ldx, int nx, const float* bias,
                         float* Y, size_t ldy, int row_begin, int row_end);  // ldx in words
 
+// ---------------------------------------------------------------- bf16-stored weights, fp32 arithmetic
+// DPMT_PRECISION_BF16_WEIGHTS: matrices stored as bf16 (nearest even, one uint16 per element,
+// row-major like W), widened to fp32 in registers (a 16-bit shift), multiplied with an fp32 x and
+// summed in fp32: half the bytes of fp32 on any CPU. y[r] = bias[r] + sum_c bf16(W[r][c]) x[c].
+void matvec_w16_pack(const float* W, size_t n, uint16_t* packed);
+void matvec_w16_ref(const uint16_t* W, int cols, const float* x, const float* bias, float* y, int row_begin,
+                    int row_end);
+// Each optimised set's products agree with matvec_w16_ref up to the order of the sums; its matmat
+// gives the same bits as its matvec, and `reverse` the same as forward (as for fp32).
+void matvec_w16_avx512(const uint16_t* W, int cols, const float* x, const float* bias, float* y, int row_begin,
+                       int row_end, bool reverse);
+void matmat_w16_avx512(const uint16_t* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
+                       size_t ldy, int row_begin, int row_end);
+
 // ---------------------------------------------------------------- LSTM pointwise
 // gates [4H] in order i, f, g, o (pre-activation). Updates c and h in place.
 enum class Gate { sigmoid, hard_sigmoid };

@@ -14,16 +14,6 @@
 
 namespace dpmt::kernels {
 
-size_t matvec_bf16_row_words(int cols) { return size_t((cols + 1) / 2); }
-
-void matvec_bf16_pack(const float* W, int rows, int cols, uint32_t* packed) {
-  const int C2 = (cols + 1) / 2;
-  for (int r = 0; r < rows; ++r)
-    for (int c2 = 0; c2 < C2; ++c2)
-      packed[size_t(r) * C2 + c2] =
-          bf16_pair(W[size_t(r) * cols + 2 * c2], 2 * c2 + 1 < cols ? W[size_t(r) * cols + 2 * c2 + 1] : 0.f);
-}
-
 void matvec_bf16_convert_x(const float* x, int cols, uint32_t* xb) {
   const int C2 = (cols + 1) / 2;
   for (int c = 0; c < cols; c += 32) {

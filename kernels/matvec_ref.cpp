@@ -30,4 +30,19 @@ void matvec_bf16_ref(const float* W, int cols, const float* x, const float* bias
   }
 }
 
+void matvec_w16_ref(const uint16_t* W, int cols, const float* x, const float* bias, float* y, int row_begin,
+                    int row_end) {
+  for (int r = row_begin; r < row_end; ++r) {
+    const uint16_t* w = W + static_cast<size_t>(r) * cols;
+    float acc = 0.f;
+    for (int c = 0; c < cols; ++c) {
+      const uint32_t u = uint32_t(w[c]) << 16;
+      float wf;
+      std::memcpy(&wf, &u, 4);
+      acc += wf * x[c];
+    }
+    y[r] = acc + (bias ? bias[r] : 0.f);
+  }
+}
+
 }  // namespace dpmt::kernels

@@ -15,6 +15,8 @@
 #include "kernels.h"
 #include "kernels/hwy_kernels.h"
 
+// Highway's target attributes for everything below (its ops are always_inline with them).
+HWY_BEFORE_NAMESPACE();
 namespace dpmt::kernels {
 namespace {
 
@@ -85,50 +87,68 @@ inline void store_partial(V v, float* p, size_t n) {
   std::memcpy(p, tmp, n * sizeof(float));
 }
 
+// The weights as fp32 vectors: fp32 as stored, or bf16 (uint16) widened by a 16-bit shift.
+inline V load_w(const float* p) { return hn::LoadU(D(), p); }
+inline V load_w(const uint16_t* p) {
+  const D d;
+  const hn::RebindToUnsigned<D> du;
+  const hn::Rebind<uint16_t, D> d16;
+  return hn::BitCast(d, hn::ShiftLeft<16>(hn::PromoteTo(du, hn::LoadU(d16, p))));
+}
+template <typename T>
+inline V load_w_partial(const T* p, size_t n) {  // n < kL elements, zero past them
+  alignas(64) T tmp[kL] = {};
+  std::memcpy(tmp, p, n * sizeof(T));
+  return load_w(tmp);
+}
+
 // One product row: the same lanes and order wherever a row is computed (matvec's groups and
 // singles, matmat), so all of them give the same bits.
-inline float row_dot(const float* w, const float* x, int cols) {
+template <typename T>
+inline float row_dot(const T* w, const float* x, int cols) {
   const D d;
   const size_t full = size_t(cols) / kL * kL;
   V a = hn::Zero(d);
-  for (size_t c = 0; c < full; c += kL) a = hn::MulAdd(hn::LoadU(d, w + c), hn::LoadU(d, x + c), a);
-  if (full < size_t(cols)) a = hn::MulAdd(load_partial(w + full, cols - full), load_partial(x + full, cols - full), a);
+  for (size_t c = 0; c < full; c += kL) a = hn::MulAdd(load_w(w + c), hn::LoadU(d, x + c), a);
+  if (full < size_t(cols)) a = hn::MulAdd(load_w_partial(w + full, cols - full), load_partial(x + full, cols - full), a);
   return sum_lanes(a);
 }
 
-}  // namespace
-
-void matvec_f32_hwy(const float* W, int cols, const float* x, const float* bias, float* y, int row_begin,
-                    int row_end, bool reverse) {
+// y = W x + bias over rows [row_begin, row_end), four rows at a time (prefetching the same
+// columns of the next group in this direction), for fp32 or bf16-stored W.
+template <typename T>
+void matvec_rows(const T* W, int cols, const float* x, const float* bias, float* y, int row_begin, int row_end,
+                 bool reverse) {
   const D d;
   const size_t full = size_t(cols) / kL * kL;
-  const ptrdiff_t pf = ptrdiff_t(row_group_prefetch_bytes(size_t(cols) * sizeof(float))) * (reverse ? -1 : 1);
+  const ptrdiff_t pf = ptrdiff_t(row_group_prefetch_bytes(size_t(cols) * sizeof(T))) * (reverse ? -1 : 1);
+  constexpr size_t kLine = 64 / sizeof(T);  // elements per cache line
   auto group = [&](int r) {
-    const float* w0 = W + size_t(r) * cols;
-    const float* w1 = w0 + cols;
-    const float* w2 = w1 + cols;
-    const float* w3 = w2 + cols;
+    const T* w0 = W + size_t(r) * cols;
+    const T* w1 = w0 + cols;
+    const T* w2 = w1 + cols;
+    const T* w3 = w2 + cols;
     V a0 = hn::Zero(d), a1 = a0, a2 = a0, a3 = a0;
     for (size_t c = 0; c < full; c += kL) {
-      if (c % 16 == 0) {  // one prefetch per cache line of each row
+      if (c % kLine == 0) {  // one prefetch per cache line of each row
         hwy::Prefetch(reinterpret_cast<const char*>(w0 + c) + pf);
         hwy::Prefetch(reinterpret_cast<const char*>(w1 + c) + pf);
         hwy::Prefetch(reinterpret_cast<const char*>(w2 + c) + pf);
         hwy::Prefetch(reinterpret_cast<const char*>(w3 + c) + pf);
       }
       const V xv = hn::LoadU(d, x + c);
-      a0 = hn::MulAdd(hn::LoadU(d, w0 + c), xv, a0);
-      a1 = hn::MulAdd(hn::LoadU(d, w1 + c), xv, a1);
-      a2 = hn::MulAdd(hn::LoadU(d, w2 + c), xv, a2);
-      a3 = hn::MulAdd(hn::LoadU(d, w3 + c), xv, a3);
+      a0 = hn::MulAdd(load_w(w0 + c), xv, a0);
+      a1 = hn::MulAdd(load_w(w1 + c), xv, a1);
+      a2 = hn::MulAdd(load_w(w2 + c), xv, a2);
+      a3 = hn::MulAdd(load_w(w3 + c), xv, a3);
     }
     if (full < size_t(cols)) {
       const size_t t = cols - full;
       const V xv = load_partial(x + full, t);
-      a0 = hn::MulAdd(load_partial(w0 + full, t), xv, a0);
-      a1 = hn::MulAdd(load_partial(w1 + full, t), xv, a1);
-      a2 = hn::MulAdd(load_partial(w2 + full, t), xv, a2);
-      a3 = hn::MulAdd(load_partial(w3 + full, t), xv, a3);
+      a0 = hn::MulAdd(load_w_partial(w0 + full, t), xv, a0);
+      a1 = hn::MulAdd(load_w_partial(w1 + full, t), xv, a1);
+      a2 = hn::MulAdd(load_w_partial(w2 + full, t), xv, a2);
+      a3 = hn::MulAdd(load_w_partial(w3 + full, t), xv, a3);
     }
     y[r] = sum_lanes(a0) + (bias ? bias[r] : 0.f);
     y[r + 1] = sum_lanes(a1) + (bias ? bias[r + 1] : 0.f);
@@ -139,12 +159,32 @@ void matvec_f32_hwy(const float* W, int cols, const float* x, const float* bias,
   visit_rows(row_begin, row_end, reverse, group, single);
 }
 
-void matmat_f32_hwy(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
-                    size_t ldy, int row_begin, int row_end) {
+template <typename T>
+void matmat_rows(const T* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y, size_t ldy,
+                 int row_begin, int row_end) {
   for (int r = row_begin; r < row_end; ++r) {
-    const float* w = W + size_t(r) * cols;
+    const T* w = W + size_t(r) * cols;
     for (int j = 0; j < nx; ++j) Y[size_t(j) * ldy + r] = row_dot(w, X + size_t(j) * ldx, cols) + (bias ? bias[r] : 0.f);
   }
+}
+
+}  // namespace
+
+void matvec_f32_hwy(const float* W, int cols, const float* x, const float* bias, float* y, int row_begin,
+                    int row_end, bool reverse) {
+  matvec_rows(W, cols, x, bias, y, row_begin, row_end, reverse);
+}
+void matmat_f32_hwy(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
+                    size_t ldy, int row_begin, int row_end) {
+  matmat_rows(W, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
+}
+void matvec_w16_hwy(const uint16_t* W, int cols, const float* x, const float* bias, float* y, int row_begin,
+                    int row_end, bool reverse) {
+  matvec_rows(W, cols, x, bias, y, row_begin, row_end, reverse);
+}
+void matmat_w16_hwy(const uint16_t* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
+                    size_t ldy, int row_begin, int row_end) {
+  matmat_rows(W, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
 }
 
 void lstm_pointwise_f32_hwy(int n, int stride, const float* gates, Gate gate, float* c, float* h) {
@@ -315,3 +355,4 @@ void whiten_f32_hwy(float* x, size_t n, float mean, float inv) {
 }
 
 }  // namespace dpmt::kernels
+HWY_AFTER_NAMESPACE();

@@ -1,4 +1,13 @@
-find_package(GTest REQUIRED)
+if(DPMT_ENGINE_ONLY AND CMAKE_CROSSCOMPILING)
+  # GoogleTest from Debian's sources (libgtest-dev ships them), built by the cross compiler.
+  set(INSTALL_GTEST OFF CACHE BOOL "" FORCE)
+  add_subdirectory(/usr/src/googletest ${CMAKE_BINARY_DIR}/googletest EXCLUDE_FROM_ALL)
+  if(NOT TARGET GTest::gtest_main)
+    add_library(GTest::gtest_main ALIAS gtest_main)
+  endif()
+else()
+  find_package(GTest REQUIRED)
+endif()
 find_package(Python3 COMPONENTS Interpreter)
 set(DPMT_PYTHON /usr/bin/python3 CACHE FILEPATH "Debian python with torch/numpy (the first python3 on PATH may lack them)")
 
@@ -33,7 +42,11 @@ endif()
 # No locks: the engine library imports no lock or wait primitive at all (the push path is
 # additionally checked for system calls under seccomp in dpmt_alloc_tests).
 add_test(NAME engine_imports_no_locks
-  COMMAND sh -c "! nm -D --undefined-only $<TARGET_FILE:dpmt> | grep -E 'pthread_(mutex|cond|rwlock|spin)|sem_(wait|timedwait)|futex|mtx_lock'")
+  COMMAND sh -c "! ${CMAKE_NM} -D --undefined-only $<TARGET_FILE:dpmt> | grep -E 'pthread_(mutex|cond|rwlock|spin)|sem_(wait|timedwait)|futex|mtx_lock'")
+
+if(DPMT_ENGINE_ONLY)
+  return()
+endif()
 
 # The NIfTI reader on its own, for the crafted-file and corpus tests (tests/python/test_nifti_reader.py).
 if(TARGET dpmt_nifti)

@@ -168,13 +168,24 @@ typedef struct dpmt_self_test_result {
 /* Runs embedded self-test `index` (allocates a temporary session). */
 DPMT_API dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index,
                                               dpmt_self_test_result* result);
+/* The same in a session of `precision` (a dpmt_precision), held to that precision's tolerance:
+ * the file's for fp32; at least 0.01 for DPMT_PRECISION_BF16_WEIGHTS and 0.1 for
+ * DPMT_PRECISION_BF16 (radians and mm: the recorded outputs are PyTorch's fp32).
+ * DPMT_ERR_UNSUPPORTED for a precision this CPU cannot run. */
+DPMT_API dpmt_status dpmt_model_run_self_test_precision(const dpmt_model* model, int index, int precision,
+                                                        dpmt_self_test_result* result);
 
 /* ------------------------------------------------------------------ session */
 typedef enum dpmt_precision {
   DPMT_PRECISION_FP32 = 0,
   /* bf16 weights and activations in the convolutions and large matrix-vector products, fp32
    * accumulation and state (needs AVX512-BF16; DPMT_ERR_UNSUPPORTED otherwise). */
-  DPMT_PRECISION_BF16 = 1
+  DPMT_PRECISION_BF16 = 1,
+  /* The LSTM and head matrices stored as bf16 (round to nearest even) and widened to fp32 in
+   * registers; convolutions and every sum in fp32. Any CPU (no AVX512-BF16 needed): half the
+   * bytes a push reads from the matrices, so faster where the stream is memory bound; results
+   * within the model's own bf16 rounding of fp32 (`dpmt verify --precision bf16w`). */
+  DPMT_PRECISION_BF16_WEIGHTS = 2
 } dpmt_precision;
 
 typedef struct dpmt_session_config {

@@ -79,6 +79,9 @@ TEST(NoAllocation, PushAdvanceRunWindow) {
 // system call kills the child, `body` returning false (a failed call) makes it exit 1.
 template <typename Body>
 void expect_no_system_calls(Body body) {
+  // qemu-user (scripts/cross-test.sh sets DPMT_UNDER_EMULATOR) does not emulate seccomp: the
+  // emulator itself makes system calls for the emulated program, so strict mode cannot hold.
+  if (getenv("DPMT_UNDER_EMULATOR")) GTEST_SKIP() << "seccomp strict mode cannot run under user-mode emulation";
   const pid_t pid = fork();
   ASSERT_GE(pid, 0);
   if (pid == 0) {

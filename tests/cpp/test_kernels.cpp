@@ -64,6 +64,7 @@ std::vector<float> reference_conv(const ConvShape& s, const ConvData& d, bool bf
 
 }  // namespace
 
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, ConvAvx512MatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512: only the reference kernels run here";
   std::mt19937 g(1);
@@ -91,7 +92,9 @@ TEST(Kernels, ConvAvx512MatchesReference) {
     }
   }
 }
+#endif
 
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, ConvChannelMajorAvx512MatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(6);
@@ -116,9 +119,11 @@ TEST(Kernels, ConvChannelMajorAvx512MatchesReference) {
   }
   EXPECT_GE(covered, 4);  // blocks 5, 6 of the paper and the extra cases
 }
+#endif
 
 // The channel-major im2col (16 channels per gather where the taps allow, the rest one by one)
 // against its definition: value for value, zeros in the padding.
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, ChannelMajorIm2colMatchesDefinition) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(13);
@@ -145,6 +150,7 @@ TEST(Kernels, ChannelMajorIm2colMatchesDefinition) {
     ASSERT_EQ(i, col.size());
   }
 }
+#endif
 
 TEST(Kernels, ConvReferenceKnownValues) {
   // 1 input channel 3x3 ones, 3x3 kernel of ones, pad 1: centre 9, corners 4, edges 6.
@@ -156,6 +162,7 @@ TEST(Kernels, ConvReferenceKnownValues) {
   EXPECT_FLOAT_EQ(y[1], 1.f);          // 6 - 5
 }
 
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, MatvecAvx512MatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(2);
@@ -171,9 +178,11 @@ TEST(Kernels, MatvecAvx512MatchesReference) {
     }
   }
 }
+#endif
 
 // Walking the rows backwards (the decoder's alternating sweeps) gives the same bits, over any
 // row range (group tails at either end), fp32 and bf16, and writes no row outside the range.
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, MatvecReverseEqualsForwardBitForBit) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(21);
@@ -208,6 +217,7 @@ TEST(Kernels, MatvecReverseEqualsForwardBitForBit) {
     }
   }
 }
+#endif
 
 TEST(Kernels, MaxPoolFloor) {
   // 5x5 input -> 2x2 output; the last row/column is dropped (floor).
@@ -236,6 +246,7 @@ TEST(Kernels, LstmPointwiseGates) {
   EXPECT_NEAR(c2[1], 0.5f + (1.f / (1.f + std::exp(-10.f))) * std::tanh(0.5f), 1e-6);
 }
 
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, PointwiseAvx512MatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(4);
@@ -266,10 +277,12 @@ TEST(Kernels, PointwiseAvx512MatchesReference) {
   tanh_f32_avx512(b.data(), int(b.size()));
   for (size_t i = 0; i < x.size(); ++i) ASSERT_NEAR(b[i], a[i], 2e-7f) << "x=" << x[i];
 }
+#endif
 
 // The decoder's input term, gates += bias + W x over a few inputs: bit for bit (the same
 // rounded products and sums), over whole and partial row ranges, nothing outside written; and
 // the reference against double precision.
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, LstmInputAddMatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(12);
@@ -295,9 +308,11 @@ TEST(Kernels, LstmInputAddMatchesReference) {
     }
   }
 }
+#endif
 
 // bf16 kernels against the fp32 reference run on bf16-rounded weights and inputs: only the
 // summation order may differ, so the tolerance stays tight and a wrong pairing fails.
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, Bf16ConvAndMatvecMatchRoundedReference) {
   if (!cpu_has_avx512_bf16()) GTEST_SKIP() << "CPU has no AVX512-BF16";
   std::mt19937 g(7);
@@ -345,6 +360,7 @@ TEST(Kernels, Bf16ConvAndMatvecMatchRoundedReference) {
     }
   }
 }
+#endif
 
 // ---------------------------------------------------------------- direct stride-1 convolution
 namespace {
@@ -397,6 +413,7 @@ void expect_wide_matches(const ConvShape& s, const std::vector<float>& wide, con
 }
 }  // namespace
 
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, DirectConvMatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(11);
@@ -419,6 +436,7 @@ TEST(Kernels, DirectConvMatchesReference) {
   ConvShape strided = shape_of({8, 9, 13, 3, 2, 0, 2});
   EXPECT_FALSE(conv2d_direct_applicable(strided));
 }
+#endif
 
 // Winograd F(2x2, 3x3) on the direct kernel's layouts: every 3x3 direct case (odd and even
 // output sizes, valid and padded), the work split anywhere, the plane tails never written.
@@ -448,6 +466,7 @@ void expect_pooled_matches(const ConvShape& s, const std::vector<float>& pooled,
 // Winograd F(2x2, 3x3) on the direct kernel's layouts, both variants (tile blocks; channel
 // vectors for few tiles): every 3x3 direct case (odd and even output sizes, valid and padded),
 // the work split anywhere, wide output (plane tails never written) and the fused pool.
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, WinogradConvMatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(13);
@@ -542,6 +561,7 @@ TEST(Kernels, WinogradConvMatchesReference) {
   EXPECT_FALSE(conv2d_wino_applicable(shape_of({8, 9, 13, 3, 2, 0, 2})));  // strided
   EXPECT_FALSE(conv2d_wino_applicable(shape_of({5, 9, 7, 1, 1, 0, 0})));   // 1x1
 }
+#endif
 
 // The bf16 Winograd kernel's scalar model (conv2d_wino_bf16_ref, kernels/conv_ref.cpp), with
 // reference_conv's indexing (out_h x out_w planes).
@@ -553,6 +573,7 @@ std::vector<float> wino_bf16_model(const ConvShape& s, const ConvData& d) {
 
 // The bf16 Winograd kernel equals its scalar model (wide output and the fused pool written as
 // bf16 pairs), and stays near the fp32 convolution.
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, Bf16WinogradConvMatchesRoundedModel) {
   if (!cpu_has_avx512_bf16()) GTEST_SKIP() << "CPU has no AVX512-BF16";
   std::mt19937 g(14);
@@ -648,7 +669,9 @@ TEST(Kernels, Bf16WinogradConvMatchesRoundedModel) {
   EXPECT_GE(cv_cases, 1);
   EXPECT_GE(cases, 6);
 }
+#endif
 
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, Bf16DirectConvMatchesRoundedReference) {
   if (!cpu_has_avx512_bf16()) GTEST_SKIP() << "CPU has no AVX512-BF16";
   std::mt19937 g(12);
@@ -669,10 +692,12 @@ TEST(Kernels, Bf16DirectConvMatchesRoundedReference) {
     expect_wide_matches(s, wide, ref, "bf16 direct");
   }
 }
+#endif
 
 // Copy and 2x2 pool between strided layouts (fp32 and bf16 pairs): the AVX-512 version is
 // bit-identical to the reference, a channel split changes nothing, and nothing outside the
 // destination's rows is written.
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, RelayoutMatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(13);
@@ -705,9 +730,11 @@ TEST(Kernels, RelayoutMatchesReference) {
   EXPECT_EQ(y[0], 5.f);
   EXPECT_EQ(y[1], 9.f);
 }
+#endif
 
 // A strided convolution equals the direct stride-1 convolution of its phase split, in fp32 and
 // in bf16 pairs (Keras "same" 7x7/2, symmetric padding, stride 3, odd channel counts).
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, PhaseSplitConvMatchesStridedReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(14);
@@ -746,9 +773,11 @@ TEST(Kernels, PhaseSplitConvMatchesStridedReference) {
     expect_wide_matches(p, wide, ref, "phase split bf16");
   }
 }
+#endif
 
 // Several vectors against one matrix: bit-identical to one matrix-vector product each (the
 // batched run_window relies on it), fp32 and bf16, with column tails and more than 8 vectors.
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, MatmatEqualsMatvecBitForBit) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(15);
@@ -774,8 +803,10 @@ TEST(Kernels, MatmatEqualsMatvecBitForBit) {
     ASSERT_EQ(0, std::memcmp(one.data(), many.data(), one.size() * sizeof(float))) << "bf16, cols=" << cols;
   }
 }
+#endif
 
 // ---------------------------------------------------------------- slice preprocessing
+#if defined(__x86_64__)  // the AVX-512 kernels by name (x86-64 builds only)
 TEST(Kernels, SlicePreprocessMatchesReference) {
   if (!cpu_has_avx512()) GTEST_SKIP() << "CPU has no AVX-512";
   std::mt19937 g(21);
@@ -821,6 +852,7 @@ TEST(Kernels, SlicePreprocessMatchesReference) {
     EXPECT_FALSE(zo);
   }
 }
+#endif
 
 // ---------------------------------------------------------------- every table entry
 // Every entry of both kernel tables (kernels/conv_table.h) on every case it can run (its `suits`
@@ -889,7 +921,9 @@ TEST(Kernels, KernelTablesAreComplete) {
     }
     for (const ConvCase& c : kConvCases)
       EXPECT_TRUE(isa.conv_f32[isa.conv_f32_count - 1]->suits(shape_of(c), false)) << isa.name;
-    if (isa.conv_bf16_count) EXPECT_EQ(isa.conv_bf16_count, isa.conv_f32_count) << isa.name;
+    if (isa.conv_bf16_count) {
+      EXPECT_EQ(isa.conv_bf16_count, isa.conv_f32_count) << isa.name;
+    }
   }
   EXPECT_EQ(select_isa("no-such-set"), nullptr);
   EXPECT_EQ(select_isa("reference"), &kIsaReference);
@@ -929,6 +963,27 @@ TEST(Kernels, EveryOperationSetMatchesReference) {
         O.matmat(W.data(), cols, X.data(), size_t(cols), nx, b.data(), many.data(), size_t(rows), 0, rows / 2);
         O.matmat(W.data(), cols, X.data(), size_t(cols), nx, b.data(), many.data(), size_t(rows), rows / 2, rows);
         ASSERT_EQ(0, std::memcmp(one.data(), many.data(), one.size() * sizeof(float))) << "matmat " << rows << "x" << cols;
+        // bf16-stored weights: against the reference on the same weights, reverse and matmat exact
+        std::vector<uint16_t> Wh(W.size());
+        matvec_w16_pack(W.data(), W.size(), Wh.data());
+        std::vector<float> hr(size_t(rows), NAN), hf(size_t(rows), NAN), hv(size_t(rows), NAN);
+        matvec_w16_ref(Wh.data(), cols, x.data(), b.data(), hr.data(), 0, rows);
+        O.matvec_w16(Wh.data(), cols, x.data(), b.data(), hf.data(), 0, rows, false);
+        O.matvec_w16(Wh.data(), cols, x.data(), b.data(), hv.data(), 0, rows, true);
+        for (int r = 0; r < rows; ++r) {
+          ASSERT_NEAR(hf[r], hr[r], 1e-4f * (1.f + std::fabs(hr[r]))) << "w16 " << rows << "x" << cols << " row " << r;
+          ASSERT_EQ(0, std::memcmp(&hf[r], &hv[r], sizeof(float))) << "w16 reverse, " << rows << "x" << cols;
+          float mag = 0.f;  // bf16 rounds each weight by at most 2^-9 of it
+          for (int c = 0; c < cols; ++c) mag += std::fabs(W[size_t(r) * cols + c] * x[size_t(c)]);
+          ASSERT_NEAR(hr[r], ref[r], mag / 256.f + 1e-5f) << "w16 further from fp32 than bf16 rounding allows";
+        }
+        std::fill(one.begin(), one.end(), NAN);
+        std::fill(many.begin(), many.end(), NAN);
+        for (int j = 0; j < nx; ++j)
+          O.matvec_w16(Wh.data(), cols, X.data() + size_t(j) * cols, b.data(), one.data() + size_t(j) * rows, 0, rows,
+                       false);
+        O.matmat_w16(Wh.data(), cols, X.data(), size_t(cols), nx, b.data(), many.data(), size_t(rows), 0, rows);
+        ASSERT_EQ(0, std::memcmp(one.data(), many.data(), one.size() * sizeof(float))) << "w16 matmat " << rows << "x" << cols;
       }
     }
     // LSTM pointwise (both gates), tanh, the few-input term

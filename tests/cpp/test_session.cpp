@@ -335,23 +335,16 @@ TEST(Session, ConcurrentTwoThreadSessions) {
   }
 }
 
-TEST(Session, Bf16StreamingExactAndCloseToFp32) {
-  Fixture f("paper");
-  ASSERT_NE(f.model, nullptr);
-  dpmt_model_info info{};
-  dpmt_model_get_info(f.model, &info);
-  dpmt_session_config bad{10, 10, 1, 7};
+namespace {
+// A reduced-precision session (bf16, or bf16-stored weights) on the paper configuration: the same
+// bits with 1 and 2 threads, close to fp32 but not equal to it, and its run_window (batched last
+// block and projection, 2 threads) equal to its pushes bit for bit.
+void expect_precision_exact_and_close(Fixture& f, int precision, const char* name) {
   dpmt_session* s = nullptr;
-  EXPECT_EQ(dpmt_session_create(f.model, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
-  if (!info.bf16_available) {
-    dpmt_session_config b{10, 10, 1, DPMT_PRECISION_BF16};
-    EXPECT_EQ(dpmt_session_create(f.model, &b, nullptr, 0, &s), DPMT_ERR_UNSUPPORTED);
-    GTEST_SKIP() << "CPU has no AVX512-BF16: bf16 sessions are refused with DPMT_ERR_UNSUPPORTED";
-  }
   auto slices = make_slices(f.S, 12, 44, {3});
   std::vector<float> out[3];
   const int threads[3] = {1, 2, 1};
-  const int prec[3] = {DPMT_PRECISION_BF16, DPMT_PRECISION_BF16, DPMT_PRECISION_FP32};
+  const int prec[3] = {precision, precision, DPMT_PRECISION_FP32};
   for (int i = 0; i < 3; ++i) {
     dpmt_session_config cfg{10, 10, threads[i], prec[i]};
     ASSERT_EQ(dpmt_session_create(f.model, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
@@ -359,14 +352,13 @@ TEST(Session, Bf16StreamingExactAndCloseToFp32) {
     dpmt_session_destroy(&s);
   }
   EXPECT_EQ(0, std::memcmp(out[0].data(), out[1].data(), out[0].size() * sizeof(float)))
-      << "bf16 with 2 threads differs from 1 thread";
+      << name << " with 2 threads differs from 1 thread";
   float worst = 0.f;
   for (size_t i = 0; i < out[0].size(); ++i) worst = std::max(worst, std::fabs(out[0][i] - out[2][i]));
-  EXPECT_GT(worst, 0.f) << "bf16 gave exactly the fp32 results: it did not run";
-  EXPECT_LT(worst, 0.5f) << "bf16 far from fp32 on the paper configuration";
-  std::printf("paper config, random weights: max |bf16 - fp32| over all outputs %.4g\n", double(worst));
-  // bf16 run_window (batched last block and projection, 2 threads) = bf16 pushes, bit for bit.
-  dpmt_session_config c1{10, 10, 1, DPMT_PRECISION_BF16}, c2{10, 10, 2, DPMT_PRECISION_BF16};
+  EXPECT_GT(worst, 0.f) << name << " gave exactly the fp32 results: it did not run";
+  EXPECT_LT(worst, 0.5f) << name << " far from fp32 on the paper configuration";
+  std::printf("paper config, random weights: max |%s - fp32| over all outputs %.4g\n", name, double(worst));
+  dpmt_session_config c1{10, 10, 1, precision}, c2{10, 10, 2, precision};
   dpmt_session *st = nullptr, *fw = nullptr;
   ASSERT_EQ(dpmt_session_create(f.model, &c1, nullptr, 0, &st), DPMT_OK);
   ASSERT_EQ(dpmt_session_create(f.model, &c2, nullptr, 0, &fw), DPMT_OK);
@@ -380,10 +372,34 @@ TEST(Session, Bf16StreamingExactAndCloseToFp32) {
   }
   std::vector<float> est(40), pred(40);
   ASSERT_EQ(dpmt_session_run_window(fw, window.data(), 10, 10, est.data(), pred.data()), DPMT_OK);
-  EXPECT_EQ(0, std::memcmp(est.data(), r.estimates, 40 * sizeof(float))) << "bf16 run_window estimates differ";
-  EXPECT_EQ(0, std::memcmp(pred.data(), r.predictions, 40 * sizeof(float))) << "bf16 run_window predictions differ";
+  EXPECT_EQ(0, std::memcmp(est.data(), r.estimates, 40 * sizeof(float))) << name << " run_window estimates differ";
+  EXPECT_EQ(0, std::memcmp(pred.data(), r.predictions, 40 * sizeof(float))) << name << " run_window predictions differ";
   dpmt_session_destroy(&st);
   dpmt_session_destroy(&fw);
+}
+}  // namespace
+
+TEST(Session, Bf16StreamingExactAndCloseToFp32) {
+  Fixture f("paper");
+  ASSERT_NE(f.model, nullptr);
+  dpmt_model_info info{};
+  dpmt_model_get_info(f.model, &info);
+  dpmt_session_config bad{10, 10, 1, 7};
+  dpmt_session* s = nullptr;
+  EXPECT_EQ(dpmt_session_create(f.model, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
+  if (!info.bf16_available) {
+    dpmt_session_config b{10, 10, 1, DPMT_PRECISION_BF16};
+    EXPECT_EQ(dpmt_session_create(f.model, &b, nullptr, 0, &s), DPMT_ERR_UNSUPPORTED);
+    GTEST_SKIP() << "CPU has no AVX512-BF16: bf16 sessions are refused with DPMT_ERR_UNSUPPORTED";
+  }
+  expect_precision_exact_and_close(f, DPMT_PRECISION_BF16, "bf16");
+}
+
+// bf16-stored weights run on every CPU and instruction set.
+TEST(Session, Bf16WeightsStreamingExactAndCloseToFp32) {
+  Fixture f("paper");
+  ASSERT_NE(f.model, nullptr);
+  expect_precision_exact_and_close(f, DPMT_PRECISION_BF16_WEIGHTS, "bf16w");
 }
 
 #if defined(__x86_64__)
