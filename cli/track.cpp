@@ -164,8 +164,9 @@ bool parse_options(int argc, char** argv, Options* o) {
   app.add_option("--threads", o->threads, "worker threads for one push")
       ->check(CLI::Range(1, DPMT_MAX_THREADS))->capture_default_str();
   std::string precision = "fp32";
-  app.add_option("--precision", precision, "fp32 or bf16 (bf16 needs AVX512-BF16)")
-      ->check(CLI::IsMember({"fp32", "bf16"}))->capture_default_str();
+  app.add_option("--precision", precision,
+                 "fp32, bf16w (bf16-stored matrices, fp32 arithmetic, any CPU) or bf16 (needs AVX512-BF16)")
+      ->check(CLI::IsMember({"fp32", "bf16w", "bf16"}))->capture_default_str();
   app.add_option("--ismrmrd-group", o->ismrmrd_group, "ISMRMRD input: the dataset group holding the images")
       ->type_name("NAME")->check(non_empty)->capture_default_str();
   app.add_option("--ismrmrd-images", o->ismrmrd_images,
@@ -206,7 +207,9 @@ bool parse_options(int argc, char** argv, Options* o) {
   } catch (const CLI::ParseError& e) {
     fail(kUsageError, "%s (see dpmt track --help)", e.what());
   }
-  o->precision = precision == "bf16" ? DPMT_PRECISION_BF16 : DPMT_PRECISION_FP32;
+  o->precision = precision == "bf16"    ? DPMT_PRECISION_BF16
+                 : precision == "bf16w" ? DPMT_PRECISION_BF16_WEIGHTS
+                                        : DPMT_PRECISION_FP32;
   return true;
 }
 
@@ -1150,7 +1153,9 @@ int run(const Options& o) {
   j["training_window"] = info.training_window;
   j["horizon"] = o.horizon;
   j["threads"] = o.threads;
-  j["precision"] = o.precision == DPMT_PRECISION_BF16 ? "bf16" : "fp32";
+  j["precision"] = o.precision == DPMT_PRECISION_BF16            ? "bf16"
+                   : o.precision == DPMT_PRECISION_BF16_WEIGHTS ? "bf16w"
+                                                                : "fp32";
   j["rows"] = int64_t(T) * (m + 1);
   j["slice_duration_s"] = timed ? nlohmann::ordered_json(src.slice_duration_s) : nlohmann::ordered_json();
   j["columns"] = {

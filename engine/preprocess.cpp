@@ -1,6 +1,7 @@
 // Preprocessing one acquired slice onto the model's canvas (docs/DESIGN.md, section 4): the
 // checks, mask centring, the box-prefiltered resampling and the whitening.
 #include <algorithm>
+#include <cfloat>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -155,6 +156,14 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
   // wait on each other (bench/README.md, "Preprocessing").
   double mean = 0.0, sd = 0.0;
   model.ops->mean_sd(canvas, S2, &mean, &sd);
+  // Intensities near FLT_MAX overflow the resampling's float sums (a NaN or infinite canvas), or
+  // make 1 / sd a float below FLT_MIN that the engine's flush-to-zero mode turns into 0 (an
+  // all-zero canvas): refused, never tracked as garbage.
+  if (!std::isfinite(mean) || !std::isfinite(sd) || sd * double(FLT_MIN) > 1.0)
+    return fail(DPMT_ERR_BAD_INPUT,
+                "slice intensities too large to normalise in float (canvas mean %g, standard deviation %g; "
+                "at most %g): rescale the image",
+                mean, sd, 1.0 / double(FLT_MIN));
   const float inv = sd > 0.0 ? float(1.0 / sd) : 0.f;
   model.ops->whiten(canvas, S2, float(mean), inv);
   return DPMT_OK;

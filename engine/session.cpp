@@ -1,14 +1,15 @@
 // The streaming state machine: create (arena, pool, warm-up), reset, push, run_window. The
 // work of a push is in the spatial encoder (spatial_encoder.cpp) and the recurrent part
 // (recurrent.cpp).
-#include <algorithm>
 #include "engine/session.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <new>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -41,7 +42,13 @@ Session* Session::create(const Model& model, const SessionPlan& plan, void* memo
   }
   s->lost_cached = false;
   s->reset();
-  if (plan.threads > 1) s->pool = new SpinPool(plan.threads);  // may throw: nothing to undo yet
+  if (plan.threads > 1) {  // may throw: nothing to undo yet
+    try {
+      s->pool = new SpinPool(plan.threads);
+    } catch (const std::runtime_error& e) {  // a worker could not start: the host runs out of threads or memory
+      throw Error(DPMT_ERR_OUT_OF_MEMORY, e.what());
+    }
+  }
   // Warm up at create, not on the first slice: one lost-slice pass touches every weight and
   // buffer, then the session starts empty.
   s->push_canvas(nullptr, plan.horizon, nullptr);

@@ -2,6 +2,9 @@
 
 #include "engine/fp_mode.h"
 
+#include <stdexcept>
+#include <string>
+
 #if defined(__x86_64__) || defined(__i386__)
 #include <immintrin.h>
 #define DPMT_PAUSE() _mm_pause()
@@ -20,7 +23,20 @@ uint64_t pack(uint32_t g, int next, int end) {
 }  // namespace
 
 SpinPool::SpinPool(int threads) : threads_(threads < 1 ? 1 : threads), shares_(size_t(threads_)) {
-  for (int i = 1; i < threads_; ++i) workers_.emplace_back([this, i] { worker(i); });
+  workers_.reserve(size_t(threads_));
+  for (int i = 1; i < threads_; ++i) {
+    try {
+      workers_.emplace_back([this, i] { worker(i); });
+    } catch (const std::exception& e) {
+      // The workers already started must be stopped and joined here: a joinable std::thread
+      // destroyed by the unwinding would call std::terminate and abort the host.
+      stop_.store(true, std::memory_order_release);
+      for (auto& w : workers_) w.join();
+      throw std::runtime_error("cannot start worker thread " + std::to_string(i) + " of " +
+                               std::to_string(threads_ - 1) + " (" + e.what() +
+                               "; fewer threads, or more memory or processes for this host)");
+    }
+  }
 }
 
 SpinPool::~SpinPool() {

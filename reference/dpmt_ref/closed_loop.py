@@ -71,7 +71,9 @@ def run_sequence(model, vol, rng, n_slices=10, pixel_mm=2.0, fov_mm=128.0, norma
     from the reference. ``trajectory``: recorded motion (simulator.load_trajectory), drawn at
     a random start; None for the synthetic motion."""
     dpmt = _dpmt()
-    seq = sim.simulate_sequence(vol, rng, size=64, n_est=n_slices, n_pred=0, centring="slice_mask", normal=normal,
+    # The motion is drawn over 2 n timesteps and the first n acquired, as the model trains and is
+    # evaluated (n_est + n_pred = 20): drawn over n alone its splines would run twice as fast.
+    seq = sim.simulate_sequence(vol, rng, size=64, n_est=n_slices, n_pred=n_slices, centring="slice_mask", normal=normal,
                                 trajectory=trajectory, trajectory_start=None if trajectory is not None else 0)
     R = seq.rotations[:n_slices]
     n_hat, e_u, e_v = sim.plane_axes(normal)

@@ -862,8 +862,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resample", choices=["engine", "plain"], default="engine",
                    help="with --input-pixel-mm: the engine's box-prefiltered resampling (default), "
                         "or plain bilinear without prefilter (the reference's, for comparison)")
-    p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
-                   help="engine arithmetic (bf16 needs AVX512-BF16)")
+    p.add_argument("--precision", choices=["fp32", "bf16w", "bf16"], default="fp32",
+                   help="engine arithmetic (bf16w: bf16-stored matrices, any CPU; bf16 needs AVX512-BF16)")
     p.add_argument("--quick", action="store_true",
                    help="tiny run for tests and smoke runs: first week only, 2 sequences per speed, "
                         "probe on 1")

@@ -251,6 +251,36 @@ TEST(Session, BadPixelsAndSizes) {
   dpmt_session_destroy(&s);
 }
 
+// Huge but finite intensities (near FLT_MAX) cannot be normalised in float: the resampling's sums
+// overflow, or 1 / sd flushes to zero. Such a slice is refused with DPMT_ERR_BAD_INPUT (never a
+// NaN or all-zero canvas with status OK), at canvas spacing and at finer spacing; a merely large
+// one (1e30) still works and whitens like a small one.
+TEST(Preprocess, HugeFinitePixelsAreRefusedNotGarbage) {
+  Fixture f;
+  ASSERT_NE(f.model, nullptr);
+  const int S = f.S;
+  const float d = 128.f / S;
+  std::vector<float> canvas(size_t(S) * S);
+  for (int fine = 0; fine < 2; ++fine) {
+    const int N = fine ? 2 * S : S;
+    std::vector<float> px(size_t(N) * N);
+    for (size_t i = 0; i < px.size(); ++i) px[i] = 3e38f * (i % 7 == 0 ? -1.f : 0.5f + 0.5f * float(i % 5) / 5.f);
+    dpmt_slice sl = as_slice(px, N, fine ? d / 2 : d);
+    int lost = -1;
+    EXPECT_EQ(dpmt_model_preprocess(f.model, &sl, canvas.data(), &lost), DPMT_ERR_BAD_INPUT)
+        << (fine ? "finer spacing" : "canvas spacing");
+    EXPECT_NE(std::string(dpmt_last_error()).find("too large"), std::string::npos) << dpmt_last_error();
+    for (float& v : px) v *= 1e30f / 3e38f;
+    std::vector<float> small = px;
+    for (float& v : small) v *= 1e-30f;
+    std::vector<float> c_small(size_t(S) * S);
+    ASSERT_EQ(dpmt_model_preprocess(f.model, &sl, canvas.data(), &lost), DPMT_OK) << dpmt_last_error();
+    dpmt_slice ss = as_slice(small, N, fine ? d / 2 : d);
+    ASSERT_EQ(dpmt_model_preprocess(f.model, &ss, c_small.data(), &lost), DPMT_OK);
+    for (size_t i = 0; i < canvas.size(); ++i) ASSERT_NEAR(canvas[i], c_small[i], 1e-3f) << i;
+  }
+}
+
 TEST(Preprocess, WhitenLostAndResample) {
   Fixture f;
   ASSERT_NE(f.model, nullptr);

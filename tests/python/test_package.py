@@ -149,3 +149,23 @@ def test_the_readme_example_tracks_a_nifti_stack(tmp_path):
                        env=dict(os.environ, PYTHONPATH=str(REPO)))
     assert r.returncode == 0, r.stderr
     assert len(r.stdout.strip().splitlines()) == 6
+
+
+def test_bf16_stored_weights_run_everywhere_close_to_fp32(model_path):
+    """precision="bf16w" (bf16-stored matrices, fp32 arithmetic) runs on any CPU, differs from fp32
+    only by the weights' bf16 rounding, and gives the same bits run to run."""
+    m = dpmt.Model(model_path)
+    rng = np.random.default_rng(3)
+    slices = [rng.random((64, 64)) * 100 for _ in range(6)]
+
+    def run(precision):
+        with m.session(horizon=3, precision=precision) as s:
+            for x in slices:
+                r = s.push(x, spacing_mm=2.0)
+            return np.concatenate([r.estimates.ravel(), r.predictions.ravel()])
+
+    fp32, w16, again = run("fp32"), run("bf16w"), run("bf16w")
+    assert np.array_equal(w16, again)
+    assert not np.array_equal(w16, fp32) and np.max(np.abs(w16 - fp32)) < 0.05
+    with pytest.raises(ValueError, match="precision must be one of"):
+        m.session(precision="int8")

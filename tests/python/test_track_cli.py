@@ -7,6 +7,7 @@ the engine driven through the Python binding, the summary and every error path.
 import csv
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -677,3 +678,22 @@ def test_docs_name_every_kernel_of_the_table(model):
         text = (REPO / doc).read_text()
         missing = [n for n in names if f'"{n}"' not in text and f"`{n}`" not in text and n not in text.split()]
         assert not missing, f"{doc} does not name the kernels {missing}"
+
+
+def test_dpmt_isa_caps_the_instruction_set_and_a_bad_value_is_refused(model):
+    """DPMT_ISA caps the engine's instruction set (as a CPU without the higher ones would); `dpmt info`
+    prints the set in use and the precisions; an unknown value is a clear error, not a fallback."""
+    def info(isa):
+        env = dict(os.environ, DPMT_ISA=isa)
+        return subprocess.run([str(DPMT), "info", str(model)], capture_output=True, text=True, env=env)
+    ref = info("reference")
+    assert ref.returncode == 0, ref.stderr
+    assert re.search(r"^kernels +reference ", ref.stdout, re.M), ref.stdout
+    assert re.search(r"^conv kernels +reference ", ref.stdout, re.M)
+    assert re.search(r"^precisions +fp32, bf16w", ref.stdout, re.M)
+    best = info("")
+    assert best.returncode == 0
+    assert re.search(r"^kernels +(avx512|avx2|neon|reference) ", best.stdout, re.M)
+    bad = info("sse9")
+    assert bad.returncode != 0
+    assert "DPMT_ISA=sse9 is not one of" in bad.stderr and "reference" in bad.stderr
