@@ -40,10 +40,47 @@ dpmt_status set_error(dpmt_status st, const char* fmt, ...) {
 }
 
 // Handles are looked up in the table (engine/handles.h), never dereferenced.
-const Model* model_of(const dpmt_model* m) {
-  HandleSlot* slot = HandleTable::find(reinterpret_cast<uintptr_t>(m), HandleKind::model);
-  return slot ? static_cast<const Model*>(slot->object.load(std::memory_order_acquire)) : nullptr;
-}
+// A model in use for the duration of one call: the model slot's busy field counts the calls
+// using the model, and dpmt_model_destroy frees it only after swapping that count from 0 to
+// kModelDying. So a call that races a destroy either holds the model before destroy looks
+// (destroy then fails with DPMT_ERR_STATE) or finds it dying or gone (the call fails): no call
+// reads a freed model, and a session create cannot slip in between destroy's check of the live
+// sessions and the free.
+constexpr int kModelDying = -(1 << 30);
+
+class ModelRef {
+ public:
+  explicit ModelRef(const dpmt_model* handle) {
+    const uintptr_t h = reinterpret_cast<uintptr_t>(handle);
+    HandleSlot* slot = HandleTable::find(h, HandleKind::model);
+    if (!slot) return;
+    int v = slot->busy.load(std::memory_order_acquire);
+    do {
+      if (v < 0) return;  // being destroyed
+    } while (!slot->busy.compare_exchange_weak(v, v + 1, std::memory_order_acq_rel, std::memory_order_acquire));
+    // The slot may have been retired and reused between the lookup and the count: check again.
+    if (HandleTable::find(h, HandleKind::model) != slot) {
+      slot->busy.fetch_sub(1, std::memory_order_acq_rel);
+      return;
+    }
+    slot_ = slot;
+    model_ = static_cast<const Model*>(slot->object.load(std::memory_order_acquire));
+  }
+  ~ModelRef() {
+    if (slot_) slot_->busy.fetch_sub(1, std::memory_order_acq_rel);
+  }
+  ModelRef(const ModelRef&) = delete;
+  ModelRef& operator=(const ModelRef&) = delete;
+  explicit operator bool() const { return model_ != nullptr; }
+  operator const Model*() const { return model_; }
+  const Model* operator->() const { return model_; }
+  const Model& operator*() const { return *model_; }
+
+ private:
+  HandleSlot* slot_ = nullptr;
+  const Model* model_ = nullptr;
+};
+
 
 HandleSlot* session_slot(const dpmt_session* s) {
   HandleSlot* slot = HandleTable::find(reinterpret_cast<uintptr_t>(s), HandleKind::session);
@@ -217,19 +254,30 @@ dpmt_status dpmt_model_load_file(const char* path, dpmt_model** out) {
 
 dpmt_status dpmt_model_destroy(dpmt_model** model) {
   if (!model || !*model) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null");
-  const Model* m = model_of(*model);
-  if (!m) return set_error(DPMT_ERR_STATE, "not a live model handle (destroyed already, or not a model)");
+  HandleSlot* slot = HandleTable::find(reinterpret_cast<uintptr_t>(*model), HandleKind::model);
+  if (!slot) return set_error(DPMT_ERR_STATE, "not a live model handle (destroyed already, or not a model)");
+  int idle = 0;
+  if (!slot->busy.compare_exchange_strong(idle, kModelDying, std::memory_order_acq_rel))
+    return set_error(DPMT_ERR_STATE, idle < 0 ? "model is being destroyed by another thread"
+                                              : "model is in use by a call on another thread");
+  if (HandleTable::find(reinterpret_cast<uintptr_t>(*model), HandleKind::model) != slot) {
+    slot->busy.store(0, std::memory_order_release);  // retired and reused meanwhile: not ours
+    return set_error(DPMT_ERR_STATE, "not a live model handle (destroyed already, or not a model)");
+  }
+  const Model* m = static_cast<const Model*>(slot->object.load(std::memory_order_acquire));
   const int live = m->live_sessions.load();
-  if (live > 0)
+  if (live > 0) {
+    slot->busy.store(0, std::memory_order_release);
     return set_error(DPMT_ERR_STATE, "model still has %d session(s); destroy them first", live);
-  HandleTable::remove(reinterpret_cast<uintptr_t>(*model));
+  }
+  HandleTable::remove(reinterpret_cast<uintptr_t>(*model));  // the next add of the slot clears busy
   delete m;
   *model = nullptr;
   return DPMT_OK;
 }
 
 dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info) {
-  const Model* m = model_of(model);
+  const ModelRef m(model);
   if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
   if (!info) return set_error(DPMT_ERR_INVALID_ARGUMENT, "info is null");
   info->input_size = m->input_size;
@@ -255,7 +303,7 @@ dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info) 
 }
 
 dpmt_status dpmt_model_get_block(const dpmt_model* model, int index, dpmt_block_info* info) {
-  const Model* m = model_of(model);
+  const ModelRef m(model);
   if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
   if (!info) return set_error(DPMT_ERR_INVALID_ARGUMENT, "info is null");
   if (index < 0 || index >= int(m->blocks.size()))
@@ -280,7 +328,7 @@ dpmt_status dpmt_model_get_block(const dpmt_model* model, int index, dpmt_block_
 }
 
 const char* dpmt_model_block_kernel(const dpmt_model* model, int index) {
-  const Model* m = model_of(model);
+  const ModelRef m(model);
   if (!m) {
     set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
     return nullptr;
@@ -303,7 +351,7 @@ const char* dpmt_conv_kernel_name(int index) {
 }
 
 dpmt_status dpmt_model_get_provenance(const dpmt_model* model, const char* key, const char** value) {
-  const Model* m = model_of(model);
+  const ModelRef m(model);
   if (!m || !key || !value) return set_error(DPMT_ERR_INVALID_ARGUMENT, "null argument");
   auto it = m->provenance.find(key);
   if (it == m->provenance.end())
@@ -314,7 +362,7 @@ dpmt_status dpmt_model_get_provenance(const dpmt_model* model, const char* key, 
 
 dpmt_status dpmt_session_memory_size(const dpmt_model* model, const dpmt_session_config* config,
                                      size_t* bytes, size_t* alignment) {
-  const Model* m = model_of(model);
+  const ModelRef m(model);
   if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
   if (!config || !bytes) return set_error(DPMT_ERR_INVALID_ARGUMENT, "config or bytes is null");
   return guarded([&] {
@@ -329,7 +377,7 @@ dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_conf
                                 void* memory, size_t memory_size, dpmt_session** out) {
   if (!out) return set_error(DPMT_ERR_INVALID_ARGUMENT, "out session is null");
   *out = nullptr;
-  const Model* m = model_of(model);
+  const ModelRef m(model);
   if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
   if (!config) return set_error(DPMT_ERR_INVALID_ARGUMENT, "config is null");
   return guarded([&]() -> dpmt_status {
@@ -444,7 +492,7 @@ extern "C" {
 
 dpmt_status dpmt_model_preprocess(const dpmt_model* model, const dpmt_slice* slice, float* canvas,
                                   int* is_lost) {
-  const Model* m = model_of(model);
+  const ModelRef m(model);
   if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
   if (!slice || !canvas) return set_error(DPMT_ERR_INVALID_ARGUMENT, "null argument");
   bool lost = false;
@@ -460,7 +508,7 @@ dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index, dpmt_se
 
 dpmt_status dpmt_model_run_self_test_precision(const dpmt_model* model, int index, int precision,
                                                dpmt_self_test_result* res) {
-  const Model* m = model_of(model);
+  const ModelRef m(model);
   if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
   if (!res) return set_error(DPMT_ERR_INVALID_ARGUMENT, "result is null");
   if (index < 0 || index >= int(m->self_tests.size()))
@@ -481,7 +529,7 @@ extern "C" {
 
 dpmt_status dpmt_stack_layout_from_affine(const dpmt_model* model, const double affine[16], int world_frame,
                                           int size_i, int size_j, dpmt_stack_layout* layout) {
-  const Model* m = model_of(model);
+  const ModelRef m(model);
   if (!m) return set_error(DPMT_ERR_INVALID_ARGUMENT, "model is null or not a model handle");
   if (!affine || !layout) return set_error(DPMT_ERR_INVALID_ARGUMENT, "null argument");
   return dpmt::engine::stack_layout(m->training_slice_normal, world_frame, affine, size_i, size_j, layout, g_error,

@@ -406,3 +406,48 @@ TEST(Misuse, ASessionWhoseThreadsCannotStartIsRefusedNotAborted) {
   std::free(arena);
   EXPECT_EQ(dpmt_model_destroy(&m), DPMT_OK);
 }
+
+// Destroying a model while another thread creates sessions of it (caller misuse the header
+// describes): each call either sees the model alive and whole, or fails with DPMT_ERR_STATE /
+// DPMT_ERR_INVALID_ARGUMENT; no call reads the freed model (ASan and TSan run this test too), and
+// a destroy never succeeds while a session of the model exists.
+TEST(Misuse, DestroyRacingCreateAndPreprocessNeverUsesAFreedModel) {
+  for (int round = 0; round < 8; ++round) {
+    dpmt_model* m = load_test_model("small");
+    ASSERT_NE(m, nullptr);
+    std::atomic<bool> go{false}, destroyed{false};
+    std::atomic<int> bad{0};
+    std::thread user([&] {
+      std::vector<float> px(64 * 64, 1.f), canvas(64 * 64);
+      dpmt_slice sl{};
+      sl.pixels = px.data();
+      sl.size_a = sl.size_b = 64;
+      sl.stride_a = 64;
+      sl.stride_b = 1;
+      sl.spacing_a_mm = sl.spacing_b_mm = 2.f;
+      while (!go.load()) {
+      }
+      for (int i = 0; i < 40; ++i) {
+        dpmt_session_config cfg{10, 2, 1, DPMT_PRECISION_FP32};
+        dpmt_session* s = nullptr;
+        const dpmt_status st = dpmt_session_create(m, &cfg, nullptr, 0, &s);
+        if (st == DPMT_OK) {
+          if (destroyed.load()) bad.fetch_add(1);  // a session of a destroyed model
+          dpmt_session_destroy(&s);
+        } else if (st != DPMT_ERR_STATE && st != DPMT_ERR_INVALID_ARGUMENT) {
+          bad.fetch_add(1);
+        }
+        int lost = 0;
+        const dpmt_status sp = dpmt_model_preprocess(m, &sl, canvas.data(), &lost);
+        if (sp != DPMT_OK && sp != DPMT_ERR_STATE && sp != DPMT_ERR_INVALID_ARGUMENT) bad.fetch_add(1);
+      }
+    });
+    go.store(true);
+    dpmt_model* victim = m;  // the user thread keeps its copy of the handle
+    for (int spin = 0; spin < round * 500; ++spin) std::this_thread::yield();
+    while (dpmt_model_destroy(&victim) != DPMT_OK) std::this_thread::yield();
+    destroyed.store(true);
+    user.join();
+    EXPECT_EQ(bad.load(), 0) << "round " << round;
+  }
+}
