@@ -17,6 +17,7 @@ Errors raise dpmt.Error subclasses carrying the engine's status and message.
 from __future__ import annotations
 
 import ctypes as C
+import os
 from dataclasses import dataclass
 
 try:
@@ -124,6 +125,10 @@ def _as_slice(pixels, spacing_mm, mask, centre_mm):
         m = np.asarray(mask)
         if m.shape != a.shape:
             raise ValueError(f"mask shape {m.shape} differs from the slice's {a.shape}")
+        if m.dtype.kind in "fc" and not np.all(np.isfinite(m)):
+            bad = np.argwhere(~np.isfinite(m))[0]
+            raise ValueError(f"mask pixel {tuple(int(v) for v in bad)} is not finite (a NaN is neither brain nor "
+                             f"background)")
         m = np.ascontiguousarray(m != 0, dtype=np.uint8)
         keep.append(m)
         mptr = m.ctypes.data_as(C.POINTER(C.c_uint8))
@@ -300,6 +305,15 @@ class _Handle:
         except Exception:
             pass
 
+    # A copy would share the engine handle, and the first copy collected would destroy the
+    # engine object under the others.
+    def __copy__(self):
+        raise TypeError(f"{type(self).__name__} objects cannot be copied (they own an engine handle); "
+                        f"share the object, or create another")
+
+    def __deepcopy__(self, memo):
+        self.__copy__()
+
 
 class Model(_Handle):
     """A loaded, verified .dpmt model; read-only and shared by any number of sessions.
@@ -312,7 +326,9 @@ class Model(_Handle):
 
     def __init__(self, path):
         self._h = C.c_void_p()
-        _check(_lib.dpmt_model_load_file(str(path).encode(), C.byref(self._h)))
+        if "\0" in str(path):
+            raise ValueError(f"model path contains a NUL byte: {str(path)!r}")
+        _check(_lib.dpmt_model_load_file(os.fsencode(str(path)), C.byref(self._h)))
         info = _capi.ModelInfo()
         _check(_lib.dpmt_model_get_info(self._h, C.byref(info)))
         self.path = str(path)
@@ -386,6 +402,8 @@ class Session(_Handle):
         for name, v in (("window", window), ("horizon", horizon), ("threads", threads)):
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
                 raise TypeError(f"{name} must be an integer, got {v!r}")
+            if not -2**31 <= int(v) < 2**31:  # ctypes would wrap it into another valid-looking value
+                raise ValueError(f"{name} {int(v)} is outside the C int range")
         self.model = model  # keeps the model alive
         self._h = C.c_void_p()
         cfg = _capi.SessionConfig(int(window), int(horizon), int(threads), PRECISIONS[precision])

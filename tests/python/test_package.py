@@ -169,3 +169,28 @@ def test_bf16_stored_weights_run_everywhere_close_to_fp32(model_path):
     assert not np.array_equal(w16, fp32) and np.max(np.abs(w16 - fp32)) < 0.05
     with pytest.raises(ValueError, match="precision must be one of"):
         m.session(precision="int8")
+
+
+def test_python_validation_gaps_are_closed(model_path, tmp_path):
+    """Values the C API would silently truncate or misread are refused in Python: a window past
+    the int range, a path with a NUL byte, a NaN mask pixel; copying a handle object is refused
+    (a copy's collection would destroy the original's engine object)."""
+    import copy
+    m = dpmt.Model(model_path)
+    for bad in (2**32 + 3, 2**31, -2**31 - 1):
+        with pytest.raises(ValueError, match="window"):
+            m.session(window=bad)
+    with pytest.raises(ValueError, match="NUL"):
+        dpmt.Model(str(model_path) + "\0junk")
+    s = m.session(horizon=2)
+    for obj in (s, m):
+        with pytest.raises(TypeError, match="cannot be copied"):
+            copy.copy(obj)
+        with pytest.raises(TypeError, match="cannot be copied"):
+            copy.deepcopy(obj)
+    s.push(np.ones((64, 64)), spacing_mm=2.0)  # the original still works
+    mask = np.ones((64, 64))
+    mask[3, 4] = np.nan
+    with pytest.raises(ValueError, match="mask"):
+        dpmt._as_slice(np.ones((64, 64)), 2.0, mask, None)
+    s.close()
