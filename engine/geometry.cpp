@@ -82,8 +82,8 @@ dpmt_status stack_layout(int training_normal, int world, const double affine[16]
     if (message) std::snprintf(message, message_size, "world frame %d is neither DPMT_WORLD_RAS nor DPMT_WORLD_LPS", world);
     return DPMT_ERR_INVALID_ARGUMENT;
   }
-  if (size_i < 1 || size_j < 1 || size_i > 8192 || size_j > 8192)
-    return bad("slice size %d x %d is out of range [1, 8192]", size_i, size_j);
+  if (size_i < 1 || size_j < 1 || size_i > DPMT_MAX_SLICE_SIZE || size_j > DPMT_MAX_SLICE_SIZE)
+    return bad("slice size %d x %d is out of range [1, %d]", size_i, size_j, DPMT_MAX_SLICE_SIZE);
   for (int e = 0; e < 16; ++e)
     if (!std::isfinite(affine[e])) return bad("affine entry (%d, %d) is not finite", e / 4, e % 4);
   if (affine[12] != 0.0 || affine[13] != 0.0 || affine[14] != 0.0 || affine[15] != 1.0)

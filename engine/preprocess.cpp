@@ -20,9 +20,12 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
     return st;
   };
   if (!sl.pixels) return fail(DPMT_ERR_INVALID_ARGUMENT, "slice pixels pointer is null");
-  if (sl.size_a < 1 || sl.size_b < 1 || sl.size_a > 8192 || sl.size_b > 8192)
-    return fail(DPMT_ERR_INVALID_ARGUMENT, "slice size %d x %d is out of range [1, 8192]",
-                sl.size_a, sl.size_b);
+  if (reinterpret_cast<uintptr_t>(sl.pixels) % alignof(float) != 0)
+    return fail(DPMT_ERR_INVALID_ARGUMENT, "slice pixels pointer %p is not aligned to a float (4 bytes)",
+                static_cast<const void*>(sl.pixels));
+  if (sl.size_a < 1 || sl.size_b < 1 || sl.size_a > DPMT_MAX_SLICE_SIZE || sl.size_b > DPMT_MAX_SLICE_SIZE)
+    return fail(DPMT_ERR_INVALID_ARGUMENT, "slice size %d x %d is out of range [1, %d]",
+                sl.size_a, sl.size_b, DPMT_MAX_SLICE_SIZE);
   // The range check keeps every later coordinate (mm / spacing) and sample count finite and
   // small enough for its int casts.
   auto spacing_ok = [](float s) { return s >= DPMT_MIN_SPACING_MM && s < DPMT_MAX_SPACING_MM; };

@@ -40,6 +40,8 @@ extern "C" {
 /* Pixel spacing accepted by a push, in mm: [DPMT_MIN_SPACING_MM, DPMT_MAX_SPACING_MM). */
 #define DPMT_MIN_SPACING_MM 0.001f
 #define DPMT_MAX_SPACING_MM 1000.0f
+/* Slice sizes accepted by a push and by the geometry calls: 1..DPMT_MAX_SLICE_SIZE per axis. */
+#define DPMT_MAX_SLICE_SIZE 8192
 /* Live models and sessions at one time (all handles of the process). */
 #define DPMT_MAX_HANDLES 4096
 
@@ -224,7 +226,7 @@ DPMT_API dpmt_status dpmt_session_reset(dpmt_session* session);
  * k = ceil(canvas pixel / slice pixel) up to 16, a box prefilter against aliasing) and whitens it. An
  * all-zero slice is a lost slice. Zero-initialise the struct: fields may be added at the end. */
 typedef struct dpmt_slice {
-  const float* pixels;
+  const float* pixels;                 /* float-aligned (4 bytes): a misaligned pointer is refused */
   int size_a, size_b;
   ptrdiff_t stride_a, stride_b;
   float spacing_a_mm, spacing_b_mm;
@@ -312,7 +314,7 @@ typedef enum dpmt_world_frame {
  * dpmt_world_frame `world_frame`; the layout's frames are in that world frame too. Errors
  * (DPMT_ERR_BAD_INPUT, with the reason): a non-finite entry, a last row other than 0 0 0 1, a
  * singular matrix, columns not orthogonal within the tolerance, pixel sizes outside
- * [DPMT_MIN_SPACING_MM, DPMT_MAX_SPACING_MM), sizes outside 1..8192. */
+ * [DPMT_MIN_SPACING_MM, DPMT_MAX_SPACING_MM), sizes outside 1..DPMT_MAX_SLICE_SIZE. */
 DPMT_API dpmt_status dpmt_stack_layout_from_affine(const dpmt_model* model, const double affine[16],
                                                    int world_frame, int size_i, int size_j,
                                                    dpmt_stack_layout* layout);

@@ -242,6 +242,15 @@ TEST(Session, BadPixelsAndSizes) {
   sl.pixels = nullptr;
   EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_ERR_INVALID_ARGUMENT);
   EXPECT_EQ(dpmt_session_push(s, nullptr, &r), DPMT_ERR_INVALID_ARGUMENT);
+  // A pixel pointer that is not float-aligned is refused, not read (undefined behaviour).
+  std::vector<unsigned char> bytes(px.size() * sizeof(float) + 8);
+  sl = as_slice(px, f.S, 2.f);
+  sl.pixels = reinterpret_cast<const float*>(bytes.data() + 1);
+  EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_NE(std::string(dpmt_last_error()).find("not aligned"), std::string::npos) << dpmt_last_error();
+  sl = as_slice(px, f.S, 2.f);
+  sl.size_a = DPMT_MAX_SLICE_SIZE + 1;
+  EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_ERR_INVALID_ARGUMENT);
   // Rejected pushes leave the session untouched: the first good push is slice 0.
   px[size_t(5) * f.S + 7] = 1.f;
   sl = as_slice(px, f.S, 2.f);
