@@ -61,15 +61,40 @@ inline void store_tile(const V (&acc)[kRows][kVecs], int rows, const float* bias
   }
 }
 
+// kRows x kVecs accumulators in locals (acc arrays passed by reference may alias the float inputs,
+// so accumulating in them directly would store and reload them at every tap), written out once.
+struct Acc4x2 {
+  V a00, a01, a10, a11, a20, a21, a30, a31;
+  Acc4x2() { a00 = a01 = a10 = a11 = a20 = a21 = a30 = a31 = hn::Zero(D()); }
+  // rows += w[r] * (c0, c1) for the four weights w[0..3]
+  void madd(const float* w, V c0, V c1) {
+    const D d;
+    V x = hn::Set(d, w[0]);
+    a00 = hn::MulAdd(x, c0, a00);
+    a01 = hn::MulAdd(x, c1, a01);
+    x = hn::Set(d, w[1]);
+    a10 = hn::MulAdd(x, c0, a10);
+    a11 = hn::MulAdd(x, c1, a11);
+    x = hn::Set(d, w[2]);
+    a20 = hn::MulAdd(x, c0, a20);
+    a21 = hn::MulAdd(x, c1, a21);
+    x = hn::Set(d, w[3]);
+    a30 = hn::MulAdd(x, c0, a30);
+    a31 = hn::MulAdd(x, c1, a31);
+  }
+  void store(V (&acc)[kRows][kVecs]) const {
+    acc[0][0] = a00, acc[0][1] = a01, acc[1][0] = a10, acc[1][1] = a11;
+    acc[2][0] = a20, acc[2][1] = a21, acc[3][0] = a30, acc[3][1] = a31;
+  }
+};
+
 // Direct convolution step: rows r0 .. r0 + kRows - 1 of a panel, kStep pixels of wide rows from
 // x (pixel q of input plane 0). a: the panel's weights [plane][ky][kx][kConvPanelRows].
 template <int KK>
 void direct_step(int planes, int kk_rt, int Wp, size_t in_plane, const float* x, const float* a, int r0, V (&acc)[kRows][kVecs]) {
   const D d;
   const int kk = KK > 0 ? KK : kk_rt;
-  // Local accumulators, written out once: acc's vectors may alias the float inputs, so
-  // accumulating in it directly would store and reload it at every tap.
-  V a00 = hn::Zero(d), a01 = a00, a10 = a00, a11 = a00, a20 = a00, a21 = a00, a30 = a00, a31 = a00;
+  Acc4x2 t;
   const float* ak = a + r0;
   for (int cp = 0; cp < planes; ++cp) {
     const float* xc = x + size_t(cp) * in_plane;
@@ -77,50 +102,22 @@ void direct_step(int planes, int kk_rt, int Wp, size_t in_plane, const float* x,
       const float* xr = xc + size_t(ky) * Wp;
 #pragma GCC unroll 7
       for (int kx = 0; kx < kk; ++kx) {
-        const V c0 = hn::LoadU(d, xr + kx), c1 = hn::LoadU(d, xr + kx + kL);
-        V w = hn::Set(d, ak[0]);
-        a00 = hn::MulAdd(w, c0, a00);
-        a01 = hn::MulAdd(w, c1, a01);
-        w = hn::Set(d, ak[1]);
-        a10 = hn::MulAdd(w, c0, a10);
-        a11 = hn::MulAdd(w, c1, a11);
-        w = hn::Set(d, ak[2]);
-        a20 = hn::MulAdd(w, c0, a20);
-        a21 = hn::MulAdd(w, c1, a21);
-        w = hn::Set(d, ak[3]);
-        a30 = hn::MulAdd(w, c0, a30);
-        a31 = hn::MulAdd(w, c1, a31);
+        t.madd(ak, hn::LoadU(d, xr + kx), hn::LoadU(d, xr + kx + kL));
         ak += kConvPanelRows;
       }
     }
   }
-  acc[0][0] = a00; acc[0][1] = a01; acc[1][0] = a10; acc[1][1] = a11;
-  acc[2][0] = a20; acc[2][1] = a21; acc[3][0] = a30; acc[3][1] = a31;
+  t.store(acc);
 }
 
 // im2col step: rows r0 .. of a panel (weights a: [K][kConvPanelRows]) times kStep columns of the
 // tile col ([K][tp]) from column j.
 void tiles_step(int K, int tp, const float* a, const float* col, int r0, V (&acc)[kRows][kVecs]) {
   const D d;
-  V a00 = hn::Zero(d), a01 = a00, a10 = a00, a11 = a00, a20 = a00, a21 = a00, a30 = a00, a31 = a00;
-  for (int k = 0; k < K; ++k) {
-    const V c0 = hn::LoadU(d, col + size_t(k) * tp), c1 = hn::LoadU(d, col + size_t(k) * tp + kL);
-    const float* ak = a + size_t(k) * kConvPanelRows + r0;
-    V w = hn::Set(d, ak[0]);
-    a00 = hn::MulAdd(w, c0, a00);
-    a01 = hn::MulAdd(w, c1, a01);
-    w = hn::Set(d, ak[1]);
-    a10 = hn::MulAdd(w, c0, a10);
-    a11 = hn::MulAdd(w, c1, a11);
-    w = hn::Set(d, ak[2]);
-    a20 = hn::MulAdd(w, c0, a20);
-    a21 = hn::MulAdd(w, c1, a21);
-    w = hn::Set(d, ak[3]);
-    a30 = hn::MulAdd(w, c0, a30);
-    a31 = hn::MulAdd(w, c1, a31);
-  }
-  acc[0][0] = a00; acc[0][1] = a01; acc[1][0] = a10; acc[1][1] = a11;
-  acc[2][0] = a20; acc[2][1] = a21; acc[3][0] = a30; acc[3][1] = a31;
+  Acc4x2 t;
+  for (int k = 0; k < K; ++k)
+    t.madd(a + size_t(k) * kConvPanelRows + r0, hn::LoadU(d, col + size_t(k) * tp), hn::LoadU(d, col + size_t(k) * tp + kL));
+  t.store(acc);
 }
 
 // Channel-major tile: MR pixels from p0 x 32 output channels from n0.

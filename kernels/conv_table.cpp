@@ -25,8 +25,6 @@ const ConvKernel kConvReference = {"reference", false, ConvInput::compact, false
 #if defined(__x86_64__)
 namespace {
 // ---------------------------------------------------------------- im2col pixel tiles
-size_t tiles_packed(const ConvShape& s) { return conv2d_packed_weight_floats(s); }
-void tiles_pack(const ConvShape& s, const float* w, void* p) { conv2d_pack_weights(s, w, static_cast<float*>(p)); }
 int tiles_items(const ConvShape& s, int, bool) { return conv2d_f32_avx512_work_items(s); }
 void tiles_run(const ConvCall& c, int b, int e, int t) {
   conv2d_f32_avx512(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), tile(c, t), b, e);
@@ -40,16 +38,8 @@ void tiles_bf16_run(const ConvCall& c, int b, int e, int t) {
 }
 
 // ---------------------------------------------------------------- channel-major (few pixels)
-bool cm_suits(const ConvShape& s, bool) { return conv2d_cm_applicable(s); }
-size_t cm_packed(const ConvShape& s) { return conv2d_cm_packed_weight_floats(s); }
-void cm_pack(const ConvShape& s, const float* w, void* p) { conv2d_cm_pack_weights(s, w, static_cast<float*>(p)); }
-size_t cm_shared(const ConvShape& s, int slices) { return conv2d_cm_col_floats(stacked(s, slices)); }
 // One pixel-major im2col per slice, one after the other: the stacked slices' im2col.
-void cm_prepare(const ConvCall& c, int begin, int end) {
-  if (begin >= end) return;
-  const size_t PK = size_t(c.s.P()) * size_t(c.s.K());
-  for (int t = 0; t < c.slices; ++t) conv2d_cm_im2col(c.s, fx(c) + size_t(t) * c.x_slice, c.shared + size_t(t) * PK);
-}
+void cm_prepare(const ConvCall& c, int begin, int end) { cm_im2col_slices(c, begin, end, conv2d_cm_im2col); }
 int cm_items(const ConvShape& s, int slices, bool) { return conv2d_cm_f32_avx512_work_items(stacked(s, slices)); }
 void cm_run(const ConvCall& c, int b, int e, int) {
   conv2d_cm_f32_avx512(stacked(c.s, c.slices), c.shared, fp(c), c.bias, c.slope, fy(c), b, e);
@@ -75,7 +65,6 @@ void cm_bf16_run(const ConvCall& c, int b, int e, int) {
 }
 
 // ---------------------------------------------------------------- direct (stride 1, padded input)
-int direct_items(const ConvShape& s, int, bool) { return conv2d_direct_work_items(s); }
 void direct_run(const ConvCall& c, int b, int e, int) {
   conv2d_direct_f32_avx512(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), b, e);
 }

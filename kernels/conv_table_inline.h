@@ -36,5 +36,24 @@ inline bool direct_suits(const ConvShape& s, bool direct_first) {
   const int wide = s.out_h * conv2d_direct_geom(s).Wp;
   return direct_first || !conv2d_cm_applicable(s) || 2 * s.P() >= (wide + 31) / 32 * 32;
 }
+// The entries every set's table shares: the weight panels of the pixel-tile and direct kernels,
+// the channel-major kernel's shapes and panels, the direct kernel's work items.
+inline size_t tiles_packed(const ConvShape& s) { return conv2d_packed_weight_floats(s); }
+inline void tiles_pack(const ConvShape& s, const float* w, void* p) { conv2d_pack_weights(s, w, static_cast<float*>(p)); }
+inline bool cm_suits(const ConvShape& s, bool) { return conv2d_cm_applicable(s); }
+inline size_t cm_packed(const ConvShape& s) { return conv2d_cm_packed_weight_floats(s); }
+inline void cm_pack(const ConvShape& s, const float* w, void* p) {
+  conv2d_cm_pack_weights(s, w, static_cast<float*>(p));
+}
+inline size_t cm_shared(const ConvShape& s, int slices) { return conv2d_cm_col_floats(stacked(s, slices)); }
+inline int direct_items(const ConvShape& s, int, bool) { return conv2d_direct_work_items(s); }
+// One pixel-major im2col per slice, one after the other (the stacked slices' im2col), with the
+// set's im2col.
+inline void cm_im2col_slices(const ConvCall& c, int begin, int end,
+                             void (*im2col)(const ConvShape&, const float*, float*)) {
+  if (begin >= end) return;
+  const size_t PK = size_t(c.s.P()) * size_t(c.s.K());
+  for (int t = 0; t < c.slices; ++t) im2col(c.s, fx(c) + size_t(t) * c.x_slice, c.shared + size_t(t) * PK);
+}
 }  // namespace
 }  // namespace dpmt::kernels
