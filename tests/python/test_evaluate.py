@@ -378,3 +378,18 @@ def test_a_shipped_report_is_not_replaced_without_force(tmp_path, monkeypatch):
     assert rc == 1 and (shipped / "metrics.json").read_bytes() == before
     args = ev.build_parser().parse_args(["--model", "x/m.dpmt"])
     assert ev._output_folder(args) == str(repo / "out" / "eval" / "m")
+
+
+@pytest.mark.skipif(not LIB.exists(), reason="engine library not built (scripts/build.sh)")
+@pytest.mark.skipif(not ATLAS_DIR.exists(), reason=f"the fetal atlas is not at {ATLAS_DIR}")
+def test_streaming_eval_scores_every_prefix_through_the_engine(capsys):
+    """dpmt_ref.streaming_eval: one-step error per number of slices seen (1 .. n), the full-window
+    column equal to the main evaluation's one-step figure on the same acquisitions, and a table."""
+    from dpmt_ref import streaming_eval as se
+    model = REPO / "models" / "dpmt-fetal64m" / "dpmt-fetal64m.dpmt"
+    r = se.prefix_errors(str(model), weeks=[26], per_speed=1, progress=False)
+    assert r["n_sequences"] == len(ev.SPEEDS)
+    assert len(r["osp_by_prefix_deg"]) == 10 and len(r["zero_velocity_by_prefix_deg"]) == 10
+    assert all(0 <= v < 180 for v in r["osp_by_prefix_deg"])
+    full = ev.evaluate(str(model), weeks=[26], per_speed=1, probe_per_speed=0, progress=False)
+    assert abs(full.metrics["osp_deg"] - r["osp_by_prefix_deg"][-1]) < 0.01
