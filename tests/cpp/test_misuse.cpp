@@ -5,6 +5,7 @@
 
 #include <atomic>
 #include <cfenv>
+#include <chrono>
 #include <climits>
 #include <cstdio>
 #include <limits>
@@ -412,7 +413,7 @@ TEST(Misuse, ASessionWhoseThreadsCannotStartIsRefusedNotAborted) {
 // DPMT_ERR_INVALID_ARGUMENT; no call reads the freed model (ASan and TSan run this test too), and
 // a destroy never succeeds while a session of the model exists.
 TEST(Misuse, DestroyRacingCreateAndPreprocessNeverUsesAFreedModel) {
-  for (int round = 0; round < 8; ++round) {
+  for (int round = 0; round < 24; ++round) {
     dpmt_model* m = load_test_model("small");
     ASSERT_NE(m, nullptr);
     std::atomic<bool> go{false}, destroyed{false};
@@ -444,7 +445,9 @@ TEST(Misuse, DestroyRacingCreateAndPreprocessNeverUsesAFreedModel) {
     });
     go.store(true);
     dpmt_model* victim = m;  // the user thread keeps its copy of the handle
-    for (int spin = 0; spin < round * 500; ++spin) std::this_thread::yield();
+    // destroy at a different moment of the user's calls each round (a session create takes a
+    // few milliseconds: the window the check of the live sessions used to miss)
+    std::this_thread::sleep_for(std::chrono::microseconds(200 * round));
     while (dpmt_model_destroy(&victim) != DPMT_OK) std::this_thread::yield();
     destroyed.store(true);
     user.join();
