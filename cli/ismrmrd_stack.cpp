@@ -3,15 +3,15 @@
 #include <algorithm>
 #include <cinttypes>
 #include <cmath>
-#include <complex>
 #include <cstdarg>
 #include <cstdio>
 #include <cstring>
 #include <fstream>
 
 #include <hdf5.h>
-#include <ismrmrd/dataset.h>
 #include <ismrmrd/ismrmrd.h>
+
+#include "dpmt/dpmt.h"
 
 namespace dpmt::cli {
 namespace {
@@ -28,19 +28,12 @@ using namespace ISMRMRD;  // the C API lives in this namespace when compiled as 
   throw IsmrmrdError{buf};
 }
 
-// libismrmrd reports errors through a handler (by default printed to stderr): the last one is
-// kept for our message instead.
-thread_local std::string g_last;
-void keep_error(const char*, int, const char*, int, const char* msg) { g_last = msg ? msg : ""; }
-
-struct Quiet {  // HDF5 and libismrmrd keep silent while we read; errors come back as values
+struct Quiet {  // HDF5 keeps silent while we read; errors come back as values
   H5E_auto2_t func = nullptr;
   void* data = nullptr;
   Quiet() {
     H5Eget_auto2(H5E_DEFAULT, &func, &data);
     H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
-    ismrmrd_set_error_handler(keep_error);
-    g_last.clear();
   }
   ~Quiet() { H5Eset_auto2(H5E_DEFAULT, func, data); }
 };
@@ -57,17 +50,6 @@ const char* type_name(int t) {
     case ISMRMRD_CXDOUBLE: return "cxdouble";
     default: return "unknown";
   }
-}
-
-template <typename T>
-void copy_real(const void* src, size_t n, float* dst) {
-  const T* s = static_cast<const T*>(src);
-  for (size_t i = 0; i < n; ++i) dst[i] = float(s[i]);
-}
-template <typename T>
-void copy_magnitude(const void* src, size_t n, float* dst) {
-  const std::complex<T>* s = static_cast<const std::complex<T>*>(src);
-  for (size_t i = 0; i < n; ++i) dst[i] = float(std::abs(s[i]));
 }
 
 double norm3(const float* v) { return std::sqrt(double(v[0]) * v[0] + double(v[1]) * v[1] + double(v[2]) * v[2]); }
@@ -117,6 +99,54 @@ std::vector<std::string> ismrmrd_image_variables(const std::string& path, const 
   return vars;
 }
 
+namespace {
+
+// One HDF5 identifier, closed with its own function when it goes out of scope.
+struct H5Id {
+  hid_t id;
+  herr_t (*close)(hid_t);
+  H5Id(hid_t i, herr_t (*c)(hid_t)) : id(i), close(c) {}
+  ~H5Id() {
+    if (id >= 0) close(id);
+  }
+  H5Id(const H5Id&) = delete;
+  H5Id& operator=(const H5Id&) = delete;
+  operator hid_t() const { return id; }
+};
+
+// The header fields dpmt reads, matched by name against the file's ImageHeader compound (HDF5
+// converts each member; a member missing or of another shape is an error of the read).
+struct HeaderFields {
+  uint16_t data_type;
+  uint16_t matrix_size[3];
+  float field_of_view[3];
+  uint16_t channels;
+  float position[3], read_dir[3], phase_dir[3], slice_dir[3];
+  uint32_t acquisition_time_stamp;
+};
+
+hid_t header_memory_type() {
+  const hsize_t three = 3;
+  const H5Id u16x3(H5Tarray_create2(H5T_NATIVE_UINT16, 1, &three), H5Tclose);
+  const H5Id f32x3(H5Tarray_create2(H5T_NATIVE_FLOAT, 1, &three), H5Tclose);
+  const hid_t t = H5Tcreate(H5T_COMPOUND, sizeof(HeaderFields));
+  H5Tinsert(t, "data_type", HOFFSET(HeaderFields, data_type), H5T_NATIVE_UINT16);
+  H5Tinsert(t, "matrix_size", HOFFSET(HeaderFields, matrix_size), u16x3);
+  H5Tinsert(t, "field_of_view", HOFFSET(HeaderFields, field_of_view), f32x3);
+  H5Tinsert(t, "channels", HOFFSET(HeaderFields, channels), H5T_NATIVE_UINT16);
+  H5Tinsert(t, "position", HOFFSET(HeaderFields, position), f32x3);
+  H5Tinsert(t, "read_dir", HOFFSET(HeaderFields, read_dir), f32x3);
+  H5Tinsert(t, "phase_dir", HOFFSET(HeaderFields, phase_dir), f32x3);
+  H5Tinsert(t, "slice_dir", HOFFSET(HeaderFields, slice_dir), f32x3);
+  H5Tinsert(t, "acquisition_time_stamp", HOFFSET(HeaderFields, acquisition_time_stamp), H5T_NATIVE_UINT32);
+  return t;
+}
+
+constexpr int kMinMatrix = 4;                           // a smaller "slice" is not an image
+constexpr uint64_t kMaxPixelBytes = uint64_t(4) << 30;  // as the NIfTI reader's cap
+
+}  // namespace
+
 IsmrmrdSeries read_ismrmrd(const std::string& path, const std::string& group, const std::string& variable) {
   IsmrmrdSeries series;
   series.group = group;
@@ -130,7 +160,7 @@ IsmrmrdSeries read_ismrmrd(const std::string& path, const std::string& group, co
   if (variable.empty()) {
     if (vars.empty())
       bad("%s: group '%s' holds no image data (no image variable with header and data; acquisitions must be "
-          "reconstructed to images first, e.g. with ismrmrd_recon_cartesian_2d)", path.c_str(), group.c_str());
+          "reconstructed to images with their geometry first)", path.c_str(), group.c_str());
     if (vars.size() > 1)
       bad("%s: group '%s' holds %zu image variables (%s); choose one with --ismrmrd-images", path.c_str(),
           group.c_str(), vars.size(), list().c_str());
@@ -139,48 +169,125 @@ IsmrmrdSeries read_ismrmrd(const std::string& path, const std::string& group, co
     bad("%s: group '%s' has no image variable '%s' (image variables: %s)", path.c_str(), group.c_str(),
         variable.c_str(), list().c_str());
   }
+  // Read with HDF5 directly, read-only: nothing about the input changes, and every dataset is
+  // checked against the others before anything is read (libismrmrd's reader opens files for
+  // writing and trusts the header's sizes).
   Quiet quiet;
-  ISMRMRD_Dataset d;
-  if (ismrmrd_init_dataset(&d, path.c_str(), group.c_str()) != ISMRMRD_NOERROR ||
-      ismrmrd_open_dataset(&d, false) != ISMRMRD_NOERROR)
-    bad("%s: libismrmrd cannot open group '%s': %s", path.c_str(), group.c_str(), g_last.c_str());
-  struct Closer {
-    ISMRMRD_Dataset* d;
-    ~Closer() { ismrmrd_close_dataset(d); }
-  } closer{&d};
   const char* var = series.variable.c_str();
-  const uint32_t n = ismrmrd_get_number_of_images(&d, var);
-  if (n == 0) bad("%s: image variable '%s/%s' holds no images", path.c_str(), group.c_str(), var);
-  if (n > 65536) bad("%s: '%s/%s' holds %u images; at most 65536 are supported", path.c_str(), group.c_str(), var, n);
-  for (uint32_t i = 0; i < n; ++i) {
-    ISMRMRD_Image im;
-    ismrmrd_init_image(&im);
-    struct Freer {
-      ISMRMRD_Image* im;
-      ~Freer() {
-        ismrmrd_cleanup_image(im);
+  const std::string where = "'" + group + "/" + series.variable + "'";
+  const H5Id file(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
+  if (file < 0) bad("%s: cannot open as an HDF5 file (read-only)", path.c_str());
+  auto open_dataset = [&](const char* name) -> hid_t {
+    const std::string p = group + "/" + series.variable + "/" + name;
+    H5O_info_t info{};
+    if (H5Oget_info_by_name(file, p.c_str(), &info, H5P_DEFAULT) < 0 || info.type != H5O_TYPE_DATASET)
+      bad("%s: %s/%s is not a dataset", path.c_str(), where.c_str(), name);
+    const hid_t ds = H5Dopen2(file, p.c_str(), H5P_DEFAULT);
+    if (ds < 0) bad("%s: %s/%s cannot be opened", path.c_str(), where.c_str(), name);
+    return ds;
+  };
+  auto dims_of = [&](hid_t ds, const char* name, int rank, hsize_t* dims) {
+    const H5Id space(H5Dget_space(ds), H5Sclose);
+    const int r = space < 0 ? -1 : H5Sget_simple_extent_ndims(space);
+    if (r != rank) bad("%s: %s/%s has rank %d; ISMRMRD images store it with rank %d", path.c_str(), where.c_str(),
+                       name, r, rank);
+    H5Sget_simple_extent_dims(space, dims, nullptr);
+  };
+  const H5Id header_ds(open_dataset("header"), H5Dclose);
+  hsize_t hdims[1] = {0};
+  dims_of(header_ds, "header", 1, hdims);
+  const uint64_t n = hdims[0];
+  if (n == 0) bad("%s: image variable %s holds no images", path.c_str(), where.c_str());
+  if (n > 65536) bad("%s: %s holds %" PRIu64 " images; at most 65536 are supported", path.c_str(), where.c_str(), n);
+  const H5Id data_ds(open_dataset("data"), H5Dclose);
+  hsize_t ddims[5] = {0, 0, 0, 0, 0};  // images, channels, z, y, x
+  dims_of(data_ds, "data", 5, ddims);
+  if (ddims[0] != n)
+    bad("%s: %s/data holds %" PRIu64 " images, its header %" PRIu64, path.c_str(), where.c_str(),
+        uint64_t(ddims[0]), n);
+  const uint64_t nx = ddims[4], ny = ddims[3];
+  if (nx < kMinMatrix || ny < kMinMatrix || nx > DPMT_MAX_SLICE_SIZE || ny > DPMT_MAX_SLICE_SIZE)
+    bad("%s: %s/data holds %" PRIu64 " x %" PRIu64 " pixels per image; each side must be in %d..%d", path.c_str(),
+        where.c_str(), nx, ny, kMinMatrix, DPMT_MAX_SLICE_SIZE);
+  if (ddims[1] != 1 || ddims[2] != 1)
+    bad("%s: %s/data holds %" PRIu64 " channels x %" PRIu64 " planes per image; dpmt takes single-channel 2-D "
+        "images", path.c_str(), where.c_str(), uint64_t(ddims[1]), uint64_t(ddims[2]));
+  if (n * nx * ny * sizeof(float) > kMaxPixelBytes)
+    bad("%s: %s holds %" PRIu64 " images of %" PRIu64 " x %" PRIu64 " pixels, more than %" PRIu64
+        " GiB as float; split the series", path.c_str(), where.c_str(), n, nx, ny, kMaxPixelBytes >> 30);
+  {  // every chunk (or the contiguous block) written: else the missing images are fill values
+    const H5Id dcpl(H5Dget_create_plist(data_ds), H5Pclose);
+    uint64_t expected = 1, have = 0;
+    if (dcpl >= 0 && H5Pget_layout(dcpl) == H5D_CHUNKED) {
+      hsize_t chunk[5] = {1, 1, 1, 1, 1};
+      if (H5Pget_chunk(dcpl, 5, chunk) != 5) bad("%s: %s/data has an unreadable chunk layout", path.c_str(), where.c_str());
+      for (int k = 0; k < 5; ++k) expected *= (ddims[k] + chunk[k] - 1) / std::max<hsize_t>(chunk[k], 1);
+      hsize_t got = 0;
+      const H5Id all(H5Dget_space(data_ds), H5Sclose);  // HDF5 1.10 wants the dataspace, not H5S_ALL
+      if (all < 0 || H5Sselect_all(all) < 0 || H5Dget_num_chunks(data_ds, all, &got) < 0) got = 0;
+      have = got;
+    } else {
+      H5D_space_status_t status = H5D_SPACE_STATUS_ERROR;
+      have = H5Dget_space_status(data_ds, &status) >= 0 && status == H5D_SPACE_STATUS_ALLOCATED ? 1 : 0;
+    }
+    if (have < expected)
+      bad("%s: %s/data was not written in full (%" PRIu64 " of %" PRIu64 " HDF5 storage chunks exist): its "
+          "images would be fill values", path.c_str(), where.c_str(), have, expected);
+  }
+  std::vector<HeaderFields> heads(n);
+  {
+    const H5Id mt(header_memory_type(), H5Tclose);
+    if (H5Dread(header_ds, mt, H5S_ALL, H5S_ALL, H5P_DEFAULT, heads.data()) < 0)
+      bad("%s: %s/header is not an ISMRMRD ImageHeader (a field is missing or of another type)", path.c_str(),
+          where.c_str());
+  }
+  // The data's element type: a number, or a complex pair (a compound of two numbers).
+  const H5Id ftype(H5Dget_type(data_ds), H5Tclose);
+  const H5T_class_t fclass = H5Tget_class(ftype);
+  const bool file_complex = fclass == H5T_COMPOUND && H5Tget_nmembers(ftype) == 2;
+  if (!(fclass == H5T_INTEGER || fclass == H5T_FLOAT || file_complex))
+    bad("%s: %s/data elements are neither numbers nor complex pairs", path.c_str(), where.c_str());
+  // complex pairs read as two floats, by the file's member names
+  const H5Id cx_type(file_complex ? H5Tcreate(H5T_COMPOUND, 2 * sizeof(float)) : -1, H5Tclose);
+  if (file_complex) {
+    for (unsigned m = 0; m < 2; ++m) {
+      char* name = H5Tget_member_name(ftype, m);
+      const H5T_class_t mc = H5Tget_member_class(ftype, m);
+      if (!name || !(mc == H5T_INTEGER || mc == H5T_FLOAT)) {
+        if (name) H5free_memory(name);
+        bad("%s: %s/data elements are compounds other than complex pairs", path.c_str(), where.c_str());
       }
-    } freer{&im};
-    if (ismrmrd_read_image(&d, var, i, &im) != ISMRMRD_NOERROR)
-      bad("%s: image %u of '%s/%s' cannot be read: %s", path.c_str(), i, group.c_str(), var, g_last.c_str());
-    const ISMRMRD_ImageHeader& h = im.head;
+      H5Tinsert(cx_type, name, m * sizeof(float), H5T_NATIVE_FLOAT);
+      H5free_memory(name);
+    }
+  }
+  const H5Id file_space(H5Dget_space(data_ds), H5Sclose);
+  const hsize_t one_count[5] = {1, 1, 1, ny, nx};
+  const H5Id mem_space(H5Screate_simple(5, one_count, nullptr), H5Sclose);
+  std::vector<float> cx(file_complex ? 2 * nx * ny : 0);
+  for (uint32_t i = 0; i < n; ++i) {
+    const HeaderFields& h = heads[i];
     auto field = [&](const char* name, const char* fmt, auto... args) {
       char what[512];
       std::snprintf(what, sizeof what, fmt, args...);
-      bad("%s: image %u of '%s/%s': %s %s", path.c_str(), i, group.c_str(), var, name, what);
+      bad("%s: image %u of %s: %s %s", path.c_str(), i, where.c_str(), name, what);
     };
     if (h.matrix_size[2] != 1) field("matrix_size", "is %u x %u x %u; dpmt tracks 2-D slices (matrix_size[2] = 1)",
                                       h.matrix_size[0], h.matrix_size[1], h.matrix_size[2]);
-    if (h.matrix_size[0] < 1 || h.matrix_size[1] < 1 || h.matrix_size[0] > 8192 || h.matrix_size[1] > 8192)
-      field("matrix_size", "is %u x %u; each must be in 1..8192", h.matrix_size[0], h.matrix_size[1]);
+    if (h.matrix_size[0] != nx || h.matrix_size[1] != ny)
+      field("matrix_size", "is %u x %u, but the data holds %" PRIu64 " x %" PRIu64 " pixels per image",
+            h.matrix_size[0], h.matrix_size[1], nx, ny);
     if (h.channels != 1) field("channels", "is %u; dpmt takes single-channel (combined) images", h.channels);
     const char* tn = type_name(h.data_type);
     if (!std::strcmp(tn, "unknown")) field("data_type", "is %u, not an ISMRMRD image data type", h.data_type);
+    const bool complex_type = h.data_type == ISMRMRD_CXFLOAT || h.data_type == ISMRMRD_CXDOUBLE;
+    if (complex_type != file_complex)
+      field("data_type", "is %s, but the data holds %s elements", tn, file_complex ? "complex" : "real");
     IsmrmrdImage out;
     out.index = i;
     out.time_stamp = h.acquisition_time_stamp;
-    out.nx = h.matrix_size[0];
-    out.ny = h.matrix_size[1];
+    out.nx = int(nx);
+    out.ny = int(ny);
     out.data_type = tn;
     for (int k = 0; k < 3; ++k) {
       out.fov_mm[k] = h.field_of_view[k];
@@ -189,21 +296,17 @@ IsmrmrdSeries read_ismrmrd(const std::string& path, const std::string& group, co
       out.phase_dir[k] = h.phase_dir[k];
       out.slice_dir[k] = h.slice_dir[k];
     }
-    const size_t count = size_t(out.nx) * size_t(out.ny);
-    if (ismrmrd_size_of_image_data(&im) != count * ismrmrd_sizeof_data_type(h.data_type))
-      field("data", "has %zu bytes, the header's matrix (%d x %d of %s) needs %zu", ismrmrd_size_of_image_data(&im),
-            out.nx, out.ny, tn, count * ismrmrd_sizeof_data_type(h.data_type));
+    const size_t count = size_t(nx) * size_t(ny);
     out.pixels.resize(count);
-    switch (h.data_type) {
-      case ISMRMRD_USHORT: copy_real<uint16_t>(im.data, count, out.pixels.data()); break;
-      case ISMRMRD_SHORT: copy_real<int16_t>(im.data, count, out.pixels.data()); break;
-      case ISMRMRD_UINT: copy_real<uint32_t>(im.data, count, out.pixels.data()); break;
-      case ISMRMRD_INT: copy_real<int32_t>(im.data, count, out.pixels.data()); break;
-      case ISMRMRD_FLOAT: copy_real<float>(im.data, count, out.pixels.data()); break;
-      case ISMRMRD_DOUBLE: copy_real<double>(im.data, count, out.pixels.data()); break;
-      case ISMRMRD_CXFLOAT: copy_magnitude<float>(im.data, count, out.pixels.data()); break;
-      case ISMRMRD_CXDOUBLE: copy_magnitude<double>(im.data, count, out.pixels.data()); break;
-    }
+    const hsize_t start[5] = {i, 0, 0, 0, 0};
+    if (H5Sselect_hyperslab(file_space, H5S_SELECT_SET, start, nullptr, one_count, nullptr) < 0)
+      field("data", "%s", "cannot be selected");
+    const herr_t st = file_complex
+                          ? H5Dread(data_ds, cx_type, mem_space, file_space, H5P_DEFAULT, cx.data())
+                          : H5Dread(data_ds, H5T_NATIVE_FLOAT, mem_space, file_space, H5P_DEFAULT, out.pixels.data());
+    if (st < 0) field("data", "%s", "cannot be read (a damaged or truncated file)");
+    if (file_complex)
+      for (size_t k = 0; k < count; ++k) out.pixels[k] = float(std::hypot(double(cx[2 * k]), double(cx[2 * k + 1])));
     // voxel (x, y, 0) -> patient: centre at `position`
     const double dx = double(out.fov_mm[0]) / out.nx, dy = double(out.fov_mm[1]) / out.ny, dz = out.fov_mm[2];
     for (int r = 0; r < 3; ++r) {

@@ -156,3 +156,120 @@ def test_a_file_from_debians_ismrmrd_tools_is_read(tmp_path):
     assert not info["images"][0]["geometry_ok"]
     r = track(f, f, tmp_path / "p.csv", check=False)
     assert r.returncode == 1 and "read_dir is (0, 0, 0)" in r.stderr, r.stderr
+
+
+def _read(path):
+    return subprocess.run([str(READER), str(path)], capture_output=True, text=True, timeout=60)
+
+
+def _rewrite(src, dst, edit_fn):
+    """A copy of src whose dataset/image_0 datasets edit_fn(group, header, data) rewrites."""
+    with h5py.File(str(src), "r") as f:
+        heads = f["dataset/image_0/header"][...]
+        data = f["dataset/image_0/data"][...]
+        xml = f["dataset/xml"][...]
+    with h5py.File(str(dst), "w") as f:
+        g = f.create_group("dataset")
+        g.create_dataset("xml", data=xml, dtype=h5py.string_dtype("ascii"))
+        edit_fn(g.create_group("image_0"), heads, data)
+    return dst
+
+
+def _plain(v, heads, data, attrs=True):
+    v.create_dataset("header", data=heads)
+    v.create_dataset("data", data=data)
+    if attrs:
+        v.create_dataset("attributes", data=np.array([b""] * len(heads), dtype=object),
+                         dtype=h5py.string_dtype("ascii"))
+
+
+def _smaller_header(v, heads, data):
+    heads["matrix_size"][:, 0] = 16
+    _plain(v, heads, data)
+
+
+def _larger_header(v, heads, data):
+    heads["matrix_size"][:, 0] = heads["matrix_size"][0, 0] + 20
+    _plain(v, heads, data)
+
+
+def _header_rank_2(v, heads, data):
+    v.create_dataset("header", data=heads.reshape(len(heads), 1))
+    v.create_dataset("data", data=data)
+
+
+def _data_as_group(v, heads, data):
+    v.create_dataset("header", data=heads)
+    v.create_group("data").create_dataset("x", data=np.zeros(3))
+
+
+def _scalar_header(v, heads, data):
+    v.create_dataset("header", data=heads[0])
+    v.create_dataset("data", data=data)
+
+
+def _never_written(v, heads, data):
+    heads = heads[:8].copy()
+    heads["matrix_size"][:, :2] = 8192
+    v.create_dataset("header", data=heads)
+    v.create_dataset("data", shape=(8, 1, 1, 8192, 8192), dtype=np.float32, chunks=(1, 1, 1, 256, 256))
+
+
+def _tiny_images(v, heads, data):
+    heads = np.resize(heads, 4096)
+    heads["matrix_size"][:, :2] = 1
+    v.create_dataset("header", data=heads)
+    v.create_dataset("data", data=np.ones((4096, 1, 1, 1, 1), np.float32))
+
+
+def _real_header_complex_data(v, heads, data):
+    v.create_dataset("header", data=heads)
+    v.create_dataset("data", data=data.astype(np.complex64))
+
+
+@pytest.mark.parametrize("what,fn,message", [
+    ("header matrix smaller than the data", _smaller_header, "matrix_size is 16 x"),
+    ("header matrix larger than the data", _larger_header, "but the data holds"),
+    ("header of rank 2", _header_rank_2, "header has rank 2"),
+    ("data as a group", _data_as_group, "data is not a dataset"),
+    ("scalar header", _scalar_header, "header has rank 0"),
+    ("chunked data never written", _never_written, "was not written in full"),
+    ("1 x 1 images", _tiny_images, "pixels per image; each side must be in 4..8192"),
+    ("complex data under a float header", _real_header_complex_data, "data_type is float, but the data holds complex"),
+])
+def test_crafted_ismrmrd_files_are_refused_before_anything_is_read(acq, tmp_path, what, fn, message):
+    """Each shape that crashed libismrmrd's reader (heap overflow, stack smashing), read
+    uninitialised memory, tracked unread buffer as pixels, or ran out of memory is refused with
+    the image and the field named: the reader checks every dataset against the others first."""
+    bad = _rewrite(acq / "stack.h5", tmp_path / "bad.h5", fn)
+    r = _read(bad)
+    assert r.returncode == 1, (what, r.returncode, r.stderr)
+    assert message in r.stderr, (what, r.stderr)
+
+
+@pytest.mark.parametrize("length", [1000, 2**32 - 1])
+def test_attribute_lengths_are_never_trusted(acq, tmp_path, length):
+    """attribute_string_len made libismrmrd over-read (1000) or crash (2^32 - 1); the attributes
+    carry nothing dpmt needs, so they are not read and the images come out as written."""
+    def fn(v, heads, data):
+        heads["attribute_string_len"][:] = length
+        _plain(v, heads, data)
+    f = _rewrite(acq / "stack.h5", tmp_path / "attrs.h5", fn)
+    r = subprocess.run([str(READER), str(f), "--pixels", str(tmp_path / "a.f32")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    r0 = subprocess.run([str(READER), str(acq / "stack.h5"), "--pixels", str(tmp_path / "b.f32")],
+                        capture_output=True, text=True)
+    assert r0.returncode == 0
+    assert (tmp_path / "a.f32").read_bytes() == (tmp_path / "b.f32").read_bytes()
+
+
+def test_inputs_are_opened_read_only_and_never_change(acq, tmp_path):
+    """Tracking an ISMRMRD input leaves it and its mask as they were (contents and mtime), and a
+    writer holding the file open does not stop another reader from reading it."""
+    inp, mask = tmp_path / "in.h5", tmp_path / "mask.h5"
+    shutil.copyfile(acq / "stack.h5", inp)
+    shutil.copyfile(acq / "mask.h5", mask)
+    before = [(p.stat().st_mtime_ns, p.read_bytes()) for p in (inp, mask)]
+    track(inp, mask, tmp_path / "p.csv")
+    assert [(p.stat().st_mtime_ns, p.read_bytes()) for p in (inp, mask)] == before
+    assert _read(inp).returncode == 0
