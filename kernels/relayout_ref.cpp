@@ -1,6 +1,6 @@
 // Copy or 2x2 max pool between strided layouts, reference (relayout_avx512*.cpp optimised).
 // Plain scalar reference: slow on purpose, the ground truth for the optimised kernels, and what
-// runs where AVX-512 is missing (or DPMT_KERNELS=reference).
+// runs where no vector instruction set does (or with DPMT_ISA=reference, DPMT_KERNELS=reference).
 #include <algorithm>
 #include <cmath>
 
