@@ -678,7 +678,10 @@ void read_nifti_source(const Options& o, dpmt_model* model, bool by_mask, Source
            " x %" PRId64 ": they must be on the same grid", o.mask.c_str(), ms.nx, ms.ny, ms.nz, o.input.c_str(),
            stack.nx, stack.ny, stack.nz);
     double worst = 0.0;
-    for (int e = 0; e < 16; ++e) worst = std::fmax(worst, std::fabs(ms.affine[e] - stack.affine[e]));
+    for (int e = 0; e < 16; ++e) {  // a NaN difference keeps worst NaN (std::fmax would skip it)
+      const double d = std::fabs(ms.affine[e] - stack.affine[e]);
+      worst = std::isnan(d) || std::isnan(worst) ? d + worst : std::max(worst, d);
+    }
     if (!(worst <= kMaskAffineToleranceMm))
       fail(kRunError, "mask %s and input %s have different affines (an entry differs by %g mm; at most %g allowed): "
            "they must be on the same grid", o.mask.c_str(), o.input.c_str(), worst, kMaskAffineToleranceMm);
@@ -737,7 +740,10 @@ void read_ismrmrd_source(const Options& o, dpmt_model* model, bool by_mask, Sour
       const auto& a = images[i];
       const auto& b = mseries.images[i];
       double worst = 0.0;
-      for (int e = 0; e < 16; ++e) worst = std::fmax(worst, std::fabs(a.affine[e] - b.affine[e]));
+      for (int e = 0; e < 16; ++e) {  // a NaN difference keeps worst NaN (std::fmax would skip it)
+        const double d = std::fabs(a.affine[e] - b.affine[e]);
+        worst = std::isnan(d) || std::isnan(worst) ? d + worst : std::max(worst, d);
+      }
       if (a.nx != b.nx || a.ny != b.ny || !(worst <= kMaskAffineToleranceMm))
         fail(kRunError, "mask image %zu (%d x %d) does not have the geometry of input image %zu (%d x %d; matrix, "
              "position and directions must agree)", i, b.nx, b.ny, i, a.nx, a.ny);

@@ -132,6 +132,10 @@ def test_missing_images_and_mask_mismatch(acq, tmp_path):
     moved = edit(acq / "mask.h5", tmp_path / "m.h5", lambda h: h["position"].__setitem__(slice(0, 1), h["position"][0] + 3))
     r = track(acq / "stack.h5", moved, tmp_path / "p.csv", check=False)
     assert r.returncode == 1 and "does not have the geometry of input image 0" in r.stderr
+    # a NaN in the mask's position is no match (it used to be skipped by the comparison)
+    nan = edit(acq / "mask.h5", tmp_path / "nan.h5", lambda h: h["position"].__setitem__((slice(0, 1), 0), np.nan))
+    r = track(acq / "stack.h5", nan, tmp_path / "p.csv", check=False)
+    assert r.returncode == 1 and "does not have the geometry of input image 0" in r.stderr, r.stderr
     r = track(acq / "stack.h5", acq / "mask.h5", tmp_path / "p.csv", "--order", "stored", check=False)
     assert r.returncode == 2 and "--order does not apply to ISMRMRD" in r.stderr
 
