@@ -113,8 +113,7 @@ struct Model {
   std::vector<SelfTestData> self_tests;
   std::map<std::string, std::string> provenance;
   int64_t parameters = 0;
-  const kernels::Isa* isa = nullptr;  // the instruction set in use (engine/prepare.cpp)
-  const kernels::Ops* ops = nullptr;  // its operation set
+  const kernels::Ops* ops = nullptr;  // the operation set of the instruction set in use (engine/prepare.cpp)
   bool bf16 = false;  // bf16 weights packed; sessions may choose DPMT_PRECISION_BF16
   mutable std::atomic<int> live_sessions{0};
 

@@ -87,7 +87,6 @@ const kernels::Isa& instruction_set(const KernelPolicy& policy) {
 void prepare_model(Model& model) {
   const KernelPolicy policy = kernel_policy();
   const kernels::Isa& isa = instruction_set(policy);
-  model.isa = &isa;
   model.ops = isa.ops;
   model.bf16 = kernels::isa_runs_bf16(isa);
   for (ConvBlockW& b : model.blocks) {

@@ -20,7 +20,7 @@ Product Session::product(const std::vector<uint32_t>& Wb, const std::vector<uint
                          const float* x, const float* bias) const {
   const bool b16 = plan.bf16 && !Wb.empty();
   if (b16) model->ops->bf16_convert_x(x, cols, xb);
-  return Product{W, b16 ? Wb.data() : nullptr, cols, x, xb, bias, plan.w16 && !Wh.empty() ? Wh.data() : nullptr};
+  return Product{W, b16 ? Wb.data() : nullptr, cols, x, xb, bias, w16(Wh)};
 }
 
 void Session::multiply(const Product& p, float* y, int rows) const {
@@ -134,11 +134,10 @@ void Session::decode(int horizon) {
       const bool b16g = g_rows > 0 && plan.bf16 && !L.w_hh_bf16.empty();
       const bool b16h = h_rows > 0 && plan.bf16 && !hw.hidden_w_bf16.empty();
       if (b16g || b16h) m.ops->bf16_convert_x(dec_h, H, xb);
-      const bool w16g = plan.w16 && !L.w_hh_w16.empty(), w16h = plan.w16 && !hw.hidden_w_w16.empty();
       const Product gate_p{L.w_hh.data(), b16g ? L.w_hh_bf16.data() : nullptr, H, dec_h, xb, nullptr,
-                           w16g ? L.w_hh_w16.data() : nullptr};
+                           w16(L.w_hh_w16)};
       const Product head_p{hw.hidden_w.data(), b16h ? hw.hidden_w_bf16.data() : nullptr, H, dec_h, xb,
-                           hw.hidden_b.data(), w16h ? hw.hidden_w_w16.data() : nullptr};
+                           hw.hidden_b.data(), w16(hw.hidden_w_w16)};
       const bool reverse = (k & 1) != 0;
       const int items = (rows + 15) / 16;
       const int64_t macs = int64_t(rows) * H;

@@ -192,6 +192,9 @@ struct Session {
   // The product W x + bias in this session's precision (see Product; converts x when bf16).
   Product product(const std::vector<uint32_t>& Wb, const std::vector<uint16_t>& Wh, const float* W, int cols,
                   const float* x, const float* bias) const;
+  // The bf16-stored form of a matrix when this session runs DPMT_PRECISION_BF16_WEIGHTS and the
+  // model packed one (matrices with few inputs have none), else null: fp32.
+  const uint16_t* w16(const std::vector<uint16_t>& Wh) const { return plan.w16 && !Wh.empty() ? Wh.data() : nullptr; }
   // All `rows` rows of a product, split across the pool's threads when it is worth it.
   void multiply(const Product& p, float* y, int rows) const;
 

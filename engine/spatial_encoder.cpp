@@ -162,9 +162,9 @@ void Session::encode_batch(const float* canvases, int slot0, int n) {
       m.ops->matmat_bf16(E.w_ih_bf16.data(), int(F), batch_xb, ld, n, E.bias.data(), xproj + size_t(slot0) * H4, H4,
                          r0, r1);
     });
-  } else if (plan.w16 && !E.w_ih_w16.empty()) {
+  } else if (const uint16_t* Wh = w16(E.w_ih_w16)) {
     parallel(int(H4), [&](int r0, int r1, int) {
-      m.ops->matmat_w16(E.w_ih_w16.data(), int(F), features + size_t(slot0) * F, F, n, E.bias.data(),
+      m.ops->matmat_w16(Wh, int(F), features + size_t(slot0) * F, F, n, E.bias.data(),
                         xproj + size_t(slot0) * H4, H4, r0, r1);
     });
   } else {

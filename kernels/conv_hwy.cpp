@@ -16,6 +16,7 @@
 
 #include "conv_layout_inline.h"
 #include "kernels.h"
+#include "kernels/hwy_inline.h"
 #include "kernels/hwy_kernels.h"
 
 // Highway's target attributes for everything below (its ops are always_inline with them).
@@ -23,13 +24,6 @@ HWY_BEFORE_NAMESPACE();
 namespace dpmt::kernels {
 namespace {
 
-namespace hn = hwy::HWY_NAMESPACE;
-#if defined(__x86_64__)
-static_assert(HWY_STATIC_TARGET == HWY_AVX2, "the x86-64 build of this file must target Highway's AVX2 (CMake flags)");
-#endif
-using D = hn::ScalableTag<float>;
-using V = hn::Vec<D>;
-constexpr size_t kL = hn::MaxLanes(D());
 constexpr int kRows = 4;                       // output channels per step (half a panel)
 constexpr int kVecs = 2;                       // pixel vectors per step (the steps below are written out for 4 x 2)
 constexpr int kStep = kVecs * int(kL);         // pixels per step: 16 on AVX2, 8 on NEON

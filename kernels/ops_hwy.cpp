@@ -13,6 +13,7 @@
 
 #include "conv_layout_inline.h"
 #include "kernels.h"
+#include "kernels/hwy_inline.h"
 #include "kernels/hwy_kernels.h"
 
 // Highway's target attributes for everything below (its ops are always_inline with them).
@@ -20,13 +21,6 @@ HWY_BEFORE_NAMESPACE();
 namespace dpmt::kernels {
 namespace {
 
-namespace hn = hwy::HWY_NAMESPACE;
-#if defined(__x86_64__)
-static_assert(HWY_STATIC_TARGET == HWY_AVX2, "the x86-64 build of this file must target Highway's AVX2 (CMake flags)");
-#endif
-using D = hn::ScalableTag<float>;
-using V = hn::Vec<D>;
-constexpr size_t kL = hn::MaxLanes(D());
 
 inline float sum_lanes(V v) { return hn::GetLane(hn::SumOfLanes(D(), v)); }
 

@@ -363,16 +363,7 @@ TEST(Geometry, BadArgumentsAreRefused) {
 
 // A session whose worker threads cannot all start (no address space left for their stacks) is
 // refused with DPMT_ERR_OUT_OF_MEMORY and a message naming the thread; the host is not aborted.
-#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
-#define DPMT_UNDER_SANITIZER 1
-#elif defined(__has_feature)
-#if __has_feature(address_sanitizer) || __has_feature(thread_sanitizer)
-#define DPMT_UNDER_SANITIZER 1
-#endif
-#endif
-#include <sys/resource.h>
-#include <sys/wait.h>
-#include <unistd.h>
+#include "address_space_limit.h"
 
 TEST(Misuse, ASessionWhoseThreadsCannotStartIsRefusedNotAborted) {
 #ifdef DPMT_UNDER_SANITIZER
@@ -385,25 +376,15 @@ TEST(Misuse, ASessionWhoseThreadsCannotStartIsRefusedNotAborted) {
   ASSERT_EQ(dpmt_session_memory_size(m, &cfg, &bytes, &align), DPMT_OK);
   void* arena = std::aligned_alloc(align, (bytes + align - 1) / align * align);
   ASSERT_NE(arena, nullptr);
-  const pid_t pid = fork();
-  ASSERT_GE(pid, 0);
-  if (pid == 0) {
-    long pages = 0, rss = 0;
-    FILE* f = std::fopen("/proc/self/statm", "r");
-    if (!f || std::fscanf(f, "%ld %ld", &pages, &rss) != 2) _exit(4);
-    std::fclose(f);
-    const rlim_t limit = rlim_t(pages) * rlim_t(sysconf(_SC_PAGESIZE)) + (rlim_t(40) << 20);
-    const rlimit rl{limit, limit};
-    if (setrlimit(RLIMIT_AS, &rl) != 0) _exit(4);
+  const int status = run_with_address_space_slack(40, [&] {
     dpmt_session* s = nullptr;
     const dpmt_status st = dpmt_session_create(m, &cfg, arena, bytes, &s);
-    if (st == DPMT_OK) _exit(3);
-    _exit(st == DPMT_ERR_OUT_OF_MEMORY && std::strstr(dpmt_last_error(), "worker thread") ? 0 : 2);
-  }
-  int status = 0;
-  ASSERT_EQ(waitpid(pid, &status, 0), pid);
+    if (st == DPMT_OK) return 3;
+    return st == DPMT_ERR_OUT_OF_MEMORY && std::strstr(dpmt_last_error(), "worker thread") ? 0 : 2;
+  });
   ASSERT_TRUE(WIFEXITED(status)) << "the child died of signal " << (WIFSIGNALED(status) ? WTERMSIG(status) : 0);
-  EXPECT_EQ(WEXITSTATUS(status), 0) << "2 = another status or message, 3 = the limit let every thread start";
+  EXPECT_EQ(WEXITSTATUS(status), 0) << "2 = another status or message, 3 = the limit let every thread start, "
+                                       "4 = set-up failed";
   std::free(arena);
   EXPECT_EQ(dpmt_model_destroy(&m), DPMT_OK);
 }

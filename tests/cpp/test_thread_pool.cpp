@@ -76,16 +76,7 @@ TEST(SpinPool, SingleThreadAndTinyRegionsRunInline) {
 // A worker thread that cannot start (here: no address space left for its stack) is an error the
 // caller gets back, with the workers already started stopped and joined: never std::terminate.
 // In a forked child, so the address-space limit stays there.
-#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
-#define DPMT_UNDER_SANITIZER 1
-#elif defined(__has_feature)
-#if __has_feature(address_sanitizer) || __has_feature(thread_sanitizer)
-#define DPMT_UNDER_SANITIZER 1
-#endif
-#endif
-#include <sys/resource.h>
-#include <sys/wait.h>
-#include <unistd.h>
+#include "address_space_limit.h"
 
 #include <cstdio>
 #include <stdexcept>
@@ -94,28 +85,17 @@ TEST(SpinPool, AThreadThatCannotStartIsAnErrorNotAnAbort) {
 #ifdef DPMT_UNDER_SANITIZER
   GTEST_SKIP() << "an address-space limit breaks the sanitizer runtime's own mappings";
 #endif
-  const pid_t pid = fork();
-  ASSERT_GE(pid, 0);
-  if (pid == 0) {
-    long pages = 0, rss = 0;
-    FILE* f = std::fopen("/proc/self/statm", "r");
-    if (!f || std::fscanf(f, "%ld %ld", &pages, &rss) != 2) _exit(4);
-    std::fclose(f);
-    // room for a few 8 MB thread stacks, not for 64
-    const rlim_t limit = rlim_t(pages) * rlim_t(sysconf(_SC_PAGESIZE)) + (rlim_t(40) << 20);
-    const rlimit rl{limit, limit};
-    if (setrlimit(RLIMIT_AS, &rl) != 0) _exit(4);
+  // room for a few 8 MB thread stacks, not for 64
+  const int status = run_with_address_space_slack(40, [] {
     try {
       SpinPool pool(64);
-      _exit(3);  // every thread started: the limit did not bite
+      return 3;  // every thread started: the limit did not bite
     } catch (const std::runtime_error& e) {
-      _exit(std::string(e.what()).find("worker thread") != std::string::npos ? 0 : 2);
+      return std::string(e.what()).find("worker thread") != std::string::npos ? 0 : 2;
     } catch (...) {
-      _exit(2);
+      return 2;
     }
-  }
-  int status = 0;
-  ASSERT_EQ(waitpid(pid, &status, 0), pid);
+  });
   ASSERT_TRUE(WIFEXITED(status)) << "the child died of signal " << (WIFSIGNALED(status) ? WTERMSIG(status) : 0)
                                  << " (std::terminate aborts with SIGABRT)";
   EXPECT_EQ(WEXITSTATUS(status), 0) << "2 = another error than a runtime_error naming the worker thread, "
