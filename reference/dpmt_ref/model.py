@@ -246,6 +246,38 @@ class DpmtNet(nn.Module):
             x = block(x)
         return x.reshape(b, n, -1)
 
+    def _encode(self, window: torch.Tensor):
+        """The spatial and temporal encoders over a window: features (B, n, F), the encoder
+        states after each slice (B, n, H) twice (h, c), and the estimates (B, n, 4)."""
+        if window.dim() == 3:
+            window = window.unsqueeze(0)
+        feats = self.encode_slices(window)
+        b, n, _ = feats.shape
+        proj = self.encoder.project(feats)
+        h = feats.new_zeros(b, self.config.hidden)
+        c = feats.new_zeros(b, self.config.hidden)
+        hs, cs = [], []
+        for t in range(n):
+            h, c = self.encoder.step(proj[:, t], h, c)
+            hs.append(h)
+            cs.append(c)
+        hs_t, cs_t = torch.stack(hs, dim=1), torch.stack(cs, dim=1)
+        return feats, hs_t, cs_t, self.enc_heads(hs_t)
+
+    def _decode(self, h, c, y, horizon: int, teacher: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """The free-running decoder from state (h, c) and first input y (..., 4): (..., horizon, 4).
+        Each later input is its own previous prediction (teacher, if given, replaces them; used only
+        for ablations); with ``decoder_residual`` each prediction is its input plus the heads' output."""
+        preds = []
+        for k in range(horizon):
+            x = teacher[:, k] if (teacher is not None and k > 0) else y
+            h, c = self.decoder.step(self.decoder.project(x), h, c)
+            y = self.dec_heads(h)
+            if self.config.decoder_residual:
+                y = x + y
+            preds.append(y)
+        return torch.stack(preds, dim=-2) if preds else y.new_zeros(*y.shape[:-1], 0, POSE_SIZE)
+
     def forward_prefixes(self, window: torch.Tensor, horizon: int = 10, return_features: bool = False):
         """Predictions from every prefix of the window, as a streaming session makes them.
 
@@ -254,33 +286,9 @@ class DpmtNet(nn.Module):
         encoder state after slice t, the decoder's first input estimate t). Row n - 1 equals
         ``forward``'s predictions. The n decoder runs are batched (they are cheap beside the CNN).
         """
-        if window.dim() == 3:
-            window = window.unsqueeze(0)
-        feats = self.encode_slices(window)
-        b, n, _ = feats.shape
-        hid = self.config.hidden
-        proj = self.encoder.project(feats)
-        h = feats.new_zeros(b, hid)
-        c = feats.new_zeros(b, hid)
-        hs, cs = [], []
-        for t in range(n):
-            h, c = self.encoder.step(proj[:, t], h, c)
-            hs.append(h)
-            cs.append(c)
-        hs_t = torch.stack(hs, dim=1)
-        est = self.enc_heads(hs_t)
-        h = hs_t.reshape(b * n, hid)
-        c = torch.stack(cs, dim=1).reshape(b * n, hid)
-        y = est.reshape(b * n, POSE_SIZE)
-        preds = []
-        for _ in range(horizon):
-            x = y
-            h, c = self.decoder.step(self.decoder.project(x), h, c)
-            y = self.dec_heads(h)
-            if self.config.decoder_residual:
-                y = x + y
-            preds.append(y)
-        pred = (torch.stack(preds, dim=1) if preds else est.new_zeros(b * n, 0, POSE_SIZE))
+        feats, hs, cs, est = self._encode(window)
+        b, n, hid = hs.shape
+        pred = self._decode(hs.reshape(b * n, hid), cs.reshape(b * n, hid), est.reshape(b * n, POSE_SIZE), horizon)
         pred = pred.reshape(b, n, horizon, POSE_SIZE)
         if return_features:
             return est, pred, feats
@@ -290,33 +298,11 @@ class DpmtNet(nn.Module):
                 return_features: bool = False):
         """window (B, n, S, S) preprocessed slices -> estimates (B, n, 4), predictions (B, m, 4).
 
-        The decoder runs free: its first input is the last estimate, each later input its own
-        previous prediction (teacher, if given, replaces those inputs; used only for ablations).
-        With ``decoder_residual`` each prediction is its input plus the heads' output.
+        The decoder runs free from the last encoder state (see ``_decode``).
         ``return_features`` also returns the spatial encoder's features (B, n, F) (training).
         """
-        if window.dim() == 3:
-            window = window.unsqueeze(0)
-        feats = self.encode_slices(window)
-        b, n, _ = feats.shape
-        proj = self.encoder.project(feats)
-        h = feats.new_zeros(b, self.config.hidden)
-        c = feats.new_zeros(b, self.config.hidden)
-        hs = []
-        for t in range(n):
-            h, c = self.encoder.step(proj[:, t], h, c)
-            hs.append(h)
-        est = self.enc_heads(torch.stack(hs, dim=1))
-        y = est[:, -1]
-        preds = []
-        for k in range(horizon):
-            x = teacher[:, k] if (teacher is not None and k > 0) else y
-            h, c = self.decoder.step(self.decoder.project(x), h, c)
-            y = self.dec_heads(h)
-            if self.config.decoder_residual:
-                y = x + y
-            preds.append(y)
-        pred = torch.stack(preds, dim=1) if preds else est.new_zeros(b, 0, POSE_SIZE)
+        feats, hs, cs, est = self._encode(window)
+        pred = self._decode(hs[:, -1], cs[:, -1], est[:, -1], horizon, teacher)
         if return_features:
             return est, pred, feats
         return est, pred
