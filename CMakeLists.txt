@@ -133,12 +133,18 @@ set_target_properties(dpmt PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_IN
 add_library(dpmt::dpmt ALIAS dpmt)
 
 if(NOT DPMT_ENGINE_ONLY)
-add_executable(dpmt_cli cli/dpmt_main.cpp cli/track.cpp cli/recon_export.cpp)
+# The CLI's rooms (cli/README.md, "Source layout"): the commands, the input registry, the
+# tracking loop, the sinks and the atomic outputs; the readers are libraries of their own.
+add_library(dpmt_cli_error STATIC cli/error.cpp)
+target_include_directories(dpmt_cli_error PUBLIC ${CMAKE_SOURCE_DIR})
+target_link_libraries(dpmt_cli_error PUBLIC dpmt_static)
+add_executable(dpmt_cli cli/dpmt_main.cpp cli/track.cpp cli/acquisition.cpp cli/tracking.cpp
+  cli/sinks.cpp cli/summary.cpp cli/columns.cpp cli/atomic_output.cpp cli/recon_export.cpp)
 set_target_properties(dpmt_cli PROPERTIES OUTPUT_NAME dpmt)
 # Option parsing and JSON output: CLI11 and nlohmann-json (Debian: libcli11-dev, nlohmann-json3-dev).
 find_package(CLI11 CONFIG REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
-target_link_libraries(dpmt_cli PRIVATE dpmt_static CLI11::CLI11 nlohmann_json::nlohmann_json)
+target_link_libraries(dpmt_cli PRIVATE dpmt_cli_error dpmt_static CLI11::CLI11 nlohmann_json::nlohmann_json)
 target_include_directories(dpmt_cli PRIVATE ${CMAKE_SOURCE_DIR})
 # `dpmt track` reads NIfTI-1/NIfTI-2 stacks (.nii, .nii.gz) with nifti_clib's nifti2 library
 # (Debian: libnifti2-dev, libznz-dev, zlib1g-dev). Its shipped NIFTIConfig.cmake points at
@@ -154,8 +160,9 @@ if(DPMT_NIFTI_INCLUDE_DIR AND DPMT_NIFTI2_LIBRARY AND DPMT_ZNZ_LIBRARY AND ZLIB_
   target_include_directories(dpmt_nifti SYSTEM PUBLIC ${DPMT_NIFTI_INCLUDE_DIR})
   target_include_directories(dpmt_nifti PUBLIC ${CMAKE_SOURCE_DIR})
   target_compile_definitions(dpmt_nifti PUBLIC DPMT_HAVE_NIFTI=1 HAVE_ZLIB=1)
-  target_link_libraries(dpmt_nifti PUBLIC ${DPMT_NIFTI2_LIBRARY} ${DPMT_ZNZ_LIBRARY} ZLIB::ZLIB m)
+  target_link_libraries(dpmt_nifti PUBLIC dpmt_cli_error ${DPMT_NIFTI2_LIBRARY} ${DPMT_ZNZ_LIBRARY} ZLIB::ZLIB m)
   target_link_libraries(dpmt_cli PRIVATE dpmt_nifti)
+  target_sources(dpmt_cli PRIVATE cli/input_nifti.cpp cli/slice_order.cpp)
 else()
   message(WARNING "nifti_clib (nifti2, znz) or zlib not found: `dpmt track` is built without NIfTI input "
                   "(install libnifti2-dev, libznz-dev, zlib1g-dev)")
@@ -166,8 +173,9 @@ if(ISMRMRD_FOUND OR TARGET ISMRMRD::ISMRMRD)
   add_library(dpmt_ismrmrd STATIC cli/ismrmrd_stack.cpp)
   target_include_directories(dpmt_ismrmrd PUBLIC ${CMAKE_SOURCE_DIR} ${CMAKE_SOURCE_DIR}/include)
   target_compile_definitions(dpmt_ismrmrd PUBLIC DPMT_HAVE_ISMRMRD=1)
-  target_link_libraries(dpmt_ismrmrd PUBLIC ISMRMRD::ISMRMRD)
+  target_link_libraries(dpmt_ismrmrd PUBLIC dpmt_cli_error ISMRMRD::ISMRMRD)
   target_link_libraries(dpmt_cli PRIVATE dpmt_ismrmrd)
+  target_sources(dpmt_cli PRIVATE cli/input_ismrmrd.cpp)
 else()
   message(WARNING "libismrmrd not found: `dpmt track` is built without ISMRMRD input (install libismrmrd-dev)")
 endif()

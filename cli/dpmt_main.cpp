@@ -8,11 +8,19 @@
 
 #include <CLI/CLI.hpp>
 
+#include "cli/error.h"
+#include "cli/tracking.h"
 #include "dpmt/dpmt.h"
 
 int track_main(int argc, char** argv);  // cli/track.cpp
 
 namespace {
+
+using dpmt::cli::engine_error;
+using dpmt::cli::fail;
+using dpmt::cli::kExitFailure;
+using dpmt::cli::kExitOk;
+using dpmt::cli::kExitUsage;
 
 void usage(FILE* f) {
   std::fprintf(f,
@@ -27,25 +35,24 @@ void usage(FILE* f) {
 }
 
 // Parses a subcommand's arguments (argv without the program and command names) with CLI11.
-// Returns -1 to go on, otherwise the exit status (help printed: 0; usage error: 2).
-int parse(CLI::App& app, int argc, char** argv) {
+// Returns false when the help was asked for (and printed); a usage error is an Error.
+bool parse(CLI::App& app, int argc, char** argv) {
   try {
     std::vector<std::string> args;
     for (int i = argc - 1; i >= 0; --i) args.emplace_back(argv[i]);  // CLI11 takes them reversed
     app.parse(args);
   } catch (const CLI::CallForHelp&) {
     std::fputs(app.help().c_str(), stdout);
-    return 0;
+    return false;
   } catch (const CLI::ParseError& e) {
-    std::fprintf(stderr, "%s: error: %s (see %s --help)\n", app.get_name().c_str(), e.what(), app.get_name().c_str());
-    return 2;
+    fail(kExitUsage, "%s (see %s --help)", e.what(), app.get_name().c_str());
   }
-  return -1;
+  return true;
 }
 
-int fail(const char* what, dpmt_status st) {
-  std::fprintf(stderr, "dpmt: %s: %s (%s)\n", what, dpmt_last_error(), dpmt_status_name(st));
-  return st == DPMT_ERR_SELF_TEST ? 1 : 2;
+void load(const std::string& path, dpmt::cli::ModelHandle* model) {
+  const dpmt_status st = dpmt_model_load_file(path.c_str(), &model->m);
+  if (st) fail(kExitFailure, "cannot load model %s: %s", path.c_str(), engine_error(st).c_str());
 }
 
 int info_main(int argc, char** argv) {
@@ -58,11 +65,11 @@ int info_main(int argc, char** argv) {
       ->check(CLI::Range(1, DPMT_MAX_WINDOW));
   app.add_option("--horizon", horizon, "horizon of the memory plan")->check(CLI::Range(0, DPMT_MAX_HORIZON))
       ->capture_default_str();
-  if (const int rc = parse(app, argc, argv); rc >= 0) return rc;
+  if (!parse(app, argc, argv)) return kExitOk;
   const char* path = model.c_str();
-  dpmt_model* m = nullptr;
-  dpmt_status st = dpmt_model_load_file(path, &m);
-  if (st) return fail("cannot load model", st);
+  dpmt::cli::ModelHandle handle;
+  load(model, &handle);
+  dpmt_model* m = handle.m;
   dpmt_model_info in{};
   dpmt_model_get_info(m, &in);
   if (window == 0) window = in.training_window;
@@ -113,8 +120,8 @@ int info_main(int argc, char** argv) {
               per_push, horizon);
   dpmt_session_config cfg{window, horizon, 1, DPMT_PRECISION_FP32};
   size_t bytes = 0, align = 0;
-  st = dpmt_session_memory_size(m, &cfg, &bytes, &align);
-  if (st) return fail("memory plan", st);
+  const dpmt_status st = dpmt_session_memory_size(m, &cfg, &bytes, &align);
+  if (st) fail(kExitFailure, "memory plan: %s", engine_error(st).c_str());
   std::printf("memory plan      %zu bytes per session (window %d, horizon %d, %zu-byte aligned)\n", bytes,
               window, horizon, align);
   std::printf("                 + %" PRId64 " bytes of weights shared by all sessions\n",
@@ -126,8 +133,7 @@ int info_main(int argc, char** argv) {
   for (int i = 0; dpmt_conv_kernel_name(i); ++i) std::printf(" %s%s", i ? "> " : "", dpmt_conv_kernel_name(i));
   std::printf("  (best first: a block runs the first that suits it)\n");
   std::printf("self-tests       %d\n", in.num_self_tests);
-  dpmt_model_destroy(&m);
-  return 0;
+  return kExitOk;
 }
 
 int verify_main(int argc, char** argv) {
@@ -139,45 +145,39 @@ int verify_main(int argc, char** argv) {
                  "session precision: fp32, bf16w (bf16-stored matrices, any CPU) or bf16 (AVX512-BF16); each is "
                  "held to its own tolerance")
       ->check(CLI::IsMember({"fp32", "bf16w", "bf16"}));
-  if (const int rc = parse(app, argc, argv); rc >= 0) return rc;
+  if (!parse(app, argc, argv)) return kExitOk;
   const int precision = precision_name == "bf16"    ? DPMT_PRECISION_BF16
                         : precision_name == "bf16w" ? DPMT_PRECISION_BF16_WEIGHTS
                                                     : DPMT_PRECISION_FP32;
-  const char* path = model.c_str();
-  dpmt_model* m = nullptr;
-  dpmt_status st = dpmt_model_load_file(path, &m);
-  if (st) return fail("cannot load model", st);
+  dpmt::cli::ModelHandle handle;
+  load(model, &handle);
+  dpmt_model* m = handle.m;
   dpmt_model_info in{};
   dpmt_model_get_info(m, &in);
-  if (in.num_self_tests == 0) {
-    std::fprintf(stderr, "dpmt verify: %s has no self-test vectors\n", path);
-    dpmt_model_destroy(&m);
-    return 1;
-  }
+  if (in.num_self_tests == 0) fail(kExitFailure, "%s has no self-test vectors", model.c_str());
   int failed = 0;
   for (int i = 0; i < in.num_self_tests; ++i) {
     dpmt_self_test_result r{};
-    st = dpmt_model_run_self_test_precision(m, i, precision, &r);
-    if (st != DPMT_OK && st != DPMT_ERR_SELF_TEST) {
-      dpmt_model_destroy(&m);
-      return fail("self-test", st);
-    }
+    const dpmt_status st = dpmt_model_run_self_test_precision(m, i, precision, &r);
+    if (st != DPMT_OK && st != DPMT_ERR_SELF_TEST) fail(kExitFailure, "self-test %d: %s", i, engine_error(st).c_str());
     std::printf("self-test %d: window %d horizon %d  max|err| estimates %.3g  predictions %.3g  tolerance %.3g  %s\n",
                 i, r.window, r.horizon, double(r.max_abs_error_estimates),
                 double(r.max_abs_error_predictions), double(r.tolerance), r.passed ? "PASS" : "FAIL");
     failed += !r.passed;
   }
-  dpmt_model_destroy(&m);
   std::printf("%s (%s kernels, %s)\n", failed ? "FAILED" : "all self-tests passed", in.kernels, precision_name.c_str());
-  return failed ? 1 : 0;
+  return failed ? kExitFailure : kExitOk;
 }
+
+int info_command(int argc, char** argv) { return dpmt::cli::guarded("dpmt info", info_main, argc, argv); }
+int verify_command(int argc, char** argv) { return dpmt::cli::guarded("dpmt verify", verify_main, argc, argv); }
 
 }  // namespace
 
 int main(int argc, char** argv) {
   if (argc < 2) {
     usage(stderr);
-    return 2;
+    return kExitUsage;
   }
   std::string cmd = argv[1];
   if (cmd == "--help" || cmd == "-h" || (cmd == "help" && argc == 2)) {
@@ -192,17 +192,17 @@ int main(int argc, char** argv) {
     static char help_flag[] = "--help";
     char* args[] = {help_flag, nullptr};
     cmd = argv[2];
-    if (cmd == "info") return info_main(1, args);
-    if (cmd == "verify") return verify_main(1, args);
+    if (cmd == "info") return info_command(1, args);
+    if (cmd == "verify") return verify_command(1, args);
     if (cmd == "track") return track_main(1, args);
     std::fprintf(stderr, "dpmt: unknown command '%s'\n", cmd.c_str());
     usage(stderr);
-    return 2;
+    return kExitUsage;
   }
-  if (cmd == "info") return info_main(argc - 2, argv + 2);
-  if (cmd == "verify") return verify_main(argc - 2, argv + 2);
+  if (cmd == "info") return info_command(argc - 2, argv + 2);
+  if (cmd == "verify") return verify_command(argc - 2, argv + 2);
   if (cmd == "track") return track_main(argc - 2, argv + 2);
   std::fprintf(stderr, "dpmt: unknown command '%s'\n", cmd.c_str());
   usage(stderr);
-  return 2;
+  return kExitUsage;
 }

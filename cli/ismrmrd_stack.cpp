@@ -18,16 +18,6 @@ namespace {
 
 using namespace ISMRMRD;  // the C API lives in this namespace when compiled as C++
 
-[[noreturn]] void bad(const char* fmt, ...) __attribute__((format(printf, 1, 2)));
-[[noreturn]] void bad(const char* fmt, ...) {
-  char buf[1024];
-  va_list ap;
-  va_start(ap, fmt);
-  std::vsnprintf(buf, sizeof buf, fmt, ap);
-  va_end(ap);
-  throw IsmrmrdError{buf};
-}
-
 struct Quiet {  // HDF5 keeps silent while we read; errors come back as values
   H5E_auto2_t func = nullptr;
   void* data = nullptr;
@@ -84,12 +74,12 @@ bool is_hdf5_file(const std::string& path) {
 std::vector<std::string> ismrmrd_image_variables(const std::string& path, const std::string& group) {
   Quiet quiet;
   const hid_t file = H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
-  if (file < 0) bad("%s: cannot open as an HDF5 file", path.c_str());
+  if (file < 0) fail(kExitFailure, "%s: cannot open as an HDF5 file", path.c_str());
   std::vector<std::string> vars;
   const hid_t g = H5Lexists(file, group.c_str(), H5P_DEFAULT) > 0 ? H5Gopen2(file, group.c_str(), H5P_DEFAULT) : -1;
   if (g < 0) {
     H5Fclose(file);
-    bad("%s has no group '%s' (an ISMRMRD file keeps its data in a dataset group, 'dataset' by default; "
+    fail(kExitFailure, "%s has no group '%s' (an ISMRMRD file keeps its data in a dataset group, 'dataset' by default; "
         "--ismrmrd-group names another)", path.c_str(), group.c_str());
   }
   hsize_t idx = 0;
@@ -159,14 +149,14 @@ IsmrmrdSeries read_ismrmrd(const std::string& path, const std::string& group, co
   };
   if (variable.empty()) {
     if (vars.empty())
-      bad("%s: group '%s' holds no image data (no image variable with header and data; acquisitions must be "
+      fail(kExitFailure, "%s: group '%s' holds no image data (no image variable with header and data; acquisitions must be "
           "reconstructed to images with their geometry first)", path.c_str(), group.c_str());
     if (vars.size() > 1)
-      bad("%s: group '%s' holds %zu image variables (%s); choose one with --ismrmrd-images", path.c_str(),
+      fail(kExitFailure, "%s: group '%s' holds %zu image variables (%s); choose one with --ismrmrd-images", path.c_str(),
           group.c_str(), vars.size(), list().c_str());
     series.variable = vars[0];
   } else if (std::find(vars.begin(), vars.end(), variable) == vars.end()) {
-    bad("%s: group '%s' has no image variable '%s' (image variables: %s)", path.c_str(), group.c_str(),
+    fail(kExitFailure, "%s: group '%s' has no image variable '%s' (image variables: %s)", path.c_str(), group.c_str(),
         variable.c_str(), list().c_str());
   }
   // Read with HDF5 directly, read-only: nothing about the input changes, and every dataset is
@@ -176,20 +166,20 @@ IsmrmrdSeries read_ismrmrd(const std::string& path, const std::string& group, co
   const char* var = series.variable.c_str();
   const std::string where = "'" + group + "/" + series.variable + "'";
   const H5Id file(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
-  if (file < 0) bad("%s: cannot open as an HDF5 file (read-only)", path.c_str());
+  if (file < 0) fail(kExitFailure, "%s: cannot open as an HDF5 file (read-only)", path.c_str());
   auto open_dataset = [&](const char* name) -> hid_t {
     const std::string p = group + "/" + series.variable + "/" + name;
     H5O_info_t info{};
     if (H5Oget_info_by_name(file, p.c_str(), &info, H5P_DEFAULT) < 0 || info.type != H5O_TYPE_DATASET)
-      bad("%s: %s/%s is not a dataset", path.c_str(), where.c_str(), name);
+      fail(kExitFailure, "%s: %s/%s is not a dataset", path.c_str(), where.c_str(), name);
     const hid_t ds = H5Dopen2(file, p.c_str(), H5P_DEFAULT);
-    if (ds < 0) bad("%s: %s/%s cannot be opened", path.c_str(), where.c_str(), name);
+    if (ds < 0) fail(kExitFailure, "%s: %s/%s cannot be opened", path.c_str(), where.c_str(), name);
     return ds;
   };
   auto dims_of = [&](hid_t ds, const char* name, int rank, hsize_t* dims) {
     const H5Id space(H5Dget_space(ds), H5Sclose);
     const int r = space < 0 ? -1 : H5Sget_simple_extent_ndims(space);
-    if (r != rank) bad("%s: %s/%s has rank %d; ISMRMRD images store it with rank %d", path.c_str(), where.c_str(),
+    if (r != rank) fail(kExitFailure, "%s: %s/%s has rank %d; ISMRMRD images store it with rank %d", path.c_str(), where.c_str(),
                        name, r, rank);
     H5Sget_simple_extent_dims(space, dims, nullptr);
   };
@@ -197,30 +187,30 @@ IsmrmrdSeries read_ismrmrd(const std::string& path, const std::string& group, co
   hsize_t hdims[1] = {0};
   dims_of(header_ds, "header", 1, hdims);
   const uint64_t n = hdims[0];
-  if (n == 0) bad("%s: image variable %s holds no images", path.c_str(), where.c_str());
-  if (n > 65536) bad("%s: %s holds %" PRIu64 " images; at most 65536 are supported", path.c_str(), where.c_str(), n);
+  if (n == 0) fail(kExitFailure, "%s: image variable %s holds no images", path.c_str(), where.c_str());
+  if (n > 65536) fail(kExitFailure, "%s: %s holds %" PRIu64 " images; at most 65536 are supported", path.c_str(), where.c_str(), n);
   const H5Id data_ds(open_dataset("data"), H5Dclose);
   hsize_t ddims[5] = {0, 0, 0, 0, 0};  // images, channels, z, y, x
   dims_of(data_ds, "data", 5, ddims);
   if (ddims[0] != n)
-    bad("%s: %s/data holds %" PRIu64 " images, its header %" PRIu64, path.c_str(), where.c_str(),
+    fail(kExitFailure, "%s: %s/data holds %" PRIu64 " images, its header %" PRIu64, path.c_str(), where.c_str(),
         uint64_t(ddims[0]), n);
   const uint64_t nx = ddims[4], ny = ddims[3];
   if (nx < kMinMatrix || ny < kMinMatrix || nx > DPMT_MAX_SLICE_SIZE || ny > DPMT_MAX_SLICE_SIZE)
-    bad("%s: %s/data holds %" PRIu64 " x %" PRIu64 " pixels per image; each side must be in %d..%d", path.c_str(),
+    fail(kExitFailure, "%s: %s/data holds %" PRIu64 " x %" PRIu64 " pixels per image; each side must be in %d..%d", path.c_str(),
         where.c_str(), nx, ny, kMinMatrix, DPMT_MAX_SLICE_SIZE);
   if (ddims[1] != 1 || ddims[2] != 1)
-    bad("%s: %s/data holds %" PRIu64 " channels x %" PRIu64 " planes per image; dpmt takes single-channel 2-D "
+    fail(kExitFailure, "%s: %s/data holds %" PRIu64 " channels x %" PRIu64 " planes per image; dpmt takes single-channel 2-D "
         "images", path.c_str(), where.c_str(), uint64_t(ddims[1]), uint64_t(ddims[2]));
   if (n * nx * ny * sizeof(float) > kMaxPixelBytes)
-    bad("%s: %s holds %" PRIu64 " images of %" PRIu64 " x %" PRIu64 " pixels, more than %" PRIu64
+    fail(kExitFailure, "%s: %s holds %" PRIu64 " images of %" PRIu64 " x %" PRIu64 " pixels, more than %" PRIu64
         " GiB as float; split the series", path.c_str(), where.c_str(), n, nx, ny, kMaxPixelBytes >> 30);
   {  // every chunk (or the contiguous block) written: else the missing images are fill values
     const H5Id dcpl(H5Dget_create_plist(data_ds), H5Pclose);
     uint64_t expected = 1, have = 0;
     if (dcpl >= 0 && H5Pget_layout(dcpl) == H5D_CHUNKED) {
       hsize_t chunk[5] = {1, 1, 1, 1, 1};
-      if (H5Pget_chunk(dcpl, 5, chunk) != 5) bad("%s: %s/data has an unreadable chunk layout", path.c_str(), where.c_str());
+      if (H5Pget_chunk(dcpl, 5, chunk) != 5) fail(kExitFailure, "%s: %s/data has an unreadable chunk layout", path.c_str(), where.c_str());
       for (int k = 0; k < 5; ++k) expected *= (ddims[k] + chunk[k] - 1) / std::max<hsize_t>(chunk[k], 1);
       hsize_t got = 0;
       const H5Id all(H5Dget_space(data_ds), H5Sclose);  // HDF5 1.10 wants the dataspace, not H5S_ALL
@@ -231,14 +221,14 @@ IsmrmrdSeries read_ismrmrd(const std::string& path, const std::string& group, co
       have = H5Dget_space_status(data_ds, &status) >= 0 && status == H5D_SPACE_STATUS_ALLOCATED ? 1 : 0;
     }
     if (have < expected)
-      bad("%s: %s/data was not written in full (%" PRIu64 " of %" PRIu64 " HDF5 storage chunks exist): its "
+      fail(kExitFailure, "%s: %s/data was not written in full (%" PRIu64 " of %" PRIu64 " HDF5 storage chunks exist): its "
           "images would be fill values", path.c_str(), where.c_str(), have, expected);
   }
   std::vector<HeaderFields> heads(n);
   {
     const H5Id mt(header_memory_type(), H5Tclose);
     if (H5Dread(header_ds, mt, H5S_ALL, H5S_ALL, H5P_DEFAULT, heads.data()) < 0)
-      bad("%s: %s/header is not an ISMRMRD ImageHeader (a field is missing or of another type)", path.c_str(),
+      fail(kExitFailure, "%s: %s/header is not an ISMRMRD ImageHeader (a field is missing or of another type)", path.c_str(),
           where.c_str());
   }
   // The data's element type: a number, or a complex pair (a compound of two numbers).
@@ -246,7 +236,7 @@ IsmrmrdSeries read_ismrmrd(const std::string& path, const std::string& group, co
   const H5T_class_t fclass = H5Tget_class(ftype);
   const bool file_complex = fclass == H5T_COMPOUND && H5Tget_nmembers(ftype) == 2;
   if (!(fclass == H5T_INTEGER || fclass == H5T_FLOAT || file_complex))
-    bad("%s: %s/data elements are neither numbers nor complex pairs", path.c_str(), where.c_str());
+    fail(kExitFailure, "%s: %s/data elements are neither numbers nor complex pairs", path.c_str(), where.c_str());
   // complex pairs read as two floats, by the file's member names
   const H5Id cx_type(file_complex ? H5Tcreate(H5T_COMPOUND, 2 * sizeof(float)) : -1, H5Tclose);
   if (file_complex) {
@@ -255,7 +245,7 @@ IsmrmrdSeries read_ismrmrd(const std::string& path, const std::string& group, co
       const H5T_class_t mc = H5Tget_member_class(ftype, m);
       if (!name || !(mc == H5T_INTEGER || mc == H5T_FLOAT)) {
         if (name) H5free_memory(name);
-        bad("%s: %s/data elements are compounds other than complex pairs", path.c_str(), where.c_str());
+        fail(kExitFailure, "%s: %s/data elements are compounds other than complex pairs", path.c_str(), where.c_str());
       }
       H5Tinsert(cx_type, name, m * sizeof(float), H5T_NATIVE_FLOAT);
       H5free_memory(name);
@@ -270,7 +260,7 @@ IsmrmrdSeries read_ismrmrd(const std::string& path, const std::string& group, co
     auto field = [&](const char* name, const char* fmt, auto... args) {
       char what[512];
       std::snprintf(what, sizeof what, fmt, args...);
-      bad("%s: image %u of %s: %s %s", path.c_str(), i, where.c_str(), name, what);
+      fail(kExitFailure, "%s: image %u of %s: %s %s", path.c_str(), i, where.c_str(), name, what);
     };
     if (h.matrix_size[2] != 1) field("matrix_size", "is %u x %u x %u; dpmt tracks 2-D slices (matrix_size[2] = 1)",
                                       h.matrix_size[0], h.matrix_size[1], h.matrix_size[2]);
@@ -327,7 +317,7 @@ void check_geometry(const IsmrmrdImage& im) {
   auto field = [&](const char* name, const char* fmt, auto... args) {
     char what[512];
     std::snprintf(what, sizeof what, fmt, args...);
-    bad("%s: %s %s", im.where.c_str(), name, what);
+    fail(kExitFailure, "%s: %s %s", im.where.c_str(), name, what);
   };
   for (int k = 0; k < 3; ++k)
     if (!(std::isfinite(im.fov_mm[k]) && im.fov_mm[k] > 0 && im.fov_mm[k] < 1e5))

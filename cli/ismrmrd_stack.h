@@ -4,6 +4,8 @@
 
 #include <cstdint>
 #include <string>
+
+#include "cli/error.h"
 #include <vector>
 
 namespace dpmt::cli {
@@ -28,9 +30,6 @@ struct IsmrmrdSeries {
   std::vector<IsmrmrdImage> images;  // in the file's order
 };
 
-struct IsmrmrdError {
-  std::string message;
-};
 
 // True when the file starts with the HDF5 signature.
 bool is_hdf5_file(const std::string& path);
@@ -40,11 +39,11 @@ std::vector<std::string> ismrmrd_image_variables(const std::string& path, const 
 
 // Reads every image of `variable` (empty: the group's only image variable) and checks what
 // reading needs: 2-D (matrix_size[2] = 1), one channel, matrix sizes 1..8192 matching the
-// data, a known data type. Throws IsmrmrdError naming the file, the image and the field.
+// data, a known data type. Throws Error (cli/error.h) naming the file, the image and the field.
 IsmrmrdSeries read_ismrmrd(const std::string& path, const std::string& group, const std::string& variable);
 
 // What tracking needs of an image's geometry: a positive field of view, unit and mutually
-// orthogonal read/phase/slice directions, a finite position. Throws IsmrmrdError naming the
+// orthogonal read/phase/slice directions, a finite position. Throws Error (cli/error.h) naming the
 // image and the field.
 void check_geometry(const IsmrmrdImage& image);
 

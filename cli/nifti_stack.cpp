@@ -21,16 +21,6 @@
 namespace dpmt::cli {
 namespace {
 
-[[noreturn]] void bad(const char* fmt, ...) __attribute__((format(printf, 1, 2)));
-[[noreturn]] void bad(const char* fmt, ...) {
-  char buf[1024];
-  va_list ap;
-  va_start(ap, fmt);
-  std::vsnprintf(buf, sizeof buf, fmt, ap);
-  va_end(ap);
-  throw StackError{buf};
-}
-
 // ------------------------------------------------------------------ byte sources
 // Raw bytes of a file or of a memory buffer.
 class Raw {
@@ -43,14 +33,14 @@ class FileRaw : public Raw {
  public:
   FileRaw(const std::string& path, const std::string& name) : name_(name) {
     f_ = std::fopen(path.c_str(), "rb");
-    if (!f_) bad("cannot open %s: %s", name.c_str(), std::strerror(errno));
+    if (!f_) fail(kExitFailure, "cannot open %s: %s", name.c_str(), std::strerror(errno));
   }
   ~FileRaw() override {
     if (f_) std::fclose(f_);
   }
   size_t read(uint8_t* dst, size_t n) override {
     const size_t got = std::fread(dst, 1, n, f_);
-    if (got < n && std::ferror(f_)) bad("cannot read %s: %s", name_.c_str(), std::strerror(errno));
+    if (got < n && std::ferror(f_)) fail(kExitFailure, "cannot read %s: %s", name_.c_str(), std::strerror(errno));
     return got;
   }
 
@@ -88,7 +78,7 @@ class Input {
   Input(Raw& raw, bool gz, std::string name) : raw_(raw), gz_(gz), name_(std::move(name)) {
     if (gz_) {
       std::memset(&zs_, 0, sizeof zs_);
-      if (inflateInit2(&zs_, 16 + MAX_WBITS) != Z_OK) bad("cannot start zlib for %s", name_.c_str());
+      if (inflateInit2(&zs_, 16 + MAX_WBITS) != Z_OK) fail(kExitFailure, "cannot start zlib for %s", name_.c_str());
       zinit_ = true;
     }
   }
@@ -120,19 +110,19 @@ class Input {
           skip_zero_padding();
           if (zs_.avail_in == 0) break;
         }
-        if (inflateReset(&zs_) != Z_OK) bad("cannot restart zlib for %s", name_.c_str());
+        if (inflateReset(&zs_) != Z_OK) fail(kExitFailure, "cannot restart zlib for %s", name_.c_str());
         member_done_ = false;
       }
       if (zs_.avail_in == 0 && raw_end_)
-        bad("%s: the gzip stream is truncated (it ends inside compressed data)", name_.c_str());
+        fail(kExitFailure, "%s: the gzip stream is truncated (it ends inside compressed data)", name_.c_str());
       const int rc = inflate(&zs_, Z_NO_FLUSH);
       if (rc == Z_STREAM_END) {
         member_done_ = true;
       } else if (rc == Z_BUF_ERROR) {
         if (zs_.avail_in == 0 && raw_end_)
-          bad("%s: the gzip stream is truncated (it ends inside compressed data)", name_.c_str());
+          fail(kExitFailure, "%s: the gzip stream is truncated (it ends inside compressed data)", name_.c_str());
       } else if (rc != Z_OK) {
-        bad("%s: corrupt gzip data (%s)", name_.c_str(), zs_.msg ? zs_.msg : "zlib error");
+        fail(kExitFailure, "%s: corrupt gzip data (%s)", name_.c_str(), zs_.msg ? zs_.msg : "zlib error");
       }
     }
     got = n - zs_.avail_out;
@@ -145,7 +135,7 @@ class Input {
     while (n > 0) {
       const size_t want = size_t(std::min<uint64_t>(n, sizeof buf));
       const size_t k = read(buf, want);
-      if (k < want) bad("%s is truncated: it ends before the image data (vox_offset)", name_.c_str());
+      if (k < want) fail(kExitFailure, "%s is truncated: it ends before the image data (vox_offset)", name_.c_str());
       n -= k;
     }
   }
@@ -172,7 +162,7 @@ class Input {
   void skip_zero_padding() {
     for (;;) {
       while (zs_.avail_in > 0 && zs_.next_in[0] == 0) ++zs_.next_in, --zs_.avail_in;
-      if (zs_.avail_in > 0) bad("%s: unexpected bytes after zero padding at the end of the gzip stream", name_.c_str());
+      if (zs_.avail_in > 0) fail(kExitFailure, "%s: unexpected bytes after zero padding at the end of the gzip stream", name_.c_str());
       if (raw_end_) return;
       refill();
       if (zs_.avail_in == 0) return;
@@ -217,7 +207,7 @@ int32_t swap32(int32_t v) {
 Header read_header(Input& in, const std::string& name) {
   Header h;
   uint8_t first[4];
-  if (in.read(first, 4) < 4) bad("%s is not a NIfTI file (%" PRIu64 " bytes; a header has 348)", name.c_str(), in.consumed());
+  if (in.read(first, 4) < 4) fail(kExitFailure, "%s is not a NIfTI file (%" PRIu64 " bytes; a header has 348)", name.c_str(), in.consumed());
   int32_t size;
   std::memcpy(&size, first, 4);
   bool swap = false;
@@ -227,12 +217,12 @@ Header read_header(Input& in, const std::string& name) {
   }
   h.swapped = swap;
   if (size != 348 && size != 540)
-    bad("%s is not a NIfTI or ANALYZE file (its first 4 bytes are not sizeof_hdr 348 or 540)", name.c_str());
+    fail(kExitFailure, "%s is not a NIfTI or ANALYZE file (its first 4 bytes are not sizeof_hdr 348 or 540)", name.c_str());
   h.header_bytes = size_t(size);
   uint8_t bytes[540];
   std::memcpy(bytes, first, 4);
   if (in.read(bytes + 4, h.header_bytes - 4) < h.header_bytes - 4)
-    bad("%s is truncated inside its %zu-byte header", name.c_str(), h.header_bytes);
+    fail(kExitFailure, "%s is truncated inside its %zu-byte header", name.c_str(), h.header_bytes);
   if (size == 348) {
     std::memcpy(&h.h1, bytes, sizeof h.h1);
     if (swap) nifti_swap_as_nifti1(&h.h1);
@@ -242,7 +232,7 @@ Header read_header(Input& in, const std::string& name) {
       h.analyze = true;
       h.one_file = false;
     } else if (magic != 1) {
-      bad("%s has the NIfTI magic '%.3s', which is not NIfTI-1 (sizeof_hdr 348)", name.c_str(), r.magic);
+      fail(kExitFailure, "%s has the NIfTI magic '%.3s', which is not NIfTI-1 (sizeof_hdr 348)", name.c_str(), r.magic);
     } else {
       h.one_file = NIFTI_ONEFILE(r);
     }
@@ -265,7 +255,7 @@ Header read_header(Input& in, const std::string& name) {
     static const char kTail[4] = {'\r', '\n', '\032', '\n'};
     if (!(r.magic[0] == 'n' && (r.magic[1] == '+' || r.magic[1] == 'i') && r.magic[2] == '2' && r.magic[3] == 0 &&
           std::memcmp(r.magic + 4, kTail, 4) == 0))
-      bad("%s has sizeof_hdr 540 but not the NIfTI-2 magic", name.c_str());
+      fail(kExitFailure, "%s has sizeof_hdr 540 but not the NIfTI-2 magic", name.c_str());
     h.version = 2;
     h.one_file = r.magic[1] == '+';
     for (int i = 0; i < 8; ++i) h.dim[i] = r.dim[i], h.pixdim[i] = r.pixdim[i];
@@ -312,60 +302,60 @@ struct Geometry {
 Geometry check_header(const Header& h, const std::string& name) {
   const int64_t nd = h.dim[0];
   if (nd < 1 || nd > 7)
-    bad("%s: dim[0] = %" PRId64 " is not a number of dimensions (1..7); the header is corrupt", name.c_str(), nd);
+    fail(kExitFailure, "%s: dim[0] = %" PRId64 " is not a number of dimensions (1..7); the header is corrupt", name.c_str(), nd);
   std::string dims;
   for (int64_t i = 1; i <= nd; ++i) dims += (i > 1 ? " x " : "") + std::to_string(h.dim[i]);
   for (int64_t i = 1; i <= nd; ++i)
-    if (h.dim[i] < 1) bad("%s: dim[%" PRId64 "] = %" PRId64 " (dimensions %s); every dimension must be at least 1",
+    if (h.dim[i] < 1) fail(kExitFailure, "%s: dim[%" PRId64 "] = %" PRId64 " (dimensions %s); every dimension must be at least 1",
                           name.c_str(), i, h.dim[i], dims.c_str());
-  if (nd < 3) bad("%s is %" PRId64 "D (%s); expected a 3D stack of slices (a x b x slice)", name.c_str(), nd, dims.c_str());
+  if (nd < 3) fail(kExitFailure, "%s is %" PRId64 "D (%s); expected a 3D stack of slices (a x b x slice)", name.c_str(), nd, dims.c_str());
   for (int64_t i = 4; i <= nd; ++i)
     if (h.dim[i] != 1) {
       if (i == 4)
-        bad("%s is 4D (%s) with %" PRId64 " volumes; expected a 3D stack of slices (a 4D image must have "
+        fail(kExitFailure, "%s is 4D (%s) with %" PRId64 " volumes; expected a 3D stack of slices (a 4D image must have "
             "a single volume)", name.c_str(), dims.c_str(), h.dim[4]);
-      bad("%s is %" PRId64 "D (%s); expected a 3D stack of slices (a x b x slice)", name.c_str(), nd, dims.c_str());
+      fail(kExitFailure, "%s is %" PRId64 "D (%s); expected a 3D stack of slices (a x b x slice)", name.c_str(), nd, dims.c_str());
     }
   const int64_t nx = h.dim[1], ny = h.dim[2], nz = h.dim[3];
   if (nx > StackLimits::kMaxInPlane || ny > StackLimits::kMaxInPlane)
-    bad("%s: slices are %" PRId64 " x %" PRId64 " pixels; at most %" PRId64 " x %" PRId64 " are supported",
+    fail(kExitFailure, "%s: slices are %" PRId64 " x %" PRId64 " pixels; at most %" PRId64 " x %" PRId64 " are supported",
         name.c_str(), nx, ny, StackLimits::kMaxInPlane, StackLimits::kMaxInPlane);
   if (nz > StackLimits::kMaxSlices)
-    bad("%s has %" PRId64 " slices; at most %" PRId64 " are supported", name.c_str(), nz, StackLimits::kMaxSlices);
+    fail(kExitFailure, "%s has %" PRId64 " slices; at most %" PRId64 " are supported", name.c_str(), nz, StackLimits::kMaxSlices);
   const int bits = datatype_bits(h.datatype);
   if (!bits)
-    bad("%s has datatype %d (%s), which cannot be read as real-valued pixels (supported: integers of 8-64 "
+    fail(kExitFailure, "%s has datatype %d (%s), which cannot be read as real-valued pixels (supported: integers of 8-64 "
         "bits, FLOAT32, FLOAT64)", name.c_str(), h.datatype, nifti_datatype_string(h.datatype));
   if (h.bitpix != bits)
-    bad("%s: bitpix %d does not match datatype %s (%d bits); the header is corrupt", name.c_str(), h.bitpix,
+    fail(kExitFailure, "%s: bitpix %d does not match datatype %s (%d bits); the header is corrupt", name.c_str(), h.bitpix,
         nifti_datatype_string(h.datatype), bits);
   // Sizes fit: nx, ny <= 2^13, nz <= 2^16, 8 bytes: at most 2^45.
   const uint64_t voxel_bytes = uint64_t(nx) * uint64_t(ny) * uint64_t(nz) * uint64_t(bits / 8);
   if (voxel_bytes > StackLimits::kMaxVoxelBytes)
-    bad("%s: %s voxels of %d bits are %.1f GiB; at most %.0f GiB are supported", name.c_str(), dims.c_str(), bits,
+    fail(kExitFailure, "%s: %s voxels of %d bits are %.1f GiB; at most %.0f GiB are supported", name.c_str(), dims.c_str(), bits,
         double(voxel_bytes) / double(1 << 30), double(StackLimits::kMaxVoxelBytes) / double(1 << 30));
   const int space = h.xyzt_units & 0x07;
   if (space != 0 && space != NIFTI_UNITS_METER && space != NIFTI_UNITS_MM && space != NIFTI_UNITS_MICRON)
-    bad("%s: xyzt_units %d names no spatial unit (m, mm or um)", name.c_str(), h.xyzt_units);
+    fail(kExitFailure, "%s: xyzt_units %d names no spatial unit (m, mm or um)", name.c_str(), h.xyzt_units);
   const double to_mm = unit_scale_to_mm(space);
   for (int i = 1; i <= 2; ++i) {
     const double d = h.pixdim[i] * to_mm;
     if (!(std::isfinite(h.pixdim[i]) && h.pixdim[i] > 0 && d >= 1e-3 && d < 1000))
-      bad("%s: pixdim[%d] = %g (%g mm) is not a pixel size in [0.001, 1000) mm; the header is corrupt",
+      fail(kExitFailure, "%s: pixdim[%d] = %g (%g mm) is not a pixel size in [0.001, 1000) mm; the header is corrupt",
           name.c_str(), i, h.pixdim[i], d);
   }
   if (!std::isfinite(h.pixdim[3]))
-    bad("%s: pixdim[3] (the slice spacing) is %g; the header is corrupt", name.c_str(), h.pixdim[3]);
+    fail(kExitFailure, "%s: pixdim[3] (the slice spacing) is %g; the header is corrupt", name.c_str(), h.pixdim[3]);
   if (!std::isfinite(h.scl_slope))
-    bad("%s: scl_slope is %g; a scale factor must be finite (0 means none)", name.c_str(), h.scl_slope);
+    fail(kExitFailure, "%s: scl_slope is %g; a scale factor must be finite (0 means none)", name.c_str(), h.scl_slope);
   if (h.scl_slope != 0 && !std::isfinite(h.scl_inter))
-    bad("%s: scl_inter is %g; a scale offset must be finite", name.c_str(), h.scl_inter);
+    fail(kExitFailure, "%s: scl_inter is %g; a scale offset must be finite", name.c_str(), h.scl_inter);
   if (!(std::isfinite(h.vox_offset) && h.vox_offset >= 0 && h.vox_offset == std::floor(h.vox_offset) &&
         h.vox_offset < 1e15))
-    bad("%s: vox_offset %g is not a byte offset", name.c_str(), h.vox_offset);
+    fail(kExitFailure, "%s: vox_offset %g is not a byte offset", name.c_str(), h.vox_offset);
   const uint64_t off = uint64_t(h.vox_offset);
   if (h.one_file && off < h.header_bytes + 4)
-    bad("%s: vox_offset %" PRIu64 " lies inside the header (a single-file NIfTI-%d image starts at %zu or later)",
+    fail(kExitFailure, "%s: vox_offset %" PRIu64 " lies inside the header (a single-file NIfTI-%d image starts at %zu or later)",
         name.c_str(), off, h.version, h.header_bytes + 4);
   return Geometry{nx, ny, nz, voxel_bytes, off};
 }
@@ -375,20 +365,20 @@ Geometry check_header(const Header& h, const std::string& name) {
 // Returns the voxel-to-world affine (mm, row-major) in `affine` and where it came from.
 void compare_with_libnifti(const Header& h, const std::string& name, double affine[16], std::string* source) {
   nifti_image* nim = h.version == 2 ? nifti_convert_n2hdr2nim(h.h2, nullptr) : nifti_convert_n1hdr2nim(h.h1, nullptr);
-  if (!nim) bad("%s: libnifti cannot interpret the header", name.c_str());
+  if (!nim) fail(kExitFailure, "%s: libnifti cannot interpret the header", name.c_str());
   std::unique_ptr<nifti_image, void (*)(nifti_image*)> guard(nim, nifti_image_free);
   for (int i = 0; i <= 3; ++i)
     if (nim->dim[i] != h.dim[i])
-      bad("%s: libnifti reads dim[%d] as %" PRId64 " where the header has %" PRId64 "; refusing the repaired value",
+      fail(kExitFailure, "%s: libnifti reads dim[%d] as %" PRId64 " where the header has %" PRId64 "; refusing the repaired value",
           name.c_str(), i, int64_t(nim->dim[i]), h.dim[i]);
   for (int i = 1; i <= 3; ++i)
     if (double(nim->pixdim[i]) != double(float(h.pixdim[i])) && double(nim->pixdim[i]) != h.pixdim[i])
-      bad("%s: libnifti reads pixdim[%d] as %g where the header has %g; refusing the repaired value", name.c_str(), i,
+      fail(kExitFailure, "%s: libnifti reads pixdim[%d] as %g where the header has %g; refusing the repaired value", name.c_str(), i,
           double(nim->pixdim[i]), h.pixdim[i]);
   if (nim->datatype != h.datatype)
-    bad("%s: libnifti reads datatype %d where the header has %d", name.c_str(), nim->datatype, h.datatype);
+    fail(kExitFailure, "%s: libnifti reads datatype %d where the header has %d", name.c_str(), nim->datatype, h.datatype);
   if (h.one_file && double(nim->iname_offset) != h.vox_offset)
-    bad("%s: libnifti reads vox_offset as %" PRId64 " where the header has %g; refusing the repaired value",
+    fail(kExitFailure, "%s: libnifti reads vox_offset as %" PRId64 " where the header has %g; refusing the repaired value",
         name.c_str(), int64_t(nim->iname_offset), h.vox_offset);
   // The orientation: sform when its code is set, else qform, else the pixel sizes alone
   // (libnifti's "method 1", which is also what it gives an ANALYZE header).
@@ -406,7 +396,7 @@ void compare_with_libnifti(const Header& h, const std::string& name, double affi
   *source = sform ? "sform" : qform ? "qform" : "pixdim";
   for (int e = 0; e < 16; ++e)
     if (!std::isfinite(affine[e]))
-      bad("%s: the %s affine has a non-finite entry (row %d, column %d); the header is corrupt", name.c_str(),
+      fail(kExitFailure, "%s: the %s affine has a non-finite entry (row %d, column %d); the header is corrupt", name.c_str(),
           source->c_str(), e / 4, e % 4);
 }
 
@@ -426,7 +416,7 @@ void convert(const uint8_t* src, int64_t n, bool swap, const Header& h, float* d
     const double y = scale ? x * h.scl_slope + h.scl_inter : x;
     // (float(y) of a finite y beyond float's range would be undefined: checked first)
     if (std::isfinite(x) && !(std::fabs(y) <= 3.4028234663852886e38))
-      bad("%s: voxel %" PRId64 " (stored value %g) scaled by scl_slope %g and scl_inter %g is %g, beyond the range "
+      fail(kExitFailure, "%s: voxel %" PRId64 " (stored value %g) scaled by scl_slope %g and scl_inter %g is %g, beyond the range "
           "of float", name.c_str(), i, x, h.scl_slope, h.scl_inter, y);
     dst[i] = float(y);  // in range, or a non-finite stored value (left for the engine to report)
   }
@@ -448,7 +438,7 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
   bool data_gz = gz;
   std::string data_name = name;
   if (!h.one_file) {
-    if (!from_file) bad("%s: a two-file (.hdr/.img) image cannot be read from memory", name.c_str());
+    if (!from_file) fail(kExitFailure, "%s: a two-file (.hdr/.img) image cannot be read from memory", name.c_str());
     // The .img beside the .hdr: X.hdr -> X.img, X.hdr.gz -> X.img.gz (or X.img).
     std::string base = header_path;
     std::string suffix;
@@ -461,7 +451,7 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
       }
     }
     if (suffix.empty())
-      bad("%s: a two-file image (%s) must be named by its .hdr file", name.c_str(),
+      fail(kExitFailure, "%s: a two-file image (%s) must be named by its .hdr file", name.c_str(),
           h.analyze ? "ANALYZE 7.5" : "NIfTI 'ni' magic");
     std::string img;
     struct stat sb;
@@ -471,7 +461,7 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
         break;
       }
     }
-    if (img.empty()) bad("%s: the image data file %s.img is missing", name.c_str(), base.c_str());
+    if (img.empty()) fail(kExitFailure, "%s: the image data file %s.img is missing", name.c_str(), base.c_str());
     data_raw_size = uint64_t(sb.st_size);
     img_raw = std::make_unique<FileRaw>(img, img);
     data_gz = is_gzip_file(img);
@@ -484,10 +474,10 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
   const uint64_t start = g.data_offset;
   const uint64_t need = start + g.voxel_bytes;
   if (!data_gz && need > data_raw_size)
-    bad("%s is truncated: the header declares %" PRIu64 " bytes of voxels from offset %" PRIu64 ", the file has %" PRIu64
+    fail(kExitFailure, "%s is truncated: the header declares %" PRIu64 " bytes of voxels from offset %" PRIu64 ", the file has %" PRIu64
         " bytes", data_name.c_str(), g.voxel_bytes, start, data_raw_size);
   if (data_gz && need > data_raw_size * 1040 + 4096)
-    bad("%s is truncated: the header declares %" PRIu64 " bytes of voxels, more than a %" PRIu64
+    fail(kExitFailure, "%s is truncated: the header declares %" PRIu64 " bytes of voxels, more than a %" PRIu64
         "-byte gzip file can hold", data_name.c_str(), g.voxel_bytes, data_raw_size);
   data->skip(start - data->consumed());
 
@@ -501,7 +491,7 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
     bytes.resize(at + want);
     const size_t got = data->read(bytes.data() + at, want);
     if (got < want)
-      bad("%s is truncated: %" PRIu64 " bytes of voxels expected from offset %" PRIu64 ", %zu found", data_name.c_str(),
+      fail(kExitFailure, "%s is truncated: %" PRIu64 " bytes of voxels expected from offset %" PRIu64 ", %zu found", data_name.c_str(),
           g.voxel_bytes, start, at + got);
   }
   data->finish();
@@ -553,9 +543,9 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
 
 Stack read_stack(const std::string& path) {
   struct stat sb;
-  if (::stat(path.c_str(), &sb) != 0) bad("input file %s does not exist", path.c_str());
-  if (S_ISDIR(sb.st_mode)) bad("input %s is a directory, not a NIfTI file", path.c_str());
-  if (!S_ISREG(sb.st_mode)) bad("input %s is not a regular file", path.c_str());
+  if (::stat(path.c_str(), &sb) != 0) fail(kExitFailure, "input file %s does not exist", path.c_str());
+  if (S_ISDIR(sb.st_mode)) fail(kExitFailure, "input %s is a directory, not a NIfTI file", path.c_str());
+  if (!S_ISREG(sb.st_mode)) fail(kExitFailure, "input %s is not a regular file", path.c_str());
   FileRaw raw(path, path);
   return read_from(raw, is_gzip_file(path), uint64_t(sb.st_size), path, path, true);
 }

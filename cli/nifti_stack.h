@@ -9,6 +9,8 @@
 #include <cstddef>
 #include <cstdint>
 #include <string>
+
+#include "cli/error.h"
 #include <vector>
 
 namespace dpmt::cli {
@@ -37,13 +39,8 @@ struct StackLimits {
   static constexpr uint64_t kMaxVoxelBytes = uint64_t(4) << 30;  // 4 GiB of stored voxels
 };
 
-// A problem with the input file: one line, naming the file.
-struct StackError {
-  std::string message;
-};
-
-// Reads `path` (.nii, .nii.gz, or the .hdr of a .hdr/.img pair, gzipped or not). Throws
-// StackError.
+// Reads `path` (.nii, .nii.gz, or the .hdr of a .hdr/.img pair, gzipped or not). A problem
+// with the file throws Error (cli/error.h): one line, naming the file.
 Stack read_stack(const std::string& path);
 
 // The same checks and conversion for a single-file image held in memory (plain or gzipped);

@@ -1,5 +1,5 @@
 // libFuzzer target: dpmt's NIfTI reader (the one `dpmt track` uses) on a single-file image
-// held in memory, plain or gzipped. A clear StackError is the expected outcome for most
+// held in memory, plain or gzipped. A clear dpmt::cli::Error is the expected outcome for most
 // inputs; a crash, sanitizer report, leak, hang or runaway allocation is a finding.
 #include <cstddef>
 #include <cstdint>
@@ -13,7 +13,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     volatile float sum = 0.f;
     for (float v : s.data) sum = sum + v;
     (void)sum;
-  } catch (const dpmt::cli::StackError&) {
+  } catch (const dpmt::cli::Error&) {
   }
   return 0;
 }

@@ -1,6 +1,6 @@
 """`dpmt track` never loses a file: a run replaces all of its outputs or none, never an input or
 something that is not a regular file, and leaves no temporary file behind on any exit it
-controls (errors, SIGINT, SIGTERM, SIGHUP, SIGQUIT)."""
+controls (errors, SIGINT, SIGTERM, SIGHUP, SIGQUIT, SIGXFSZ), export directories included."""
 import os
 import re
 import signal
@@ -131,7 +131,7 @@ def test_a_successful_run_replaces_both_outputs(model, stack, tmp_path):
     no_temps(tmp_path)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT, signal.SIGXFSZ])
 def test_a_signal_leaves_no_temporary_file(model, tmp_path, sig):
     # a long stack (uint8, small slices, resampled to the canvas) so that the run is still going
     stack = save_stack(tmp_path / "long.nii", (random_stack(3000, size=16) * 2.5).astype(np.uint8),
@@ -139,7 +139,7 @@ def test_a_signal_leaves_no_temporary_file(model, tmp_path, sig):
     out = tmp_path / "p.csv"
     out.write_text(PREVIOUS)
     cmd = [str(DPMT), "track", "--model", str(model), "--input", str(stack), "--output", str(out),
-           "--summary", str(tmp_path / "s.json")]
+           "--summary", str(tmp_path / "s.json"), "--export-dof", str(tmp_path / "dof")]
     # The child starts with the signal's default action: a shell that runs the tests in the
     # background (nohup, `&`) hands SIGHUP, SIGINT and SIGQUIT down as ignored, and dpmt keeps an
     # inherited "ignore" (it is the caller's choice).
@@ -155,5 +155,5 @@ def test_a_signal_leaves_no_temporary_file(model, tmp_path, sig):
     p.communicate(timeout=60)
     assert p.returncode == -sig, (p.returncode, "the run ended before the signal; make the stack longer")
     assert out.read_text() == PREVIOUS
-    assert not (tmp_path / "s.json").exists()
-    no_temps(tmp_path)
+    assert not (tmp_path / "s.json").exists() and not (tmp_path / "dof").exists()
+    no_temps(tmp_path)  # the export's temporary directory too

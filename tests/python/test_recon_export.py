@@ -187,3 +187,81 @@ def test_euler_decompositions_round_trip_including_gimbal_lock():
             pts = rng.normal(size=(4, 3)) * 30
             np.testing.assert_allclose(read_tfm(Path(td) / f"{i}.tfm")(pts), (pts - c) @ R.T + c + t, atol=1e-9)
             np.testing.assert_allclose(read_dof(Path(td) / f"{i}.dof")(pts), pts @ R.T + t, atol=1e-9)
+
+
+# ---------------------------------------------------------------- exports join the commit
+def track_export(d, out, *args, preexec=None):
+    return subprocess.run([str(DPMT), "track", "--model", str(MODEL), "--input", str(d / "acq" / "stack.nii.gz"),
+                           "--mask", str(d / "acq" / "mask.nii.gz"), "--output", str(out), "--quiet", *args],
+                          capture_output=True, text=True, preexec_fn=preexec)
+
+
+def temps(d):
+    return [p for p in os.listdir(d) if ".tmp." in p or ".bak." in p]
+
+
+def test_one_directory_for_both_exports_is_refused_before_any_work(run, tmp_path):
+    d, _, _ = run
+    r = track_export(d, tmp_path / "p.csv", "--export-tfm", str(tmp_path / "x"), "--export-dof", str(tmp_path / "x/"))
+    assert r.returncode == 2 and "--export-dof and --export-tfm name the same path" in r.stderr, r.stderr
+    assert not (tmp_path / "x").exists() and not (tmp_path / "p.csv").exists() and not temps(tmp_path)
+
+
+def test_a_file_size_limit_on_the_csv_leaves_no_export_behind(run, tmp_path):
+    """SIGXFSZ at its default action (the process is killed) while the CSV is written: the exports,
+    written before, must not have been moved into place, and no temporary is left."""
+    d, _, _ = run
+    out = tmp_path / "p.csv"
+    out.write_text("previous\n")
+    biggest_export = max(os.path.getsize(p) for p in (d / "tfm").iterdir())
+    limit = max(4096, 2 * biggest_export)
+    assert os.path.getsize(d / "p.csv") > 2 * limit, "the test needs a CSV larger than the limit"
+
+    def small_files():
+        import resource
+        import signal
+        signal.signal(signal.SIGXFSZ, signal.SIG_DFL)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    r = track_export(d, out, "--export-tfm", str(tmp_path / "tfm"), "--export-dof", str(tmp_path / "dof"),
+                     preexec=small_files)
+    assert r.returncode == -25, (r.returncode, r.stderr)  # SIGXFSZ
+    assert out.read_text() == "previous\n"
+    assert not (tmp_path / "tfm").exists() and not (tmp_path / "dof").exists(), os.listdir(tmp_path)
+    assert not temps(tmp_path), temps(tmp_path)
+
+
+def test_an_existing_export_directory_keeps_its_mode_group_and_inode(run, tmp_path):
+    d, _, _ = run
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o2775)  # set-group-ID, group-writable: shared with a reconstruction tool's user
+    before = os.stat(shared)
+    r = track_export(d, tmp_path / "p.csv", "--export-dof", str(shared))
+    assert r.returncode == 0, r.stderr
+    after = os.stat(shared)
+    assert oct(after.st_mode & 0o7777) == oct(0o2775) and after.st_ino == before.st_ino
+    assert after.st_gid == before.st_gid
+    files = list(shared.iterdir())
+    assert len(files) == 10 and all(os.stat(f).st_gid == before.st_gid for f in files)
+    assert not temps(tmp_path)
+
+
+def test_a_new_export_directory_gets_the_mode_mkdir_gives(run, tmp_path):
+    d, _, _ = run
+    old = os.umask(0o022)
+    try:
+        r = track_export(d, tmp_path / "p.csv", "--export-tfm", str(tmp_path / "new"))
+    finally:
+        os.umask(old)
+    assert r.returncode == 0, r.stderr
+    assert oct(os.stat(tmp_path / "new").st_mode & 0o777) == oct(0o755)
+
+
+def test_a_symlinked_export_directory_is_named_as_a_link(run, tmp_path):
+    d, _, _ = run
+    (tmp_path / "real").mkdir()
+    os.symlink(tmp_path / "real", tmp_path / "link")
+    r = track_export(d, tmp_path / "p.csv", "--export-tfm", str(tmp_path / "link"))
+    assert r.returncode == 1 and "is a symbolic link" in r.stderr, r.stderr
+    assert not os.listdir(tmp_path / "real") and not (tmp_path / "p.csv").exists()

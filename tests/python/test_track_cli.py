@@ -697,3 +697,44 @@ def test_dpmt_isa_caps_the_instruction_set_and_a_bad_value_is_refused(model):
     bad = info("sse9")
     assert bad.returncode != 0
     assert "DPMT_ISA=sse9 is not one of" in bad.stderr and "reference" in bad.stderr
+
+
+def test_every_command_reports_a_bad_model_the_same_way(tmp_path):
+    """One error convention (cli/error.h): one line 'dpmt COMMAND: error: ...' and exit status 1 for a
+    model that cannot be loaded, whichever command loads it (info and verify exited 2 before)."""
+    bad = tmp_path / "bad.dpmt"
+    bad.write_bytes(b"not a model at all" * 10)
+    stack = save_stack(tmp_path / "s.nii.gz", random_stack(4))
+    for cmd in (["info", str(bad)], ["verify", str(bad)],
+                ["track", "--model", str(bad), "--input", str(stack), "--output", str(tmp_path / "p.csv")]):
+        r = subprocess.run([str(DPMT), *cmd], capture_output=True, text=True)
+        lines = r.stderr.splitlines()
+        assert r.returncode == 1, (cmd, r.returncode, r.stderr)
+        assert len(lines) == 1 and lines[0].startswith(f"dpmt {cmd[0]}: error: cannot load model {bad}"), r.stderr
+    r = subprocess.run([str(DPMT), "info", "--window", "0", str(bad)], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.startswith("dpmt info: error: --window"), r.stderr
+
+
+def readme_columns():
+    text = (REPO / "cli" / "README.md").read_text()
+    table = text[text.index("| column | meaning | unit |"):].split("\n\n")[0].splitlines()[2:]
+    out = {}
+    for line in table:
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        out[cells[0].strip("`")] = {"meaning": cells[1].replace("`", ""), "unit": cells[2]}
+    return out
+
+
+def test_the_column_descriptions_are_written_once(model, tmp_path):
+    """The CSV header, the summary's `columns`, `dpmt track --help` and cli/README.md's table all come
+    from one table (cli/columns.cpp)."""
+    p = save_stack(tmp_path / "s.nii.gz", random_stack(4))
+    out, summ = tmp_path / "p.csv", tmp_path / "s.json"
+    r = track(model, p, out, "--summary", str(summ), "--quiet")
+    assert r.returncode == 0, r.stderr
+    columns = json.loads(summ.read_text())["columns"]
+    assert ",".join(columns) == out.read_text().splitlines()[0]
+    assert readme_columns() == columns
+    help_text = " ".join(subprocess.run([str(DPMT), "track", "--help"], capture_output=True, text=True).stdout.split())
+    for names, c in columns.items():
+        assert f"{names} {c['meaning']}" in help_text, names

@@ -35,7 +35,7 @@ int main(int argc, char** argv) {
       std::string problem;
       try {
         dpmt::cli::check_geometry(im);
-      } catch (const dpmt::cli::IsmrmrdError& e) {
+      } catch (const dpmt::cli::Error& e) {
         problem = e.message;
       }
       for (char& c : problem)
@@ -60,7 +60,7 @@ int main(int argc, char** argv) {
       }
     }
     return 0;
-  } catch (const dpmt::cli::IsmrmrdError& e) {
+  } catch (const dpmt::cli::Error& e) {
     std::fprintf(stderr, "error: %s\n", e.message.c_str());
     return 1;
   }

@@ -27,7 +27,7 @@ int main(int argc, char** argv) {
       std::fclose(f);
     }
     return 0;
-  } catch (const dpmt::cli::StackError& e) {
+  } catch (const dpmt::cli::Error& e) {
     std::fprintf(stderr, "error: %s\n", e.message.c_str());
     return 1;
   }

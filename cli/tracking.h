@@ -1,0 +1,92 @@
+// The tracking loop of `dpmt track` and what is computed from its results (docs/DESIGN.md
+// section 6): the slices pushed in acquisition order through a streaming session, as a scanner
+// host would (push a slice, take its result, then advance the window's prefix while waiting
+// for the next one); then world poses, the next-slice prescription after the reference
+// acquisition, and per-slice transforms for reconstruction.
+#pragma once
+#include <string>
+#include <vector>
+
+#include "cli/acquisition.h"
+#include "dpmt/dpmt.h"
+
+namespace dpmt::cli {
+
+// Owners of the C API's handles.
+struct ModelHandle {
+  dpmt_model* m = nullptr;
+  ModelHandle() = default;
+  ModelHandle(const ModelHandle&) = delete;
+  ModelHandle& operator=(const ModelHandle&) = delete;
+  ~ModelHandle() {
+    if (m) dpmt_model_destroy(&m);
+  }
+};
+struct SessionHandle {
+  dpmt_session* s = nullptr;
+  SessionHandle() = default;
+  SessionHandle(const SessionHandle&) = delete;
+  SessionHandle& operator=(const SessionHandle&) = delete;
+  ~SessionHandle() {
+    if (s) dpmt_session_destroy(&s);
+  }
+};
+
+// What the engine returned for each acquisition t (in acquisition order).
+struct Track {
+  int slices = 0, horizon = 0;
+  std::vector<float> newest;       // slices x DPMT_POSE_SIZE: the estimate of acquisition t
+  std::vector<float> predictions;  // slices x horizon x DPMT_POSE_SIZE: made after t, for t + 1 ..
+  std::vector<float> canvas;       // slices x 2: the canvas centre of acquisition t
+  std::vector<char> lost;          // slices
+  std::vector<int> lost_slices;    // slice ids of the lost acquisitions
+  std::vector<double> push_ms, advance_ms;
+  const float* estimate(int t) const { return &newest[size_t(t) * DPMT_POSE_SIZE]; }
+  const float* prediction(int t, int h) const {  // h = 1 .. horizon
+    return &predictions[(size_t(t) * size_t(horizon) + size_t(h - 1)) * DPMT_POSE_SIZE];
+  }
+};
+
+// Pushes every slice of `acq` in its order through `session` (horizon: the session's), timing
+// each push and each advance; `name` (the input file) is for messages. Progress every 10
+// slices on stderr unless `quiet`.
+Track track_acquisition(dpmt_session* session, const Acquisition& acq, const std::string& name, int horizon,
+                        bool quiet);
+
+// The prescription's reference: the world pose estimated for one acquisition.
+struct Reference {
+  int t = -1;  // -1: every slice was lost
+  double rotation[3] = {0, 0, 0}, centre[3] = {0, 0, 0};
+};
+// `requested` (-1: the first acquisition not lost); a usage Error when it is out of range, an
+// Error when its slice was lost.
+Reference choose_reference(const Acquisition& acq, const Track& track, int requested);
+
+// One pose of the track in the world (cli/columns.h describes the fields as CSV columns).
+struct WorldPose {
+  int t = 0, horizon = 0;
+  int target = 0;           // t + horizon
+  const float* pose = nullptr;
+  double rotation[3] = {0, 0, 0};
+  bool has_centre = false;  // false beyond the last acquisition
+  double centre[3] = {0, 0, 0};
+  bool has_plane = false;   // a predicted acquisition of the plan, at or after the reference
+  double plane_centre[3] = {0, 0, 0}, plane_normal[3] = {0, 0, 0}, plane_read[3] = {0, 0, 0};
+};
+// Every (t, horizon) in order: t = 0 .. slices - 1, horizon 0 .. track.horizon.
+std::vector<WorldPose> world_poses(const Acquisition& acq, const Track& track, const Reference& ref);
+
+// Slice id's rigid transform to the reference pose, x -> R x + t in the input's world frame
+// (cli/README.md, "Reconstruction hand-off"). `estimated` is false for a slice not tracked or
+// lost, whose pose is the prediction made one acquisition before it, or else the reference's.
+struct SliceTransform {
+  int id = 0;
+  bool estimated = false;
+  double R[9] = {}, t[3] = {};
+};
+std::vector<SliceTransform> slice_transforms(const Acquisition& acq, const Track& track, const Reference& ref);
+
+// The acquisition index of each slice id (-1: not tracked).
+std::vector<int> acquisition_of_slice(const Acquisition& acq);
+
+}  // namespace dpmt::cli
