@@ -13,9 +13,8 @@
 #include <vector>
 
 #include "dpmt/dpmt.h"
-#include "engine/fp_mode.h"
 #include "engine/model.h"
-#include "engine/session.h"
+#include "engine/stages.h"
 #include "kernels/conv_cases.h"
 
 namespace {
@@ -171,24 +170,13 @@ void BM_PrefixAdvance(benchmark::State& st) {
 }
 BENCHMARK(BM_PrefixAdvance)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
-// Per-stage timings on a session built through the internal API.
-struct StageSession {
-  // The stages run below the C API, so they take its floating-point mode here (the API sets
-  // it once per call; the session's internals do not set it again).
-  dpmt::engine::FpModeGuard fp_mode;
-  dpmt::engine::Session* s;
-  StageSession() {
-    const auto& M = internal_model();
+// Per-stage timings through the engine's internal stage interface (engine/stages.h).
+struct StageSession : dpmt::engine::StageSession {
+  static int precision() {
     const char* bf16 = std::getenv("DPMT_BENCH_BF16");  // "1": bf16; unset, empty or "0": fp32
-    auto plan = dpmt::engine::plan_session(M, 10, 10, bench_threads(),
-                                           bf16 && *bf16 && std::strcmp(bf16, "0") != 0 ? DPMT_PRECISION_BF16
-                                                                                        : DPMT_PRECISION_FP32);
-    void* memory = dpmt::engine::Session::allocate(plan);
-    if (!memory) throw std::bad_alloc();
-    s = dpmt::engine::Session::create(M, plan, memory, memory);  // as dpmt_session_create does
-    for (int i = 0; i < 10; ++i) s->push_canvas(nullptr, 10, nullptr);
+    return bf16 && *bf16 && std::strcmp(bf16, "0") != 0 ? DPMT_PRECISION_BF16 : DPMT_PRECISION_FP32;
   }
-  ~StageSession() { s->destroy(); }
+  StageSession() : dpmt::engine::StageSession(internal_model(), 10, 10, bench_threads(), precision()) {}
 };
 
 // One conv block (+ its pool) through the session's kernel choice (`dpmt info`);
@@ -202,36 +190,22 @@ void BM_ConvBlock(benchmark::State& st) {
     return;
   }
   const auto& b = M.blocks[bi];
-  void* in = ss.s->block_input(int(bi));
-  const dpmt::kernels::Strided pooled{b.out_w, size_t(b.out_h) * b.out_w, 0, false};
-  for (auto _ : st) {
-    if (ss.s->fuses_pool(int(bi))) {  // the pool runs inside the convolution
-      ss.s->conv_block(int(bi), in ? in : ss.s->act0, ss.s->act1, &pooled);
-      benchmark::DoNotOptimize(ss.s->act1);
-      continue;
-    }
-    ss.s->conv_block(int(bi), in ? in : ss.s->act0, ss.s->act1);
-    if (b.pool)
-      ss.s->relayout(b.shape.out_channels, b.shape.out_h, b.shape.out_w, true, ss.s->act1,
-                     ss.s->plan.block[bi].out, ss.s->act0,
-                     dpmt::kernels::Strided{b.out_w, size_t(b.out_h) * b.out_w, 0, false});
-    benchmark::DoNotOptimize(ss.s->act0);
-  }
+  for (auto _ : st) ss.conv_block(int(bi));
   st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(b.macs()), benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
-  st.SetLabel("block " + std::to_string(bi + 1) + " " + std::string(b.kernel_name()) + (ss.s->plan.bf16 ? " bf16" : ""));
+  st.SetLabel("block " + std::to_string(bi + 1) + " " + std::string(b.kernel_name()) + (ss.bf16() ? " bf16" : ""));
 }
 BENCHMARK(BM_ConvBlock)->DenseRange(0, 5)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 void BM_SpatialEncoder(benchmark::State& st) {
   StageSession ss;
-  for (auto _ : st) ss.s->encode_slice(ss.s->canvas, 0);
+  for (auto _ : st) ss.spatial_encoder();
   st.SetLabel("all conv blocks + pools + input projection");
 }
 BENCHMARK(BM_SpatialEncoder)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 void BM_EncoderStep(benchmark::State& st) {
   StageSession ss;
-  for (auto _ : st) ss.s->encoder_step(0, ss.s->enc_h, ss.s->enc_c);
+  for (auto _ : st) ss.encoder_step();
   st.SetLabel("recurrent matvec + gates");
 }
 BENCHMARK(BM_EncoderStep)->Unit(benchmark::kMicrosecond)->UseRealTime();
@@ -240,7 +214,7 @@ void BM_Heads(benchmark::State& st) {
   StageSession ss;
   float out[4];
   for (auto _ : st) {
-    ss.s->heads(internal_model().enc_heads, ss.s->enc_h, out);
+    ss.heads(out);
     benchmark::DoNotOptimize(out);
   }
 }
@@ -249,7 +223,7 @@ BENCHMARK(BM_Heads)->Unit(benchmark::kMicrosecond)->UseRealTime();
 void BM_Decoder(benchmark::State& st) {
   StageSession ss;
   const int m = int(st.range(0));
-  for (auto _ : st) ss.s->decode(m);
+  for (auto _ : st) ss.decoder(m);
   st.SetLabel(std::to_string(m) + " steps with heads");
 }
 BENCHMARK(BM_Decoder)->Arg(10)->Unit(benchmark::kMicrosecond)->UseRealTime();
@@ -258,23 +232,13 @@ BENCHMARK(BM_Decoder)->Arg(10)->Unit(benchmark::kMicrosecond)->UseRealTime();
 // rest of a push and the host's prefix advance run, so every other weight has been read since
 // the stage last ran. The gap to the hot figures above is the cost of a per-push working set
 // (23 MB of fp32 weights in the paper configuration) that the caches do not hold.
-void cold_rest(StageSession& ss, int skip) {
-  auto* s = ss.s;
-  if (skip != 0) s->encode_slice(s->canvas, 0);
-  s->encoder_step(0, s->enc_h, s->enc_c);
-  s->heads(internal_model().enc_heads, s->enc_h, s->est);
-  if (skip != 1) s->decode(10);
-  s->prefix_ready = false;
-  s->advance_prefix();
-}
-
 void BM_SpatialEncoderCold(benchmark::State& st) {
   StageSession ss;
   for (auto _ : st) {
     st.PauseTiming();
-    cold_rest(ss, 0);
+    ss.rest_of_push(true, false);
     st.ResumeTiming();
-    ss.s->encode_slice(ss.s->canvas, 0);
+    ss.spatial_encoder();
   }
   st.SetLabel("after the rest of a push and an advance");
 }
@@ -284,10 +248,10 @@ void BM_DecoderCold(benchmark::State& st) {
   StageSession ss;
   for (auto _ : st) {
     st.PauseTiming();
-    cold_rest(ss, 1);
-    ss.s->encode_slice(ss.s->canvas, 0);
+    ss.rest_of_push(false, true);
+    ss.spatial_encoder();
     st.ResumeTiming();
-    ss.s->decode(10);
+    ss.decoder(10);
   }
   st.SetLabel("10 steps, after an advance and a CNN pass");
 }

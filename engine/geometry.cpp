@@ -1,5 +1,7 @@
 #include "engine/geometry.h"
 
+#include "engine/status.h"
+
 #include <cmath>
 #include <cstdio>
 
@@ -12,9 +14,8 @@ using Eigen::Matrix3d;
 using Eigen::Vector3d;
 
 template <typename... A>
-dpmt_status fail(char* message, size_t size, const char* fmt, A... args) {
-  if (message) std::snprintf(message, size, fmt, args...);
-  return DPMT_ERR_BAD_INPUT;
+dpmt_status fail(const char* fmt, A... args) {
+  return fail_status(DPMT_ERR_BAD_INPUT, fmt, args...);
 }
 
 Vector3d vec(const double v[3]) { return Vector3d(v[0], v[1], v[2]); }
@@ -35,16 +36,16 @@ Matrix3d rotation_of(const Vector3d& r) {
 }
 
 // F = [e_u, e_n, e_v] of a frame, checked: finite, orthonormal and right-handed.
-dpmt_status frame_matrix(const dpmt_slice_frame& frame, Matrix3d* out, char* message, size_t message_size) {
+dpmt_status frame_matrix(const dpmt_slice_frame& frame, Matrix3d* out) {
   Matrix3d F;
   F.col(0) = vec(frame.e_u);
   F.col(1) = vec(frame.e_n);
   F.col(2) = vec(frame.e_v);
   if (!F.allFinite() || !vec(frame.centre_mm).allFinite())
-    return fail(message, message_size, "slice frame has a non-finite entry");
+    return fail("slice frame has a non-finite entry");
   const double off = (F.transpose() * F - Matrix3d::Identity()).cwiseAbs().maxCoeff();
   if (off > 1e-6 || F.determinant() < 0.0)
-    return fail(message, message_size,
+    return fail(
                 "slice frame (e_u, e_n, e_v) is not a right-handed orthonormal frame (|F^T F - I| = %.3g, "
                 "det %.3g); e_n must be e_v x e_u", off, F.determinant());
   *out = F;
@@ -52,11 +53,11 @@ dpmt_status frame_matrix(const dpmt_slice_frame& frame, Matrix3d* out, char* mes
 }
 
 // A finite angle-axis vector of angle at most pi (plus rounding) as a matrix.
-dpmt_status rotation_arg(const double r[3], const char* what, Matrix3d* out, char* message, size_t message_size) {
+dpmt_status rotation_arg(const double r[3], const char* what, Matrix3d* out) {
   const Vector3d v = vec(r);
-  if (!v.allFinite()) return fail(message, message_size, "%s rotation has a non-finite component", what);
+  if (!v.allFinite()) return fail("%s rotation has a non-finite component", what);
   if (v.norm() > M_PI + 1e-6)
-    return fail(message, message_size, "%s rotation's angle %.9g rad is beyond pi", what, v.norm());
+    return fail("%s rotation's angle %.9g rad is beyond pi", what, v.norm());
   *out = rotation_of(v);
   return DPMT_OK;
 }
@@ -76,11 +77,10 @@ void training_axes(int normal, int world, double e_u[3], double e_v[3]) {
 }
 
 dpmt_status stack_layout(int training_normal, int world, const double affine[16], int size_i, int size_j,
-                         dpmt_stack_layout* layout, char* message, size_t message_size) {
-  auto bad = [&](const char* fmt, auto... args) { return fail(message, message_size, fmt, args...); };
+                         dpmt_stack_layout* layout) {
+  auto bad = [&](const char* fmt, auto... args) { return fail(fmt, args...); };
   if (world != DPMT_WORLD_RAS && world != DPMT_WORLD_LPS) {
-    if (message) std::snprintf(message, message_size, "world frame %d is neither DPMT_WORLD_RAS nor DPMT_WORLD_LPS", world);
-    return DPMT_ERR_INVALID_ARGUMENT;
+    return fail_status(DPMT_ERR_INVALID_ARGUMENT, "world frame %d is neither DPMT_WORLD_RAS nor DPMT_WORLD_LPS", world);
   }
   if (size_i < 1 || size_j < 1 || size_i > DPMT_MAX_SLICE_SIZE || size_j > DPMT_MAX_SLICE_SIZE)
     return bad("slice size %d x %d is out of range [1, %d]", size_i, size_j, DPMT_MAX_SLICE_SIZE);
@@ -163,15 +163,14 @@ dpmt_status stack_layout(int training_normal, int world, const double affine[16]
 }
 
 dpmt_status pose_to_world(const dpmt_slice_frame& frame, const float canvas_centre_mm[2], const float pose[4],
-                          double rotation_world[3], double brain_centre_mm[3], char* message,
-                          size_t message_size) {
-  auto bad = [&](const char* fmt, auto... args) { return fail(message, message_size, fmt, args...); };
+                          double rotation_world[3], double brain_centre_mm[3]) {
+  auto bad = [&](const char* fmt, auto... args) { return fail(fmt, args...); };
   for (int i = 0; i < 4; ++i)
     if (!std::isfinite(pose[i])) return bad("pose component %d is not finite", i);
   for (int i = 0; i < 2; ++i)
     if (!std::isfinite(canvas_centre_mm[i])) return bad("canvas centre component %d is not finite", i);
   Matrix3d F;
-  const dpmt_status fs = frame_matrix(frame, &F, message, message_size);
+  const dpmt_status fs = frame_matrix(frame, &F);
   if (fs != DPMT_OK) return fs;
   const Vector3d c = vec(frame.centre_mm);
   const Vector3d r(pose[0], pose[1], pose[2]);
@@ -184,15 +183,14 @@ dpmt_status pose_to_world(const dpmt_slice_frame& frame, const float canvas_cent
 }
 
 dpmt_status prescribe(const dpmt_slice_frame& planned, const double reference_rotation[3],
-                      const double predicted_rotation[3], const double centre[3], dpmt_slice_frame* excite,
-                      char* message, size_t message_size) {
+                      const double predicted_rotation[3], const double centre[3], dpmt_slice_frame* excite) {
   Matrix3d F, Wref, Wpred;
-  dpmt_status st = frame_matrix(planned, &F, message, message_size);
-  if (st == DPMT_OK) st = rotation_arg(reference_rotation, "reference", &Wref, message, message_size);
-  if (st == DPMT_OK) st = rotation_arg(predicted_rotation, "predicted", &Wpred, message, message_size);
+  dpmt_status st = frame_matrix(planned, &F);
+  if (st == DPMT_OK) st = rotation_arg(reference_rotation, "reference", &Wref);
+  if (st == DPMT_OK) st = rotation_arg(predicted_rotation, "predicted", &Wpred);
   if (st != DPMT_OK) return st;
   const Vector3d c = vec(centre);
-  if (!c.allFinite()) return fail(message, message_size, "brain centre has a non-finite component");
+  if (!c.allFinite()) return fail("brain centre has a non-finite component");
   const Matrix3d D = Wpred * Wref.transpose();
   const Matrix3d E = D * F;
   dpmt_slice_frame out{};
@@ -205,14 +203,13 @@ dpmt_status prescribe(const dpmt_slice_frame& planned, const double reference_ro
 }
 
 dpmt_status slice_to_reference(const double reference_rotation[3], const double slice_rotation[3],
-                               const double centre[3], double rotation[9], double translation[3], char* message,
-                               size_t message_size) {
+                               const double centre[3], double rotation[9], double translation[3]) {
   Matrix3d Wref, W;
-  dpmt_status st = rotation_arg(reference_rotation, "reference", &Wref, message, message_size);
-  if (st == DPMT_OK) st = rotation_arg(slice_rotation, "slice", &W, message, message_size);
+  dpmt_status st = rotation_arg(reference_rotation, "reference", &Wref);
+  if (st == DPMT_OK) st = rotation_arg(slice_rotation, "slice", &W);
   if (st != DPMT_OK) return st;
   const Vector3d c = vec(centre);
-  if (!c.allFinite()) return fail(message, message_size, "brain centre has a non-finite component");
+  if (!c.allFinite()) return fail("brain centre has a non-finite component");
   const Matrix3d R = (W * Wref.transpose()).transpose();
   for (int i = 0; i < 3; ++i)
     for (int j = 0; j < 3; ++j) rotation[3 * i + j] = R(i, j);

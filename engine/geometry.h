@@ -12,23 +12,20 @@ namespace dpmt::engine {
 void training_axes(int normal, int world, double e_u[3], double e_v[3]);
 
 // dpmt_stack_layout_from_affine without the handle checks. On an error returns the status and
-// writes a message.
+// writes the message (engine/status.h).
 dpmt_status stack_layout(int training_normal, int world, const double affine[16], int size_i, int size_j,
-                         dpmt_stack_layout* layout, char* message, size_t message_size);
+                         dpmt_stack_layout* layout);
 
 // dpmt_pose_to_world (arguments already checked for null).
 dpmt_status pose_to_world(const dpmt_slice_frame& frame, const float canvas_centre_mm[2],
-                          const float pose[4], double rotation_world[3], double brain_centre_mm[3],
-                          char* message, size_t message_size);
+                          const float pose[4], double rotation_world[3], double brain_centre_mm[3]);
 
 // dpmt_prescribe (arguments already checked for null).
 dpmt_status prescribe(const dpmt_slice_frame& planned, const double reference_rotation[3],
-                      const double predicted_rotation[3], const double centre[3], dpmt_slice_frame* excite,
-                      char* message, size_t message_size);
+                      const double predicted_rotation[3], const double centre[3], dpmt_slice_frame* excite);
 
 // dpmt_slice_to_reference (arguments already checked for null).
 dpmt_status slice_to_reference(const double reference_rotation[3], const double slice_rotation[3],
-                               const double centre[3], double rotation[9], double translation[3], char* message,
-                               size_t message_size);
+                               const double centre[3], double rotation[9], double translation[3]);
 
 }  // namespace dpmt::engine

@@ -7,18 +7,15 @@
 #include <cstring>
 
 #include "engine/session.h"
+#include "engine/status.h"
 
 namespace dpmt::engine {
 
 // Box-prefilter samples per canvas pixel and axis, at most (preprocess_slice).
 constexpr int kMaxBoxSamples = 16;
 
-dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* canvas, bool* lost,
-                             char* message, size_t message_size, float* centre) {
-  auto fail = [&](dpmt_status st, const char* fmt, auto... args) {
-    if (message) std::snprintf(message, message_size, fmt, args...);
-    return st;
-  };
+dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* canvas, bool* lost, float* centre) {
+  auto fail = [](dpmt_status st, const char* fmt, auto... args) { return fail_status(st, fmt, args...); };
   if (!sl.pixels) return fail(DPMT_ERR_INVALID_ARGUMENT, "slice pixels pointer is null");
   if (reinterpret_cast<uintptr_t>(sl.pixels) % alignof(float) != 0)
     return fail(DPMT_ERR_INVALID_ARGUMENT, "slice pixels pointer %p is not aligned to a float (4 bytes)",

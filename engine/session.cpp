@@ -2,6 +2,7 @@
 // work of a push is in the spatial encoder (spatial_encoder.cpp) and the recurrent part
 // (recurrent.cpp).
 #include "engine/session.h"
+#include "engine/status.h"
 
 #include <algorithm>
 #include <cmath>
@@ -76,11 +77,12 @@ void Session::reset() {
   std::memset(prefix_c, 0, H * sizeof(float));
 }
 
+// One push walks one way: the spatial encoder (the new slice into its ring slot), the window
+// (prefix, encoder step, heads), the decoder.
 dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* result, bool encoded) {
   // (the floating-point mode is set once, at the C boundary: engine/fp_mode.h)
   const int W = plan.window;
   const int H = model->hidden();
-  advance_prefix();  // no-op when the host already called it
   const int k = prefix_length();
   const int slot = slot_of(pushed);
   const size_t F = size_t(model->feature_size), H4 = 4 * size_t(H);
@@ -99,6 +101,9 @@ dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* r
     std::memcpy(lost_xproj, xproj + size_t(slot) * H4, H4 * sizeof(float));
     lost_cached = true;
   }
+  // The window: the prefix (a no-op when the host advanced it between slices; the new slice's
+  // slot is not one of the prefix's), then the encoder step and heads of the new slice.
+  advance_prefix();
   std::memcpy(enc_h, prefix_h, size_t(H) * sizeof(float));
   std::memcpy(enc_c, prefix_c, size_t(H) * sizeof(float));
   encoder_step(slot, enc_h, enc_c, prefix_rec);
@@ -128,22 +133,25 @@ dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* r
   return DPMT_OK;
 }
 
-dpmt_status Session::push_slice(const dpmt_slice& slice, dpmt_result* result, char* message, size_t message_size) {
+dpmt_status Session::push_slice(const dpmt_slice& slice, dpmt_result* result) {
   bool lost = false;
   float centre[2];
-  const dpmt_status st = preprocess_slice(*model, slice, canvas, &lost, message, message_size, centre);
+  const dpmt_status st = preprocess_slice(*model, slice, canvas, &lost, centre);
   if (st != DPMT_OK) return st;
   const dpmt_status pst = push_canvas(lost ? nullptr : canvas, plan.horizon, result);
   if (pst == DPMT_OK) note_newest(centre, lost);
   return pst;
 }
 
-dpmt_status Session::run_window(const float* slices, int n, int horizon, float* estimates, float* predictions,
-                                char* message, size_t message_size) {
-  auto fail = [&](dpmt_status st, const char* fmt, auto... args) {
-    if (message) std::snprintf(message, message_size, fmt, args...);
-    return st;
-  };
+dpmt_status Session::push_lost(dpmt_result* result) {
+  const dpmt_status st = push_canvas(nullptr, plan.horizon, result);
+  const float centre[2] = {0.f, 0.f};
+  if (st == DPMT_OK) note_newest(centre, true);
+  return st;
+}
+
+dpmt_status Session::run_window(const float* slices, int n, int horizon, float* estimates, float* predictions) {
+  auto fail = [](dpmt_status st, const char* fmt, auto... args) { return fail_status(st, fmt, args...); };
   if (!slices || !estimates || (horizon > 0 && !predictions)) return fail(DPMT_ERR_INVALID_ARGUMENT, "null buffer");
   if (n < 1 || n > plan.window)
     return fail(DPMT_ERR_INVALID_ARGUMENT, "window of %d slices; this session holds 1..%d", n, plan.window);
@@ -187,11 +195,9 @@ dpmt_self_test_result run_self_test(const Model& model, int index, int precision
     throw;
   }
   std::vector<float> est(size_t(t.window) * DPMT_POSE_SIZE), pred(size_t(t.horizon) * DPMT_POSE_SIZE);
-  char message[256] = "";
-  const dpmt_status st = s->run_window(t.slices.data(), t.window, t.horizon, est.data(), pred.data(), message,
-                                       sizeof message);
+  const dpmt_status st = s->run_window(t.slices.data(), t.window, t.horizon, est.data(), pred.data());
   s->destroy();  // frees the arena
-  if (st != DPMT_OK) throw Error(st, message);
+  if (st != DPMT_OK) throw Error(st, last_message());
   float e1 = 0.f, e2 = 0.f;
   for (size_t i = 0; i < est.size(); ++i) e1 = std::fmax(e1, std::fabs(est[i] - t.estimates[i]));
   for (size_t i = 0; i < pred.size(); ++i) e2 = std::fmax(e2, std::fabs(pred[i] - t.predictions[i]));

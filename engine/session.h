@@ -94,7 +94,8 @@ struct Product {
 // (engine/plan.cpp), the spatial encoder (engine/spatial_encoder.cpp), the recurrent part
 // (engine/recurrent.cpp), preprocessing (engine/preprocess.cpp) and the state machine: create,
 // push, advance, run_window (engine/session.cpp). Errors inside are thrown (Error) before a
-// session exists and returned as a status after; messages go to the C boundary's buffer.
+// session exists and returned as a status after, their messages written by fail_status
+// (engine/status.h).
 struct Session {
   const Model* model;
   SessionPlan plan;
@@ -135,11 +136,12 @@ struct Session {
   // Push path (no allocation). `canvas` is the preprocessed slice; a null pointer means a lost
   // slice. With `encoded`, slot (pushed % W) already holds the slice's features and projection.
   dpmt_status push_canvas(const float* canvas, int horizon, dpmt_result* result, bool encoded = false);
-  // Preprocesses and pushes one acquired slice; message: where an error is described.
-  dpmt_status push_slice(const dpmt_slice& slice, dpmt_result* result, char* message, size_t message_size);
+  // Preprocesses and pushes one acquired slice (an error's message: engine/status.h).
+  dpmt_status push_slice(const dpmt_slice& slice, dpmt_result* result);
+  // A lost slice: the same push with no pixels (zero features), bookkept as lost.
+  dpmt_status push_lost(dpmt_result* result);
   // The whole window from preprocessed canvases: estimates (n x 4) and predictions (horizon x 4).
-  dpmt_status run_window(const float* slices, int n, int horizon, float* estimates, float* predictions,
-                         char* message, size_t message_size);
+  dpmt_status run_window(const float* slices, int n, int horizon, float* estimates, float* predictions);
   // Brings the prefix (the window's W-1 older slices, encoded from zero state) up to date and
   // computes its recurrent product W_hh h (prefix_rec): all of the next push's encoder step
   // that does not depend on the new slice. Off the critical path when the host calls it
@@ -230,9 +232,10 @@ struct Session {
 dpmt_self_test_result run_self_test(const Model& model, int index, int precision = DPMT_PRECISION_FP32);
 
 // Resamples one acquired slice onto the model's canvas and whitens it (docs/DESIGN.md section 4).
-// Returns DPMT_OK, or DPMT_ERR_INVALID_ARGUMENT / DPMT_ERR_BAD_INPUT with `message` filled.
-// `centre` (optional): where the canvas was centred, mm from the slice centre along a and b.
-dpmt_status preprocess_slice(const Model& model, const dpmt_slice& slice, float* canvas,
-                             bool* lost, char* message, size_t message_size, float* centre = nullptr);
+// Returns DPMT_OK, or DPMT_ERR_INVALID_ARGUMENT / DPMT_ERR_BAD_INPUT with its message written
+// (engine/status.h). `centre` (optional): where the canvas was centred, mm from the slice
+// centre along a and b.
+dpmt_status preprocess_slice(const Model& model, const dpmt_slice& slice, float* canvas, bool* lost,
+                             float* centre = nullptr);
 
 }  // namespace dpmt::engine

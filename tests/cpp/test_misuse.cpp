@@ -267,6 +267,44 @@ TEST(Misuse, AFileThatIsNotAModelIsRefusedByItsIdentifier) {
 
 // Geometry calls (engine/geometry.cpp): every storage of the same stack shows the model the
 // same canvas axes, and bad arguments are refused with a status, never a crash.
+// Every C entry point sets the engine's FP mode (dpmt.h), the geometry calls included: their
+// outputs under the caller's other rounding modes are those under round-to-nearest, bit for bit.
+std::vector<double> geometry_outputs(dpmt_model* m, int rounding) {
+  std::fesetround(rounding);
+  // an oblique stack: voxel axes rotated 0.2 rad about (1, 2, 3), 1.3 x 2.1 x 4.9 mm
+  const double A[16] = {1.275937511823,  -0.328528629445, 0.541276891633, 10.7, 0.210778708363, 2.070099866762,
+                        -0.21831321265,  -20.1,           -0.132498309516, 0.129442965307, 4.865116511222, 3.3,
+                        0, 0, 0, 1};
+  dpmt_stack_layout L{};
+  std::vector<double> out;
+  const float canvas[2] = {3.7f, -1.9f}, pose[4] = {0.31f, -0.22f, 0.13f, 61.7f};
+  double w[3], c[3], ref[3] = {0.1, 0.2, -0.3}, R[9], t[3];
+  dpmt_slice_frame ex{};
+  const bool ok = dpmt_stack_layout_from_affine(m, A, DPMT_WORLD_RAS, 7, 5, &L) == DPMT_OK &&
+                  dpmt_pose_to_world(&L.slice0, canvas, pose, w, c) == DPMT_OK &&
+                  dpmt_prescribe(&L.slice0, ref, w, c, &ex) == DPMT_OK &&
+                  dpmt_slice_to_reference(ref, w, c, R, t) == DPMT_OK;
+  std::fesetround(FE_TONEAREST);
+  EXPECT_TRUE(ok) << dpmt_last_error();
+  auto put = [&](const double* v, int n) { out.insert(out.end(), v, v + n); };
+  put(L.slice0.centre_mm, 3), put(L.slice0.e_u, 3), put(L.slice0.e_n, 3), put(L.slice0.e_v, 3);
+  put(L.slice_step_mm, 3), out.push_back(L.normal_angle_deg), out.push_back(L.spacing_a_mm);
+  put(w, 3), put(c, 3), put(ex.centre_mm, 3), put(ex.e_u, 3), put(ex.e_n, 3), put(ex.e_v, 3), put(R, 9), put(t, 3);
+  return out;
+}
+
+TEST(Misuse, GeometryResultsDoNotDependOnTheCallersRoundingMode) {
+  dpmt_model* m = load_test_model("small");
+  ASSERT_NE(m, nullptr);
+  const std::vector<double> base = geometry_outputs(m, FE_TONEAREST);
+  for (int mode : {FE_UPWARD, FE_DOWNWARD, FE_TOWARDZERO}) {
+    const std::vector<double> got = geometry_outputs(m, mode);
+    ASSERT_EQ(got.size(), base.size());
+    for (size_t i = 0; i < got.size(); ++i) EXPECT_EQ(got[i], base[i]) << "output " << i << ", rounding mode " << mode;
+  }
+  dpmt_model_destroy(&m);
+}
+
 TEST(Geometry, EveryInPlaneStorageGivesTheSameCanvasAxes) {
   dpmt_model* m = load_test_model("small");
   ASSERT_NE(m, nullptr);
