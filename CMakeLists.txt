@@ -156,7 +156,7 @@ find_package(ZLIB)
 if(DPMT_NIFTI_INCLUDE_DIR AND DPMT_NIFTI2_LIBRARY AND DPMT_ZNZ_LIBRARY AND ZLIB_FOUND)
   # The stack reader (its own checks over libnifti's header handling and zlib), shared by the
   # CLI, its tests and the fuzzer.
-  add_library(dpmt_nifti STATIC cli/nifti_stack.cpp)
+  add_library(dpmt_nifti STATIC cli/nifti_stack.cpp cli/byte_stream.cpp)
   target_include_directories(dpmt_nifti SYSTEM PUBLIC ${DPMT_NIFTI_INCLUDE_DIR})
   target_include_directories(dpmt_nifti PUBLIC ${CMAKE_SOURCE_DIR})
   target_compile_definitions(dpmt_nifti PUBLIC DPMT_HAVE_NIFTI=1 HAVE_ZLIB=1)

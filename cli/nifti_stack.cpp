@@ -4,6 +4,8 @@
 // before which allocation.
 #include "cli/nifti_stack.h"
 
+#include "cli/byte_stream.h"
+
 #include <algorithm>
 #include <cerrno>
 #include <cinttypes>
@@ -20,163 +22,6 @@
 
 namespace dpmt::cli {
 namespace {
-
-// ------------------------------------------------------------------ byte sources
-// Raw bytes of a file or of a memory buffer.
-class Raw {
- public:
-  virtual ~Raw() = default;
-  virtual size_t read(uint8_t* dst, size_t n) = 0;  // 0 at the end
-};
-
-class FileRaw : public Raw {
- public:
-  FileRaw(const std::string& path, const std::string& name) : name_(name) {
-    f_ = std::fopen(path.c_str(), "rb");
-    if (!f_) fail(kExitFailure, "cannot open %s: %s", name.c_str(), std::strerror(errno));
-  }
-  ~FileRaw() override {
-    if (f_) std::fclose(f_);
-  }
-  size_t read(uint8_t* dst, size_t n) override {
-    const size_t got = std::fread(dst, 1, n, f_);
-    if (got < n && std::ferror(f_)) fail(kExitFailure, "cannot read %s: %s", name_.c_str(), std::strerror(errno));
-    return got;
-  }
-
- private:
-  std::FILE* f_ = nullptr;
-  std::string name_;
-};
-
-class MemRaw : public Raw {
- public:
-  MemRaw(const uint8_t* p, size_t n) : p_(p), n_(n) {}
-  size_t read(uint8_t* dst, size_t n) override {
-    const size_t k = std::min(n, n_ - pos_);
-    if (k) std::memcpy(dst, p_ + pos_, k);
-    pos_ += k;
-    return k;
-  }
-
- private:
-  const uint8_t* p_;
-  size_t n_, pos_ = 0;
-};
-
-// Whether the file starts with the gzip magic bytes.
-bool is_gzip_file(const std::string& path) {
-  uint8_t magic[2] = {0, 0};
-  FileRaw probe(path, path);
-  return probe.read(magic, 2) == 2 && magic[0] == 0x1f && magic[1] == 0x8b;
-}
-
-// The decoded byte stream: the raw bytes, or their gzip decompression (any number of
-// members, each with its CRC-32 and length checked by zlib).
-class Input {
- public:
-  Input(Raw& raw, bool gz, std::string name) : raw_(raw), gz_(gz), name_(std::move(name)) {
-    if (gz_) {
-      std::memset(&zs_, 0, sizeof zs_);
-      if (inflateInit2(&zs_, 16 + MAX_WBITS) != Z_OK) fail(kExitFailure, "cannot start zlib for %s", name_.c_str());
-      zinit_ = true;
-    }
-  }
-  ~Input() {
-    if (zinit_) inflateEnd(&zs_);
-  }
-  Input(const Input&) = delete;
-  Input& operator=(const Input&) = delete;
-
-  // Up to n bytes; fewer only at the end of the stream.
-  size_t read(uint8_t* dst, size_t n) {
-    size_t got = 0;
-    if (!gz_) {
-      while (got < n) {
-        const size_t k = raw_.read(dst + got, n - got);
-        if (!k) break;
-        got += k;
-      }
-      consumed_ += got;
-      return got;
-    }
-    zs_.next_out = dst;
-    zs_.avail_out = uInt(std::min<size_t>(n, 1u << 30));
-    while (zs_.avail_out > 0) {
-      if (zs_.avail_in == 0 && !raw_end_) refill();
-      if (member_done_) {
-        if (zs_.avail_in == 0) break;  // the end of the last member
-        if (zs_.next_in[0] == 0) {  // zero padding after the last member (tape blocking; gzip accepts it)
-          skip_zero_padding();
-          if (zs_.avail_in == 0) break;
-        }
-        if (inflateReset(&zs_) != Z_OK) fail(kExitFailure, "cannot restart zlib for %s", name_.c_str());
-        member_done_ = false;
-      }
-      if (zs_.avail_in == 0 && raw_end_)
-        fail(kExitFailure, "%s: the gzip stream is truncated (it ends inside compressed data)", name_.c_str());
-      const int rc = inflate(&zs_, Z_NO_FLUSH);
-      if (rc == Z_STREAM_END) {
-        member_done_ = true;
-      } else if (rc == Z_BUF_ERROR) {
-        if (zs_.avail_in == 0 && raw_end_)
-          fail(kExitFailure, "%s: the gzip stream is truncated (it ends inside compressed data)", name_.c_str());
-      } else if (rc != Z_OK) {
-        fail(kExitFailure, "%s: corrupt gzip data (%s)", name_.c_str(), zs_.msg ? zs_.msg : "zlib error");
-      }
-    }
-    got = n - zs_.avail_out;
-    consumed_ += got;
-    return got;
-  }
-
-  void skip(uint64_t n) {
-    uint8_t buf[16384];
-    while (n > 0) {
-      const size_t want = size_t(std::min<uint64_t>(n, sizeof buf));
-      const size_t k = read(buf, want);
-      if (k < want) fail(kExitFailure, "%s is truncated: it ends before the image data (vox_offset)", name_.c_str());
-      n -= k;
-    }
-  }
-
-  // Reads what is left: a gzip stream is decoded to its end, which checks every member's
-  // CRC-32 and length. Bytes after the image data in a plain file are allowed (NIfTI permits
-  // them) and not read.
-  void finish() {
-    if (!gz_) return;
-    uint8_t buf[16384];
-    while (read(buf, sizeof buf) == sizeof buf) {
-    }
-  }
-
-  uint64_t consumed() const { return consumed_; }
-
- private:
-  void refill() {
-    const size_t k = raw_.read(inbuf_, sizeof inbuf_);
-    if (k == 0) raw_end_ = true;
-    zs_.next_in = inbuf_;
-    zs_.avail_in = uInt(k);
-  }
-  void skip_zero_padding() {
-    for (;;) {
-      while (zs_.avail_in > 0 && zs_.next_in[0] == 0) ++zs_.next_in, --zs_.avail_in;
-      if (zs_.avail_in > 0) fail(kExitFailure, "%s: unexpected bytes after zero padding at the end of the gzip stream", name_.c_str());
-      if (raw_end_) return;
-      refill();
-      if (zs_.avail_in == 0) return;
-    }
-  }
-
-  Raw& raw_;
-  bool gz_;
-  std::string name_;
-  z_stream zs_;
-  bool zinit_ = false, raw_end_ = false, member_done_ = false;
-  uint8_t inbuf_[65536];
-  uint64_t consumed_ = 0;
-};
 
 // ------------------------------------------------------------------ header
 // The fields dpmt uses, from either header version, in CPU byte order.
@@ -422,81 +267,62 @@ void convert(const uint8_t* src, int64_t n, bool swap, const Header& h, float* d
   }
 }
 
-Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
-                const std::string& header_path, bool from_file) {
-  Input in(raw, gz, name);
-  Header h = read_header(in, name);
-  const Geometry g = check_header(h, name);
-  double affine[16];
-  std::string affine_source;
-  compare_with_libnifti(h, name, affine, &affine_source);
-
-  std::unique_ptr<Raw> img_raw;
-  std::unique_ptr<Input> img_in;
-  Input* data = &in;
-  uint64_t data_raw_size = raw_size;
-  bool data_gz = gz;
-  std::string data_name = name;
-  if (!h.one_file) {
-    if (!from_file) fail(kExitFailure, "%s: a two-file (.hdr/.img) image cannot be read from memory", name.c_str());
-    // The .img beside the .hdr: X.hdr -> X.img, X.hdr.gz -> X.img.gz (or X.img).
-    std::string base = header_path;
-    std::string suffix;
-    for (const char* s : {".hdr.gz", ".HDR.gz", ".hdr", ".HDR"}) {
-      const size_t n = std::strlen(s);
-      if (base.size() > n && base.compare(base.size() - n, n, s) == 0) {
-        suffix = s;
-        base.resize(base.size() - n);
-        break;
-      }
+// The .img beside a two-file image's .hdr: X.hdr -> X.img, X.hdr.gz -> X.img.gz (or X.img).
+std::string image_file_of(const Header& h, const std::string& header_path, const std::string& name) {
+  std::string base = header_path;
+  std::string suffix;
+  for (const char* s : {".hdr.gz", ".HDR.gz", ".hdr", ".HDR"}) {
+    const size_t n = std::strlen(s);
+    if (base.size() > n && base.compare(base.size() - n, n, s) == 0) {
+      suffix = s;
+      base.resize(base.size() - n);
+      break;
     }
-    if (suffix.empty())
-      fail(kExitFailure, "%s: a two-file image (%s) must be named by its .hdr file", name.c_str(),
-          h.analyze ? "ANALYZE 7.5" : "NIfTI 'ni' magic");
-    std::string img;
-    struct stat sb;
-    for (const char* s : {".img", ".img.gz", ".IMG"}) {
-      if (::stat((base + s).c_str(), &sb) == 0 && S_ISREG(sb.st_mode)) {
-        img = base + s;
-        break;
-      }
-    }
-    if (img.empty()) fail(kExitFailure, "%s: the image data file %s.img is missing", name.c_str(), base.c_str());
-    data_raw_size = uint64_t(sb.st_size);
-    img_raw = std::make_unique<FileRaw>(img, img);
-    data_gz = is_gzip_file(img);
-    data_name = img;
-    img_in = std::make_unique<Input>(*img_raw, data_gz, img);
-    data = img_in.get();
   }
-  // Before allocating: a plain file must hold the voxels; a gzip stream expands at most about
-  // 1032:1 (deflate's limit), so a small file cannot claim gigabytes.
+  if (suffix.empty())
+    fail(kExitFailure, "%s: a two-file image (%s) must be named by its .hdr file", name.c_str(),
+        h.analyze ? "ANALYZE 7.5" : "NIfTI 'ni' magic");
+  struct stat sb;
+  for (const char* s : {".img", ".img.gz", ".IMG"})
+    if (::stat((base + s).c_str(), &sb) == 0 && S_ISREG(sb.st_mode)) return base + s;
+  fail(kExitFailure, "%s: the image data file %s.img is missing", name.c_str(), base.c_str());
+}
+
+// The voxel bytes from `data` (named data_name; data_raw_size bytes stored, gzipped or not),
+// checked against the header's size before the allocation and read in pieces, so that a stream
+// that ends early is found before the whole declared size is allocated.
+std::vector<uint8_t> read_voxels(Input& data, const Geometry& g, const std::string& data_name, bool data_gz,
+                                 uint64_t data_raw_size) {
+  // A plain file must hold the voxels; a gzip stream expands at most about 1032:1 (deflate's
+  // limit), so a small file cannot claim gigabytes.
   const uint64_t start = g.data_offset;
   const uint64_t need = start + g.voxel_bytes;
   if (!data_gz && need > data_raw_size)
-    fail(kExitFailure, "%s is truncated: the header declares %" PRIu64 " bytes of voxels from offset %" PRIu64 ", the file has %" PRIu64
-        " bytes", data_name.c_str(), g.voxel_bytes, start, data_raw_size);
+    fail(kExitFailure, "%s is truncated: the header declares %" PRIu64 " bytes of voxels from offset %" PRIu64
+        ", the file has %" PRIu64 " bytes", data_name.c_str(), g.voxel_bytes, start, data_raw_size);
   if (data_gz && need > data_raw_size * 1040 + 4096)
     fail(kExitFailure, "%s is truncated: the header declares %" PRIu64 " bytes of voxels, more than a %" PRIu64
         "-byte gzip file can hold", data_name.c_str(), g.voxel_bytes, data_raw_size);
-  data->skip(start - data->consumed());
-
-  // The voxels, read in pieces so that a stream that ends early is found before the whole
-  // declared size is allocated.
+  data.skip(start - data.consumed());
   std::vector<uint8_t> bytes;
   const size_t kPiece = size_t(64) << 20;
   while (bytes.size() < g.voxel_bytes) {
     const size_t want = size_t(std::min<uint64_t>(kPiece, g.voxel_bytes - bytes.size()));
     const size_t at = bytes.size();
     bytes.resize(at + want);
-    const size_t got = data->read(bytes.data() + at, want);
+    const size_t got = data.read(bytes.data() + at, want);
     if (got < want)
-      fail(kExitFailure, "%s is truncated: %" PRIu64 " bytes of voxels expected from offset %" PRIu64 ", %zu found", data_name.c_str(),
-          g.voxel_bytes, start, at + got);
+      fail(kExitFailure, "%s is truncated: %" PRIu64 " bytes of voxels expected from offset %" PRIu64 ", %zu found",
+          data_name.c_str(), g.voxel_bytes, start, at + got);
   }
-  data->finish();
-  if (data != &in) in.finish();
+  data.finish();
+  return bytes;
+}
 
+// The stack: the header's fields in dpmt's units, and the voxels converted to float (in the
+// header's byte order: swapped when sizeof_hdr was).
+Stack make_stack(const Header& h, const Geometry& g, const double affine[16], const std::string& affine_source,
+                 const std::vector<uint8_t>& bytes, const std::string& name) {
   Stack st;
   st.nx = g.nx;
   st.ny = g.ny;
@@ -507,7 +333,7 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
   st.spacing_a = float(h.pixdim[1] * to_mm);
   st.spacing_b = float(h.pixdim[2] * to_mm);
   st.spacing_slice = float(std::fabs(h.pixdim[3] * to_mm));
-  std::memcpy(st.affine, affine, sizeof affine);
+  std::memcpy(st.affine, affine, sizeof st.affine);
   st.affine_source = affine_source;
   st.slice_code = h.slice_code;
   st.slice_start = h.slice_start;
@@ -520,7 +346,6 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
   if (std::isfinite(h.slice_duration) && h.slice_duration > 0) st.slice_duration_s = h.slice_duration * to_s;
   const int64_t n = g.nx * g.ny * g.nz;
   st.data.resize(size_t(n));
-  // Voxels are in the header's byte order: swapped when sizeof_hdr was.
   const bool swapped = h.swapped;
   const uint8_t* s = bytes.data();
   float* d = st.data.data();
@@ -537,6 +362,27 @@ Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
     case DT_FLOAT64: convert<double>(s, n, swapped, h, d, name); break;
   }
   return st;
+}
+
+Stack read_from(Raw& raw, bool gz, uint64_t raw_size, const std::string& name,
+                const std::string& header_path, bool from_file) {
+  Input in(raw, gz, name);
+  Header h = read_header(in, name);
+  const Geometry g = check_header(h, name);
+  double affine[16];
+  std::string affine_source;
+  compare_with_libnifti(h, name, affine, &affine_source);
+  if (h.one_file) return make_stack(h, g, affine, affine_source, read_voxels(in, g, name, gz, raw_size), name);
+  if (!from_file) fail(kExitFailure, "%s: a two-file (.hdr/.img) image cannot be read from memory", name.c_str());
+  const std::string img = image_file_of(h, header_path, name);
+  struct stat sb;
+  if (::stat(img.c_str(), &sb) != 0) fail(kExitFailure, "cannot open %s: %s", img.c_str(), std::strerror(errno));
+  FileRaw img_raw(img, img);
+  const bool img_gz = is_gzip_file(img);
+  Input img_in(img_raw, img_gz, img);
+  const std::vector<uint8_t> bytes = read_voxels(img_in, g, img, img_gz, uint64_t(sb.st_size));
+  in.finish();
+  return make_stack(h, g, affine, affine_source, bytes, name);
 }
 
 }  // namespace

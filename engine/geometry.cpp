@@ -76,8 +76,12 @@ void training_axes(int normal, int world, double e_u[3], double e_v[3]) {
   }
 }
 
-dpmt_status stack_layout(int training_normal, int world, const double affine[16], int size_i, int size_j,
-                         dpmt_stack_layout* layout) {
+namespace {
+
+// The affine's checks (last row, finite, non-singular, orthogonal axes, voxel sizes in range)
+// and its parts: M (the 3 x 3 block), origin, the column lengths and the unit columns U.
+dpmt_status read_affine(int world, const double affine[16], int size_i, int size_j, Matrix3d& M, Vector3d& origin,
+                        Vector3d& len, Matrix3d& U) {
   auto bad = [&](const char* fmt, auto... args) { return fail(fmt, args...); };
   if (world != DPMT_WORLD_RAS && world != DPMT_WORLD_LPS) {
     return fail_status(DPMT_ERR_INVALID_ARGUMENT, "world frame %d is neither DPMT_WORLD_RAS nor DPMT_WORLD_LPS", world);
@@ -89,16 +93,14 @@ dpmt_status stack_layout(int training_normal, int world, const double affine[16]
   if (affine[12] != 0.0 || affine[13] != 0.0 || affine[14] != 0.0 || affine[15] != 1.0)
     return bad("affine's last row is (%g, %g, %g, %g), not (0, 0, 0, 1)", affine[12], affine[13], affine[14],
                affine[15]);
-  Matrix3d M;
-  Vector3d origin;
   for (int r = 0; r < 3; ++r) {
     for (int c = 0; c < 3; ++c) M(r, c) = affine[4 * r + c];
     origin[r] = affine[4 * r + 3];
   }
-  const Vector3d len = M.colwise().norm().transpose();
+  len = M.colwise().norm().transpose();
   for (int c = 0; c < 3; ++c)
     if (!(len[c] > 0.0)) return bad("affine is singular: column %d (voxel axis %c) is zero", c, "ijk"[c]);
-  const Matrix3d U = M * len.cwiseInverse().asDiagonal();  // unit columns
+  U = M * len.cwiseInverse().asDiagonal();  // unit columns
   for (int c = 0; c < 3; ++c)
     for (int d = c + 1; d < 3; ++d) {
       const double cosine = U.col(c).dot(U.col(d));
@@ -112,7 +114,17 @@ dpmt_status stack_layout(int training_normal, int world, const double affine[16]
     if (!(len[c] >= DPMT_MIN_SPACING_MM && len[c] < DPMT_MAX_SPACING_MM))
       return bad("affine's voxel size along %c is %g mm, outside [%g, %g) mm", "ijk"[c], len[c],
                  double(DPMT_MIN_SPACING_MM), double(DPMT_MAX_SPACING_MM));
+  return DPMT_OK;
+}
 
+}  // namespace
+
+dpmt_status stack_layout(int training_normal, int world, const double affine[16], int size_i, int size_j,
+                         dpmt_stack_layout* layout) {
+  Matrix3d M = Matrix3d::Zero(), U = Matrix3d::Zero();
+  Vector3d origin = Vector3d::Zero(), len = Vector3d::Zero();
+  const dpmt_status checked = read_affine(world, affine, size_i, size_j, M, origin, len, U);
+  if (checked != DPMT_OK) return checked;
   double tu[3], tv[3];
   training_axes(training_normal, world, tu, tv);
   const Vector3d Tu = vec(tu), Tv = vec(tv);

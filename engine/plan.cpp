@@ -14,10 +14,18 @@ size_t align_floats(size_t n) {
   return (n + a - 1) / a * a;
 }
 
-}  // namespace
+// Hands out the arena's buffers one after the other, each 64-byte aligned (offsets in floats).
+struct ArenaCursor {
+  size_t off = 0;
+  size_t take(size_t n) {
+    const size_t at = off;
+    off += align_floats(n);
+    return at;
+  }
+};
 
-SessionPlan plan_session(const Model& model, int window, int horizon, int threads, int precision) {
-  if (window == 0) window = model.training_window;
+// Throws Error unless (window, horizon, threads, precision) is a session this model can run.
+void check_arguments(const Model& model, int window, int horizon, int threads, int precision) {
   if (window < 1 || window > Limits::kMaxWindow)
     throw Error(DPMT_ERR_INVALID_ARGUMENT, "window must be in [1, " +
                                                std::to_string(Limits::kMaxWindow) + "], got " +
@@ -34,14 +42,11 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
                                            "DPMT_PRECISION_BF16_WEIGHTS (2), got " + std::to_string(precision));
   if (precision == DPMT_PRECISION_BF16 && !model.bf16)
     throw Error(DPMT_ERR_UNSUPPORTED, "bf16 precision needs a CPU with AVX512-BF16 (and the optimised kernels)");
-  SessionPlan p;
-  p.bf16 = precision == DPMT_PRECISION_BF16;
-  p.w16 = precision == DPMT_PRECISION_BF16_WEIGHTS;
-  p.window = window;
-  p.horizon = horizon;
-  p.threads = threads < 1 ? 1 : threads;
+}
+
+// Each block's input and output layout; returns the floats an activation buffer needs.
+size_t plan_block_layouts(const Model& model, SessionPlan& p) {
   const size_t S2 = size_t(model.input_size) * model.input_size;
-  const size_t H = size_t(model.hidden()), F = size_t(model.feature_size);
   // Per-block layouts. Direct blocks read a zero-padded input (fp32, or bf16 channel pairs) and
   // write "wide" rows; the others read and write compact planes.
   size_t act = S2;
@@ -69,13 +74,10 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
     if (S.pad_top == 0 && S.pad_left == 0 && g.Hp == S.in_h && g.Wp == S.in_w && p.block[i - 1].out.row >= g.Wp)
       p.block[i].in = p.block[i - 1].out;
   }
-  act += kernels::kConvDirectSlack;  // a direct block may read past its last plane
-  size_t off = 0;
-  auto take = [&](size_t n) {
-    size_t at = off;
-    off += align_floats(n);
-    return at;
-  };
+  return act + kernels::kConvDirectSlack;  // a direct block may read past its last plane
+}
+
+void plan_padded_inputs(const Model& model, SessionPlan& p, ArenaCursor& arena) {
   // Dedicated padded inputs: zeroed once at create; only their interiors are ever written, so
   // the padding stays zero. Not needed when the producer's layout already is the input layout.
   for (size_t i = 0; i < model.blocks.size(); ++i) {
@@ -86,8 +88,50 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
     // conv output in place when the layouts agree (never for a phase split).
     if (i > 0 && !model.blocks[i].phase && !model.blocks[i - 1].pool && same(p.block[i - 1].out, bp.in)) continue;
     const size_t planes = bp.in.pairs ? size_t(S.in_channels + 1) / 2 : size_t(S.in_channels);
-    bp.in_buffer = take(planes * bp.in.plane + kernels::kConvDirectSlack);
+    bp.in_buffer = arena.take(planes * bp.in.plane + kernels::kConvDirectSlack);
   }
+}
+
+// The last block batched over run_window's slices: the sizes of batch_in, batch_out and
+// batch_xb, and the shared buffer it needs.
+struct BatchSizes {
+  size_t in = 0, out = 0, xb = 0, shared = 0;
+};
+
+BatchSizes plan_batch(const Model& model, SessionPlan& p) {
+  // run_window runs the last block once over a batch of slices when its kernel stacks them (its
+  // compact inputs in batch_in, outputs in batch_out) and the input projection over the batch.
+  const ConvBlockW& last = model.blocks.back();
+  const int batch = std::min(p.window, SessionPlan::kWindowBatch);
+  p.batch_last_block = last.kernel_for(p.bf16).stacks_slices && last.kernel_for(p.bf16).input ==
+                                                                      kernels::ConvInput::compact;
+  BatchSizes b;
+  if (p.batch_last_block) {
+    const auto& S = last.run_shape;
+    b.shared = last.kernel_for(p.bf16).shared_floats(S, batch);
+    b.in = size_t(batch) * S.in_channels * S.in_h * S.in_w;
+    b.out = size_t(S.out_channels) * S.P() * batch;
+    b.xb = p.bf16 ? size_t(batch) * bf16_vector_words(size_t(model.feature_size)) : 0;
+  }
+  return b;
+}
+
+}  // namespace
+
+SessionPlan plan_session(const Model& model, int window, int horizon, int threads, int precision) {
+  if (window == 0) window = model.training_window;
+  check_arguments(model, window, horizon, threads, precision);
+  SessionPlan p;
+  p.bf16 = precision == DPMT_PRECISION_BF16;
+  p.w16 = precision == DPMT_PRECISION_BF16_WEIGHTS;
+  p.window = window;
+  p.horizon = horizon;
+  p.threads = threads < 1 ? 1 : threads;
+  const size_t S2 = size_t(model.input_size) * model.input_size;
+  const size_t H = size_t(model.hidden()), F = size_t(model.feature_size);
+  const size_t act = plan_block_layouts(model, p);
+  ArenaCursor arena;
+  plan_padded_inputs(model, p, arena);
   // Per-thread conv scratch (an im2col tile, Winograd transforms) and the buffer the threads
   // share (an im2col, a transformed input): the largest any block's kernel asks for.
   size_t scratch = 0, shared = 0;
@@ -96,27 +140,15 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
     scratch = std::max(scratch, k.scratch_floats(b.run_shape));
     shared = std::max(shared, k.shared_floats(b.run_shape, 1));
   }
-  // run_window runs the last block once over a batch of slices when its kernel stacks them (its
-  // compact inputs in batch_in, outputs in batch_out) and the input projection over the batch.
-  const ConvBlockW& last = model.blocks.back();
-  const int batch = std::min(window, SessionPlan::kWindowBatch);
-  p.batch_last_block = last.kernel_for(p.bf16).stacks_slices && last.kernel_for(p.bf16).input ==
-                                                                      kernels::ConvInput::compact;
-  size_t batch_in = 0, batch_out = 0, batch_xb = 0;
-  if (p.batch_last_block) {
-    const auto& S = last.run_shape;
-    shared = std::max(shared, last.kernel_for(p.bf16).shared_floats(S, batch));
-    batch_in = size_t(batch) * S.in_channels * S.in_h * S.in_w;
-    batch_out = size_t(S.out_channels) * S.P() * batch;
-    batch_xb = p.bf16 ? size_t(batch) * bf16_vector_words(F) : 0;
-  }
+  const BatchSizes batch = plan_batch(model, p);
+  shared = std::max(shared, batch.shared);
   p.scratch_per_thread = align_floats(scratch);
   // The buffers in arena order (DPMT_SESSION_BUFFERS), each with its size in floats.
   const size_t sizes[] = {
       S2,                                  // canvas
       act, act,                            // act0, act1: activations between blocks
       p.scratch_per_thread * size_t(p.threads),  // scratch
-      batch_in, batch_out, batch_xb,       // the batched last block
+      batch.in, batch.out, batch.xb,       // the batched last block
       shared,                              // shared
       p.bf16 ? bf16_vector_words(std::max(F, 2 * H)) : 0,  // xb: one bf16 x
       size_t(window) * F,                  // features, per slot
@@ -137,10 +169,10 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   };
   static_assert(sizeof sizes / sizeof sizes[0] == sizeof offsets / sizeof offsets[0],
                 "one size per session buffer (DPMT_SESSION_BUFFERS)");
-  for (size_t i = 0; i < sizeof sizes / sizeof sizes[0]; ++i) *offsets[i] = take(sizes[i]);
-  p.buffer_floats = off;
+  for (size_t i = 0; i < sizeof sizes / sizeof sizes[0]; ++i) *offsets[i] = arena.take(sizes[i]);
+  p.buffer_floats = arena.off;
   p.header_bytes = (sizeof(Session) + kArenaAlignment - 1) / kArenaAlignment * kArenaAlignment;
-  p.total_bytes = p.header_bytes + off * sizeof(float);
+  p.total_bytes = p.header_bytes + arena.off * sizeof(float);
   return p;
 }
 

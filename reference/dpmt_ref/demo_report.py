@@ -23,7 +23,7 @@ def read_csv(path, cols):
     return rows
 
 
-def main(argv=None) -> int:
+def _parser():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--poses", required=True)
     ap.add_argument("--truth", required=True)
@@ -35,23 +35,13 @@ def main(argv=None) -> int:
                     help="print the plot's path relative to DIR (where the user started the demo)")
     ap.add_argument("--held-out", default=None, metavar="METRICS.json",
                     help="the model's held-out evaluation metrics, printed beside this run's errors")
-    args = ap.parse_args(argv)
-    try:
-        poses = read_csv(args.poses, ["t", "slice", "horizon", "rx", "ry", "rz", "z"])
-        truth_rows = read_csv(args.truth, ["t", "rx", "ry", "rz", "z"])
-    except (OSError, ValueError) as e:
-        print(f"demo: error: {e}", file=sys.stderr)
-        return 1
-    truth = np.array([[float(r[k]) for k in ("rx", "ry", "rz", "z")] for r in truth_rows])
-    T = len(truth)
-    est = {}
-    pred = {}
-    for r in poses:
-        t, h = int(r["t"]), int(r["horizon"])
-        v = np.array([float(r[k]) for k in ("rx", "ry", "rz", "z")])
-        (est if h == 0 else pred)[(t, h) if h else t] = v
-    n = len(est)
-    print(f"\nanatomy: {args.anatomy}" if args.anatomy else "")
+    return ap
+
+
+def _print_errors(est, pred, truth, anatomy):
+    """The per-slice table and the summary lines; returns the last estimated acquisition."""
+    T, n = len(truth), len(est)
+    print(f"\nanatomy: {anatomy}" if anatomy else "")
     print(f"{'t':>3} {'est err deg':>11} {'z err mm':>9} {'1-step pred err deg':>20}")
     est_err, osp_err = [], []
     for t in range(n):
@@ -74,29 +64,38 @@ def main(argv=None) -> int:
     if msp:
         print(f"predictions after the last slice ({len(msp)} steps): mean {np.mean(msp):.2f} deg; "
               f"holding the last estimate (zero velocity) would give {np.mean(zv):.2f} deg")
-    lost = []
-    if args.summary:
-        import json
-        try:
-            with open(args.summary) as f:
-                s = json.load(f)
-            order = s.get("acquisition_order", [])
-            lost = [order.index(k) for k in s.get("lost_slice_indices", []) if k in order]
-        except (OSError, ValueError) as e:
-            print(f"demo: warning: cannot read {args.summary}: {e}", file=sys.stderr)
-    if args.held_out:
-        import json
-        try:
-            with open(args.held_out) as f:
-                h = json.load(f)
-            print(f"the same model on held-out fetal atlas weeks ({h.get('n_sequences')} sequences, "
-                  f"{args.held_out}): estimation {h['est_deg']:.2f} deg, one-step {h['osp_deg']:.2f}, "
-                  f"multi-step {h['msp_deg']:.2f} (zero velocity {h['zero_velocity_msp_deg']:.2f})")
-        except (OSError, ValueError, KeyError) as e:
-            print(f"demo: warning: cannot read {args.held_out}: {e}", file=sys.stderr)
+    return last
+
+
+def _lost_acquisitions(summary_path):
+    import json
+    try:
+        with open(summary_path) as f:
+            s = json.load(f)
+        order = s.get("acquisition_order", [])
+        return [order.index(k) for k in s.get("lost_slice_indices", []) if k in order]
+    except (OSError, ValueError) as e:
+        print(f"demo: warning: cannot read {summary_path}: {e}", file=sys.stderr)
+        return []
+
+
+def _print_held_out(path):
+    import json
+    try:
+        with open(path) as f:
+            h = json.load(f)
+        print(f"the same model on held-out fetal atlas weeks ({h.get('n_sequences')} sequences, "
+              f"{path}): estimation {h['est_deg']:.2f} deg, one-step {h['osp_deg']:.2f}, "
+              f"multi-step {h['msp_deg']:.2f} (zero velocity {h['zero_velocity_msp_deg']:.2f})")
+    except (OSError, ValueError, KeyError) as e:
+        print(f"demo: warning: cannot read {path}: {e}", file=sys.stderr)
+
+
+def _plot(est, pred, truth, last, lost, title, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    T, n = len(truth), len(est)
     fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
     names = ["rotation vector x (deg)", "rotation vector y (deg)", "rotation vector z (deg)",
              "slice position z (mm)"]
@@ -112,10 +111,31 @@ def main(argv=None) -> int:
         ax.set_title(names[i], fontsize=10)
         ax.set_xlabel("acquisition (from 0)")
     axes[0].legend(fontsize=8)
-    if args.title:
-        fig.suptitle(args.title, fontsize=10)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(args.plot, dpi=90)
+    fig.savefig(path, dpi=90)
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        poses = read_csv(args.poses, ["t", "slice", "horizon", "rx", "ry", "rz", "z"])
+        truth_rows = read_csv(args.truth, ["t", "rx", "ry", "rz", "z"])
+    except (OSError, ValueError) as e:
+        print(f"demo: error: {e}", file=sys.stderr)
+        return 1
+    truth = np.array([[float(r[k]) for k in ("rx", "ry", "rz", "z")] for r in truth_rows])
+    est, pred = {}, {}
+    for r in poses:
+        t, h = int(r["t"]), int(r["horizon"])
+        v = np.array([float(r[k]) for k in ("rx", "ry", "rz", "z")])
+        (est if h == 0 else pred)[(t, h) if h else t] = v
+    last = _print_errors(est, pred, truth, args.anatomy)
+    lost = _lost_acquisitions(args.summary) if args.summary else []
+    if args.held_out:
+        _print_held_out(args.held_out)
+    _plot(est, pred, truth, last, lost, args.title, args.plot)
     shown = os.path.relpath(os.path.abspath(args.plot), args.show_relative_to) if args.show_relative_to else args.plot
     print(f"plot: {shown}")
     return 0

@@ -132,6 +132,42 @@ def reorient_storage(data: np.ndarray, affine: np.ndarray, storage: str):
     return np.ascontiguousarray(d), A
 
 
+def _write_nifti(seq, data, mdata, aff, pixel, paths):
+    """stack.nii.gz and mask.nii.gz with the affine as both qform and sform."""
+    import nibabel as nib
+    img = nib.Nifti1Image(data, aff)
+    mimg = nib.Nifti1Image(mdata, aff)
+    for im in (img, mimg):
+        im.header.set_zooms((pixel, pixel, seq.gap))
+        im.header.set_xyzt_units("mm", "sec")
+        im.set_qform(aff, code=1)
+        im.set_sform(aff, code=1)
+    speed = "rec" if seq.speed is None else f"K{seq.speed}"
+    img.header["descrip"] = (f"dpmt sim {seq.normal} S{seq.size} gap{seq.gap:g} {speed} "
+                             f"n{seq.n_est}+{seq.n_pred}")[:79]
+    mimg.header["descrip"] = b"dpmt sim brain mask"
+    nib.save(img, str(paths["stack"]))
+    nib.save(mimg, str(paths["mask"]))
+
+
+def _write_truth(seq, G, paths):
+    """truth.csv (the model's poses) and truth_world.csv (world rotations G R_t and the centre
+    G c); returns the world centre."""
+    with open(paths["truth"], "w") as f:
+        f.write("t,rx,ry,rz,z\n")
+        for t, (rx, ry, rz, z) in enumerate(seq.poses.astype(np.float64)):
+            f.write(f"{t},{rx:.9g},{ry:.9g},{rz:.9g},{z:.9g}\n")
+    from .geometry import matrix_to_rotvec
+    world_rot = matrix_to_rotvec(G[None] @ seq.rotations)
+    world_centre = G @ seq.centre
+    with open(paths["truth_world"], "w") as f:
+        f.write("t,wrx,wry,wrz,cx,cy,cz\n")
+        for t, (wx, wy, wz) in enumerate(world_rot):
+            f.write(f"{t},{wx:.9g},{wy:.9g},{wz:.9g},{world_centre[0]:.9g},{world_centre[1]:.9g},"
+                    f"{world_centre[2]:.9g}\n")
+    return world_centre
+
+
 def write_acquisition(seq: sim.SimulatedSequence, out_dir, meta: dict | None = None, *,
                       volume: sim.Volume, pixel_mm: float | None = None, fov_mm: float = 128.0,
                       fov_shift_mm=(0.0, 0.0), storage: str = "canonical", scene_rotation=None,
@@ -148,7 +184,6 @@ def write_acquisition(seq: sim.SimulatedSequence, out_dir, meta: dict | None = N
     the same slices as ISMRMRD images with their geometry in LPS (:mod:`dpmt_ref.ismrmrd_io`;
     time stamps 1.5 s apart in 2.5 ms ticks, stored in the file in reverse acquisition order so
     that a reader must order them by time stamp)."""
-    import nibabel as nib
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pixel = seq.pixel_mm if pixel_mm is None else float(pixel_mm)
@@ -171,39 +206,16 @@ def write_acquisition(seq: sim.SimulatedSequence, out_dir, meta: dict | None = N
     G4 = np.eye(4)
     G4[:3, :3] = G
     aff = G4 @ aff_s
-    img = nib.Nifti1Image(data, aff)
-    mimg = nib.Nifti1Image(mdata, aff)
-    for im in (img, mimg):
-        im.header.set_zooms((pixel, pixel, seq.gap))
-        im.header.set_xyzt_units("mm", "sec")
-        im.set_qform(aff, code=1)
-        im.set_sform(aff, code=1)
-    speed = "rec" if seq.speed is None else f"K{seq.speed}"
-    img.header["descrip"] = (f"dpmt sim {seq.normal} S{seq.size} gap{seq.gap:g} {speed} "
-                             f"n{seq.n_est}+{seq.n_pred}")[:79]
-    mimg.header["descrip"] = b"dpmt sim brain mask"
     paths = {"stack": out / "stack.nii.gz", "mask": out / "mask.nii.gz", "truth": out / "truth.csv",
              "truth_world": out / "truth_world.csv", "meta": out / "meta.json"}
-    nib.save(img, str(paths["stack"]))
-    nib.save(mimg, str(paths["mask"]))
+    _write_nifti(seq, data, mdata, aff, pixel, paths)
     if ismrmrd:
         from . import ismrmrd_io
         rev = list(range(data.shape[2]))[::-1]
         paths["stack_h5"], paths["mask_h5"] = out / "stack.h5", out / "mask.h5"
         ismrmrd_io.write_stack(paths["stack_h5"], data, aff, seq.gap, file_order=rev)
         ismrmrd_io.write_stack(paths["mask_h5"], mdata.astype(np.float32), aff, seq.gap, file_order=rev)
-    with open(paths["truth"], "w") as f:
-        f.write("t,rx,ry,rz,z\n")
-        for t, (rx, ry, rz, z) in enumerate(seq.poses.astype(np.float64)):
-            f.write(f"{t},{rx:.9g},{ry:.9g},{rz:.9g},{z:.9g}\n")
-    from .geometry import matrix_to_rotvec
-    world_rot = matrix_to_rotvec(G[None] @ seq.rotations)
-    world_centre = G @ seq.centre
-    with open(paths["truth_world"], "w") as f:
-        f.write("t,wrx,wry,wrz,cx,cy,cz\n")
-        for t, (wx, wy, wz) in enumerate(world_rot):
-            f.write(f"{t},{wx:.9g},{wy:.9g},{wz:.9g},{world_centre[0]:.9g},{world_centre[1]:.9g},"
-                    f"{world_centre[2]:.9g}\n")
+    world_centre = _write_truth(seq, G, paths)
     m = {"n_est": seq.n_est, "n_pred": seq.n_pred, "size": seq.size, "pixel_mm": pixel,
          "fov_mm": npx * pixel, "stack_pixels": npx,
          "gap_mm": seq.gap, "normal": seq.normal, "s0_mm": seq.s0, "speed": seq.speed,
