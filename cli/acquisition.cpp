@@ -72,6 +72,15 @@ dpmt_slice Acquisition::slice(int id) const {
   return sl;
 }
 
+const char* normal_name(int normal) {
+  switch (normal) {
+    case DPMT_SLICE_NORMAL_CORONAL: return "coronal";
+    case DPMT_SLICE_NORMAL_AXIAL: return "axial";
+    case DPMT_SLICE_NORMAL_SAGITTAL: return "sagittal";
+    default: return "unknown";
+  }
+}
+
 double affine_difference(const double a[16], const double b[16]) {
   double worst = 0.0;
   for (int e = 0; e < 16; ++e) {  // a NaN difference keeps worst NaN (std::fmax would skip it)

@@ -73,6 +73,9 @@ dpmt_stack_layout layout_from_affine(dpmt_model* model, const double affine[16],
                                      const std::string& what);
 
 // ---- what the tracking loop and the outputs read off an acquisition
+// "coronal", "axial", "sagittal" for a dpmt_slice_normal ("unknown" otherwise).
+const char* normal_name(int normal);
+
 // Median distance along the slice normal between consecutive acquisitions (0 for one slice).
 double acquisition_step_mm(const Acquisition& a);
 // Whether the slices do not share one orientation.

@@ -8,6 +8,7 @@
 
 #include <CLI/CLI.hpp>
 
+#include "cli/command_line.h"
 #include "cli/error.h"
 #include "cli/tracking.h"
 #include "dpmt/dpmt.h"
@@ -34,22 +35,6 @@ void usage(FILE* f) {
                "`dpmt COMMAND --help` shows a command's options.\n");
 }
 
-// Parses a subcommand's arguments (argv without the program and command names) with CLI11.
-// Returns false when the help was asked for (and printed); a usage error is an Error.
-bool parse(CLI::App& app, int argc, char** argv) {
-  try {
-    std::vector<std::string> args;
-    for (int i = argc - 1; i >= 0; --i) args.emplace_back(argv[i]);  // CLI11 takes them reversed
-    app.parse(args);
-  } catch (const CLI::CallForHelp&) {
-    std::fputs(app.help().c_str(), stdout);
-    return false;
-  } catch (const CLI::ParseError& e) {
-    fail(kExitUsage, "%s (see %s --help)", e.what(), app.get_name().c_str());
-  }
-  return true;
-}
-
 void load(const std::string& path, dpmt::cli::ModelHandle* model) {
   const dpmt_status st = dpmt_model_load_file(path.c_str(), &model->m);
   if (st) fail(kExitFailure, "cannot load model %s: %s", path.c_str(), engine_error(st).c_str());
@@ -65,7 +50,7 @@ int info_main(int argc, char** argv) {
       ->check(CLI::Range(1, DPMT_MAX_WINDOW));
   app.add_option("--horizon", horizon, "horizon of the memory plan")->check(CLI::Range(0, DPMT_MAX_HORIZON))
       ->capture_default_str();
-  if (!parse(app, argc, argv)) return kExitOk;
+  if (!dpmt::cli::parse_command_line(app, argc, argv)) return kExitOk;
   const char* path = model.c_str();
   dpmt::cli::ModelHandle handle;
   load(model, &handle);
@@ -145,7 +130,7 @@ int verify_main(int argc, char** argv) {
                  "session precision: fp32, bf16w (bf16-stored matrices, any CPU) or bf16 (AVX512-BF16); each is "
                  "held to its own tolerance")
       ->check(CLI::IsMember({"fp32", "bf16w", "bf16"}));
-  if (!parse(app, argc, argv)) return kExitOk;
+  if (!dpmt::cli::parse_command_line(app, argc, argv)) return kExitOk;
   const int precision = precision_name == "bf16"    ? DPMT_PRECISION_BF16
                         : precision_name == "bf16w" ? DPMT_PRECISION_BF16_WEIGHTS
                                                     : DPMT_PRECISION_FP32;

@@ -10,15 +10,6 @@ namespace {
 
 using json = nlohmann::ordered_json;
 
-const char* normal_name(int normal) {
-  switch (normal) {
-    case DPMT_SLICE_NORMAL_CORONAL: return "coronal";
-    case DPMT_SLICE_NORMAL_AXIAL: return "axial";
-    case DPMT_SLICE_NORMAL_SAGITTAL: return "sagittal";
-    default: return "unknown";
-  }
-}
-
 const char* precision_name(int p) {
   return p == DPMT_PRECISION_BF16 ? "bf16" : p == DPMT_PRECISION_BF16_WEIGHTS ? "bf16w" : "fp32";
 }

@@ -16,6 +16,7 @@
 #include "cli/acquisition.h"
 #include "cli/atomic_output.h"
 #include "cli/columns.h"
+#include "cli/command_line.h"
 #include "cli/error.h"
 #include "cli/outputs.h"
 #include "cli/tracking.h"
@@ -126,22 +127,13 @@ bool parse_options(int argc, char** argv, Options* o) {
   app.add_flag("-q,--quiet", o->quiet, "no progress or notes on standard error");
   bool version = false;
   app.add_flag("-V,--version", version, "print the version and exit");
-  try {
-    // --version alone does not need the required options
-    for (int i = 0; i < argc; ++i)
-      if (!std::strcmp(argv[i], "--version") || !std::strcmp(argv[i], "-V")) {
-        std::printf("dpmt %s\n", dpmt_version());
-        return false;
-      }
-    std::vector<std::string> args;
-    for (int i = argc - 1; i >= 0; --i) args.emplace_back(argv[i]);  // CLI11 takes them reversed
-    app.parse(args);
-  } catch (const CLI::CallForHelp&) {
-    std::fputs(app.help().c_str(), stdout);
-    return false;
-  } catch (const CLI::ParseError& e) {
-    fail(kExitUsage, "%s (see dpmt track --help)", e.what());
-  }
+  // --version alone does not need the required options
+  for (int i = 0; i < argc; ++i)
+    if (!std::strcmp(argv[i], "--version") || !std::strcmp(argv[i], "-V")) {
+      std::printf("dpmt %s\n", dpmt_version());
+      return false;
+    }
+  if (!parse_command_line(app, argc, argv)) return false;
   o->precision = precision == "bf16"    ? DPMT_PRECISION_BF16
                  : precision == "bf16w" ? DPMT_PRECISION_BF16_WEIGHTS
                                         : DPMT_PRECISION_FP32;
@@ -200,15 +192,6 @@ constexpr double kNormalWarningDeg = 20.0;
 // An acquisition step (distance between consecutive acquisitions along the normal) that
 // differs from the training gap by more than this fraction is a warning.
 constexpr double kGapWarningFraction = 0.1;
-
-const char* normal_name(int normal) {
-  switch (normal) {
-    case DPMT_SLICE_NORMAL_CORONAL: return "coronal";
-    case DPMT_SLICE_NORMAL_AXIAL: return "axial";
-    case DPMT_SLICE_NORMAL_SAGITTAL: return "sagittal";
-    default: return "unknown";
-  }
-}
 
 // What the model was not trained for, as warnings (also on stderr unless --quiet).
 std::vector<std::string> warnings_for(const Options& o, const RunRecord& run) {
