@@ -28,7 +28,7 @@ except ModuleNotFoundError as e:  # the python3 first on some PATHs does not see
 
 from . import _capi
 
-__all__ = ["Model", "Session", "Result", "SliceFrame", "StackLayout", "pose_to_world", "prescribe", "slice_to_reference", "Error", "InvalidArgument", "IOError_", "BadModel", "Unsupported",
+__all__ = ["Model", "Session", "Result", "Tracker", "TrackerResult", "SliceFrame", "StackLayout", "pose_to_world", "prescribe", "slice_to_reference", "Error", "InvalidArgument", "IOError_", "BadModel", "Unsupported",
            "OutOfMemory", "BadInput", "StateError", "SelfTestFailed", "InternalError", "library_path",
            "__version__"]
 
@@ -460,3 +460,7 @@ class Session(_Handle):
         pred = np.empty((max(horizon, 1), 4), np.float32)
         _check(_lib.dpmt_session_run_window(self._h, _fptr(s), s.shape[0], horizon, _fptr(est), _fptr(pred)))
         return est, pred[:horizon]
+
+
+# ------------------------------------------------------------------ steering (dpmt/tracker.py)
+from .tracker import DEFAULT_GATE_DEG, DEFAULT_PERSISTENCE, Tracker, TrackerResult  # noqa: E402,F401

@@ -57,8 +57,20 @@ class StackLayout(C.Structure):
                 ("normal_angle_deg", C.c_double), ("slice0", SliceFrame)]
 
 
+class TrackerConfig(C.Structure):
+    _fields_ = [("window", C.c_int), ("threads", C.c_int), ("precision", C.c_int), ("gate_deg", C.c_float),
+                ("persistence", C.c_int)]
+
+
+class TrackerResult(C.Structure):
+    _fields_ = [("slice_index", C.c_int64), ("lost", C.c_int), ("estimate", C.c_float * 4),
+                ("rotation_world", C.c_double * 3), ("brain_centre_mm", C.c_double * 3),
+                ("reference_slice", C.c_int), ("motion_deg", C.c_double), ("beyond_gate", C.c_int)]
+
+
 STRUCTS = {"dpmt_model_info": ModelInfo, "dpmt_session_config": SessionConfig, "dpmt_slice": Slice,
-           "dpmt_result": Result, "dpmt_slice_frame": SliceFrame, "dpmt_stack_layout": StackLayout}
+           "dpmt_result": Result, "dpmt_slice_frame": SliceFrame, "dpmt_stack_layout": StackLayout,
+           "dpmt_tracker_config": TrackerConfig, "dpmt_tracker_result": TrackerResult}
 
 _lib = None
 

@@ -85,6 +85,13 @@ const FieldLayout kFields[] = {
     DPMT_F(dpmt_stack_layout, spacing_a_mm), DPMT_F(dpmt_stack_layout, spacing_b_mm),
     DPMT_F(dpmt_stack_layout, slice_spacing_mm), DPMT_F(dpmt_stack_layout, slice_step_mm),
     DPMT_F(dpmt_stack_layout, normal_angle_deg), DPMT_F(dpmt_stack_layout, slice0),
+    DPMT_F(dpmt_tracker_config, window), DPMT_F(dpmt_tracker_config, threads),
+    DPMT_F(dpmt_tracker_config, precision), DPMT_F(dpmt_tracker_config, gate_deg),
+    DPMT_F(dpmt_tracker_config, persistence),
+    DPMT_F(dpmt_tracker_result, slice_index), DPMT_F(dpmt_tracker_result, lost),
+    DPMT_F(dpmt_tracker_result, estimate), DPMT_F(dpmt_tracker_result, rotation_world),
+    DPMT_F(dpmt_tracker_result, brain_centre_mm), DPMT_F(dpmt_tracker_result, reference_slice),
+    DPMT_F(dpmt_tracker_result, motion_deg), DPMT_F(dpmt_tracker_result, beyond_gate),
 };
 #undef DPMT_F
 const TypeLayout kTypes[] = {
@@ -92,6 +99,7 @@ const TypeLayout kTypes[] = {
     {"dpmt_slice", sizeof(dpmt_slice)},           {"dpmt_result", sizeof(dpmt_result)},
     {"dpmt_block_info", sizeof(dpmt_block_info)}, {"dpmt_self_test_result", sizeof(dpmt_self_test_result)},
     {"dpmt_slice_frame", sizeof(dpmt_slice_frame)}, {"dpmt_stack_layout", sizeof(dpmt_stack_layout)},
+    {"dpmt_tracker_config", sizeof(dpmt_tracker_config)}, {"dpmt_tracker_result", sizeof(dpmt_tracker_result)},
 };
 
 }  // namespace

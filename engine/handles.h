@@ -1,7 +1,7 @@
 // Handles of the C API: a fixed table of slots with generation counters (docs/DESIGN.md,
 // "Handles").
 //
-// A dpmt_model* or dpmt_session* that the API hands out is not the address of the object: it
+// A dpmt_model*, dpmt_session* or dpmt_tracker* that the API hands out is not the address of the object: it
 // encodes a slot index, the slot's generation and the handle's kind. Every call looks the
 // handle up in the table, so a destroyed handle, a copy of one, a model handle passed as a
 // session or a made-up value is recognised without reading the memory the object had. A slot
@@ -17,7 +17,7 @@
 
 namespace dpmt::engine {
 
-enum class HandleKind : uint32_t { model = 1, session = 2 };
+enum class HandleKind : uint32_t { model = 1, session = 2, tracker = 3 };
 
 struct HandleSlot {
   std::atomic<uint64_t> generation{0};  // odd while the slot is live

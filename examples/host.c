@@ -19,6 +19,39 @@ static int fail(const char* what, dpmt_status st) {
   return 1;
 }
 
+/* A moving bright ellipse, pixel (a, b) at a + b * S (NIfTI-style layout). */
+static void draw_slice(float* pixels, int S, int t) {
+  const double cx = 0.15 * sin(0.4 * t), cy = 0.1 * cos(0.3 * t);
+  for (int a = 0; a < S; ++a) {
+    for (int b = 0; b < S; ++b) {
+      const double u = (a + 0.5) / S - 0.5 - cx, v = (b + 0.5) / S - 0.5 - cy;
+      pixels[(size_t)b * (size_t)S + (size_t)a] = (u * u / 0.09 + v * v / 0.04 < 1.0) ? 100.f + (float)(a % 7) : 0.f;
+    }
+  }
+}
+
+/* The steering loop: the tracker owns a session, the reference pose and the policy. The plan:
+ * coronal planes 5 mm apart (world RAS: e_u = x, e_n = y, e_v = z). */
+static int steer(dpmt_model* model, float* pixels, int S, float spacing, int n_slices) {
+  dpmt_tracker* tracker = NULL;
+  dpmt_status st = dpmt_tracker_create(model, NULL, &tracker); /* NULL: dpmt_tracker_default_config() */
+  if (st != DPMT_OK) return fail("create tracker", st);
+  for (int t = 0; t < n_slices; ++t) {
+    const dpmt_slice_frame planned = {{0.0, 5.0 * t, 0.0}, {1, 0, 0}, {0, 1, 0}, {0, 0, 1}};
+    dpmt_slice_frame excite = planned;
+    int steered = 0;
+    if (t > 0 && (st = dpmt_tracker_next_plane(tracker, &planned, &excite, &steered)) != DPMT_OK)
+      return fail("next plane", st);
+    draw_slice(pixels, S, t); /* ... the scanner acquires slice t on `excite` ... */
+    dpmt_slice slice = {pixels, S, S, 1, S, spacing, spacing, NULL, 0, 0, 0.f, 0.f};
+    dpmt_tracker_result r;
+    if ((st = dpmt_tracker_push(tracker, &slice, &excite, &r)) != DPMT_OK) return fail("tracker push", st);
+    printf("steer t=%2d %s plane normal [%+.3f %+.3f %+.3f] motion since reference %5.1f deg\n", t,
+           steered ? "steered" : "planned", excite.e_n[0], excite.e_n[1], excite.e_n[2], r.motion_deg);
+  }
+  return dpmt_tracker_destroy(&tracker) == DPMT_OK ? 0 : fail("destroy tracker", st);
+}
+
 int main(int argc, char** argv) {
   if (argc < 2) {
     fprintf(stderr, "usage: %s MODEL.dpmt [slices]\n", argv[0]);
@@ -47,14 +80,7 @@ int main(int argc, char** argv) {
   const float spacing = info.field_of_view_mm / (float)S;
   float* pixels = (float*)malloc(sizeof(float) * (size_t)S * (size_t)S);
   for (int t = 0; t < n_slices; ++t) {
-    const double cx = 0.15 * sin(0.4 * t), cy = 0.1 * cos(0.3 * t);
-    for (int a = 0; a < S; ++a) {
-      for (int b = 0; b < S; ++b) {
-        const double u = (a + 0.5) / S - 0.5 - cx, v = (b + 0.5) / S - 0.5 - cy;
-        pixels[(size_t)b * (size_t)S + (size_t)a] = (u * u / 0.09 + v * v / 0.04 < 1.0) ? 100.f + (float)(a % 7) : 0.f;
-      }
-    }
-    /* NIfTI-style layout: pixel (a, b) at a + b * S. */
+    draw_slice(pixels, S, t);
     dpmt_slice slice = {pixels, S, S, 1, S, spacing, spacing, NULL, 0, 0, 0.f, 0.f};
     dpmt_result r;
     st = (t == 6) ? dpmt_session_push_lost(session, &r) : dpmt_session_push(session, &slice, &r);
@@ -74,8 +100,9 @@ int main(int argc, char** argv) {
   printf("push with a NaN pixel -> %s: %s\n", dpmt_status_name(st), dpmt_last_error());
   if (st != DPMT_ERR_BAD_INPUT) return 1;
 
-  free(pixels);
   dpmt_session_destroy(&session);
+  if (steer(model, pixels, S, spacing, n_slices) != 0) return 1;
+  free(pixels);
   free(arena);
   if (dpmt_model_destroy(&model) != DPMT_OK) return 1;
   printf("ok\n");

@@ -352,6 +352,63 @@ DPMT_API dpmt_status dpmt_slice_to_reference(const double reference_rotation_wor
 DPMT_API dpmt_status dpmt_model_preprocess(const dpmt_model* model, const dpmt_slice* slice,
                                            float* canvas, int* is_lost);
 
+/* ---------------------------------------------------------------------------------- steering
+ * The steering entry point (docs/DESIGN.md, "Steering"): a tracker owns a streaming session
+ * (horizon 1), the reference pose, the world poses and the policy. A scanner host runs, for
+ * every slice t = 0, 1, ...:
+ *
+ *     dpmt_tracker_next_plane(tracker, &planned[t], &excite, &steered);  (not needed for t = 0)
+ *     ... acquire slice t on `excite` ...
+ *     dpmt_tracker_push(tracker, &slice, &excite, &result);             (slice NULL: lost)
+ *
+ * The reference is the first slice that is not lost: its estimated world rotation and brain
+ * centre (the anatomy as the operator planned on it). next_plane returns the planned plane moved
+ * by the predicted motion since the reference (dpmt_prescribe), or the planned plane itself
+ * (`steered` 0) before a reference exists and while the estimated motion since the reference is
+ * below the gate: the tracker's estimates carry errors of several degrees, so steering small
+ * motion only adds them. Every call is allocation-free after create; one tracker is used by one
+ * thread at a time (as a session). */
+typedef struct dpmt_tracker dpmt_tracker;
+
+typedef struct dpmt_tracker_config {
+  int window;       /* 0: the model's training window */
+  int threads;      /* worker threads of the session (0 or 1: the calling thread only) */
+  int precision;    /* dpmt_precision */
+  float gate_deg;   /* steer only when the prediction and the latest `persistence` estimates have all
+                       moved at least this far from the reference (degrees; 0: always steer; < 0: never) */
+  int persistence;  /* estimates in a row beyond the gate (at least 1): one estimate's error alone does not steer */
+} dpmt_tracker_config;
+
+/* The defaults (window 0, threads 1, fp32, the measured gate and persistence below). */
+#define DPMT_TRACKER_DEFAULT_GATE_DEG 25.0f
+#define DPMT_TRACKER_DEFAULT_PERSISTENCE 2
+DPMT_API dpmt_tracker_config dpmt_tracker_default_config(void);
+
+typedef struct dpmt_tracker_result {
+  int64_t slice_index;        /* slices pushed before this one */
+  int lost;                   /* 1: the slice was lost (no pixels, or none inside its mask) */
+  float estimate[4];          /* the model's pose of the slice, in the frame it was acquired on */
+  double rotation_world[3];   /* the anatomy's world rotation (angle-axis, radians); lost: the prediction */
+  double brain_centre_mm[3];  /* the brain centre on the acquired plane (world mm) */
+  int reference_slice;        /* the reference's slice index, -1 while every slice was lost */
+  double motion_deg;          /* the estimated rotation since the reference (degrees; 0 without one) */
+  int beyond_gate;            /* estimates in a row (up to this one) beyond the gate */
+} dpmt_tracker_result;
+
+/* config NULL: dpmt_tracker_default_config(). The model must outlive the tracker. */
+DPMT_API dpmt_status dpmt_tracker_create(const dpmt_model* model, const dpmt_tracker_config* config,
+                                         dpmt_tracker** out_tracker);
+DPMT_API dpmt_status dpmt_tracker_destroy(dpmt_tracker** tracker);
+/* Pushes the slice acquired on `acquired` (its frame: centre and axes e_u along the slice's a
+ * axis, e_v along b, e_n = e_v x e_u; dpmt_stack_layout_from_affine gives it for a stack);
+ * slice NULL pushes a lost slice. result may be NULL. */
+DPMT_API dpmt_status dpmt_tracker_push(dpmt_tracker* tracker, const dpmt_slice* slice,
+                                       const dpmt_slice_frame* acquired, dpmt_tracker_result* result);
+/* The plane to excite for the next acquisition, whose planned plane is `planned`; steered
+ * (may be NULL) says whether it differs from the planned plane. */
+DPMT_API dpmt_status dpmt_tracker_next_plane(dpmt_tracker* tracker, const dpmt_slice_frame* planned,
+                                             dpmt_slice_frame* excite, int* steered);
+
 #ifdef __cplusplus
 }
 #endif

@@ -40,11 +40,10 @@ from pathlib import Path
 import numpy as np
 
 from . import simulator as sim
-from .geometry import rotvec_to_matrix, matrix_to_rotvec
+from .geometry import matrix_to_rotvec
 
 PROG = "dpmt-closed-loop"
 HELD_OUT = (26, 27, 28, 36, 37)
-MODES = ("fixed", "prescribed", "oracle")
 #: reported beside the modes: the planes the fixed-plan run's predictions would have prescribed
 OPEN_LOOP = "prescribed_open_loop"
 
@@ -66,10 +65,13 @@ def plane_errors(R_true, plane_centre, normal, R_ref, planned_centre, planned_no
     return float(np.degrees(np.arccos(cosang))), float(abs(m_a @ (a0 - b0)))
 
 
-def run_sequence(model, vol, rng, n_slices=10, pixel_mm=2.0, fov_mm=128.0, normal="coronal", trajectory=None):
+def run_sequence(model, vol, rng, n_slices=10, pixel_mm=2.0, fov_mm=128.0, normal="coronal", trajectory=None,
+                 gates=(None,), lost=None, persistence=None):
     """Errors per slice 1..n-1 for each mode (and the open-loop prescription), and the motion
     from the reference. ``trajectory``: recorded motion (simulator.load_trajectory), drawn at
-    a random start; None for the synthetic motion."""
+    a random start; None for the synthetic motion. ``gates``: the steered runs, one per gate
+    (None: the tracker's default gate and persistence; the others with ``persistence``, None:
+    the default); ``lost``: the index of a slice acquired as lost (all zero)."""
     dpmt = _dpmt()
     # The motion is drawn over 2 n timesteps and the first n acquired, as the model trains and is
     # evaluated (n_est + n_pred = 20): drawn over n alone its splines would run twice as fast.
@@ -80,81 +82,110 @@ def run_sequence(model, vol, rng, n_slices=10, pixel_mm=2.0, fov_mm=128.0, norma
     c = vol.centre
     npx = int(round(fov_mm / pixel_mm))
     planned = [dpmt.SliceFrame(c + s * n_hat, e_u, np.cross(e_v, e_u), e_v) for s in seq.offsets[:n_slices]]
-    out = {OPEN_LOOP: []}
-    for mode in MODES:
-        errs = []
-        with model.session(horizon=1) as session:
-            ref_rot = ref_c = None
-            pred_world = None
+
+    def errors(frame, t):
+        return plane_errors(R[t], frame.centre_mm, frame.e_n, R[0], planned[t].centre_mm, planned[t].e_n, c)
+
+    def acquire(tracker, frame, t):
+        img, mask = sim.render_plane(vol, R[t], frame.centre_mm, frame.e_u, frame.e_v, pixel_mm, npx)
+        if t == lost:
+            img, mask = None, None
+        tracker.push(img, pixel_mm, mask=mask, frame=frame)
+
+    out = {"fixed": [], OPEN_LOOP: [], "oracle": []}
+    # fixed plan; what its own predictions would have prescribed (open loop, never acquired)
+    with dpmt.Tracker(model, gate_deg=0.0, persistence=1) as tracker:
+        for t in range(n_slices):
+            if t >= 1:
+                out[OPEN_LOOP].append(errors(tracker.next_plane(planned[t]), t))
+                out["fixed"].append(errors(planned[t], t))
+            acquire(tracker, planned[t], t)
+    for t in range(1, n_slices):  # the prescription from the true poses and centre: zero up to rounding
+        out["oracle"].append(errors(dpmt.prescribe(planned[t], matrix_to_rotvec(R[0]), matrix_to_rotvec(R[t]), c), t))
+    for gate in gates:
+        key = steered_key(gate)
+        out[key], out[key + "_fraction"] = [], []
+        kw = {} if gate is None else {"gate_deg": gate, **({} if persistence is None else {"persistence": persistence})}
+        with dpmt.Tracker(model, **kw) as tracker:
             for t in range(n_slices):
-                if t == 0 or mode == "fixed":
-                    frame = planned[t]
-                elif mode == "oracle":
-                    frame = dpmt.prescribe(planned[t], matrix_to_rotvec(R[0]), matrix_to_rotvec(R[t]), c)
-                else:
-                    frame = dpmt.prescribe(planned[t], ref_rot, pred_world, ref_c)
-                img, mask = sim.render_plane(vol, R[t], frame.centre_mm, frame.e_u, frame.e_v, pixel_mm, npx)
-                r = session.push(img, pixel_mm, mask=mask)
-                centre, lost = session.newest_canvas()
-                world_rot, world_c = dpmt.pose_to_world(frame, centre, r.estimate)
-                if t == 0:
-                    ref_rot, ref_c = world_rot, world_c
-                if mode == "fixed" and t >= 1:  # what this run's prediction for t would have prescribed
-                    f = dpmt.prescribe(planned[t], ref_rot, pred_world, ref_c)
-                    out[OPEN_LOOP].append(plane_errors(R[t], f.centre_mm, f.e_n, R[0], planned[t].centre_mm,
-                                                       planned[t].e_n, c))
-                pred_world, _ = dpmt.pose_to_world(frame, centre, r.predictions[0])
-                session.advance()
+                frame = planned[t] if t == 0 else tracker.next_plane(planned[t])
                 if t >= 1:
-                    errs.append(plane_errors(R[t], frame.centre_mm, frame.e_n, R[0], planned[t].centre_mm,
-                                             planned[t].e_n, c))
-        out[mode] = np.array(errs)
-    out[OPEN_LOOP] = np.array(out[OPEN_LOOP])
+                    out[key].append(errors(frame, t))
+                    out[key + "_fraction"].append(float(tracker.last_steered))
+                acquire(tracker, frame, t)
     motion = [float(np.degrees(np.linalg.norm(matrix_to_rotvec(R[t] @ R[0].T)))) for t in range(1, n_slices)]
-    return out, np.array(motion)
+    return {k: np.array(v) for k, v in out.items()}, np.array(motion)
 
 
-def evaluate(model_path, weeks=HELD_OUT, per_week=4, seed=0, n_slices=10, trajectory=None):
+def steered_key(gate) -> str:
+    """The result key of a steered run: "steered" (the tracker's default gate) or "steered_gate<G>"."""
+    return "steered" if gate is None else f"steered_gate{gate:g}"
+
+
+def _summary(a) -> dict:
+    return {"orientation_deg": {"mean": float(a[..., 0].mean()), "median": float(np.median(a[..., 0])),
+                                "p90": float(np.percentile(a[..., 0], 90)), "per_t": a[..., 0].mean(0).tolist()},
+            "position_mm": {"mean": float(a[..., 1].mean()), "median": float(np.median(a[..., 1])),
+                            "p90": float(np.percentile(a[..., 1], 90)), "per_t": a[..., 1].mean(0).tolist()}}
+
+
+def evaluate(model_path, weeks=HELD_OUT, per_week=4, seed=0, n_slices=10, trajectory=None, gates=(None,), lost=None,
+             persistence=None):
     dpmt = _dpmt()
     traj = sim.load_trajectory(trajectory) if trajectory else None
     model = dpmt.Model(model_path)
     rng = np.random.default_rng(seed)
-    acc = {m: [] for m in MODES + (OPEN_LOOP,)}
-    motion = []
+    acc, motion = {}, []
     for w in weeks:
         vol = sim.atlas_volume(w)
         for _ in range(per_week):
-            errs, mot = run_sequence(model, vol, rng, n_slices, trajectory=traj)
-            for m in MODES + (OPEN_LOOP,):
-                acc[m].append(errs[m])
+            errs, mot = run_sequence(model, vol, rng, n_slices, trajectory=traj, gates=gates, lost=lost,
+                                     persistence=persistence)
+            for k, v in errs.items():
+                acc.setdefault(k, []).append(v)
             motion.append(mot)
     res = {"model": str(model_path), "weeks": list(weeks), "sequences": len(motion), "slices_per_sequence": n_slices,
-           "seed": seed, "motion": str(trajectory) if trajectory else "synthetic",
+           "seed": seed, "motion": str(trajectory) if trajectory else "synthetic", "lost_slice": lost,
+           "default_gate_deg": dpmt.DEFAULT_GATE_DEG, "default_persistence": dpmt.DEFAULT_PERSISTENCE,
+           "persistence": dpmt.DEFAULT_PERSISTENCE if persistence is None else persistence, "gates": [dpmt.DEFAULT_GATE_DEG if g is None else g for g in gates],
+           "modes": ["fixed"] + [steered_key(g) for g in gates] + ["oracle", OPEN_LOOP],
            "motion_from_reference_deg": {"mean": float(np.mean(motion)), "per_t": np.mean(motion, 0).tolist()}}
-    for m in MODES + (OPEN_LOOP,):
-        a = np.stack(acc[m])  # (sequences, t, 2)
-        res[m] = {"orientation_deg": {"mean": float(a[..., 0].mean()), "median": float(np.median(a[..., 0])),
-                                      "p90": float(np.percentile(a[..., 0], 90)),
-                                      "per_t": a[..., 0].mean(0).tolist()},
-                  "position_mm": {"mean": float(a[..., 1].mean()), "median": float(np.median(a[..., 1])),
-                                  "p90": float(np.percentile(a[..., 1], 90)), "per_t": a[..., 1].mean(0).tolist()}}
+    for k, v in acc.items():
+        a = np.stack(v)
+        if k.endswith("_fraction"):
+            res[k] = {"mean": float(a.mean()), "per_t": a.mean(0).tolist()}
+        else:
+            res[k] = _summary(a)
+    fixed = res["fixed"]["orientation_deg"]["mean"]
+    for g in gates:
+        k = steered_key(g)
+        res[k]["orientation_vs_fixed"] = res[k]["orientation_deg"]["mean"] / fixed if fixed > 0 else float("nan")
+        res[k]["position_minus_fixed_mm"] = res[k]["position_mm"]["mean"] - res["fixed"]["position_mm"]["mean"]
     return res
 
 
 def report(res) -> str:
     lines = [f"# Closed-loop prescription ({res['sequences']} sequences, weeks {res['weeks']}, "
              f"{res['slices_per_sequence']} slices each)", "",
-             f"Model `{res['model']}`, {res['motion']} motion. Motion of the anatomy from the reference pose: "
-             f"{res['motion_from_reference_deg']['mean']:.1f} degrees mean over slices 1..9.", "",
-             "| acquisition | orientation error (deg) mean / median / p90 | position error (mm) mean / median / p90 |",
-             "|---|---|---|"]
-    for m in MODES + (OPEN_LOOP,):
+             f"Model `{res['model']}`, {res['motion']} motion"
+             + (f", slice {res['lost_slice']} lost" if res.get("lost_slice") is not None else "")
+             + f". Motion of the anatomy from the reference pose: "
+             f"{res['motion_from_reference_deg']['mean']:.1f} degrees mean over slices 1..9. Steered runs go "
+             f"through dpmt.Tracker (`steered`: the defaults, gate {res['default_gate_deg']:g} deg and persistence "
+             f"{res['default_persistence']}; `steered_gate<G>`: gate G, persistence {res['persistence']}).", "",
+             "| acquisition | orientation error (deg) mean / median / p90 | x fixed | position error (mm) mean / "
+             "median / p90 | steered slices |", "|---|---|---|---|---|"]
+    for m in res["modes"]:
         o, p = res[m]["orientation_deg"], res[m]["position_mm"]
+        ratio = res[m].get("orientation_vs_fixed")
+        frac = res.get(m + "_fraction")
         lines.append(f"| {m} | {o['mean']:.2f} / {o['median']:.2f} / {o['p90']:.2f} | "
-                     f"{p['mean']:.2f} / {p['median']:.2f} / {p['p90']:.2f} |")
+                     f"{'' if ratio is None else f'{ratio:.2f}'} | {p['mean']:.2f} / {p['median']:.2f} / {p['p90']:.2f} | "
+                     f"{'' if frac is None else '%.0f %%' % (100 * frac['mean'])} |")
+    steered = [m for m in res["modes"] if m.startswith("steered")]
     lines += ["", "Per slice t (mean orientation error, deg): " + "; ".join(
-        f"t={t + 1}: fixed {f:.1f}, prescribed {q:.1f}" for t, (f, q) in
-        enumerate(zip(res["fixed"]["orientation_deg"]["per_t"], res["prescribed"]["orientation_deg"]["per_t"])))]
+        f"t={t + 1}: fixed {f:.1f}, " + ", ".join(f"{m} {res[m]['orientation_deg']['per_t'][t]:.1f}" for m in steered)
+        for t, f in enumerate(res["fixed"]["orientation_deg"]["per_t"]))]
     return "\n".join(lines) + "\n"
 
 
@@ -166,6 +197,12 @@ def main(argv=None) -> int:
     ap.add_argument("--weeks", type=int, nargs="+", default=list(HELD_OUT), help="atlas weeks")
     ap.add_argument("--per-week", type=int, default=4, help="sequences per week")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--gates", type=float, nargs="*", default=None, metavar="DEG",
+                    help="steered runs with these gates (degrees; 0: always steer), beside the tracker's default")
+    ap.add_argument("--persistence", type=int, default=None, metavar="N",
+                    help="estimates in a row beyond the gate before steering, for the --gates runs (default: the tracker's)")
+    ap.add_argument("--lost", type=int, default=None, metavar="T",
+                    help="acquire slice T (1..n-1) as lost in every run")
     ap.add_argument("--trajectory", metavar="CSV", default=None,
                     help="recorded motion (t,rx,ry,rz per timestep; dpmt_ref.recorded_motion writes one) "
                          "instead of the synthetic motion, each sequence from a random start")
@@ -174,7 +211,11 @@ def main(argv=None) -> int:
         if args.per_week < 1:
             raise ValueError("--per-week must be at least 1")
         t0 = time.time()
-        res = evaluate(args.model, args.weeks, args.per_week, args.seed, trajectory=args.trajectory)
+        gates = (None,) + tuple(args.gates or ())
+        if args.lost is not None and not 1 <= args.lost < 10:
+            raise ValueError("--lost must be a slice index in 1..9")
+        res = evaluate(args.model, args.weeks, args.per_week, args.seed, trajectory=args.trajectory, gates=gates,
+                       lost=args.lost, persistence=args.persistence)
         res["seconds"] = round(time.time() - t0, 1)
     except Exception as e:  # noqa: BLE001 - one line for any failure
         print(f"{PROG}: error: {e}", file=sys.stderr)

@@ -162,3 +162,40 @@ TEST(NoAllocation, MaskedPushOfAFineSlice) {
   dpmt_session_destroy(&s);
   dpmt_model_destroy(&m);
 }
+
+// The steering loop (dpmt_tracker_next_plane, dpmt_tracker_push, lost slices included) allocates
+// nothing after create.
+TEST(NoAllocation, TrackerPushAndNextPlane) {
+  dpmt_model* m = load_test_model("small");
+  ASSERT_NE(m, nullptr);
+  dpmt_model_info info{};
+  dpmt_model_get_info(m, &info);
+  const int S = info.input_size;
+  dpmt_tracker_config cfg = dpmt_tracker_default_config();
+  cfg.gate_deg = 0.f;  // steer every slice: the prescription runs too
+  cfg.persistence = 1;
+  dpmt_tracker* tr = nullptr;
+  ASSERT_EQ(dpmt_tracker_create(m, &cfg, &tr), DPMT_OK) << dpmt_last_error();
+  std::vector<float> px(size_t(S) * S);
+  for (size_t i = 0; i < px.size(); ++i) px[i] = float(i % 89);
+  const dpmt_slice sl{px.data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
+  long total = 0;
+  int steered_count = 0;
+  for (int t = 0; t < 24; ++t) {
+    const dpmt_slice_frame planned{{0.0, 5.0 * t, 0.0}, {1, 0, 0}, {0, 1, 0}, {0, 0, 1}};
+    dpmt_slice_frame excite{};
+    int steered = 0;
+    dpmt_tracker_result r{};
+    alloc_counter::start();
+    const dpmt_status a = t ? dpmt_tracker_next_plane(tr, &planned, &excite, &steered) : DPMT_OK;
+    const dpmt_status b = dpmt_tracker_push(tr, t == 5 ? nullptr : &sl, t ? &excite : &planned, &r);
+    total += alloc_counter::stop();
+    ASSERT_EQ(a, DPMT_OK) << dpmt_last_error();
+    ASSERT_EQ(b, DPMT_OK) << dpmt_last_error();
+    steered_count += steered;
+  }
+  EXPECT_EQ(total, 0) << "allocations in 24 steered tracker pushes";
+  EXPECT_GT(steered_count, 0) << "the test must exercise the prescription";
+  EXPECT_EQ(dpmt_tracker_destroy(&tr), DPMT_OK);
+  EXPECT_EQ(dpmt_model_destroy(&m), DPMT_OK);
+}

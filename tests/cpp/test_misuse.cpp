@@ -473,3 +473,32 @@ TEST(Misuse, DestroyRacingCreateAndPreprocessNeverUsesAFreedModel) {
     EXPECT_EQ(bad.load(), 0) << "round " << round;
   }
 }
+
+// Tracker handles are checked as session handles are: null, destroyed, copied and other kinds
+// are refused with a message, never dereferenced.
+TEST(Misuse, TrackerHandlesAreChecked) {
+  dpmt_model* m = load_test_model("small");
+  ASSERT_NE(m, nullptr);
+  dpmt_tracker* t = nullptr;
+  EXPECT_EQ(dpmt_tracker_create(m, nullptr, nullptr), DPMT_ERR_INVALID_ARGUMENT);
+  dpmt_tracker_config bad = dpmt_tracker_default_config();
+  bad.persistence = 0;
+  EXPECT_EQ(dpmt_tracker_create(m, &bad, &t), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_NE(std::string(dpmt_last_error()).find("persistence"), std::string::npos);
+  EXPECT_EQ(t, nullptr);
+  ASSERT_EQ(dpmt_tracker_create(m, nullptr, &t), DPMT_OK) << dpmt_last_error();
+  const dpmt_slice_frame f{{0, 0, 0}, {1, 0, 0}, {0, 1, 0}, {0, 0, 1}};
+  dpmt_slice_frame out{};
+  EXPECT_EQ(dpmt_tracker_next_plane(t, &f, nullptr, nullptr), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_tracker_push(t, nullptr, nullptr, nullptr), DPMT_ERR_INVALID_ARGUMENT);
+  // a model handle is not a tracker
+  EXPECT_EQ(dpmt_tracker_next_plane(reinterpret_cast<dpmt_tracker*>(m), &f, &out, nullptr), DPMT_ERR_STATE);
+  EXPECT_EQ(dpmt_model_destroy(&m), DPMT_ERR_STATE) << "the tracker's session keeps the model";
+  dpmt_tracker* copy = t;
+  ASSERT_EQ(dpmt_tracker_destroy(&t), DPMT_OK);
+  EXPECT_EQ(t, nullptr);
+  EXPECT_EQ(dpmt_tracker_push(copy, nullptr, &f, nullptr), DPMT_ERR_STATE);
+  EXPECT_NE(std::string(dpmt_last_error()).find("not a live tracker"), std::string::npos);
+  EXPECT_EQ(dpmt_tracker_destroy(&copy), DPMT_ERR_STATE);
+  EXPECT_EQ(dpmt_model_destroy(&m), DPMT_OK);
+}

@@ -370,11 +370,15 @@ def test_closed_loop_oracle_is_exact_and_the_modes_run(phantom_volume):
     import dpmt
     from dpmt_ref import closed_loop
     model = dpmt.Model(MODEL)
-    errs, motion = closed_loop.run_sequence(model, phantom_volume, np.random.default_rng(2))
+    errs, motion = closed_loop.run_sequence(model, phantom_volume, np.random.default_rng(2), gates=(None, 0.0, -1.0),
+                                            persistence=1)
     assert errs["oracle"].shape == (9, 2) and np.abs(errs["oracle"]).max() < 1e-5  # (arccos near 1: ~1e-6 deg of rounding)
     assert errs["fixed"][:, 0].mean() > 1.0 and motion.mean() > 1.0
-    for m in ("prescribed", closed_loop.OPEN_LOOP):
+    for m in ("steered", "steered_gate0", closed_loop.OPEN_LOOP):
         assert errs[m].shape == (9, 2) and np.all(np.isfinite(errs[m]))
+    # never steering is the fixed plan; gate 0 steers every slice after the reference
+    np.testing.assert_array_equal(errs["steered_gate-1"], errs["fixed"])
+    assert errs["steered_gate-1_fraction"].sum() == 0 and errs["steered_gate0_fraction"].all()
 
 
 def test_render_plane_matches_the_fixed_acquisition(phantom_volume):

@@ -1,0 +1,84 @@
+"""The steering entry point of the Python package: dpmt.Tracker over dpmt_tracker_* (see the
+package's docstring and include/dpmt/dpmt.h, "steering")."""
+from __future__ import annotations
+
+import ctypes as C
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _capi
+from . import PRECISIONS, Model, SliceFrame, _as_slice, _check, _frame, _Handle, _lib
+
+_lib.dpmt_tracker_default_config.restype = _capi.TrackerConfig
+#: the tracker's default gate (degrees) and persistence: DPMT_TRACKER_DEFAULT_GATE_DEG, _PERSISTENCE
+DEFAULT_GATE_DEG = float(_lib.dpmt_tracker_default_config().gate_deg)
+DEFAULT_PERSISTENCE = int(_lib.dpmt_tracker_default_config().persistence)
+
+
+@dataclass
+class TrackerResult:
+    """What the tracker made of one pushed slice: the model's pose in the acquired frame, the
+    anatomy's world rotation (angle-axis radians; for a lost slice the prediction) and brain
+    centre, the reference's slice index (-1 while every slice was lost) and the estimated motion
+    since the reference (degrees)."""
+    slice_index: int
+    lost: bool
+    estimate: np.ndarray
+    rotation_world: np.ndarray
+    brain_centre_mm: np.ndarray
+    reference_slice: int
+    motion_deg: float
+    beyond_gate: int
+
+
+class Tracker(_Handle):
+    """The steering entry point (dpmt_tracker_*): owns a streaming session, the reference pose,
+    the world poses and the policy. For each slice t: ``plane = tracker.next_plane(planned[t])``
+    (not needed for t = 0), acquire slice t on ``plane``, ``tracker.push(pixels, spacing_mm,
+    mask=..., frame=plane)``. ``next_plane`` returns the planned plane itself while steering would
+    not help (no reference yet, or the prediction or one of the last ``persistence`` estimates
+    moved less than ``gate_deg`` from the reference); ``last_steered`` says which it was."""
+
+    _destroy = "dpmt_tracker_destroy"
+
+    def __init__(self, model: Model, window: int = 0, threads: int = 1, precision: str = "fp32",
+                 gate_deg: float = DEFAULT_GATE_DEG, persistence: int = DEFAULT_PERSISTENCE):
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
+        for name, v in (("window", window), ("threads", threads), ("persistence", persistence)):
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
+                raise TypeError(f"{name} must be an integer, got {v!r}")
+            if not -2**31 <= int(v) < 2**31:
+                raise ValueError(f"{name} {int(v)} is outside the C int range")
+        self.model = model  # keeps the model alive
+        self._h = C.c_void_p()
+        cfg = _capi.TrackerConfig(int(window), int(threads), PRECISIONS[precision], float(gate_deg), int(persistence))
+        _check(_lib.dpmt_tracker_create(model._h, C.byref(cfg), C.byref(self._h)))
+        self.gate_deg, self.persistence = float(gate_deg), int(persistence)
+        self.last_steered = False
+
+    def push(self, pixels, spacing_mm, mask=None, frame: SliceFrame = None) -> TrackerResult:
+        """Pushes the slice acquired on ``frame`` (pixels None: a lost slice); see Session.push
+        for pixels, spacing_mm and mask."""
+        if frame is None:
+            raise ValueError("Tracker.push needs the frame the slice was acquired on (frame=SliceFrame)")
+        f = frame._c()
+        r = _capi.TrackerResult()
+        if pixels is None:
+            _check(_lib.dpmt_tracker_push(self._h, None, C.byref(f), C.byref(r)))
+        else:
+            sl, _keep = _as_slice(pixels, spacing_mm, mask, None)
+            _check(_lib.dpmt_tracker_push(self._h, C.byref(sl), C.byref(f), C.byref(r)))
+        return TrackerResult(int(r.slice_index), bool(r.lost), np.array(r.estimate[:], np.float32),
+                             np.array(r.rotation_world[:], np.float64), np.array(r.brain_centre_mm[:], np.float64),
+                             int(r.reference_slice), float(r.motion_deg), int(r.beyond_gate))
+
+    def next_plane(self, planned: SliceFrame) -> SliceFrame:
+        """The plane to excite for the next acquisition, planned on ``planned``."""
+        f = planned._c()
+        out = _capi.SliceFrame()
+        steered = C.c_int()
+        _check(_lib.dpmt_tracker_next_plane(self._h, C.byref(f), C.byref(out), C.byref(steered)))
+        self.last_steered = bool(steered.value)
+        return _frame(out)

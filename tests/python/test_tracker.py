@@ -1,0 +1,122 @@
+"""The steering entry point (dpmt.Tracker over dpmt_tracker_*; include/dpmt/dpmt.h, "steering"):
+the reference is the first slice not lost, next_plane is dpmt.prescribe of the planned plane by
+the predicted motion when the gate lets it through and the planned plane otherwise, and misuse
+is refused with clear errors."""
+import copy
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "reference"))
+
+import dpmt  # noqa: E402
+from dpmt_ref import simulator as sim  # noqa: E402
+
+MODEL = REPO / "models" / "dpmt-fetal64m" / "dpmt-fetal64m.dpmt"
+
+
+@pytest.fixture(scope="module")
+def model():
+    return dpmt.Model(str(MODEL))
+
+
+@pytest.fixture(scope="module")
+def acquisition(phantom_volume):
+    """Ten slices of a moving phantom on the planned coronal planes, with their masks."""
+    seq = sim.simulate_sequence(phantom_volume, np.random.default_rng(5), size=64, n_est=10, n_pred=10,
+                                centring="slice_mask")
+    n, eu, ev = sim.plane_axes("coronal")
+    c = phantom_volume.centre
+    planned = [dpmt.SliceFrame(c + s * n, eu, np.cross(ev, eu), ev) for s in seq.offsets[:10]]
+    slices = [sim.render_plane(phantom_volume, seq.rotations[t], planned[t].centre_mm, eu, ev, 2.0, 64)
+              for t in range(10)]
+    return planned, slices
+
+
+def test_gate_zero_prescribes_what_the_session_and_geometry_calls_give(model, acquisition):
+    """With gate 0 the tracker's plane is prescribe(planned, reference, prediction, centre), the
+    reference and the prediction computed by hand from a plain session."""
+    planned, slices = acquisition
+    with dpmt.Tracker(model, gate_deg=0.0, persistence=1) as tracker, model.session(horizon=1) as session:
+        ref = None
+        for t in range(10):
+            img, mask = slices[t]
+            if t >= 1:
+                got = tracker.next_plane(planned[t])
+                want = dpmt.prescribe(planned[t], ref[0], pred, ref[1])
+                assert tracker.last_steered
+                for k in ("centre_mm", "e_u", "e_n", "e_v"):
+                    np.testing.assert_allclose(getattr(got, k), getattr(want, k), rtol=0, atol=1e-12)
+            r = tracker.push(img, 2.0, mask=mask, frame=planned[t])
+            s = session.push(img, 2.0, mask=mask)
+            centre, _ = session.newest_canvas()
+            world = dpmt.pose_to_world(planned[t], centre, s.estimate)
+            np.testing.assert_array_equal(r.estimate, s.estimate)
+            np.testing.assert_allclose(r.rotation_world, world[0], atol=1e-12)
+            if ref is None:
+                ref = world
+            assert r.reference_slice == 0 and r.slice_index == t and not r.lost
+            pred = dpmt.pose_to_world(planned[t], centre, s.predictions[0])[0]
+            session.advance()
+
+
+def test_the_gate_keeps_the_planned_plane(model, acquisition):
+    planned, slices = acquisition
+    for gate in (-1.0, 180.0):
+        with dpmt.Tracker(model, gate_deg=gate) as tracker:
+            for t in range(4):
+                if t:
+                    plane = tracker.next_plane(planned[t])
+                    assert not tracker.last_steered
+                    np.testing.assert_array_equal(plane.centre_mm, planned[t].centre_mm)
+                    np.testing.assert_array_equal(plane.e_n, planned[t].e_n)
+                tracker.push(*slices[t][:1], 2.0, mask=slices[t][1], frame=planned[t])
+
+
+def test_the_reference_is_the_first_slice_not_lost(model, acquisition):
+    planned, slices = acquisition
+    with dpmt.Tracker(model, gate_deg=0.0, persistence=1) as tracker:
+        # before any slice, and after only lost ones, the planned plane comes back
+        assert tracker.next_plane(planned[0]).centre_mm.tolist() == planned[0].centre_mm.tolist()
+        r0 = tracker.push(None, 2.0, frame=planned[0])
+        assert r0.lost and r0.reference_slice == -1 and r0.motion_deg == 0.0
+        tracker.next_plane(planned[1])
+        assert not tracker.last_steered
+        r1 = tracker.push(slices[1][0], 2.0, mask=slices[1][1], frame=planned[1])
+        assert not r1.lost and r1.reference_slice == 1 and r1.motion_deg == 0.0
+        tracker.next_plane(planned[2])
+        assert tracker.last_steered
+        r2 = tracker.push(slices[2][0], 2.0, mask=slices[2][1], frame=planned[2])
+        assert r2.reference_slice == 1 and r2.motion_deg > 0.0
+
+
+def test_misuse_is_refused(model, acquisition):
+    planned, slices = acquisition
+    with pytest.raises(dpmt.InvalidArgument, match="gate_deg"):
+        dpmt.Tracker(model, gate_deg=float("nan"))
+    with pytest.raises(dpmt.InvalidArgument, match="gate_deg"):
+        dpmt.Tracker(model, gate_deg=500.0)
+    t = dpmt.Tracker(model)
+    with pytest.raises(ValueError, match="frame"):
+        t.push(slices[0][0], 2.0, mask=slices[0][1])
+    with pytest.raises(dpmt.InvalidArgument, match="mask"):
+        t.push(slices[0][0], 2.0, frame=planned[0])  # a slice_mask model needs the mask
+    with pytest.raises(TypeError, match="copied"):
+        copy.copy(t)
+    bad = dpmt.SliceFrame(np.zeros(3), np.array([1.0, 0, 0]), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]))
+    with pytest.raises(dpmt.BadInput):
+        t.push(slices[0][0], 2.0, mask=slices[0][1], frame=bad)  # not an orthonormal frame
+    r = t.push(slices[0][0], 2.0, mask=slices[0][1], frame=planned[0])
+    assert r.slice_index == 0  # the refused pushes left no trace
+    with pytest.raises(dpmt.StateError, match="session"):
+        model.close()  # the tracker's session keeps the model
+    import ctypes
+    stale = ctypes.c_void_p(t._h.value)
+    t.close()
+    f = planned[1]._c()
+    with pytest.raises(dpmt.StateError, match="not a live tracker"):
+        dpmt._check(dpmt._lib.dpmt_tracker_push(stale, None, ctypes.byref(f), None))
