@@ -10,7 +10,7 @@ set -euo pipefail
 user_dir="$(pwd)"   # paths are printed relative to where the demo was started
 cd "$(dirname "$0")/.."
 rel() { realpath -m --relative-to="$user_dir" "$1"; }
-seed=3; speed=6; out=out/demo; week=""; model=models/dpmt-fetal64m/dpmt-fetal64m.dpmt
+seed=3; speed=6; out=out/demo; week=""; model=models/dpmt-fetal64s/dpmt-fetal64s.dpmt
 usage="usage: scripts/demo.sh [--seed N] [--speed K 4..8] [--out DIR] [--atlas-week W] [--model M.dpmt]"
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -72,7 +72,7 @@ if [ -z "$week" ]; then
     run_case week27 "fetal atlas week 27 (held out)" \
       "fetal atlas week 27: held out, NOT seen in training or model selection" --atlas-week 27
   else
-    echo "[demo] (the fetal atlas is not on this machine: the held-out fetal figures above come from models/dpmt-fetal64m/eval)"
+    echo "[demo] (the fetal atlas is not on this machine: the held-out fetal figures above come from $(dirname "$held_out_shown"))"
   fi
 else
   case "$week" in

@@ -380,7 +380,7 @@ typedef struct dpmt_tracker_config {
 } dpmt_tracker_config;
 
 /* The defaults (window 0, threads 1, fp32, the measured gate and persistence below). */
-#define DPMT_TRACKER_DEFAULT_GATE_DEG 25.0f
+#define DPMT_TRACKER_DEFAULT_GATE_DEG 28.0f
 #define DPMT_TRACKER_DEFAULT_PERSISTENCE 2
 DPMT_API dpmt_tracker_config dpmt_tracker_default_config(void);
 

@@ -35,8 +35,8 @@ TARGETS = {
     "osp": ("one-step prediction (OSP) <= 8 deg (goal 5)", lambda m: m["osp_deg"] <= 8.0),
     "msp_vs_zero_velocity": ("MSP <= 0.75 x zero velocity on the same estimates",
                              lambda m: m["msp_deg"] <= 0.75 * m["zero_velocity_msp_deg"]),
-    "msp_vs_linear": ("MSP below the fitted linear extrapolator on the same estimates",
-                      lambda m: m["msp_deg"] < m["lin_msp_deg"]),
+    "vs_ridge": ("one-step and multi-step at most the ridge predictor's (fitted on validation estimates)",
+                 lambda m: "ridge_osp_deg" in m and m["osp_deg"] <= m["ridge_osp_deg"] and m["msp_deg"] <= m["ridge_msp_deg"]),
 }
 
 

@@ -51,9 +51,11 @@ def _targets_and_overall(m: dict) -> list:
     vals = {"estimation": f"{_f(m['est_deg'])} deg", "osp": f"{_f(m['osp_deg'])} deg",
             "msp": f"{_f(m['msp_deg'])} deg",
             "msp_vs_zero_velocity": f"MSP / zero velocity = {_f(m['msp_zero_velocity_fraction'])}",
-            "msp_vs_linear": f"MSP {_f(m['msp_deg'])} vs linear {_f(m.get('lin_msp_deg'))} deg"}
+            "msp_vs_linear": f"MSP {_f(m['msp_deg'])} vs linear {_f(m.get('lin_msp_deg'))} deg",
+            "vs_ridge": f"OSP {_f(m['osp_deg'])} vs {_f(m.get('ridge_osp_deg'))}, MSP {_f(m['msp_deg'])} vs "
+                        f"{_f(m.get('ridge_msp_deg'))} deg"}
     for k, t in m["targets"].items():
-        L.append(f"| {t['description']} | {vals[k]} | {'met' if t['met'] else 'not met'} |")
+        L.append(f"| {t['description']} | {vals.get(k, '')} | {'met' if t['met'] else 'not met'} |")
     L += ["", "## Overall", "",
           "| metric | estimation | OSP | MSP |", "|---|---|---|---|",
           f"| geodesic (deg) | {_f(m['est_deg'])} | {_f(m['osp_deg'])} | {_f(m['msp_deg'])} |",
@@ -68,7 +70,8 @@ def _targets_and_overall(m: dict) -> list:
 
 def _baselines(m: dict) -> list:
     labels = {k: v.get("label", k) for k, v in m.get("predictors", {}).items()}
-    L = ["## Baselines (from the same engine estimates)", "",
+    L = ["## Baselines (from the same engine estimates; the linear extrapolator is fitted on true poses, so fed "
+         "estimates it is a strawman: the ridge predictor is the fair one)", "",
          "| predictor | OSP (deg) | MSP (deg) | OSP MSE (deg^2) | MSP MSE (deg^2) |", "|---|---|---|---|---|",
          f"| model | {_f(m['osp_deg'])} | {_f(m['msp_deg'])} | {_f(m['osp_mse_deg2'], 1)} | {_f(m['msp_mse_deg2'], 1)} |"]
     for k in _predictor_keys(m):
