@@ -18,6 +18,17 @@
 
 namespace dpmt::engine::boundary {
 
+// What every C boundary file uses (`using namespace dpmt::engine::boundary` brings them in).
+using dpmt::engine::BusyGuard;
+using dpmt::engine::Error;
+using dpmt::engine::fail_status;
+using dpmt::engine::HandleKind;
+using dpmt::engine::HandleSlot;
+using dpmt::engine::HandleTable;
+using dpmt::engine::Model;
+using dpmt::engine::Session;
+using dpmt::engine::SessionPlan;
+
 // A model in use for the duration of one call: the model slot's busy field counts the calls
 // using the model, and dpmt_model_destroy frees it only after swapping that count from 0 to
 // kModelDying. So a call that races a destroy either holds the model before destroy looks

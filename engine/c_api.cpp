@@ -9,12 +9,6 @@
 
 #include "engine/boundary.h"
 
-using dpmt::engine::Error;
-using dpmt::engine::fail_status;
-using dpmt::engine::HandleKind;
-using dpmt::engine::HandleSlot;
-using dpmt::engine::HandleTable;
-using dpmt::engine::Model;
 using namespace dpmt::engine::boundary;
 
 extern "C" {

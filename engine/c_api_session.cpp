@@ -7,13 +7,6 @@
 #include "engine/boundary.h"
 #include "engine/geometry.h"
 
-using dpmt::engine::fail_status;
-using dpmt::engine::HandleKind;
-using dpmt::engine::HandleSlot;
-using dpmt::engine::HandleTable;
-using dpmt::engine::Model;
-using dpmt::engine::Session;
-using dpmt::engine::SessionPlan;
 using namespace dpmt::engine::boundary;
 
 extern "C" {

@@ -9,11 +9,6 @@
 
 #include "engine/boundary.h"
 
-using dpmt::engine::BusyGuard;
-using dpmt::engine::fail_status;
-using dpmt::engine::HandleKind;
-using dpmt::engine::HandleSlot;
-using dpmt::engine::HandleTable;
 using namespace dpmt::engine::boundary;
 
 namespace {

@@ -323,7 +323,12 @@ DPMT_API dpmt_status dpmt_stack_layout_from_affine(const dpmt_model* model, cons
  * was centred at offsets canvas_centre_mm (dpmt_session_newest_canvas) from the slice centre:
  * rotation_world = F * R(pose) (the anatomy's rotation from its canonical frame to world) as
  * angle-axis radians in [0, pi], and the brain centre in world mm,
- * centre + ca e_u + cb e_v - (z - 64) e_n. Either output may be NULL. */
+ * centre + ca e_u + cb e_v - (z - 64) e_n. Either output may be NULL.
+ * For a prediction made after slice t, pass slice t's frame and canvas centre (the model's pose
+ * is relative to the frame it last saw); its brain centre then lies on slice t's plane: for the
+ * centre on the target slice's plane, pass the target's planned frame instead (as dpmt track's
+ * cx..cz do). The reference of a prescription is the world pose of one estimated slice
+ * (dpmt_tracker takes the first slice not lost). dpmt_tracker does all of this for a host. */
 DPMT_API dpmt_status dpmt_pose_to_world(const dpmt_slice_frame* frame, const float canvas_centre_mm[2],
                                         const float pose[4], double rotation_world[3],
                                         double brain_centre_mm[3]);
