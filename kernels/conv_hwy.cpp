@@ -3,7 +3,7 @@
 // CMake from its _hwy suffix), NEON on aarch64. Called only through the Highway entries of
 // kernels/isa_hwy.cpp, after cpu_has_avx2() on x86-64.
 //
-// The same three kernels as the AVX-512 table, on the same packed weights and layouts, with
+// The direct, pixel-tile and channel-major kernels of the AVX-512 table (Winograd: conv_winograd_2x2_3x3_hwy.cpp), on the same packed weights and layouts, with
 // tiles sized for 16 (AVX2) or 32 (NEON) vector registers instead of 32 zmm:
 //   direct         4 output channels x 2 vectors of wide-row pixels per step (half a panel of 8);
 //   pixel-tiles    the same tile over an im2col pixel tile;

@@ -1,8 +1,8 @@
 // The portable vector path's set (Google Highway, kernels/*_hwy.cpp): "avx2" on x86-64 (AVX2 +
 // FMA, checked at run time), "neon" on aarch64. Its convolution table has the AVX-512 table's
-// direct, channel-major and pixel-tiles entries on the same packed weights and layouts; the
-// Winograd entries and the bf16 variants are AVX-512 only (their tiles are zmm-sized; bf16
-// needs AVX512-BF16). Compiled without instruction-set flags: it only names the kernels.
+// Winograd (tile blocks, with its own packed weights), direct, channel-major and pixel-tiles
+// entries; the channel-vector Winograd and the bf16 variants are AVX-512 only (bf16 needs
+// AVX512-BF16). Compiled without instruction-set flags: it only names the kernels.
 #include <cstring>
 
 #include "kernels/conv_table.h"
@@ -28,6 +28,14 @@ void direct_run(const ConvCall& c, int b, int e, int) {
   conv2d_direct_f32_hwy(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), b, e);
 }
 
+bool wino_suits(const ConvShape& s, bool direct_first) { return direct_suits(s, direct_first) && conv2d_wino_hwy_preferred(s); }
+size_t wino_packed(const ConvShape& s) { return conv2d_wino_hwy_packed_weight_floats(s); }
+void wino_pack(const ConvShape& s, const float* w, void* p) { conv2d_wino_hwy_pack_weights(s, w, static_cast<float*>(p)); }
+int wino_items(const ConvShape& s, int, bool pooled) { return conv2d_wino_hwy_work_items(s, pooled); }
+void wino_run(const ConvCall& c, int b, int e, int t) {
+  conv2d_wino_f32_hwy(c.s, fx(c), c.in.row, c.in.plane, fp(c), c.bias, c.slope, fy(c), c.pool, tile(c, t), b, e);
+}
+
 constexpr ConvInput C = ConvInput::compact, P = ConvInput::padded;
 // name, bf16, input, fuses_pool, stacks_slices, any_input_stride, phase_name,
 // suits, packed_words, pack, scratch_floats, shared_floats, prepare_items, prepare, work_items, run, algorithm
@@ -39,7 +47,10 @@ const ConvKernel kCm = {"channel-major", false, C, false, true, false, nullptr, 
 const ConvKernel kDirect = {"direct", false, P, false, false, false, "direct-phase", direct_suits, tiles_packed,
                             tiles_pack, none, no_shared, nullptr, nullptr, direct_items, direct_run,
                             ConvAlgorithm::direct};
-const ConvKernel* const kConvHwy[] = {&kDirect, &kCm, &kTiles};
+const ConvKernel kWino = {"winograd", false, P, true, false, true, nullptr, wino_suits, wino_packed, wino_pack,
+                          conv2d_wino_hwy_scratch_floats, no_shared, nullptr, nullptr, wino_items, wino_run,
+                          ConvAlgorithm::winograd};
+const ConvKernel* const kConvHwy[] = {&kWino, &kDirect, &kCm, &kTiles};
 
 const Ops kOpsHwy = {
 #if defined(__x86_64__)

@@ -249,10 +249,11 @@ TEST(ModelApi, BlockKernelChoice) {
   if (isa == "reference") {
     for (int i = 0; i < info.num_blocks; ++i) EXPECT_STREQ(dpmt_model_block_kernel(m, i), "reference");
   } else {
-    // avx2 / neon have no Winograd entries: the direct kernel takes those blocks
-    const bool wino = isa == "avx512";
-    const char* expect[6] = {"direct-phase", wino ? "winograd" : "direct", wino ? "winograd" : "direct",
-                             wino ? "winograd" : "direct", wino ? "winograd-cv" : "direct", "channel-major"};
+    // avx2 / neon have the Winograd tile-block entry (from 8 tiles on) but not the
+    // channel-vector one, which avx512 runs block 5 with
+    const bool cv = isa == "avx512";
+    const char* expect[6] = {"direct-phase", "winograd", "winograd", "winograd", cv ? "winograd-cv" : "winograd",
+                             "channel-major"};
     for (int i = 0; i < 6; ++i) EXPECT_STREQ(dpmt_model_block_kernel(m, i), expect[i]) << isa << ", block " << i + 1;
   }
   dpmt_model_destroy(&m);
