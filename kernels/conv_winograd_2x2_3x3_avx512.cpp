@@ -55,33 +55,17 @@ bool conv2d_wino_preferred(const ConvShape& s) {
   return conv2d_wino_applicable(s) && wino_geom(s, false).T >= kWinoTiles;
 }
 
-size_t conv2d_wino_packed_weight_floats(const ConvShape& s) {
-  return size_t(panels_of(s)) * kWinoXi * s.in_channels * kConvPanelRows;
-}
+size_t conv2d_wino_packed_weight_floats(const ConvShape& s) { return wino_panel_floats(s); }
 
-// U = G g G^T per (output, input) channel, packed [panel][xi][ci][8], zero rows past out_channels.
 void conv2d_wino_pack_weights(const ConvShape& s, const float* weight, float* packed) {
-  const int cin = s.in_channels;
-  for (int pn = 0; pn < panels_of(s); ++pn)
-    for (int r = 0; r < kConvPanelRows; ++r) {
-      const int co = pn * kConvPanelRows + r;
-      for (int ci = 0; ci < cin; ++ci) {
-        double u[kWinoXi] = {};
-        if (co < s.out_channels) wino_weight(weight + (size_t(co) * cin + ci) * 9, u);
-        for (int xi = 0; xi < kWinoXi; ++xi)
-          packed[((size_t(pn) * kWinoXi + xi) * cin + ci) * kConvPanelRows + r] = float(u[xi]);
-      }
-    }
+  wino_pack_panels(s, weight, packed);
 }
 
 size_t conv2d_wino_scratch_floats(const ConvShape& s) {
   return kWinoVStride * s.in_channels + size_t(kWinoXi) * kWinoTiles * kConvPanelRows;
 }
 
-int conv2d_wino_work_items(const ConvShape& s, bool pooled) {
-  const WinoGeom w = wino_geom(s, pooled);
-  return w.blocks * w.chunks;
-}
+int conv2d_wino_work_items(const ConvShape& s, bool pooled) { return wino_items_of(s, pooled); }
 
 void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, int in_row, size_t in_plane, const float* packed,
                             const float* bias, const float* slope, float* y, const Strided* pool, float* scratch,

@@ -85,5 +85,28 @@ inline void wino_weight(const float* gk, double (&u)[kWinoXi]) {
     for (int j = 0; j < 4; ++j) u[4 * i + j] = t[i][0] * G[j][0] + t[i][1] * G[j][1] + t[i][2] * G[j][2];
 }
 
+// Tile-block Winograd weights, U = G g G^T per (output, input) channel, packed
+// [panel][xi][ci][8] with zero rows past out_channels; their size in floats; the work items.
+inline size_t wino_panel_floats(const ConvShape& s) {
+  return size_t(panels_of(s)) * kWinoXi * s.in_channels * kConvPanelRows;
+}
+inline void wino_pack_panels(const ConvShape& s, const float* weight, float* packed) {
+  const int cin = s.in_channels;
+  for (int pn = 0; pn < panels_of(s); ++pn)
+    for (int r = 0; r < kConvPanelRows; ++r) {
+      const int co = pn * kConvPanelRows + r;
+      for (int ci = 0; ci < cin; ++ci) {
+        double u[kWinoXi] = {};
+        if (co < s.out_channels) wino_weight(weight + (size_t(co) * cin + ci) * 9, u);
+        for (int xi = 0; xi < kWinoXi; ++xi)
+          packed[((size_t(pn) * kWinoXi + xi) * cin + ci) * kConvPanelRows + r] = float(u[xi]);
+      }
+    }
+}
+inline int wino_items_of(const ConvShape& s, bool pooled) {
+  const WinoGeom w = wino_geom(s, pooled);
+  return w.blocks * w.chunks;
+}
+
 }  // namespace
 }  // namespace dpmt::kernels
