@@ -3,6 +3,8 @@
 // caller's floating-point rounding mode (docs/DESIGN.md, "Handles" and "Contracts").
 #include <gtest/gtest.h>
 
+#include <cstdlib>
+
 #include <atomic>
 #include <cfenv>
 #include <chrono>
@@ -407,6 +409,9 @@ TEST(Misuse, ASessionWhoseThreadsCannotStartIsRefusedNotAborted) {
 #ifdef DPMT_UNDER_SANITIZER
   GTEST_SKIP() << "an address-space limit breaks the sanitizer runtime's own mappings";
 #endif
+  // qemu-user (scripts/cross-test.sh sets DPMT_UNDER_EMULATOR) maps the guest's memory itself: a
+  // guest address-space limit does not make a thread's stack mapping fail there
+  if (std::getenv("DPMT_UNDER_EMULATOR")) GTEST_SKIP() << "RLIMIT_AS does not bind threads under user-mode emulation";
   dpmt_model* m = load_test_model("small");
   ASSERT_NE(m, nullptr);
   dpmt_session_config cfg{10, 10, DPMT_MAX_THREADS, DPMT_PRECISION_FP32};

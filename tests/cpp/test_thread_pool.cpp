@@ -2,6 +2,8 @@
 // thread that stalls inside its share has the rest of that share taken by the others.
 #include <gtest/gtest.h>
 
+#include <cstdlib>
+
 #include <atomic>
 #include <vector>
 
@@ -85,6 +87,9 @@ TEST(SpinPool, AThreadThatCannotStartIsAnErrorNotAnAbort) {
 #ifdef DPMT_UNDER_SANITIZER
   GTEST_SKIP() << "an address-space limit breaks the sanitizer runtime's own mappings";
 #endif
+  // qemu-user (scripts/cross-test.sh sets DPMT_UNDER_EMULATOR) maps the guest's memory itself: a
+  // guest address-space limit does not make a thread's stack mapping fail there
+  if (std::getenv("DPMT_UNDER_EMULATOR")) GTEST_SKIP() << "RLIMIT_AS does not bind threads under user-mode emulation";
   // room for a few 8 MB thread stacks, not for 64
   const int status = run_with_address_space_slack(40, [] {
     try {
