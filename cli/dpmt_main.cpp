@@ -36,7 +36,7 @@ void usage(FILE* f) {
 }
 
 void load(const std::string& path, dpmt::cli::ModelHandle* model) {
-  const dpmt_status st = dpmt_model_load_file(path.c_str(), &model->m);
+  const dpmt_status st = dpmt_model_load_file(path.c_str(), &model->h);
   if (st) fail(kExitFailure, "cannot load model %s: %s", path.c_str(), engine_error(st).c_str());
 }
 
@@ -54,7 +54,7 @@ int info_main(int argc, char** argv) {
   const char* path = model.c_str();
   dpmt::cli::ModelHandle handle;
   load(model, &handle);
-  dpmt_model* m = handle.m;
+  dpmt_model* m = handle.h;
   dpmt_model_info in{};
   dpmt_model_get_info(m, &in);
   if (window == 0) window = in.training_window;
@@ -136,7 +136,7 @@ int verify_main(int argc, char** argv) {
                                                     : DPMT_PRECISION_FP32;
   dpmt::cli::ModelHandle handle;
   load(model, &handle);
-  dpmt_model* m = handle.m;
+  dpmt_model* m = handle.h;
   dpmt_model_info in{};
   dpmt_model_get_info(m, &in);
   if (in.num_self_tests == 0) fail(kExitFailure, "%s has no self-test vectors", model.c_str());

@@ -161,9 +161,9 @@ NamedPaths run_inputs(const Options& o) {
 OutputPaths output_paths(const Options& o) { return OutputPaths{o.output, o.summary, o.export_tfm, o.export_dof}; }
 
 void load_model(const Options& o, ModelHandle* model, dpmt_model_info* info) {
-  dpmt_status st = dpmt_model_load_file(o.model.c_str(), &model->m);
+  dpmt_status st = dpmt_model_load_file(o.model.c_str(), &model->h);
   if (st) fail(kExitFailure, "cannot load model %s: %s", o.model.c_str(), engine_error(st).c_str());
-  st = dpmt_model_get_info(model->m, info);
+  st = dpmt_model_get_info(model->h, info);
   if (st) fail(kExitFailure, "cannot query model %s: %s", o.model.c_str(), engine_error(st).c_str());
 }
 
@@ -228,7 +228,7 @@ std::vector<std::string> warnings_for(const Options& o, const RunRecord& run) {
 
 void open_session(const Options& o, dpmt_model* model, int window, SessionHandle* session) {
   dpmt_session_config cfg{window, o.horizon, o.threads, o.precision};
-  const dpmt_status st = dpmt_session_create(model, &cfg, nullptr, 0, &session->s);
+  const dpmt_status st = dpmt_session_create(model, &cfg, nullptr, 0, &session->h);
   if (st)
     fail(kExitUsage, "cannot create a session with --window %d, --horizon %d: %s", window, o.horizon,
          engine_error(st).c_str());
@@ -241,7 +241,7 @@ int run(const Options& o) {
   ModelHandle model;
   RunRecord run;
   load_model(o, &model, &run.info);
-  const Acquisition acq = read_acquisition(input_request(o, model.m, run.info));
+  const Acquisition acq = read_acquisition(input_request(o, model.h, run.info));
   run.model_path = o.model, run.input_path = o.input, run.output_path = o.output, run.mask_path = o.mask;
   run.window = o.window ? o.window : run.info.training_window;
   run.horizon = o.horizon, run.threads = o.threads, run.precision = o.precision;
@@ -251,10 +251,10 @@ int run(const Options& o) {
   run.warnings = warnings_for(o, run);
 
   SessionHandle session;
-  open_session(o, model.m, run.window, &session);
+  open_session(o, model.h, run.window, &session);
   Outputs outputs(output_paths(o));  // opened now: an unusable output fails before the work
 
-  const Track track = track_acquisition(session.s, acq, o.input, o.horizon, o.quiet);
+  const Track track = track_acquisition(session.h, acq, o.input, o.horizon, o.quiet);
   run.track = &track;
   run.reference = choose_reference(acq, track, o.reference);
   if (run.reference.t < 0 && !o.quiet) std::fprintf(stderr, "dpmt track: note: every slice was lost; no prescription\n");

@@ -12,25 +12,19 @@
 
 namespace dpmt::cli {
 
-// Owners of the C API's handles.
-struct ModelHandle {
-  dpmt_model* m = nullptr;
-  ModelHandle() = default;
-  ModelHandle(const ModelHandle&) = delete;
-  ModelHandle& operator=(const ModelHandle&) = delete;
-  ~ModelHandle() {
-    if (m) dpmt_model_destroy(&m);
+// Owner of one C API handle, destroyed with its destroy function when it goes out of scope.
+template <typename T, dpmt_status (*Destroy)(T**)>
+struct Owned {
+  T* h = nullptr;
+  Owned() = default;
+  Owned(const Owned&) = delete;
+  Owned& operator=(const Owned&) = delete;
+  ~Owned() {
+    if (h) Destroy(&h);
   }
 };
-struct SessionHandle {
-  dpmt_session* s = nullptr;
-  SessionHandle() = default;
-  SessionHandle(const SessionHandle&) = delete;
-  SessionHandle& operator=(const SessionHandle&) = delete;
-  ~SessionHandle() {
-    if (s) dpmt_session_destroy(&s);
-  }
-};
+using ModelHandle = Owned<dpmt_model, dpmt_model_destroy>;
+using SessionHandle = Owned<dpmt_session, dpmt_session_destroy>;
 
 // What the engine returned for each acquisition t (in acquisition order).
 struct Track {

@@ -390,6 +390,18 @@ class Model(_Handle):
         return out, bool(lost.value)
 
 
+def _check_config(precision: str, **ints) -> None:
+    """A precision name and C int arguments, checked before they reach ctypes (which would wrap an
+    out-of-range value into another valid-looking one)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
+    for name, v in ints.items():
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
+            raise TypeError(f"{name} must be an integer, got {v!r}")
+        if not -2**31 <= int(v) < 2**31:
+            raise ValueError(f"{name} {int(v)} is outside the C int range")
+
+
 class Session(_Handle):
     """One tracked acquisition (see Model.session). Not for concurrent use: a call while
     another thread is inside a call on the same session raises StateError."""
@@ -397,13 +409,7 @@ class Session(_Handle):
     _destroy = "dpmt_session_destroy"
 
     def __init__(self, model: Model, window: int = 0, horizon: int = 10, threads: int = 1, precision: str = "fp32"):
-        if precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
-        for name, v in (("window", window), ("horizon", horizon), ("threads", threads)):
-            if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
-                raise TypeError(f"{name} must be an integer, got {v!r}")
-            if not -2**31 <= int(v) < 2**31:  # ctypes would wrap it into another valid-looking value
-                raise ValueError(f"{name} {int(v)} is outside the C int range")
+        _check_config(precision, window=window, horizon=horizon, threads=threads)
         self.model = model  # keeps the model alive
         self._h = C.c_void_p()
         cfg = _capi.SessionConfig(int(window), int(horizon), int(threads), PRECISIONS[precision])

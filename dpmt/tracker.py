@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _capi
-from . import PRECISIONS, Model, SliceFrame, _as_slice, _check, _frame, _Handle, _lib
+from . import PRECISIONS, Model, SliceFrame, _as_slice, _check, _check_config, _frame, _Handle, _lib
 
 _lib.dpmt_tracker_default_config.restype = _capi.TrackerConfig
 #: the tracker's default gate (degrees) and persistence: DPMT_TRACKER_DEFAULT_GATE_DEG, _PERSISTENCE
@@ -44,13 +44,7 @@ class Tracker(_Handle):
 
     def __init__(self, model: Model, window: int = 0, threads: int = 1, precision: str = "fp32",
                  gate_deg: float = DEFAULT_GATE_DEG, persistence: int = DEFAULT_PERSISTENCE):
-        if precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
-        for name, v in (("window", window), ("threads", threads), ("persistence", persistence)):
-            if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
-                raise TypeError(f"{name} must be an integer, got {v!r}")
-            if not -2**31 <= int(v) < 2**31:
-                raise ValueError(f"{name} {int(v)} is outside the C int range")
+        _check_config(precision, window=window, threads=threads, persistence=persistence)
         self.model = model  # keeps the model alive
         self._h = C.c_void_p()
         cfg = _capi.TrackerConfig(int(window), int(threads), PRECISIONS[precision], float(gate_deg), int(persistence))

@@ -71,21 +71,32 @@ class ModelRef {
 };
 
 
-inline HandleSlot* session_slot(const dpmt_session* s) {
-  HandleSlot* slot = HandleTable::find(reinterpret_cast<uintptr_t>(s), HandleKind::session);
+// A live slot of `kind` holding its object, or null (sessions and trackers: the slot is taken
+// before the object is stored, so an empty one is not live yet).
+inline HandleSlot* live_slot(const void* handle, HandleKind kind) {
+  HandleSlot* slot = HandleTable::find(reinterpret_cast<uintptr_t>(handle), kind);
   return slot && slot->object.load(std::memory_order_acquire) ? slot : nullptr;
 }
 
-inline Session* session_in(HandleSlot* slot) { return static_cast<Session*>(slot->object.load(std::memory_order_acquire)); }
-
-inline dpmt_status session_error(const dpmt_session* s) {
-  if (!s) return fail_status(DPMT_ERR_STATE, "session is null (not created, or destroyed)");
-  return fail_status(DPMT_ERR_STATE, "not a live session handle (destroyed already, or not a session)");
+template <typename T>
+T* object_in(HandleSlot* slot) {
+  return static_cast<T*>(slot->object.load(std::memory_order_acquire));
 }
 
-inline dpmt_status busy_error() {
-  return fail_status(DPMT_ERR_STATE, "the session is in use by another thread: calls on one session must not "
-                                   "overlap (use one session per thread)");
+inline const char* kind_name(HandleKind kind) {
+  return kind == HandleKind::session ? "session" : kind == HandleKind::tracker ? "tracker" : "model";
+}
+
+inline dpmt_status handle_error(const void* handle, HandleKind kind) {
+  const char* k = kind_name(kind);
+  if (!handle) return fail_status(DPMT_ERR_STATE, "%s is null (not created, or destroyed)", k);
+  return fail_status(DPMT_ERR_STATE, "not a live %s handle (destroyed already, or not a %s)", k, k);
+}
+
+inline dpmt_status busy_error(HandleKind kind) {
+  const char* k = kind_name(kind);
+  return fail_status(DPMT_ERR_STATE, "the %s is in use by another thread: calls on one %s must not overlap (use one "
+                     "%s per thread)", k, k, k);
 }
 
 // Every C entry point runs its body through here: the engine's floating-point mode for the
@@ -107,17 +118,22 @@ dpmt_status entry(F&& f) {
   }
 }
 
-// A session entry point: looks up the handle and holds its busy flag for the call, then
-// `body(Session&)` through entry().
+// A session or tracker entry point: looks up the handle and holds its busy flag for the call,
+// then `body(T&)` through entry().
+template <typename T, typename F>
+dpmt_status with_object(const void* handle, HandleKind kind, F&& body) {
+  HandleSlot* slot = live_slot(handle, kind);
+  if (!slot) return handle_error(handle, kind);
+  BusyGuard busy(slot);
+  if (!busy.held()) return busy_error(kind);
+  T* object = object_in<T>(slot);
+  if (!object) return handle_error(handle, kind);
+  return entry([&] { return body(*object); });
+}
+
 template <typename F>
 dpmt_status with_session(dpmt_session* handle, F&& body) {
-  HandleSlot* slot = session_slot(handle);
-  if (!slot) return session_error(handle);
-  BusyGuard busy(slot);
-  if (!busy.held()) return busy_error();
-  Session* s = session_in(slot);
-  if (!s) return session_error(handle);
-  return entry([&] { return body(*s); });
+  return with_object<Session>(handle, HandleKind::session, body);
 }
 
 // A model entry point: holds the model for the call (ModelRef), then `body(const Model&)`

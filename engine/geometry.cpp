@@ -214,6 +214,22 @@ dpmt_status prescribe(const dpmt_slice_frame& planned, const double reference_ro
   return DPMT_OK;
 }
 
+dpmt_status check_frame(const dpmt_slice_frame& frame) {
+  Matrix3d F;
+  return frame_matrix(frame, &F);
+}
+
+dpmt_status rotation_between_deg(const double a[3], const double b[3], double* deg) {
+  Matrix3d A, B;
+  dpmt_status st = rotation_arg(a, "first", &A);
+  if (st == DPMT_OK) st = rotation_arg(b, "second", &B);
+  if (st != DPMT_OK) return st;
+  // from the trace, clamped: the same rotation twice gives exactly 0
+  const double c = ((B * A.transpose()).trace() - 1.0) / 2.0;
+  *deg = std::acos(std::fmax(-1.0, std::fmin(1.0, c))) * 180.0 / M_PI;
+  return DPMT_OK;
+}
+
 dpmt_status slice_to_reference(const double reference_rotation[3], const double slice_rotation[3],
                                const double centre[3], double rotation[9], double translation[3]) {
   Matrix3d Wref, W;

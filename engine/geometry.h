@@ -28,4 +28,10 @@ dpmt_status prescribe(const dpmt_slice_frame& planned, const double reference_ro
 dpmt_status slice_to_reference(const double reference_rotation[3], const double slice_rotation[3],
                                const double centre[3], double rotation[9], double translation[3]);
 
+// The frame's checks of dpmt_pose_to_world (finite, right-handed orthonormal) alone.
+dpmt_status check_frame(const dpmt_slice_frame& frame);
+
+// The angle (degrees, [0, 180]) of the rotation between two world rotations (angle-axis).
+dpmt_status rotation_between_deg(const double a[3], const double b[3], double* deg);
+
 }  // namespace dpmt::engine

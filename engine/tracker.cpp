@@ -1,89 +1,64 @@
 // The steering entry point (include/dpmt/dpmt.h, "steering"; docs/DESIGN.md, "Steering"): a
 // tracker is one floor above the session. It owns a streaming session of horizon 1, keeps the
-// reference pose and the world poses, and decides whether to steer, using only the public C
-// API below it (session push and advance, dpmt_pose_to_world, dpmt_prescribe,
-// dpmt_slice_to_reference). Its handle is a generation-checked slot like a session's.
+// reference pose and the world poses, and decides whether to steer. Its entry points pass the
+// boundary once (with_object: handle, busy flag, FP mode); below it they call the session and
+// the geometry room directly, so a push is one session push and the conversions it needs, with
+// no second handle lookup or mode switch. The session's handle stays registered (its model
+// counts it) but is never handed out, so no other call reaches the session.
 #include <cmath>
 #include <cstring>
+#include <memory>
 #include <new>
 
 #include "engine/boundary.h"
+#include "engine/geometry.h"
 
 using namespace dpmt::engine::boundary;
+using dpmt::engine::check_frame;
+using dpmt::engine::pose_to_world;
+using dpmt::engine::rotation_between_deg;
 
 namespace {
 
 struct Tracker {
-  dpmt_session* session = nullptr;
+  dpmt_session* handle = nullptr;  // the session's handle (for destroy)
+  Session* session = nullptr;      // the session itself
   dpmt_tracker_config config{};
   int64_t pushed = 0;
   bool advanced = true;  // the session's prefix is up to date for the next push
   // the reference: the first slice not lost
   int64_t reference = -1;
   double ref_rotation[3] = {0, 0, 0}, ref_centre[3] = {0, 0, 0};
-  // the last push: its frame, canvas centre, estimate's world rotation and the prediction for
-  // the next slice (horizon 1)
-  bool has_last = false, last_lost = false;
+  // the last push (when pushed > 0): its frame, canvas centre and the prediction for the next
+  // slice (horizon 1)
   dpmt_slice_frame last_frame{};
   float last_canvas[2] = {0, 0}, last_prediction[4] = {0, 0, 0, 0};
-  double last_rotation[3] = {0, 0, 0};
   int beyond = 0;  // estimates in a row beyond the gate, up to the last
 };
 
-// The angle (degrees) between two world rotations (angle-axis).
-dpmt_status rotation_between_deg(const double a[3], const double b[3], double* deg) {
-  double R[9], t[3];
-  const double origin[3] = {0, 0, 0};
-  const dpmt_status st = dpmt_slice_to_reference(a, b, origin, R, t);
-  if (st != DPMT_OK) return st;
-  const double c = std::fmax(-1.0, std::fmin(1.0, (R[0] + R[4] + R[8] - 1.0) / 2.0));
-  *deg = std::acos(c) * 180.0 / M_PI;
-  return DPMT_OK;
-}
-
-dpmt_status tracker_error(const dpmt_tracker* t) {
-  if (!t) return fail_status(DPMT_ERR_INVALID_ARGUMENT, "tracker is null (not created, or destroyed)");
-  return fail_status(DPMT_ERR_STATE, "not a live tracker handle (destroyed already, or not a tracker)");
-}
-
-// Looks up a tracker handle and holds its busy flag for the call: `body(Tracker&)` through entry().
 template <typename F>
 dpmt_status with_tracker(dpmt_tracker* handle, F&& body) {
-  HandleSlot* slot = HandleTable::find(reinterpret_cast<uintptr_t>(handle), HandleKind::tracker);
-  if (!slot) return tracker_error(handle);
-  BusyGuard busy(slot);
-  if (!busy.held())
-    return fail_status(DPMT_ERR_STATE, "the tracker is in use by another thread: calls on one tracker must not overlap");
-  auto* t = static_cast<Tracker*>(slot->object.load(std::memory_order_acquire));
-  if (!t) return tracker_error(handle);
-  return entry([&] { return body(*t); });
+  return with_object<Tracker>(handle, HandleKind::tracker, body);
 }
 
 // The world rotation of the prediction made after the last push, for the next slice.
 dpmt_status predicted_rotation(const Tracker& t, double rotation[3]) {
-  return dpmt_pose_to_world(&t.last_frame, t.last_canvas, t.last_prediction, rotation, nullptr);
+  return pose_to_world(t.last_frame, t.last_canvas, t.last_prediction, rotation, nullptr);
 }
 
 dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& acquired, dpmt_tracker_result* out) {
-  {  // the frame first: a bad one is refused before the session takes the slice
-    const float zero2[2] = {0, 0}, zero4[4] = {0, 0, 0, 0};
-    double r3[3];
-    const dpmt_status fs = dpmt_pose_to_world(&acquired, zero2, zero4, r3, nullptr);
-    if (fs != DPMT_OK) return fs;
-  }
-  dpmt_result r{};
-  dpmt_status st = slice ? dpmt_session_push(t.session, slice, &r) : dpmt_session_push_lost(t.session, &r);
+  dpmt_status st = check_frame(acquired);  // refused before the session takes the slice
   if (st != DPMT_OK) return st;
-  float canvas[2];
-  int lost = 0;
-  if ((st = dpmt_session_newest_canvas(t.session, canvas, &lost)) != DPMT_OK) return st;
+  Session& s = *t.session;
+  dpmt_result r{};
+  if ((st = slice ? s.push_slice(*slice, &r) : s.push_lost(&r)) != DPMT_OK) return st;
+  const bool lost = s.newest_lost;
   double rotation[3] = {0, 0, 0}, centre[3];
   std::memcpy(centre, acquired.centre_mm, sizeof centre);
-  if (!lost) {
-    st = dpmt_pose_to_world(&acquired, canvas, r.newest, rotation, centre);
-  } else if (t.has_last) {  // a lost slice: the anatomy as predicted for it
+  if (!lost)
+    st = pose_to_world(acquired, s.newest_centre, r.newest, rotation, centre);
+  else if (t.pushed > 0)  // a lost slice: the anatomy as predicted for it
     st = predicted_rotation(t, rotation);
-  }
   if (st != DPMT_OK) return st;
   if (t.reference < 0 && !lost) {
     t.reference = t.pushed;
@@ -94,12 +69,9 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
   if (t.reference >= 0 && (st = rotation_between_deg(t.ref_rotation, rotation, &motion)) != DPMT_OK) return st;
   // an estimate beyond the gate extends the run; a lost slice (no estimate) leaves it as it was
   if (!lost) t.beyond = t.reference >= 0 && t.config.gate_deg >= 0.f && motion >= t.config.gate_deg ? t.beyond + 1 : 0;
-  t.has_last = true;
-  t.last_lost = lost != 0;
   t.last_frame = acquired;
-  std::memcpy(t.last_canvas, canvas, sizeof canvas);
+  std::memcpy(t.last_canvas, s.newest_centre, sizeof t.last_canvas);
   std::memcpy(t.last_prediction, r.predictions, sizeof t.last_prediction);
-  std::memcpy(t.last_rotation, rotation, sizeof rotation);
   t.advanced = false;
   if (out) {
     out->slice_index = t.pushed;
@@ -118,19 +90,19 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
 dpmt_status next_plane(Tracker& t, const dpmt_slice_frame& planned, dpmt_slice_frame* excite, int* steered) {
   *excite = planned;
   bool steer = false;
-  double pred[3];
-  if (t.reference >= 0 && t.has_last && t.config.gate_deg >= 0.f) {
+  // a reference exists only after a push; the run of estimates beyond the gate is tested first
+  if (t.reference >= 0 && t.config.gate_deg >= 0.f && t.beyond >= t.config.persistence) {
+    double pred[3], moved = 0.0;
     dpmt_status st = predicted_rotation(t, pred);
-    double moved_pred = 0.0;
-    if (st == DPMT_OK) st = rotation_between_deg(t.ref_rotation, pred, &moved_pred);
+    if (st == DPMT_OK) st = rotation_between_deg(t.ref_rotation, pred, &moved);
     if (st != DPMT_OK) return st;
-    steer = moved_pred >= t.config.gate_deg && t.beyond >= t.config.persistence;
-    if (steer && (st = dpmt_prescribe(&planned, t.ref_rotation, pred, t.ref_centre, excite)) != DPMT_OK) return st;
+    steer = moved >= t.config.gate_deg;
+    if (steer && (st = dpmt::engine::prescribe(planned, t.ref_rotation, pred, t.ref_centre, excite)) != DPMT_OK)
+      return st;
   }
   if (steered) *steered = steer ? 1 : 0;
-  if (!t.advanced && t.has_last) {  // the idle time before the next slice
-    const dpmt_status st = dpmt_session_advance(t.session);
-    if (st != DPMT_OK) return st;
+  if (!t.advanced) {  // the idle time before the next slice
+    t.session->advance_prefix();
     t.advanced = true;
   }
   return DPMT_OK;
@@ -160,21 +132,19 @@ dpmt_status dpmt_tracker_create(const dpmt_model* model, const dpmt_tracker_conf
   if (cfg.persistence < 1 || cfg.persistence > 64)
     return fail_status(DPMT_ERR_INVALID_ARGUMENT, "persistence %d must be in 1..64", cfg.persistence);
   return entry([&]() -> dpmt_status {
-    auto* t = new Tracker();
+    auto t = std::make_unique<Tracker>();
     t->config = cfg;
     const dpmt_session_config sc{cfg.window, 1, cfg.threads, cfg.precision};
-    dpmt_status st = dpmt_session_create(model, &sc, nullptr, 0, &t->session);
-    if (st != DPMT_OK) {
-      delete t;
-      return st;
-    }
-    const uintptr_t h = HandleTable::add(HandleKind::tracker, t, nullptr, 0, nullptr);
+    const dpmt_status st = dpmt_session_create(model, &sc, nullptr, 0, &t->handle);
+    if (st != DPMT_OK) return st;
+    t->session = object_in<Session>(live_slot(t->handle, HandleKind::session));
+    const uintptr_t h = HandleTable::add(HandleKind::tracker, t.get(), nullptr, 0, nullptr);
     if (!h) {
-      dpmt_session_destroy(&t->session);
-      delete t;
+      dpmt_session_destroy(&t->handle);
       return fail_status(DPMT_ERR_OUT_OF_MEMORY, "too many live handles (at most %d models, sessions and trackers)",
                          DPMT_MAX_HANDLES);
     }
+    t.release();
     *out = reinterpret_cast<dpmt_tracker*>(h);
     return DPMT_OK;
   });
@@ -182,13 +152,12 @@ dpmt_status dpmt_tracker_create(const dpmt_model* model, const dpmt_tracker_conf
 
 dpmt_status dpmt_tracker_destroy(dpmt_tracker** tracker) {
   if (!tracker || !*tracker) return fail_status(DPMT_ERR_INVALID_ARGUMENT, "tracker is null");
-  HandleSlot* slot = HandleTable::find(reinterpret_cast<uintptr_t>(*tracker), HandleKind::tracker);
-  if (!slot) return tracker_error(*tracker);
-  if (slot->busy.exchange(1, std::memory_order_acquire) != 0)
-    return fail_status(DPMT_ERR_STATE, "the tracker is in use by another thread");
-  auto* t = static_cast<Tracker*>(slot->object.load(std::memory_order_acquire));
+  HandleSlot* slot = live_slot(*tracker, HandleKind::tracker);
+  if (!slot) return handle_error(*tracker, HandleKind::tracker);
+  if (slot->busy.exchange(1, std::memory_order_acquire) != 0) return busy_error(HandleKind::tracker);
+  auto* t = object_in<Tracker>(slot);
   HandleTable::remove(reinterpret_cast<uintptr_t>(*tracker));  // clears busy with the slot
-  dpmt_session_destroy(&t->session);
+  dpmt_session_destroy(&t->handle);
   delete t;
   *tracker = nullptr;
   return DPMT_OK;

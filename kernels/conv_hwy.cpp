@@ -31,13 +31,6 @@ static_assert(32 % kStep == 0, "a 32-pixel direct tile must split into whole ste
 constexpr int kCmVecs = kConvCmChannels / int(kL);  // vectors per 32 output channels
 constexpr int kCmPixels = 3;
 
-// bias + PReLU of one vector (lanes below zero times the slope).
-inline V prelu_bias(V acc, V b, V sl) {
-  const D d;
-  const V o = hn::Add(acc, b);
-  return hn::IfThenElse(hn::Lt(o, hn::Zero(d)), hn::Mul(o, sl), o);
-}
-
 // Stores rows [0, rows) of a kRows x kStep tile at y + r * row_stride, `valid` pixels of kStep.
 inline void store_tile(const V (&acc)[kRows][kVecs], int rows, const float* bias, const float* slope, float* y,
                        size_t row_stride, int valid) {
@@ -54,33 +47,6 @@ inline void store_tile(const V (&acc)[kRows][kVecs], int rows, const float* bias
     }
   }
 }
-
-// kRows x kVecs accumulators in locals (acc arrays passed by reference may alias the float inputs,
-// so accumulating in them directly would store and reload them at every tap), written out once.
-struct Acc4x2 {
-  V a00, a01, a10, a11, a20, a21, a30, a31;
-  Acc4x2() { a00 = a01 = a10 = a11 = a20 = a21 = a30 = a31 = hn::Zero(D()); }
-  // rows += w[r] * (c0, c1) for the four weights w[0..3]
-  void madd(const float* w, V c0, V c1) {
-    const D d;
-    V x = hn::Set(d, w[0]);
-    a00 = hn::MulAdd(x, c0, a00);
-    a01 = hn::MulAdd(x, c1, a01);
-    x = hn::Set(d, w[1]);
-    a10 = hn::MulAdd(x, c0, a10);
-    a11 = hn::MulAdd(x, c1, a11);
-    x = hn::Set(d, w[2]);
-    a20 = hn::MulAdd(x, c0, a20);
-    a21 = hn::MulAdd(x, c1, a21);
-    x = hn::Set(d, w[3]);
-    a30 = hn::MulAdd(x, c0, a30);
-    a31 = hn::MulAdd(x, c1, a31);
-  }
-  void store(V (&acc)[kRows][kVecs]) const {
-    acc[0][0] = a00, acc[0][1] = a01, acc[1][0] = a10, acc[1][1] = a11;
-    acc[2][0] = a20, acc[2][1] = a21, acc[3][0] = a30, acc[3][1] = a31;
-  }
-};
 
 // Direct convolution step: rows r0 .. r0 + kRows - 1 of a panel, kStep pixels of wide rows from
 // x (pixel q of input plane 0). a: the panel's weights [plane][ky][kx][kConvPanelRows].

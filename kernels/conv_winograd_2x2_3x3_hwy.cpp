@@ -100,33 +100,14 @@ void products(int cin, const float* Vt, const float* U, int tiles, float* M) {
     float* m = M + size_t(xi) * kMPlane;
     for (int r0 = 0; r0 < kConvPanelRows; r0 += kRows)
       for (int t0 = 0; t0 < tiles; t0 += kStep) {
-        V a00 = hn::Zero(d), a01 = a00, a10 = a00, a11 = a00, a20 = a00, a21 = a00, a30 = a00, a31 = a00;
+        Acc4x2 acc;
         for (int ci = 0; ci < cin; ++ci) {
           const float* vp = v + size_t(ci) * kWinoVStride + t0;
-          const float* w = u + size_t(ci) * kConvPanelRows + r0;
-          const V c0 = hn::LoadU(d, vp), c1 = hn::LoadU(d, vp + kL);
-          V s = hn::Set(d, w[0]);
-          a00 = hn::MulAdd(s, c0, a00), a01 = hn::MulAdd(s, c1, a01);
-          s = hn::Set(d, w[1]);
-          a10 = hn::MulAdd(s, c0, a10), a11 = hn::MulAdd(s, c1, a11);
-          s = hn::Set(d, w[2]);
-          a20 = hn::MulAdd(s, c0, a20), a21 = hn::MulAdd(s, c1, a21);
-          s = hn::Set(d, w[3]);
-          a30 = hn::MulAdd(s, c0, a30), a31 = hn::MulAdd(s, c1, a31);
+          acc.madd(u + size_t(ci) * kConvPanelRows + r0, hn::LoadU(d, vp), hn::LoadU(d, vp + kL));
         }
-        float* mr = m + size_t(r0) * kWinoTiles + t0;
-        hn::StoreU(a00, d, mr), hn::StoreU(a01, d, mr + kL);
-        hn::StoreU(a10, d, mr + kWinoTiles), hn::StoreU(a11, d, mr + kWinoTiles + kL);
-        hn::StoreU(a20, d, mr + 2 * kWinoTiles), hn::StoreU(a21, d, mr + 2 * kWinoTiles + kL);
-        hn::StoreU(a30, d, mr + 3 * kWinoTiles), hn::StoreU(a31, d, mr + 3 * kWinoTiles + kL);
+        acc.store_rows(m + size_t(r0) * kWinoTiles + t0, kWinoTiles);
       }
   }
-}
-
-inline V prelu_bias(V acc, V b, V sl) {
-  const D d;
-  const V o = hn::Add(acc, b);
-  return hn::IfThenElse(hn::Lt(o, hn::Zero(d)), hn::Mul(o, sl), o);
 }
 
 // A^T M A + bias and PReLU for kL tiles of one output channel (m: lane 0 of its plane xi = 0,

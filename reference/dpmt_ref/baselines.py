@@ -53,6 +53,16 @@ def from_chart(q, R_last) -> np.ndarray:
     return matrix_to_rotvec(rotvec_to_matrix(q) @ R_last)
 
 
+def linear_in_chart(A, past, z_future) -> np.ndarray:
+    """(m, 4) predictions of a linear map A (m x n) on the past poses' rotations in the chart of
+    the last one (shared by the three components), with the z values `z_future` (m,)."""
+    q, RL = chart(past)
+    out = np.empty((A.shape[0], 4))
+    out[:, :3] = from_chart(A @ q, RL)
+    out[:, 3] = z_future
+    return out
+
+
 # ------------------------------------------------------------------ zero velocity
 def zero_velocity_forecast(est, horizon: int) -> np.ndarray:
     """Zero-velocity baseline: the last estimate, held for ``horizon`` steps (horizon, 4)."""
@@ -185,11 +195,7 @@ class LinearPredictor(Predictor):
         past = np.asarray(past, np.float64)
         if past.shape[0] != self.n_est:
             raise ValueError(f"linear predictor fitted for {self.n_est} past poses, got {past.shape[0]}")
-        q, RL = chart(past)
-        out = np.empty((self.n_pred, 4))
-        out[:, :3] = from_chart(self.A @ q, RL)
-        out[:, 3] = self.Az @ past[:, 3]
-        return out
+        return linear_in_chart(self.A, past, self.Az @ past[:, 3])
 
     def info(self) -> dict:
         return {**self.fit_info, "parameterisation": "rotations as log(R_t R_last^T), one least-squares "
@@ -253,11 +259,7 @@ class RidgePredictor(Predictor):
         past = np.asarray(past, np.float64)
         if past.shape[0] != self.n_past:
             raise ValueError(f"ridge predictor fitted for {self.n_past} past poses, got {past.shape[0]}")
-        q, RL = chart(past)
-        out = np.empty((self.n_pred, 4))
-        out[:, :3] = from_chart(self.A @ q, RL)
-        out[:, 3] = past[-1, 3] + self.Az @ np.append(past[:, 3] - past[-1, 3], 1.0)
-        return out
+        return linear_in_chart(self.A, past, past[-1, 3] + self.Az @ np.append(past[:, 3] - past[-1, 3], 1.0))
 
     def info(self) -> dict:
         return {"pairs": self.pairs, "lambda_rotation": self.lam_r, "lambda_z": self.lam_z,

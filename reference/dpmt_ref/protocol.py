@@ -196,11 +196,20 @@ class Evaluation:
     geo: np.ndarray            # (N, T) model geodesic error per timestep
     mse: np.ndarray            # (N, T) component MSE
     zerr: np.ndarray           # (N, T) |z error|
-    zv_geo: np.ndarray         # (N, m)
-    ar_geo: np.ndarray         # (N, m)
-    lin_geo: Optional[np.ndarray] = None   # (N, m)
+    predictor_geo: Dict[str, np.ndarray] = field(default_factory=dict)  # key -> (N, m) per predictor
     example: dict = field(default_factory=dict)
-    predictor_geo: Dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def zv_geo(self) -> np.ndarray:
+        return self.predictor_geo["zero_velocity"]
+
+    @property
+    def ar_geo(self) -> np.ndarray:
+        return self.predictor_geo["ar"]
+
+    @property
+    def lin_geo(self) -> Optional[np.ndarray]:
+        return self.predictor_geo.get("lin")
 
 
 class Scores:
@@ -466,6 +475,5 @@ def _assemble(scores: Scores, probe: LostProbe, proto: Protocol, trajectories) -
         "seed": int(proto.seed),
         "example_sequence": example,
     })
-    return Evaluation(metrics=metrics, specs=specs, geo=geo, mse=mse, zerr=zerr, zv_geo=preds["zero_velocity"][0],
-                      ar_geo=preds["ar"][0], lin_geo=preds["lin"][0], example=example,
-                      predictor_geo={k: g for k, (g, _) in preds.items()})
+    return Evaluation(metrics=metrics, specs=specs, geo=geo, mse=mse, zerr=zerr,
+                      predictor_geo={k: g for k, (g, _) in preds.items()}, example=example)
