@@ -99,6 +99,22 @@ inline dpmt_status busy_error(HandleKind kind) {
                      "%s per thread)", k, k, k);
 }
 
+// A session or tracker destroy: takes the handle's object out of the table (the handle and
+// every copy of it are dead from here on) and hands it to `release(T*)`. Null, dead and busy
+// handles are refused with their messages.
+template <typename T, typename H, typename F>
+dpmt_status destroy_object(H** handle, HandleKind kind, F&& release) {
+  if (!handle || !*handle) return fail_status(DPMT_ERR_INVALID_ARGUMENT, "%s is null", kind_name(kind));
+  HandleSlot* slot = live_slot(*handle, kind);
+  if (!slot) return handle_error(*handle, kind);
+  if (slot->busy.exchange(1, std::memory_order_acquire) != 0) return busy_error(kind);
+  T* object = object_in<T>(slot);
+  HandleTable::remove(reinterpret_cast<uintptr_t>(*handle));  // clears busy with the slot
+  release(object);
+  *handle = nullptr;
+  return DPMT_OK;
+}
+
 // Every C entry point runs its body through here: the engine's floating-point mode for the
 // call (the caller's is restored after), and no exception leaves: Error becomes its status and
 // message, bad_alloc DPMT_ERR_OUT_OF_MEMORY, anything else DPMT_ERR_INTERNAL.

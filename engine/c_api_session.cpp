@@ -70,17 +70,11 @@ dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_conf
 }
 
 dpmt_status dpmt_session_destroy(dpmt_session** session) {
-  if (!session || !*session) return fail_status(DPMT_ERR_INVALID_ARGUMENT, "session is null");
-  HandleSlot* slot = live_slot(*session, HandleKind::session);
-  if (!slot) return handle_error(*session, HandleKind::session);
-  if (slot->busy.exchange(1, std::memory_order_acquire) != 0) return busy_error(HandleKind::session);
-  Session* s = object_in<Session>(slot);
-  HandleTable::remove(reinterpret_cast<uintptr_t>(*session));  // clears busy with the slot
-  s->model->live_sessions.fetch_sub(1);
-  static_assert(std::is_trivially_destructible<Session>::value, "Session must stay trivial");
-  s->destroy();  // frees the arena when the library allocated it
-  *session = nullptr;
-  return DPMT_OK;
+  return destroy_object<Session>(session, HandleKind::session, [](Session* s) {
+    s->model->live_sessions.fetch_sub(1);
+    static_assert(std::is_trivially_destructible<Session>::value, "Session must stay trivial");
+    s->destroy();  // frees the arena when the library allocated it
+  });
 }
 
 dpmt_status dpmt_session_reset(dpmt_session* session) {

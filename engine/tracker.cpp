@@ -151,16 +151,10 @@ dpmt_status dpmt_tracker_create(const dpmt_model* model, const dpmt_tracker_conf
 }
 
 dpmt_status dpmt_tracker_destroy(dpmt_tracker** tracker) {
-  if (!tracker || !*tracker) return fail_status(DPMT_ERR_INVALID_ARGUMENT, "tracker is null");
-  HandleSlot* slot = live_slot(*tracker, HandleKind::tracker);
-  if (!slot) return handle_error(*tracker, HandleKind::tracker);
-  if (slot->busy.exchange(1, std::memory_order_acquire) != 0) return busy_error(HandleKind::tracker);
-  auto* t = object_in<Tracker>(slot);
-  HandleTable::remove(reinterpret_cast<uintptr_t>(*tracker));  // clears busy with the slot
-  dpmt_session_destroy(&t->handle);
-  delete t;
-  *tracker = nullptr;
-  return DPMT_OK;
+  return destroy_object<Tracker>(tracker, HandleKind::tracker, [](Tracker* t) {
+    dpmt_session_destroy(&t->handle);
+    delete t;
+  });
 }
 
 dpmt_status dpmt_tracker_push(dpmt_tracker* tracker, const dpmt_slice* slice, const dpmt_slice_frame* acquired,
