@@ -9,7 +9,7 @@ PACKAGES=(
   libbenchmark-dev libgtest-dev libnifti2-dev zlib1g-dev libcli11-dev nlohmann-json3-dev
   libismrmrd-dev ismrmrd-tools python3-h5py libinsighttoolkit5-dev
   python3-torch python3-numpy python3-scipy python3-nibabel python3-flatbuffers
-  python3-pytest python3-matplotlib libopenblas0-pthread
+  python3-pytest python3-matplotlib libopenblas0-pthread python3-numba
   python3-venv python3-pip python3-setuptools python3-wheel
   mricron-data
   clang-14 libclang-rt-14-dev

@@ -55,9 +55,9 @@ from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
 import numpy as np
-from scipy import ndimage
 
 from .geometry import matrix_to_rotvec
+from .sampling import trilinear, trilinear_planes
 
 __all__ = [
     "FOV_MM", "Z_OFFSET_MM", "DEFAULT_GAP_MM", "PLANES", "plane_axes",
@@ -112,16 +112,13 @@ def render_slices(volume: Volume, rotations, offsets, size: int = 128, normal: s
                   fov_mm: float = FOV_MM, scale: float = 1.0) -> np.ndarray:
     """Slices (T, S, S) float32: pixel [a, b] of slice t is
     ``V(c + R_t^T (x - c) / scale)`` at the plane point x (module doc; ``scale`` scales the
-    anatomy about its centre). One ``map_coordinates`` call for all slices."""
+    anatomy about its centre). One sampling call for all slices."""
     R = np.asarray(rotations, np.float64).reshape(-1, 3, 3)
     s = np.asarray(offsets, np.float64).reshape(-1)
     if R.shape[0] != s.shape[0]:
         raise ValueError(f"{R.shape[0]} rotations but {s.shape[0]} offsets")
-    zero = np.zeros((R.shape[0], 2))
-    # Pixels farther from the centre than the volume's support radius are 0 for any rotation
-    # (|R^T q| = |q|): only the others are sampled (same values, faster).
-    return _trilinear(volume.data, _plane_voxel_coords(volume, R, s, size, normal, fov_mm, zero, scale),
-                      _radius2(s, size, fov_mm, zero), (volume.support_radius * scale) ** 2)
+    return _sample_planes(volume, volume.data[None], R, s, size, normal, fov_mm,
+                          np.zeros((R.shape[0], 2)), scale)[0]
 
 
 #: Canvas centring conventions (docs/DESIGN.md section 3): "slice_mask" centres each slice's canvas on
@@ -131,40 +128,21 @@ def render_slices(volume: Volume, rotations, offsets, size: int = 128, normal: s
 CENTRINGS = ("brain_centre", "slice_mask")
 
 
-def _plane_voxel_coords(volume: Volume, R: np.ndarray, s: np.ndarray, size: int, normal: str,
-                        fov_mm: float, shift_uv: np.ndarray, scale: float) -> np.ndarray:
-    """Voxel coordinates (T, S, S, 3) of the planes of :func:`render_slices`, each moved
-    in-plane by ``shift_uv[t]`` (mm along e_u, e_v), for an anatomy scaled by ``scale``."""
+def _sample_planes(volume: Volume, channels: np.ndarray, R: np.ndarray, s: np.ndarray, size: int,
+                   normal: str, fov_mm: float, shift_uv: np.ndarray, scale: float) -> np.ndarray:
+    """Trilinear samples (C, T, S, S) float32 of ``channels`` (C arrays on ``volume``'s voxel
+    grid) on the S x S planes of :func:`render_slices`, plane t moved in-plane by
+    ``shift_uv[t]`` (mm along e_u, e_v), for an anatomy scaled by ``scale``. Pixels farther
+    from the brain centre than the volume's support radius are 0 for any rotation
+    (``|R^T q| = |q|``) and are not sampled: same values, faster."""
     n, eu, ev = plane_axes(normal)
     g = _grid(size, fov_mm)
     Minv = volume.inv_affine[:3, :3]
     b = Minv @ volume.centre + volume.inv_affine[:3, 3]
     A = Minv[None] @ np.swapaxes(R, 1, 2) / scale              # world offset -> voxel offset
-    gu = g[None, :] + shift_uv[:, 0:1]                           # (T, S)
-    gv = g[None, :] + shift_uv[:, 1:2]
-    return (b[None, None, None, :]
-            + (s[:, None] * (A @ n))[:, None, None, :]
-            + (A @ eu)[:, None, None, :] * gu[:, :, None, None]
-            + (A @ ev)[:, None, None, :] * gv[:, None, :, None])
-
-
-def _trilinear(array: np.ndarray, coords: np.ndarray, radius2: np.ndarray, limit2: float):
-    """Trilinear samples of ``array`` at voxel coordinates (T, S, S, 3), zero outside; points
-    with ``radius2`` (squared distance from the brain centre) above ``limit2`` are outside the
-    support of any rotation of the volume and are 0 without sampling."""
-    keep = radius2 <= limit2
-    out = np.zeros(coords.shape[:-1], np.float32)
-    if keep.any():
-        out[keep] = ndimage.map_coordinates(array, np.ascontiguousarray(coords[keep].T), order=1, mode="constant",
-                                            cval=0.0, output=np.float32, prefilter=False)
-    return out
-
-
-def _radius2(s, size, fov_mm, shift_uv):
-    g = _grid(size, fov_mm)
-    gu = g[None, :] + shift_uv[:, 0:1]
-    gv = g[None, :] + shift_uv[:, 1:2]
-    return (s * s)[:, None, None] + (gu * gu)[:, :, None] + (gv * gv)[:, None, :]
+    limit = volume.support_radius * scale
+    return trilinear_planes(channels, b[None] + s[:, None] * (A @ n), A @ eu, A @ ev,
+                            g[None] + shift_uv[:, 0:1], g[None] + shift_uv[:, 1:2], s * s, limit * limit)
 
 
 def render_centred(volume: Volume, rotations, offsets, size: int = 128, normal: str = "coronal",
@@ -189,20 +167,17 @@ def render_centred(volume: Volume, rotations, offsets, size: int = 128, normal: 
         raise ValueError(f"anatomy scale must be positive, got {scale}")
     T = R.shape[0]
     g = _grid(size, fov_mm)
-    zero = np.zeros((T, 2))
     vol = volume.canvas_volume(fov_mm / size)
-    lim2 = (vol.support_radius * scale) ** 2
-    m0 = _trilinear(vol.mask, _plane_voxel_coords(vol, R, s, size, normal, fov_mm, zero, scale),
-                    _radius2(s, size, fov_mm, zero), lim2) > 0.5
+    channels = vol.channels()                                    # (image, mask)
+    m0 = _sample_planes(vol, channels[1:], R, s, size, normal, fov_mm, np.zeros((T, 2)), scale)[0] > 0.5
     cnt = m0.sum(axis=(1, 2))
     cu = np.where(cnt > 0, (m0.sum(axis=2) * g[None, :]).sum(axis=1) / np.maximum(cnt, 1), 0.0)
     cv = np.where(cnt > 0, (m0.sum(axis=1) * g[None, :]).sum(axis=1) / np.maximum(cnt, 1), 0.0)
     shift = np.stack([cu, cv], axis=1)
-    coords = _plane_voxel_coords(vol, R, s, size, normal, fov_mm, shift, scale)
-    r2 = _radius2(s, size, fov_mm, shift)
-    mask = _trilinear(vol.mask, coords, r2, lim2) > 0.5
+    img, frac = _sample_planes(vol, channels, R, s, size, normal, fov_mm, shift, scale)
+    mask = frac > 0.5
     mask[cnt == 0] = False
-    img = np.where(mask, _trilinear(vol.data, coords, r2, lim2), 0.0).astype(np.float32)
+    img = np.where(mask, img, np.float32(0.0))
     return img, mask, shift
 
 
@@ -219,14 +194,10 @@ def render_acquisition(volume: Volume, rotations, offsets, pixel_mm: float, fov_
     if not (pixel_mm > 0 and fov_mm > 0):
         raise ValueError(f"pixel size and field of view must be positive, got {pixel_mm}, {fov_mm}")
     n = max(2, int(round(fov_mm / pixel_mm)))
-    zero = np.zeros((len(s), 2)) + np.asarray(shift_mm, np.float64).reshape(1, 2)
+    shift = np.zeros((len(s), 2)) + np.asarray(shift_mm, np.float64).reshape(1, 2)
     vol = volume.canvas_volume(pixel_mm)
-    coords = _plane_voxel_coords(vol, R, s, n, normal, n * pixel_mm, zero, 1.0)
-    r2 = _radius2(s, n, n * pixel_mm, zero)
-    lim2 = vol.support_radius ** 2
-    img = _trilinear(vol.data, coords, r2, lim2)
-    mask = _trilinear(vol.mask, coords, r2, lim2) > 0.5
-    return img, mask
+    img, frac = _sample_planes(vol, vol.channels(), R, s, n, normal, n * pixel_mm, shift, 1.0)
+    return img, frac > 0.5
 
 
 def render_plane(volume: Volume, rotation, plane_centre, e_u, e_v, pixel_mm: float, n_pixels: int):
@@ -241,10 +212,8 @@ def render_plane(volume: Volume, rotation, plane_centre, e_u, e_v, pixel_mm: flo
          + g[None, :, None] * np.asarray(e_v, np.float64))
     vol = volume.canvas_volume(pixel_mm)
     anatomy = volume.centre + (x - volume.centre) @ R          # c + R^T (x - c), row vectors
-    coords = np.moveaxis(vol.world_to_voxel(anatomy), -1, 0).reshape(3, -1)
-    sample = lambda a: ndimage.map_coordinates(a, coords, order=1, mode="constant", cval=0.0,  # noqa: E731
-                                               output=np.float32, prefilter=False).reshape(x.shape[:2])
-    return sample(vol.data), sample(vol.mask) > 0.5
+    img, frac = trilinear(vol.channels(), vol.world_to_voxel(anatomy))
+    return img, frac > 0.5
 
 
 # --------------------------------------------------------------------------- sequences

@@ -40,7 +40,7 @@ def augment_intensity(img, mask, rng, train, size):
         x = x * np.exp(a * g[:, None] + b * g[None, :] + c * (g[:, None] ** 2 + g[None, :] ** 2))
     if train["aug_noise"] > 0:
         sd = rng.uniform(0, train["aug_noise"])
-        x = x + rng.normal(0.0, sd, x.shape)
+        x = x + np.float32(sd) * rng.standard_normal(x.shape, dtype=np.float32)
     return (x * mask).astype(np.float32)
 
 

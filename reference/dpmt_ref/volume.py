@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
+from .sampling import trilinear
+
 COLIN27_PATH = "/usr/share/mricron/templates/ch2bet.nii.gz"
 
 _E = np.eye(3)
@@ -181,13 +183,17 @@ class Volume:
         p = np.asarray(points, np.float64)
         return p @ self.inv_affine[:3, :3].T + self.inv_affine[:3, 3]
 
+    def channels(self) -> np.ndarray:
+        """The image and the mask fraction stacked (2, X, Y, Z) float32, for sampling both at
+        once (:func:`sampling.trilinear`). Made once and kept."""
+        made = getattr(self, "_channels", None)
+        if made is None or made[1] is not self.data or made[2] is not self.mask:
+            made = self._channels = (np.stack([self.data, self.mask]).astype(np.float32), self.data, self.mask)
+        return made[0]
+
     def sample(self, points) -> np.ndarray:
         """Trilinear values at world points (..., 3); zero outside (float32)."""
-        v = self.world_to_voxel(points)
-        coords = np.moveaxis(v, -1, 0).reshape(3, -1)
-        out = ndimage.map_coordinates(self.data, coords, order=1, mode="constant", cval=0.0,
-                                      output=np.float32, prefilter=False)
-        return out.reshape(v.shape[:-1])
+        return trilinear(self.data, self.world_to_voxel(points))[0]
 
     def __repr__(self) -> str:
         return (f"Volume({self.name!r}, shape={self.data.shape}, "

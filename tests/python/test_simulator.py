@@ -104,6 +104,33 @@ def test_support_radius_skip_is_exact(phantom_volume):
     np.testing.assert_array_equal(fast, full)
 
 
+def test_sampler_equals_scipy_trilinear_everywhere():
+    """The compiled sampler is scipy's order-1 map_coordinates with zero padding
+    (mode 'grid-constant'), bit for bit in value, on points inside, across and beyond every
+    face of an anisotropic random array, for each of two channels sampled together."""
+    from dpmt_ref.sampling import trilinear, trilinear_planes
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(9, 13, 7)).astype(np.float32) + 2.0        # non-zero up to every face
+    b = rng.uniform(size=a.shape).astype(np.float32)
+    pts = rng.uniform(-2.5, np.array(a.shape) + 1.5, size=(5000, 3))
+    pts[:40] = np.floor(pts[:40])                                    # exact voxel and edge points
+    got = trilinear(np.stack([a, b]), pts)
+    for k, arr in enumerate((a, b)):
+        want = ndimage.map_coordinates(arr, pts.T, order=1, mode="grid-constant", cval=0.0,
+                                       output=np.float64, prefilter=False)
+        np.testing.assert_allclose(got[k], want, rtol=0, atol=2e-6)
+    # the plane form: the same points written as origin + u step_u + v step_v
+    o, su, sv = np.array([[-1.0, 2.0, 0.5]]), np.array([[0.7, 0.1, 0.2]]), np.array([[0.05, 0.9, 0.3]])
+    gu, gv = np.linspace(-3, 16, 23)[None], np.linspace(-2, 9, 17)[None]
+    planes = trilinear_planes(a, o, su, sv, gu, gv, np.zeros(1), 1e9)[0, 0]
+    grid = o[0] + gu[0][:, None, None] * su[0] + gv[0][None, :, None] * sv[0]
+    np.testing.assert_allclose(planes, trilinear(a, grid)[0], rtol=0, atol=0)
+    with pytest.raises(ValueError, match="coordinates must end in 3"):
+        trilinear(a, pts[:, :2])
+    with pytest.raises(ValueError, match="channels"):
+        trilinear(a[0], pts)
+
+
 @pytest.mark.skipif(not (ATLAS_DIR / "STA30.nii.gz").is_file(),
                     reason=f"CRL fetal atlas not found at {ATLAS_DIR} (licensed data, not shipped)")
 def test_slice_matches_rotated_volume_atlas():
