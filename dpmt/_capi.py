@@ -65,6 +65,7 @@ class TrackerConfig(C.Structure):
 class TrackerResult(C.Structure):
     _fields_ = [("slice_index", C.c_int64), ("lost", C.c_int), ("estimate", C.c_float * 4),
                 ("rotation_world", C.c_double * 3), ("brain_centre_mm", C.c_double * 3),
+                ("slice_centre_mm", C.c_double * 3),
                 ("reference_slice", C.c_int), ("motion_deg", C.c_double), ("beyond_gate", C.c_int)]
 
 

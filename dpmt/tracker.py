@@ -19,14 +19,17 @@ DEFAULT_PERSISTENCE = int(_lib.dpmt_tracker_default_config().persistence)
 @dataclass
 class TrackerResult:
     """What the tracker made of one pushed slice: the model's pose in the acquired frame, the
-    anatomy's world rotation (angle-axis radians; for a lost slice the prediction) and brain
-    centre, the reference's slice index (-1 while every slice was lost) and the estimated motion
-    since the reference (degrees)."""
+    anatomy's world rotation (angle-axis radians; for a lost slice the prediction), the
+    tracker's brain centre (world mm: the mask-area-weighted mean of the last window's slice
+    centres, about which planes are steered) and this slice's own centre (its mask's centroid
+    plus the estimated through-plane offset), the reference's slice index (-1 while every slice
+    was lost) and the estimated motion since the reference (degrees)."""
     slice_index: int
     lost: bool
     estimate: np.ndarray
     rotation_world: np.ndarray
     brain_centre_mm: np.ndarray
+    slice_centre_mm: np.ndarray
     reference_slice: int
     motion_deg: float
     beyond_gate: int
@@ -66,7 +69,7 @@ class Tracker(_Handle):
             _check(_lib.dpmt_tracker_push(self._h, C.byref(sl), C.byref(f), C.byref(r)))
         return TrackerResult(int(r.slice_index), bool(r.lost), np.array(r.estimate[:], np.float32),
                              np.array(r.rotation_world[:], np.float64), np.array(r.brain_centre_mm[:], np.float64),
-                             int(r.reference_slice), float(r.motion_deg), int(r.beyond_gate))
+                             np.array(r.slice_centre_mm[:], np.float64), int(r.reference_slice), float(r.motion_deg), int(r.beyond_gate))
 
     def next_plane(self, planned: SliceFrame) -> SliceFrame:
         """The plane to excite for the next acquisition, planned on ``planned``."""

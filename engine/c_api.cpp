@@ -84,7 +84,8 @@ const FieldLayout kFields[] = {
     DPMT_F(dpmt_tracker_config, persistence),
     DPMT_F(dpmt_tracker_result, slice_index), DPMT_F(dpmt_tracker_result, lost),
     DPMT_F(dpmt_tracker_result, estimate), DPMT_F(dpmt_tracker_result, rotation_world),
-    DPMT_F(dpmt_tracker_result, brain_centre_mm), DPMT_F(dpmt_tracker_result, reference_slice),
+    DPMT_F(dpmt_tracker_result, brain_centre_mm), DPMT_F(dpmt_tracker_result, slice_centre_mm),
+    DPMT_F(dpmt_tracker_result, reference_slice),
     DPMT_F(dpmt_tracker_result, motion_deg), DPMT_F(dpmt_tracker_result, beyond_gate),
 };
 #undef DPMT_F

@@ -54,8 +54,9 @@ struct MaskStrides {
 };
 
 // Finiteness of every pixel; "all zero" and the mask's centroid (ca, cb: mm from the slice's
-// centre) over the brain only.
-dpmt_status scan_slice(const dpmt_slice& sl, bool by_mask, MaskStrides m, bool* all_zero, double* ca, double* cb) {
+// centre) and area (mm^2; 0 without a mask) over the brain only.
+dpmt_status scan_slice(const dpmt_slice& sl, bool by_mask, MaskStrides m, bool* all_zero, double* ca, double* cb,
+                       double* area_mm2) {
   const ptrdiff_t msa = m.a, msb = m.b;
   double sa = 0.0, sb = 0.0;
   int64_t count = 0;
@@ -75,6 +76,7 @@ dpmt_status scan_slice(const dpmt_slice& sl, bool by_mask, MaskStrides m, bool* 
     *ca = (sa / double(count) + 0.5 - sl.size_a / 2.0) * sl.spacing_a_mm;
     *cb = (sb / double(count) + 0.5 - sl.size_b / 2.0) * sl.spacing_b_mm;
   }
+  *area_mm2 = double(count) * sl.spacing_a_mm * sl.spacing_b_mm;
   return DPMT_OK;
 }
 
@@ -165,7 +167,8 @@ dpmt_status whiten_canvas(const Model& model, float* canvas, size_t S2) {
 
 }  // namespace
 
-dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* canvas, bool* lost, float* centre) {
+dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* canvas, bool* lost, float* centre,
+                             float* mask_area_mm2) {
   const dpmt_status checked = check_slice(model, sl);
   if (checked != DPMT_OK) return checked;
   const bool by_mask = model.slice_mask_centring;
@@ -181,12 +184,13 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
   const bool direct = canvas_sized && sl.stride_b == 1;
   bool all_zero = true;
   double ca = sl.centre_a_mm, cb = sl.centre_b_mm;  // canvas centre, mm from the slice's centre
+  double area = 0.0;                                // the mask's area, mm^2 (0: no mask)
   if (direct) {
     const long bad = model.ops->slice_copy_check(sl.pixels, S, S, sl.stride_a, canvas, &all_zero);
     if (bad >= 0)
       return fail_status(DPMT_ERR_BAD_INPUT, "slice pixel (%d, %d) is not finite", int(bad / S), int(bad % S));
   } else {
-    const dpmt_status scanned = scan_slice(sl, by_mask, ms, &all_zero, &ca, &cb);
+    const dpmt_status scanned = scan_slice(sl, by_mask, ms, &all_zero, &ca, &cb, &area);
     if (scanned != DPMT_OK) return scanned;
   }
   *lost = all_zero;
@@ -194,6 +198,7 @@ dpmt_status preprocess_slice(const Model& model, const dpmt_slice& sl, float* ca
     centre[0] = all_zero ? 0.f : float(ca);
     centre[1] = all_zero ? 0.f : float(cb);
   }
+  if (mask_area_mm2) *mask_area_mm2 = all_zero ? 0.f : float(area);
   if (all_zero) {
     std::memset(canvas, 0, S2 * sizeof(float));
     return DPMT_OK;

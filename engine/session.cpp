@@ -70,6 +70,7 @@ void Session::destroy() {
 void Session::reset() {
   pushed = 0;
   newest_known = false;
+  newest_area_mm2 = 0.f;
   prefix_ready = true;  // the empty prefix: zero state
   rec_ready = false;
   const size_t H = size_t(model->hidden());
@@ -135,18 +136,18 @@ dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* r
 
 dpmt_status Session::push_slice(const dpmt_slice& slice, dpmt_result* result) {
   bool lost = false;
-  float centre[2];
-  const dpmt_status st = preprocess_slice(*model, slice, canvas, &lost, centre);
+  float centre[2], area = 0.f;
+  const dpmt_status st = preprocess_slice(*model, slice, canvas, &lost, centre, &area);
   if (st != DPMT_OK) return st;
   const dpmt_status pst = push_canvas(lost ? nullptr : canvas, plan.horizon, result);
-  if (pst == DPMT_OK) note_newest(centre, lost);
+  if (pst == DPMT_OK) note_newest(centre, area, lost);
   return pst;
 }
 
 dpmt_status Session::push_lost(dpmt_result* result) {
   const dpmt_status st = push_canvas(nullptr, plan.horizon, result);
   const float centre[2] = {0.f, 0.f};
-  if (st == DPMT_OK) note_newest(centre, true);
+  if (st == DPMT_OK) note_newest(centre, 0.f, true);
   return st;
 }
 

@@ -108,6 +108,7 @@ struct Session {
   bool newest_known;   // newest_centre/newest_lost describe the last push (not after run_window)
   bool newest_lost;
   float newest_centre[2];  // canvas centre of the last push, mm from the slice centre (a, b)
+  float newest_area_mm2;   // its brain mask's area (0: lost, or a model that centres without masks)
   char* buffer_base;  // the arena after the header (plan offsets count floats from here)
 #define DPMT_POINTER(T, name) T* name;
   DPMT_SESSION_BUFFERS(DPMT_POINTER)
@@ -127,9 +128,10 @@ struct Session {
   // Stops the pool and frees owned_memory (the session itself lives there: do not touch it after).
   void destroy();
   void reset();
-  void note_newest(const float centre[2], bool lost) {
+  void note_newest(const float centre[2], float area_mm2, bool lost) {
     newest_centre[0] = centre[0];
     newest_centre[1] = centre[1];
+    newest_area_mm2 = area_mm2;
     newest_lost = lost;
     newest_known = true;
   }
@@ -234,8 +236,9 @@ dpmt_self_test_result run_self_test(const Model& model, int index, int precision
 // Resamples one acquired slice onto the model's canvas and whitens it (docs/DESIGN.md section 4).
 // Returns DPMT_OK, or DPMT_ERR_INVALID_ARGUMENT / DPMT_ERR_BAD_INPUT with its message written
 // (engine/status.h). `centre` (optional): where the canvas was centred, mm from the slice
-// centre along a and b.
+// centre along a and b; `mask_area_mm2` (optional): the area of the slice's brain mask (0 when
+// the model centres without masks, or the slice is lost).
 dpmt_status preprocess_slice(const Model& model, const dpmt_slice& slice, float* canvas, bool* lost,
-                             float* centre = nullptr);
+                             float* centre = nullptr, float* mask_area_mm2 = nullptr);
 
 }  // namespace dpmt::engine

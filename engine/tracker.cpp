@@ -9,6 +9,7 @@
 #include <cstring>
 #include <memory>
 #include <new>
+#include <vector>
 
 #include "engine/boundary.h"
 #include "engine/geometry.h"
@@ -28,13 +29,39 @@ struct Tracker {
   bool advanced = true;  // the session's prefix is up to date for the next push
   // the reference: the first slice not lost
   int64_t reference = -1;
-  double ref_rotation[3] = {0, 0, 0}, ref_centre[3] = {0, 0, 0};
+  double ref_rotation[3] = {0, 0, 0};
+  // The brain centre: the mean of the last `window` slices' own estimates (centroid of the
+  // mask plus the estimated through-plane offset), each weighted by its mask's area. One
+  // cross-section's centroid is off the centre by up to several mm, and differently for each
+  // plane; the model's motion is a rotation about a centre fixed in the scanner, so the
+  // estimates of recent slices average. Filled at create (no allocation after).
+  std::vector<double> centres;  // window x 3, a ring
+  std::vector<double> weights;  // window
+  int centre_next = 0, centre_count = 0;
+  double centre[3] = {0, 0, 0};
   // the last push (when pushed > 0): its frame, canvas centre and the prediction for the next
   // slice (horizon 1)
   dpmt_slice_frame last_frame{};
   float last_canvas[2] = {0, 0}, last_prediction[4] = {0, 0, 0, 0};
   int beyond = 0;  // estimates in a row beyond the gate, up to the last
 };
+
+// Adds one slice's own centre estimate (weight: its mask's area, 1 without a mask) and
+// recomputes the brain centre.
+void add_centre(Tracker& t, const double slice_centre[3], double weight) {
+  const int W = int(t.weights.size());
+  std::memcpy(&t.centres[size_t(t.centre_next) * 3], slice_centre, 3 * sizeof(double));
+  t.weights[size_t(t.centre_next)] = weight > 0.0 ? weight : 1.0;
+  t.centre_next = (t.centre_next + 1) % W;
+  if (t.centre_count < W) ++t.centre_count;
+  double sum[3] = {0, 0, 0}, total = 0.0;
+  for (int k = 0; k < t.centre_count; ++k) {
+    const double w = t.weights[size_t(k)];
+    for (int i = 0; i < 3; ++i) sum[i] += w * t.centres[size_t(k) * 3 + size_t(i)];
+    total += w;
+  }
+  for (int i = 0; i < 3; ++i) t.centre[i] = sum[i] / total;
+}
 
 template <typename F>
 dpmt_status with_tracker(dpmt_tracker* handle, F&& body) {
@@ -53,17 +80,20 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
   dpmt_result r{};
   if ((st = slice ? s.push_slice(*slice, &r) : s.push_lost(&r)) != DPMT_OK) return st;
   const bool lost = s.newest_lost;
-  double rotation[3] = {0, 0, 0}, centre[3];
-  std::memcpy(centre, acquired.centre_mm, sizeof centre);
+  double rotation[3] = {0, 0, 0}, slice_centre[3];
   if (!lost)
-    st = pose_to_world(acquired, s.newest_centre, r.newest, rotation, centre);
+    st = pose_to_world(acquired, s.newest_centre, r.newest, rotation, slice_centre);
   else if (t.pushed > 0)  // a lost slice: the anatomy as predicted for it
     st = predicted_rotation(t, rotation);
   if (st != DPMT_OK) return st;
+  if (!lost)
+    add_centre(t, slice_centre, s.newest_area_mm2);
+  else if (t.centre_count == 0)  // nothing seen yet: the acquired plane's centre
+    std::memcpy(t.centre, acquired.centre_mm, sizeof t.centre);
+  if (lost) std::memcpy(slice_centre, t.centre, sizeof slice_centre);
   if (t.reference < 0 && !lost) {
     t.reference = t.pushed;
     std::memcpy(t.ref_rotation, rotation, sizeof rotation);
-    std::memcpy(t.ref_centre, centre, sizeof centre);
   }
   double motion = 0.0;
   if (t.reference >= 0 && (st = rotation_between_deg(t.ref_rotation, rotation, &motion)) != DPMT_OK) return st;
@@ -78,7 +108,8 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
     out->lost = lost;
     std::memcpy(out->estimate, r.newest, sizeof out->estimate);
     std::memcpy(out->rotation_world, rotation, sizeof rotation);
-    std::memcpy(out->brain_centre_mm, centre, sizeof centre);
+    std::memcpy(out->brain_centre_mm, t.centre, sizeof t.centre);
+    std::memcpy(out->slice_centre_mm, slice_centre, sizeof slice_centre);
     out->reference_slice = int(t.reference);
     out->motion_deg = motion;
     out->beyond_gate = t.beyond;
@@ -97,7 +128,7 @@ dpmt_status next_plane(Tracker& t, const dpmt_slice_frame& planned, dpmt_slice_f
     if (st == DPMT_OK) st = rotation_between_deg(t.ref_rotation, pred, &moved);
     if (st != DPMT_OK) return st;
     steer = moved >= t.config.gate_deg;
-    if (steer && (st = dpmt::engine::prescribe(planned, t.ref_rotation, pred, t.ref_centre, excite)) != DPMT_OK)
+    if (steer && (st = dpmt::engine::prescribe(planned, t.ref_rotation, pred, t.centre, excite)) != DPMT_OK)
       return st;
   }
   if (steered) *steered = steer ? 1 : 0;
@@ -138,6 +169,8 @@ dpmt_status dpmt_tracker_create(const dpmt_model* model, const dpmt_tracker_conf
     const dpmt_status st = dpmt_session_create(model, &sc, nullptr, 0, &t->handle);
     if (st != DPMT_OK) return st;
     t->session = object_in<Session>(live_slot(t->handle, HandleKind::session));
+    t->centres.assign(size_t(t->session->plan.window) * 3, 0.0);
+    t->weights.assign(size_t(t->session->plan.window), 0.0);
     const uintptr_t h = HandleTable::add(HandleKind::tracker, t.get(), nullptr, 0, nullptr);
     if (!h) {
       dpmt_session_destroy(&t->handle);

@@ -385,8 +385,8 @@ typedef struct dpmt_tracker_config {
 } dpmt_tracker_config;
 
 /* The defaults (window 0, threads 1, fp32, the measured gate and persistence below). */
-#define DPMT_TRACKER_DEFAULT_GATE_DEG 28.0f
-#define DPMT_TRACKER_DEFAULT_PERSISTENCE 2
+#define DPMT_TRACKER_DEFAULT_GATE_DEG 36.0f
+#define DPMT_TRACKER_DEFAULT_PERSISTENCE 1
 DPMT_API dpmt_tracker_config dpmt_tracker_default_config(void);
 
 typedef struct dpmt_tracker_result {
@@ -394,7 +394,11 @@ typedef struct dpmt_tracker_result {
   int lost;                   /* 1: the slice was lost (no pixels, or none inside its mask) */
   float estimate[4];          /* the model's pose of the slice, in the frame it was acquired on */
   double rotation_world[3];   /* the anatomy's world rotation (angle-axis, radians); lost: the prediction */
-  double brain_centre_mm[3];  /* the brain centre on the acquired plane (world mm) */
+  double brain_centre_mm[3];  /* the tracker's brain centre (world mm): the mean of the last `window`
+                                 slices' own centres (below), weighted by their mask areas; planes are
+                                 steered about it */
+  double slice_centre_mm[3];  /* this slice's own centre: its mask's centroid on the acquired plane plus
+                                 the estimated through-plane offset (world mm); lost: brain_centre_mm */
   int reference_slice;        /* the reference's slice index, -1 while every slice was lost */
   double motion_deg;          /* the estimated rotation since the reference (degrees; 0 without one) */
   int beyond_gate;            /* estimates in a row (up to this one) beyond the gate */

@@ -27,7 +27,10 @@ trained on parallel planes 5 mm apart, and prescribed planes turn with the estim
 Errors, per acquired slice t >= 1, of the plane actually imaged against the planned
 anatomical slice (P_t at the reference pose), both in the anatomy's own frame: orientation =
 the angle between the two planes' normals (degrees); position = the through-plane distance at
-the slice centre (mm). Written: closed_loop.json and closed_loop.md in --out.
+the slice centre (mm). Beside them, the brain-centre error (mm, from the true centre) of each
+slice of the fixed-plan run: the tracker's centre (the mask-area-weighted mean of the window's
+slice centres) and the slice's own (its mask's centroid plus the estimated through-plane
+offset). Written: closed_loop.json and closed_loop.md in --out.
 """
 from __future__ import annotations
 
@@ -46,6 +49,9 @@ PROG = "dpmt-closed-loop"
 HELD_OUT = (26, 27, 28, 36, 37)
 #: reported beside the modes: the planes the fixed-plan run's predictions would have prescribed
 OPEN_LOOP = "prescribed_open_loop"
+#: brain-centre errors (mm) per slice 0..n-1 of the fixed-plan run: the tracker's centre (the
+#: mask-area-weighted mean over the window) and each slice's own (mask centroid + z)
+CENTRE, SLICE_CENTRE = "centre_error_mm", "slice_centre_error_mm"
 
 
 def _dpmt():
@@ -90,16 +96,18 @@ def run_sequence(model, vol, rng, n_slices=10, pixel_mm=2.0, fov_mm=128.0, norma
         img, mask = sim.render_plane(vol, R[t], frame.centre_mm, frame.e_u, frame.e_v, pixel_mm, npx)
         if t == lost:
             img, mask = None, None
-        tracker.push(img, pixel_mm, mask=mask, frame=frame)
+        return tracker.push(img, pixel_mm, mask=mask, frame=frame)
 
-    out = {"fixed": [], OPEN_LOOP: [], "oracle": []}
+    out = {"fixed": [], OPEN_LOOP: [], "oracle": [], CENTRE: [], SLICE_CENTRE: []}
     # fixed plan; what its own predictions would have prescribed (open loop, never acquired)
     with dpmt.Tracker(model, gate_deg=0.0, persistence=1) as tracker:
         for t in range(n_slices):
             if t >= 1:
                 out[OPEN_LOOP].append(errors(tracker.next_plane(planned[t]), t))
                 out["fixed"].append(errors(planned[t], t))
-            acquire(tracker, planned[t], t)
+            r = acquire(tracker, planned[t], t)
+            out[CENTRE].append(float(np.linalg.norm(r.brain_centre_mm - c)))
+            out[SLICE_CENTRE].append(float(np.linalg.norm(r.slice_centre_mm - c)))
     for t in range(1, n_slices):  # the prescription from the true poses and centre: zero up to rounding
         out["oracle"].append(errors(dpmt.prescribe(planned[t], matrix_to_rotvec(R[0]), matrix_to_rotvec(R[t]), c), t))
     for gate in gates:
@@ -152,8 +160,10 @@ def evaluate(model_path, weeks=HELD_OUT, per_week=4, seed=0, n_slices=10, trajec
            "motion_from_reference_deg": {"mean": float(np.mean(motion)), "per_t": np.mean(motion, 0).tolist()}}
     for k, v in acc.items():
         a = np.stack(v)
-        if k.endswith("_fraction"):
+        if k.endswith("_fraction") or k in (CENTRE, SLICE_CENTRE):
             res[k] = {"mean": float(a.mean()), "per_t": a.mean(0).tolist()}
+            if k in (CENTRE, SLICE_CENTRE):
+                res[k].update(median=float(np.median(a)), p90=float(np.percentile(a, 90)))
         else:
             res[k] = _summary(a)
     fixed = res["fixed"]["orientation_deg"]["mean"]
@@ -183,6 +193,13 @@ def report(res) -> str:
                      f"{'' if ratio is None else f'{ratio:.2f}'} | {p['mean']:.2f} / {p['median']:.2f} / {p['p90']:.2f} | "
                      f"{'' if frac is None else '%.0f %%' % (100 * frac['mean'])} |")
     steered = [m for m in res["modes"] if m.startswith("steered")]
+    if CENTRE in res:
+        ce, se = res[CENTRE], res[SLICE_CENTRE]
+        lines += ["", f"Brain centre error over slices 0..{res['slices_per_sequence'] - 1} of the fixed plan (mm, "
+                      f"mean / median / p90): the tracker's {ce['mean']:.2f} / {ce['median']:.2f} / {ce['p90']:.2f}; "
+                      f"one slice's own (mask centroid + z) {se['mean']:.2f} / {se['median']:.2f} / {se['p90']:.2f}. "
+                      "Per slice, tracker / own: " + "; ".join(
+                          f"t={t}: {a:.1f} / {b:.1f}" for t, (a, b) in enumerate(zip(ce["per_t"], se["per_t"])))]
     lines += ["", "Per slice t (mean orientation error, deg): " + "; ".join(
         f"t={t + 1}: fixed {f:.1f}, " + ", ".join(f"{m} {res[m]['orientation_deg']['per_t'][t]:.1f}" for m in steered)
         for t, f in enumerate(res["fixed"]["orientation_deg"]["per_t"]))]

@@ -39,24 +39,31 @@ def acquisition(phantom_volume):
 
 def test_gate_zero_prescribes_what_the_session_and_geometry_calls_give(model, acquisition):
     """With gate 0 the tracker's plane is prescribe(planned, reference, prediction, centre), the
-    reference and the prediction computed by hand from a plain session."""
+    reference, the prediction and the brain centre (the mask-area-weighted mean of the window's
+    slice centres) computed by hand from a plain session."""
     planned, slices = acquisition
-    with dpmt.Tracker(model, gate_deg=0.0, persistence=1) as tracker, model.session(horizon=1) as session:
-        ref = None
+    window = 4  # shorter than the acquisition, so the mean drops old slices
+    with dpmt.Tracker(model, window=window, gate_deg=0.0, persistence=1) as tracker, \
+            model.session(window=window, horizon=1) as session:
+        ref, centres, weights = None, [], []
         for t in range(10):
             img, mask = slices[t]
             if t >= 1:
                 got = tracker.next_plane(planned[t])
-                want = dpmt.prescribe(planned[t], ref[0], pred, ref[1])
+                want = dpmt.prescribe(planned[t], ref[0], pred, brain)
                 assert tracker.last_steered
                 for k in ("centre_mm", "e_u", "e_n", "e_v"):
-                    np.testing.assert_allclose(getattr(got, k), getattr(want, k), rtol=0, atol=1e-12)
+                    np.testing.assert_allclose(getattr(got, k), getattr(want, k), rtol=0, atol=1e-9)
             r = tracker.push(img, 2.0, mask=mask, frame=planned[t])
             s = session.push(img, 2.0, mask=mask)
             centre, _ = session.newest_canvas()
             world = dpmt.pose_to_world(planned[t], centre, s.estimate)
             np.testing.assert_array_equal(r.estimate, s.estimate)
             np.testing.assert_allclose(r.rotation_world, world[0], atol=1e-12)
+            np.testing.assert_allclose(r.slice_centre_mm, world[1], atol=1e-9)
+            centres, weights = (centres + [world[1]])[-window:], (weights + [mask.sum() * 2.0 * 2.0])[-window:]
+            brain = np.average(np.array(centres), axis=0, weights=weights)
+            np.testing.assert_allclose(r.brain_centre_mm, brain, atol=1e-9)
             if ref is None:
                 ref = world
             assert r.reference_slice == 0 and r.slice_index == t and not r.lost
@@ -92,6 +99,14 @@ def test_the_reference_is_the_first_slice_not_lost(model, acquisition):
         assert tracker.last_steered
         r2 = tracker.push(slices[2][0], 2.0, mask=slices[2][1], frame=planned[2])
         assert r2.reference_slice == 1 and r2.motion_deg > 0.0
+        # a lost slice leaves the brain centre as it was and reports it as its own
+        np.testing.assert_array_equal(r0.slice_centre_mm, r0.brain_centre_mm)
+        np.testing.assert_array_equal(r0.brain_centre_mm, planned[0].centre_mm)  # nothing seen yet
+        tracker.next_plane(planned[3])
+        r3 = tracker.push(None, 2.0, frame=planned[3])
+        assert r3.lost
+        np.testing.assert_array_equal(r3.brain_centre_mm, r2.brain_centre_mm)
+        np.testing.assert_array_equal(r3.slice_centre_mm, r2.brain_centre_mm)
 
 
 def test_misuse_is_refused(model, acquisition):
