@@ -25,12 +25,15 @@ const std::vector<Column>& csv_columns() {
       {"cx,cy,cz", "brain centre in world coordinates: the target acquisition's plane at the in-plane position of "
                    "acquisition t's canvas centre (its mask centroid), minus (z - 64) e_n; empty beyond the last "
                    "acquisition", "mm"},
-      {"px,py,pz", "prediction rows made at or after the reference acquisition: centre of the plane to excite so "
-                   "that acquisition t + h images the anatomical slice its planned plane held at the reference pose; "
-                   "empty otherwise", "mm"},
+      {"px,py,pz", "h = 1 rows made at or after the reference acquisition: centre of the plane the tracker "
+                   "(dpmt_tracker_next_plane) gives for acquisition t + 1 from its planned plane: moved so that it "
+                   "images the anatomical slice the planned plane held at the reference pose when the tracker "
+                   "steers, the planned plane itself when its gate holds; empty otherwise", "mm"},
       {"nx,ny,nz", "that plane's unit normal", ""},
       {"ux,uy,uz", "that plane's read direction (the stack's voxel axis i, or the image's read_dir, moved with the "
                    "plane)", ""},
+      {"steered", "on the rows with a plane: 1 when the tracker steered it (moved it from the planned plane), 0 "
+                  "when its gate kept the planned plane", ""},
   };
   return columns;
 }

@@ -25,14 +25,14 @@ class CsvSink : public Sink {
     FILE* f = file_.file();
     std::fprintf(f, "%s\n", csv_header().c_str());
     for (const WorldPose& w : run.poses) {
-      char ts[32] = "", tt[32] = "", centre[96] = ",,", plan[320] = ",,,,,,,,";
+      char ts[32] = "", tt[32] = "", centre[96] = ",,", plan[320] = ",,,,,,,,,";
       if (w.target < T) std::snprintf(ts, sizeof ts, "%d", acq.order[size_t(w.target)]);
       if (timed) std::snprintf(tt, sizeof tt, "%.9g", double(w.target) * acq.slice_duration_s);
       if (w.has_centre) std::snprintf(centre, sizeof centre, "%.9g,%.9g,%.9g", w.centre[0], w.centre[1], w.centre[2]);
       if (w.has_plane)
-        std::snprintf(plan, sizeof plan, "%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g", w.plane_centre[0],
+        std::snprintf(plan, sizeof plan, "%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%d", w.plane_centre[0],
                       w.plane_centre[1], w.plane_centre[2], w.plane_normal[0], w.plane_normal[1], w.plane_normal[2],
-                      w.plane_read[0], w.plane_read[1], w.plane_read[2]);
+                      w.plane_read[0], w.plane_read[1], w.plane_read[2], int(w.steered));
       const float* p = w.pose;
       std::fprintf(f, "%d,%d,%d,%s,%d,%s,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%s,%s\n", w.t, acq.order[size_t(w.t)],
                    w.horizon, ts, int(tr.lost[size_t(w.t)]), tt, double(p[0]), double(p[1]), double(p[2]),

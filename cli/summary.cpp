@@ -82,6 +82,9 @@ json summary_json(const RunRecord& run, const std::vector<std::unique_ptr<Sink>>
                                    {"rotation_world", v3(ref.rotation)}, {"brain_centre_mm", v3(ref.centre)}};
   else
     j["prescription_reference"] = nullptr;
+  int steered = 0;
+  for (const WorldPose& w : run.poses) steered += w.has_plane && w.steered;
+  j["steering"] = {{"gate_deg", run.gate_deg}, {"persistence", run.persistence}, {"steered_acquisitions", steered}};
   j["warnings"] = run.warnings;
   j["push_latency_ms"] = latency_json(tr.push_ms);
   j["advance_latency_ms"] = latency_json(tr.advance_ms);

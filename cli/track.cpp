@@ -34,6 +34,8 @@ struct Options {
   int precision = DPMT_PRECISION_FP32;
   bool quiet = false;
   int reference = -1;  // acquisition whose estimate is the prescription's reference; -1: the first not lost
+  float gate_deg = DPMT_TRACKER_DEFAULT_GATE_DEG;
+  int persistence = DPMT_TRACKER_DEFAULT_PERSISTENCE;
   std::string ismrmrd_group = "dataset", ismrmrd_images;  // ISMRMRD input: dataset group, image variable
   std::string export_tfm, export_dof;  // reconstruction hand-off directories
 };
@@ -122,6 +124,13 @@ bool parse_options(int argc, char** argv, Options* o) {
                  "acquisition index whose estimate is the reference pose of the next-slice prescription\n"
                  "(px..uz columns; default: the first acquisition that is not lost)")
       ->check(CLI::NonNegativeNumber);
+  app.add_option("--gate", o->gate_deg,
+                 "the tracker's gate (degrees): it steers the next slice only when the prediction and the\n"
+                 "last --persistence estimates have all moved at least this far from the reference\n"
+                 "(0: always; negative: never)")
+      ->type_name("DEG")->check(CLI::Range(-1.0f, 180.0f))->capture_default_str();
+  app.add_option("--persistence", o->persistence, "estimates in a row beyond the gate before the tracker steers")
+      ->type_name("N")->check(CLI::Range(1, 64))->capture_default_str();
   app.add_option("--summary", o->summary, "write the run summary (JSON) to PATH instead of standard output")
       ->type_name("PATH")->check(non_empty);
   app.add_flag("-q,--quiet", o->quiet, "no progress or notes on standard error");
@@ -226,11 +235,18 @@ std::vector<std::string> warnings_for(const Options& o, const RunRecord& run) {
   return w;
 }
 
-void open_session(const Options& o, dpmt_model* model, int window, SessionHandle* session) {
-  dpmt_session_config cfg{window, o.horizon, o.threads, o.precision};
-  const dpmt_status st = dpmt_session_create(model, &cfg, nullptr, 0, &session->h);
+void open_tracker(const Options& o, dpmt_model* model, int window, TrackerHandle* tracker) {
+  dpmt_tracker_config cfg = dpmt_tracker_default_config();
+  cfg.window = window;
+  cfg.threads = o.threads;
+  cfg.precision = o.precision;
+  cfg.gate_deg = o.gate_deg;
+  cfg.persistence = o.persistence;
+  cfg.horizon = o.horizon;  // 0: the tracker's one (its next plane), none of it written
+  cfg.reference = o.reference;
+  const dpmt_status st = dpmt_tracker_create(model, &cfg, &tracker->h);
   if (st)
-    fail(kExitUsage, "cannot create a session with --window %d, --horizon %d: %s", window, o.horizon,
+    fail(kExitUsage, "cannot create a tracker with --window %d, --horizon %d: %s", window, o.horizon,
          engine_error(st).c_str());
 }
 
@@ -250,15 +266,16 @@ int run(const Options& o) {
   run.frames_vary = frames_vary(acq);
   run.warnings = warnings_for(o, run);
 
-  SessionHandle session;
-  open_session(o, model.h, run.window, &session);
+  run.gate_deg = o.gate_deg, run.persistence = o.persistence;
+  TrackerHandle tracker;
+  open_tracker(o, model.h, run.window, &tracker);
   Outputs outputs(output_paths(o));  // opened now: an unusable output fails before the work
 
-  const Track track = track_acquisition(session.h, acq, o.input, o.horizon, o.quiet);
+  const Track track = track_acquisition(tracker.h, acq, o.input, o.horizon, o.quiet);
   run.track = &track;
   run.reference = choose_reference(acq, track, o.reference);
   if (run.reference.t < 0 && !o.quiet) std::fprintf(stderr, "dpmt track: note: every slice was lost; no prescription\n");
-  run.poses = world_poses(acq, track, run.reference);
+  run.poses = world_poses(acq, track);
   if (outputs.wants_transforms()) run.transforms = slice_transforms(acq, track, run.reference);
   outputs.write_and_commit(run);
   return kExitOk;

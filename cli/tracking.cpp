@@ -12,7 +12,15 @@
 
 namespace dpmt::cli {
 
-Track track_acquisition(dpmt_session* session, const Acquisition& acq, const std::string& name, int horizon,
+namespace {
+
+double ms_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+}  // namespace
+
+Track track_acquisition(dpmt_tracker* tracker, const Acquisition& acq, const std::string& name, int horizon,
                         bool quiet) {
   using clock = std::chrono::steady_clock;
   const int T = int(acq.order.size()), m = horizon;
@@ -23,34 +31,38 @@ Track track_acquisition(dpmt_session* session, const Acquisition& acq, const std
   tr.predictions.resize(size_t(T) * size_t(m) * DPMT_POSE_SIZE);
   tr.canvas.resize(size_t(T) * 2);
   tr.lost.assign(size_t(T), 0);
+  tr.next.assign(size_t(T), dpmt_slice_frame{});
+  tr.steered.assign(size_t(T), 0);
+  tr.reference.assign(size_t(T), -1);
   tr.push_ms.reserve(size_t(T));
   tr.advance_ms.reserve(size_t(T));
   for (int t = 0; t < T; ++t) {
     const int k = acq.order[size_t(t)];
     const dpmt_slice sl = acq.slice(k);
-    dpmt_result r{};
+    const dpmt_slice_frame frame = acq.frame(k);  // the plane it was acquired on
+    dpmt_tracker_result r{};
     const auto t0 = clock::now();
-    dpmt_status st = dpmt_session_push(session, &sl, &r);
-    const auto t1 = clock::now();
+    dpmt_status st = dpmt_tracker_push(tracker, &sl, &frame, &r);
+    tr.push_ms.push_back(ms_since(t0));
     if (st == DPMT_ERR_BAD_INPUT)
       fail(kExitFailure, "slice %d (acquisition %d) of %s is not valid input: %s", k, t, name.c_str(),
            engine_error(st).c_str());
     if (st) fail(kExitFailure, "push of slice %d (acquisition %d) failed: %s", k, t, engine_error(st).c_str());
-    tr.push_ms.push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
-    int was_lost = 0;
-    st = dpmt_session_newest_canvas(session, &tr.canvas[size_t(t) * 2], &was_lost);
-    if (st) fail(kExitFailure, "cannot query slice %d's canvas: %s", k, engine_error(st).c_str());
-    if (was_lost) tr.lost_slices.push_back(k), tr.lost[size_t(t)] = 1;
-    std::memcpy(&tr.newest[size_t(t) * DPMT_POSE_SIZE], r.newest, DPMT_POSE_SIZE * sizeof(float));
+    std::memcpy(&tr.canvas[size_t(t) * 2], r.canvas_centre_mm, 2 * sizeof(float));
+    if (r.lost) tr.lost_slices.push_back(k), tr.lost[size_t(t)] = 1;
+    tr.reference[size_t(t)] = r.reference_slice;
+    std::memcpy(&tr.newest[size_t(t) * DPMT_POSE_SIZE], r.estimate, DPMT_POSE_SIZE * sizeof(float));
     if (m > 0)
       std::memcpy(&tr.predictions[size_t(t) * size_t(m) * DPMT_POSE_SIZE], r.predictions,
                   size_t(m) * DPMT_POSE_SIZE * sizeof(float));
-    if (t + 1 < T) {  // idle time before the next slice: advance the window's prefix
+    if (t + 1 < T) {  // idle time before the next slice: its plane (and the window's prefix)
+      const dpmt_slice_frame planned = acq.frame(acq.order[size_t(t + 1)]);
+      int steered = 0;
       const auto a0 = clock::now();
-      st = dpmt_session_advance(session);
-      const auto a1 = clock::now();
-      if (st) fail(kExitFailure, "advance after slice %d failed: %s", k, engine_error(st).c_str());
-      tr.advance_ms.push_back(std::chrono::duration<double, std::milli>(a1 - a0).count());
+      st = dpmt_tracker_next_plane(tracker, &planned, &tr.next[size_t(t)], &steered);
+      tr.advance_ms.push_back(ms_since(a0));
+      if (st) fail(kExitFailure, "next plane after slice %d failed: %s", k, engine_error(st).c_str());
+      tr.steered[size_t(t)] = char(steered);
     }
     if (!quiet && ((t + 1) % 10 == 0 || t + 1 == T))
       std::fprintf(stderr, "dpmt track: %d/%d slices, p50 %.3g ms/push\n", t + 1, T, latency(tr.push_ms).p50);
@@ -85,7 +97,7 @@ void read_in_frame(const dpmt_stack_layout& L, double out[3]) {
   out[2] = L.swap_ij ? (L.flip_b ? -1.0 : 1.0) : 0.0;
 }
 
-WorldPose world_pose(const Acquisition& acq, const Track& track, const Reference& ref, int t, int h) {
+WorldPose world_pose(const Acquisition& acq, const Track& track, int t, int h) {
   const int T = track.slices;
   WorldPose w;
   w.t = t;
@@ -101,11 +113,9 @@ WorldPose world_pose(const Acquisition& acq, const Track& track, const Reference
   dpmt_status st = dpmt_pose_to_world(&fr, &track.canvas[size_t(t) * 2], w.pose, w.rotation, w.centre);
   if (st) fail(kExitFailure, "cannot convert the pose of acquisition %d to world: %s", t, engine_error(st).c_str());
   w.has_centre = in_plan;
-  // The plane to excite for a predicted acquisition of the plan, made after the reference.
-  if (h >= 1 && in_plan && ref.t >= 0 && t >= ref.t) {
-    dpmt_slice_frame ex{};
-    st = dpmt_prescribe(&fr, ref.rotation, w.rotation, ref.centre, &ex);
-    if (st) fail(kExitFailure, "cannot prescribe acquisition %d: %s", w.target, engine_error(st).c_str());
+  // The tracker's plane for the next acquisition, asked after t once it had a reference.
+  if (h == 1 && in_plan && track.reference[size_t(t)] >= 0) {
+    const dpmt_slice_frame& ex = track.next[size_t(t)];
     double rf[3];
     read_in_frame(acq.layouts[size_t(plane_id)], rf);
     for (int i = 0; i < 3; ++i) {
@@ -114,17 +124,18 @@ WorldPose world_pose(const Acquisition& acq, const Track& track, const Reference
       w.plane_read[i] = rf[0] * ex.e_u[i] + rf[1] * ex.e_n[i] + rf[2] * ex.e_v[i];
     }
     w.has_plane = true;
+    w.steered = track.steered[size_t(t)] != 0;
   }
   return w;
 }
 
 }  // namespace
 
-std::vector<WorldPose> world_poses(const Acquisition& acq, const Track& track, const Reference& ref) {
+std::vector<WorldPose> world_poses(const Acquisition& acq, const Track& track) {
   std::vector<WorldPose> out;
   out.reserve(size_t(track.slices) * size_t(track.horizon + 1));
   for (int t = 0; t < track.slices; ++t)
-    for (int h = 0; h <= track.horizon; ++h) out.push_back(world_pose(acq, track, ref, t, h));
+    for (int h = 0; h <= track.horizon; ++h) out.push_back(world_pose(acq, track, t, h));
   return out;
 }
 

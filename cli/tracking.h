@@ -1,8 +1,8 @@
 // The tracking loop of `dpmt track` and what is computed from its results (docs/DESIGN.md
-// section 6): the slices pushed in acquisition order through a streaming session, as a scanner
-// host would (push a slice, take its result, then advance the window's prefix while waiting
-// for the next one); then world poses, the next-slice prescription after the reference
-// acquisition, and per-slice transforms for reconstruction.
+// section 6): the slices pushed in acquisition order through the steering entry point
+// (dpmt_tracker_*), as a scanner host would (push a slice, take its result, then ask for the
+// next slice's plane, which also advances the window's prefix, while waiting for it); then
+// world poses, the tracker's next-slice planes, and per-slice transforms for reconstruction.
 #pragma once
 #include <string>
 #include <vector>
@@ -25,6 +25,7 @@ struct Owned {
 };
 using ModelHandle = Owned<dpmt_model, dpmt_model_destroy>;
 using SessionHandle = Owned<dpmt_session, dpmt_session_destroy>;
+using TrackerHandle = Owned<dpmt_tracker, dpmt_tracker_destroy>;
 
 // What the engine returned for each acquisition t (in acquisition order).
 struct Track {
@@ -34,17 +35,23 @@ struct Track {
   std::vector<float> canvas;       // slices x 2: the canvas centre of acquisition t
   std::vector<char> lost;          // slices
   std::vector<int> lost_slices;    // slice ids of the lost acquisitions
-  std::vector<double> push_ms, advance_ms;
+  // The tracker's plane for acquisition t + 1, asked after acquisition t with t + 1's planned
+  // plane (its acquired frame): next[t], steered[t] (1: moved; 0: the planned plane); valid for
+  // t < slices - 1 when reference[t] >= 0 (the tracker's reference acquisition so far, -1: none).
+  std::vector<dpmt_slice_frame> next;
+  std::vector<char> steered;
+  std::vector<int> reference;
+  std::vector<double> push_ms, advance_ms;  // advance: the next-plane call (prefix and plane)
   const float* estimate(int t) const { return &newest[size_t(t) * DPMT_POSE_SIZE]; }
   const float* prediction(int t, int h) const {  // h = 1 .. horizon
     return &predictions[(size_t(t) * size_t(horizon) + size_t(h - 1)) * DPMT_POSE_SIZE];
   }
 };
 
-// Pushes every slice of `acq` in its order through `session` (horizon: the session's), timing
-// each push and each advance; `name` (the input file) is for messages. Progress every 10
-// slices on stderr unless `quiet`.
-Track track_acquisition(dpmt_session* session, const Acquisition& acq, const std::string& name, int horizon,
+// Pushes every slice of `acq` in its order through `tracker` (made with at least `horizon`
+// predictions), timing each push and each next-plane call; `name` (the input file) is for
+// messages. Progress every 10 slices on stderr unless `quiet`.
+Track track_acquisition(dpmt_tracker* tracker, const Acquisition& acq, const std::string& name, int horizon,
                         bool quiet);
 
 // The prescription's reference: the world pose estimated for one acquisition.
@@ -64,11 +71,12 @@ struct WorldPose {
   double rotation[3] = {0, 0, 0};
   bool has_centre = false;  // false beyond the last acquisition
   double centre[3] = {0, 0, 0};
-  bool has_plane = false;   // a predicted acquisition of the plan, at or after the reference
+  bool has_plane = false;   // h = 1, a next acquisition of the plan, at or after the reference
+  bool steered = false;     // the tracker moved that plane (else it is the planned one)
   double plane_centre[3] = {0, 0, 0}, plane_normal[3] = {0, 0, 0}, plane_read[3] = {0, 0, 0};
 };
 // Every (t, horizon) in order: t = 0 .. slices - 1, horizon 0 .. track.horizon.
-std::vector<WorldPose> world_poses(const Acquisition& acq, const Track& track, const Reference& ref);
+std::vector<WorldPose> world_poses(const Acquisition& acq, const Track& track);
 
 // Slice id's rigid transform to the reference pose, x -> R x + t in the input's world frame
 // (cli/README.md, "Reconstruction hand-off"). `estimated` is false for a slice not tracked or

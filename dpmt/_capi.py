@@ -59,14 +59,15 @@ class StackLayout(C.Structure):
 
 class TrackerConfig(C.Structure):
     _fields_ = [("window", C.c_int), ("threads", C.c_int), ("precision", C.c_int), ("gate_deg", C.c_float),
-                ("persistence", C.c_int)]
+                ("persistence", C.c_int), ("horizon", C.c_int), ("reference", C.c_int)]
 
 
 class TrackerResult(C.Structure):
     _fields_ = [("slice_index", C.c_int64), ("lost", C.c_int), ("estimate", C.c_float * 4),
                 ("rotation_world", C.c_double * 3), ("brain_centre_mm", C.c_double * 3),
                 ("slice_centre_mm", C.c_double * 3),
-                ("reference_slice", C.c_int), ("motion_deg", C.c_double), ("beyond_gate", C.c_int)]
+                ("reference_slice", C.c_int), ("motion_deg", C.c_double), ("beyond_gate", C.c_int),
+                ("canvas_centre_mm", C.c_float * 2), ("horizon", C.c_int), ("predictions", C.POINTER(C.c_float))]
 
 
 STRUCTS = {"dpmt_model_info": ModelInfo, "dpmt_session_config": SessionConfig, "dpmt_slice": Slice,

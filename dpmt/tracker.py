@@ -33,6 +33,8 @@ class TrackerResult:
     reference_slice: int
     motion_deg: float
     beyond_gate: int
+    canvas_centre_mm: np.ndarray = None   # (2,) mm from the slice centre along a, b
+    predictions: np.ndarray = None        # (horizon, 4) in the frame the slice was acquired on
 
 
 class Tracker(_Handle):
@@ -46,11 +48,14 @@ class Tracker(_Handle):
     _destroy = "dpmt_tracker_destroy"
 
     def __init__(self, model: Model, window: int = 0, threads: int = 1, precision: str = "fp32",
-                 gate_deg: float = DEFAULT_GATE_DEG, persistence: int = DEFAULT_PERSISTENCE):
-        _check_config(precision, window=window, threads=threads, persistence=persistence)
+                 gate_deg: float = DEFAULT_GATE_DEG, persistence: int = DEFAULT_PERSISTENCE, horizon: int = 1,
+                 reference: int = -1):
+        _check_config(precision, window=window, threads=threads, persistence=persistence, horizon=horizon,
+                      reference=reference)
         self.model = model  # keeps the model alive
         self._h = C.c_void_p()
-        cfg = _capi.TrackerConfig(int(window), int(threads), PRECISIONS[precision], float(gate_deg), int(persistence))
+        cfg = _capi.TrackerConfig(int(window), int(threads), PRECISIONS[precision], float(gate_deg), int(persistence),
+                                  int(horizon), int(reference))
         _check(_lib.dpmt_tracker_create(model._h, C.byref(cfg), C.byref(self._h)))
         self.gate_deg, self.persistence = float(gate_deg), int(persistence)
         self.last_steered = False
@@ -69,7 +74,9 @@ class Tracker(_Handle):
             _check(_lib.dpmt_tracker_push(self._h, C.byref(sl), C.byref(f), C.byref(r)))
         return TrackerResult(int(r.slice_index), bool(r.lost), np.array(r.estimate[:], np.float32),
                              np.array(r.rotation_world[:], np.float64), np.array(r.brain_centre_mm[:], np.float64),
-                             np.array(r.slice_centre_mm[:], np.float64), int(r.reference_slice), float(r.motion_deg), int(r.beyond_gate))
+                             np.array(r.slice_centre_mm[:], np.float64), int(r.reference_slice), float(r.motion_deg),
+                             int(r.beyond_gate), np.array(r.canvas_centre_mm[:], np.float32),
+                             np.ctypeslib.as_array(r.predictions, (r.horizon, 4)).copy())
 
     def next_plane(self, planned: SliceFrame) -> SliceFrame:
         """The plane to excite for the next acquisition, planned on ``planned``."""

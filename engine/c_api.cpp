@@ -81,12 +81,15 @@ const FieldLayout kFields[] = {
     DPMT_F(dpmt_stack_layout, normal_angle_deg), DPMT_F(dpmt_stack_layout, slice0),
     DPMT_F(dpmt_tracker_config, window), DPMT_F(dpmt_tracker_config, threads),
     DPMT_F(dpmt_tracker_config, precision), DPMT_F(dpmt_tracker_config, gate_deg),
-    DPMT_F(dpmt_tracker_config, persistence),
+    DPMT_F(dpmt_tracker_config, persistence), DPMT_F(dpmt_tracker_config, horizon),
+    DPMT_F(dpmt_tracker_config, reference),
     DPMT_F(dpmt_tracker_result, slice_index), DPMT_F(dpmt_tracker_result, lost),
     DPMT_F(dpmt_tracker_result, estimate), DPMT_F(dpmt_tracker_result, rotation_world),
     DPMT_F(dpmt_tracker_result, brain_centre_mm), DPMT_F(dpmt_tracker_result, slice_centre_mm),
     DPMT_F(dpmt_tracker_result, reference_slice),
     DPMT_F(dpmt_tracker_result, motion_deg), DPMT_F(dpmt_tracker_result, beyond_gate),
+    DPMT_F(dpmt_tracker_result, canvas_centre_mm), DPMT_F(dpmt_tracker_result, horizon),
+    DPMT_F(dpmt_tracker_result, predictions),
 };
 #undef DPMT_F
 const TypeLayout kTypes[] = {

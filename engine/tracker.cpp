@@ -1,5 +1,5 @@
 // The steering entry point (include/dpmt/dpmt.h, "steering"; docs/DESIGN.md, "Steering"): a
-// tracker is one floor above the session. It owns a streaming session of horizon 1, keeps the
+// tracker is one floor above the session. It owns a streaming session (horizon: the config's), keeps the
 // reference pose and the world poses, and decides whether to steer. Its entry points pass the
 // boundary once (with_object: handle, busy flag, FP mode); below it they call the session and
 // the geometry room directly, so a push is one session push and the conversions it needs, with
@@ -40,7 +40,7 @@ struct Tracker {
   int centre_next = 0, centre_count = 0;
   double centre[3] = {0, 0, 0};
   // the last push (when pushed > 0): its frame, canvas centre and the prediction for the next
-  // slice (horizon 1)
+  // slice (the first of the horizon)
   dpmt_slice_frame last_frame{};
   float last_canvas[2] = {0, 0}, last_prediction[4] = {0, 0, 0, 0};
   int beyond = 0;  // estimates in a row beyond the gate, up to the last
@@ -91,7 +91,7 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
   else if (t.centre_count == 0)  // nothing seen yet: the acquired plane's centre
     std::memcpy(t.centre, acquired.centre_mm, sizeof t.centre);
   if (lost) std::memcpy(slice_centre, t.centre, sizeof slice_centre);
-  if (t.reference < 0 && !lost) {
+  if (t.reference < 0 && !lost && t.pushed >= t.config.reference) {
     t.reference = t.pushed;
     std::memcpy(t.ref_rotation, rotation, sizeof rotation);
   }
@@ -113,6 +113,9 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
     out->reference_slice = int(t.reference);
     out->motion_deg = motion;
     out->beyond_gate = t.beyond;
+    std::memcpy(out->canvas_centre_mm, s.newest_centre, sizeof out->canvas_centre_mm);
+    out->horizon = r.horizon;
+    out->predictions = r.predictions;
   }
   ++t.pushed;
   return DPMT_OK;
@@ -150,6 +153,8 @@ dpmt_tracker_config dpmt_tracker_default_config(void) {
   c.precision = DPMT_PRECISION_FP32;
   c.gate_deg = DPMT_TRACKER_DEFAULT_GATE_DEG;
   c.persistence = DPMT_TRACKER_DEFAULT_PERSISTENCE;
+  c.horizon = 1;
+  c.reference = -1;
   return c;
 }
 
@@ -162,10 +167,13 @@ dpmt_status dpmt_tracker_create(const dpmt_model* model, const dpmt_tracker_conf
                        double(cfg.gate_deg));
   if (cfg.persistence < 1 || cfg.persistence > 64)
     return fail_status(DPMT_ERR_INVALID_ARGUMENT, "persistence %d must be in 1..64", cfg.persistence);
+  if (cfg.reference < -1)
+    return fail_status(DPMT_ERR_INVALID_ARGUMENT, "reference %d must be a slice index (or -1: the first not lost)",
+                       cfg.reference);
   return entry([&]() -> dpmt_status {
     auto t = std::make_unique<Tracker>();
     t->config = cfg;
-    const dpmt_session_config sc{cfg.window, 1, cfg.threads, cfg.precision};
+    const dpmt_session_config sc{cfg.window, cfg.horizon == 0 ? 1 : cfg.horizon, cfg.threads, cfg.precision};
     const dpmt_status st = dpmt_session_create(model, &sc, nullptr, 0, &t->handle);
     if (st != DPMT_OK) return st;
     t->session = object_in<Session>(live_slot(t->handle, HandleKind::session));

@@ -28,7 +28,7 @@ extern "C" {
 /* The version, defined here only: CMake's project version and dpmt_version() are read from
  * these three lines. */
 #define DPMT_VERSION_MAJOR 0
-#define DPMT_VERSION_MINOR 1
+#define DPMT_VERSION_MINOR 2
 #define DPMT_VERSION_PATCH 0
 #define DPMT_POSE_SIZE 4
 /* z = slice offset from the brain centre along the slice normal, mm, plus this. */
@@ -382,9 +382,12 @@ typedef struct dpmt_tracker_config {
   float gate_deg;   /* steer only when the prediction and the latest `persistence` estimates have all
                        moved at least this far from the reference (degrees; 0: always steer; < 0: never) */
   int persistence;  /* estimates in a row beyond the gate (at least 1): one estimate's error alone does not steer */
+  int horizon;      /* predictions per push in the result (0: 1); the next plane uses the first */
+  int reference;    /* the reference is the first slice not lost at or after this index (-1 or 0: the first not lost) */
 } dpmt_tracker_config;
 
-/* The defaults (window 0, threads 1, fp32, the measured gate and persistence below). */
+/* The defaults (window 0, threads 1, fp32, the measured gate and persistence below, horizon 1,
+ * reference -1). */
 #define DPMT_TRACKER_DEFAULT_GATE_DEG 36.0f
 #define DPMT_TRACKER_DEFAULT_PERSISTENCE 1
 DPMT_API dpmt_tracker_config dpmt_tracker_default_config(void);
@@ -402,6 +405,11 @@ typedef struct dpmt_tracker_result {
   int reference_slice;        /* the reference's slice index, -1 while every slice was lost */
   double motion_deg;          /* the estimated rotation since the reference (degrees; 0 without one) */
   int beyond_gate;            /* estimates in a row (up to this one) beyond the gate */
+  float canvas_centre_mm[2];  /* where the slice's canvas was centred, mm from the slice centre along a, b
+                                 (dpmt_session_newest_canvas); lost: 0, 0 */
+  int horizon;                /* the config's horizon */
+  const float* predictions;   /* horizon x 4 poses predicted for the next slices, each in the frame this
+                                 slice was acquired on; valid until the next push or destroy */
 } dpmt_tracker_result;
 
 /* config NULL: dpmt_tracker_default_config(). The model must outlive the tracker. */

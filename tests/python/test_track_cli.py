@@ -22,7 +22,7 @@ DPMT = REPO / "build" / "dpmt"
 LIB = Path(os.environ.get("DPMT_LIB") or REPO / "build" / "libdpmt.so")
 COLIN27 = Path("/usr/share/mricron/templates/ch2bet.nii.gz")
 HEADER = ["t", "slice", "horizon", "target_slice", "lost", "time_s", "rx", "ry", "rz", "z", "wrx", "wry", "wrz", "cx", "cy", "cz",
-          "px", "py", "pz", "nx", "ny", "nz", "ux", "uy", "uz"]
+          "px", "py", "pz", "nx", "ny", "nz", "ux", "uy", "uz", "steered"]
 POSE_COLUMNS = ["t", "slice", "horizon", "rx", "ry", "rz", "z"]
 
 pytestmark = pytest.mark.skipif(
@@ -138,7 +138,8 @@ def test_help():
     r = subprocess.run([str(DPMT), "track", "--help"], capture_output=True, text=True)
     assert r.returncode == 0
     for word in ("--model", "--input", "--output", "--order", "--window", "--horizon", "--summary",
-                 "--quiet", "slice_code", "interleaved", "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z,wrx,wry,wrz,cx,cy,cz,px,py,pz,nx,ny,nz,ux,uy,uz",
+                 "--quiet", "slice_code", "interleaved", "t,slice,horizon,target_slice,lost,time_s,rx,ry,rz,z,wrx,wry,wrz,cx,cy,cz,px,py,pz,nx,ny,nz,ux,uy,uz,steered",
+                 "--gate", "--persistence",
                  "--version"):
         assert word in r.stdout
 

@@ -109,6 +109,32 @@ def test_the_reference_is_the_first_slice_not_lost(model, acquisition):
         np.testing.assert_array_equal(r3.slice_centre_mm, r2.brain_centre_mm)
 
 
+def test_horizon_and_a_chosen_reference(model, acquisition):
+    """horizon: the result carries the session's predictions; reference N: no reference (and no
+    steering) before slice N, then slice N."""
+    planned, slices = acquisition
+    with dpmt.Tracker(model, gate_deg=0.0, persistence=1, horizon=3, reference=2) as tracker, \
+            model.session(horizon=3) as session:
+        for t in range(5):
+            img, mask = slices[t]
+            if t >= 1:
+                plane = tracker.next_plane(planned[t])
+                assert tracker.last_steered == (t >= 3)
+                if t < 3:
+                    np.testing.assert_array_equal(plane.e_n, planned[t].e_n)
+            r = tracker.push(img, 2.0, mask=mask, frame=planned[t])
+            s = session.push(img, 2.0, mask=mask)
+            session.advance()
+            assert r.predictions.shape == (3, 4)
+            np.testing.assert_array_equal(r.predictions, s.predictions)
+            np.testing.assert_array_equal(r.canvas_centre_mm, session.newest_canvas()[0])
+            assert r.reference_slice == (2 if t >= 2 else -1)
+    with pytest.raises(dpmt.InvalidArgument, match="reference"):
+        dpmt.Tracker(model, reference=-5)
+    with pytest.raises(dpmt.InvalidArgument, match="horizon"):
+        dpmt.Tracker(model, horizon=-1)
+
+
 def test_misuse_is_refused(model, acquisition):
     planned, slices = acquisition
     with pytest.raises(dpmt.InvalidArgument, match="gate_deg"):

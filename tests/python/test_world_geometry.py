@@ -298,35 +298,46 @@ def test_world_poses_track_the_true_world_poses(tmp_path):
 
 
 # ------------------------------------------------------------------------------- prescription
-def test_prescription_columns_move_the_planned_plane_by_the_predicted_motion(canonical):
-    """px..uz on a prediction row = the target slice's planned plane turned by
-    D = W_pred W_ref^T about the reference's brain centre (checked with numpy from the CSV's own
-    world columns and the affine); the reference is acquisition 0 (the first not lost)."""
+def test_prescription_columns_are_the_trackers_next_planes(canonical, tmp_path):
+    """px..uz on an h = 1 row = the tracker's plane for the next acquisition. With --gate 0 it
+    is the target slice's planned plane turned by D = W_pred W_ref^T about the tracker's brain
+    centre: the mean of the window's slice centres (the h = 0 rows' cx..cz), weighted by their
+    mask areas (checked with numpy from the CSV's own world columns, the mask and the affine);
+    with --gate 180 it is the planned plane, unsteered. Rows h != 1 have no plane."""
     acq, base, summary = canonical
-    A = nib.load(str(acq / "stack.nii.gz")).affine
-    ref = summary["prescription_reference"]
-    assert ref["acquisition"] == 0
-    r0 = [r for r in base if r["t"] == "0" and r["horizon"] == "0"][0]
-    np.testing.assert_allclose(ref["rotation_world"], floats([r0], WROT)[0], atol=1e-8)
-    Wr = rotvec_to_matrix(np.array(ref["rotation_world"]))
-    c = np.array(ref["brain_centre_mm"])
-    checked = 0
-    img_shape = nib.load(str(acq / "stack.nii.gz")).shape
-    for r in base:
-        h = int(r["horizon"])
-        if h == 0 or r["target_slice"] == "":
-            assert r["px"] == "" and r["ux"] == ""
-            continue
-        k = int(r["target_slice"])
-        D = rotvec_to_matrix(floats([r], WROT)[0]) @ Wr.T
-        planned_centre = A[:3, :3] @ np.array([(img_shape[0] - 1) / 2, (img_shape[1] - 1) / 2, k]) + A[:3, 3]
-        e_n = A[:3, 2] / np.linalg.norm(A[:3, 2])
-        e_i = A[:3, 0] / np.linalg.norm(A[:3, 0])
-        np.testing.assert_allclose(floats([r], ["px", "py", "pz"])[0], c + D @ (planned_centre - c), atol=1e-4)
-        np.testing.assert_allclose(floats([r], ["nx", "ny", "nz"])[0], D @ e_n, atol=1e-6)
-        np.testing.assert_allclose(floats([r], ["ux", "uy", "uz"])[0], D @ e_i, atol=1e-6)
-        checked += 1
-    assert checked == sum(range(1, 10))  # predictions whose target lies inside the acquisition
+    img = nib.load(str(acq / "stack.nii.gz"))
+    A, img_shape = img.affine, img.shape
+    mask = np.asanyarray(nib.load(str(acq / "mask.nii.gz")).dataobj) > 0.5
+    pixel_area = np.linalg.norm(A[:3, 0]) * np.linalg.norm(A[:3, 1])
+    e_n = A[:3, 2] / np.linalg.norm(A[:3, 2])
+    e_i = A[:3, 0] / np.linalg.norm(A[:3, 0])
+    for gate in ("0", "180"):
+        track(acq, tmp_path / f"g{gate}.csv", "--gate", gate, "--summary", str(tmp_path / f"g{gate}.json"))
+        got, s = rows(tmp_path / f"g{gate}.csv"), json.loads((tmp_path / f"g{gate}.json").read_text())
+        ref = s["prescription_reference"]
+        assert ref["acquisition"] == 0 and s["steering"]["gate_deg"] == float(gate)
+        Wr = rotvec_to_matrix(np.array(ref["rotation_world"]))
+        own = {int(r["t"]): floats([r], WCEN)[0] for r in got if r["horizon"] == "0"}
+        checked = 0
+        for r in got:
+            if r["horizon"] != "1" or r["target_slice"] == "":
+                assert r["px"] == "" and r["ux"] == "" and r["steered"] == ""
+                continue
+            t, k = int(r["t"]), int(r["target_slice"])
+            planned_centre = A[:3, :3] @ np.array([(img_shape[0] - 1) / 2, (img_shape[1] - 1) / 2, k]) + A[:3, 3]
+            D = rotvec_to_matrix(floats([r], WROT)[0]) @ Wr.T if gate == "0" else np.eye(3)
+            w = np.array([mask[:, :, int(q["slice"])].sum() * pixel_area for q in got
+                          if q["horizon"] == "0" and int(q["t"]) <= t])
+            c = np.average(np.array([own[u] for u in range(t + 1)]), axis=0, weights=w)
+            np.testing.assert_allclose(floats([r], ["px", "py", "pz"])[0], c + D @ (planned_centre - c), atol=1e-3)
+            np.testing.assert_allclose(floats([r], ["nx", "ny", "nz"])[0], D @ e_n, atol=1e-6)
+            np.testing.assert_allclose(floats([r], ["ux", "uy", "uz"])[0], D @ e_i, atol=1e-6)
+            assert r["steered"] == ("1" if gate == "0" else "0")
+            checked += 1
+        assert checked == 9  # the next acquisition after each of the first nine
+        assert s["steering"]["steered_acquisitions"] == (9 if gate == "0" else 0)
+    # the default gate: the model columns are those of the canonical run
+    assert [[r[c] for c in MODEL_COLS] for r in got] == [[r[c] for c in MODEL_COLS] for r in base]
 
 
 def test_reference_option(canonical, tmp_path):
@@ -336,6 +347,7 @@ def test_reference_option(canonical, tmp_path):
     s = json.loads((tmp_path / "s.json").read_text())
     assert s["prescription_reference"]["acquisition"] == 3
     assert all(r["px"] == "" for r in got if int(r["t"]) < 3)  # made before the reference existed
+    assert all(r["px"] != "" for r in got if int(r["t"]) >= 3 and r["horizon"] == "1" and r["target_slice"] != "")
     r = track(acq, tmp_path / "q.csv", "--reference", "10", check=False)
     assert r.returncode == 2 and "--reference 10" in r.stderr
 
