@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Build step of the dpmt Python package (configuration in pyproject.toml): the version comes
 from include/dpmt/dpmt.h (defined once), and the engine library built by scripts/build.sh
 (or $DPMT_LIB) is copied into the package."""

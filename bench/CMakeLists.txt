@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 find_package(benchmark REQUIRED)
 
 add_executable(dpmt_bench bench_engine.cpp)

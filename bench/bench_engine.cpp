@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Google Benchmark over the model's real shapes: the full window, each conv block, one encoder
 // step, the decoder, the streaming push and the prefix advance.
 //   DPMT_BENCH_MODEL=model.dpmt build/bench/dpmt_bench

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The machine's own latency spread, measured beside the engine: a synthetic push of fixed work
 // split over a spin pool the way a push is. Each repetition reads as many weight bytes as a push,
 // from a working set as large as the model's weights: a buffer of all but one decoder step's

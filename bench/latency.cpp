@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Latency measurements behind bench/compare, printed as one JSON object:
 // full-window and streaming-push percentiles, the first push after create, allocations per
 // push, and oneDNN's sgemm rate (the practical fp32 peak of this machine on these threads).

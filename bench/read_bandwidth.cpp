@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Read bandwidth of this machine for a working set of a given size per thread: each thread
 // sums its own buffer (64-byte aligned, AVX-512 loads) over and over. Used by dpmt_latency for
 // the memory term of the roofline: the LSTM and head matrices are read once per step, so their

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Soak: a long run of mixed operations on one session, as a scanner host would make them over
 // many acquisitions. It reports the resident memory at the start and the end, and checks that a
 // probe acquisition pushed after a reset gives bit-identical results at intervals through the

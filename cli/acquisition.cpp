@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The acquisition type and the input-format registry (cli/acquisition.h).
 #include "cli/acquisition.h"
 

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // An acquisition as `dpmt track` tracks it, whichever file format it came from, and the
 // registry of input formats that read one (cli/README.md, "Input" and "ISMRMRD input").
 //

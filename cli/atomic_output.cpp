@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // All-or-nothing outputs (cli/atomic_output.h).
 #include "cli/atomic_output.h"
 

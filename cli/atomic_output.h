@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // All-or-nothing outputs (cli/README.md, "Nothing lost"). Every output of a run, files and
 // export directories alike, is written under a temporary name beside its target, and
 // commit_all() moves them all into place or none: a failure, a signal or a resource limit

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Byte sources for the stack reader (cli/byte_stream.h).
 #include "cli/byte_stream.h"
 

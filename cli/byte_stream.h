@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Byte sources for the stack reader (cli/nifti_stack.cpp): a file or a memory buffer, and the
 // decoded stream over either: the raw bytes, or their gzip decompression (any number of
 // members, each with its CRC-32 and length checked by zlib). Errors are cli::Error naming the

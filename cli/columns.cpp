@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The CSV columns of `dpmt track` (cli/columns.h).
 #include "cli/columns.h"
 

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The columns of `dpmt track`'s CSV, described once: the CSV header, the summary's `columns`,
 // the help text and the table in cli/README.md (checked by tests/python/test_track_cli.py)
 // all come from this table.

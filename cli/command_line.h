@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Parsing a command's arguments with CLI11, the same way for every dpmt command.
 #pragma once
 #include <cstdio>

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // dpmt command-line tool: info, verify (and track, see cli/track.cpp).
 #include <cinttypes>
 #include <cstdio>

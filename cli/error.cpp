@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The command-line tool's error convention (cli/error.h).
 #include "cli/error.h"
 

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The command-line tool's one error convention (cli/README.md, "Exit status"): every failure is
 // an Error carrying its one-line message and its exit status, thrown where it is found and
 // reported once, by guarded(), as "dpmt COMMAND: error: MESSAGE" on stderr.

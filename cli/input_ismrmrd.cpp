@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // ISMRMRD image series as an acquisition (cli/acquisition.h): the reader (cli/ismrmrd_stack.h),
 // each image's own geometry, a mask series of the same images, and the order of the
 // acquisition time stamps.

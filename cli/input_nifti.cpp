@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // NIfTI-1, NIfTI-2 and ANALYZE 7.5 stacks as an acquisition (cli/acquisition.h): the stack
 // reader (cli/nifti_stack.h), the mask on the same grid, the stack's layout and its order.
 #include <cinttypes>

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 #include "cli/ismrmrd_stack.h"
 
 #include <algorithm>

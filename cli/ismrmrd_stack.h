@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Reading an image series from an ISMRMRD file (HDF5, libismrmrd 1.8): the images of one image
 // variable of a dataset group, each with its header's geometry (cli/README.md, "ISMRMRD input").
 #pragma once

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Latency percentiles of the tracking loop's timed calls.
 #pragma once
 #include <algorithm>

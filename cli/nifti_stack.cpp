@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // NIfTI / ANALYZE stack reader (see nifti_stack.h). The header layouts, byte swapping and the
 // header-to-image conversion are libnifti's (nifti1.h, nifti2.h, nifti2_io.h); inflating is
 // zlib's. dpmt's own part is the rules: which values are refused, checked against which sizes,

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Reading a stack of slices from NIfTI-1, NIfTI-2 or ANALYZE 7.5 (cli/README.md, "Formats").
 //
 // Every header field dpmt uses is read from the file's own bytes and checked against the file

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The outputs of `dpmt track` as sinks behind one interface (cli/README.md, "Output" and
 // "Reconstruction hand-off"): the CSV, the JSON summary, ITK .tfm and MIRTK .dof exports. Each
 // sink owns its temporary (cli/atomic_output.h), is opened before the work so that an unusable

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Per-slice rigid transforms for slice-to-volume reconstruction tools (cli/README.md,
 // "Reconstruction hand-off"), in the conventions their readers expect:
 //   - ITK Euler3DTransform text files (.tfm), as NiftyMIC's --dir-input-mc reads them;

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The CSV and the reconstruction exports (cli/outputs.h), and the commit of all sinks together.
 #include <cstdio>
 #include <cstring>

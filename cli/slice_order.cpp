@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The acquisition order of a NIfTI stack's slices (cli/slice_order.h).
 #include "cli/slice_order.h"
 

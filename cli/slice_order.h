@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The acquisition order of a NIfTI stack's slices (cli/README.md, "Acquisition order"):
 // stored, interleaved, the header's slice_code, or an index file.
 #pragma once

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The JSON summary of a run (cli/outputs.h; keys listed in cli/README.md, "Output").
 #include <cstdio>
 

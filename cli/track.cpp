@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // dpmt track: the command as a short sequence of named steps (cli/README.md, "dpmt track").
 //
 // The rooms it walks through, in order: the input registry reads the acquisition

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The tracking loop and the world poses computed from its results (cli/tracking.h).
 #include "cli/tracking.h"
 

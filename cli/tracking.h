@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The tracking loop of `dpmt track` and what is computed from its results (docs/DESIGN.md
 // section 6): the slices pushed in acquisition order through the steering entry point
 // (dpmt_tracker_*), as a scanner host would (push a slice, take its result, then ask for the

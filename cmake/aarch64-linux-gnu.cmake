@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 # Cross toolchain for 64-bit ARM (Debian's g++-aarch64-linux-gnu); the tests run under
 # qemu-aarch64 (qemu-user). Used by scripts/cross-test.sh.
 set(CMAKE_SYSTEM_NAME Linux)

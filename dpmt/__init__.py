@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """dpmt: deep predictive motion tracking for fetal MRI, the C engine from Python (numpy in,
 numpy out).
 

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """ctypes declarations of the C API (include/dpmt/dpmt.h), checked against the library.
 
 Every struct copied here is compared, field by field, with the layout the library reports

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """The steering entry point of the Python package: dpmt.Tracker over dpmt_tracker_* (see the
 package's docstring and include/dpmt/dpmt.h, "steering")."""
 from __future__ import annotations

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The C boundary's one way in, shared by engine/c_api.cpp (the model and the ABI) and
 // engine/c_api_session.cpp (sessions, preprocessing, self-tests, geometry): every entry point
 // passes through entry() (floating-point mode, no exception escapes), and handles are looked up

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The C boundary for models and the ABI: status names and messages, the version, the layout
 // tables the binding checks, and the model entry points (load, destroy, info, blocks,
 // provenance). Sessions, preprocessing, self-tests and geometry: engine/c_api_session.cpp.

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The C boundary for sessions (memory, create, destroy, reset, push, advance, run_window), model
 // preprocessing and self-tests, and slice geometry. Every entry point passes through
 // engine/boundary.h; no exception leaves this file.

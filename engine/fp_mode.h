@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The floating-point mode of every engine call: round to nearest, flush-to-zero and
 // denormals-are-zero, for the scope of the call; the caller's mode is restored on exit.
 //

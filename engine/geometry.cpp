@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 #include "engine/geometry.h"
 
 #include "engine/status.h"

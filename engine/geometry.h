@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Slice geometry in world coordinates (docs/DESIGN.md, "Poses, frames and world coordinates"):
 // the stack layout that shows the model its training orientation, and world poses. Eigen does
 // the linear algebra; the C API (c_api.cpp) only checks arguments and translates.

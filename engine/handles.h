@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Handles of the C API: a fixed table of slots with generation counters (docs/DESIGN.md,
 // "Handles").
 //

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Loaded, verified model: architecture, folded and packed weights, self-test vectors.
 // Read-only after load; any number of sessions share it.
 #pragma once

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Reading a model file: FlatBuffers verifier first, then semantic checks that bound every size,
 // then the tensors (batch norm folded into the convolutions). prepare_model (engine/prepare.cpp)
 // then chooses the kernels and packs the weights. Nothing here runs on the push path.

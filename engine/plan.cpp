@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Planning a session's memory: validates (window, horizon, threads, precision), lays out each
 // conv block's input and output and every buffer of the arena (one list: DPMT_SESSION_BUFFERS).
 #include <algorithm>

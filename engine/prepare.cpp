@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Preparing a read model for this CPU: the operation set, one convolution kernel per block from
 // the tables (kernels/conv_table.h), the phase split of strided blocks, and the weights packed in
 // the layouts of the chosen kernels. Runs once at load; nothing here runs on the push path.

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Preprocessing one acquired slice onto the model's canvas (docs/DESIGN.md, section 4): the
 // checks, mask centring, the box-prefiltered resampling and the whitening.
 #include <algorithm>

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The recurrent part: the encoder LSTM step, the pose heads, the prefix of the next window and
 // the free-running decoder. Matrix-vector products go through Product (fp32 or bf16).
 #include <algorithm>

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The streaming state machine: create (arena, pool, warm-up), reset, push, run_window. The
 // work of a push is in the spatial encoder (spatial_encoder.cpp) and the recurrent part
 // (recurrent.cpp).

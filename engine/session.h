@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // A tracker session: ring buffers for the last W slices, LSTM states, outputs. All memory is
 // planned at create from (model, W, m) and lives in one arena; push never allocates, locks or
 // makes a system call.

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The spatial encoder: each conv block through its kernel (kernels/conv_table.h), the layout
 // changes and pools between blocks, and the input projection of the features.
 #include <algorithm>

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The per-stage interface of the benchmarks (engine/stages.h).
 #include "engine/stages.h"
 

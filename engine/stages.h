@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The stages of a push, one call each, on a session built below the C API: the engine's
 // explicitly internal interface for the per-stage benchmarks (bench/bench_engine.cpp). Not part
 // of the public API; nothing else uses it.

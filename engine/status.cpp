@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The calling thread's message buffer (engine/status.h).
 #include "engine/status.h"
 

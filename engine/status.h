@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The engine's error convention after a model or session exists (docs/DESIGN.md section 9,
 // "Errors inside"): a call returns a dpmt_status and writes its one-line message into the
 // calling thread's message buffer, which dpmt_last_error() reads. Nothing allocates, so the push

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 #include "engine/thread_pool.h"
 
 #include "engine/fp_mode.h"

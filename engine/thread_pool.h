@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // A spin-waiting pool for splitting one push across cores. Workers are started at session
 // create and spin on an atomic generation counter, so dispatching work on the push path takes
 // no lock and makes no system call. The price: each worker keeps one core busy while the

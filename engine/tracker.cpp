@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The steering entry point (include/dpmt/dpmt.h, "steering"; docs/DESIGN.md, "Steering"): a
 // tracker is one floor above the session. It owns a streaming session (horizon: the config's), keeps the
 // reference pose and the world poses, and decides whether to steer. Its entry points pass the

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 /* Example scanner-host program embedding dpmt through its C API only.
  *
  *   dpmt_example_host MODEL.dpmt [slices]

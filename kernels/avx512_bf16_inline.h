@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // AVX512-BF16 helpers shared by the *_avx512_bf16.cpp kernels. Include only
 // from files compiled with -mavx512bf16; internal linkage (see avx512_inline.h).
 #pragma once

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Small AVX-512F helpers shared by the optimised kernel files (*_avx512.cpp and
 // *_avx512_bf16.cpp). Include only from files compiled with AVX-512 flags. Everything is in an
 // unnamed namespace, so each file gets its own copy and nothing compiled with AVX-512 can be

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Scalar fp32 -> bf16 rounding shared by the reference kernels and the bf16 packing code. In an
 // unnamed namespace so that the copy compiled with AVX-512 flags (the *_avx512_bf16.cpp files) can never
 // be the one the linker picks for a generic caller.

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The convolution cases that drive both the kernel tests (tests/cpp/test_kernels.cpp) and the
 // kernel benchmarks (bench/bench_engine.cpp, BM_ConvKernel), and ConvKernelRun, which runs one
 // table entry (kernels/conv_table.h) on one case the way the engine does. Test and benchmark

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Channel-major convolution for layers of few pixels: a pixel-major im2col of the whole layer,
 // then tiles of up to 12 pixels x 32 output channels, fp32.
 // Compiled with AVX-512 flags; called only after cpu_has_avx512() (through kernels/conv_table.h).

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Direct stride-1 convolution (no im2col) over a zero-padded input: 8 output channels x 32
 // pixels of wide rows per step, fp32. See kernels.h for the layouts.
 // Compiled with AVX-512 flags; called only after cpu_has_avx512() (through kernels/conv_table.h).

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The convolution kernels of the portable vector path, written once with Google Highway and
 // compiled for one static target per build: AVX2 + FMA on x86-64 (the file's flags, set by
 // CMake from its _hwy suffix), NEON on aarch64. Called only through the Highway entries of

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Layout helpers that every instruction set's convolution and matrix-vector kernels share:
 // panel counts, pixel tiles, weight panels, the direct kernel's work items and the row order
 // of the matrix-vector products. Plain C++ (no intrinsics), so any kernel file may include it;

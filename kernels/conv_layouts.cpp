@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The layouts of the optimised convolution kernels, shared by every instruction set: the direct
 // kernel's padded geometry and work items, the im2col pixel tile, the weight panels and the
 // channel-major kernel's shapes. Plain C++, compiled without instruction-set flags, so any

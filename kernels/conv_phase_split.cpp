@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The phase split (space to depth) that turns a strided convolution into a stride-1 one: the
 // split's shape and weights (at load) and the split of an input (on the push path, every
 // instruction set; plain C++).

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Convolution as im2col pixel tiles (conv_tile_pixels wide) times packed weight panels: 8 output
 // channels x 32 pixels per microkernel step, fp32.
 // Compiled with AVX-512 flags; called only after cpu_has_avx512() (through kernels/conv_table.h).

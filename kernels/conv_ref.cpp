@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The reference convolution + bias + PReLU (any shape; NCHW, weights [out][in][k][k]).
 // Plain scalar reference: slow on purpose, the ground truth for the optimised kernels, and what
 // runs where no vector instruction set does (or with DPMT_ISA=reference, DPMT_KERNELS=reference).

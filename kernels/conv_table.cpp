@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The kernel tables (conv_table.h): each entry adapts one kernel's functions (kernels.h) to the
 // common call; the tables rank them.
 #include "kernels/conv_table.h"

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The kernel tables: every convolution kernel as one entry (its name, when it applies, its
 // packed weights, scratch, input layout, work items and run), one table per precision, and the
 // function-pointer set for the other operations of each instruction set. The engine chooses

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Adapters that every instruction set's kernel table uses to turn a kernel's functions
 // (kernels.h) into the common call of conv_table.h. Plain C++; internal linkage.
 #pragma once

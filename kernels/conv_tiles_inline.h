@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The inner tiles that the fp32 and bf16 convolution kernels share, written once over a
 // multiply-accumulate type M (as the Winograd kernels' arithmetic types do):
 //   M::T                 the stored element (float, or a uint32_t bf16 pair)

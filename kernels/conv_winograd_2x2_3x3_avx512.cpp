@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Winograd F(2x2, 3x3) convolution, fp32 (the shared pieces: winograd_inline.h).
 //
 // Per work item (a block of up to 32 consecutive tiles in row-major tile order, and a chunk of

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Winograd F(2x2, 3x3) convolution in bf16 (the shared pieces: winograd_inline.h). The same
 // steps as the fp32 kernel (conv_winograd_2x2_3x3_avx512.cpp), with:
 //   - input: bf16 channel pairs (the direct bf16 kernel's input); the transform runs in fp32 on

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Winograd F(2x2, 3x3) convolution, fp32, written once with Google Highway (AVX2 + FMA on
 // x86-64, NEON on aarch64): the AVX-512 kernel's algorithm (conv_winograd_2x2_3x3_avx512.cpp) on
 // the same block geometry and work items (winograd_geom_inline.h), with vectors of kL tiles.

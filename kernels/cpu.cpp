@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // What this CPU offers: the engine chooses its kernels from these answers (engine/prepare.cpp).
 #include "kernels.h"
 

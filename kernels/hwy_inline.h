@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // What the portable vector path's files (kernels/*_hwy.cpp) share: Highway's namespace, the
 // float vector of the build's static target and its lane count. Include only from *_hwy.cpp
 // files (their CMake flags select the target); internal linkage.

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The portable vector path's kernels (Google Highway, kernels/*_hwy.cpp): the contracts of
 // kernels.h, compiled for AVX2 + FMA on x86-64 and NEON on aarch64. Reached through the entries
 // and the operation set of kernels/isa_hwy.cpp; never call them on an x86-64 CPU without AVX2.

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The portable vector path's set (Google Highway, kernels/*_hwy.cpp): "avx2" on x86-64 (AVX2 +
 // FMA, checked at run time), "neon" on aarch64. Its convolution table has the AVX-512 table's
 // Winograd (tile blocks, with its own packed weights), direct, channel-major and pixel-tiles

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // dpmt kernels: each family has a plain scalar reference and optimised variants with the
 // same signature. Kernels never allocate; every buffer comes from the caller.
 //

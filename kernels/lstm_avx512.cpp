@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // LSTM pointwise update, the decoder's few-input term and tanh, with polynomial exp, fp32.
 // Compiled with AVX-512 flags; called only after cpu_has_avx512() (through kernels/conv_table.h).
 #include <immintrin.h>

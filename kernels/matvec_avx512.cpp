@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Matrix-vector and matrix-several-vectors products, fp32.
 // Compiled with AVX-512 flags; called only after cpu_has_avx512() (through kernels/conv_table.h).
 #include <immintrin.h>

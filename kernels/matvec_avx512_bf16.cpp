@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Matrix-vector and matrix-several-vectors products in bf16 (matvec_avx512.cpp in fp32).
 // bf16 (AVX512-BF16: vdpbf16ps multiplies bf16 pairs and accumulates in fp32): weights packed as
 // bf16 pairs along K (one 32-bit word = elements k and k+1, k even), activations rounded to bf16

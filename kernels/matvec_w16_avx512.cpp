@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Matrix-vector and matrix-several-vectors products on bf16-stored weights (uint16, widened to
 // fp32 by a 16-bit shift in registers), fp32 inputs and sums: DPMT_PRECISION_BF16_WEIGHTS, half the
 // bytes of matvec_avx512.cpp's fp32 weights, with the same row order and prefetch.

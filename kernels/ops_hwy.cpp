@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The other operations of the portable vector path (Google Highway, one static target per build:
 // AVX2 + FMA on x86-64, NEON on aarch64): matrix-vector and matrix-several-vectors products, the
 // LSTM pointwise update, its few-input term, tanh, the relayouts (copy and 2x2 pool, fp32) and

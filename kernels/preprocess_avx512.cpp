@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Slice preprocessing: the checked copy, mean and standard deviation, whitening.
 // Compiled with AVX-512 flags; called only after cpu_has_avx512() (through kernels/conv_table.h).
 #include <immintrin.h>

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Copy or 2x2 max pool between strided activation layouts (pairs: relayout_avx512_bf16.cpp).
 // Compiled with AVX-512 flags; called only after cpu_has_avx512() (through kernels/conv_table.h).
 #include <immintrin.h>

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Copy or 2x2 pool into bf16 channel pairs (the bf16 direct and Winograd kernels' input).
 // Compiled with AVX512-BF16 flags; called only after cpu_has_avx512_bf16() (through kernels/conv_table.h).
 #include <immintrin.h>

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Copy or 2x2 max pool between strided layouts, reference (relayout_avx512*.cpp optimised).
 // Plain scalar reference: slow on purpose, the ground truth for the optimised kernels, and what
 // runs where no vector instruction set does (or with DPMT_ISA=reference, DPMT_KERNELS=reference).

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The parts of Winograd F(2x2, 3x3) that every instruction set's kernel shares: the block
 // geometry, the order of the work items and the weight transform. Plain C++ (integer
 // arithmetic, and the weight transform in double); internal linkage. Included by

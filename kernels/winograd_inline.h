@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Pieces of Winograd F(2x2, 3x3) shared by the fp32 (conv_winograd_2x2_3x3_avx512.cpp) and bf16
 // (conv_winograd_2x2_3x3_avx512_bf16.cpp) kernels: tile geometry, the input and output transforms on
 // registers, their stores, and the weight transform. Include only from files compiled with

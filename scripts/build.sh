@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# SPDX-License-Identifier: Apache-2.0
 # Builds dpmt (Release) into build/. Installs the Debian dependencies first if missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# SPDX-License-Identifier: Apache-2.0
 # Cross-compiles the engine and its C++ tests for another architecture and runs them under
 # user-mode emulation. Does its own set-up (Debian packages). Usage: scripts/cross-test.sh aarch64
 #

@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# SPDX-License-Identifier: Apache-2.0
 # The main job: simulate an acquisition with motion, track it with the shipped model through
 # the engine, and report per-slice estimate and prediction errors.
 #   scripts/demo.sh [--seed N] [--speed K] [--out DIR] [--atlas-week W] [--model M.dpmt]

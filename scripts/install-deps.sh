@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# SPDX-License-Identifier: Apache-2.0
 # Installs dpmt's Debian 12 dependencies. Idempotent: packages already present are
 # skipped, and apt is only touched when something is missing.
 set -euo pipefail

@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# SPDX-License-Identifier: Apache-2.0
 # Turns a training run into a shipped model: converts the checkpoint, evaluates it through the
 # engine on the held-out weeks (fp32; bf16 where the CPU has AVX512-BF16; physical slices at
 # 1 mm and 0.5 mm pixels resampled by the engine), writes the training log summary, and keeps

@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# SPDX-License-Identifier: Apache-2.0
 # Runs every test from a fresh clone: installs dependencies, builds, then
 #   1. GoogleTest through ctest (Release),
 #   2. pytest (reference model, simulator, converter, engine vs PyTorch, CLI, evaluation),

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 if(DPMT_ENGINE_ONLY AND CMAKE_CROSSCOMPILING)
   # GoogleTest from Debian's sources (libgtest-dev ships them), built by the cross compiler.
   set(INSTALL_GTEST OFF CACHE BOOL "" FORCE)

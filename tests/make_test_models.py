@@ -1,4 +1,5 @@
 #!/usr/bin/python3
+# SPDX-License-Identifier: Apache-2.0
 """Creates the model files the C++ tests read: freshly initialised reference models converted
 by the real converter (so the tests also exercise it)."""
 import json

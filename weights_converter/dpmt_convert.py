@@ -1,4 +1,5 @@
 #!/usr/bin/python3
+# SPDX-License-Identifier: Apache-2.0
 """dpmt weight converter: a PyTorch checkpoint of the reference model -> a .dpmt model file.
 
     dpmt_convert.py CHECKPOINT.pt -o MODEL.dpmt

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 /* dpmt: deep predictive motion tracking engine, public C API.
  *
  * Life cycle: load a model (verified) -> ask how much memory a session needs for a window W

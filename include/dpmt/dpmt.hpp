@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Thin C++ wrapper over the dpmt C API: RAII handles, exceptions on the C++ side only.
 #pragma once
 

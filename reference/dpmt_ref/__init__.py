@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """dpmt_ref: Python reference for dpmt (simulator, geometry, preprocessing).
 
 Modules: ``geometry`` (angle-axis / matrix / Euler helpers, geodesic error),

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Predictors the model is compared with (reference/EVALUATION.md, "Baselines"), behind one
 protocol: ``predict(past (n, 4)) -> (m, 4)``, fed either the engine's estimates of the window
 or the true poses (how predictable the motion itself is). A new baseline is one class here and

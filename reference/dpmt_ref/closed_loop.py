@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Closed-loop next-slice prescription, simulated: each slice is acquired on the plane the
 tracker prescribed after the previous slice, and compared with the fixed plan.
 

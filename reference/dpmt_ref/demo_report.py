@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Compares `dpmt track` output with the simulator's truth and prints the demo report.
 
     /usr/bin/python3 -m dpmt_ref.demo_report --poses poses.csv --truth truth.csv --plot demo.png \

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """The C engine for the reference tools: the ``dpmt`` Python package (<repo>/dpmt), taken from
 the source tree when it is not installed. The library is found at $DPMT_LIB, else
 <repo>/build/libdpmt.so (built by `scripts/build.sh`), as the package documents."""

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Evaluate a .dpmt model through the C engine on held-out simulated acquisitions.
 
     cd reference && /usr/bin/python3 -m dpmt_ref.evaluate --model M.dpmt --out DIR \

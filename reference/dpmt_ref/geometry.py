@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Rotation helpers shared by the simulator, the trainer and the checks.
 
 Conventions (docs/DESIGN.md section 2):

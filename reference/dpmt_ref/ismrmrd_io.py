@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """ISMRMRD image files (HDF5) written with h5py, for simulated acquisitions with their true
 geometry (no ISMRMRD Python package is in Debian). The layout is libismrmrd 1.8's:
 ``/<group>/<variable>/header`` (the ImageHeader compound, one per image),

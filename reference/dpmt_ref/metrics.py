@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Error metrics of the evaluation (reference/EVALUATION.md, "Metrics"): the geodesic rotation
 error, the paper's angle-axis component MSE, |z| errors, and the summaries of a set of sequences.
 """

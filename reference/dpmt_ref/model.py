@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """PyTorch reference of the dpmt network (docs/DESIGN.md section 1).
 
 Spatial encoder (conv -> batch norm -> PReLU -> optional 2x2 max pool per block), a temporal

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Head motion for the simulator (:mod:`simulator`, whose module doc gives the conventions):
 synthetic spline motion with the paper's speed distribution, and recorded trajectories from
 CSV files.

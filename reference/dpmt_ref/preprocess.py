@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Slice preprocessing (docs/DESIGN.md section 4), the definition the engine matches.
 
 1. The slice is brought onto the 128 mm x 128 mm, S x S canvas: :func:`preprocess_slice` is the

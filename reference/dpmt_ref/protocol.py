@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """The evaluation protocol (reference/EVALUATION.md): which sequences, drawn how, run through the
 engine, scored by the metrics (:mod:`metrics`) against the baselines (:mod:`baselines`). The
 report is :mod:`report`; the command line :mod:`evaluate`.

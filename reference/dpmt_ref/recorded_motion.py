@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Real head-motion recordings as trajectory files for the evaluation's recorded-motion mode.
 
     cd reference && /usr/bin/python3 -m dpmt_ref.recorded_motion --out ../out/trajectories

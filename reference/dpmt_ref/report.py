@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """The evaluation's outputs (reference/EVALUATION.md, "Outputs"): metrics.json, report.md,
 error_per_timestep.png, trajectory.png and sequences.csv, from an :class:`protocol.Evaluation`.
 """

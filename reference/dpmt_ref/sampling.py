@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Trilinear sampling of volumes: the simulator's renderer, compiled with Numba.
 
 A slice of the simulator is a grid of points on a plane through a rotated anatomy, and its

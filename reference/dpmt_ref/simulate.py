@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Command-line simulator: writes one acquisition (docs/DESIGN.md section 6).
 
     cd reference && /usr/bin/python3 -m dpmt_ref.simulate --colin27 --out /tmp/acq --seed 1

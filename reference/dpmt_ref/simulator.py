@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Simulated fetal-brain slice acquisitions (docs/DESIGN.md sections 2, 3 and 6).
 
 World frame: the volume's RAS world frame in mm (``nib.as_closest_canonical``),

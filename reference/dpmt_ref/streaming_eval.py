@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Streaming evaluation: the one-step prediction a session makes after each push, by the number
 of slices seen, through the C engine.
 

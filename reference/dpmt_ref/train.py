@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Train the dpmt network on simulated acquisitions (docs/DESIGN.md section 3).
 
     cd reference && /usr/bin/python3 -m dpmt_ref.train --config ../models/NAME/train_config.json \

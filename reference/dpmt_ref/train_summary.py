@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Summarises a training run's log.jsonl and checkpoint as markdown.
 
     /usr/bin/python3 -m dpmt_ref.train_summary --run ../runs/NAME > ../models/NAME/training_log_summary.md

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """What the trainer feeds the network (reference/TRAINING.md): the curriculum, simulated batches
 with their augmentation, and the worker processes that make batches ahead.
 """

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """The trainer's losses, its validation figures and its learning-rate schedule (reference/TRAINING.md).
 """
 from __future__ import annotations

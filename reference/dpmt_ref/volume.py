@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Brain volumes for the simulator (:mod:`simulator`, whose module doc gives the frames): a
 volume in RAS world mm sampled through its affine, the slice planes' axes, and the CRL fetal
 atlas and Colin27 loaders.

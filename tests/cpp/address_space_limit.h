@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Runs a piece of a test in a forked child whose address space is limited to what it maps now plus
 // a few MB, so that thread stacks or large allocations fail there and nowhere else.
 #pragma once

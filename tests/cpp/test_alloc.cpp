@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // No heap allocation on the push path (nor in advance / run_window), measured by counting
 // every allocation in the process while the calls run.
 #include <gtest/gtest.h>

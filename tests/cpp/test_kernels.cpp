@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Optimised kernels against their plain references, over the paper's shapes and odd ones.
 // Outputs are pre-filled with NaN so an unwritten element fails.
 #include <gtest/gtest.h>

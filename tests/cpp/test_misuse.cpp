@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Misuse of the C API that must be detected, not undefined: stale and copied handles, handles
 // of the wrong kind, overlapping calls on one session, out-of-range status values, and the
 // caller's floating-point rounding mode (docs/DESIGN.md, "Handles" and "Contracts").

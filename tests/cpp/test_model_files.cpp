@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Every kind of bad model file gets a clear status and message, and never a crash.
 #include <gtest/gtest.h>
 

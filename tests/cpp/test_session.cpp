@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Session guarantees: streaming equals the full-window computation, results are bit-identical
 // across runs and sessions, concurrent sessions on one model equal sequential runs, calls out
 // of order return a status, bad pixels are rejected.

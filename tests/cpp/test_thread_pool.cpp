@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // The spin pool: every item of every region runs exactly once, whatever the timing, and a
 // thread that stalls inside its share has the rest of that share taken by the others.
 #include <gtest/gtest.h>

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 # A host project that uses an installed dpmt through its CMake package (tests/install/run.sh).
 cmake_minimum_required(VERSION 3.18)
 project(dpmt_consumer LANGUAGES C)

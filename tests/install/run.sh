@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# SPDX-License-Identifier: Apache-2.0
 # Installs the build into a temporary prefix, then builds examples/host.c against it twice, as
 # a host would: with find_package(dpmt) (CMake) and with pkg-config, and runs both.
 #   tests/install/run.sh BUILD_DIR MODEL.dpmt

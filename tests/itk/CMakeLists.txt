@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 # ITK's own reader of the exported .tfm files, where Debian's ITK is installed
 # (libinsighttoolkit5-dev; tests/python/test_recon_export.py skips with a message otherwise).
 find_package(ITK 5 QUIET COMPONENTS ITKTransform ITKIOTransformBase ITKIOTransformInsightLegacy)

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Test tool (built when Debian's ITK, libinsighttoolkit5-dev, is installed): reads an ITK
 // transform file with ITK's own reader and maps points with it, as NiftyMIC (SimpleITK) would.
 //   dpmt_itk_tfm_map FILE.tfm < points      (one "x y z" per line)

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """pytest setup for the Python reference: makes <repo>/reference importable and
 provides small synthetic phantoms (no atlas needed)."""
 import subprocess

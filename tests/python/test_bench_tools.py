@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """The measurement tools behind the README's figures: bench/dpmt_latency and bench/compare.
 
 These check that the tools run end to end and write every figure they promise (finite, in the

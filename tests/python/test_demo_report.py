@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """The demo's report (reference/dpmt_ref/demo_report.py): errors against the truth, the lost
 slice marked from dpmt track's summary, the held-out figures printed beside."""
 import json

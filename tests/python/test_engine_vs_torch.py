@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """The C engine against the PyTorch reference model on random weights (non-trivial batch-norm
 statistics and PReLU slopes): every estimate and prediction within 1e-4."""
 import os

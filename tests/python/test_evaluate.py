@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Evaluation harness checks (reference/dpmt_ref/evaluate.py, reference/EVALUATION.md):
 metrics on constructed inputs, the baselines, the batched sequence generator, and
 end-to-end --quick runs through the C engine (synthetic and recorded motion)."""

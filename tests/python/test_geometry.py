@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Rotation helpers, checked against independent formulas (Rodrigues, elementary matrices)."""
 import numpy as np
 import pytest

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """ISMRMRD image input (cli/ismrmrd_stack.cpp, `dpmt track --input FILE.h5`): images with
 their own geometry, tracked in the order of their time stamps, poses in LPS.
 

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """dpmt's NIfTI reader (cli/nifti_stack.cpp), through the test tool build/tests/dpmt_read_stack.
 
 Crafted files for each rule (a corrupt header, a truncated or damaged gzip stream, a header that

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """`dpmt track` never loses a file: a run replaces all of its outputs or none, never an input or
 something that is not a regular file, and leaves no temporary file behind on any exit it
 controls (errors, SIGINT, SIGTERM, SIGHUP, SIGQUIT, SIGXFSZ), export directories included."""

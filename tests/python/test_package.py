@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """The dpmt Python package (dpmt/): importable from the repository root and installable with pip
 into a virtual environment without a package index; numpy in, numpy out; typed errors; shape
 and dtype checks; the ctypes structs checked against the library's layout; the README's
@@ -194,3 +195,30 @@ def test_python_validation_gaps_are_closed(model_path, tmp_path):
     with pytest.raises(ValueError, match="mask"):
         dpmt._as_slice(np.ones((64, 64)), 2.0, mask, None)
     s.close()
+
+
+def test_the_code_is_apache_2_and_every_source_file_says_so():
+    """LICENSE holds the Apache License 2.0, and every tracked source file (C/C++, Python, shell,
+    CMake, FlatBuffers schema, scripts) names it in an SPDX line near its top; the shipped
+    models' READMEs state the atlas's terms instead."""
+    import shutil
+    import subprocess
+    text = (REPO / "LICENSE").read_text()
+    assert "Apache License" in text and "Version 2.0, January 2004" in text
+    if shutil.which("git") is None or not (REPO / ".git").exists():
+        pytest.skip("not a git checkout: the list of tracked files is unknown")
+    files = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
+    source_ext = {".c", ".cc", ".cpp", ".h", ".hpp", ".fbs", ".py", ".sh", ".cmake"}
+    missing = []
+    for f in files:
+        p = REPO / f
+        if f.startswith("fuzz/corpus/") or not p.is_file():
+            continue
+        head = p.read_bytes()[:400]
+        script = p.suffix == "" and head.startswith(b"#!")
+        if p.suffix in source_ext or p.name == "CMakeLists.txt" or script:
+            if b"SPDX-License-Identifier: Apache-2.0" not in head:
+                missing.append(f)
+    assert not missing, f"source files without an SPDX line: {missing}"
+    for readme in sorted((REPO / "models").glob("*/README.md")):
+        assert "non-commercial" in readme.read_text(), readme

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """The engine's slice preprocessing (mask centring, box-prefiltered resampling, whitening)
 against the reference definition dpmt_ref.preprocess.preprocess_slice, and its errors."""
 import os

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Reconstruction hand-off (`dpmt track --export-tfm DIR`, `--export-dof DIR`; cli/recon_export.cpp):
 per-slice rigid transforms from the acquired slice to the anatomy at the reference pose,
 T(x) = c + D^T (x - c) with D = W_slice W_ref^T about the reference's brain centre c.

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Simulator, preprocessing and CLI checks (docs/DESIGN.md sections 2, 3, 4, 6)."""
 import csv
 import json

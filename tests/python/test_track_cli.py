@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """`dpmt track` (cli/track.cpp, docs/DESIGN.md section 6): NIfTI stacks in, long-format pose CSV out.
 
 Runs the built binary (<repo>/build/dpmt) on small random-init models (64 px input) and on

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """The steering entry point (dpmt.Tracker over dpmt_tracker_*; include/dpmt/dpmt.h, "steering"):
 the reference is the first slice not lost, next_plane is dpmt.prescribe of the planned plane by
 the predicted motion when the gate lets it through and the planned plane otherwise, and misuse

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Trainer: config validation (held-out weeks refused), progress, resumable checkpoints."""
 import json
 

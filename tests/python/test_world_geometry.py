@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 """Scanner geometry in `dpmt track`, the C API and the Python binding (docs/DESIGN.md, "Poses,
 frames and world coordinates"): the stack's affine gives the slice frame; in-plane flips and
 swaps are undone before inference; world poses (F R, brain centre) follow the affine.

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Test tool: writes the .tfm and .dof files of one rigid transform through cli/recon_export.
 //   dpmt_export_roundtrip DIR NAME R00 .. R22 C0 C1 C2 T0 T1 T2
 // -> DIR/NAME.tfm (rotation R about C, then translation T) and DIR/NAME.dof (x -> R x + T).

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Test tool: reads an ISMRMRD image variable with dpmt's reader (the one `dpmt track` uses)
 // and reports it.
 //   dpmt_read_ismrmrd FILE [GROUP [VARIABLE]] [--pixels OUT.f32]

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // Test tool: reads a stack with dpmt's NIfTI reader (the one `dpmt track` uses) and reports it.
 //   dpmt_read_stack STACK [VOXELS.f32]
 // On success: one JSON line on stdout (dimensions, spacing, format, datatype) and, when asked,
