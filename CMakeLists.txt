@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: Apache-2.0
 cmake_minimum_required(VERSION 3.18)
 # The version is defined once, in include/dpmt/dpmt.h.
 file(STRINGS ${CMAKE_CURRENT_SOURCE_DIR}/include/dpmt/dpmt.h DPMT_VERSION_LINES REGEX "^#define DPMT_VERSION_(MAJOR|MINOR|PATCH) ")
@@ -188,6 +189,11 @@ if(DPMT_FUZZ)
     add_executable(fuzz_nifti fuzz/fuzz_nifti.cpp)
     target_link_libraries(fuzz_nifti PRIVATE dpmt_nifti)
     target_link_options(fuzz_nifti PRIVATE -fsanitize=fuzzer)
+  endif()
+  if(TARGET dpmt_ismrmrd)
+    add_executable(fuzz_ismrmrd fuzz/fuzz_ismrmrd.cpp)
+    target_link_libraries(fuzz_ismrmrd PRIVATE dpmt_ismrmrd)
+    target_link_options(fuzz_ismrmrd PRIVATE -fsanitize=fuzzer)
   endif()
 endif()
 

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // libFuzzer target: a model file from bytes, then everything a host does with it. Load
 // (verification), every query, a session's memory plan, create, a push of a slice, a lost slice,
 // advance, reset, the first self-test, destroy. Any crash, sanitizer report, leak or hang is a

@@ -1,3 +1,4 @@
+// SPDX-License-Identifier: Apache-2.0
 // libFuzzer target: dpmt's NIfTI reader (the one `dpmt track` uses) on a single-file image
 // held in memory, plain or gzipped. A clear dpmt::cli::Error is the expected outcome for most
 // inputs; a crash, sanitizer report, leak, hang or runaway allocation is a finding.

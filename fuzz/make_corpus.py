@@ -1,6 +1,8 @@
 #!/usr/bin/python3
+# SPDX-License-Identifier: Apache-2.0
 """Writes the fuzzers' seed corpora (committed; small files only): tiny model files made by the
-real converter, and small NIfTI files in every layout the reader takes. Rerun to regenerate:
+real converter, small NIfTI files in every layout the reader takes, and byte seeds for the
+structure-aware ISMRMRD fuzzer. Rerun to regenerate:
     /usr/bin/python3 fuzz/make_corpus.py"""
 import gzip
 import json
@@ -52,4 +54,12 @@ for name, cls, dtype, endian in [("n1_i16", nib.Nifti1Image, np.int16, "<"),
         raw = f.read()
     with open(path + ".gz", "wb") as f:
         f.write(gzip.compress(raw, mtime=0))
+# ISMRMRD: fuzz_ismrmrd builds its HDF5 files from the input's bytes (it never parses them as
+# a file), so any bytes are a valid seed: a few random ones of growing length.
+idir = os.path.join(here, "corpus", "ismrmrd")
+os.makedirs(idir, exist_ok=True)
+seed_rng = np.random.default_rng(1)
+for i in range(8):
+    with open(os.path.join(idir, f"seed{i}"), "wb") as f:
+        f.write(seed_rng.integers(0, 256, 64 * (i + 1), dtype=np.uint8).tobytes())
 print("corpora in", os.path.join(here, "corpus"))

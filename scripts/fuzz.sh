@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# SPDX-License-Identifier: Apache-2.0
 # Builds the libFuzzer targets (clang 14, ASan + UBSan) into build-fuzz/ and runs each for
 # SECONDS (default 60) from the seed corpora in fuzz/corpus/. Exits non-zero on any finding
 # (crash, sanitizer report, leak, timeout, out-of-memory); the input that caused it is saved
@@ -12,10 +13,10 @@ case "$seconds" in ''|*[!0-9]*) echo "usage: scripts/fuzz.sh [SECONDS]" >&2; exi
 jobs=$(nproc 2>/dev/null || echo 2)
 CC=clang-14 CXX=clang++-14 cmake -S . -B build-fuzz -DCMAKE_BUILD_TYPE=RelWithDebInfo -DDPMT_FUZZ=ON \
   -DDPMT_BUILD_TESTS=OFF -DDPMT_BUILD_BENCH=OFF >/dev/null
-cmake --build build-fuzz -j"$jobs" --target fuzz_model fuzz_nifti
+cmake --build build-fuzz -j"$jobs" --target fuzz_model fuzz_nifti fuzz_ismrmrd
 mkdir -p build-fuzz/artifacts
 status=0
-for target in model nifti; do
+for target in model nifti ismrmrd; do
   # A working copy of the seeds: what the fuzzer adds stays in build-fuzz, not in the repo.
   work=build-fuzz/corpus-$target
   mkdir -p "$work"
