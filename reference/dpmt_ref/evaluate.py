@@ -104,6 +104,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "keep them out of the held-out weeks")
     p.add_argument("--ridge-per-speed", type=int, default=RIDGE_FIT_PER_SPEED, metavar="N",
                    help="fit windows per speed per ridge week")
+    p.add_argument("--volume", nargs=2, action="append", metavar=("IMAGE", "MASK"), default=None,
+                   help="evaluate on this brain volume and mask of your own (NIfTI, checked as for training) "
+                        "instead of the atlas weeks; repeat for more; numbered 1000, 1001, ... where a week "
+                        "number would be")
+    p.add_argument("--ridge-volume", nargs=2, action="append", metavar=("IMAGE", "MASK"), default=None,
+                   help="with --volume: fit the ridge predictor on this volume of your own (neither trained on "
+                        "nor evaluated); none: no ridge baseline")
     p.add_argument("--quick", action="store_true",
                    help="tiny run for tests and smoke runs: first week only, 2 sequences per speed, "
                         "probe on 1")
@@ -139,7 +146,10 @@ def main(argv=None) -> int:
     if args.quick:
         weeks, per_speed, probe = weeks[:1], min(per_speed, 2), min(probe, 1)
         ridge_weeks, ridge_n = ridge_weeks[:1], min(ridge_n, 2)
-    if set(ridge_weeks) & set(weeks):
+    if args.ridge_volume and not args.volume:
+        print(f"{PROG}: error: --ridge-volume goes with --volume", file=sys.stderr)
+        return 1
+    if set(ridge_weeks) & set(weeks) and not args.volume:
         print(f"{PROG}: error: --ridge-weeks {sorted(set(ridge_weeks) & set(weeks))} are also evaluated; the ridge "
               f"predictor must not be fitted on held-out weeks", file=sys.stderr)
         return 1
@@ -153,7 +163,7 @@ def main(argv=None) -> int:
                       atlas_dir=args.atlas_dir, batch=args.batch, init_range_deg=args.init_range,
                       motion_range_deg=args.motion_range, precision=args.precision,
                       input_pixel_mm=args.input_pixel_mm, resample=args.resample, ridge_weeks=ridge_weeks,
-                      ridge_per_speed=ridge_n)
+                      ridge_per_speed=ridge_n, own_volumes=args.volume, own_ridge_volumes=args.ridge_volume)
         out = write_outputs(ev, out_dir)
     except (EvaluationError, FileNotFoundError, ImportError, ValueError, OSError, RuntimeError) as e:
         msg = str(e).replace("\n", " ")

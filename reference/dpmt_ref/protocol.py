@@ -302,6 +302,10 @@ def fit_ridge(model, session, volumes, proto: Protocol, weeks: Sequence[int], pe
     return RidgePredictor(pasts, futures)
 
 
+#: the numbers of your own volumes in an evaluation's outputs (in place of atlas weeks)
+OWN_ID, RIDGE_OWN_ID = 1000, 2000
+
+
 def _volumes(weeks, atlas_dir) -> Dict[int, sim.Volume]:
     out = {}
     for w in weeks:
@@ -337,10 +341,22 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
              init_range_deg: float = INIT_RANGE_DEG, motion_range_deg: float = MOTION_RANGE_DEG,
              progress: bool = True, precision: str = "fp32",
              input_pixel_mm: Optional[float] = None, resample: str = "engine",
-             ridge_weeks: Sequence[int] = RIDGE_FIT_WEEKS, ridge_per_speed: int = RIDGE_FIT_PER_SPEED) -> Evaluation:
-    """Run the evaluation (see reference/EVALUATION.md) and return an :class:`Evaluation`."""
+             ridge_weeks: Sequence[int] = RIDGE_FIT_WEEKS, ridge_per_speed: int = RIDGE_FIT_PER_SPEED,
+             own_volumes=None, own_ridge_volumes=None) -> Evaluation:
+    """Run the evaluation (see reference/EVALUATION.md) and return an :class:`Evaluation`.
+    ``own_volumes`` / ``own_ridge_volumes``: (image, mask) pairs of your own volumes to evaluate
+    on / fit the ridge predictor on, instead of the atlas weeks (numbered OWN_ID + i and
+    RIDGE_OWN_ID + i in the outputs, where a week number would be)."""
     t_start = time.perf_counter()
     model_path = Path(model_path)
+    own = {}
+    if own_volumes:
+        from .own_volumes import load_volume
+        own = {OWN_ID + i: load_volume(im, mk) for i, (im, mk) in enumerate(own_volumes)}
+        weeks = sorted(own)
+        ridge = {RIDGE_OWN_ID + i: load_volume(im, mk) for i, (im, mk) in enumerate(own_ridge_volumes or [])}
+        own.update(ridge)
+        ridge_weeks = sorted(ridge)
     _check(model_path, weeks, per_speed, probe_per_speed, resample, input_pixel_mm, amplitude, trajectories)
     T = n_est + n_pred
     if trajectories is not None:
@@ -355,7 +371,7 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
 
     from . import engine  # the dpmt package; imported late so the metric helpers need no library
     model = engine.Model(str(model_path))
-    volumes = _volumes(list(weeks) + [w for w in ridge_weeks if w not in weeks], atlas_dir)
+    volumes = own or _volumes(list(weeks) + [w for w in ridge_weeks if w not in weeks], atlas_dir)
     n_total = len(weeks) * len(groups) * per_speed
     if progress:
         progress_line(f"model {model_path.name}: input {model.input_size} px, kernels {model.info['kernels']}; "
@@ -395,6 +411,7 @@ def evaluate(model_path, *, weeks: Sequence[int] = DEFAULT_WEEKS, per_speed: int
                   **info},
         "config": _config(proto, trajectories, int(info["input_size"]), float(info["field_of_view_mm"]), centring,
                           ridge_weeks, ridge_per_speed),
+        "own_volumes": {str(k): v.name for k, v in sorted(own.items())} or None,
         "wall_time_s": wall,
         "timing_s": {"simulation": t_sim, "engine_and_metrics": t_eng, "total": wall},
         "n_engine_windows": int(len(scores.specs) + proto.probe_n * len(weeks) * len(groups) * n_est

@@ -36,6 +36,9 @@ def _header(m: dict) -> list:
                                             f" (cubic splines, speed K = 4..8, control values "
                                             f"+-{cfg['motion_range_deg']:g} deg)")
              + f"; initial rotation Euler angles +-{cfg['init_range_deg']:g} deg")
+    if m.get("own_volumes"):
+        L.append("- volumes of your own (numbered where a week would be): "
+                 + ", ".join(f"{k} = {v}" for k, v in m["own_volumes"].items()))
     L.append(f"- held-out weeks {cfg['weeks']}, {cfg['per_speed']} sequences per "
              f"{'file' if recorded else 'speed'} per week, {m['n_sequences']} sequences; "
              f"seed {m['seed']}; {cfg['n_est']} estimation + {cfg['n_pred']} prediction steps; "

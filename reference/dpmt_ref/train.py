@@ -24,8 +24,8 @@ import numpy as np
 import torch
 
 from .model import DpmtNet, ModelConfig
-from .simulator import atlas_volume
-from .training_data import MOTION_RANGE_DEG, _worker_batch, _worker_init, augment_intensity, curriculum, make_batch  # noqa: F401
+from .training_data import (MOTION_RANGE_DEG, _worker_batch, _worker_init, augment_intensity, curriculum,  # noqa: F401
+                            make_batch, training_volumes)
 from .training_losses import (_phases, evaluate, lr_at, pose_loss, prefix_pose_loss, prefix_targets,  # noqa: F401
                               rot_loss_at, rotation_loss, rotvec_to_quat)
 
@@ -102,19 +102,50 @@ DEFAULTS = {
     # mean over prefixes, the full window's weighted prefix_full_weight against 1 for each other.
     "prefix_loss": False,
     "prefix_full_weight": 1.0,
+    # Your own data instead of the atlas (reference/TRAINING.md, "Training on your own data"):
+    # lists of {"image": NIfTI, "mask": NIfTI} (paths relative to the config file's folder),
+    # checked before training starts (dpmt_ref.own_volumes). With volumes, val_volumes is
+    # required and weeks / val_weeks may not be given.
+    "volumes": None,
+    "val_volumes": None,
 }
 
 
-def load_config(path: str) -> dict:
+def _check_own_volumes(path: str, given: dict, train: dict) -> None:
+    for key in ("volumes", "val_volumes"):
+        v = train[key]
+        if v is not None and (not isinstance(v, list) or not v):
+            raise ValueError(f"{path}: train.{key} must be a non-empty list of {{\"image\": PATH, \"mask\": PATH}}")
+    if train["volumes"]:
+        if not train["val_volumes"]:
+            raise ValueError(f"{path}: train.volumes needs train.val_volumes too (volumes of your own, not "
+                             f"trained on, for the validation during training)")
+        both = [k for k in ("weeks", "val_weeks") if k in given]
+        if both:
+            raise ValueError(f"{path}: train.volumes replaces the atlas weeks; remove {', '.join('train.' + k for k in both)}")
+    elif train["val_volumes"]:
+        raise ValueError(f"{path}: train.val_volumes without train.volumes; validation volumes of your own "
+                         f"go with training volumes of your own")
+
+
+def load_config(path: str, volumes=None, val_volumes=None) -> dict:
+    """The config at ``path``; ``volumes`` / ``val_volumes`` (lists of (image, mask) pairs, e.g.
+    from --volume) replace the config's train.volumes / train.val_volumes."""
     with open(path) as f:
         cfg = json.load(f)
     if "model" not in cfg:
         raise ValueError(f"{path}: needs a 'model' section")
     train = dict(DEFAULTS)
-    unknown = set(cfg.get("train", {})) - set(DEFAULTS)
+    given = dict(cfg.get("train", {}))
+    unknown = set(given) - set(DEFAULTS)
     if unknown:
         raise ValueError(f"{path}: unknown train keys {sorted(unknown)}")
-    train.update(cfg.get("train", {}))
+    train.update(given)
+    base_dir = os.path.dirname(os.path.abspath(path))
+    for key, pairs in (("volumes", volumes), ("val_volumes", val_volumes)):
+        if pairs:  # given on the command line: relative to the current folder
+            train[key] = [{"image": os.path.abspath(i), "mask": os.path.abspath(m)} for i, m in pairs]
+    _check_own_volumes(path, given, train)
     if train["rot_loss"] not in ("mse", "geodesic"):
         raise ValueError(f"{path}: train.rot_loss must be mse or geodesic, not {train['rot_loss']!r}")
     if train["geodesic_from"] is not None and (not isinstance(train["geodesic_from"], int)
@@ -124,11 +155,11 @@ def load_config(path: str) -> dict:
     if not 0.0 <= float(train["slow_motion_fraction"]) <= 1.0:
         raise ValueError(f"{path}: train.slow_motion_fraction must be in [0, 1], "
                          f"not {train['slow_motion_fraction']!r}")
-    bad = TEST_WEEKS & (set(train["weeks"]) | set(train["val_weeks"]))
+    bad = TEST_WEEKS & (set(train["weeks"]) | set(train["val_weeks"])) if not train["volumes"] else set()
     if bad:
         raise ValueError(f"{path}: weeks {sorted(bad)} are held out for the final test and may "
                          f"not be used for training or validation")
-    return {"model": ModelConfig.from_dict(cfg["model"]), "train": train}
+    return {"model": ModelConfig.from_dict(cfg["model"]), "train": train, "base_dir": base_dir}
 
 
 class AuxHead(torch.nn.Module):
@@ -163,8 +194,9 @@ def save_checkpoint(path, state):
     os.replace(tmp, path)
 
 
-def run(config_path: str, out: str, max_minutes: float | None, device: str = "cpu") -> int:
-    cfg = load_config(config_path)
+def run(config_path: str, out: str, max_minutes: float | None, device: str = "cpu", volumes=None,
+        val_volumes=None) -> int:
+    cfg = load_config(config_path, volumes, val_volumes)
     # SIGTERM / SIGINT stop the run after the current step, with a checkpoint: nothing lost.
     import signal
     stop = {"signal": None}
@@ -192,9 +224,14 @@ class Trainer:
         torch.set_num_threads(int(train["threads"]))
         self.ckpt_path = os.path.join(out, "checkpoint.pt")
         self.log_path = os.path.join(out, "log.jsonl")
-        print(f"[train] loading atlas weeks {train['weeks']} (validation {train['val_weeks']})", flush=True)
-        self.volumes = [atlas_volume(w) for w in train["weeks"]]
-        val_volumes = [atlas_volume(w) for w in train["val_weeks"]]
+        self.base_dir = cfg.get("base_dir")
+        if train["volumes"]:
+            print(f"[train] loading {len(train['volumes'])} volumes of your own (validation "
+                  f"{len(train['val_volumes'])}), checking each", flush=True)
+        else:
+            print(f"[train] loading atlas weeks {train['weeks']} (validation {train['val_weeks']})", flush=True)
+        self.volumes = training_volumes(train, self.base_dir)
+        val_volumes = training_volumes(train, self.base_dir, validation=True)
         self.size = self.mcfg.input_size
         self._build_network()
         self.centring = self.mcfg.centring
@@ -263,7 +300,7 @@ class Trainer:
             # Simulation is the bottleneck next to a GPU: worker processes make batches ahead.
             import multiprocessing as mp
             self.pool = mp.get_context("fork").Pool(train["data_workers"], _worker_init,
-                                                    (train["weeks"], self.size, train, self.centring))
+                                                    (self.base_dir, self.size, train, self.centring))
 
     def batch(self, init_range, speed_max):
         """(images, poses, speeds) of the next batch: simulated here, or by the workers ahead."""
@@ -340,7 +377,8 @@ class Trainer:
         state["history"].append(m)
         logf.write(json.dumps({"val": m}) + "\n")
         logf.flush()
-        print(f"[train] validation (weeks {train['val_weeks']}): est {m['est_deg']:.2f} deg  "
+        where = f"{len(train['val_volumes'])} volumes of your own" if train["volumes"] else f"weeks {train['val_weeks']}"
+        print(f"[train] validation ({where}): est {m['est_deg']:.2f} deg  "
               f"OSP {m['osp_deg']:.2f}  MSP {m['msp_deg']:.2f}  z {m['z_mae_mm']:.2f} mm\n"
               f"[train]   one-step by slices seen 1..{len(m['osp_prefix_deg'])}: "
               f"{' '.join(f'{v:.1f}' for v in m['osp_prefix_deg'])}", flush=True)
@@ -403,6 +441,11 @@ def main(argv=None) -> int:
     ap.add_argument("--max-minutes", type=float, default=None,
                     help="stop this invocation after this many minutes (resume later)")
     ap.add_argument("--device", default="cpu", help="torch device (cpu, cuda); data is simulated on the CPU")
+    ap.add_argument("--volume", nargs=2, action="append", metavar=("IMAGE", "MASK"), default=None,
+                    help="train on this brain volume and its mask (NIfTI) instead of the atlas; repeat for "
+                         "more; replaces the config's train.volumes (reference/TRAINING.md)")
+    ap.add_argument("--val-volume", nargs=2, action="append", metavar=("IMAGE", "MASK"), default=None,
+                    help="validate on this volume and mask (needed with --volume); repeat for more")
     ap.add_argument("--resume-from", metavar="CHECKPOINT", default=None,
                     help="when the run directory has no checkpoint yet, start from this one (e.g. a "
                          "shipped models/NAME/checkpoint.pt, to continue its training on a fresh machine)")
@@ -423,7 +466,7 @@ def main(argv=None) -> int:
                 if os.path.isfile(log) and not os.path.exists(os.path.join(args.out, "log.jsonl")):
                     shutil.copyfile(log, os.path.join(args.out, "log.jsonl"))
                 print(f"[train] starting from {args.resume_from}", flush=True)
-        rc = run(args.config, args.out, args.max_minutes, args.device)
+        rc = run(args.config, args.out, args.max_minutes, args.device, args.volume, args.val_volume)
     except (ValueError, OSError) as e:
         print(f"dpmt train: error: {e}", file=sys.stderr)
         return 2

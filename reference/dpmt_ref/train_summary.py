@@ -58,9 +58,15 @@ def main(argv=None) -> int:
     print("- recipe: " + "; ".join(recipe))
     if steps and steps[-1].get("loss_aux") is not None:
         print(f"- last auxiliary per-slice loss {steps[-1]['loss_aux']:.4f}")
-    print(f"- training weeks {train['weeks']}; validation weeks {train['val_weeks']} "
-          f"({train['val_sequences']} fixed sequences at +-60 deg); test weeks never used\n")
-    print("## Validation during training (PyTorch, weeks " + ", ".join(map(str, train["val_weeks"])) + ")\n")
+    if train.get("volumes"):
+        names = lambda vs: ", ".join(os.path.basename(v["image"]) for v in vs)  # noqa: E731
+        print(f"- training volumes of your own: {names(train['volumes'])}; validation volumes "
+              f"{names(train['val_volumes'])} ({train['val_sequences']} fixed sequences at +-60 deg)\n")
+        print("## Validation during training (PyTorch, validation volumes)\n")
+    else:
+        print(f"- training weeks {train['weeks']}; validation weeks {train['val_weeks']} "
+              f"({train['val_sequences']} fixed sequences at +-60 deg); test weeks never used\n")
+        print("## Validation during training (PyTorch, weeks " + ", ".join(map(str, train["val_weeks"])) + ")\n")
     print("| sequences | minutes | estimation deg | one-step deg | multi-step deg | z MAE mm |")
     print("|---:|---:|---:|---:|---:|---:|")
     for v in vals:

@@ -76,9 +76,19 @@ def make_batch(volumes, rng, n, size, train, init_range, speed_max, centring="br
 _WORKER = {}
 
 
-def _worker_init(weeks, size, train, centring):
-    _WORKER.update(volumes=[atlas_volume(w) for w in weeks], size=size, train=train,
-                   centring=centring)
+def training_volumes(train, base_dir=None, validation=False):
+    """The run's training (or validation) volumes: the user's own (train["volumes"] /
+    train["val_volumes"], checked by own_volumes.load_volumes, paths relative to the config's
+    folder) when the config lists them, else the atlas weeks (train["weeks"] / ["val_weeks"])."""
+    from .own_volumes import load_volumes
+    key = "val_volumes" if validation else "volumes"
+    if train.get(key):
+        return load_volumes(train[key], base_dir, what=f"train.{key}")
+    return [atlas_volume(w) for w in train["val_weeks" if validation else "weeks"]]
+
+
+def _worker_init(base_dir, size, train, centring):
+    _WORKER.update(volumes=training_volumes(train, base_dir), size=size, train=train, centring=centring)
 
 
 def _worker_batch(job):

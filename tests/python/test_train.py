@@ -257,3 +257,115 @@ def test_prefix_targets_and_loss():
     l1 = float(train.prefix_pose_loss(bad, tgt, 10.0, w, "mse", 1.0))
     l3 = float(train.prefix_pose_loss(bad, tgt, 10.0, w, "mse", 3.0))
     assert abs(l1 - 1.0 / 3.0) < 1e-6 and abs(l3 - 3.0 / 5.0) < 1e-6
+
+
+# ------------------------------------------------------------------ training on your own data
+def own_volume(tmp_path, name, phantom, scale=1.0, mask_fn=None, affine_fn=None):
+    """A phantom 'reconstruction' of our own and its mask as NIfTI files (not the atlas)."""
+    import nibabel as nib
+    import numpy as np
+    data, A, mask = phantom
+    A = A.copy()
+    A[:3, :3] *= scale
+    if affine_fn:
+        A = affine_fn(A)
+    img, msk = tmp_path / f"{name}.nii.gz", tmp_path / f"{name}_mask.nii.gz"
+    nib.save(nib.Nifti1Image(data, A), str(img))
+    m = mask_fn(mask) if mask_fn else mask
+    nib.save(nib.Nifti1Image(m.astype(np.uint8), A), str(msk))
+    return str(img), str(msk)
+
+
+def test_training_on_volumes_of_your_own(tmp_path, capsys, phantom):
+    """A run on volumes the test made (config paths relative to the config's folder, and the
+    --volume flags), then conversion and an evaluation on a held-out volume of our own."""
+    import subprocess
+    import sys
+    from conftest import REPO
+    a = own_volume(tmp_path, "subject_a", phantom)
+    b = own_volume(tmp_path, "subject_b", phantom, scale=0.9)
+    held = own_volume(tmp_path, "subject_c", phantom, scale=1.1)
+    cfg = json.loads(json.dumps(TINY))
+    del cfg["train"]["weeks"], cfg["train"]["val_weeks"]
+    cfg["train"]["volumes"] = [{"image": "subject_a.nii.gz", "mask": "subject_a_mask.nii.gz"}]
+    cfg["train"]["val_volumes"] = [{"image": "subject_b.nii.gz", "mask": "subject_b_mask.nii.gz"}]
+    path = write(tmp_path, cfg)
+    assert train.run(path, str(tmp_path / "run"), None) == 0
+    printed = capsys.readouterr().out
+    assert "1 volumes of your own (validation 1)" in printed and "atlas" not in printed
+    assert "validation (1 volumes of your own)" in printed
+    ck = torch.load(tmp_path / "run" / "checkpoint.pt")
+    assert ck["state"]["seen"] == 32 and ck["state"]["history"]
+    # the same from flags, replacing the config's lists
+    assert train.main(["--config", path, "--out", str(tmp_path / "run2"), "--volume", *b, "--val-volume", *a]) == 0
+    assert torch.load(tmp_path / "run2" / "checkpoint.pt")["training_config"]["train"]["volumes"][0]["image"] == b[0]
+    # conversion, then the evaluation on the held-out volume
+    model = tmp_path / "own.dpmt"
+    r = subprocess.run([sys.executable, str(REPO / "weights_converter" / "dpmt_convert.py"),
+                        str(tmp_path / "run" / "checkpoint.pt"), "-o", str(model)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([sys.executable, "-m", "dpmt_ref.evaluate", "--model", str(model), "--out", str(tmp_path / "ev"),
+                        "--volume", *held, "--ridge-volume", *b, "--quick"],
+                       capture_output=True, text=True, cwd=REPO / "reference")
+    assert r.returncode == 0, r.stderr
+    metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert metrics["own_volumes"] == {"1000": "subject_c.nii.gz", "2000": "subject_b.nii.gz"}
+    assert metrics["n_sequences"] > 0 and "ridge_msp_deg" in metrics
+
+
+def test_own_volumes_are_checked_with_clear_errors(tmp_path, phantom):
+    import numpy as np
+    from dpmt_ref.own_volumes import VolumeError, load_volume
+    good = own_volume(tmp_path, "good", phantom)
+    assert load_volume(*good).mask_voxels > 0
+    with pytest.raises(VolumeError, match="no such file"):
+        load_volume(good[0], str(tmp_path / "missing.nii.gz"))
+    with pytest.raises(VolumeError, match="voxel sides .* metres"):
+        load_volume(*own_volume(tmp_path, "metres", phantom, scale=0.001))
+    with pytest.raises(VolumeError, match="sheared"):
+        def shear(A):
+            A[0, 1] += 0.5
+            return A
+        load_volume(*own_volume(tmp_path, "shear", phantom, affine_fn=shear))
+    with pytest.raises(VolumeError, match="empty"):
+        load_volume(*own_volume(tmp_path, "empty", phantom, mask_fn=lambda m: np.zeros_like(m)))
+    with pytest.raises(VolumeError, match="brain spans"):
+        def speck(m):
+            out = np.zeros_like(m)
+            out[40:42, 40:42, 40:42] = True
+            return out
+        load_volume(*own_volume(tmp_path, "speck", phantom, mask_fn=speck))
+    import nibabel as nib
+    img = nib.load(good[0])
+    other = tmp_path / "other_grid_mask.nii.gz"
+    A2 = img.affine.copy()
+    A2[:3, 3] += 5.0
+    nib.save(nib.Nifti1Image(np.asanyarray(nib.load(good[1]).dataobj), A2), str(other))
+    with pytest.raises(VolumeError, match="not the same grid"):
+        load_volume(good[0], str(other))
+    small = tmp_path / "small_mask.nii.gz"
+    nib.save(nib.Nifti1Image(np.ones((4, 4, 4), np.uint8), img.affine), str(small))
+    with pytest.raises(VolumeError, match="shape"):
+        load_volume(good[0], str(small))
+    unoriented = tmp_path / "unoriented.nii.gz"
+    u = nib.Nifti1Image(np.asanyarray(img.dataobj), img.affine)
+    u.set_sform(None, code=0)
+    u.set_qform(None, code=0)
+    nib.save(u, str(unoriented))
+    with pytest.raises(VolumeError, match="no orientation"):
+        load_volume(str(unoriented), good[1])
+
+
+def test_own_volume_config_mistakes_are_refused(tmp_path):
+    cfg = json.loads(json.dumps(TINY))
+    cfg["train"]["volumes"] = [{"image": "a.nii.gz", "mask": "a_mask.nii.gz"}]
+    cfg["train"]["val_volumes"] = [{"image": "b.nii.gz", "mask": "b_mask.nii.gz"}]
+    with pytest.raises(ValueError, match="replaces the atlas weeks; remove train.weeks, train.val_weeks"):
+        train.load_config(write(tmp_path, cfg))
+    del cfg["train"]["weeks"], cfg["train"]["val_weeks"]
+    del cfg["train"]["val_volumes"]
+    with pytest.raises(ValueError, match="needs train.val_volumes"):
+        train.load_config(write(tmp_path, cfg))
+    cfg["train"]["volumes"] = []
+    with pytest.raises(ValueError, match="non-empty list"):
+        train.load_config(write(tmp_path, cfg))
