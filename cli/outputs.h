@@ -47,7 +47,7 @@ class Sink {
   virtual void after_commit() {}
 };
 
-// Where the outputs go; empty: not asked for (summary: to standard output).
+// Where the outputs go; empty: not asked for; the summary "-": standard output.
 struct OutputPaths {
   std::string csv, summary, tfm_dir, dof_dir;
 };
@@ -74,7 +74,7 @@ class Outputs {
 std::unique_ptr<Sink> csv_sink(const std::string& path);
 std::unique_ptr<Sink> tfm_sink(const std::string& dir);
 std::unique_ptr<Sink> dof_sink(const std::string& dir);
-// The summary describes the run and every other sink; with an empty path it goes to stdout
+// The summary describes the run and every other sink; with the path "-" it goes to stdout
 // after the commit.
 std::unique_ptr<Sink> summary_sink(const std::string& path, const std::vector<std::unique_ptr<Sink>>* others);
 

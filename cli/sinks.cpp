@@ -134,12 +134,14 @@ std::unique_ptr<Sink> tfm_sink(const std::string& dir) { return std::make_unique
 std::unique_ptr<Sink> dof_sink(const std::string& dir) { return std::make_unique<DofSink>(dir); }
 
 // ------------------------------------------------------------------ all of them
+const std::string kNone;  // an output not written to a path
+
 void check_output_paths(const OutputPaths& paths, const NamedPaths& inputs) {
   check_output("--output", paths.csv, inputs);
-  if (!paths.summary.empty()) check_output("--summary", paths.summary, inputs);
+  if (!paths.summary.empty() && paths.summary != "-") check_output("--summary", paths.summary, inputs);
   // No two outputs may name one path (a file, or a directory for the exports).
   const std::pair<const char*, const std::string*> named[] = {
-      {"--output", &paths.csv}, {"--summary", &paths.summary}, {"--export-tfm", &paths.tfm_dir},
+      {"--output", &paths.csv}, {"--summary", paths.summary == "-" ? &kNone : &paths.summary}, {"--export-tfm", &paths.tfm_dir},
       {"--export-dof", &paths.dof_dir}};
   auto same = [](const std::string& a, const std::string& b) {
     std::string x = a, y = b;
@@ -160,7 +162,7 @@ Outputs::Outputs(const OutputPaths& paths) {
   if (!paths.tfm_dir.empty()) sinks_.push_back(tfm_sink(paths.tfm_dir));
   if (!paths.dof_dir.empty()) sinks_.push_back(dof_sink(paths.dof_dir));
   sinks_.push_back(csv_sink(paths.csv));
-  sinks_.push_back(summary_sink(paths.summary, &sinks_));
+  if (!paths.summary.empty()) sinks_.push_back(summary_sink(paths.summary, &sinks_));
 }
 
 Outputs::~Outputs() = default;

@@ -96,7 +96,7 @@ json summary_json(const RunRecord& run, const std::vector<std::unique_ptr<Sink>>
 class SummarySink : public Sink {
  public:
   SummarySink(const std::string& path, const std::vector<std::unique_ptr<Sink>>* others) : others_(others) {
-    if (!path.empty()) file_ = std::make_unique<OutputFile>(path);
+    if (path != "-") file_ = std::make_unique<OutputFile>(path);
   }
   OutputFile* file() override { return file_.get(); }
   void write(const RunRecord& run) override {

@@ -132,7 +132,7 @@ bool parse_options(int argc, char** argv, Options* o) {
       ->type_name("DEG")->check(CLI::Range(-1.0f, 180.0f))->capture_default_str();
   app.add_option("--persistence", o->persistence, "estimates in a row beyond the gate before the tracker steers")
       ->type_name("N")->check(CLI::Range(1, 64))->capture_default_str();
-  app.add_option("--summary", o->summary, "write the run summary (JSON) to PATH instead of standard output")
+  app.add_option("--summary", o->summary, "write the run summary (JSON) to PATH; - for standard output (default: none)")
       ->type_name("PATH")->check(non_empty);
   app.add_flag("-q,--quiet", o->quiet, "no progress or notes on standard error");
   bool version = false;

@@ -78,7 +78,11 @@ def smooth_stack(n=6, size=128, seed=1):
     return out
 
 
-def track(model, stack, out, *args, check=True):
+def track(model, stack, out, *args, check=True, summary=True):
+    """dpmt track; the summary on stdout (--summary -) unless the arguments name one or
+    summary is False."""
+    if summary and "--summary" not in args:
+        args = (*args, "--summary", "-")
     cmd = [str(DPMT), "track", "--model", str(model), "--input", str(stack), "--output", str(out), *args]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     if check:
@@ -149,10 +153,12 @@ def test_stored_order_matches_binding(model, tmp_path):
     data = random_stack(12)
     stack = save_stack(tmp_path / "s.nii.gz", data)
     out = tmp_path / "p.csv"
-    r = track(model, stack, out, "--horizon", "4", "--window", "5")
+    quiet = track(model, stack, out, "--horizon", "4", "--window", "5", summary=False)
+    assert quiet.returncode == 0 and quiet.stdout == ""  # no --summary: none, and nothing on stdout
+    r = track(model, stack, out, "--horizon", "4", "--window", "5", "--summary", "-")
     body = read_csv(out)
     check_layout(body, list(range(12)), 4)
-    summary = json.loads(r.stdout)  # no --summary: JSON on stdout
+    summary = json.loads(r.stdout)  # --summary -: JSON on stdout
     assert summary["slices"] == 12 and summary["lost_slices"] == 0
     assert summary["order"] == "stored" and summary["window"] == 5 and summary["horizon"] == 4
     assert summary["output"] == str(out) and summary["input"] == str(stack)
