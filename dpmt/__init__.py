@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import ctypes as C
 import os
+import warnings
 from dataclasses import dataclass
 
 try:
@@ -31,7 +32,7 @@ from . import _capi
 
 __all__ = ["Model", "Session", "Result", "Tracker", "TrackerResult", "SliceFrame", "StackLayout", "pose_to_world", "prescribe", "slice_to_reference", "Error", "InvalidArgument", "IOError_", "BadModel", "Unsupported",
            "OutOfMemory", "BadInput", "StateError", "SelfTestFailed", "InternalError", "library_path",
-           "__version__"]
+           "TrainingMismatchWarning", "SpacingWarning", "__version__"]
 
 _lib = _capi.library()
 __version__ = _lib.dpmt_version().decode()
@@ -41,6 +42,31 @@ PRECISIONS = {"fp32": 0, "bf16": 1, "bf16w": 2}  # bf16w: bf16-stored matrices, 
 CENTRINGS = {0: "brain_centre", 1: "slice_mask"}
 SLICE_NORMALS = {0: "coronal", 1: "axial", 2: "sagittal"}
 WORLD_FRAMES = {"RAS": 0, "LPS": 1}
+
+
+# ------------------------------------------------------------------ warnings
+class TrainingMismatchWarning(UserWarning):
+    """The input differs from what the model was trained on (as `dpmt track` warns): a slice
+    normal far from the training normal, a slice gap other than the training gap, another
+    window. Tracking goes on; the figures measured for the model do not apply. Silence with
+    ``warnings.filterwarnings("ignore", category=dpmt.TrainingMismatchWarning)``."""
+
+
+#: The thresholds `dpmt track` warns at (cli/track.cpp): degrees from the training normal, and
+#: the fraction by which the gap may differ from the training gap.
+NORMAL_WARNING_DEG = 20.0
+GAP_WARNING_FRACTION = 0.1
+class SpacingWarning(UserWarning):
+    """A pixel size no MR slice has (outside SPACING_RANGE_MM): a size in metres or cm? The
+    engine still takes it (it refuses only sizes outside 0.001..1000 mm)."""
+
+
+#: Pixel sizes outside this range (mm) are a SpacingWarning.
+SPACING_RANGE_MM = (0.05, 20.0)
+
+
+def _mismatch(message: str) -> None:
+    warnings.warn(message, TrainingMismatchWarning, stacklevel=3)
 
 
 # ------------------------------------------------------------------ errors
@@ -120,6 +146,10 @@ def _as_slice(pixels, spacing_mm, mask, centre_mm):
         sp = np.repeat(sp, 2)
     if sp.size != 2:
         raise ValueError(f"spacing_mm must be one number or two (along a, along b), got {spacing_mm!r}")
+    lo, hi = SPACING_RANGE_MM
+    if np.all(np.isfinite(sp)) and np.all(sp > 0) and (np.any(sp < lo) or np.any(sp > hi)):
+        warnings.warn(f"spacing_mm {tuple(float(v) for v in sp)} is outside {lo:g}..{hi:g} mm per pixel, which no "
+                      f"MR slice has (a pixel size in metres or cm?)", SpacingWarning, stacklevel=3)
     keep = [a]
     mptr = None
     if mask is not None:
@@ -377,9 +407,18 @@ class Model(_Handle):
         L = _capi.StackLayout()
         _check(_lib.dpmt_stack_layout_from_affine(self._h, A.ctypes.data_as(C.POINTER(C.c_double)),
                                                   WORLD_FRAMES[world], int(shape[0]), int(shape[1]), C.byref(L)))
-        return StackLayout(bool(L.swap_ij), bool(L.flip_a), bool(L.flip_b), (L.spacing_a_mm, L.spacing_b_mm),
-                           float(L.slice_spacing_mm), np.array(L.slice_step_mm[:], np.float64),
-                           float(L.normal_angle_deg), _frame(L.slice0))
+        layout = StackLayout(bool(L.swap_ij), bool(L.flip_a), bool(L.flip_b), (L.spacing_a_mm, L.spacing_b_mm),
+                             float(L.slice_spacing_mm), np.array(L.slice_step_mm[:], np.float64),
+                             float(L.normal_angle_deg), _frame(L.slice0))
+        normal, gap = self.info["training_slice_normal"], float(self.info["training_gap_mm"])
+        if layout.normal_angle_deg > NORMAL_WARNING_DEG:
+            _mismatch(f"the slice normal is {layout.normal_angle_deg:.1f} degrees from the model's training slice "
+                      f"normal ({normal}): the model was trained on {normal} slices only")
+        if gap > 0 and abs(layout.slice_spacing_mm - gap) > GAP_WARNING_FRACTION * gap:
+            _mismatch(f"the stack's slices are {layout.slice_spacing_mm:.3g} mm apart, the model was trained with "
+                      f"{gap:.3g} mm between consecutive acquisitions (an interleaved order changes the step: "
+                      f"dpmt track --order)")
+        return layout
 
     def preprocess(self, pixels, spacing_mm, mask=None, centre_mm=None):
         """The engine's preprocessing of one slice (centring, masking, resampling, whitening)
@@ -416,6 +455,9 @@ class Session(_Handle):
         cfg = _capi.SessionConfig(int(window), int(horizon), int(threads), PRECISIONS[precision])
         _check(_lib.dpmt_session_create(model._h, C.byref(cfg), None, 0, C.byref(self._h)))
         self.window = int(window) or model.training_window
+        if self.window != model.training_window:
+            _mismatch(f"window {self.window} differs from the model's training window {model.training_window}: "
+                      f"the model has not been trained or evaluated for it")
         self.horizon = int(horizon)
 
     def push(self, pixels, spacing_mm, mask=None, centre_mm=None) -> Result:

@@ -222,3 +222,34 @@ def test_the_code_is_apache_2_and_every_source_file_says_so():
     assert not missing, f"source files without an SPDX line: {missing}"
     for readme in sorted((REPO / "models").glob("*/README.md")):
         assert "non-commercial" in readme.read_text(), readme
+
+
+def test_python_warns_where_the_cli_warns_and_at_absurd_spacings():
+    """dpmt.TrainingMismatchWarning for an axial stack, a slice gap other than the training gap
+    and another window (the CLI's warnings); dpmt.SpacingWarning for a pixel size in metres."""
+    import warnings
+    model = dpmt.Model(str(REPO / "models" / "dpmt-fetal64s" / "dpmt-fetal64s.dpmt"))
+    gap = float(model.info["training_gap_mm"])
+    coronal = np.array([[2.0, 0, 0, 0], [0, 0, gap, 0], [0, 2.0, 0, 0], [0, 0, 0, 1]])  # j superior, k anterior
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the training geometry: no warning
+        model.stack_layout(coronal, (64, 64))
+        model.session().close()
+    axial = np.diag([2.0, 2.0, gap, 1.0])  # k superior: the normal 90 degrees from coronal
+    with pytest.warns(dpmt.TrainingMismatchWarning, match="90.0 degrees from the model's training slice normal"):
+        model.stack_layout(axial, (64, 64))
+    wide = coronal.copy()
+    wide[1, 2] = 2 * gap
+    with pytest.warns(dpmt.TrainingMismatchWarning, match="mm apart, the model was trained with"):
+        model.stack_layout(wide, (64, 64))
+    with pytest.warns(dpmt.TrainingMismatchWarning, match="window 5 differs"):
+        model.session(window=5).close()
+    assert issubclass(dpmt.TrainingMismatchWarning, UserWarning) and issubclass(dpmt.SpacingWarning, UserWarning)
+    with model.session() as s:
+        with pytest.warns(dpmt.SpacingWarning, match="outside 0.05..20 mm"):
+            s.push(np.ones((64, 64), np.float32), 0.002, mask=np.ones((64, 64)))
+        with pytest.warns(dpmt.SpacingWarning, match="outside 0.05..20 mm"):
+            s.push(np.ones((64, 64), np.float32), (2.0, 25.0), mask=np.ones((64, 64)))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            s.push(np.ones((64, 64), np.float32), 2.0, mask=np.ones((64, 64)))
