@@ -71,14 +71,15 @@ void read_series(const InputRequest& r, Acquisition* a) {
   for (const auto& im : images) check_geometry(im);
   const std::string where = r.input + " '" + store->series.group + "/" + store->series.variable + "'";
   std::vector<size_t> mask_at;
-  if (r.by_mask) mask_at = read_masks(r, store->series, where, &store->mask);
+  const bool masked = r.by_mask && !r.mask.empty();  // (a missing mask is reported after the input is read)
+  if (masked) mask_at = read_masks(r, store->series, where, &store->mask);
   for (size_t i = 0; i < images.size(); ++i) {
     const auto& im = images[i];
     a->layouts.push_back(layout_from_affine(r.model, im.affine, World::lps, im.nx, im.ny,
                                             where + " image " + std::to_string(i) +
                                                 ": its geometry cannot place the slice"));
     a->pixels.push_back(im.pixels.data());
-    if (r.by_mask) a->masks.push_back(store->mask.data() + mask_at[i]);
+    if (masked) a->masks.push_back(store->mask.data() + mask_at[i]);
     a->layout_k.push_back(0);
   }
   a->order = time_stamp_order(images, where);

@@ -53,7 +53,8 @@ void read_nifti(const InputRequest& r, Acquisition* a) {
       layout_from_affine(r.model, stack.affine, World::ras, int(stack.nx), int(stack.ny),
                          r.input + ": its " + stack.affine_source + " affine cannot place the slices");
   check_pixel_sizes(stack, layout, r.input);
-  if (r.by_mask) store->mask = read_mask(r, stack);
+  const bool masked = r.by_mask && !r.mask.empty();  // (a missing mask is reported after the input is read)
+  if (masked) store->mask = read_mask(r, stack);
   a->format = stack.format;
   a->datatype = stack.datatype;
   a->world = World::ras;
@@ -65,7 +66,7 @@ void read_nifti(const InputRequest& r, Acquisition* a) {
   const size_t plane = size_t(stack.nx) * size_t(stack.ny);
   for (int64_t k = 0; k < stack.nz; ++k) {
     a->pixels.push_back(stack.slice(k));
-    if (r.by_mask) a->masks.push_back(store->mask.data() + size_t(k) * plane);
+    if (masked) a->masks.push_back(store->mask.data() + size_t(k) * plane);
     a->layouts.push_back(layout);
     a->layout_k.push_back(int(k));
   }

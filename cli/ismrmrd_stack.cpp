@@ -147,7 +147,8 @@ std::string choose_variable(const std::string& path, const std::string& group, c
   if (variable.empty()) {
     if (vars.empty())
       fail(kExitFailure, "%s: group '%s' holds no image data (no image variable with header and data; acquisitions must be "
-          "reconstructed to images with their geometry first)", path.c_str(), group.c_str());
+          "reconstructed to images with their geometry first, for example by Gadgetron; Debian's "
+          "ismrmrd_recon_cartesian_2d writes images without geometry, which dpmt refuses)", path.c_str(), group.c_str());
     if (vars.size() > 1)
       fail(kExitFailure, "%s: group '%s' holds %zu image variables (%s); choose one with --ismrmrd-images", path.c_str(),
           group.c_str(), vars.size(), list().c_str());
@@ -388,7 +389,8 @@ void check_geometry(const IsmrmrdImage& im) {
   for (int k = 0; k < 3; ++k) {
     const float* v = dirs[k];
     if (!(std::isfinite(v[0]) && std::isfinite(v[1]) && std::isfinite(v[2])) || std::fabs(norm3(v) - 1.0) > 1e-3)
-      field(names[k], "is (%g, %g, %g), not a unit vector (the image has no usable geometry)", double(v[0]),
+      field(names[k], "is (%g, %g, %g), not a unit vector (the image has no usable geometry; Debian's "
+            "ismrmrd_recon_cartesian_2d writes none: reconstruct with one that keeps the acquisition's geometry)", double(v[0]),
             double(v[1]), double(v[2]));
   }
   for (int a = 0; a < 3; ++a)

@@ -181,9 +181,6 @@ void load_model(const Options& o, ModelHandle* model, dpmt_model_info* info) {
 InputRequest input_request(const Options& o, dpmt_model* model, const dpmt_model_info& info) {
   InputRequest r;
   r.by_mask = info.centring == DPMT_CENTRING_SLICE_MASK;
-  if (r.by_mask && o.mask.empty())
-    fail(kExitUsage, "model %s centres each slice on its brain mask (centring slice_mask): give the "
-         "stack's brain mask with --mask MASK.nii.gz", o.model.c_str());
   if (!r.by_mask && !o.mask.empty())
     fail(kExitUsage, "model %s was trained on slices centred on the brain centre (centring "
          "brain_centre) and takes no --mask", o.model.c_str());
@@ -258,7 +255,13 @@ int run(const Options& o) {
   ModelHandle model;
   RunRecord run;
   load_model(o, &model, &run.info);
-  const Acquisition acq = read_acquisition(input_request(o, model.h, run.info));
+  const Acquisition acq = read_acquisition(input_request(o, model.h, run.info));  // the input checked first
+  if (run.info.centring == DPMT_CENTRING_SLICE_MASK && o.mask.empty())
+    fail(kExitUsage, "model %s centres each slice on its brain mask (centring slice_mask): give the input's brain "
+         "mask with %s", o.model.c_str(),
+         acq.format == "ISMRMRD" ? "--mask MASK.h5 (an ISMRMRD file of the same images, nonzero = brain; "
+                                   "cli/README.md, \"ISMRMRD input\", says how to write one)"
+                                 : "--mask MASK.nii.gz (a NIfTI on the stack's grid, nonzero = brain)");
   run.model_path = o.model, run.input_path = o.input, run.output_path = o.output, run.mask_path = o.mask;
   run.window = o.window ? o.window : run.info.training_window;
   run.horizon = o.horizon, run.threads = o.threads, run.precision = o.precision;

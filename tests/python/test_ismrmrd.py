@@ -161,6 +161,35 @@ def test_a_file_from_debians_ismrmrd_tools_is_read(tmp_path):
     assert not info["images"][0]["geometry_ok"]
     r = track(f, f, tmp_path / "p.csv", check=False)
     assert r.returncode == 1 and "read_dir is (0, 0, 0)" in r.stderr, r.stderr
+    assert "ismrmrd_recon_cartesian_2d writes none" in r.stderr
+
+
+def test_a_mask_file_made_from_the_image_file_tracks_alike(acq, tmp_path):
+    """cli/README.md's recipe: the image file copied, its pixels replaced by the masks, gives the
+    poses the simulator's own mask file gives."""
+    with h5py.File(str(acq / "mask.h5"), "r") as f:
+        masks = f["dataset/image_0/data"][:, 0, 0] > 0.5  # (images, ny, nx) in file order
+    made = tmp_path / "mask.h5"
+    shutil.copyfile(acq / "stack.h5", made)
+    with h5py.File(str(made), "r+") as f:
+        data = f["dataset/image_0/data"]
+        data[...] = masks.reshape(data.shape).astype(data.dtype)
+    track(acq / "stack.h5", acq / "mask.h5", tmp_path / "a.csv")
+    track(acq / "stack.h5", made, tmp_path / "b.csv")
+    assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()
+
+
+def test_a_missing_mask_is_reported_after_the_input_is_checked(acq, tmp_path):
+    base = [str(DPMT), "track", "--model", str(MODEL), "--output", str(tmp_path / "p.csv"), "--quiet"]
+    r = subprocess.run(base + ["--input", str(acq / "stack.h5")], capture_output=True, text=True)
+    assert r.returncode == 2 and "--mask MASK.h5 (an ISMRMRD file of the same images" in r.stderr, r.stderr
+    r = subprocess.run(base + ["--input", str(acq / "stack.nii.gz")], capture_output=True, text=True)
+    assert r.returncode == 2 and "--mask MASK.nii.gz (a NIfTI on the stack's grid" in r.stderr, r.stderr
+    empty = tmp_path / "empty.h5"
+    with h5py.File(str(empty), "w") as f:
+        f.create_group("dataset")
+    r = subprocess.run(base + ["--input", str(empty)], capture_output=True, text=True)
+    assert r.returncode == 1 and "holds no image data" in r.stderr and "--mask" not in r.stderr, r.stderr
 
 
 def _read(path):
