@@ -49,9 +49,9 @@ Acquisition read_acquisition(const InputRequest& request) {
 }
 
 dpmt_slice_frame Acquisition::frame(int id) const {
-  const dpmt_stack_layout& L = layouts[size_t(id)];
-  dpmt_slice_frame f = L.slice0;
-  for (int i = 0; i < 3; ++i) f.centre_mm[i] += double(layout_k[size_t(id)]) * L.slice_step_mm[i];
+  dpmt_slice_frame f{};
+  const dpmt_status st = dpmt_stack_layout_slice_frame(&layouts[size_t(id)], double(layout_k[size_t(id)]), &f);
+  if (st) fail(kExitFailure, "cannot place slice %d: %s", id, engine_error(st).c_str());
   return f;
 }
 

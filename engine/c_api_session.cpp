@@ -2,6 +2,7 @@
 // The C boundary for sessions (memory, create, destroy, reset, push, advance, run_window), model
 // preprocessing and self-tests, and slice geometry. Every entry point passes through
 // engine/boundary.h; no exception leaves this file.
+#include <cmath>
 #include <cstdlib>
 #include <type_traits>
 
@@ -158,6 +159,17 @@ dpmt_status dpmt_stack_layout_from_affine(const dpmt_model* model, const double 
   if (!affine || !layout) return fail_status(DPMT_ERR_INVALID_ARGUMENT, "null argument");
   return with_model(model, [&](const Model& m) {
     return dpmt::engine::stack_layout(m.training_slice_normal, world_frame, affine, size_i, size_j, layout);
+  });
+}
+
+dpmt_status dpmt_stack_layout_slice_frame(const dpmt_stack_layout* layout, double k, dpmt_slice_frame* frame) {
+  if (!layout || !frame) return fail_status(DPMT_ERR_INVALID_ARGUMENT, "null argument");
+  if (!std::isfinite(k)) return fail_status(DPMT_ERR_INVALID_ARGUMENT, "slice index k is not finite");
+  return entry([&] {
+    dpmt_slice_frame f = layout->slice0;
+    for (int i = 0; i < 3; ++i) f.centre_mm[i] += k * layout->slice_step_mm[i];
+    *frame = f;
+    return DPMT_OK;
   });
 }
 

@@ -320,6 +320,13 @@ DPMT_API dpmt_status dpmt_stack_layout_from_affine(const dpmt_model* model, cons
                                                    int world_frame, int size_i, int size_j,
                                                    dpmt_stack_layout* layout);
 
+/* The frame of stack slice k (voxel index k on the third axis; any real k) of a layout from
+ * dpmt_stack_layout_from_affine: slice0 with its centre moved by k slice steps. This is the
+ * frame to pass as `acquired` to dpmt_tracker_push and dpmt_pose_to_world for that slice.
+ * DPMT_ERR_INVALID_ARGUMENT for a null argument or a non-finite k. */
+DPMT_API dpmt_status dpmt_stack_layout_slice_frame(const dpmt_stack_layout* layout, double k,
+                                                   dpmt_slice_frame* frame);
+
 /* The world pose of a model pose estimated (or predicted) on a slice of `frame`, whose canvas
  * was centred at offsets canvas_centre_mm (dpmt_session_newest_canvas) from the slice centre:
  * rotation_world = F * R(pose) (the anatomy's rotation from its canonical frame to world) as

@@ -14,6 +14,7 @@
 #include <limits>
 #include <cstring>
 #include <random>
+#include <cmath>
 #include <string>
 #include <thread>
 #include <vector>
@@ -305,6 +306,34 @@ TEST(Misuse, GeometryResultsDoNotDependOnTheCallersRoundingMode) {
     ASSERT_EQ(got.size(), base.size());
     for (size_t i = 0; i < got.size(); ++i) EXPECT_EQ(got[i], base[i]) << "output " << i << ", rounding mode " << mode;
   }
+  dpmt_model_destroy(&m);
+}
+
+TEST(Geometry, SliceFrameIsSliceZeroMovedByKSteps) {
+  dpmt_model* m = load_test_model("small");
+  ASSERT_NE(m, nullptr);
+  // slice k's centre is the world point of voxel ((ni - 1) / 2, (nj - 1) / 2, k)
+  const double A[16] = {1.5, 0, 0, 10, 0, 0, 5, -20, 0, 2, 0, 3, 0, 0, 0, 1};
+  const int ni = 7, nj = 5;
+  dpmt_stack_layout L{};
+  ASSERT_EQ(dpmt_stack_layout_from_affine(m, A, DPMT_WORLD_RAS, ni, nj, &L), DPMT_OK) << dpmt_last_error();
+  for (double k : {0.0, 1.0, 3.0, -2.5}) {
+    dpmt_slice_frame f{};
+    ASSERT_EQ(dpmt_stack_layout_slice_frame(&L, k, &f), DPMT_OK) << dpmt_last_error();
+    const double v[3] = {(ni - 1) / 2.0, (nj - 1) / 2.0, k};
+    for (int r = 0; r < 3; ++r) {
+      const double want = A[4 * r] * v[0] + A[4 * r + 1] * v[1] + A[4 * r + 2] * v[2] + A[4 * r + 3];
+      EXPECT_NEAR(f.centre_mm[r], want, 1e-12) << "k " << k << " axis " << r;
+      EXPECT_EQ(f.e_u[r], L.slice0.e_u[r]);
+      EXPECT_EQ(f.e_n[r], L.slice0.e_n[r]);
+      EXPECT_EQ(f.e_v[r], L.slice0.e_v[r]);
+    }
+  }
+  dpmt_slice_frame f{};
+  EXPECT_EQ(dpmt_stack_layout_slice_frame(nullptr, 0.0, &f), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_stack_layout_slice_frame(&L, 0.0, nullptr), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_EQ(dpmt_stack_layout_slice_frame(&L, std::nan(""), &f), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_NE(std::string(dpmt_last_error()).find("not finite"), std::string::npos);
   dpmt_model_destroy(&m);
 }
 
