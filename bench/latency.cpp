@@ -62,6 +62,7 @@ int main(int argc, char** argv) {
   std::string model_path, dump_path;
   int pushes = 2000, full_runs = 300, horizon = 10, window = 10, threads = 1, precision = 0;
   bool probe = true;
+  double steady_ratio = 1.10;  // the sgemm rates may differ by this factor in a steady run
   for (int i = 1; i < argc; ++i) {
     auto next = [&](int* v) {
       if (i + 1 >= argc) {
@@ -80,8 +81,9 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--bf16w")) precision = DPMT_PRECISION_BF16_WEIGHTS;
     else if (!std::strcmp(argv[i], "--no-probe")) probe = false;
     else if (!std::strcmp(argv[i], "--dump-stream") && i + 1 < argc) dump_path = argv[++i];
+    else if (!std::strcmp(argv[i], "--steady-ratio") && i + 1 < argc) steady_ratio = std::atof(argv[++i]);
     else {
-      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W] [--threads T] [--bf16 | --bf16w] [--no-probe] [--dump-stream FILE]\n");
+      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W] [--threads T] [--bf16 | --bf16w] [--no-probe] [--dump-stream FILE] [--steady-ratio R]\n");
       return 2;
     }
   }
@@ -264,6 +266,16 @@ int main(int argc, char** argv) {
                 pct(probe_read, 50));
   std::printf("  \"peak_gflops\": %.2f,\n  \"peak_gflops_start\": %.2f,\n  \"peak_gflops_mid\": %.2f,\n", peak,
               peak_start, peak_mid);
+  // The machine was steady when the sgemm rate measured at the start, in the middle and at the
+  // end moved by at most steady_ratio (samples of a steady run differ by up to ~5 %), as
+  // bench/compare judges it; else the figures are not comparable with another run's.
+  const double hi = std::max({peak, peak_start, peak_mid}), lo = std::min({peak, peak_start, peak_mid});
+  const bool steady = lo > 0 && hi <= steady_ratio * lo;
+  std::printf("  \"machine_steady\": %s,\n", steady ? "true" : "false");
+  if (!steady)
+    std::fprintf(stderr, "dpmt_latency: warning: the sgemm rate moved from %.1f to %.1f GFLOP/s during this run (more "
+                 "than x%.2f): the machine was not steady (another load?); rerun before comparing figures\n",
+                 lo, hi, steady_ratio);
   std::printf("  \"full_gflop\": %.6f,\n  \"stream_gflop\": %.6f,\n", full_gflop, stream_gflop);
   // The matrices at the read rate this machine sustains for one decoder step's matrices split
   // over the threads.

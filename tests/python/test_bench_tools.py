@@ -62,6 +62,18 @@ def test_latency_without_probe_and_bad_arguments(model):
     assert r.returncode == 2 and "missing" in r.stderr
 
 
+def test_latency_says_when_the_machine_was_not_steady(model):
+    """machine_steady compares the sgemm rates at the start, middle and end; --steady-ratio
+    below 1 makes any run unsteady, so the warning path is tested whatever the machine does."""
+    r = subprocess.run([str(LATENCY), "--model", str(model), "--pushes", "20", "--full-runs", "5", "--no-probe",
+                        "--steady-ratio", "0.5"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["machine_steady"] is False
+    assert "warning: the sgemm rate moved" in r.stderr and "not steady" in r.stderr
+    d = run_latency(model, "--no-probe", "--steady-ratio", "1000")
+    assert d["machine_steady"] is True
+
+
 def test_compare_writes_one_object_with_the_ratios(model, tmp_path):
     out = tmp_path / "c.json"
     r = subprocess.run(["/usr/bin/python3", str(COMPARE), "--json", str(out), "--model", str(model),
