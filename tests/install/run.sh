@@ -11,9 +11,11 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 cmake --install "$build" --prefix "$tmp/prefix" >/dev/null
 test -f "$tmp/prefix/include/dpmt/dpmt.h" && test -x "$tmp/prefix/bin/dpmt"
-"$tmp/prefix/bin/dpmt" --version
+version=$("$tmp/prefix/bin/dpmt" --version | awk '{print $2}')  # e.g. 0.2.0
+echo "dpmt $version"
+# the consumer asks for this major.minor, as a host built against this dpmt.h would
 cmake -S "$src/tests/install" -B "$tmp/consumer" -DCMAKE_PREFIX_PATH="$tmp/prefix" \
-  -DDPMT_EXAMPLE="$src/examples/host.c" >/dev/null
+  -DDPMT_EXAMPLE="$src/examples/host.c" -DDPMT_WANTED="${version%.*}" >/dev/null
 cmake --build "$tmp/consumer" >/dev/null
 "$tmp/consumer/host" "$model" 12 >/dev/null
 libdir=$(dirname "$(find "$tmp/prefix" -name dpmt.pc | head -1)")
