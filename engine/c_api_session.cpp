@@ -101,7 +101,7 @@ dpmt_status dpmt_session_newest_canvas(dpmt_session* session, float centre_mm[2]
   if (!centre_mm) return fail_status(DPMT_ERR_INVALID_ARGUMENT, "centre_mm is null");
   return with_session(session, [&](Session& s) {
     if (!s.newest_known)
-      return fail_status(DPMT_ERR_STATE, s.pushed ? "the window was filled by dpmt_session_run_window (preprocessed "
+      return fail_status(DPMT_ERR_STATE, s.pushed() ? "the window was filled by dpmt_session_run_window (preprocessed "
                                                   "input): there is no canvas centre" : "no slice pushed yet");
     centre_mm[0] = s.newest_centre[0];
     centre_mm[1] = s.newest_centre[1];

@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
-// The streaming state machine: create (arena, pool, warm-up), reset, push, run_window. The
-// work of a push is in the spatial encoder (spatial_encoder.cpp) and the recurrent part
-// (recurrent.cpp).
+// The streaming state machine: create (arena, pool, warm-up), reset, push, run_window. A push
+// runs the phases one way: preprocessing (preprocess.cpp), the spatial encoder
+// (spatial_encoder.cpp), the encoder window (window.cpp), the decoder (decoder.cpp).
 #include "engine/session.h"
 #include "engine/status.h"
 
@@ -17,33 +17,28 @@
 
 namespace dpmt::engine {
 
+void SpatialEncoder::init_calls() {
+  for (size_t bi = 0; bi < model->blocks.size(); ++bi) {
+    const ConvBlockW& b = model->blocks[bi];
+    kernels::ConvCall& c = block_call[bi];
+    c = kernels::ConvCall{};
+    c.s = b.run_shape;
+    c.in = plan->block[bi].in;
+    c.packed = b.packed_for(plan->bf16);
+    c.bias = b.bias.data();
+    c.slope = b.slope.data();
+    c.scratch = scratch;
+    c.scratch_stride = plan->scratch_per_thread;
+    c.shared = shared;
+  }
+}
+
 Session* Session::create(const Model& model, const SessionPlan& plan, void* memory, void* owned) {
   Session* s = new (memory) Session();
   s->model = &model;
   s->plan = plan;
   s->owned_memory = owned;
   s->pool = nullptr;
-  float* base = reinterpret_cast<float*>(static_cast<char*>(memory) + plan.header_bytes);
-  std::memset(base, 0, plan.buffer_floats * sizeof(float));  // touch every page now, not on push
-  s->buffer_base = reinterpret_cast<char*>(base);
-#define DPMT_PLACE(T, name) s->name = reinterpret_cast<T*>(base + plan.name);
-  DPMT_SESSION_BUFFERS(DPMT_PLACE)
-#undef DPMT_PLACE
-  for (size_t bi = 0; bi < model.blocks.size(); ++bi) {
-    const ConvBlockW& b = model.blocks[bi];
-    kernels::ConvCall& c = s->block_call[bi];
-    c = kernels::ConvCall{};
-    c.s = b.run_shape;
-    c.in = plan.block[bi].in;
-    c.packed = b.packed_for(plan.bf16);
-    c.bias = b.bias.data();
-    c.slope = b.slope.data();
-    c.scratch = s->scratch;
-    c.scratch_stride = plan.scratch_per_thread;
-    c.shared = s->shared;
-  }
-  s->lost_cached = false;
-  s->reset();
   if (plan.threads > 1) {  // may throw: nothing to undo yet
     try {
       s->pool = new SpinPool(plan.threads);
@@ -51,6 +46,41 @@ Session* Session::create(const Model& model, const SessionPlan& plan, void* memo
       throw Error(DPMT_ERR_OUT_OF_MEMORY, e.what());
     }
   }
+  float* base = reinterpret_cast<float*>(static_cast<char*>(memory) + plan.header_bytes);
+  std::memset(base, 0, plan.buffer_floats * sizeof(float));  // touch every page now, not on push
+  // Each phase's slice of the arena, and the shared buffers in all three.
+  struct Arena {
+#define DPMT_POINTER(T, name) T* name;
+    DPMT_SESSION_BUFFERS(DPMT_POINTER)
+#undef DPMT_POINTER
+  } A{};
+#define DPMT_PLACE(T, name) A.name = reinterpret_cast<T*>(base + plan.name);
+  DPMT_SESSION_BUFFERS(DPMT_PLACE)
+#undef DPMT_PLACE
+  s->canvas = A.canvas;
+  for (Compute* c : {static_cast<Compute*>(&s->encoder), static_cast<Compute*>(&s->window),
+                     static_cast<Compute*>(&s->decoder)}) {
+    c->model = &model;
+    c->plan = &s->plan;
+    c->pool = s->pool;
+    c->xb = A.xb;
+    c->gates = A.gates;
+    c->h_next = A.h_next;
+    c->head_tmp = A.head_tmp;
+  }
+  SpatialEncoder& e = s->encoder;
+  e.buffer_base = reinterpret_cast<char*>(base);
+  e.act0 = A.act0, e.act1 = A.act1, e.scratch = A.scratch, e.shared = A.shared;
+  e.batch_in = A.batch_in, e.batch_out = A.batch_out, e.batch_xb = A.batch_xb;
+  e.init_calls();
+  EncoderWindow& w = s->window;
+  w.features = A.features, w.xproj = A.xproj, w.enc_h = A.enc_h, w.enc_c = A.enc_c;
+  w.prefix_h = A.prefix_h, w.prefix_c = A.prefix_c, w.prefix_rec = A.prefix_rec, w.prefix_est = A.prefix_est;
+  w.est = A.est, w.lost_features = A.lost_features, w.lost_xproj = A.lost_xproj;
+  w.lost_cached = false;
+  Decoder& d = s->decoder;
+  d.pred = A.pred, d.dec_h = A.dec_h, d.dec_c = A.dec_c;
+  s->reset();
   // Warm up at create, not on the first slice: one lost-slice pass touches every weight and
   // buffer, then the session starts empty.
   s->push_canvas(nullptr, plan.horizon, nullptr);
@@ -69,68 +99,34 @@ void Session::destroy() {
 }
 
 void Session::reset() {
-  pushed = 0;
   newest_known = false;
   newest_area_mm2 = 0.f;
-  prefix_ready = true;  // the empty prefix: zero state
-  rec_ready = false;
-  const size_t H = size_t(model->hidden());
-  std::memset(prefix_h, 0, H * sizeof(float));
-  std::memset(prefix_c, 0, H * sizeof(float));
+  window.reset();
 }
 
-// One push walks one way: the spatial encoder (the new slice into its ring slot), the window
-// (prefix, encoder step, heads), the decoder.
+// One push walks one way: the spatial encoder (the new slice into the window's next slot), the
+// window (prefix, encoder step, heads), the decoder.
 dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* result, bool encoded) {
   // (the floating-point mode is set once, at the C boundary: engine/fp_mode.h)
-  const int W = plan.window;
-  const int H = model->hidden();
-  const int k = prefix_length();
-  const int slot = slot_of(pushed);
-  const size_t F = size_t(model->feature_size), H4 = 4 * size_t(H);
+  const int slot = window.next_slot();
   if (encoded) {
-    // run_window encoded this slot already (encode_window)
+    // run_window encoded this slot already (encode_many)
   } else if (input) {
-    encode_slice(input, slot);
-  } else if (lost_cached) {
-    // An all-zero slice always encodes the same: computed once (at create), copied since.
-    std::memcpy(features + size_t(slot) * F, lost_features, F * sizeof(float));
-    std::memcpy(xproj + size_t(slot) * H4, lost_xproj, H4 * sizeof(float));
-  } else {
+    encoder.encode(input, window.features_of(slot), window.xproj_of(slot));
+  } else if (!window.place_lost()) {
     std::memset(canvas, 0, size_t(model->input_size) * model->input_size * sizeof(float));
-    encode_slice(canvas, slot);
-    std::memcpy(lost_features, features + size_t(slot) * F, F * sizeof(float));
-    std::memcpy(lost_xproj, xproj + size_t(slot) * H4, H4 * sizeof(float));
-    lost_cached = true;
+    encoder.encode(canvas, window.features_of(slot), window.xproj_of(slot));
+    window.keep_lost();
   }
-  // The window: the prefix (a no-op when the host advanced it between slices; the new slice's
-  // slot is not one of the prefix's), then the encoder step and heads of the new slice.
-  advance_prefix();
-  std::memcpy(enc_h, prefix_h, size_t(H) * sizeof(float));
-  std::memcpy(enc_c, prefix_c, size_t(H) * sizeof(float));
-  encoder_step(slot, enc_h, enc_c, prefix_rec);
-  std::memcpy(est, prefix_est, size_t(k) * DPMT_POSE_SIZE * sizeof(float));
-  heads(model->enc_heads, enc_h, est + size_t(k) * DPMT_POSE_SIZE);
-  ++pushed;
-  decode(horizon);
-  if (pushed < W) {
-    // The window is not full yet: the next window extends this one, so its prefix is the
-    // state just computed.
-    std::memcpy(prefix_h, enc_h, size_t(H) * sizeof(float));
-    std::memcpy(prefix_c, enc_c, size_t(H) * sizeof(float));
-    std::memcpy(prefix_est, est, size_t(k + 1) * DPMT_POSE_SIZE * sizeof(float));
-    prefix_ready = true;
-  } else {
-    prefix_ready = false;
-  }
-  rec_ready = false;
+  const int count = window.push();
+  decoder.decode(window.enc_h, window.enc_c, window.newest(), horizon);
   if (result) {
-    result->slice_index = pushed - 1;
-    result->window_count = k + 1;
-    result->estimates = est;
-    result->newest = est + size_t(k) * DPMT_POSE_SIZE;
+    result->slice_index = window.pushed - 1;
+    result->window_count = count;
+    result->estimates = window.est;
+    result->newest = window.newest();
     result->horizon = horizon;
-    result->predictions = pred;
+    result->predictions = decoder.pred;
   }
   return DPMT_OK;
 }
@@ -165,7 +161,7 @@ dpmt_status Session::run_window(const float* slices, int n, int horizon, float* 
       return fail(DPMT_ERR_BAD_INPUT, "input slice %zu has a non-finite value", i / S2);
   reset();
   dpmt_result r{};
-  encode_window(slices, n);  // slots 0..n-1, the CNN's last block batched over the window
+  encoder.encode_many(slices, n, window.features_of(0), window.xproj_of(0));  // slots 0..n-1
   for (int t = 0; t < n; ++t) push_canvas(nullptr, t == n - 1 ? horizon : 0, &r, true);
   std::memcpy(estimates, r.estimates, size_t(n) * DPMT_POSE_SIZE * sizeof(float));
   if (horizon > 0) std::memcpy(predictions, r.predictions, size_t(horizon) * DPMT_POSE_SIZE * sizeof(float));

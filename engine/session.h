@@ -91,119 +91,37 @@ struct Product {
   }
 };
 
-// The streaming state of one tracker. The phases live in their own files: the memory plan
-// (engine/plan.cpp), the spatial encoder (engine/spatial_encoder.cpp), the recurrent part
-// (engine/recurrent.cpp), preprocessing (engine/preprocess.cpp) and the state machine: create,
-// push, advance, run_window (engine/session.cpp). Errors inside are thrown (Error) before a
-// session exists and returned as a status after, their messages written by fail_status
-// (engine/status.h).
-struct Session {
-  const Model* model;
-  SessionPlan plan;
-  void* owned_memory;  // non-null when create allocated the arena
-  SpinPool* pool;      // non-null when threads > 1 (owned; started at create)
-  int64_t pushed;      // slices pushed since create/reset
-  bool prefix_ready;   // prefix_h/c/est describe the last min(pushed, W-1) slices
-  bool rec_ready;      // prefix_rec = W_hh prefix_h (encoder), for the next push's step
-  bool lost_cached;    // lost_features/lost_xproj hold the (constant) encoding of an all-zero slice
-  bool newest_known;   // newest_centre/newest_lost describe the last push (not after run_window)
-  bool newest_lost;
-  float newest_centre[2];  // canvas centre of the last push, mm from the slice centre (a, b)
-  float newest_area_mm2;   // its brain mask's area (0: lost, or a model that centres without masks)
-  char* buffer_base;  // the arena after the header (plan offsets count floats from here)
-#define DPMT_POINTER(T, name) T* name;
-  DPMT_SESSION_BUFFERS(DPMT_POINTER)
-#undef DPMT_POINTER
-  // Each block's kernel call with what does not change from push to push (shape, weights,
-  // scratch, shared buffer, input strides), filled at create; conv_block sets the rest.
-  kernels::ConvCall block_call[Limits::kMaxBlocks];
+// What the three phases share: the model, the plan, the pool and the products' scratch
+// buffers (one LSTM step's gates and new h, the split heads' hidden layers, a product input in
+// bf16), with the arithmetic they all use (engine/recurrent.cpp). Each phase is a Compute over
+// the same shared buffers plus its own slice of the memory plan.
+struct Compute {
+  const Model* model = nullptr;
+  const SessionPlan* plan = nullptr;
+  SpinPool* pool = nullptr;  // non-null when threads > 1
+  uint32_t* xb = nullptr;    // one product's input in bf16 (Product)
+  float* gates = nullptr;    // an LSTM step's 4H gates (encoder and decoder)
+  float* h_next = nullptr;   // its new h
+  float* head_tmp = nullptr;  // the split heads' hidden layers
 
-  // ------------------------------------------------------------ state machine (session.cpp)
-  // Creates a session in `memory` (aligned, plan.total_bytes long; `owned`: the same memory when
-  // the library allocated it, to be freed after destroy), starts its pool and warms it up (one
-  // lost-slice pass touches every weight and buffer, then the session starts empty). Throws Error.
-  static Session* create(const Model& model, const SessionPlan& plan, void* memory, void* owned);
-  // Arena memory for a plan (kArenaAlignment-aligned, plan.total_bytes), or null; free it with
-  // std::free, or let destroy do it for a session created with it as `owned`.
-  static void* allocate(const SessionPlan& plan);
-  // Stops the pool and frees owned_memory (the session itself lives there: do not touch it after).
-  void destroy();
-  void reset();
-  void note_newest(const float centre[2], float area_mm2, bool lost) {
-    newest_centre[0] = centre[0];
-    newest_centre[1] = centre[1];
-    newest_area_mm2 = area_mm2;
-    newest_lost = lost;
-    newest_known = true;
-  }
-  // Push path (no allocation). `canvas` is the preprocessed slice; a null pointer means a lost
-  // slice. With `encoded`, slot (pushed % W) already holds the slice's features and projection.
-  dpmt_status push_canvas(const float* canvas, int horizon, dpmt_result* result, bool encoded = false);
-  // Preprocesses and pushes one acquired slice (an error's message: engine/status.h).
-  dpmt_status push_slice(const dpmt_slice& slice, dpmt_result* result);
-  // A lost slice: the same push with no pixels (zero features), bookkept as lost.
-  dpmt_status push_lost(dpmt_result* result);
-  // The whole window from preprocessed canvases: estimates (n x 4) and predictions (horizon x 4).
-  dpmt_status run_window(const float* slices, int n, int horizon, float* estimates, float* predictions);
-  // Brings the prefix (the window's W-1 older slices, encoded from zero state) up to date and
-  // computes its recurrent product W_hh h (prefix_rec): all of the next push's encoder step
-  // that does not depend on the new slice. Off the critical path when the host calls it
-  // between slices (dpmt_session_advance); otherwise the push does it first.
-  void advance_prefix();
-
-  int window_count() const { return int(pushed < plan.window ? pushed : plan.window); }
-  // Slices of the prefix the next push extends: all pushed so far while the window fills, then
-  // the newest W - 1 (those the next window shares).
-  int prefix_length() const { return window_count() < plan.window ? window_count() : plan.window - 1; }
-  int slot_of(int64_t t) const { return int(t % plan.window); }
-
-  // ------------------------------------------------------------ spatial encoder (spatial_encoder.cpp)
-  // Public for the per-stage benchmarks.
-  void encode_slice(const float* canvas, int slot);
-  // Runs conv blocks [0, count) on `input`; with count == all blocks the result lands compact in
-  // `out`, else the return value is block `count`'s input in its layout (compact, in an act buffer).
-  const void* run_blocks(const float* input, int count, float* out);
-  // The spatial encoder and input projection of n canvases into slots 0..n-1 (full window).
-  void encode_window(const float* canvases, int n);
-  void encode_batch(const float* canvases, int slot0, int n);  // slots slot0 .. slot0 + n - 1
-  void* block_input(int bi) const;  // block bi's dedicated padded input buffer, or null
-  const kernels::ConvKernel& block_kernel(int bi) const { return model->blocks[size_t(bi)].kernel_for(plan.bf16); }
-  // conv + bias + PReLU of block `bi` through its kernel: input in plan.block[bi].in layout,
-  // output in .out layout. With `pooled`, the block's 2x2 pool is fused into the convolution and
-  // `out` receives the pooled output in that layout (only where fuses_pool(bi); bf16 channel
-  // pairs when pooled->pairs, though `out` is typed float*). `slices` > 1: stacked inputs
-  // (kernels that stack slices), x_slice floats apart.
-  void conv_block(int bi, const void* in, float* out, const kernels::Strided* pooled = nullptr, int slices = 1,
-                  size_t x_slice = 0);
-  bool fuses_pool(int bi) const { return model->blocks[size_t(bi)].pool && block_kernel(bi).fuses_pool; }
-  // Copy or pool channels of an h x w activation between layouts, split across the pool.
-  void relayout(int channels, int h, int w, bool pool, const float* x, const kernels::Strided& xs, void* y,
-                const kernels::Strided& ys) const;
-
-  // ------------------------------------------------------------ recurrent part (recurrent.cpp)
-  // rec: W_hh h already computed (prefix_rec), see lstm_step.
-  void encoder_step(int slot, float* h, float* c, const float* rec = nullptr);
-  // One encoder LSTM step split over the pool by hidden units: each thread computes the four
-  // gate rows of its units (base + W_hh h, base: the slice's input projection) and their c and
-  // h, so no gate vector crosses threads. (The decoder runs its own fused passes: decode.)
-  // With `rec` (W_hh h computed earlier, exactly as the matrix-vector kernel would here), only
-  // base + rec and the pointwise update remain: the same values, on this thread.
-  void lstm_step(const LstmW& L, const float* base, float* h, float* c, const float* rec = nullptr);
-  void heads(const HeadsW& w, const float* h, float* out) const;
-  // The heads' output layers (and activations) from h and, for split heads, the hidden layers
-  // already in head_tmp.
-  void head_outputs(const HeadsW& w, const float* h, float* out) const;
-  void decode(int horizon);
   // The product W x + bias in this session's precision (see Product; converts x when bf16).
   Product product(const std::vector<uint32_t>& Wb, const std::vector<uint16_t>& Wh, const float* W, int cols,
                   const float* x, const float* bias) const;
   // The bf16-stored form of a matrix when this session runs DPMT_PRECISION_BF16_WEIGHTS and the
   // model packed one (matrices with few inputs have none), else null: fp32.
-  const uint16_t* w16(const std::vector<uint16_t>& Wh) const { return plan.w16 && !Wh.empty() ? Wh.data() : nullptr; }
+  const uint16_t* w16(const std::vector<uint16_t>& Wh) const { return plan->w16 && !Wh.empty() ? Wh.data() : nullptr; }
   // All `rows` rows of a product, split across the pool's threads when it is worth it.
   void multiply(const Product& p, float* y, int rows) const;
+  // One LSTM step split over the pool by hidden units: each thread computes the four gate rows
+  // of its units (base + W_hh h, base: the step's input projection) and their c and h, so no
+  // gate vector crosses threads. With `rec` (W_hh h computed earlier, exactly as the
+  // matrix-vector kernel would here), only base + rec and the pointwise update remain.
+  void lstm_step(const LstmW& L, const float* base, float* h, float* c, const float* rec = nullptr) const;
+  void heads(const HeadsW& w, const float* h, float* out) const;
+  // The heads' output layers (and activations) from h and, for split heads, the hidden layers
+  // already in head_tmp.
+  void head_outputs(const HeadsW& w, const float* h, float* out) const;
 
-  // ------------------------------------------------------------ splitting work over the pool
   // Runs f(begin, end, thread) over [0, n): split across the pool, or on this thread (one item
   // always runs here). With the pool, f is called for several sub-ranges per thread, and which
   // thread runs which depends on timing (SpinPool::run), so an item's result must not depend on
@@ -227,6 +145,142 @@ struct Session {
   // Below this many multiply-adds handing a matrix-vector product to the pool costs more than
   // it saves.
   static constexpr int64_t kParallelMacs = 65536;
+};
+
+// Phase 1, the spatial encoder (engine/spatial_encoder.cpp): a canvas through the conv blocks
+// and the input projection, into a window slot's features and projection. Owns the
+// activation, scratch and batch buffers and each block's kernel call.
+struct SpatialEncoder : Compute {
+  char* buffer_base = nullptr;  // the arena after the header (block input buffers are offsets from it)
+  float *act0 = nullptr, *act1 = nullptr, *scratch = nullptr, *shared = nullptr;
+  float *batch_in = nullptr, *batch_out = nullptr;  // the last block batched over a window
+  uint32_t* batch_xb = nullptr;                     // its features in bf16
+  // Each block's kernel call with what does not change from push to push (shape, weights,
+  // scratch, shared buffer, input strides), filled at create; conv_block sets the rest.
+  kernels::ConvCall block_call[Limits::kMaxBlocks];
+
+  void init_calls();  // block_call from the model and the plan
+  // One canvas into `features` (feature_size floats) and `xproj` (4H: W_ih features + bias).
+  void encode(const float* canvas, float* features, float* xproj);
+  // n canvases into n consecutive features and projections (run_window): slice by slice, or
+  // the last conv block and the input projection batched over them when the plan says so.
+  void encode_many(const float* canvases, int n, float* features, float* xproj);
+  void encode_batch(const float* canvases, int n, float* features, float* xproj);
+  // Runs conv blocks [0, count) on `input`; with count == all blocks the result lands compact in
+  // `out`, else the return value is block `count`'s input in its layout (compact, in an act buffer).
+  const void* run_blocks(const float* input, int count, float* out);
+  void* block_input(int bi) const;  // block bi's dedicated padded input buffer, or null
+  const kernels::ConvKernel& block_kernel(int bi) const { return model->blocks[size_t(bi)].kernel_for(plan->bf16); }
+  // conv + bias + PReLU of block `bi` through its kernel: input in plan.block[bi].in layout,
+  // output in .out layout. With `pooled`, the block's 2x2 pool is fused into the convolution and
+  // `out` receives the pooled output in that layout (only where fuses_pool(bi); bf16 channel
+  // pairs when pooled->pairs, though `out` is typed float*). `slices` > 1: stacked inputs
+  // (kernels that stack slices), x_slice floats apart.
+  void conv_block(int bi, const void* in, float* out, const kernels::Strided* pooled = nullptr, int slices = 1,
+                  size_t x_slice = 0);
+  bool fuses_pool(int bi) const { return model->blocks[size_t(bi)].pool && block_kernel(bi).fuses_pool; }
+  // Copy or pool channels of an h x w activation between layouts, split across the pool.
+  void relayout(int channels, int h, int w, bool pool, const float* x, const kernels::Strided& xs, void* y,
+                const kernels::Strided& ys) const;
+};
+
+// Phase 2, the encoder window (engine/window.cpp): the ring of the last W slices' features and
+// input projections, the prefix (the W - 1 slices the next window shares, encoded from zero
+// state) with its flags, the encoder step and the estimates of the window.
+struct EncoderWindow : Compute {
+  float *features = nullptr, *xproj = nullptr;  // ring: W slots
+  float *enc_h = nullptr, *enc_c = nullptr;     // the encoder state after the newest slice
+  float *prefix_h = nullptr, *prefix_c = nullptr, *prefix_rec = nullptr, *prefix_est = nullptr;
+  float* est = nullptr;  // the window's estimates, oldest first
+  float *lost_features = nullptr, *lost_xproj = nullptr;  // the (constant) encoding of an all-zero slice
+  int64_t pushed = 0;        // slices pushed since create/reset
+  bool prefix_ready = true;  // prefix_h/c/est describe the last min(pushed, W-1) slices
+  bool rec_ready = false;    // prefix_rec = W_hh prefix_h (encoder), for the next push's step
+  bool lost_cached = false;  // lost_features/lost_xproj hold the encoding of an all-zero slice
+
+  int window() const { return plan->window; }
+  int count() const { return int(pushed < window() ? pushed : window()); }
+  // Slices of the prefix the next push extends: all pushed so far while the window fills, then
+  // the newest W - 1 (those the next window shares).
+  int prefix_length() const { return count() < window() ? count() : window() - 1; }
+  int slot_of(int64_t t) const { return int(t % window()); }
+  int next_slot() const { return slot_of(pushed); }
+  float* features_of(int slot) const { return features + size_t(slot) * size_t(model->feature_size); }
+  float* xproj_of(int slot) const { return xproj + size_t(slot) * 4 * size_t(model->hidden()); }
+  const float* newest() const { return est + size_t(count() - 1) * DPMT_POSE_SIZE; }  // after a push
+
+  void reset();
+  // The next slot holds the all-zero slice's encoding (copied once it is cached); false when
+  // it is not cached yet (the caller encodes a zero canvas there, then keep_lost()).
+  bool place_lost();
+  void keep_lost();
+  // Brings the prefix up to date and computes its recurrent product W_hh h (prefix_rec): all of
+  // the next push's encoder step that does not depend on the new slice. Off the critical path
+  // when the host calls it between slices (dpmt_session_advance); otherwise the push does it.
+  void advance_prefix();
+  // The push of the slot next_slot() holds: the prefix (if not advanced), the encoder step and
+  // heads into est; then the prefix bookkeeping for the next push. Returns the window's count.
+  int push();
+  void encoder_step(int slot, float* h, float* c, const float* rec = nullptr) const;
+};
+
+// Phase 3, the decoder (engine/decoder.cpp): `horizon` poses from the encoder state, each fed
+// back as the next step's input.
+struct Decoder : Compute {
+  float *pred = nullptr, *dec_h = nullptr, *dec_c = nullptr;
+  // Predictions pred[0 .. horizon) from the encoder state (h, c) and the newest estimate x0.
+  void decode(const float* h, const float* c, const float* x0, int horizon);
+};
+
+// The streaming state of one tracker: the three phases, run one way by the state machine
+// (engine/session.cpp): preprocess -> spatial encoder -> encoder window -> decoder. The memory
+// plan is engine/plan.cpp, preprocessing engine/preprocess.cpp. Errors inside are thrown (Error)
+// before a session exists and returned as a status after, their messages written by
+// fail_status (engine/status.h).
+struct Session {
+  const Model* model;
+  SessionPlan plan;
+  void* owned_memory;  // non-null when create allocated the arena
+  SpinPool* pool;      // non-null when threads > 1 (owned; started at create)
+  float* canvas;       // the preprocessed slice
+  SpatialEncoder encoder;
+  EncoderWindow window;
+  Decoder decoder;
+  bool newest_known;   // newest_centre/newest_lost describe the last push (not after run_window)
+  bool newest_lost;
+  float newest_centre[2];  // canvas centre of the last push, mm from the slice centre (a, b)
+  float newest_area_mm2;   // its brain mask's area (0: lost, or a model that centres without masks)
+
+  // ------------------------------------------------------------ state machine (session.cpp)
+  // Creates a session in `memory` (aligned, plan.total_bytes long; `owned`: the same memory when
+  // the library allocated it, to be freed after destroy), starts its pool and warms it up (one
+  // lost-slice pass touches every weight and buffer, then the session starts empty). Throws Error.
+  static Session* create(const Model& model, const SessionPlan& plan, void* memory, void* owned);
+  // Arena memory for a plan (kArenaAlignment-aligned, plan.total_bytes), or null; free it with
+  // std::free, or let destroy do it for a session created with it as `owned`.
+  static void* allocate(const SessionPlan& plan);
+  // Stops the pool and frees owned_memory (the session itself lives there: do not touch it after).
+  void destroy();
+  void reset();
+  int64_t pushed() const { return window.pushed; }
+  void note_newest(const float centre[2], float area_mm2, bool lost) {
+    newest_centre[0] = centre[0];
+    newest_centre[1] = centre[1];
+    newest_area_mm2 = area_mm2;
+    newest_lost = lost;
+    newest_known = true;
+  }
+  // Push path (no allocation). `canvas` is the preprocessed slice; a null pointer means a lost
+  // slice. With `encoded`, the window's next slot already holds the slice's features and projection.
+  dpmt_status push_canvas(const float* canvas, int horizon, dpmt_result* result, bool encoded = false);
+  // Preprocesses and pushes one acquired slice (an error's message: engine/status.h).
+  dpmt_status push_slice(const dpmt_slice& slice, dpmt_result* result);
+  // A lost slice: the same push with no pixels (zero features), bookkept as lost.
+  dpmt_status push_lost(dpmt_result* result);
+  // The whole window from preprocessed canvases: estimates (n x 4) and predictions (horizon x 4).
+  dpmt_status run_window(const float* slices, int n, int horizon, float* estimates, float* predictions);
+  // The idle time between slices (dpmt_session_advance): the window's prefix.
+  void advance_prefix() { window.advance_prefix(); }
 };
 
 // Runs the model's embedded self-test `index` (its window through a fresh fp32 session, one

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
-// The spatial encoder: each conv block through its kernel (kernels/conv_table.h), the layout
-// changes and pools between blocks, and the input projection of the features.
+// Phase 1, the spatial encoder (engine/session.h, SpatialEncoder): each conv block through its
+// kernel (kernels/conv_table.h), the layout changes and pools between blocks, and the input
+// projection of the features into a window slot.
 #include <algorithm>
 #include <cstring>
 
@@ -8,7 +9,7 @@
 
 namespace dpmt::engine {
 
-void Session::relayout(int channels, int h, int w, bool pool, const float* x, const kernels::Strided& xs, void* y,
+void SpatialEncoder::relayout(int channels, int h, int w, bool pool, const float* x, const kernels::Strided& xs, void* y,
                        const kernels::Strided& ys) const {
   // Split across the pool only when the layer is big enough to pay for the hand-off. A copy is
   // split by rows: the convolution before it split its output by pixel rows the same way, so
@@ -32,7 +33,7 @@ void Session::relayout(int channels, int h, int w, bool pool, const float* x, co
   }
 }
 
-void Session::conv_block(int bi, const void* in, float* dst, const kernels::Strided* pooled, int slices,
+void SpatialEncoder::conv_block(int bi, const void* in, float* dst, const kernels::Strided* pooled, int slices,
                          size_t x_slice) {
   const kernels::ConvKernel& k = block_kernel(bi);
   kernels::ConvCall c = block_call[bi];  // the invariant part, filled at create
@@ -45,12 +46,12 @@ void Session::conv_block(int bi, const void* in, float* dst, const kernels::Stri
   parallel(k.work_items(c.s, slices, pooled != nullptr), [&](int i0, int i1, int t) { k.run(c, i0, i1, t); });
 }
 
-void* Session::block_input(int bi) const {
-  const size_t off = plan.block[bi].in_buffer;
+void* SpatialEncoder::block_input(int bi) const {
+  const size_t off = plan->block[bi].in_buffer;
   return off == BlockPlan::kNoBuffer ? nullptr : buffer_base + off * sizeof(float);
 }
 
-const void* Session::run_blocks(const float* input, int count, float* out) {
+const void* SpatialEncoder::run_blocks(const float* input, int count, float* out) {
   const Model& m = *model;
   const int nb = int(m.blocks.size());
   // `cur` holds the current activation in layout `cur_l`; each block's input is brought into
@@ -60,7 +61,7 @@ const void* Session::run_blocks(const float* input, int count, float* out) {
   auto other_act = [&](const void* p) { return p == act0 ? act1 : act0; };
   for (int bi = 0; bi < nb; ++bi) {
     const ConvBlockW& b = m.blocks[size_t(bi)];
-    const BlockPlan& bp = plan.block[bi];
+    const BlockPlan& bp = plan->block[bi];
     const auto& S = b.shape;
     void* own = block_input(bi);
     if (b.phase) {  // strided block: split its (compact) input into phases
@@ -88,7 +89,7 @@ const void* Session::run_blocks(const float* input, int count, float* out) {
     // Where a pooled (or the last) output goes: the next block's own input buffer, or `out`,
     // else (null here) the act buffer its producer does not occupy.
     void* next = last ? out : block_input(bi + 1);
-    const kernels::Strided next_l = (!last && next) ? plan.block[bi + 1].in : compact(b.out_h, b.out_w);
+    const kernels::Strided next_l = (!last && next) ? plan->block[bi + 1].in : compact(b.out_h, b.out_w);
     if (fuses_pool(bi)) {  // the pool is the convolution's epilogue: straight into the next input
       if (!next) next = other_act(cur);
       conv_block(bi, cur, static_cast<float*>(next), &next_l);
@@ -112,28 +113,28 @@ const void* Session::run_blocks(const float* input, int count, float* out) {
   return cur;
 }
 
-void Session::encode_slice(const float* input, int slot) {
+void SpatialEncoder::encode(const float* input, float* f, float* xp) {
   const Model& m = *model;
   const size_t F = size_t(m.feature_size), H4 = 4 * size_t(m.hidden());
-  float* f = features + size_t(slot) * F;
   run_blocks(input, int(m.blocks.size()), f);
   // The input projection depends on the slice alone: computed once, kept with the slice.
   multiply(product(m.encoder.w_ih_bf16, m.encoder.w_ih_w16, m.encoder.w_ih.data(), int(F), f, m.encoder.bias.data()),
-           xproj + size_t(slot) * H4, int(H4));
+           xp, int(H4));
 }
 
-void Session::encode_window(const float* canvases, int count) {
+void SpatialEncoder::encode_many(const float* canvases, int count, float* features, float* xproj) {
   const Model& m = *model;
-  const size_t S2 = size_t(m.input_size) * m.input_size;
-  if (!plan.batch_last_block || count < 2) {
-    for (int t = 0; t < count; ++t) encode_slice(canvases + size_t(t) * S2, t);
+  const size_t S2 = size_t(m.input_size) * m.input_size, F = size_t(m.feature_size), H4 = 4 * size_t(m.hidden());
+  if (!plan->batch_last_block || count < 2) {
+    for (int t = 0; t < count; ++t) encode(canvases + size_t(t) * S2, features + size_t(t) * F, xproj + size_t(t) * H4);
     return;
   }
   for (int t0 = 0; t0 < count; t0 += SessionPlan::kWindowBatch)
-    encode_batch(canvases + size_t(t0) * S2, t0, std::min(SessionPlan::kWindowBatch, count - t0));
+    encode_batch(canvases + size_t(t0) * S2, std::min(SessionPlan::kWindowBatch, count - t0), features + size_t(t0) * F,
+                 xproj + size_t(t0) * H4);
 }
 
-void Session::encode_batch(const float* canvases, int slot0, int n) {
+void SpatialEncoder::encode_batch(const float* canvases, int n, float* features, float* xproj) {
   const Model& m = *model;
   const size_t S2 = size_t(m.input_size) * m.input_size;
   const int nb = int(m.blocks.size());
@@ -151,27 +152,27 @@ void Session::encode_batch(const float* canvases, int slot0, int n) {
   const size_t F = size_t(m.feature_size), H4 = 4 * size_t(m.hidden());
   for (int t = 0; t < n; ++t)  // slice t's planes: offset t * P, plane stride n * P
     relayout(S.out_channels, S.out_h, S.out_w, b.pool, batch_out,
-             kernels::Strided{S.out_w, P * size_t(n), size_t(t) * P, false}, features + size_t(slot0 + t) * F,
+             kernels::Strided{S.out_w, P * size_t(n), size_t(t) * P, false}, features + size_t(t) * F,
              compact(b.out_h, b.out_w));
   // Input projections of all n slices in one pass over W_ih.
   const LstmW& E = m.encoder;
-  if (plan.bf16 && !E.w_ih_bf16.empty()) {
+  if (plan->bf16 && !E.w_ih_bf16.empty()) {
     const size_t ld = bf16_vector_words(F);
     for (int t = 0; t < n; ++t)
-      m.ops->bf16_convert_x(features + size_t(slot0 + t) * F, int(F), batch_xb + size_t(t) * ld);
+      m.ops->bf16_convert_x(features + size_t(t) * F, int(F), batch_xb + size_t(t) * ld);
     parallel(int(H4), [&](int r0, int r1, int) {
-      m.ops->matmat_bf16(E.w_ih_bf16.data(), int(F), batch_xb, ld, n, E.bias.data(), xproj + size_t(slot0) * H4, H4,
+      m.ops->matmat_bf16(E.w_ih_bf16.data(), int(F), batch_xb, ld, n, E.bias.data(), xproj, H4,
                          r0, r1);
     });
   } else if (const uint16_t* Wh = w16(E.w_ih_w16)) {
     parallel(int(H4), [&](int r0, int r1, int) {
-      m.ops->matmat_w16(Wh, int(F), features + size_t(slot0) * F, F, n, E.bias.data(),
-                        xproj + size_t(slot0) * H4, H4, r0, r1);
+      m.ops->matmat_w16(Wh, int(F), features, F, n, E.bias.data(),
+                        xproj, H4, r0, r1);
     });
   } else {
     parallel(int(H4), [&](int r0, int r1, int) {
-      m.ops->matmat(E.w_ih.data(), int(F), features + size_t(slot0) * F, F, n, E.bias.data(),
-                    xproj + size_t(slot0) * H4, H4, r0, r1);
+      m.ops->matmat(E.w_ih.data(), int(F), features, F, n, E.bias.data(),
+                    xproj, H4, r0, r1);
     });
   }
 }
