@@ -55,11 +55,19 @@ for name, cls, dtype, endian in [("n1_i16", nib.Nifti1Image, np.int16, "<"),
     with open(path + ".gz", "wb") as f:
         f.write(gzip.compress(raw, mtime=0))
 # ISMRMRD: fuzz_ismrmrd builds its HDF5 files from the input's bytes (it never parses them as
-# a file), so any bytes are a valid seed: a few random ones of growing length.
+# a file), so any bytes are a valid seed. The first byte picks one of the attack shapes
+# (fuzz_ismrmrd.cpp, enum Shape): one seed per shape, then a few free ones of growing length.
+SHAPES = ["free", "matrix_smaller", "matrix_larger", "header_rank2", "scalar_header", "data_group",
+          "attributes", "unwritten_chunks", "many_tiny_images"]
 idir = os.path.join(here, "corpus", "ismrmrd")
 os.makedirs(idir, exist_ok=True)
+for old in os.listdir(idir):
+    os.remove(os.path.join(idir, old))
 seed_rng = np.random.default_rng(1)
-for i in range(8):
-    with open(os.path.join(idir, f"seed{i}"), "wb") as f:
-        f.write(seed_rng.integers(0, 256, 64 * (i + 1), dtype=np.uint8).tobytes())
+for i, name in enumerate(SHAPES):
+    with open(os.path.join(idir, f"shape_{name}"), "wb") as f:
+        f.write(bytes([i]) + seed_rng.integers(0, 256, 255, dtype=np.uint8).tobytes())
+for i in range(4):
+    with open(os.path.join(idir, f"free{i}"), "wb") as f:
+        f.write(bytes([0]) + seed_rng.integers(0, 256, 128 * (i + 1), dtype=np.uint8).tobytes())
 print("corpora in", os.path.join(here, "corpus"))
