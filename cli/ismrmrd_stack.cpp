@@ -72,10 +72,31 @@ bool is_hdf5_file(const std::string& path) {
   return f.gcount() == 8 && std::memcmp(sig, "\x89HDF\r\n\x1a\n", 8) == 0;
 }
 
+// Opens `path` read-only, or fails with why: a file another program holds open for writing
+// (HDF5's file lock; reading it while it is written would be unsafe) is named as such.
+static hid_t open_read_only(const std::string& path) {
+  const hid_t file = H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
+  if (file >= 0) return file;
+  // Without locking the open succeeds when a lock was all that stood in the way.
+  const hid_t fapl = H5Pcreate(H5P_FILE_ACCESS);
+  bool locked = false;
+  if (fapl >= 0 && H5Pset_file_locking(fapl, false, true) >= 0) {
+    const hid_t f = H5Fopen(path.c_str(), H5F_ACC_RDONLY, fapl);
+    if (f >= 0) {
+      locked = true;
+      H5Fclose(f);
+    }
+  }
+  if (fapl >= 0) H5Pclose(fapl);
+  if (locked)
+    fail(kExitFailure, "%s: another program has it open for writing (HDF5 file lock); wait until it has closed the "
+         "file (a file left marked open by a killed writer: h5clear -s %s)", path.c_str(), path.c_str());
+  fail(kExitFailure, "%s: cannot open as an HDF5 file (read-only)", path.c_str());
+}
+
 std::vector<std::string> ismrmrd_image_variables(const std::string& path, const std::string& group) {
   Quiet quiet;
-  const hid_t file = H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
-  if (file < 0) fail(kExitFailure, "%s: cannot open as an HDF5 file", path.c_str());
+  const hid_t file = open_read_only(path);
   std::vector<std::string> vars;
   const hid_t g = H5Lexists(file, group.c_str(), H5P_DEFAULT) > 0 ? H5Gopen2(file, group.c_str(), H5P_DEFAULT) : -1;
   if (g < 0) {
@@ -167,7 +188,7 @@ class VariableReader {
  public:
   VariableReader(const std::string& path, const std::string& group, const std::string& variable)
       : path_(path), group_(group), var_(variable), where_("'" + group + "/" + variable + "'"),
-        file_(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose),
+        file_(open_read_only(path), H5Fclose),
         header_(-1, H5Dclose), data_(-1, H5Dclose) {
     if (file_ < 0) fail(kExitFailure, "%s: cannot open as an HDF5 file (read-only)", path.c_str());
     header_.id = open_dataset("header");

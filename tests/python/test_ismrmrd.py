@@ -164,6 +164,24 @@ def test_a_file_from_debians_ismrmrd_tools_is_read(tmp_path):
     assert "ismrmrd_recon_cartesian_2d writes none" in r.stderr
 
 
+def test_a_file_open_for_writing_elsewhere_is_named_as_locked(acq, tmp_path):
+    """A writer's HDF5 file lock: the message says so (it used to say "cannot open as an HDF5
+    file"); once the writer closes the file it reads."""
+    f = tmp_path / "busy.h5"
+    shutil.copyfile(acq / "stack.h5", f)
+    writer = subprocess.Popen([sys.executable, "-c", "import h5py, sys, time\n"
+                               "f = h5py.File(sys.argv[1], 'r+')\nprint('open', flush=True)\ntime.sleep(60)", str(f)],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert writer.stdout.readline().strip() == "open"
+        r = _read(f)
+        assert r.returncode != 0 and "another program has it open for writing" in r.stderr, r.stderr
+    finally:
+        writer.kill()
+        writer.wait()
+    assert _read(f).returncode == 0
+
+
 def test_a_mask_file_made_from_the_image_file_tracks_alike(acq, tmp_path):
     """cli/README.md's recipe: the image file copied, its pixels replaced by the masks, gives the
     poses the simulator's own mask file gives."""
