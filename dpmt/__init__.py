@@ -30,7 +30,7 @@ except ModuleNotFoundError as e:  # the python3 first on some PATHs does not see
 
 from . import _capi
 
-__all__ = ["Model", "Session", "Result", "Tracker", "TrackerResult", "SliceFrame", "StackLayout", "pose_to_world", "prescribe", "slice_to_reference", "Error", "InvalidArgument", "IOError_", "BadModel", "Unsupported",
+__all__ = ["Model", "Session", "Result", "Tracker", "TrackerResult", "SliceFrame", "StackLayout", "pose_to_world", "prescribe", "slice_to_reference", "Error", "InvalidArgument", "FileError", "IOError_", "BadModel", "Unsupported",
            "OutOfMemory", "BadInput", "StateError", "SelfTestFailed", "InternalError", "library_path",
            "TrainingMismatchWarning", "SpacingWarning", "__version__"]
 
@@ -46,7 +46,7 @@ WORLD_FRAMES = {"RAS": 0, "LPS": 1}
 
 # ------------------------------------------------------------------ errors and warnings (dpmt/errors.py)
 from .errors import (_ERRORS, GAP_WARNING_FRACTION, NORMAL_WARNING_DEG, SPACING_RANGE_MM,  # noqa: E402,F401
-                     BadInput, BadModel, Error, InternalError, InvalidArgument, IOError_, OutOfMemory,
+                     BadInput, BadModel, Error, FileError, InternalError, InvalidArgument, IOError_, OutOfMemory,
                      SelfTestFailed, SpacingWarning, StateError, TrainingMismatchWarning, Unsupported, _mismatch)
 
 

@@ -46,8 +46,12 @@ class InvalidArgument(Error, ValueError):
     """DPMT_ERR_INVALID_ARGUMENT: an argument out of range (size, spacing, window, ...)."""
 
 
-class IOError_(Error, OSError):
+class FileError(Error, OSError):
     """DPMT_ERR_IO: a file that cannot be opened or read."""
+
+
+#: The name FileError had before 0.2 (kept so that code written for it still runs).
+IOError_ = FileError
 
 
 class BadModel(Error, ValueError):
@@ -78,5 +82,5 @@ class InternalError(Error):
     """DPMT_ERR_INTERNAL."""
 
 
-_ERRORS = {1: InvalidArgument, 2: IOError_, 3: BadModel, 4: Unsupported, 5: OutOfMemory, 6: BadInput,
+_ERRORS = {1: InvalidArgument, 2: FileError, 3: BadModel, 4: Unsupported, 5: OutOfMemory, 6: BadInput,
            7: StateError, 8: SelfTestFailed, 9: InternalError}

@@ -104,8 +104,9 @@ def test_engine_errors_are_typed_and_carry_the_message(model_path, tmp_path):
     junk.write_bytes(b"\0" * 100)
     with pytest.raises(dpmt.BadModel):
         dpmt.Model(junk)
-    with pytest.raises(dpmt.IOError_):
+    with pytest.raises(dpmt.FileError) as e:
         dpmt.Model(tmp_path / "missing.dpmt")
+    assert isinstance(e.value, OSError) and dpmt.IOError_ is dpmt.FileError  # the old name still works
     with pytest.raises(dpmt.InvalidArgument, match="window"):
         m.session(window=100000)
     with pytest.raises(dpmt.StateError, match="session"):  # destroy the model with a live session
