@@ -30,7 +30,7 @@ except ModuleNotFoundError as e:  # the python3 first on some PATHs does not see
 
 from . import _capi
 
-__all__ = ["Model", "Session", "Result", "Tracker", "TrackerResult", "SliceFrame", "StackLayout", "pose_to_world", "prescribe", "slice_to_reference", "Error", "InvalidArgument", "FileError", "IOError_", "BadModel", "Unsupported",
+__all__ = ["Model", "Session", "Result", "Tracker", "TrackerResult", "track_stack", "StackTrack", "SliceFrame", "StackLayout", "pose_to_world", "prescribe", "slice_to_reference", "Error", "InvalidArgument", "FileError", "IOError_", "BadModel", "Unsupported",
            "OutOfMemory", "BadInput", "StateError", "SelfTestFailed", "InternalError", "library_path",
            "TrainingMismatchWarning", "SpacingWarning", "__version__"]
 
@@ -442,3 +442,4 @@ class Session(_Handle):
 
 # ------------------------------------------------------------------ steering (dpmt/tracker.py)
 from .tracker import DEFAULT_GATE_DEG, DEFAULT_PERSISTENCE, Tracker, TrackerResult  # noqa: E402,F401
+from .stack import StackTrack, track_stack  # noqa: E402,F401

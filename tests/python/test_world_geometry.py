@@ -405,3 +405,32 @@ def test_render_plane_matches_the_fixed_acquisition(phantom_volume):
                                      eu, ev, 2.0, 64)
         np.testing.assert_allclose(img, imgs[t], atol=1e-4)
         assert (mask == masks[t]).mean() > 0.999
+
+
+def test_track_stack_gives_what_dpmt_track_writes(canonical, tmp_path):
+    """dpmt.track_stack (Python, file paths or nibabel images) against the CLI's CSV on the same
+    stack: the estimates and predictions bit for bit (as the CSV prints them), the world
+    rotations and the tracker's planes to rounding; a bad order and a missing mask refused."""
+    import dpmt
+    acq, base, _ = canonical
+    model = dpmt.Model(str(MODEL))
+    tr = dpmt.track_stack(model, acq / "stack.nii.gz", acq / "mask.nii.gz", horizon=10)
+    est = {int(r["t"]): r for r in base if r["horizon"] == "0"}
+    assert len(tr.order) == len(est) and tr.reference == 0 and not tr.lost.any()
+    for t, r in est.items():
+        assert [f"{v:.9g}" for v in tr.estimates[t]] == [r[c] for c in MODEL_COLS]
+        np.testing.assert_allclose(tr.rotation_world[t], floats([r], WROT)[0], atol=1e-6)
+    for r in base:
+        t, h = int(r["t"]), int(r["horizon"])
+        if h >= 1:
+            assert [f"{v:.9g}" for v in tr.predictions[t, h - 1]] == [r[c] for c in MODEL_COLS]
+        if h == 1 and r["px"] != "":
+            np.testing.assert_allclose(tr.next_planes[t].centre_mm, floats([r], ["px", "py", "pz"])[0], atol=1e-4)
+            np.testing.assert_allclose(tr.next_planes[t].e_n, floats([r], ["nx", "ny", "nz"])[0], atol=1e-6)
+            assert bool(tr.steered[t]) == (r["steered"] == "1")
+    images = dpmt.track_stack(model, nib.load(str(acq / "stack.nii.gz")), nib.load(str(acq / "mask.nii.gz")))
+    np.testing.assert_array_equal(images.estimates, tr.estimates)
+    with pytest.raises(ValueError, match="order must list distinct"):
+        dpmt.track_stack(model, acq / "stack.nii.gz", acq / "mask.nii.gz", order=[0, 0, 1])
+    with pytest.raises(ValueError, match="give mask="):
+        dpmt.track_stack(model, acq / "stack.nii.gz")
