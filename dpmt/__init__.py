@@ -306,6 +306,19 @@ class Model(_Handle):
         return (f"dpmt.Model({self.path!r}: {self.input_size} px canvas, centring {self.centring}, "
                 f"training window {self.training_window})")
 
+    def self_test(self, index: int, precision: str = "fp32") -> dict:
+        """Runs the model's embedded self-test ``index`` (PyTorch outputs recorded by the
+        converter) in a session of ``precision``: a dict of window, horizon, the largest errors of
+        the estimates and predictions, the tolerance and passed (what `dpmt verify` prints)."""
+        _check_config(precision, index=index)
+        r = _capi.SelfTestResult()
+        st = _lib.dpmt_model_run_self_test_precision(self._h, int(index), PRECISIONS[precision], C.byref(r))
+        if st not in (0, 8):  # 8: DPMT_ERR_SELF_TEST, a failed comparison (reported in the result)
+            _check(st)
+        return {"window": r.window, "horizon": r.horizon, "max_abs_error_estimates": r.max_abs_error_estimates,
+                "max_abs_error_predictions": r.max_abs_error_predictions, "tolerance": r.tolerance,
+                "passed": bool(r.passed)}
+
     def session(self, window: int = 0, horizon: int = 10, threads: int = 1, precision: str = "fp32") -> "Session":
         """A streaming session: ``window`` slices kept (0 = the model's training window),
         ``horizon`` predictions per push, ``threads`` for one push, ``precision`` "fp32",

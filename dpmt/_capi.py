@@ -71,7 +71,12 @@ class TrackerResult(C.Structure):
                 ("canvas_centre_mm", C.c_float * 2), ("horizon", C.c_int), ("predictions", C.POINTER(C.c_float))]
 
 
-STRUCTS = {"dpmt_model_info": ModelInfo, "dpmt_session_config": SessionConfig, "dpmt_slice": Slice,
+class SelfTestResult(C.Structure):
+    _fields_ = [("window", C.c_int), ("horizon", C.c_int), ("max_abs_error_estimates", C.c_float),
+                ("max_abs_error_predictions", C.c_float), ("tolerance", C.c_float), ("passed", C.c_int)]
+
+
+STRUCTS = {"dpmt_self_test_result": SelfTestResult, "dpmt_model_info": ModelInfo, "dpmt_session_config": SessionConfig, "dpmt_slice": Slice,
            "dpmt_result": Result, "dpmt_slice_frame": SliceFrame, "dpmt_stack_layout": StackLayout,
            "dpmt_tracker_config": TrackerConfig, "dpmt_tracker_result": TrackerResult}
 
@@ -129,6 +134,7 @@ def library(path: str | None = None):
     lib.dpmt_model_load_file.argtypes = [S, C.POINTER(P)]
     lib.dpmt_model_destroy.argtypes = [C.POINTER(P)]
     lib.dpmt_model_get_info.argtypes = [P, C.POINTER(ModelInfo)]
+    lib.dpmt_model_run_self_test_precision.argtypes = [P, I, I, C.POINTER(SelfTestResult)]
     lib.dpmt_session_create.argtypes = [P, C.POINTER(SessionConfig), P, C.c_size_t, C.POINTER(P)]
     lib.dpmt_session_destroy.argtypes = [C.POINTER(P)]
     lib.dpmt_session_reset.argtypes = [P]

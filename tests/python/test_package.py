@@ -254,3 +254,37 @@ def test_python_warns_where_the_cli_warns_and_at_absurd_spacings():
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             s.push(np.ones((64, 64), np.float32), 2.0, mask=np.ones((64, 64)))
+
+
+def test_python_m_dpmt_info_verify_and_track(tmp_path):
+    """python -m dpmt: info and verify as the built tool prints them, track through
+    dpmt.track_stack (one row per acquisition), and one-line errors with exit status 1/2."""
+    import csv
+    import nibabel as nib
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    model = REPO / "models" / "dpmt-fetal64s" / "dpmt-fetal64s.dpmt"
+    run = lambda *a: subprocess.run([sys.executable, "-m", "dpmt", *map(str, a)], capture_output=True, text=True,  # noqa: E731
+                                    env=env, cwd=tmp_path, timeout=300)
+    r = run("info", model)
+    assert r.returncode == 0 and "training_window" in r.stdout and "slice_mask" in r.stdout, r.stderr
+    r = run("verify", model)
+    assert r.returncode == 0 and "all self-tests passed" in r.stdout and r.stdout.count("PASS") >= 1, r.stderr
+    # a small coronal stack with a disc mask, slices 5 mm apart
+    rng = np.random.default_rng(2)
+    data = (100 * rng.random((64, 64, 6))).astype(np.float32)
+    yy, xx = np.mgrid[:64, :64]
+    mask = np.repeat((((yy - 30) ** 2 + (xx - 34) ** 2) < 20 ** 2)[..., None], 6, axis=2).astype(np.uint8)
+    A = np.array([[2.0, 0, 0, -64], [0, 0, 5.0, -10], [0, 2.0, 0, -64], [0, 0, 0, 1]])
+    nib.save(nib.Nifti1Image(data, A), str(tmp_path / "s.nii.gz"))
+    nib.save(nib.Nifti1Image(mask, A), str(tmp_path / "m.nii.gz"))
+    r = run("track", "--model", model, "--input", "s.nii.gz", "--mask", "m.nii.gz", "--output", "p.csv")
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader(open(tmp_path / "p.csv")))
+    assert len(rows) == 6 and rows[0]["slice"] == "0" and rows[-1]["px"] == "" and rows[0]["px"] != ""
+    m = dpmt.Model(str(model))
+    t = dpmt.track_stack(m, tmp_path / "s.nii.gz", tmp_path / "m.nii.gz")
+    assert [float(v) for v in (rows[3]["rx"], rows[3]["z"])] == [float(f"{t.estimates[3][0]:.9g}"),
+                                                                 float(f"{t.estimates[3][3]:.9g}")]
+    r = run("track", "--model", model, "--input", "missing.nii.gz", "--mask", "m.nii.gz", "--output", "q.csv")
+    assert r.returncode == 1 and r.stderr.startswith("python -m dpmt track: error:") and len(r.stderr.splitlines()) == 1
+    assert run("frobnicate").returncode == 2
