@@ -32,6 +32,24 @@ class BuildWithLibrary(build_py):
         shutil.copyfile(os.path.realpath(lib), target)
 
 
+try:  # Debian's python3-wheel
+    from wheel.bdist_wheel import bdist_wheel
+
+    class PlatformWheel(bdist_wheel):
+        """The wheel carries libdpmt.so, built for this platform: tag it so (py3-none-<platform>,
+        as the binding is ctypes and needs no particular Python ABI), not as a pure wheel."""
+
+        def finalize_options(self):
+            super().finalize_options()
+            self.root_is_pure = False
+
+        def get_tag(self):
+            return ("py3", "none", super().get_tag()[2])
+
+    commands = {"build_py": BuildWithLibrary, "bdist_wheel": PlatformWheel}
+except ImportError:
+    commands = {"build_py": BuildWithLibrary}
+
 # setuptools' own build folder goes to out/, not into the CMake build/ folder
-setup(version=version(), cmdclass={"build_py": BuildWithLibrary},
+setup(version=version(), cmdclass=commands,
       options={"build": {"build_base": os.path.join("out", "python-build")}, "egg_info": {"egg_base": "out"}})

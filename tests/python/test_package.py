@@ -49,6 +49,20 @@ def test_pip_install_into_a_venv_without_an_index(tmp_path, model_path):
     assert str(venv) in r.stdout and "(2, 4)" in r.stdout  # the package's own copy of the library
 
 
+def test_the_wheel_is_platform_tagged_and_carries_the_library(tmp_path):
+    """A wheel that holds libdpmt.so says which platform it is for (py3-none-<platform>), and
+    carries the library, py.typed and python -m dpmt."""
+    import zipfile
+    r = subprocess.run(["/usr/bin/python3", "-m", "pip", "wheel", "--no-build-isolation", "--no-index", "--no-deps",
+                        "-q", "-w", str(tmp_path), str(REPO)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    wheels = list(tmp_path.glob("dpmt-*.whl"))
+    assert len(wheels) == 1 and wheels[0].name.endswith("-py3-none-linux_" + os.uname().machine + ".whl"), wheels
+    names = zipfile.ZipFile(wheels[0]).namelist()
+    for f in ("libdpmt.so", "py.typed", "__main__.py", "stack.py", "errors.py"):
+        assert any(n.endswith("dpmt/" + f) for n in names), f
+
+
 def test_push_returns_numpy_results(model_path):
     m = dpmt.Model(model_path)
     assert m.input_size == 64 and m.centring == "brain_centre" and m.training_window == 10
