@@ -1,7 +1,11 @@
 // SPDX-License-Identifier: Apache-2.0
-// Thin C++ wrapper over the dpmt C API: RAII handles, exceptions on the C++ side only.
+// The C++ wrapper over the whole dpmt C API (include/dpmt/dpmt.h): RAII handles (Model,
+// Session, Tracker), exceptions (dpmt::Error with the status and the engine's message) instead of
+// status codes, and the geometry calls as functions returning values. Header-only; the C ABI
+// stays the only link-time interface. Frames and poses mean what dpmt.h says they mean.
 #pragma once
 
+#include <cstddef>
 #include <stdexcept>
 #include <string>
 #include <utility>
@@ -59,10 +63,36 @@ class Model {
   }
   size_t session_bytes(int window, int horizon, int threads = 1,
                        dpmt_precision precision = DPMT_PRECISION_FP32) const {
-    dpmt_session_config c{window, horizon, threads, precision};
-    size_t b = 0;
-    check(dpmt_session_memory_size(m_, &c, &b, nullptr));
-    return b;
+    return session_memory({window, horizon, threads, precision}).bytes;
+  }
+  // What a session over caller memory needs: `bytes` starting at an address aligned to `alignment`.
+  struct Memory {
+    size_t bytes = 0, alignment = 0;
+  };
+  Memory session_memory(const dpmt_session_config& config) const {
+    Memory m;
+    check(dpmt_session_memory_size(m_, &config, &m.bytes, &m.alignment));
+    return m;
+  }
+  // The layout of a stack for this model (dpmt_stack_layout_from_affine; affine row-major 4 x 4).
+  dpmt_stack_layout stack_layout(const double affine[16], dpmt_world_frame world, int size_i, int size_j) const {
+    dpmt_stack_layout l{};
+    check(dpmt_stack_layout_from_affine(m_, affine, world, size_i, size_j, &l));
+    return l;
+  }
+  // The engine's preprocessing of one slice into `canvas` (input_size^2 floats); true: lost.
+  bool preprocess(const dpmt_slice& slice, float* canvas) const {
+    int lost = 0;
+    check(dpmt_model_preprocess(m_, &slice, canvas, &lost));
+    return lost != 0;
+  }
+  // Embedded self-test `index` in a session of `precision`; a failed comparison is a result with
+  // passed == 0, not an exception.
+  dpmt_self_test_result self_test(int index, dpmt_precision precision = DPMT_PRECISION_FP32) const {
+    dpmt_self_test_result r{};
+    const dpmt_status st = dpmt_model_run_self_test_precision(m_, index, precision, &r);
+    if (st != DPMT_ERR_SELF_TEST) check(st);
+    return r;
   }
 
  private:
@@ -71,11 +101,15 @@ class Model {
 
 class Session {
  public:
-  Session(const Model& model, int window, int horizon, int threads = 1, void* memory = nullptr,
-          size_t memory_size = 0, dpmt_precision precision = DPMT_PRECISION_FP32) {
-    dpmt_session_config c{window, horizon, threads, precision};
-    check(dpmt_session_create(model.get(), &c, memory, memory_size, &s_));
+  // window 0: the model's training window. Over caller memory: Model::session_memory gives the
+  // bytes and the alignment; the memory must outlive the session.
+  explicit Session(const Model& model, const dpmt_session_config& config, void* memory = nullptr,
+                   size_t memory_size = 0) {
+    check(dpmt_session_create(model.get(), &config, memory, memory_size, &s_));
   }
+  Session(const Model& model, int window, int horizon, int threads = 1, void* memory = nullptr,
+          size_t memory_size = 0, dpmt_precision precision = DPMT_PRECISION_FP32)
+      : Session(model, dpmt_session_config{window, horizon, threads, precision}, memory, memory_size) {}
   ~Session() {
     if (s_) dpmt_session_destroy(&s_);
   }
@@ -99,9 +133,100 @@ class Session {
   void run_window(const float* slices, int n, int horizon, float* estimates, float* predictions) {
     check(dpmt_session_run_window(s_, slices, n, horizon, estimates, predictions));
   }
+  // Where the last pushed slice's canvas was centred (mm from the slice centre along a, b), and
+  // whether it was lost (dpmt_session_newest_canvas).
+  struct Canvas {
+    float centre_mm[2] = {0.f, 0.f};
+    bool lost = false;
+  };
+  Canvas newest_canvas() {
+    Canvas c;
+    int lost = 0;
+    check(dpmt_session_newest_canvas(s_, c.centre_mm, &lost));
+    c.lost = lost != 0;
+    return c;
+  }
 
  private:
   dpmt_session* s_ = nullptr;
+};
+
+// ------------------------------------------------------------------ geometry (dpmt.h)
+// Stack slice k's frame (dpmt_stack_layout_slice_frame).
+inline dpmt_slice_frame slice_frame(const dpmt_stack_layout& layout, double k) {
+  dpmt_slice_frame f{};
+  check(dpmt_stack_layout_slice_frame(&layout, k, &f));
+  return f;
+}
+
+struct WorldPose {
+  double rotation[3] = {0, 0, 0};      // F R(pose), angle-axis radians
+  double brain_centre_mm[3] = {0, 0, 0};
+};
+// A model pose on a slice of `frame`, its canvas centred at canvas_centre_mm (dpmt_pose_to_world).
+inline WorldPose pose_to_world(const dpmt_slice_frame& frame, const float canvas_centre_mm[2], const float pose[4]) {
+  WorldPose w;
+  check(dpmt_pose_to_world(&frame, canvas_centre_mm, pose, w.rotation, w.brain_centre_mm));
+  return w;
+}
+// The plane to excite so that `planned` images what it held at the reference pose (dpmt_prescribe).
+inline dpmt_slice_frame prescribe(const dpmt_slice_frame& planned, const double reference_rotation[3],
+                                  const double predicted_rotation[3], const double brain_centre_mm[3]) {
+  dpmt_slice_frame f{};
+  check(dpmt_prescribe(&planned, reference_rotation, predicted_rotation, brain_centre_mm, &f));
+  return f;
+}
+struct RigidTransform {
+  double R[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};  // row-major
+  double t_mm[3] = {0, 0, 0};
+};
+// The slice-to-reference transform x -> R x + t (dpmt_slice_to_reference).
+inline RigidTransform slice_to_reference(const double reference_rotation[3], const double slice_rotation[3],
+                                         const double brain_centre_mm[3]) {
+  RigidTransform x;
+  check(dpmt_slice_to_reference(reference_rotation, slice_rotation, brain_centre_mm, x.R, x.t_mm));
+  return x;
+}
+
+// ------------------------------------------------------------------ steering (dpmt_tracker_*)
+class Tracker {
+ public:
+  explicit Tracker(const Model& model, const dpmt_tracker_config& config = dpmt_tracker_default_config()) {
+    check(dpmt_tracker_create(model.get(), &config, &t_));
+  }
+  ~Tracker() {
+    if (t_) dpmt_tracker_destroy(&t_);
+  }
+  Tracker(const Tracker&) = delete;
+  Tracker& operator=(const Tracker&) = delete;
+  Tracker(Tracker&& o) noexcept : t_(std::exchange(o.t_, nullptr)) {}
+
+  dpmt_tracker* get() { return t_; }
+  // The slice acquired on `acquired`; the result's predictions stay valid until the next push.
+  dpmt_tracker_result push(const dpmt_slice& slice, const dpmt_slice_frame& acquired) {
+    dpmt_tracker_result r{};
+    check(dpmt_tracker_push(t_, &slice, &acquired, &r));
+    return r;
+  }
+  dpmt_tracker_result push_lost(const dpmt_slice_frame& acquired) {
+    dpmt_tracker_result r{};
+    check(dpmt_tracker_push(t_, nullptr, &acquired, &r));
+    return r;
+  }
+  struct Plane {
+    dpmt_slice_frame frame{};
+    bool steered = false;  // false: the planned plane itself
+  };
+  Plane next_plane(const dpmt_slice_frame& planned) {
+    Plane p;
+    int steered = 0;
+    check(dpmt_tracker_next_plane(t_, &planned, &p.frame, &steered));
+    p.steered = steered != 0;
+    return p;
+  }
+
+ private:
+  dpmt_tracker* t_ = nullptr;
 };
 
 }  // namespace dpmt
