@@ -57,6 +57,20 @@ def _check(status: int) -> None:
 
 
 # ------------------------------------------------------------------ inputs
+def _check_centring(model, mask) -> None:
+    """The mask a model's centring needs, said in Python's terms (the engine's message names the
+    C struct's field)."""
+    if model.centring == "slice_mask" and mask is None:
+        raise InvalidArgument(1, "DPMT_ERR_INVALID_ARGUMENT",
+                              "this model centres each slice on its brain mask (centring slice_mask): pass the "
+                              "slice's brain mask as mask= (same shape, nonzero = brain)")
+    if model.centring == "brain_centre" and mask is not None:
+        raise InvalidArgument(1, "DPMT_ERR_INVALID_ARGUMENT",
+                              "this model was trained on slices centred on the brain centre (centring "
+                              "brain_centre): pass centre_mm= (the brain centre's offset from the slice centre, "
+                              "mm), not mask=")
+
+
 def _as_slice(pixels, spacing_mm, mask, centre_mm):
     """(the C slice, the arrays it points into, to keep alive while it is used)."""
     a = np.asarray(pixels)
@@ -413,6 +427,7 @@ class Session(_Handle):
                     from the slice's centre
         An all-zero slice or an empty mask is a lost slice. Non-finite pixels raise BadInput."""
         sl, _keep = _as_slice(pixels, spacing_mm, mask, centre_mm)
+        _check_centring(self.model, mask)
         r = _capi.Result()
         _check(_lib.dpmt_session_push(self._h, C.byref(sl), C.byref(r)))
         return _result(r)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _capi
-from . import PRECISIONS, Model, SliceFrame, _as_slice, _check, _check_config, _frame, _Handle, _lib
+from . import PRECISIONS, Model, SliceFrame, _as_slice, _check, _check_centring, _check_config, _frame, _Handle, _lib
 
 _lib.dpmt_tracker_default_config.restype = _capi.TrackerConfig
 #: the tracker's default gate (degrees) and persistence: DPMT_TRACKER_DEFAULT_GATE_DEG, _PERSISTENCE
@@ -72,6 +72,7 @@ class Tracker(_Handle):
             _check(_lib.dpmt_tracker_push(self._h, None, C.byref(f), C.byref(r)))
         else:
             sl, _keep = _as_slice(pixels, spacing_mm, mask, None)
+            _check_centring(self.model, mask)
             _check(_lib.dpmt_tracker_push(self._h, C.byref(sl), C.byref(f), C.byref(r)))
         return TrackerResult(int(r.slice_index), bool(r.lost), np.array(r.estimate[:], np.float32),
                              np.array(r.rotation_world[:], np.float64), np.array(r.brain_centre_mm[:], np.float64),

@@ -22,4 +22,8 @@ libdir=$(dirname "$(find "$tmp/prefix" -name dpmt.pc | head -1)")
 cc -o "$tmp/host_pc" "$src/examples/host.c" $(PKG_CONFIG_PATH="$libdir" pkg-config --cflags --libs dpmt) -lm \
   -Wl,-rpath,"$(PKG_CONFIG_PATH="$libdir" pkg-config --variable=libdir dpmt)"
 "$tmp/host_pc" "$model" 12 >/dev/null
-echo "installed package OK: find_package(dpmt) and pkg-config builds of examples/host.c ran"
+# the shipped models come with the install, and verify there
+shipped="$tmp/prefix/share/dpmt/models/dpmt-fetal64s/dpmt-fetal64s.dpmt"
+test -f "$shipped" && test -f "$(dirname "$shipped")/README.md"
+"$tmp/prefix/bin/dpmt" verify "$shipped" >/dev/null
+echo "installed package OK: find_package(dpmt) and pkg-config builds of examples/host.c ran; the shipped models verify"

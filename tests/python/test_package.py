@@ -302,3 +302,15 @@ def test_python_m_dpmt_info_verify_and_track(tmp_path):
     r = run("track", "--model", model, "--input", "missing.nii.gz", "--mask", "m.nii.gz", "--output", "q.csv")
     assert r.returncode == 1 and r.stderr.startswith("python -m dpmt track: error:") and len(r.stderr.splitlines()) == 1
     assert run("frobnicate").returncode == 2
+
+
+def test_python_messages_name_python_arguments():
+    """A missing or unwanted mask is said in the binding's terms (mask=, centre_mm=), not the C
+    struct's field names."""
+    mask_model = dpmt.Model(str(REPO / "models" / "dpmt-fetal64s" / "dpmt-fetal64s.dpmt"))
+    with mask_model.session() as s:
+        with pytest.raises(dpmt.InvalidArgument, match=r"mask=") as e:
+            s.push(np.ones((64, 64), np.float32), 2.0)
+        assert "dpmt_slice" not in str(e.value)
+    with dpmt.Tracker(mask_model) as t, pytest.raises(dpmt.InvalidArgument, match=r"mask="):
+        t.push(np.ones((64, 64), np.float32), 2.0, frame=dpmt.SliceFrame([0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]))
