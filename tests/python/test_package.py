@@ -47,6 +47,9 @@ def test_pip_install_into_a_venv_without_an_index(tmp_path, model_path):
     r = subprocess.run([str(venv / "bin" / "python"), "-c", code], cwd=tmp_path, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
     assert str(venv) in r.stdout and "(2, 4)" in r.stdout  # the package's own copy of the library
+    r = subprocess.run([str(venv / "bin" / "dpmt-py"), "info", str(model_path)], capture_output=True, text=True,
+                       env=env, cwd=tmp_path)
+    assert r.returncode == 0 and "training_window" in r.stdout, r.stderr  # the console script
 
 
 def test_the_wheel_is_platform_tagged_and_carries_the_library(tmp_path):
