@@ -26,8 +26,8 @@ struct Tracker {
   dpmt_session* handle = nullptr;  // the session's handle (for destroy)
   Session* session = nullptr;      // the session itself
   dpmt_tracker_config config{};
-  int64_t pushed = 0;
-  bool advanced = true;  // the session's prefix is up to date for the next push
+  // (slices pushed and the prefix's state are the session's own: session->pushed(),
+  // advance_prefix() returns at once when the prefix is up to date)
   // the reference: the first slice not lost
   int64_t reference = -1;
   double ref_rotation[3] = {0, 0, 0};
@@ -40,8 +40,8 @@ struct Tracker {
   std::vector<double> weights;  // window
   int centre_next = 0, centre_count = 0;
   double centre[3] = {0, 0, 0};
-  // the last push (when pushed > 0): its frame, canvas centre and the prediction for the next
-  // slice (the first of the horizon)
+  // the last push (after one): its frame, canvas centre and the prediction for the next slice
+  // (the first of the horizon), kept because a lost push overwrites the session's
   dpmt_slice_frame last_frame{};
   float last_canvas[2] = {0, 0}, last_prediction[4] = {0, 0, 0, 0};
   int beyond = 0;  // estimates in a row beyond the gate, up to the last
@@ -78,13 +78,14 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
   dpmt_status st = check_frame(acquired);  // refused before the session takes the slice
   if (st != DPMT_OK) return st;
   Session& s = *t.session;
+  const int64_t index = s.pushed();  // this slice's
   dpmt_result r{};
   if ((st = slice ? s.push_slice(*slice, &r) : s.push_lost(&r)) != DPMT_OK) return st;
   const bool lost = s.newest_lost;
   double rotation[3] = {0, 0, 0}, slice_centre[3];
   if (!lost)
     st = pose_to_world(acquired, s.newest_centre, r.newest, rotation, slice_centre);
-  else if (t.pushed > 0)  // a lost slice: the anatomy as predicted for it
+  else if (index > 0)  // a lost slice: the anatomy as predicted for it
     st = predicted_rotation(t, rotation);
   if (st != DPMT_OK) return st;
   if (!lost)
@@ -92,8 +93,8 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
   else if (t.centre_count == 0)  // nothing seen yet: the acquired plane's centre
     std::memcpy(t.centre, acquired.centre_mm, sizeof t.centre);
   if (lost) std::memcpy(slice_centre, t.centre, sizeof slice_centre);
-  if (t.reference < 0 && !lost && t.pushed >= t.config.reference) {
-    t.reference = t.pushed;
+  if (t.reference < 0 && !lost && index >= t.config.reference) {
+    t.reference = index;
     std::memcpy(t.ref_rotation, rotation, sizeof rotation);
   }
   double motion = 0.0;
@@ -103,9 +104,8 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
   t.last_frame = acquired;
   std::memcpy(t.last_canvas, s.newest_centre, sizeof t.last_canvas);
   std::memcpy(t.last_prediction, r.predictions, sizeof t.last_prediction);
-  t.advanced = false;
   if (out) {
-    out->slice_index = t.pushed;
+    out->slice_index = index;
     out->lost = lost;
     std::memcpy(out->estimate, r.newest, sizeof out->estimate);
     std::memcpy(out->rotation_world, rotation, sizeof rotation);
@@ -118,7 +118,6 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
     out->horizon = r.horizon;
     out->predictions = r.predictions;
   }
-  ++t.pushed;
   return DPMT_OK;
 }
 
@@ -136,10 +135,7 @@ dpmt_status next_plane(Tracker& t, const dpmt_slice_frame& planned, dpmt_slice_f
       return st;
   }
   if (steered) *steered = steer ? 1 : 0;
-  if (!t.advanced) {  // the idle time before the next slice
-    t.session->advance_prefix();
-    t.advanced = true;
-  }
+  t.session->advance_prefix();  // the idle time before the next slice (a no-op when done already)
   return DPMT_OK;
 }
 

@@ -36,19 +36,18 @@ class VolumeError(ValueError):
     """A volume or mask that cannot be trained or evaluated on; the message names the file."""
 
 
-def _load(path: Path, what: str):
+def _header(path: Path, what: str):
+    """The image's header (no voxels read); 3-D, or 4-D with one volume."""
     if not path.is_file():
         raise VolumeError(f"{what} {path}: no such file")
     try:
         img = nib.load(str(path))
-        data = np.asanyarray(img.dataobj)
     except Exception as e:  # noqa: BLE001 - nibabel raises many kinds
         raise VolumeError(f"{what} {path}: not a readable NIfTI image ({e})") from e
-    if data.ndim == 4 and data.shape[3] == 1:
-        data = data[..., 0]
-    if data.ndim != 3:
-        raise VolumeError(f"{what} {path}: expected a 3-D volume, got shape {data.shape}")
-    return img, data
+    shape = img.shape[:3] if len(img.shape) == 4 and img.shape[3] == 1 else img.shape
+    if len(shape) != 3:
+        raise VolumeError(f"{what} {path}: expected a 3-D volume, got shape {img.shape}")
+    return img, shape
 
 
 def _check_geometry(path: Path, img) -> np.ndarray:
@@ -74,30 +73,26 @@ def _check_geometry(path: Path, img) -> np.ndarray:
 
 def load_volume(image, mask, base_dir=None) -> Volume:
     """The checked volume of ``image`` with brain mask ``mask`` (paths relative to
-    ``base_dir`` when not absolute). Raises VolumeError."""
+    ``base_dir`` when not absolute), read by :meth:`Volume.load`. Raises VolumeError."""
     base = Path(base_dir) if base_dir is not None else Path.cwd()
     ip, mp = (Path(p) if os.path.isabs(str(p)) else base / p for p in (image, mask))
-    img, data = _load(ip, "image")
-    mimg, mdata = _load(mp, "mask")
+    img, shape = _header(ip, "image")
+    mimg, mshape = _header(mp, "mask")
     A = _check_geometry(ip, img)
-    if mdata.shape != data.shape:
-        raise VolumeError(f"mask {mp}: shape {mdata.shape} differs from the image's {data.shape}")
+    if mshape != shape:
+        raise VolumeError(f"mask {mp}: shape {mshape} differs from the image's {shape}")
     if np.max(np.abs(np.asarray(mimg.affine, np.float64) - A)) > 1e-3 * float(np.min(np.linalg.norm(A[:3, :3], axis=0))):
         raise VolumeError(f"mask {mp}: its affine differs from the image's: not the same grid")
-    if not np.all(np.isfinite(data)):
-        raise VolumeError(f"image {ip}: has non-finite voxels")
-    m = np.asarray(mdata, np.float64) > 0.5
-    if not m.any():
-        raise VolumeError(f"mask {mp}: empty (no voxel above 0.5)")
-    idx = np.argwhere(m)
-    extent = (idx.max(0) - idx.min(0) + 1) * np.linalg.norm(A[:3, :3], axis=0)
+    try:
+        vol = Volume.load(ip, mp)  # reoriented to RAS, mask > 0.5; non-finite voxels and an empty mask refused
+    except (ValueError, OSError) as e:
+        raise VolumeError(f"{ip}: {e}") from e
+    extent = vol._hi - vol._lo + np.linalg.norm(vol.affine[:3, :3], axis=0)  # voxel centres -> edges
     lo, hi = EXTENT_MM
     if not lo <= float(extent.max()) <= hi:
         raise VolumeError(f"mask {mp}: the brain spans {np.round(extent, 1).tolist()} mm; its longest side must be "
                           f"in {lo:g}..{hi:g} mm for a fetal brain (is it the brain's mask, on this image?)")
-    canon = nib.as_closest_canonical(nib.Nifti1Image(np.asarray(data, np.float32), A))
-    mcanon = nib.as_closest_canonical(nib.Nifti1Image(m.astype(np.uint8), A))
-    return Volume(np.asanyarray(canon.dataobj), canon.affine, np.asanyarray(mcanon.dataobj) > 0, name=ip.name)
+    return vol
 
 
 def load_volumes(specs: Sequence, base_dir=None, what: str = "volumes") -> List[Volume]:
