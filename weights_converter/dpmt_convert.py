@@ -5,7 +5,8 @@
     dpmt_convert.py CHECKPOINT.pt -o MODEL.dpmt
     dpmt_convert.py --random-init paper -o paper.dpmt     # freshly initialised reference model
 
-The checkpoint is the trainer's ({'config': {...}, 'model': state_dict}) or a plain
+The checkpoint is the trainer's ({'config': {...}, 'model': state_dict}; when it also holds
+'ema_model', the weight average of a run with ema_decay, those weights are converted) or a plain
 state_dict with --config CONFIG.json. Every tensor's name and shape is checked against the
 architecture; problems are listed in plain words and nothing is written. Self-test vectors
 (random windows with one all-zero lost slice, outputs computed by PyTorch) are embedded so
@@ -285,6 +286,8 @@ def read_checkpoint(path: str, config_path: str | None):
     training = {}
     if isinstance(ckpt, dict) and "config" in ckpt and ("model" in ckpt or "state_dict" in ckpt):
         state = ckpt.get("model", ckpt.get("state_dict"))
+        if ckpt.get("ema_model") is not None:  # the trainer's weight average (ema_decay): what ships
+            state = ckpt["ema_model"]
         if cfg_dict is None:
             cfg_dict = ckpt["config"] if not isinstance(ckpt["config"], str) else json.loads(ckpt["config"])
         training = ckpt.get("training_config", {})

@@ -15,6 +15,7 @@ validation weeks (`train.val_weeks`) must not overlap the held-out test weeks 26
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import sys
@@ -108,6 +109,10 @@ DEFAULTS = {
     # required and weeks / val_weeks may not be given.
     "volumes": None,
     "val_volumes": None,
+    # Exponential moving average of the weights, updated after every step with this decay
+    # (0: off). With it on, validation scores the averaged weights and the checkpoint holds
+    # them as "ema_model" beside the training weights; the converter takes the averaged ones.
+    "ema_decay": 0.0,
 }
 
 
@@ -240,7 +245,9 @@ class Trainer:
               f"bf16 autocast {'on' if self.amp else 'off'}, aux loss {train['aux_loss_weight']}", flush=True)
         self.state = {"seen": 0, "elapsed_s": 0.0, "best_val": None, "history": []}
         self.rng = np.random.default_rng(train["seed"])
+        self.ema = None
         self._resume()
+        self._init_ema()
         vrng = np.random.default_rng(12345)
         self.val = make_batch(val_volumes, vrng, train["val_sequences"], self.size, train,
                               train["init_range_end_deg"], 8, self.centring)[:2]
@@ -279,12 +286,35 @@ class Trainer:
         self.opt.load_state_dict(ck["optimizer"])
         self.state = ck["state"]
         self.rng.bit_generator.state = ck["rng"]
+        if ck.get("ema_model") is not None and float(self.train["ema_decay"]) > 0:
+            self.ema = {k: v.to(self.device) for k, v in ck["ema_model"].items()}
         print(f"[train] resumed at {self.state['seen']} sequences, {self.state['elapsed_s'] / 60:.1f} min "
               f"of training so far", flush=True)
+
+    def _init_ema(self):
+        """Start the weight average from the current weights (a fresh run, or a resumed one whose
+        checkpoint has none yet) when ema_decay is on."""
+        if float(self.train["ema_decay"]) <= 0:
+            return
+        if self.ema is None:
+            self.ema = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
+            print(f"[train] weight average (ema_decay {self.train['ema_decay']}) starts from the current weights",
+                  flush=True)
+        self.ema_net = copy.deepcopy(self.net)
+
+    @torch.no_grad()
+    def _update_ema(self):
+        d = float(self.train["ema_decay"])
+        for k, v in self.net.state_dict().items():
+            if v.dtype.is_floating_point:
+                self.ema[k].mul_(d).add_(v, alpha=1.0 - d)
+            else:  # BatchNorm's step counter
+                self.ema[k].copy_(v)
 
     def checkpoint(self, final=False):
         net, aux, state = self.net, self.aux, self.state
         ck = {"config": self.mcfg.to_dict(), "model": {k: v.cpu() for k, v in net.state_dict().items()},
+              "ema_model": ({k: v.cpu() for k, v in self.ema.items()} if self.ema is not None else None),
               "optimizer": self.opt.state_dict(),
               "aux_head": ({k: v.cpu() for k, v in aux.state_dict().items()} if aux is not None else None),
               "state": state, "rng": self.rng.bit_generator.state,
@@ -353,6 +383,8 @@ class Trainer:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.params, train["grad_clip"])
         self.opt.step()
+        if self.ema is not None:
+            self._update_ema()
         return loss_e, loss_p, loss_a, rot_kind
 
     def log(self, logf, losses, init_range, speed_max, rate, data_share):
@@ -372,7 +404,13 @@ class Trainer:
 
     def validate(self, logf):
         train, state = self.train, self.state
-        m = evaluate(self.net, self.val, train["n_pred"], self.device)
+        net = self.net
+        if self.ema is not None:  # score the averaged weights: the ones the converter ships
+            self.ema_net.load_state_dict(self.ema)
+            net = self.ema_net
+        m = evaluate(net, self.val, train["n_pred"], self.device)
+        if self.ema is not None:
+            m["weights"] = "ema"
         m.update(seen=state["seen"], minutes=round(state["elapsed_s"] / 60, 1))
         state["history"].append(m)
         logf.write(json.dumps({"val": m}) + "\n")

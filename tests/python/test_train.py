@@ -369,3 +369,32 @@ def test_own_volume_config_mistakes_are_refused(tmp_path):
     cfg["train"]["volumes"] = []
     with pytest.raises(ValueError, match="non-empty list"):
         train.load_config(write(tmp_path, cfg))
+
+
+def test_weight_average_is_validated_kept_and_converted(tmp_path, capsys):
+    """ema_decay: the average differs from the training weights, lags them by the decay, survives
+    a resume, is what validation scores, and is what the converter ships."""
+    import sys
+    from conftest import REPO
+    cfg = json.loads(json.dumps(TINY))
+    cfg["train"].update(ema_decay=0.5, total_sequences=64)
+    path = write(tmp_path, cfg)
+    out = tmp_path / "run"
+    train.run(path, str(out), max_minutes=0.0)
+    ck0 = torch.load(out / "checkpoint.pt")
+    assert all(torch.equal(ck0["ema_model"][k], v) for k, v in ck0["model"].items()), "starts at the weights"
+    assert train.run(path, str(out), None) == 0
+    ck = torch.load(out / "checkpoint.pt")
+    w, a = ck["model"], ck["ema_model"]
+    moved = [k for k, v in w.items() if v.dtype.is_floating_point and not torch.allclose(v, a[k])]
+    assert moved, "the average lags the training weights"
+    assert all(v["weights"] == "ema" for v in ck["state"]["history"])
+    assert "weight average (ema_decay 0.5)" in capsys.readouterr().out
+    sys.path.insert(0, str(REPO / "weights_converter"))
+    import dpmt_convert
+    _, state, _ = dpmt_convert.read_checkpoint(str(out / "checkpoint.pt"), None)
+    assert all(torch.equal(state[k], a[k]) for k in a)
+    # Off (the default): no average is kept and the training weights are converted.
+    out2 = tmp_path / "plain"
+    assert train.run(write(tmp_path, TINY), str(out2), None) == 0
+    assert torch.load(out2 / "checkpoint.pt")["ema_model"] is None
