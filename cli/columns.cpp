@@ -19,12 +19,12 @@ const std::vector<Column>& csv_columns() {
                  "slice_duration (its time unit; unknown = seconds); empty when the header has none", "s"},
       {"rx,ry,rz", "rotation of the brain, angle-axis vector in the slice frame F = [e_u, e_n, e_v] (the model's "
                    "output)", "rad"},
-      {"z", "slice position: offset of the slice plane from the brain centre along the slice normal e_n, plus 64",
+      {"z", "slice position: offset of the slice plane from the brain centre along the slice normal e_n",
        "mm"},
       {"wrx,wry,wrz", "rotation of the brain from its canonical (atlas) frame to the world frame, F R, angle-axis; "
                       "every row", "rad"},
       {"cx,cy,cz", "brain centre in world coordinates: the target acquisition's plane at the in-plane position of "
-                   "acquisition t's canvas centre (its mask centroid), minus (z - 64) e_n; empty beyond the last "
+                   "acquisition t's canvas centre (its mask centroid), minus z e_n; empty beyond the last "
                    "acquisition", "mm"},
       {"px,py,pz", "h = 1 rows made at or after the reference acquisition: centre of the plane the tracker "
                    "(dpmt_tracker_next_plane) gives for acquisition t + 1 from its planned plane: moved so that it "

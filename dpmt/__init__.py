@@ -6,7 +6,7 @@ numpy out).
     model = dpmt.Model("models/dpmt-fetal64m/dpmt-fetal64m.dpmt")
     with model.session(horizon=10) as session:
         r = session.push(pixels, spacing_mm=(2.0, 2.0), mask=brain)  # pixels[a, b], mm per pixel
-        r.estimate       # (4,) pose of this slice: rx, ry, rz (angle-axis, rad), z (mm + 64)
+        r.estimate       # (4,) pose of this slice: rx, ry, rz (angle-axis, rad), z (mm from the brain centre)
         r.predictions    # (horizon, 4) poses of the next acquisitions
         session.advance()  # between slices: precompute the window's prefix
 
@@ -124,7 +124,7 @@ class Result:
     """What one push returns (copies; the arrays stay valid).
 
     estimate:    (4,) the pose of the slice just pushed: rx, ry, rz (angle-axis, radians, the
-                 model's frame) and z (slice offset from the brain centre in mm, plus 64)
+                 model's frame) and z (slice offset from the brain centre in mm)
     estimates:   (k, 4) the poses of the k slices in the window, oldest first (the last is
                  ``estimate``)
     predictions: (horizon, 4) the predicted poses of the next ``horizon`` acquisitions

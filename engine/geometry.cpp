@@ -190,7 +190,7 @@ dpmt_status pose_to_world(const dpmt_slice_frame& frame, const float canvas_cent
   if (rotation_world) put(rotvec_of(F * rotation_of(r)), rotation_world);
   if (brain_centre_mm) {
     const Vector3d canvas = c + double(canvas_centre_mm[0]) * F.col(0) + double(canvas_centre_mm[1]) * F.col(2);
-    put(canvas - (double(pose[3]) - DPMT_Z_OFFSET_MM) * F.col(1), brain_centre_mm);
+    put(canvas - double(pose[3]) * F.col(1), brain_centre_mm);
   }
   return DPMT_OK;
 }

@@ -108,6 +108,7 @@ struct Model {
   bool slice_mask_centring = false;  // pushes carry the slice's brain mask (schema 2)
   int training_slice_normal = 0;     // dpmt_slice_normal of the training slices
   float training_gap_mm = 5.f;       // offset between consecutive training acquisitions
+  float z_offset_mm = 64.f;          // the trained heads' z = slice offset (mm) + this; public poses are plain mm
   std::vector<ConvBlockW> blocks;
   LstmW encoder, decoder;
   HeadsW enc_heads, dec_heads;

@@ -214,6 +214,9 @@ void read_architecture(const fb::Architecture* a, Model& model) {
   if (!(std::isfinite(gap) && gap > 0.f && gap < 1000.f))
     bad("training gap must be a positive number of mm below 1000");
   model.training_gap_mm = gap;
+  const float z_offset = a->z_offset_mm();
+  if (!(std::isfinite(z_offset) && std::fabs(z_offset) < 1000.f)) bad("z offset must be a number of mm within +-1000");
+  model.z_offset_mm = z_offset;
 }
 
 // The conv blocks: shapes checked against each other, tensors read, batch norm folded.

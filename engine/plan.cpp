@@ -162,6 +162,8 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
       H, H, H,                             // dec_h, dec_c, h_next
       2 * H,                               // head_tmp
       F, 4 * H,                            // lost_features, lost_xproj
+      size_t(window) * DPMT_POSE_SIZE,     // public_est: est as the result publishes it
+      size_t(horizon) * DPMT_POSE_SIZE,    // public_pred: pred as the result publishes it
   };
   size_t* offsets[] = {
 #define DPMT_OFFSET_OF(T, name) &p.name,

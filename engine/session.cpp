@@ -80,6 +80,7 @@ Session* Session::create(const Model& model, const SessionPlan& plan, void* memo
   w.lost_cached = false;
   Decoder& d = s->decoder;
   d.pred = A.pred, d.dec_h = A.dec_h, d.dec_c = A.dec_c;
+  s->public_est = A.public_est, s->public_pred = A.public_pred;
   s->reset();
   // Warm up at create, not on the first slice: one lost-slice pass touches every weight and
   // buffer, then the session starts empty.
@@ -121,14 +122,24 @@ dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* r
   const int count = window.push();
   decoder.decode(window.enc_h, window.enc_c, window.newest(), horizon);
   if (result) {
+    publish(count, horizon);
     result->slice_index = window.pushed - 1;
     result->window_count = count;
-    result->estimates = window.est;
-    result->newest = window.newest();
+    result->estimates = public_est;
+    result->newest = public_est + size_t(count - 1) * DPMT_POSE_SIZE;
     result->horizon = horizon;
-    result->predictions = decoder.pred;
+    result->predictions = public_pred;
   }
   return DPMT_OK;
+}
+
+void Session::publish(int count, int horizon) {
+  const auto copy = [z0 = model->z_offset_mm](const float* from, float* to, int poses) {
+    std::memcpy(to, from, size_t(poses) * DPMT_POSE_SIZE * sizeof(float));
+    for (int i = 0; i < poses; ++i) to[size_t(i) * DPMT_POSE_SIZE + 3] -= z0;
+  };
+  copy(window.est, public_est, count);
+  copy(decoder.pred, public_pred, horizon);
 }
 
 dpmt_status Session::push_slice(const dpmt_slice& slice, dpmt_result* result) {
@@ -196,9 +207,12 @@ dpmt_self_test_result run_self_test(const Model& model, int index, int precision
   const dpmt_status st = s->run_window(t.slices.data(), t.window, t.horizon, est.data(), pred.data());
   s->destroy();  // frees the arena
   if (st != DPMT_OK) throw Error(st, last_message());
+  // The recorded outputs are the trained network's, z in the model's convention (plus
+  // z_offset_mm); run_window publishes plain mm.
+  const auto z_of = [&](size_t i) { return i % DPMT_POSE_SIZE == 3 ? model.z_offset_mm : 0.f; };
   float e1 = 0.f, e2 = 0.f;
-  for (size_t i = 0; i < est.size(); ++i) e1 = std::fmax(e1, std::fabs(est[i] - t.estimates[i]));
-  for (size_t i = 0; i < pred.size(); ++i) e2 = std::fmax(e2, std::fabs(pred[i] - t.predictions[i]));
+  for (size_t i = 0; i < est.size(); ++i) e1 = std::fmax(e1, std::fabs(est[i] + z_of(i) - t.estimates[i]));
+  for (size_t i = 0; i < pred.size(); ++i) e2 = std::fmax(e2, std::fabs(pred[i] + z_of(i) - t.predictions[i]));
   dpmt_self_test_result r{};
   r.window = t.window;
   r.horizon = t.horizon;

@@ -40,7 +40,7 @@ struct BlockPlan {
   X(float, xproj) X(float, enc_h) X(float, enc_c) X(float, gates) X(float, prefix_h)            \
   X(float, prefix_c) X(float, prefix_rec) X(float, prefix_est) X(float, est) X(float, pred)      \
   X(float, dec_h) X(float, dec_c) X(float, h_next) X(float, head_tmp) X(float, lost_features)    \
-  X(float, lost_xproj)
+  X(float, lost_xproj) X(float, public_est) X(float, public_pred)
 
 struct SessionPlan {
   int window = 0, horizon = 0, threads = 1;
@@ -243,6 +243,10 @@ struct Session {
   void* owned_memory;  // non-null when create allocated the arena
   SpinPool* pool;      // non-null when threads > 1 (owned; started at create)
   float* canvas;       // the preprocessed slice
+  // The result's poses: the window's estimates and the predictions with z as the plain offset
+  // from the brain centre in mm (the trained heads' z less model->z_offset_mm; the phases keep
+  // the model's convention, since each pose feeds the next decoder step).
+  float *public_est, *public_pred;
   SpatialEncoder encoder;
   EncoderWindow window;
   Decoder decoder;
@@ -279,6 +283,8 @@ struct Session {
   dpmt_status push_lost(dpmt_result* result);
   // The whole window from preprocessed canvases: estimates (n x 4) and predictions (horizon x 4).
   dpmt_status run_window(const float* slices, int n, int horizon, float* estimates, float* predictions);
+  // Copies `count` estimates and `horizon` predictions to public_est/public_pred, z in plain mm.
+  void publish(int count, int horizon);
   // The idle time between slices (dpmt_session_advance): the window's prefix.
   void advance_prefix() { window.advance_prefix(); }
 };

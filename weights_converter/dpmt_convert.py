@@ -33,7 +33,7 @@ sys.path.insert(0, os.path.join(REPO, "reference"))
 import torch  # noqa: E402
 
 from dpmt_ref.model import POSE_SIZE, DpmtNet, ModelConfig, randomize_for_test, small_config  # noqa: E402
-from dpmt_ref.simulator import DEFAULT_GAP_MM  # noqa: E402
+from dpmt_ref.simulator import DEFAULT_GAP_MM, Z_OFFSET_MM  # noqa: E402
 
 CONVERTER_VERSION = "1.0.0"
 SCHEMA = os.path.join(REPO, "schema", "dpmt.fbs")
@@ -242,6 +242,7 @@ def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests) -> bytes
     # the schema's defaults, so FlatBuffers stores nothing for them: the bytes do not change)
     Architecture.AddTrainingSliceNormal(b, SliceNormal.SliceNormal.coronal)
     Architecture.AddTrainingGapMm(b, float(DEFAULT_GAP_MM))
+    Architecture.AddZOffsetMm(b, float(Z_OFFSET_MM))  # the simulator's training targets: z = offset + this
     arch = Architecture.End(b)
 
     strs = {k: b.CreateString(str(v)) for k, v in provenance.items()}

@@ -7,8 +7,9 @@
  * on failure dpmt_last_error() gives a message for the calling thread. No C++ exception
  * crosses this interface.
  *
- * Units: rotation as angle-axis (rx, ry, rz) in radians; slice position z in mm + 64
- * (docs/DESIGN.md section 2). A pose is 4 floats [rx, ry, rz, z].
+ * Units: rotation as angle-axis (rx, ry, rz) in radians; slice position z: the offset of the
+ * slice plane from the brain centre along the slice normal, in mm (docs/DESIGN.md section 2;
+ * before 0.3.0 it was published plus 64). A pose is 4 floats [rx, ry, rz, z].
  */
 #ifndef DPMT_DPMT_H
 #define DPMT_DPMT_H
@@ -29,11 +30,9 @@ extern "C" {
 /* The version, defined here only: CMake's project version and dpmt_version() are read from
  * these three lines. */
 #define DPMT_VERSION_MAJOR 0
-#define DPMT_VERSION_MINOR 2
+#define DPMT_VERSION_MINOR 3
 #define DPMT_VERSION_PATCH 0
 #define DPMT_POSE_SIZE 4
-/* z = slice offset from the brain centre along the slice normal, mm, plus this. */
-#define DPMT_Z_OFFSET_MM 64.0
 /* Ranges of dpmt_session_config (the engine refuses values outside them). */
 #define DPMT_MAX_WINDOW 4096
 #define DPMT_MAX_HORIZON 1024
@@ -331,7 +330,7 @@ DPMT_API dpmt_status dpmt_stack_layout_slice_frame(const dpmt_stack_layout* layo
  * was centred at offsets canvas_centre_mm (dpmt_session_newest_canvas) from the slice centre:
  * rotation_world = F * R(pose) (the anatomy's rotation from its canonical frame to world) as
  * angle-axis radians in [0, pi], and the brain centre in world mm,
- * centre + ca e_u + cb e_v - (z - 64) e_n. Either output may be NULL.
+ * centre + ca e_u + cb e_v - z e_n. Either output may be NULL.
  * For a prediction made after slice t, pass slice t's frame and canvas centre (the model's pose
  * is relative to the frame it last saw); its brain centre then lies on slice t's plane: for the
  * centre on the target slice's plane, pass the target's planned frame instead (as dpmt track's

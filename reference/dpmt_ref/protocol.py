@@ -92,7 +92,7 @@ def draw_batch(volume: sim.Volume, specs: Sequence[SequenceSpec], *, size: int,
         o = s0 + gap * np.arange(T, dtype=np.float64)
         p = np.empty((T, 4), np.float32)
         p[:, :3] = matrix_to_rotvec(R)
-        p[:, 3] = o + sim.Z_OFFSET_MM
+        p[:, 3] = o  # the engine's public z: the plain offset in mm (the network's is + Z_OFFSET_MM)
         rots.append(R[:n_est])
         offs.append(o[:n_est])
         poses.append(p)

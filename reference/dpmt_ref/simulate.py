@@ -14,7 +14,8 @@ images; truth_world.csv: t,wrx,wry,wrz,cx,cy,cz, the world poses and brain centr
   mask.nii.gz   (n, n, N) uint8 brain mask of every slice (1 = brain), same grid: what a
                 per-slice brain extraction gives (empty for a lost slice); `dpmt track --mask`
   truth.csv     header t,rx,ry,rz,z; one row per timestep t = 0 .. N+M-1
-                (angle-axis radians, z = s_t + 64 mm)
+                (angle-axis radians; z = s_t mm, the slice offset from the brain centre, as
+                dpmt track writes it: the network's own target is s_t + 64)
   meta.json     simulation parameters (seed, speed, s0, centre, lost, ...)
 """
 from __future__ import annotations
@@ -38,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "and write stack.nii.gz + truth.csv (+ meta.json).",
         epilog="Conventions: R_t = R_mov(t) R_init (anatomy rotation about the mask centroid); "
                "R_init and R_mov use scipy Euler 'xyz' (extrinsic) in degrees; pose = angle-axis "
-               "of R_t in radians and z = s_t + 64 mm with s_t = s0 + t*gap. See reference/SIMULATOR.md.",
+               "of R_t in radians and z = s_t mm with s_t = s0 + t*gap (dpmt track's convention). See reference/SIMULATOR.md.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--volume", metavar="PATH", help="brain-extracted NIfTI volume")
@@ -157,7 +158,8 @@ def _write_truth(seq, G, paths):
     with open(paths["truth"], "w") as f:
         f.write("t,rx,ry,rz,z\n")
         for t, (rx, ry, rz, z) in enumerate(seq.poses.astype(np.float64)):
-            f.write(f"{t},{rx:.9g},{ry:.9g},{rz:.9g},{z:.9g}\n")
+            # z as the engine publishes it: the plain offset (the simulator's is + Z_OFFSET_MM)
+            f.write(f"{t},{rx:.9g},{ry:.9g},{rz:.9g},{z - sim.Z_OFFSET_MM:.9g}\n")
     from .geometry import matrix_to_rotvec
     world_rot = matrix_to_rotvec(G[None] @ seq.rotations)
     world_centre = G @ seq.centre

@@ -405,8 +405,8 @@ TEST(Geometry, BadArgumentsAreRefused) {
   EXPECT_EQ(dpmt_stack_layout_from_affine(m, sheared, DPMT_WORLD_RAS, 4, 4, &L), DPMT_ERR_BAD_INPUT);
   EXPECT_NE(std::string(dpmt_last_error()).find("not orthogonal"), std::string::npos);
   ASSERT_EQ(dpmt_stack_layout_from_affine(m, I, DPMT_WORLD_LPS, 4, 4, &L), DPMT_OK);
-  const float centre[2] = {0.f, 0.f}, pose[4] = {0.f, 0.f, 0.f, 64.f};
-  const float bad_pose[4] = {std::numeric_limits<float>::quiet_NaN(), 0.f, 0.f, 64.f};
+  const float centre[2] = {0.f, 0.f}, pose[4] = {0.f, 0.f, 0.f, 0.f};
+  const float bad_pose[4] = {std::numeric_limits<float>::quiet_NaN(), 0.f, 0.f, 0.f};
   double rot[3], c[3];
   EXPECT_EQ(dpmt_pose_to_world(&L.slice0, centre, pose, rot, c), DPMT_OK);
   EXPECT_EQ(dpmt_pose_to_world(&L.slice0, centre, bad_pose, rot, c), DPMT_ERR_BAD_INPUT);

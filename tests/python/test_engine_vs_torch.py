@@ -1,6 +1,7 @@
 # SPDX-License-Identifier: Apache-2.0
 """The C engine against the PyTorch reference model on random weights (non-trivial batch-norm
-statistics and PReLU slopes): every estimate and prediction within 1e-4."""
+statistics and PReLU slopes): every estimate and prediction within 1e-4. The network's z is
+the slice offset plus 64 mm; the engine publishes the plain offset (`public`)."""
 import os
 import subprocess
 import sys
@@ -14,6 +15,7 @@ sys.path.insert(0, os.path.join(REPO, "weights_converter"))
 
 import dpmt_convert  # noqa: E402
 from dpmt_ref.model import DpmtNet, ModelConfig, randomize_for_test, small_config  # noqa: E402
+from dpmt_ref.simulator import Z_OFFSET_MM  # noqa: E402
 
 LIB = os.environ.get("DPMT_LIB", os.path.join(REPO, "build", "libdpmt.so"))
 pytestmark = pytest.mark.skipif(not os.path.exists(LIB), reason=f"engine library {LIB} not built "
@@ -49,6 +51,13 @@ CONFIGS = {
 }
 
 
+def public(poses):
+    """PyTorch's poses as the engine publishes them: z less the model's offset (64 mm)."""
+    out = np.array(poses, np.float32, copy=True)
+    out[..., 3] -= Z_OFFSET_MM
+    return out
+
+
 def make_model(tmp_path, name, seed=3):
     cfg = CONFIGS[name]()
     torch.manual_seed(seed)
@@ -77,8 +86,8 @@ def test_engine_matches_pytorch(tmp_path, name):
                 with torch.no_grad():
                     est_t, pred_t = net(torch.from_numpy(x)[None], horizon=m)
                 est_e, pred_e = eng.run_window(x, m)
-                err_e = np.abs(est_e - est_t[0].numpy()).max()
-                err_p = np.abs(pred_e - pred_t[0].numpy()).max()
+                err_e = np.abs(est_e - public(est_t[0].numpy())).max()
+                err_p = np.abs(pred_e - public(pred_t[0].numpy())).max()
                 assert err_e <= 1e-4, f"{name} n={n} m={m} lost={lost}: estimate error {err_e}"
                 assert err_p <= 1e-4, f"{name} n={n} m={m} lost={lost}: prediction error {err_p}"
                 worst = max(worst, err_e, err_p)
@@ -130,8 +139,8 @@ def test_streaming_session_matches_pytorch(tmp_path):
             win = raw[max(0, t - 9):t + 1]
             with torch.no_grad():
                 et, pt = net(torch.from_numpy(whiten_stack(win))[None], horizon=10)
-            assert np.abs(est - et[0].numpy()).max() <= 1e-4
-            assert np.abs(pred - pt[0].numpy()).max() <= 1e-4
+            assert np.abs(est - public(et[0].numpy())).max() <= 1e-4
+            assert np.abs(pred - public(pt[0].numpy())).max() <= 1e-4
             if t % 3 == 0:
                 sess.advance()
 
@@ -194,6 +203,6 @@ def test_streaming_masked_pushes_match_pytorch_on_reference_canvases(tmp_path):
             est, pred = r.estimates, r.predictions
             with torch.no_grad():
                 et, pt = net(torch.from_numpy(canv[max(0, t - 9):t + 1])[None], horizon=6)
-            assert np.abs(est - et[0].numpy()).max() <= 1e-4, t
-            assert np.abs(pred - pt[0].numpy()).max() <= 1e-4, t
+            assert np.abs(est - public(et[0].numpy())).max() <= 1e-4, t
+            assert np.abs(pred - public(pt[0].numpy())).max() <= 1e-4, t
             sess.advance()

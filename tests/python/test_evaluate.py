@@ -137,14 +137,22 @@ def test_ar_fit_details():
     np.testing.assert_allclose(yy[10:], 0.3 + 0.8 ** t2 * np.cos(0.7 * t2), atol=1e-8)
 
 
+def assert_public(truth, poses):
+    """truth is the simulator's poses (the network's z: offset + 64 mm) in the engine's public
+    convention (z: the plain offset): rotations bit for bit, z to float32 rounding."""
+    np.testing.assert_array_equal(truth[:, :3], poses[:, :3])
+    np.testing.assert_allclose(truth[:, 3], poses[:, 3] - sim.Z_OFFSET_MM, rtol=0, atol=1e-5)
+
+
 def test_draw_batch_matches_simulate_sequence(phantom_volume, tmp_path):
+    """The evaluation's acquisitions are the simulator's, their truth in the engine's convention."""
     specs = [ev.SequenceSpec(30, str(k), i, (7, 0, 30, k, i), k) for k, i in [(4, 0), (8, 3)]]
     raw, truth = ev.draw_batch(phantom_volume, specs, size=32)
     for j, sp in enumerate(specs):
         seq = sim.simulate_sequence(phantom_volume, np.random.default_rng(list(sp.seed)),
                                     size=32, speed=sp.speed)
         np.testing.assert_array_equal(raw[j], seq.slices)
-        np.testing.assert_array_equal(truth[j], seq.poses)
+        assert_public(truth[j], seq.poses)
     traj = sim.Trajectory(rotvecs=np.radians(5) * np.sin(np.arange(40)[:, None] / np.array([3., 5., 7.])),
                           t=np.arange(40.0))
     sp = ev.SequenceSpec(30, "f.csv", 1, (7, 1, 30, 99, 1))
@@ -152,7 +160,7 @@ def test_draw_batch_matches_simulate_sequence(phantom_volume, tmp_path):
     seq = sim.simulate_sequence(phantom_volume, np.random.default_rng(list(sp.seed)), size=32,
                                 trajectory=traj, trajectory_start=None, amplitude=0.5)
     np.testing.assert_array_equal(raw[0], seq.slices)
-    np.testing.assert_array_equal(truth[0], seq.poses)
+    assert_public(truth[0], seq.poses)
 
 
 def test_missing_model_is_one_line_error(tmp_path):

@@ -473,7 +473,9 @@ def test_cli_on_phantom(phantom, tmp_path, capsys):
     vol = sim.Volume.load(tmp_path / "ph.nii.gz", tmp_path / "ph_mask.nii.gz")
     seq = sim.simulate_sequence(vol, np.random.default_rng(4), size=64, n_est=8, n_pred=5,
                                 lost=[3, 6], speed=5)
-    np.testing.assert_allclose(truth[:, 1:], seq.poses, atol=1e-6)
+    # truth.csv is in dpmt track's convention: z is the plain offset (the network's z less 64)
+    np.testing.assert_allclose(truth[:, 1:4], seq.poses[:, :3], atol=1e-6)
+    np.testing.assert_allclose(truth[:, 4], seq.poses[:, 3] - sim.Z_OFFSET_MM, atol=1e-5)
     np.testing.assert_array_equal(stack, np.transpose(seq.slices, (1, 2, 0)))
 
 
@@ -511,7 +513,7 @@ def test_cli_subprocess_colin27(tmp_path):
     assert img.shape == (32, 32, 10)
     lines = (out / "truth.csv").read_text().splitlines()
     assert lines[0] == "t,rx,ry,rz,z" and len(lines) == 21
-    assert float(lines[1].split(",")[4]) >= 0
+    assert -sim.Z_OFFSET_MM <= float(lines[1].split(",")[4]) < 0  # plain mm: seed 1 starts before the brain centre
 
 
 # ----------------------------------------------------------------- mask centring (slice_mask)

@@ -125,7 +125,7 @@ def test_an_off_centre_brain_in_a_large_field_of_view(phantom_volume, canonical,
 
 
 def test_world_centre_follows_the_canvas_centre_and_z(phantom_volume, canonical):
-    """cx,cy,cz = the slice's canvas centre (its mask centroid) - (z - 64) e_n, checked against
+    """cx,cy,cz = the slice's canvas centre (its mask centroid) - z e_n, checked against
     the mask file and the affine with numpy."""
     acq, base, _ = canonical
     img, msk = nib.load(str(acq / "stack.nii.gz")), nib.load(str(acq / "mask.nii.gz"))
@@ -138,7 +138,7 @@ def test_world_centre_follows_the_canvas_centre_and_z(phantom_volume, canonical)
         ij = np.argwhere(m[:, :, k]).mean(axis=0)
         canvas_centre = A[:3, :3] @ np.array([ij[0], ij[1], k]) + A[:3, 3]
         e_n = A[:3, 2] / np.linalg.norm(A[:3, 2])
-        want = canvas_centre - (float(r["z"]) - 64.0) * e_n
+        want = canvas_centre - float(r["z"]) * e_n
         np.testing.assert_allclose(floats([r], WCEN)[0], want, atol=1e-3)
 
 
