@@ -20,8 +20,10 @@ namespace dpmt::cli {
 struct RunRecord {
   std::string model_path, input_path, output_path, mask_path;
   int window = 0, horizon = 0, threads = 1, precision = DPMT_PRECISION_FP32;
-  float gate_deg = 0.f;  // the tracker's gate and persistence
+  float gate_deg = 0.f;  // the tracker's gate, persistence, ramp and anchors
   int persistence = 1;
+  float ramp_deg = 0.f;
+  int gate_anchors = 1;
   dpmt_model_info info{};
   const Acquisition* acq = nullptr;
   const Track* track = nullptr;

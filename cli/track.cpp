@@ -37,6 +37,8 @@ struct Options {
   int reference = -1;  // acquisition whose estimate is the prescription's reference; -1: the first not lost
   float gate_deg = DPMT_TRACKER_DEFAULT_GATE_DEG;
   int persistence = DPMT_TRACKER_DEFAULT_PERSISTENCE;
+  float ramp_deg = DPMT_TRACKER_DEFAULT_RAMP_DEG;
+  int gate_anchors = DPMT_TRACKER_DEFAULT_GATE_ANCHORS;
   std::string ismrmrd_group = "dataset", ismrmrd_images;  // ISMRMRD input: dataset group, image variable
   std::string export_tfm, export_dof;  // reconstruction hand-off directories
 };
@@ -132,6 +134,14 @@ bool parse_options(int argc, char** argv, Options* o) {
       ->type_name("DEG")->check(CLI::Range(-1.0f, 180.0f))->capture_default_str();
   app.add_option("--persistence", o->persistence, "estimates in a row beyond the gate before the tracker steers")
       ->type_name("N")->check(CLI::Range(1, 64))->capture_default_str();
+  app.add_option("--ramp", o->ramp_deg,
+                 "a soft gate (degrees): a prediction that moved m >= --gate is steered min(1, (m - gate) /\n"
+                 "ramp) of the way; 0: the whole way")
+      ->type_name("DEG")->check(CLI::Range(0.0f, 180.0f))->capture_default_str();
+  app.add_option("--anchors", o->gate_anchors,
+                 "the gate measures motion from each of the first N slices not lost from the reference on\n"
+                 "(each older than the slice measured) and takes the least")
+      ->type_name("N")->check(CLI::Range(1, 8))->capture_default_str();
   app.add_option("--summary", o->summary, "write the run summary (JSON) to PATH; - for standard output (default: none)")
       ->type_name("PATH")->check(non_empty);
   app.add_flag("-q,--quiet", o->quiet, "no progress or notes on standard error");
@@ -240,6 +250,8 @@ void open_tracker(const Options& o, dpmt_model* model, int window, TrackerHandle
   cfg.precision = o.precision;
   cfg.gate_deg = o.gate_deg;
   cfg.persistence = o.persistence;
+  cfg.ramp_deg = o.ramp_deg;
+  cfg.gate_anchors = o.gate_anchors;
   cfg.horizon = o.horizon;  // 0: the tracker's one (its next plane), none of it written
   cfg.reference = o.reference;
   const dpmt_status st = dpmt_tracker_create(model, &cfg, &tracker->h);
@@ -271,6 +283,7 @@ int run(const Options& o) {
   run.warnings = warnings_for(o, run);
 
   run.gate_deg = o.gate_deg, run.persistence = o.persistence;
+  run.ramp_deg = o.ramp_deg, run.gate_anchors = o.gate_anchors;
   TrackerHandle tracker;
   open_tracker(o, model.h, run.window, &tracker);
   Outputs outputs(output_paths(o));  // opened now: an unusable output fails before the work

@@ -469,5 +469,5 @@ class Session(_Handle):
 
 
 # ------------------------------------------------------------------ steering (dpmt/tracker.py)
-from .tracker import DEFAULT_GATE_DEG, DEFAULT_PERSISTENCE, Tracker, TrackerResult  # noqa: E402,F401
+from .tracker import DEFAULT_GATE_DEG, DEFAULT_PERSISTENCE, DEFAULT_GATE_ANCHORS, DEFAULT_RAMP_DEG, Tracker, TrackerResult  # noqa: E402,F401
 from .stack import StackTrack, track_stack  # noqa: E402,F401

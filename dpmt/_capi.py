@@ -60,7 +60,8 @@ class StackLayout(C.Structure):
 
 class TrackerConfig(C.Structure):
     _fields_ = [("window", C.c_int), ("threads", C.c_int), ("precision", C.c_int), ("gate_deg", C.c_float),
-                ("persistence", C.c_int), ("horizon", C.c_int), ("reference", C.c_int)]
+                ("persistence", C.c_int), ("horizon", C.c_int), ("reference", C.c_int), ("ramp_deg", C.c_float),
+                ("gate_anchors", C.c_int)]
 
 
 class TrackerResult(C.Structure):

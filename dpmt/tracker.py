@@ -12,9 +12,12 @@ from . import _capi
 from . import PRECISIONS, Model, SliceFrame, _as_slice, _check, _check_centring, _check_config, _frame, _Handle, _lib
 
 _lib.dpmt_tracker_default_config.restype = _capi.TrackerConfig
-#: the tracker's default gate (degrees) and persistence: DPMT_TRACKER_DEFAULT_GATE_DEG, _PERSISTENCE
+#: the tracker's default gate (degrees), persistence and ramp (degrees): DPMT_TRACKER_DEFAULT_GATE_DEG,
+#: _PERSISTENCE, _RAMP_DEG
 DEFAULT_GATE_DEG = float(_lib.dpmt_tracker_default_config().gate_deg)
 DEFAULT_PERSISTENCE = int(_lib.dpmt_tracker_default_config().persistence)
+DEFAULT_RAMP_DEG = float(_lib.dpmt_tracker_default_config().ramp_deg)
+DEFAULT_GATE_ANCHORS = int(_lib.dpmt_tracker_default_config().gate_anchors)
 
 
 @dataclass
@@ -44,21 +47,23 @@ class Tracker(_Handle):
     (not needed for t = 0), acquire slice t on ``plane``, ``tracker.push(pixels, spacing_mm,
     mask=..., frame=plane)``. ``next_plane`` returns the planned plane itself while steering would
     not help (no reference yet, or the prediction or one of the last ``persistence`` estimates
-    moved less than ``gate_deg`` from the reference); ``last_steered`` says which it was."""
+    moved less than ``gate_deg`` from the reference); ``last_steered`` says which it was. With
+    ``ramp_deg`` > 0 the gate is soft: a prediction that moved m degrees is steered a fraction
+    min(1, (m - gate_deg) / ramp_deg) of the way."""
 
     _destroy = "dpmt_tracker_destroy"
 
     def __init__(self, model: Model, window: int = 0, threads: int = 1, precision: str = "fp32",
                  gate_deg: float = DEFAULT_GATE_DEG, persistence: int = DEFAULT_PERSISTENCE, horizon: int = 1,
-                 reference: int = -1):
+                 reference: int = -1, ramp_deg: float = DEFAULT_RAMP_DEG, gate_anchors: int = DEFAULT_GATE_ANCHORS):
         _check_config(precision, window=window, threads=threads, persistence=persistence, horizon=horizon,
-                      reference=reference)
+                      reference=reference, gate_anchors=gate_anchors)
         self.model = model  # keeps the model alive
         self._h = C.c_void_p()
         cfg = _capi.TrackerConfig(int(window), int(threads), PRECISIONS[precision], float(gate_deg), int(persistence),
-                                  int(horizon), int(reference))
+                                  int(horizon), int(reference), float(ramp_deg), int(gate_anchors))
         _check(_lib.dpmt_tracker_create(model._h, C.byref(cfg), C.byref(self._h)))
-        self.gate_deg, self.persistence = float(gate_deg), int(persistence)
+        self.gate_deg, self.persistence, self.ramp_deg = float(gate_deg), int(persistence), float(ramp_deg)
         self.last_steered = False
 
     def push(self, pixels, spacing_mm, mask=None, frame: SliceFrame = None) -> TrackerResult:

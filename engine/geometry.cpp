@@ -231,6 +231,15 @@ dpmt_status rotation_between_deg(const double a[3], const double b[3], double* d
   return DPMT_OK;
 }
 
+dpmt_status rotation_part_way(const double a[3], const double b[3], double w, double out[3]) {
+  Matrix3d A, B;
+  dpmt_status st = rotation_arg(a, "first", &A);
+  if (st == DPMT_OK) st = rotation_arg(b, "second", &B);
+  if (st != DPMT_OK) return st;
+  put(rotvec_of(rotation_of(w * rotvec_of(B * A.transpose())) * A), out);
+  return DPMT_OK;
+}
+
 dpmt_status slice_to_reference(const double reference_rotation[3], const double slice_rotation[3],
                                const double centre[3], double rotation[9], double translation[3]) {
   Matrix3d Wref, W;

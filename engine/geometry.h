@@ -35,4 +35,8 @@ dpmt_status check_frame(const dpmt_slice_frame& frame);
 // The angle (degrees, [0, 180]) of the rotation between two world rotations (angle-axis).
 dpmt_status rotation_between_deg(const double a[3], const double b[3], double* deg);
 
+// The rotation a fraction w (0..1) of the way from world rotation a to b along the shortest
+// path: exp(w log(B A^T)) A, as angle-axis (w = 1 gives b, w = 0 gives a).
+dpmt_status rotation_part_way(const double a[3], const double b[3], double w, double out[3]);
+
 }  // namespace dpmt::engine

@@ -19,6 +19,7 @@ using namespace dpmt::engine::boundary;
 using dpmt::engine::check_frame;
 using dpmt::engine::pose_to_world;
 using dpmt::engine::rotation_between_deg;
+using dpmt::engine::rotation_part_way;
 
 namespace {
 
@@ -31,6 +32,12 @@ struct Tracker {
   // the reference: the first slice not lost
   int64_t reference = -1;
   double ref_rotation[3] = {0, 0, 0};
+  // the gate's anchors: the reference and the slices not lost after it, up to gate_anchors; the
+  // gate's motion is the least from any anchor older than the slice it is measured on
+  static constexpr int kMaxAnchors = 8;
+  double anchors[kMaxAnchors][3] = {};
+  int64_t anchor_index[kMaxAnchors] = {};
+  int anchor_count = 0;
   // The brain centre: the mean of the last `window` slices' own estimates (centroid of the
   // mask plus the estimated through-plane offset), each weighted by its mask's area. One
   // cross-section's centroid is off the centre by up to several mm, and differently for each
@@ -74,6 +81,18 @@ dpmt_status predicted_rotation(const Tracker& t, double rotation[3]) {
   return pose_to_world(t.last_frame, t.last_canvas, t.last_prediction, rotation, nullptr);
 }
 
+// The gate's motion of world rotation `rotation` (of slice `index`, or predicted for it): the least
+// rotation from any anchor older than that slice (the reference always counts).
+dpmt_status gate_motion(const Tracker& t, const double rotation[3], int64_t index, double* motion) {
+  dpmt_status st = rotation_between_deg(t.anchors[0], rotation, motion);
+  for (int k = 1; st == DPMT_OK && k < t.anchor_count && t.anchor_index[k] < index; ++k) {
+    double m = 0.0;
+    st = rotation_between_deg(t.anchors[k], rotation, &m);
+    *motion = std::fmin(*motion, m);
+  }
+  return st;
+}
+
 dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& acquired, dpmt_tracker_result* out) {
   dpmt_status st = check_frame(acquired);  // refused before the session takes the slice
   if (st != DPMT_OK) return st;
@@ -97,10 +116,15 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
     t.reference = index;
     std::memcpy(t.ref_rotation, rotation, sizeof rotation);
   }
-  double motion = 0.0;
+  if (t.reference >= 0 && !lost && t.anchor_count < t.config.gate_anchors) {
+    std::memcpy(t.anchors[t.anchor_count], rotation, sizeof rotation);
+    t.anchor_index[t.anchor_count++] = index;
+  }
+  double motion = 0.0, gated = 0.0;
   if (t.reference >= 0 && (st = rotation_between_deg(t.ref_rotation, rotation, &motion)) != DPMT_OK) return st;
+  if (t.reference >= 0 && !lost && (st = gate_motion(t, rotation, index, &gated)) != DPMT_OK) return st;
   // an estimate beyond the gate extends the run; a lost slice (no estimate) leaves it as it was
-  if (!lost) t.beyond = t.reference >= 0 && t.config.gate_deg >= 0.f && motion >= t.config.gate_deg ? t.beyond + 1 : 0;
+  if (!lost) t.beyond = t.reference >= 0 && t.config.gate_deg >= 0.f && gated >= t.config.gate_deg ? t.beyond + 1 : 0;
   t.last_frame = acquired;
   std::memcpy(t.last_canvas, s.newest_centre, sizeof t.last_canvas);
   std::memcpy(t.last_prediction, r.predictions, sizeof t.last_prediction);
@@ -128,9 +152,14 @@ dpmt_status next_plane(Tracker& t, const dpmt_slice_frame& planned, dpmt_slice_f
   if (t.reference >= 0 && t.config.gate_deg >= 0.f && t.beyond >= t.config.persistence) {
     double pred[3], moved = 0.0;
     dpmt_status st = predicted_rotation(t, pred);
-    if (st == DPMT_OK) st = rotation_between_deg(t.ref_rotation, pred, &moved);
+    if (st == DPMT_OK) st = gate_motion(t, pred, t.session->pushed() - 1, &moved);  // the anchors of the newest estimate
     if (st != DPMT_OK) return st;
     steer = moved >= t.config.gate_deg;
+    if (steer && t.config.ramp_deg > 0.f) {  // the soft gate: part of the way just beyond it
+      const double w = std::fmin(1.0, (moved - double(t.config.gate_deg)) / double(t.config.ramp_deg));
+      if (w < 1.0 && (st = rotation_part_way(t.ref_rotation, pred, w, pred)) != DPMT_OK) return st;
+      steer = w > 0.0;
+    }
     if (steer && (st = dpmt::engine::prescribe(planned, t.ref_rotation, pred, t.centre, excite)) != DPMT_OK)
       return st;
   }
@@ -152,6 +181,8 @@ dpmt_tracker_config dpmt_tracker_default_config(void) {
   c.persistence = DPMT_TRACKER_DEFAULT_PERSISTENCE;
   c.horizon = 1;
   c.reference = -1;
+  c.ramp_deg = DPMT_TRACKER_DEFAULT_RAMP_DEG;
+  c.gate_anchors = DPMT_TRACKER_DEFAULT_GATE_ANCHORS;
   return c;
 }
 
@@ -162,6 +193,10 @@ dpmt_status dpmt_tracker_create(const dpmt_model* model, const dpmt_tracker_conf
   if (!std::isfinite(cfg.gate_deg) || cfg.gate_deg > 180.f)
     return fail_status(DPMT_ERR_INVALID_ARGUMENT, "gate_deg %g must be finite and at most 180 (negative: never steer)",
                        double(cfg.gate_deg));
+  if (!std::isfinite(cfg.ramp_deg) || cfg.ramp_deg < 0.f || cfg.ramp_deg > 180.f)
+    return fail_status(DPMT_ERR_INVALID_ARGUMENT, "ramp_deg %g must be in 0..180 (0: a hard gate)", double(cfg.ramp_deg));
+  if (cfg.gate_anchors < 1 || cfg.gate_anchors > 8)
+    return fail_status(DPMT_ERR_INVALID_ARGUMENT, "gate_anchors %d must be in 1..8", cfg.gate_anchors);
   if (cfg.persistence < 1 || cfg.persistence > 64)
     return fail_status(DPMT_ERR_INVALID_ARGUMENT, "persistence %d must be in 1..64", cfg.persistence);
   if (cfg.reference < -1)

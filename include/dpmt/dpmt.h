@@ -391,12 +391,21 @@ typedef struct dpmt_tracker_config {
   int persistence;  /* estimates in a row beyond the gate (at least 1): one estimate's error alone does not steer */
   int horizon;      /* predictions per push in the result (0: 1); the next plane uses the first */
   int reference;    /* the reference is the first slice not lost at or after this index (-1 or 0: the first not lost) */
+  float ramp_deg;   /* a soft gate: a prediction that moved m >= gate_deg from the reference is steered a fraction
+                       min(1, (m - gate_deg) / ramp_deg) of the way (along the shortest rotation), so a motion
+                       just beyond the gate, often the estimates' own error, moves the plane a little; 0: the whole
+                       way (a hard gate). Degrees, 0..180 */
+  int gate_anchors; /* the gate measures motion from each of the first gate_anchors slices not lost from the
+                       reference on (each older than the slice measured) and takes the least: one anchor's own
+                       error then does not steer. 1: from the reference only. 1..8 */
 } dpmt_tracker_config;
 
 /* The defaults (window 0, threads 1, fp32, the measured gate and persistence below, horizon 1,
  * reference -1). */
 #define DPMT_TRACKER_DEFAULT_GATE_DEG 36.0f
 #define DPMT_TRACKER_DEFAULT_PERSISTENCE 1
+#define DPMT_TRACKER_DEFAULT_RAMP_DEG 0.0f
+#define DPMT_TRACKER_DEFAULT_GATE_ANCHORS 1
 DPMT_API dpmt_tracker_config dpmt_tracker_default_config(void);
 
 typedef struct dpmt_tracker_result {

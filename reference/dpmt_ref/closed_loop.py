@@ -73,12 +73,12 @@ def plane_errors(R_true, plane_centre, normal, R_ref, planned_centre, planned_no
 
 
 def run_sequence(model, vol, rng, n_slices=10, pixel_mm=2.0, fov_mm=128.0, normal="coronal", trajectory=None,
-                 gates=(None,), lost=None, persistence=None):
+                 gates=(None,), lost=None, persistence=None, ramp=None, reference=None, anchors=None):
     """Errors per slice 1..n-1 for each mode (and the open-loop prescription), and the motion
     from the reference. ``trajectory``: recorded motion (simulator.load_trajectory), drawn at
     a random start; None for the synthetic motion. ``gates``: the steered runs, one per gate
     (None: the tracker's default gate and persistence; the others with ``persistence``, None:
-    the default); ``lost``: the index of a slice acquired as lost (all zero)."""
+    the default; ``ramp``, None: the default); ``lost``: the index of a slice acquired as lost (all zero)."""
     dpmt = _dpmt()
     # The motion is drawn over 2 n timesteps and the first n acquired, as the model trains and is
     # evaluated (n_est + n_pred = 20): drawn over n alone its splines would run twice as fast.
@@ -114,7 +114,10 @@ def run_sequence(model, vol, rng, n_slices=10, pixel_mm=2.0, fov_mm=128.0, norma
     for gate in gates:
         key = steered_key(gate)
         out[key], out[key + "_fraction"] = [], []
-        kw = {} if gate is None else {"gate_deg": gate, **({} if persistence is None else {"persistence": persistence})}
+        kw = {} if gate is None else {"gate_deg": gate, **({} if persistence is None else {"persistence": persistence}),
+                                      **({} if ramp is None else {"ramp_deg": ramp}),
+                                      **({} if reference is None else {"reference": reference}),
+                                      **({} if anchors is None else {"gate_anchors": anchors})}
         with dpmt.Tracker(model, **kw) as tracker:
             for t in range(n_slices):
                 frame = planned[t] if t == 0 else tracker.next_plane(planned[t])
@@ -139,7 +142,7 @@ def _summary(a) -> dict:
 
 
 def evaluate(model_path, weeks=HELD_OUT, per_week=4, seed=0, n_slices=10, trajectory=None, gates=(None,), lost=None,
-             persistence=None):
+             persistence=None, ramp=None, reference=None, anchors=None):
     dpmt = _dpmt()
     traj = sim.load_trajectory(trajectory) if trajectory else None
     model = dpmt.Model(model_path)
@@ -149,13 +152,15 @@ def evaluate(model_path, weeks=HELD_OUT, per_week=4, seed=0, n_slices=10, trajec
         vol = sim.atlas_volume(w)
         for _ in range(per_week):
             errs, mot = run_sequence(model, vol, rng, n_slices, trajectory=traj, gates=gates, lost=lost,
-                                     persistence=persistence)
+                                     persistence=persistence, ramp=ramp, reference=reference, anchors=anchors)
             for k, v in errs.items():
                 acc.setdefault(k, []).append(v)
             motion.append(mot)
     res = {"model": str(model_path), "weeks": list(weeks), "sequences": len(motion), "slices_per_sequence": n_slices,
            "seed": seed, "motion": str(trajectory) if trajectory else "synthetic", "lost_slice": lost,
            "default_gate_deg": dpmt.DEFAULT_GATE_DEG, "default_persistence": dpmt.DEFAULT_PERSISTENCE,
+           "reference": reference, "gate_anchors": anchors,
+           "default_ramp_deg": dpmt.DEFAULT_RAMP_DEG, "ramp_deg": dpmt.DEFAULT_RAMP_DEG if ramp is None else ramp,
            "persistence": dpmt.DEFAULT_PERSISTENCE if persistence is None else persistence, "gates": [dpmt.DEFAULT_GATE_DEG if g is None else g for g in gates],
            "modes": ["fixed"] + [steered_key(g) for g in gates] + ["oracle", OPEN_LOOP],
            "motion_from_reference_deg": {"mean": float(np.mean(motion)), "per_t": np.mean(motion, 0).tolist()}}
@@ -182,8 +187,9 @@ def report(res) -> str:
              + (f", slice {res['lost_slice']} lost" if res.get("lost_slice") is not None else "")
              + f". Motion of the anatomy from the reference pose: "
              f"{res['motion_from_reference_deg']['mean']:.1f} degrees mean over slices 1..9. Steered runs go "
-             f"through dpmt.Tracker (`steered`: the defaults, gate {res['default_gate_deg']:g} deg and persistence "
-             f"{res['default_persistence']}; `steered_gate<G>`: gate G, persistence {res['persistence']}).", "",
+             f"through dpmt.Tracker (`steered`: the defaults, gate {res['default_gate_deg']:g} deg, persistence "
+             f"{res['default_persistence']} and ramp {res.get('default_ramp_deg', 0):g} deg; `steered_gate<G>`: gate G, "
+             f"persistence {res['persistence']}, ramp {res.get('ramp_deg', 0):g} deg).", "",
              "| acquisition | orientation error (deg) mean / median / p90 | x fixed | position error (mm) mean / "
              "median / p90 | steered slices |", "|---|---|---|---|---|"]
     for m in res["modes"]:
@@ -219,6 +225,13 @@ def main(argv=None) -> int:
                     help="steered runs with these gates (degrees; 0: always steer), beside the tracker's default")
     ap.add_argument("--persistence", type=int, default=None, metavar="N",
                     help="estimates in a row beyond the gate before steering, for the --gates runs (default: the tracker's)")
+    ap.add_argument("--ramp", type=float, default=None, metavar="DEG",
+                    help="the soft gate's ramp for the --gates runs (degrees; 0: a hard gate; default: the tracker's)")
+    ap.add_argument("--anchors", type=int, default=None, metavar="N",
+                    help="for the --gates runs: the gate's anchors (the tracker's gate_anchors; default: the tracker's)")
+    ap.add_argument("--reference", type=int, default=None, metavar="T",
+                    help="for the --gates runs: the tracker's reference is the first slice not lost at or after T "
+                         "(default: the tracker's, the first not lost)")
     ap.add_argument("--lost", type=int, default=None, metavar="T",
                     help="acquire slice T (1..n-1) as lost in every run")
     ap.add_argument("--trajectory", metavar="CSV", default=None,
@@ -233,7 +246,8 @@ def main(argv=None) -> int:
         if args.lost is not None and not 1 <= args.lost < 10:
             raise ValueError("--lost must be a slice index in 1..9")
         res = evaluate(args.model, args.weeks, args.per_week, args.seed, trajectory=args.trajectory, gates=gates,
-                       lost=args.lost, persistence=args.persistence)
+                       lost=args.lost, persistence=args.persistence, ramp=args.ramp, reference=args.reference,
+                       anchors=args.anchors)
         res["seconds"] = round(time.time() - t0, 1)
     except Exception as e:  # noqa: BLE001 - one line for any failure
         print(f"{PROG}: error: {e}", file=sys.stderr)

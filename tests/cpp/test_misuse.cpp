@@ -521,6 +521,19 @@ TEST(Misuse, TrackerHandlesAreChecked) {
   EXPECT_EQ(dpmt_tracker_create(m, &bad, &t), DPMT_ERR_INVALID_ARGUMENT);
   EXPECT_NE(std::string(dpmt_last_error()).find("persistence"), std::string::npos);
   EXPECT_EQ(t, nullptr);
+  for (float ramp : {-1.f, NAN, 200.f}) {
+    bad = dpmt_tracker_default_config();
+    bad.ramp_deg = ramp;
+    EXPECT_EQ(dpmt_tracker_create(m, &bad, &t), DPMT_ERR_INVALID_ARGUMENT);
+    EXPECT_NE(std::string(dpmt_last_error()).find("ramp_deg"), std::string::npos);
+  }
+  for (int anchors : {0, 9}) {
+    bad = dpmt_tracker_default_config();
+    bad.gate_anchors = anchors;
+    EXPECT_EQ(dpmt_tracker_create(m, &bad, &t), DPMT_ERR_INVALID_ARGUMENT);
+    EXPECT_NE(std::string(dpmt_last_error()).find("gate_anchors"), std::string::npos);
+  }
+  EXPECT_EQ(t, nullptr);
   ASSERT_EQ(dpmt_tracker_create(m, nullptr, &t), DPMT_OK) << dpmt_last_error();
   const dpmt_slice_frame f{{0, 0, 0}, {1, 0, 0}, {0, 1, 0}, {0, 0, 1}};
   dpmt_slice_frame out{};

@@ -162,3 +162,66 @@ def test_misuse_is_refused(model, acquisition):
     f = planned[1]._c()
     with pytest.raises(dpmt.StateError, match="not a live tracker"):
         dpmt._check(dpmt._lib.dpmt_tracker_push(stale, None, ctypes.byref(f), None))
+
+
+def _part_way(a, b, w):
+    """exp(w log(B A^T)) A of two angle-axis world rotations (the tracker's soft gate)."""
+    from scipy.spatial.transform import Rotation as Rot
+    A, B = Rot.from_rotvec(a), Rot.from_rotvec(b)
+    return (Rot.from_rotvec(w * (B * A.inv()).as_rotvec()) * A).as_rotvec()
+
+
+def _angle_deg(a, b):
+    from scipy.spatial.transform import Rotation as Rot
+    return float(np.degrees((Rot.from_rotvec(b) * Rot.from_rotvec(a).inv()).magnitude()))
+
+
+@pytest.mark.parametrize("gate,ramp,anchors", [(2.0, 60.0, 2), (3.0, 0.0, 3), (1.0, 40.0, 1)])
+def test_soft_gate_and_anchors_by_hand(model, acquisition, gate, ramp, anchors):
+    """The gate's motion is the least from the first `gate_anchors` slices (each older than the slice
+    measured); a prediction that moved m steers min(1, (m - gate) / ramp) of the way: the plane is
+    prescribe(planned, reference, part way from the reference to the prediction, centre), all
+    recomputed here from a plain session and the geometry calls."""
+    planned, slices = acquisition
+    steered_any = partial = False
+    with dpmt.Tracker(model, gate_deg=gate, persistence=1, ramp_deg=ramp, gate_anchors=anchors) as tracker, \
+            model.session(horizon=1) as session:
+        anchor_rot, beyond = [], 0
+        for t in range(10):
+            img, mask = slices[t]
+            if t >= 1:
+                got = tracker.next_plane(planned[t])
+                moved = min(_angle_deg(a, pred) for k, a in enumerate(anchor_rot) if k == 0 or k < t - 1)
+                steer = beyond >= 1 and moved >= gate
+                w = min(1.0, (moved - gate) / ramp) if steer and ramp > 0 else 1.0
+                steer = steer and w > 0
+                assert tracker.last_steered == steer, t
+                want = dpmt.prescribe(planned[t], anchor_rot[0], _part_way(anchor_rot[0], pred, w), r.brain_centre_mm) \
+                    if steer else planned[t]
+                for k in ("centre_mm", "e_u", "e_n", "e_v"):
+                    np.testing.assert_allclose(getattr(got, k), getattr(want, k), rtol=0, atol=1e-9)
+                steered_any |= steer
+                partial |= steer and w < 1
+            r = tracker.push(img, 2.0, mask=mask, frame=planned[t])
+            s = session.push(img, 2.0, mask=mask)
+            centre, _ = session.newest_canvas()
+            rot = dpmt.pose_to_world(planned[t], centre, s.estimate)[0]
+            if len(anchor_rot) < anchors:
+                anchor_rot.append(rot)
+            gated = min(_angle_deg(a, rot) for k, a in enumerate(anchor_rot) if k == 0 or k < t)
+            beyond = beyond + 1 if gated >= gate else 0
+            assert r.beyond_gate == beyond, t
+            pred = dpmt.pose_to_world(planned[t], centre, s.predictions[0])[0]
+            session.advance()
+    assert steered_any, "the case steers somewhere (else it would prove little)"
+    assert partial == (ramp > 0), "the soft gate steered part of the way (and a hard one never does)"
+
+
+def test_soft_gate_and_anchor_arguments_are_checked(model):
+    for kw, word in (({"ramp_deg": -1.0}, "ramp_deg"), ({"ramp_deg": float("nan")}, "ramp_deg"),
+                     ({"ramp_deg": 181.0}, "ramp_deg"), ({"gate_anchors": 0}, "gate_anchors"),
+                     ({"gate_anchors": 9}, "gate_anchors")):
+        with pytest.raises(dpmt.InvalidArgument, match=word):
+            dpmt.Tracker(model, **kw)
+    with dpmt.Tracker(model) as t:
+        assert (t.ramp_deg, dpmt.DEFAULT_GATE_ANCHORS) == (dpmt.DEFAULT_RAMP_DEG, dpmt.DEFAULT_GATE_ANCHORS)
