@@ -71,7 +71,7 @@ size_t plan_block_layouts(const Model& model, SessionPlan& p) {
     const auto& S = b.run_shape;
     if (!b.kernel_for(p.bf16).any_input_stride || prev.kernel->input != kernels::ConvInput::padded || prev.pool)
       continue;
-    const kernels::DirectGeom g = kernels::conv2d_direct_geom(S);
+    const kernels::DirectGeom g = kernels::conv_direct_geom(S);
     if (S.pad_top == 0 && S.pad_left == 0 && g.Hp == S.in_h && g.Wp == S.in_w && p.block[i - 1].out.row >= g.Wp)
       p.block[i].in = p.block[i - 1].out;
   }

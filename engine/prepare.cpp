@@ -113,14 +113,14 @@ void prepare_model(Model& model) {
     std::vector<float> phase_w;
     const kernels::ConvKernel* k = nullptr;
     if (b.shape.stride > 1) {
-      const kernels::ConvShape P = kernels::conv2d_phase_shape(b.shape);
+      const kernels::ConvShape P = kernels::conv_phase_split_shape(b.shape);
       const int kp = P.kernel, st = b.shape.stride, kk = b.shape.kernel;
       if (2 * (kp * st) * (kp * st) <= 3 * kk * kk && P.in_w <= 1024) k = choose(isa, policy, P, true);
       if (k) {
         b.phase = true;
         b.run_shape = P;
         phase_w.resize(size_t(P.out_channels) * P.K());
-        kernels::conv2d_phase_weights(b.shape, b.weight.data(), phase_w.data());
+        kernels::conv_phase_split_weights(b.shape, b.weight.data(), phase_w.data());
       }
     }
     if (!k) k = choose(isa, policy, b.run_shape, false);

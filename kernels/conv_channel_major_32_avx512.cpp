@@ -12,13 +12,13 @@
 
 namespace dpmt::kernels {
 
-void conv2d_cm_im2col(const ConvShape& s, const float* x, float* col) {
+void conv_channel_major_im2col(const ConvShape& s, const float* x, float* col) {
   // Each pixel's taps read the same offsets in every input channel: computed once per pixel
   // (-1 for padding), so the copy has no bounds tests (bench/README.md).
   const int kk = s.kernel, taps = kk * kk, K = s.K();
   const size_t plane = size_t(s.in_h) * s.in_w;
   constexpr int kGatherTaps = 49;
-  int off[kConvCmMaxKernel * kConvCmMaxKernel];  // kernel <= kConvCmMaxKernel (conv2d_cm_applicable)
+  int off[kConvCmMaxKernel * kConvCmMaxKernel];  // kernel <= kConvCmMaxKernel (conv_channel_major_applicable)
   for (int oy = 0; oy < s.out_h; ++oy) {
     for (int ox = 0; ox < s.out_w; ++ox) {
       for (int ky = 0, t = 0; ky < kk; ++ky) {
@@ -60,12 +60,12 @@ void conv2d_cm_im2col(const ConvShape& s, const float* x, float* col) {
   }
 }
 
-int conv2d_cm_f32_avx512_work_items(const ConvShape& s) {
+int conv_channel_major_f32_avx512_work_items(const ConvShape& s) {
   return (s.out_channels + kConvCmChannels - 1) / kConvCmChannels;
 }
 
 
-void conv2d_cm_f32_avx512(const ConvShape& s, const float* col, const float* packed, const float* bias,
+void conv_channel_major_f32_avx512(const ConvShape& s, const float* col, const float* packed, const float* bias,
                           const float* slope, float* y, int item_begin, int item_end) {
   cm_run<MaccF32>(s, s.K(), col, packed, bias, slope, y, item_begin, item_end);
 }

@@ -16,18 +16,18 @@
 
 namespace dpmt::kernels {
 
-size_t conv2d_cm_bf16_packed_weight_words(const ConvShape& s) {
+size_t conv_channel_major_bf16_packed_weight_words(const ConvShape& s) {
   const int np = (s.out_channels + kConvCmChannels - 1) / kConvCmChannels;
   return size_t(np) * kConvCmChannels * size_t((s.K() + 1) / 2);
 }
 
-void conv2d_cm_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
+void conv_channel_major_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
   pack_pairs(s, weight, packed, kConvCmChannels);
 }
 
-size_t conv2d_cm_bf16_col_words(const ConvShape& s) { return size_t(s.P()) * size_t((s.K() + 1) / 2); }
+size_t conv_channel_major_bf16_col_words(const ConvShape& s) { return size_t(s.P()) * size_t((s.K() + 1) / 2); }
 
-void conv2d_cm_bf16_convert_col(const ConvShape& s, const float* col, uint32_t* colb) {
+void conv_channel_major_bf16_convert_col(const ConvShape& s, const float* col, uint32_t* colb) {
   const int K = s.K(), K2 = (K + 1) / 2;
   for (int p = 0; p < s.P(); ++p) {
     const float* src = col + size_t(p) * K;
@@ -42,7 +42,7 @@ void conv2d_cm_bf16_convert_col(const ConvShape& s, const float* col, uint32_t* 
 }
 
 
-void conv2d_cm_bf16_avx512(const ConvShape& s, const uint32_t* colb, const uint32_t* packed, const float* bias,
+void conv_channel_major_bf16_avx512(const ConvShape& s, const uint32_t* colb, const uint32_t* packed, const float* bias,
                            const float* slope, float* y, int item_begin, int item_end) {
   cm_run<MaccBf16>(s, (s.K() + 1) / 2, colb, packed, bias, slope, y, item_begin, item_end);
 }

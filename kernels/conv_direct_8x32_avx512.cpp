@@ -13,7 +13,7 @@
 namespace dpmt::kernels {
 
 
-void conv2d_direct_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
+void conv_direct_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
                               const float* slope, float* y, int item_begin, int item_end) {
   direct_run<MaccF32>(s, x, packed, bias, slope, y, item_begin, item_end);
 }

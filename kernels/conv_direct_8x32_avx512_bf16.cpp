@@ -16,12 +16,12 @@
 
 namespace dpmt::kernels {
 
-size_t conv2d_direct_bf16_packed_weight_words(const ConvShape& s) {
+size_t conv_direct_bf16_packed_weight_words(const ConvShape& s) {
   const int kk = s.kernel * s.kernel;
   return size_t(panels_of(s)) * kConvPanelRows * size_t((s.in_channels + 1) / 2) * kk;
 }
 
-void conv2d_direct_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
+void conv_direct_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
   const int kk = s.kernel * s.kernel, C2 = (s.in_channels + 1) / 2, np = panels_of(s);
   auto w = [&](int n, int ci, int t) {
     return (n < s.out_channels && ci < s.in_channels) ? weight[(size_t(n) * s.in_channels + ci) * kk + t] : 0.f;
@@ -37,7 +37,7 @@ void conv2d_direct_bf16_pack_weights(const ConvShape& s, const float* weight, ui
 }
 
 
-void conv2d_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
+void conv_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
                                const float* slope, float* y, int item_begin, int item_end) {
   direct_run<MaccBf16>(s, x, packed, bias, slope, y, item_begin, item_end);
 }

@@ -110,11 +110,11 @@ void cm_tile(int K, const float* col, const float* w, const float* bias, const f
 
 }  // namespace
 
-void conv2d_direct_f32_hwy(const ConvShape& s, const float* x, const float* packed, const float* bias,
+void conv_direct_f32_hwy(const ConvShape& s, const float* x, const float* packed, const float* bias,
                            const float* slope, float* y, int item_begin, int item_end) {
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   const int planes = s.in_channels, kk = s.kernel * s.kernel;
-  for_direct_items(s, g, conv2d_direct_chunks(s), y, item_begin, item_end,
+  for_direct_items(s, g, conv_direct_chunks(s), y, item_begin, item_end,
                    [&](int pn, int rows, int q0, float* yt, int valid) {
                      const float* a = packed + size_t(pn) * planes * kk * kConvPanelRows;
                      const int n0 = pn * kConvPanelRows;
@@ -132,16 +132,16 @@ void conv2d_direct_f32_hwy(const ConvShape& s, const float* x, const float* pack
                    });
 }
 
-size_t conv2d_f32_hwy_scratch_floats(const ConvShape& s) { return size_t(s.K()) * conv_tile_pixels(s); }
-int conv2d_f32_hwy_work_items(const ConvShape& s) { return pixel_tiles(s) * pixel_tile_chunks(s); }
+size_t conv_pixel_tiles_f32_hwy_scratch_floats(const ConvShape& s) { return size_t(s.K()) * conv_tile_pixels(s); }
+int conv_pixel_tiles_f32_hwy_work_items(const ConvShape& s) { return pixel_tiles(s) * pixel_tile_chunks(s); }
 
-void conv2d_f32_hwy(const ConvShape& s, const float* x, const float* packed, const float* bias, const float* slope,
+void conv_pixel_tiles_f32_hwy(const ConvShape& s, const float* x, const float* packed, const float* bias, const float* slope,
                     float* y, float* scratch, int item_begin, int item_end) {
   const int K = s.K(), P = s.P(), np = panels_of(s), chunks = pixel_tile_chunks(s), tp = conv_tile_pixels(s);
   const int per_chunk = (np + chunks - 1) / chunks;
   for (int item = item_begin; item < item_end; ++item) {
     const int tile = item / chunks, chunk = item % chunks, p0 = tile * tp;
-    conv2d_f32_im2col_tile(s, x, p0, scratch);
+    conv_pixel_tiles_im2col_tile(s, x, p0, scratch);
     const int pn_end = imin(np, (chunk + 1) * per_chunk);
     for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
       const int n0 = pn * kConvPanelRows, rows = imin(kConvPanelRows, s.out_channels - n0);
@@ -157,9 +157,9 @@ void conv2d_f32_hwy(const ConvShape& s, const float* x, const float* packed, con
   }
 }
 
-int conv2d_cm_f32_hwy_work_items(const ConvShape& s) { return (s.out_channels + kConvCmChannels - 1) / kConvCmChannels; }
+int conv_channel_major_f32_hwy_work_items(const ConvShape& s) { return (s.out_channels + kConvCmChannels - 1) / kConvCmChannels; }
 
-void conv2d_cm_f32_hwy(const ConvShape& s, const float* col, const float* packed, const float* bias,
+void conv_channel_major_f32_hwy(const ConvShape& s, const float* col, const float* packed, const float* bias,
                        const float* slope, float* y, int item_begin, int item_end) {
   const int P = s.P(), K = s.K();
   for (int pn = item_begin; pn < item_end; ++pn) {

@@ -27,7 +27,7 @@ inline int ceil_div(int a, int b) { return -floor_div(-a, b); }
 
 }  // namespace
 
-DirectGeom conv2d_direct_geom(const ConvShape& s) {
+DirectGeom conv_direct_geom(const ConvShape& s) {
   DirectGeom g;
   g.Wp = s.out_w + s.kernel - 1;
   g.Hp = s.out_h + s.kernel - 1;
@@ -36,17 +36,17 @@ DirectGeom conv2d_direct_geom(const ConvShape& s) {
   return g;
 }
 
-bool conv2d_direct_applicable(const ConvShape& s) {
-  const DirectGeom g = conv2d_direct_geom(s);
+bool conv_direct_applicable(const ConvShape& s) {
+  const DirectGeom g = conv_direct_geom(s);
   return s.stride == 1 && s.kernel <= 33 && g.Wp >= s.in_w + s.pad_left && g.Hp >= s.in_h + s.pad_top &&
          s.pad_left >= 0 && s.pad_top >= 0;
 }
 
-int conv2d_direct_work_items(const ConvShape& s) { return direct_tiles(s) * direct_chunks(s); }
-int conv2d_direct_chunks(const ConvShape& s) { return direct_chunks(s); }
+int conv_direct_work_items(const ConvShape& s) { return direct_tiles(s) * direct_chunks(s); }
+int conv_direct_chunks(const ConvShape& s) { return direct_chunks(s); }
 
 // col[k][j] = input pixel feeding output pixel p0 + j through kernel tap k (zero padded).
-void conv2d_f32_im2col_tile(const ConvShape& s, const float* x, int p0, float* col) {
+void conv_pixel_tiles_im2col_tile(const ConvShape& s, const float* x, int p0, float* col) {
   const int kk = s.kernel, P = s.P(), K = s.K();
   for (int k = 0; k < K; ++k) {
     const int ci = k / (kk * kk), ky = (k / kk) % kk, kx = k % kk;
@@ -82,28 +82,28 @@ void conv2d_f32_im2col_tile(const ConvShape& s, const float* x, int p0, float* c
   }
 }
 
-size_t conv2d_packed_weight_floats(const ConvShape& s) {
+size_t conv_pixel_tiles_packed_weight_floats(const ConvShape& s) {
   return static_cast<size_t>(panels_of(s)) * kConvPanelRows * s.K();
 }
 
-void conv2d_pack_weights(const ConvShape& s, const float* weight, float* packed) {
+void conv_pixel_tiles_pack_weights(const ConvShape& s, const float* weight, float* packed) {
   pack_panels(s, weight, packed, kConvPanelRows);
 }
 
-bool conv2d_cm_applicable(const ConvShape& s) {
+bool conv_channel_major_applicable(const ConvShape& s) {
   return s.P() <= kConvCmMaxPixels && s.out_channels % 16 == 0 && s.kernel <= kConvCmMaxKernel;
 }
 
-size_t conv2d_cm_packed_weight_floats(const ConvShape& s) {
+size_t conv_channel_major_packed_weight_floats(const ConvShape& s) {
   const int panels_cm = (s.out_channels + kConvCmChannels - 1) / kConvCmChannels;
   return size_t(panels_cm) * kConvCmChannels * size_t(s.K());
 }
 
-void conv2d_cm_pack_weights(const ConvShape& s, const float* weight, float* packed) {
+void conv_channel_major_pack_weights(const ConvShape& s, const float* weight, float* packed) {
   pack_panels(s, weight, packed, kConvCmChannels);
 }
 
-size_t conv2d_cm_col_floats(const ConvShape& s) { return size_t(s.P()) * size_t(s.K()); }
+size_t conv_channel_major_col_floats(const ConvShape& s) { return size_t(s.P()) * size_t(s.K()); }
 
 
 // The bf16 matrix layout (matvec_avx512_bf16.cpp): plain C++, so packing runs on any CPU.
@@ -121,7 +121,7 @@ void matvec_w16_pack(const float* W, size_t n, uint16_t* packed) {
   for (size_t i = 0; i < n; ++i) packed[i] = float_to_bf16(W[i]);
 }
 
-void conv2d_cm_im2col_ref(const ConvShape& s, const float* x, float* col) {
+void conv_channel_major_im2col_ref(const ConvShape& s, const float* x, float* col) {
   const int kk = s.kernel, K = s.K();
   const size_t plane = size_t(s.in_h) * s.in_w;
   float* dst = col;

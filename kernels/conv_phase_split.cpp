@@ -10,7 +10,7 @@
 
 namespace dpmt::kernels {
 
-ConvShape conv2d_phase_shape(const ConvShape& s) {
+ConvShape conv_phase_split_shape(const ConvShape& s) {
   ConvShape p = s;
   const int kp = (s.kernel + s.stride - 1) / s.stride;
   p.in_channels = s.in_channels * s.stride * s.stride;
@@ -22,7 +22,7 @@ ConvShape conv2d_phase_shape(const ConvShape& s) {
   return p;
 }
 
-void conv2d_phase_weights(const ConvShape& s, const float* weight, float* pw) {
+void conv_phase_split_weights(const ConvShape& s, const float* weight, float* pw) {
   const int st = s.stride, k = s.kernel, kp = (k + st - 1) / st, cp = s.in_channels * st * st;
   for (int n = 0; n < s.out_channels; ++n)
     for (int ci = 0; ci < s.in_channels; ++ci)
@@ -37,7 +37,7 @@ void conv2d_phase_weights(const ConvShape& s, const float* weight, float* pw) {
 }
 
 void space_to_depth_f32(const ConvShape& s, const float* x, void* yv, const Strided& ys, int c_begin, int c_end) {
-  const ConvShape p = conv2d_phase_shape(s);
+  const ConvShape p = conv_phase_split_shape(s);
   const int st = s.stride;
   // One output row of phase channel c into row[0, p.in_w).
   auto phase_row = [&](int c, int i, float* row) {

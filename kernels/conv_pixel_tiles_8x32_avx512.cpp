@@ -35,13 +35,13 @@ void microkernel_8x32(int K, int tp, const float* a, const float* col, int rows,
 
 }  // namespace
 
-size_t conv2d_f32_avx512_scratch_floats(const ConvShape& s) {
+size_t conv_pixel_tiles_f32_avx512_scratch_floats(const ConvShape& s) {
   return static_cast<size_t>(s.K()) * conv_tile_pixels(s);
 }
 
-int conv2d_f32_avx512_work_items(const ConvShape& s) { return pixel_tiles(s) * pixel_tile_chunks(s); }
+int conv_pixel_tiles_f32_avx512_work_items(const ConvShape& s) { return pixel_tiles(s) * pixel_tile_chunks(s); }
 
-void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
+void conv_pixel_tiles_f32_avx512(const ConvShape& s, const float* x, const float* packed,
                        const float* bias, const float* slope, float* y, float* scratch,
                        int item_begin, int item_end) {
   const int K = s.K(), P = s.P(), np = panels_of(s), chunks = pixel_tile_chunks(s);
@@ -49,7 +49,7 @@ void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
   for (int item = item_begin; item < item_end; ++item) {
     const int tile = item / chunks, chunk = item % chunks;
     const int p0 = tile * conv_tile_pixels(s);
-    conv2d_f32_im2col_tile(s, x, p0, scratch);
+    conv_pixel_tiles_im2col_tile(s, x, p0, scratch);
     const int pn_end = imin(np, (chunk + 1) * per_chunk);
     for (int pn = chunk * per_chunk; pn < pn_end; ++pn) {
       const int n0 = pn * kConvPanelRows;

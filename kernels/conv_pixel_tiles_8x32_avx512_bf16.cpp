@@ -15,30 +15,30 @@
 
 namespace dpmt::kernels {
 
-size_t conv2d_bf16_packed_weight_words(const ConvShape& s) {
+size_t conv_pixel_tiles_bf16_packed_weight_words(const ConvShape& s) {
   return size_t(panels_of(s)) * kConvPanelRows * size_t((s.K() + 1) / 2);
 }
 
-void conv2d_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
+void conv_pixel_tiles_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
   pack_pairs(s, weight, packed, kConvPanelRows);
 }
 
-size_t conv2d_bf16_scratch_floats(const ConvShape& s) {
+size_t conv_pixel_tiles_bf16_scratch_floats(const ConvShape& s) {
   // fp32 im2col tile, then the bf16-pair tile
-  return conv2d_f32_avx512_scratch_floats(s) + size_t((s.K() + 1) / 2) * conv_tile_pixels(s);
+  return conv_pixel_tiles_f32_avx512_scratch_floats(s) + size_t((s.K() + 1) / 2) * conv_tile_pixels(s);
 }
 
-void conv2d_bf16_avx512(const ConvShape& s, const float* x, const uint32_t* packed, const float* bias,
+void conv_pixel_tiles_bf16_avx512(const ConvShape& s, const float* x, const uint32_t* packed, const float* bias,
                         const float* slope, float* y, float* scratch, int item_begin, int item_end) {
   const int K = s.K(), K2 = (K + 1) / 2, P = s.P(), np = panels_of(s);
   const int chunks = pixel_tile_chunks(s);
   const int per_chunk = (np + chunks - 1) / chunks;
   float* colf = scratch;
-  uint32_t* colb = reinterpret_cast<uint32_t*>(scratch + conv2d_f32_avx512_scratch_floats(s));
+  uint32_t* colb = reinterpret_cast<uint32_t*>(scratch + conv_pixel_tiles_f32_avx512_scratch_floats(s));
   for (int item = item_begin; item < item_end; ++item) {
     const int tile = item / chunks, chunk = item % chunks;
     const int p0 = tile * conv_tile_pixels(s);
-    conv2d_f32_im2col_tile(s, x, p0, colf);
+    conv_pixel_tiles_im2col_tile(s, x, p0, colf);
     for (int k2 = 0; k2 < K2; ++k2) {
       const float* e = colf + size_t(2 * k2) * conv_tile_pixels(s);
       const bool has_odd = 2 * k2 + 1 < K;

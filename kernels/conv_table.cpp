@@ -15,7 +15,7 @@ size_t ref_packed(const ConvShape& s) { return size_t(s.out_channels) * size_t(s
 void ref_pack(const ConvShape& s, const float* w, void* packed) {
   std::memcpy(packed, w, ref_packed(s) * sizeof(float));
 }
-void ref_run(const ConvCall& c, int, int, int) { conv2d_f32_ref(c.s, fx(c), fp(c), c.bias, c.slope, fy(c)); }
+void ref_run(const ConvCall& c, int, int, int) { conv_reference_f32(c.s, fx(c), fp(c), c.bias, c.slope, fy(c)); }
 
 }  // namespace
 
@@ -26,32 +26,32 @@ const ConvKernel kConvReference = {"reference", false, ConvInput::compact, false
 #if defined(__x86_64__)
 namespace {
 // ---------------------------------------------------------------- im2col pixel tiles
-int tiles_items(const ConvShape& s, int, bool) { return conv2d_f32_avx512_work_items(s); }
+int tiles_items(const ConvShape& s, int, bool) { return conv_pixel_tiles_f32_avx512_work_items(s); }
 void tiles_run(const ConvCall& c, int b, int e, int t) {
-  conv2d_f32_avx512(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), tile(c, t), b, e);
+  conv_pixel_tiles_f32_avx512(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), tile(c, t), b, e);
 }
-size_t tiles_bf16_packed(const ConvShape& s) { return conv2d_bf16_packed_weight_words(s); }
+size_t tiles_bf16_packed(const ConvShape& s) { return conv_pixel_tiles_bf16_packed_weight_words(s); }
 void tiles_bf16_pack(const ConvShape& s, const float* w, void* p) {
-  conv2d_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
+  conv_pixel_tiles_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
 }
 void tiles_bf16_run(const ConvCall& c, int b, int e, int t) {
-  conv2d_bf16_avx512(c.s, fx(c), wp(c), c.bias, c.slope, fy(c), tile(c, t), b, e);
+  conv_pixel_tiles_bf16_avx512(c.s, fx(c), wp(c), c.bias, c.slope, fy(c), tile(c, t), b, e);
 }
 
 // ---------------------------------------------------------------- channel-major (few pixels)
 // One pixel-major im2col per slice, one after the other: the stacked slices' im2col.
-void cm_prepare(const ConvCall& c, int begin, int end) { cm_im2col_slices(c, begin, end, conv2d_cm_im2col); }
-int cm_items(const ConvShape& s, int slices, bool) { return conv2d_cm_f32_avx512_work_items(stacked(s, slices)); }
+void cm_prepare(const ConvCall& c, int begin, int end) { cm_im2col_slices(c, begin, end, conv_channel_major_im2col); }
+int cm_items(const ConvShape& s, int slices, bool) { return conv_channel_major_f32_avx512_work_items(stacked(s, slices)); }
 void cm_run(const ConvCall& c, int b, int e, int) {
-  conv2d_cm_f32_avx512(stacked(c.s, c.slices), c.shared, fp(c), c.bias, c.slope, fy(c), b, e);
+  conv_channel_major_f32_avx512(stacked(c.s, c.slices), c.shared, fp(c), c.bias, c.slope, fy(c), b, e);
 }
 // bf16: the fp32 im2col, then its bf16 pairs after it in the shared buffer.
-size_t cm_bf16_packed(const ConvShape& s) { return conv2d_cm_bf16_packed_weight_words(s); }
+size_t cm_bf16_packed(const ConvShape& s) { return conv_channel_major_bf16_packed_weight_words(s); }
 void cm_bf16_pack(const ConvShape& s, const float* w, void* p) {
-  conv2d_cm_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
+  conv_channel_major_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
 }
 size_t cm_bf16_shared(const ConvShape& s, int slices) {
-  return align16(cm_shared(s, slices)) + conv2d_cm_bf16_col_words(stacked(s, slices));
+  return align16(cm_shared(s, slices)) + conv_channel_major_bf16_col_words(stacked(s, slices));
 }
 uint32_t* cm_bf16_col(const ConvCall& c) {
   return reinterpret_cast<uint32_t*>(c.shared + align16(cm_shared(c.s, c.slices)));
@@ -59,103 +59,103 @@ uint32_t* cm_bf16_col(const ConvCall& c) {
 void cm_bf16_prepare(const ConvCall& c, int b, int e) {
   if (b >= e) return;
   cm_prepare(c, b, e);
-  conv2d_cm_bf16_convert_col(stacked(c.s, c.slices), c.shared, cm_bf16_col(c));
+  conv_channel_major_bf16_convert_col(stacked(c.s, c.slices), c.shared, cm_bf16_col(c));
 }
 void cm_bf16_run(const ConvCall& c, int b, int e, int) {
-  conv2d_cm_bf16_avx512(stacked(c.s, c.slices), cm_bf16_col(c), wp(c), c.bias, c.slope, fy(c), b, e);
+  conv_channel_major_bf16_avx512(stacked(c.s, c.slices), cm_bf16_col(c), wp(c), c.bias, c.slope, fy(c), b, e);
 }
 
 // ---------------------------------------------------------------- direct (stride 1, padded input)
 void direct_run(const ConvCall& c, int b, int e, int) {
-  conv2d_direct_f32_avx512(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), b, e);
+  conv_direct_f32_avx512(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), b, e);
 }
-size_t direct_bf16_packed(const ConvShape& s) { return conv2d_direct_bf16_packed_weight_words(s); }
+size_t direct_bf16_packed(const ConvShape& s) { return conv_direct_bf16_packed_weight_words(s); }
 void direct_bf16_pack(const ConvShape& s, const float* w, void* p) {
-  conv2d_direct_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
+  conv_direct_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
 }
 void direct_bf16_run(const ConvCall& c, int b, int e, int) {
-  conv2d_direct_bf16_avx512(c.s, wx(c), wp(c), c.bias, c.slope, fy(c), b, e);
+  conv_direct_bf16_avx512(c.s, wx(c), wp(c), c.bias, c.slope, fy(c), b, e);
 }
 
 // ---------------------------------------------------------------- Winograd F(2x2, 3x3), tile blocks
-bool wino_suits(const ConvShape& s, bool direct_first) { return direct_suits(s, direct_first) && conv2d_wino_preferred(s); }
-size_t wino_packed(const ConvShape& s) { return conv2d_wino_packed_weight_floats(s); }
-void wino_pack(const ConvShape& s, const float* w, void* p) { conv2d_wino_pack_weights(s, w, static_cast<float*>(p)); }
-int wino_items(const ConvShape& s, int, bool pooled) { return conv2d_wino_work_items(s, pooled); }
+bool wino_suits(const ConvShape& s, bool direct_first) { return direct_suits(s, direct_first) && conv_winograd_preferred(s); }
+size_t wino_packed(const ConvShape& s) { return conv_winograd_packed_weight_floats(s); }
+void wino_pack(const ConvShape& s, const float* w, void* p) { conv_winograd_pack_weights(s, w, static_cast<float*>(p)); }
+int wino_items(const ConvShape& s, int, bool pooled) { return conv_winograd_work_items(s, pooled); }
 void wino_run(const ConvCall& c, int b, int e, int t) {
-  conv2d_wino_f32_avx512(c.s, fx(c), c.in.row, c.in.plane, fp(c), c.bias, c.slope, fy(c), c.pool, tile(c, t), b, e);
+  conv_winograd_f32_avx512(c.s, fx(c), c.in.row, c.in.plane, fp(c), c.bias, c.slope, fy(c), c.pool, tile(c, t), b, e);
 }
-size_t wino_bf16_packed(const ConvShape& s) { return conv2d_wino_bf16_packed_weight_words(s); }
+size_t wino_bf16_packed(const ConvShape& s) { return conv_winograd_bf16_packed_weight_words(s); }
 void wino_bf16_pack(const ConvShape& s, const float* w, void* p) {
-  conv2d_wino_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
+  conv_winograd_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
 }
 void wino_bf16_run(const ConvCall& c, int b, int e, int t) {
-  conv2d_wino_bf16_avx512(c.s, wx(c), wp(c), c.bias, c.slope, c.y, c.pool, tile(c, t), b, e);
+  conv_winograd_bf16_avx512(c.s, wx(c), wp(c), c.bias, c.slope, c.y, c.pool, tile(c, t), b, e);
 }
 
 // ---------------------------------------------------------------- Winograd, channel-vector (few tiles)
 bool wino_cv_suits(const ConvShape& s, bool direct_first) {
-  return direct_suits(s, direct_first) && conv2d_wino_cv_applicable(s);
+  return direct_suits(s, direct_first) && conv_winograd_cv_applicable(s);
 }
-size_t wino_cv_packed(const ConvShape& s) { return conv2d_wino_cv_packed_weight_floats(s); }
+size_t wino_cv_packed(const ConvShape& s) { return conv_winograd_cv_packed_weight_floats(s); }
 void wino_cv_pack(const ConvShape& s, const float* w, void* p) {
-  conv2d_wino_cv_pack_weights(s, w, static_cast<float*>(p));
+  conv_winograd_cv_pack_weights(s, w, static_cast<float*>(p));
 }
-size_t wino_cv_shared(const ConvShape& s, int) { return conv2d_wino_cv_v_floats(s); }
+size_t wino_cv_shared(const ConvShape& s, int) { return conv_winograd_cv_v_floats(s); }
 int wino_cv_prepare_items(const ConvShape& s) { return s.in_channels; }
 void wino_cv_prepare(const ConvCall& c, int b, int e) {
-  conv2d_wino_cv_input_f32_avx512(c.s, fx(c), c.pool != nullptr, c.shared, b, e);
+  conv_winograd_cv_input_f32_avx512(c.s, fx(c), c.pool != nullptr, c.shared, b, e);
 }
-int wino_cv_items(const ConvShape& s, int, bool) { return conv2d_wino_cv_work_items(s); }
+int wino_cv_items(const ConvShape& s, int, bool) { return conv_winograd_cv_work_items(s); }
 void wino_cv_run(const ConvCall& c, int b, int e, int t) {
-  conv2d_wino_cv_f32_avx512(c.s, c.shared, fp(c), c.bias, c.slope, fy(c), c.pool, tile(c, t), b, e);
+  conv_winograd_cv_f32_avx512(c.s, c.shared, fp(c), c.bias, c.slope, fy(c), c.pool, tile(c, t), b, e);
 }
-size_t wino_cv_bf16_packed(const ConvShape& s) { return conv2d_wino_cv_bf16_packed_weight_words(s); }
+size_t wino_cv_bf16_packed(const ConvShape& s) { return conv_winograd_cv_bf16_packed_weight_words(s); }
 void wino_cv_bf16_pack(const ConvShape& s, const float* w, void* p) {
-  conv2d_wino_cv_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
+  conv_winograd_cv_bf16_pack_weights(s, w, static_cast<uint32_t*>(p));
 }
 int wino_cv_bf16_prepare_items(const ConvShape& s) { return (s.in_channels + 1) / 2; }  // channel pairs
 void wino_cv_bf16_prepare(const ConvCall& c, int b, int e) {
-  conv2d_wino_cv_input_bf16_avx512(c.s, wx(c), c.pool != nullptr, reinterpret_cast<uint32_t*>(c.shared), b, e);
+  conv_winograd_cv_input_bf16_avx512(c.s, wx(c), c.pool != nullptr, reinterpret_cast<uint32_t*>(c.shared), b, e);
 }
 void wino_cv_bf16_run(const ConvCall& c, int b, int e, int t) {
-  conv2d_wino_cv_bf16_avx512(c.s, reinterpret_cast<const uint32_t*>(c.shared), wp(c), c.bias, c.slope, c.y, c.pool,
+  conv_winograd_cv_bf16_avx512(c.s, reinterpret_cast<const uint32_t*>(c.shared), wp(c), c.bias, c.slope, c.y, c.pool,
                              tile(c, t), b, e);
 }
 
 // name, bf16, input, fuses_pool, stacks_slices, any_input_stride, phase_name,
 // suits, packed_words, pack, scratch_floats, shared_floats, prepare_items, prepare, work_items, run, algorithm
 constexpr ConvInput C = ConvInput::compact, P = ConvInput::padded;
-const ConvKernel kTilesF32 = {"pixel-tiles", false, C, false, false, false, nullptr, always, tiles_packed, tiles_pack,
-                              conv2d_f32_avx512_scratch_floats, no_shared, nullptr, nullptr, tiles_items, tiles_run, ConvAlgorithm::im2col};
-const ConvKernel kTilesBf16 = {"pixel-tiles", true, C, false, false, false, nullptr, always, tiles_bf16_packed,
-                               tiles_bf16_pack, conv2d_bf16_scratch_floats, no_shared, nullptr, nullptr, tiles_items,
+const ConvKernel kPixelTilesF32 = {"pixel-tiles", false, C, false, false, false, nullptr, always, tiles_packed, tiles_pack,
+                              conv_pixel_tiles_f32_avx512_scratch_floats, no_shared, nullptr, nullptr, tiles_items, tiles_run, ConvAlgorithm::im2col};
+const ConvKernel kPixelTilesBf16 = {"pixel-tiles", true, C, false, false, false, nullptr, always, tiles_bf16_packed,
+                               tiles_bf16_pack, conv_pixel_tiles_bf16_scratch_floats, no_shared, nullptr, nullptr, tiles_items,
                                tiles_bf16_run, ConvAlgorithm::im2col};
-const ConvKernel kCmF32 = {"channel-major", false, C, false, true, false, nullptr, cm_suits, cm_packed, cm_pack, none,
+const ConvKernel kChannelMajorF32 = {"channel-major", false, C, false, true, false, nullptr, cm_suits, cm_packed, cm_pack, none,
                            cm_shared, one_prepare_item, cm_prepare, cm_items, cm_run, ConvAlgorithm::im2col};
-const ConvKernel kCmBf16 = {"channel-major", true, C, false, true, false, nullptr, cm_suits, cm_bf16_packed,
+const ConvKernel kChannelMajorBf16 = {"channel-major", true, C, false, true, false, nullptr, cm_suits, cm_bf16_packed,
                             cm_bf16_pack, none, cm_bf16_shared, one_prepare_item, cm_bf16_prepare, cm_items,
                             cm_bf16_run, ConvAlgorithm::im2col};
 const ConvKernel kDirectF32 = {"direct", false, P, false, false, false, "direct-phase", direct_suits, tiles_packed, tiles_pack,
                                none, no_shared, nullptr, nullptr, direct_items, direct_run, ConvAlgorithm::direct};
 const ConvKernel kDirectBf16 = {"direct", true, P, false, false, false, "direct-phase", direct_suits, direct_bf16_packed,
                                 direct_bf16_pack, none, no_shared, nullptr, nullptr, direct_items, direct_bf16_run, ConvAlgorithm::direct};
-const ConvKernel kWinoF32 = {"winograd", false, P, true, false, true, nullptr, wino_suits, wino_packed, wino_pack,
-                             conv2d_wino_scratch_floats, no_shared, nullptr, nullptr, wino_items, wino_run, ConvAlgorithm::winograd};
-const ConvKernel kWinoBf16 = {"winograd", true, P, true, false, false, nullptr, wino_suits, wino_bf16_packed,
-                              wino_bf16_pack, conv2d_wino_bf16_scratch_floats, no_shared, nullptr, nullptr, wino_items,
+const ConvKernel kWinogradF32 = {"winograd", false, P, true, false, true, nullptr, wino_suits, wino_packed, wino_pack,
+                             conv_winograd_scratch_floats, no_shared, nullptr, nullptr, wino_items, wino_run, ConvAlgorithm::winograd};
+const ConvKernel kWinogradBf16 = {"winograd", true, P, true, false, false, nullptr, wino_suits, wino_bf16_packed,
+                              wino_bf16_pack, conv_winograd_bf16_scratch_floats, no_shared, nullptr, nullptr, wino_items,
                               wino_bf16_run, ConvAlgorithm::winograd};
-const ConvKernel kWinoCvF32 = {"winograd-cv", false, P, true, false, false, nullptr, wino_cv_suits, wino_cv_packed,
-                               wino_cv_pack, conv2d_wino_cv_scratch_floats, wino_cv_shared, wino_cv_prepare_items,
+const ConvKernel kWinogradCvF32 = {"winograd-cv", false, P, true, false, false, nullptr, wino_cv_suits, wino_cv_packed,
+                               wino_cv_pack, conv_winograd_cv_scratch_floats, wino_cv_shared, wino_cv_prepare_items,
                                wino_cv_prepare, wino_cv_items, wino_cv_run, ConvAlgorithm::winograd};
-const ConvKernel kWinoCvBf16 = {"winograd-cv", true, P, true, false, false, nullptr, wino_cv_suits,
-                                wino_cv_bf16_packed, wino_cv_bf16_pack, conv2d_wino_cv_scratch_floats,
+const ConvKernel kWinogradCvBf16 = {"winograd-cv", true, P, true, false, false, nullptr, wino_cv_suits,
+                                wino_cv_bf16_packed, wino_cv_bf16_pack, conv_winograd_cv_scratch_floats,
                                 wino_cv_shared, wino_cv_bf16_prepare_items, wino_cv_bf16_prepare, wino_cv_items,
                                 wino_cv_bf16_run, ConvAlgorithm::winograd};
 
 // Best first: the first entry that suits a block's shape runs it.
-const ConvKernel* const kConvF32[] = {&kWinoF32, &kWinoCvF32, &kDirectF32, &kCmF32, &kTilesF32};
-const ConvKernel* const kConvBf16[] = {&kWinoBf16, &kWinoCvBf16, &kDirectBf16, &kCmBf16, &kTilesBf16};
+const ConvKernel* const kConvF32[] = {&kWinogradF32, &kWinogradCvF32, &kDirectF32, &kChannelMajorF32, &kPixelTilesF32};
+const ConvKernel* const kConvBf16[] = {&kWinogradBf16, &kWinogradCvBf16, &kDirectBf16, &kChannelMajorBf16, &kPixelTilesBf16};
 
 const Ops kOpsAvx512 = {"avx512",
                         matvec_f32_avx512,

@@ -19,7 +19,7 @@ namespace dpmt::kernels {
 // How a kernel wants its input.
 enum class ConvInput {
   compact,  // planes of in_h x in_w floats
-  padded,   // the direct layout (conv2d_direct_geom): zero-padded planes, kConvDirectSlack after the
+  padded,   // the direct layout (conv_direct_geom): zero-padded planes, kConvDirectSlack after the
             // last; fp32, or in a bf16 session channel pairs (Strided::pairs). Output: wide rows.
 };
 
@@ -75,21 +75,21 @@ struct ConvKernel {
 };
 
 // The layouts an entry reads its input in and writes its conv output in (before any pool):
-// compact planes, or for a padded-input entry the direct layout of conv2d_direct_geom (the
+// compact planes, or for a padded-input entry the direct layout of conv_direct_geom (the
 // input's interior at the padding offset, bf16 channel pairs for a bf16 entry; wide output
 // rows). The engine's session plan and the kernel tests' runner both take them from here.
 inline Strided conv_input_layout(const ConvKernel& k, const ConvShape& s) {
   if (k.input != ConvInput::padded) return Strided{s.in_w, size_t(s.in_h) * size_t(s.in_w), 0, false};
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   return Strided{g.Wp, g.in_plane, size_t(s.pad_top) * g.Wp + size_t(s.pad_left), k.bf16};
 }
 inline Strided conv_output_layout(const ConvKernel& k, const ConvShape& s) {
   if (k.input != ConvInput::padded) return Strided{s.out_w, size_t(s.out_h) * size_t(s.out_w), 0, false};
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   return Strided{g.Wp, g.out_plane, 0, false};
 }
 
-extern const ConvKernel kConvReference;  // the plain reference (conv2d_f32_ref), any shape
+extern const ConvKernel kConvReference;  // the plain reference (conv_reference_f32), any shape
 
 // The other operations, chosen once per model (the contracts of kernels.h).
 struct Ops {

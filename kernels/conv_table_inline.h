@@ -33,21 +33,21 @@ inline ConvShape stacked(const ConvShape& s, int slices) {
 // 3 x 3 output: 9 of 32 pixels) the channel-major kernel wastes less (bench/README.md, "Where the
 // direct kernel loses"): direct where at least half of its tiles' pixels are useful.
 inline bool direct_suits(const ConvShape& s, bool direct_first) {
-  if (!conv2d_direct_applicable(s)) return false;
-  const int wide = s.out_h * conv2d_direct_geom(s).Wp;
-  return direct_first || !conv2d_cm_applicable(s) || 2 * s.P() >= (wide + 31) / 32 * 32;
+  if (!conv_direct_applicable(s)) return false;
+  const int wide = s.out_h * conv_direct_geom(s).Wp;
+  return direct_first || !conv_channel_major_applicable(s) || 2 * s.P() >= (wide + 31) / 32 * 32;
 }
 // The entries every set's table shares: the weight panels of the pixel-tile and direct kernels,
 // the channel-major kernel's shapes and panels, the direct kernel's work items.
-inline size_t tiles_packed(const ConvShape& s) { return conv2d_packed_weight_floats(s); }
-inline void tiles_pack(const ConvShape& s, const float* w, void* p) { conv2d_pack_weights(s, w, static_cast<float*>(p)); }
-inline bool cm_suits(const ConvShape& s, bool) { return conv2d_cm_applicable(s); }
-inline size_t cm_packed(const ConvShape& s) { return conv2d_cm_packed_weight_floats(s); }
+inline size_t tiles_packed(const ConvShape& s) { return conv_pixel_tiles_packed_weight_floats(s); }
+inline void tiles_pack(const ConvShape& s, const float* w, void* p) { conv_pixel_tiles_pack_weights(s, w, static_cast<float*>(p)); }
+inline bool cm_suits(const ConvShape& s, bool) { return conv_channel_major_applicable(s); }
+inline size_t cm_packed(const ConvShape& s) { return conv_channel_major_packed_weight_floats(s); }
 inline void cm_pack(const ConvShape& s, const float* w, void* p) {
-  conv2d_cm_pack_weights(s, w, static_cast<float*>(p));
+  conv_channel_major_pack_weights(s, w, static_cast<float*>(p));
 }
-inline size_t cm_shared(const ConvShape& s, int slices) { return conv2d_cm_col_floats(stacked(s, slices)); }
-inline int direct_items(const ConvShape& s, int, bool) { return conv2d_direct_work_items(s); }
+inline size_t cm_shared(const ConvShape& s, int slices) { return conv_channel_major_col_floats(stacked(s, slices)); }
+inline int direct_items(const ConvShape& s, int, bool) { return conv_direct_work_items(s); }
 // One pixel-major im2col per slice, one after the other (the stacked slices' im2col), with the
 // set's im2col.
 inline void cm_im2col_slices(const ConvCall& c, int begin, int end,

@@ -55,9 +55,9 @@ void direct_8x32(int planes, int kk_rt, int Wp, size_t in_plane, const typename 
 template <typename M>
 void direct_run(const ConvShape& s, const typename M::T* x, const typename M::T* packed, const float* bias,
                 const float* slope, float* y, int item_begin, int item_end) {
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   const int planes = M::planes(s.in_channels), kk = s.kernel * s.kernel;
-  for_direct_items(s, g, conv2d_direct_chunks(s), y, item_begin, item_end,
+  for_direct_items(s, g, conv_direct_chunks(s), y, item_begin, item_end,
                    [&](int pn, int rows, int q0, float* yt, int valid) {
                      const typename M::T* a = packed + size_t(pn) * planes * kk * kConvPanelRows;
                      const int n0 = pn * kConvPanelRows;

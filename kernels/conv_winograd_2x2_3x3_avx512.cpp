@@ -48,31 +48,31 @@ void input_transform(const DirectGeom& g, int in_row, size_t in_plane, const flo
 
 }  // namespace
 
-bool conv2d_wino_applicable(const ConvShape& s) {
-  return s.kernel == 3 && conv2d_direct_applicable(s);
+bool conv_winograd_applicable(const ConvShape& s) {
+  return s.kernel == 3 && conv_direct_applicable(s);
 }
 
-bool conv2d_wino_preferred(const ConvShape& s) {
-  return conv2d_wino_applicable(s) && wino_geom(s, false).T >= kWinoTiles;
+bool conv_winograd_preferred(const ConvShape& s) {
+  return conv_winograd_applicable(s) && wino_geom(s, false).T >= kWinoTiles;
 }
 
-size_t conv2d_wino_packed_weight_floats(const ConvShape& s) { return wino_panel_floats(s); }
+size_t conv_winograd_packed_weight_floats(const ConvShape& s) { return wino_panel_floats(s); }
 
-void conv2d_wino_pack_weights(const ConvShape& s, const float* weight, float* packed) {
+void conv_winograd_pack_weights(const ConvShape& s, const float* weight, float* packed) {
   wino_pack_panels(s, weight, packed);
 }
 
-size_t conv2d_wino_scratch_floats(const ConvShape& s) {
+size_t conv_winograd_scratch_floats(const ConvShape& s) {
   return kWinoVStride * s.in_channels + size_t(kWinoXi) * kWinoTiles * kConvPanelRows;
 }
 
-int conv2d_wino_work_items(const ConvShape& s, bool pooled) { return wino_items_of(s, pooled); }
+int conv_winograd_work_items(const ConvShape& s, bool pooled) { return wino_items_of(s, pooled); }
 
-void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, int in_row, size_t in_plane, const float* packed,
+void conv_winograd_f32_avx512(const ConvShape& s, const float* x, int in_row, size_t in_plane, const float* packed,
                             const float* bias, const float* slope, float* y, const Strided* pool, float* scratch,
                             int item_begin, int item_end) {
   const WinoGeom w = wino_geom(s, pool != nullptr);
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   const int cin = s.in_channels;
   const size_t plane = pool ? pool->plane : g.out_plane, xs = size_t(kConvPanelRows) * kWinoTiles;
   float* V = scratch;
@@ -101,17 +101,17 @@ void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, int in_row, size
 // ---------------------------------------------------------------- few tiles: channel vectors
 namespace dpmt::kernels {
 
-bool conv2d_wino_cv_applicable(const ConvShape& s) {
-  return conv2d_wino_applicable(s) && s.out_channels % kWinoCvChannels == 0 &&
+bool conv_winograd_cv_applicable(const ConvShape& s) {
+  return conv_winograd_applicable(s) && s.out_channels % kWinoCvChannels == 0 &&
          wino_geom(s, false).T <= kWinoCvMaxTiles;
 }
 
-size_t conv2d_wino_cv_packed_weight_floats(const ConvShape& s) {
+size_t conv_winograd_cv_packed_weight_floats(const ConvShape& s) {
   return size_t(kWinoXi) * s.in_channels * s.out_channels;
 }
 
 // [chunk of 32 output channels][xi][ci][32]
-void conv2d_wino_cv_pack_weights(const ConvShape& s, const float* weight, float* packed) {
+void conv_winograd_cv_pack_weights(const ConvShape& s, const float* weight, float* packed) {
   const int cin = s.in_channels;
   for (int co = 0; co < s.out_channels; ++co)
     for (int ci = 0; ci < cin; ++ci) {
@@ -123,26 +123,26 @@ void conv2d_wino_cv_pack_weights(const ConvShape& s, const float* weight, float*
     }
 }
 
-size_t conv2d_wino_cv_v_floats(const ConvShape& s) { return kWinoVStride * s.in_channels; }
-size_t conv2d_wino_cv_scratch_floats(const ConvShape&) {
+size_t conv_winograd_cv_v_floats(const ConvShape& s) { return kWinoVStride * s.in_channels; }
+size_t conv_winograd_cv_scratch_floats(const ConvShape&) {
   return size_t(kWinoXi) * kWinoCvMaxTiles * kWinoCvChannels;
 }
-int conv2d_wino_cv_work_items(const ConvShape& s) { return s.out_channels / kWinoCvChannels; }
+int conv_winograd_cv_work_items(const ConvShape& s) { return s.out_channels / kWinoCvChannels; }
 
-void conv2d_wino_cv_input_f32_avx512(const ConvShape& s, const float* x, bool pooled, float* V, int ci_begin,
+void conv_winograd_cv_input_f32_avx512(const ConvShape& s, const float* x, bool pooled, float* V, int ci_begin,
                                      int ci_end) {
   const WinoGeom w = wino_geom(s, pooled);
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   for_block_runs(w, 0, [&](int ty, int tx0, int n, int lane) {
     input_transform(g, g.Wp, g.in_plane, x, ty, tx0, n, lane, V, ci_begin, ci_end);
   });
 }
 
-void conv2d_wino_cv_f32_avx512(const ConvShape& s, const float* V, const float* packed, const float* bias,
+void conv_winograd_cv_f32_avx512(const ConvShape& s, const float* V, const float* packed, const float* bias,
                                const float* slope, float* y, const Strided* pool, float* scratch, int item_begin,
                                int item_end) {
   const WinoGeom w = wino_geom(s, pool != nullptr);
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   const int cin = s.in_channels;
   const size_t plane = pool ? pool->plane : g.out_plane;
   const __m512i vplane = lane_offsets(plane);

@@ -67,13 +67,13 @@ void input_transform_pairs(const DirectGeom& g, const uint32_t* x, int ty, int t
 
 }  // namespace
 
-size_t conv2d_wino_bf16_packed_weight_words(const ConvShape& s) {
+size_t conv_winograd_bf16_packed_weight_words(const ConvShape& s) {
   return size_t(panels_of(s)) * kWinoXi * pairs_of(s.in_channels) * kConvPanelRows;
 }
 
 // bf16 pairs of U = G g G^T along the input channels, [panel][xi][pair][8]; a missing odd
 // channel and rows past out_channels are zero.
-void conv2d_wino_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
+void conv_winograd_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
   const int cin = s.in_channels, cp_n = pairs_of(cin);
   for (int pn = 0; pn < panels_of(s); ++pn)
     for (int r = 0; r < kConvPanelRows; ++r) {
@@ -86,15 +86,15 @@ void conv2d_wino_bf16_pack_weights(const ConvShape& s, const float* weight, uint
     }
 }
 
-size_t conv2d_wino_bf16_scratch_floats(const ConvShape& s) {
+size_t conv_winograd_bf16_scratch_floats(const ConvShape& s) {
   return kWinoVStride * pairs_of(s.in_channels) + size_t(kWinoXi) * kWinoTiles * kConvPanelRows;
 }
 
-void conv2d_wino_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
+void conv_winograd_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
                              const float* slope, void* y, const Strided* pool, float* scratch, int item_begin,
                              int item_end) {
   const WinoGeom w = wino_geom(s, pool != nullptr);
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   const int cpairs = pairs_of(s.in_channels);
   const size_t xs = size_t(kConvPanelRows) * kWinoTiles;
   uint32_t* V = reinterpret_cast<uint32_t*>(scratch);
@@ -141,12 +141,12 @@ void conv2d_wino_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32
 // ---------------------------------------------------------------- few tiles: channel vectors
 namespace dpmt::kernels {
 
-size_t conv2d_wino_cv_bf16_packed_weight_words(const ConvShape& s) {
+size_t conv_winograd_cv_bf16_packed_weight_words(const ConvShape& s) {
   return size_t(kWinoXi) * pairs_of(s.in_channels) * s.out_channels;
 }
 
 // [chunk of 32 output channels][xi][pair][32]: bf16 pairs of U along the input channels.
-void conv2d_wino_cv_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
+void conv_winograd_cv_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed) {
   const int cin = s.in_channels, cp_n = pairs_of(cin);
   for (int co = 0; co < s.out_channels; ++co)
     for (int cp = 0; cp < cp_n; ++cp) {
@@ -158,20 +158,20 @@ void conv2d_wino_cv_bf16_pack_weights(const ConvShape& s, const float* weight, u
     }
 }
 
-void conv2d_wino_cv_input_bf16_avx512(const ConvShape& s, const uint32_t* x, bool pooled, uint32_t* V,
+void conv_winograd_cv_input_bf16_avx512(const ConvShape& s, const uint32_t* x, bool pooled, uint32_t* V,
                                       int pair_begin, int pair_end) {
   const WinoGeom w = wino_geom(s, pooled);
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   for_block_runs(w, 0, [&](int ty, int tx0, int n, int lane) {
     input_transform_pairs(g, x, ty, tx0, n, lane, V, pair_begin, pair_end);
   });
 }
 
-void conv2d_wino_cv_bf16_avx512(const ConvShape& s, const uint32_t* V, const uint32_t* packed, const float* bias,
+void conv_winograd_cv_bf16_avx512(const ConvShape& s, const uint32_t* V, const uint32_t* packed, const float* bias,
                                 const float* slope, void* y, const Strided* pool, float* scratch, int item_begin,
                                 int item_end) {
   const WinoGeom w = wino_geom(s, pool != nullptr);
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   const int cpairs = pairs_of(s.in_channels);
   const size_t plane = pool ? pool->plane : g.out_plane;
   const __m512i vplane = lane_offsets(plane);

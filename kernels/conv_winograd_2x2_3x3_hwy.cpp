@@ -157,28 +157,28 @@ void store_run(const ConvShape& s, const DirectGeom& g, const Strided* pool, con
 
 }  // namespace
 
-bool conv2d_wino_hwy_preferred(const ConvShape& s) {
-  return s.kernel == 3 && conv2d_direct_applicable(s) && wino_geom(s, false).T >= int(kL);
+bool conv_winograd_hwy_preferred(const ConvShape& s) {
+  return s.kernel == 3 && conv_direct_applicable(s) && wino_geom(s, false).T >= int(kL);
 }
 
-size_t conv2d_wino_hwy_packed_weight_floats(const ConvShape& s) { return wino_panel_floats(s); }
+size_t conv_winograd_hwy_packed_weight_floats(const ConvShape& s) { return wino_panel_floats(s); }
 
-void conv2d_wino_hwy_pack_weights(const ConvShape& s, const float* weight, float* packed) {
+void conv_winograd_hwy_pack_weights(const ConvShape& s, const float* weight, float* packed) {
   wino_pack_panels(s, weight, packed);
 }
 
 // (+ kL: the output transform loads whole vectors from a run's first tile, past M's last row)
-size_t conv2d_wino_hwy_scratch_floats(const ConvShape& s) {
+size_t conv_winograd_hwy_scratch_floats(const ConvShape& s) {
   return kWinoVStride * s.in_channels + size_t(kWinoXi) * kMPlane + kL;
 }
 
-int conv2d_wino_hwy_work_items(const ConvShape& s, bool pooled) { return wino_items_of(s, pooled); }
+int conv_winograd_hwy_work_items(const ConvShape& s, bool pooled) { return wino_items_of(s, pooled); }
 
-void conv2d_wino_f32_hwy(const ConvShape& s, const float* x, int in_row, size_t in_plane, const float* packed,
+void conv_winograd_f32_hwy(const ConvShape& s, const float* x, int in_row, size_t in_plane, const float* packed,
                          const float* bias, const float* slope, float* y, const Strided* pool, float* scratch,
                          int item_begin, int item_end) {
   const WinoGeom w = wino_geom(s, pool != nullptr);
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   const int cin = s.in_channels;
   const size_t plane = pool ? pool->plane : g.out_plane;
   float* Vt = scratch;

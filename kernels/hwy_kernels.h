@@ -10,25 +10,25 @@
 
 namespace dpmt::kernels {
 
-void conv2d_direct_f32_hwy(const ConvShape& s, const float* x, const float* packed, const float* bias,
+void conv_direct_f32_hwy(const ConvShape& s, const float* x, const float* packed, const float* bias,
                            const float* slope, float* y, int item_begin, int item_end);
-size_t conv2d_f32_hwy_scratch_floats(const ConvShape& s);
-int conv2d_f32_hwy_work_items(const ConvShape& s);
-void conv2d_f32_hwy(const ConvShape& s, const float* x, const float* packed, const float* bias, const float* slope,
+size_t conv_pixel_tiles_f32_hwy_scratch_floats(const ConvShape& s);
+int conv_pixel_tiles_f32_hwy_work_items(const ConvShape& s);
+void conv_pixel_tiles_f32_hwy(const ConvShape& s, const float* x, const float* packed, const float* bias, const float* slope,
                     float* y, float* scratch, int item_begin, int item_end);
-int conv2d_cm_f32_hwy_work_items(const ConvShape& s);
-void conv2d_cm_f32_hwy(const ConvShape& s, const float* col, const float* packed, const float* bias,
+int conv_channel_major_f32_hwy_work_items(const ConvShape& s);
+void conv_channel_major_f32_hwy(const ConvShape& s, const float* col, const float* packed, const float* bias,
                        const float* slope, float* y, int item_begin, int item_end);
 
 // Winograd F(2x2, 3x3) (conv_winograd_2x2_3x3_hwy.cpp): the AVX-512 kernel's contract
-// (kernels.h, conv2d_wino_*) with its own packed weights, on the padded input at any row and
+// (kernels.h, conv_winograd_*) with its own packed weights, on the padded input at any row and
 // plane stride.
-bool conv2d_wino_hwy_preferred(const ConvShape& s);
-size_t conv2d_wino_hwy_packed_weight_floats(const ConvShape& s);
-void conv2d_wino_hwy_pack_weights(const ConvShape& s, const float* weight, float* packed);
-size_t conv2d_wino_hwy_scratch_floats(const ConvShape& s);
-int conv2d_wino_hwy_work_items(const ConvShape& s, bool pooled);
-void conv2d_wino_f32_hwy(const ConvShape& s, const float* x, int in_row, size_t in_plane, const float* packed,
+bool conv_winograd_hwy_preferred(const ConvShape& s);
+size_t conv_winograd_hwy_packed_weight_floats(const ConvShape& s);
+void conv_winograd_hwy_pack_weights(const ConvShape& s, const float* weight, float* packed);
+size_t conv_winograd_hwy_scratch_floats(const ConvShape& s);
+int conv_winograd_hwy_work_items(const ConvShape& s, bool pooled);
+void conv_winograd_f32_hwy(const ConvShape& s, const float* x, int in_row, size_t in_plane, const float* packed,
                          const float* bias, const float* slope, float* y, const Strided* pool, float* scratch,
                          int item_begin, int item_end);
 

@@ -14,44 +14,44 @@ namespace dpmt::kernels {
 
 namespace {
 
-int tiles_items(const ConvShape& s, int, bool) { return conv2d_f32_hwy_work_items(s); }
+int tiles_items(const ConvShape& s, int, bool) { return conv_pixel_tiles_f32_hwy_work_items(s); }
 void tiles_run(const ConvCall& c, int b, int e, int t) {
-  conv2d_f32_hwy(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), tile(c, t), b, e);
+  conv_pixel_tiles_f32_hwy(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), tile(c, t), b, e);
 }
 
-void cm_prepare(const ConvCall& c, int begin, int end) { cm_im2col_slices(c, begin, end, conv2d_cm_im2col_ref); }
-int cm_items(const ConvShape& s, int slices, bool) { return conv2d_cm_f32_hwy_work_items(stacked(s, slices)); }
+void cm_prepare(const ConvCall& c, int begin, int end) { cm_im2col_slices(c, begin, end, conv_channel_major_im2col_ref); }
+int cm_items(const ConvShape& s, int slices, bool) { return conv_channel_major_f32_hwy_work_items(stacked(s, slices)); }
 void cm_run(const ConvCall& c, int b, int e, int) {
-  conv2d_cm_f32_hwy(stacked(c.s, c.slices), c.shared, fp(c), c.bias, c.slope, fy(c), b, e);
+  conv_channel_major_f32_hwy(stacked(c.s, c.slices), c.shared, fp(c), c.bias, c.slope, fy(c), b, e);
 }
 
 void direct_run(const ConvCall& c, int b, int e, int) {
-  conv2d_direct_f32_hwy(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), b, e);
+  conv_direct_f32_hwy(c.s, fx(c), fp(c), c.bias, c.slope, fy(c), b, e);
 }
 
-bool wino_suits(const ConvShape& s, bool direct_first) { return direct_suits(s, direct_first) && conv2d_wino_hwy_preferred(s); }
-size_t wino_packed(const ConvShape& s) { return conv2d_wino_hwy_packed_weight_floats(s); }
-void wino_pack(const ConvShape& s, const float* w, void* p) { conv2d_wino_hwy_pack_weights(s, w, static_cast<float*>(p)); }
-int wino_items(const ConvShape& s, int, bool pooled) { return conv2d_wino_hwy_work_items(s, pooled); }
+bool wino_suits(const ConvShape& s, bool direct_first) { return direct_suits(s, direct_first) && conv_winograd_hwy_preferred(s); }
+size_t wino_packed(const ConvShape& s) { return conv_winograd_hwy_packed_weight_floats(s); }
+void wino_pack(const ConvShape& s, const float* w, void* p) { conv_winograd_hwy_pack_weights(s, w, static_cast<float*>(p)); }
+int wino_items(const ConvShape& s, int, bool pooled) { return conv_winograd_hwy_work_items(s, pooled); }
 void wino_run(const ConvCall& c, int b, int e, int t) {
-  conv2d_wino_f32_hwy(c.s, fx(c), c.in.row, c.in.plane, fp(c), c.bias, c.slope, fy(c), c.pool, tile(c, t), b, e);
+  conv_winograd_f32_hwy(c.s, fx(c), c.in.row, c.in.plane, fp(c), c.bias, c.slope, fy(c), c.pool, tile(c, t), b, e);
 }
 
 constexpr ConvInput C = ConvInput::compact, P = ConvInput::padded;
 // name, bf16, input, fuses_pool, stacks_slices, any_input_stride, phase_name,
 // suits, packed_words, pack, scratch_floats, shared_floats, prepare_items, prepare, work_items, run, algorithm
-const ConvKernel kTiles = {"pixel-tiles", false, C, false, false, false, nullptr, always, tiles_packed, tiles_pack,
-                           conv2d_f32_hwy_scratch_floats, no_shared, nullptr, nullptr, tiles_items, tiles_run,
+const ConvKernel kPixelTiles = {"pixel-tiles", false, C, false, false, false, nullptr, always, tiles_packed, tiles_pack,
+                           conv_pixel_tiles_f32_hwy_scratch_floats, no_shared, nullptr, nullptr, tiles_items, tiles_run,
                            ConvAlgorithm::im2col};
-const ConvKernel kCm = {"channel-major", false, C, false, true, false, nullptr, cm_suits, cm_packed, cm_pack, none,
+const ConvKernel kChannelMajor = {"channel-major", false, C, false, true, false, nullptr, cm_suits, cm_packed, cm_pack, none,
                         cm_shared, one_prepare_item, cm_prepare, cm_items, cm_run, ConvAlgorithm::im2col};
 const ConvKernel kDirect = {"direct", false, P, false, false, false, "direct-phase", direct_suits, tiles_packed,
                             tiles_pack, none, no_shared, nullptr, nullptr, direct_items, direct_run,
                             ConvAlgorithm::direct};
-const ConvKernel kWino = {"winograd", false, P, true, false, true, nullptr, wino_suits, wino_packed, wino_pack,
-                          conv2d_wino_hwy_scratch_floats, no_shared, nullptr, nullptr, wino_items, wino_run,
+const ConvKernel kWinograd = {"winograd", false, P, true, false, true, nullptr, wino_suits, wino_packed, wino_pack,
+                          conv_winograd_hwy_scratch_floats, no_shared, nullptr, nullptr, wino_items, wino_run,
                           ConvAlgorithm::winograd};
-const ConvKernel* const kConvHwy[] = {&kWino, &kDirect, &kCm, &kTiles};
+const ConvKernel* const kConvHwy[] = {&kWinograd, &kDirect, &kChannelMajor, &kPixelTiles};
 
 const Ops kOpsHwy = {
 #if defined(__x86_64__)

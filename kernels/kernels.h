@@ -2,7 +2,12 @@
 // dpmt kernels: each family has a plain scalar reference and optimised variants with the
 // same signature. Kernels never allocate; every buffer comes from the caller.
 //
-// Naming: <family>_<dtype>_<variant>, e.g. conv2d_f32_ref, conv2d_f32_avx512.
+// Naming: <operation>_<dtype>_<set>, e.g. matvec_w16_avx512. A convolution kernel has one name, its
+// table entry's ("pixel-tiles", "channel-major", "direct", "winograd", "winograd-cv", "reference"),
+// used for its file (conv_pixel_tiles_8x32_avx512.cpp: name, tile, set), its functions
+// (conv_pixel_tiles_f32_avx512, conv_pixel_tiles_pack_weights, ...) and its table constant
+// (kPixelTilesF32). A variant shares its family's file (winograd-cv: conv_winograd_2x2_3x3_*.cpp);
+// the Highway set's direct, pixel-tiles and channel-major kernels share conv_hwy.cpp.
 #pragma once
 
 #include <cstddef>
@@ -23,18 +28,18 @@ struct ConvShape {
 };
 
 // Weights as stored: [out][in][k][k].
-void conv2d_f32_ref(const ConvShape& s, const float* x, const float* weight, const float* bias,
+void conv_reference_f32(const ConvShape& s, const float* x, const float* weight, const float* bias,
                     const float* slope, float* y);
 // The same on bf16-rounded (nearest even) inputs and weights, fp32 accumulation: what every bf16
 // convolution kernel computes up to the order of its sums (the Winograd one: below).
-void conv2d_bf16_ref(const ConvShape& s, const float* x, const float* weight, const float* bias,
+void conv_reference_bf16(const ConvShape& s, const float* x, const float* weight, const float* bias,
                      const float* slope, float* y);
 // The bf16 Winograd F(2x2, 3x3) kernel's arithmetic, scalar: the fp32 transform of each 4x4
 // patch of the bf16-rounded input, rounded to bf16; the transformed weights (double, then
 // float) rounded to bf16; products summed in fp32; the output transform, bias and PReLU in fp32.
-// 3x3 stride-1 shapes; compact output; scratch of conv2d_wino_bf16_ref_scratch_floats.
-size_t conv2d_wino_bf16_ref_scratch_floats(const ConvShape& s);
-void conv2d_wino_bf16_ref(const ConvShape& s, const float* x, const float* weight, const float* bias,
+// 3x3 stride-1 shapes; compact output; scratch of conv_winograd_bf16_ref_scratch_floats.
+size_t conv_winograd_bf16_ref_scratch_floats(const ConvShape& s);
+void conv_winograd_bf16_ref(const ConvShape& s, const float* x, const float* weight, const float* bias,
                           const float* slope, float* y, float* scratch);
 
 // Packed variant: output-channel panels of kConvPanelRows, weights [panel][K][rows].
@@ -43,13 +48,13 @@ constexpr int kConvPanelRows = 8;
 // passes over the weights), narrow ones where a layer has few pixels. Measured per block with
 // bench/dpmt_bench BM_ConvBlock.
 inline int conv_tile_pixels(const ConvShape& s) { return s.P() >= 512 ? 128 : 64; }
-size_t conv2d_packed_weight_floats(const ConvShape& s);
-void conv2d_pack_weights(const ConvShape& s, const float* weight, float* packed);
+size_t conv_pixel_tiles_packed_weight_floats(const ConvShape& s);
+void conv_pixel_tiles_pack_weights(const ConvShape& s, const float* weight, float* packed);
 // Scratch for one thread: K * conv_tile_pixels(s) floats.
-size_t conv2d_f32_avx512_scratch_floats(const ConvShape& s);
+size_t conv_pixel_tiles_f32_avx512_scratch_floats(const ConvShape& s);
 // Work items are (pixel tile) ranges so a caller can split them across threads.
-int conv2d_f32_avx512_work_items(const ConvShape& s);
-void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
+int conv_pixel_tiles_f32_avx512_work_items(const ConvShape& s);
+void conv_pixel_tiles_f32_avx512(const ConvShape& s, const float* x, const float* packed,
                        const float* bias, const float* slope, float* y, float* scratch,
                        int item_begin, int item_end);
 
@@ -60,19 +65,19 @@ void conv2d_f32_avx512(const ConvShape& s, const float* x, const float* packed,
 constexpr int kConvCmChannels = 32;
 constexpr int kConvCmMaxPixels = 64;
 constexpr int kConvCmMaxKernel = 32;
-bool conv2d_cm_applicable(const ConvShape& s);
-size_t conv2d_cm_packed_weight_floats(const ConvShape& s);
-void conv2d_cm_pack_weights(const ConvShape& s, const float* weight, float* packed);
-size_t conv2d_cm_col_floats(const ConvShape& s);  // P * K
-void conv2d_cm_im2col(const ConvShape& s, const float* x, float* col);
+bool conv_channel_major_applicable(const ConvShape& s);
+size_t conv_channel_major_packed_weight_floats(const ConvShape& s);
+void conv_channel_major_pack_weights(const ConvShape& s, const float* weight, float* packed);
+size_t conv_channel_major_col_floats(const ConvShape& s);  // P * K
+void conv_channel_major_im2col(const ConvShape& s, const float* x, float* col);
 // The same im2col in plain loops (the kernels of the other instruction sets).
-void conv2d_cm_im2col_ref(const ConvShape& s, const float* x, float* col);
-int conv2d_cm_f32_avx512_work_items(const ConvShape& s);  // channel panels
-void conv2d_cm_f32_avx512(const ConvShape& s, const float* col, const float* packed, const float* bias,
+void conv_channel_major_im2col_ref(const ConvShape& s, const float* x, float* col);
+int conv_channel_major_f32_avx512_work_items(const ConvShape& s);  // channel panels
+void conv_channel_major_f32_avx512(const ConvShape& s, const float* col, const float* packed, const float* bias,
                           const float* slope, float* y, int item_begin, int item_end);
 
 // The fp32 im2col of one pixel tile: col[k][j], conv_tile_pixels(s) wide (shared by the bf16 path).
-void conv2d_f32_im2col_tile(const ConvShape& s, const float* x, int p0, float* col);
+void conv_pixel_tiles_im2col_tile(const ConvShape& s, const float* x, int p0, float* col);
 
 // ---------------------------------------------------------------- direct stride-1 convolution
 // No im2col: the input holds the layer's zero padding explicitly, so the tap (ky, kx) of output
@@ -80,26 +85,26 @@ void conv2d_f32_im2col_tile(const ConvShape& s, const float* x, int p0, float* c
 // computed for every column ox < Wp ("wide" rows); columns ox >= out_w are junk that the
 // consumer skips. Input: x[ci * in_plane + r * Wp + c] for r < Hp, c < Wp, with
 // kConvDirectSlack readable floats after the last plane. Output: y[n * out_plane + q] for
-// q < out_h * Wp. Weights packed as conv2d_pack_weights. Work items: (32-pixel tile, panel chunk).
+// q < out_h * Wp. Weights packed as conv_pixel_tiles_pack_weights. Work items: (32-pixel tile, panel chunk).
 struct DirectGeom {
   int Wp, Hp;              // padded input width and height
   size_t in_plane, out_plane;  // floats per channel plane
 };
 constexpr int kConvDirectSlack = 64;
-bool conv2d_direct_applicable(const ConvShape& s);  // stride 1, kernel <= 33
-DirectGeom conv2d_direct_geom(const ConvShape& s);
-int conv2d_direct_work_items(const ConvShape& s);
-int conv2d_direct_chunks(const ConvShape& s);  // item = tile * chunks + chunk of output panels
-void conv2d_direct_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
+bool conv_direct_applicable(const ConvShape& s);  // stride 1, kernel <= 33
+DirectGeom conv_direct_geom(const ConvShape& s);
+int conv_direct_work_items(const ConvShape& s);
+int conv_direct_chunks(const ConvShape& s);  // item = tile * chunks + chunk of output panels
+void conv_direct_f32_avx512(const ConvShape& s, const float* x, const float* packed, const float* bias,
                               const float* slope, float* y, int item_begin, int item_end);
 
 // Strided convolutions become direct ones by a phase split (space to depth): for stride s,
 // phase channel (ci * s + a) * s + b holds x[ci][s * i + a - pad_top][s * j + b - pad_left]
 // (zero outside the input) at pixel (i, j), and the kernel shrinks to ceil(k / s) taps per side.
-// conv2d_phase_shape gives the equivalent stride-1 shape, conv2d_phase_weights its weights
+// conv_phase_split_shape gives the equivalent stride-1 shape, conv_phase_split_weights its weights
 // ([out][cin * s * s][kp][kp], zero where a tap falls outside the original kernel).
-ConvShape conv2d_phase_shape(const ConvShape& s);
-void conv2d_phase_weights(const ConvShape& s, const float* weight, float* phase_weight);
+ConvShape conv_phase_split_shape(const ConvShape& s);
+void conv_phase_split_weights(const ConvShape& s, const float* weight, float* phase_weight);
 struct Strided;
 // Writes phase channels [c_begin, c_end) of the split of compact x (s.in_channels x in_h x in_w)
 // in layout ys (fp32, or bf16 pairs with even c_begin) for the direct kernel of the phase shape.
@@ -126,9 +131,9 @@ void relayout_pairs_bf16_avx512(int channels, int h, int w, bool pool, const flo
                                 uint32_t* y, const Strided& ys, int c_begin, int c_end);
 // bf16 direct convolution: input as channel pairs (Strided::pairs, plane = in_plane words, same
 // wide geometry and slack as fp32), weights [panel][ci/2][ky][kx][rows] as bf16 pairs along ci.
-size_t conv2d_direct_bf16_packed_weight_words(const ConvShape& s);
-void conv2d_direct_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
-void conv2d_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
+size_t conv_direct_bf16_packed_weight_words(const ConvShape& s);
+void conv_direct_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
+void conv_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
                                const float* slope, float* y, int item_begin, int item_end);
 
 // ---------------------------------------------------------------- Winograd F(2x2, 3x3)
@@ -137,21 +142,21 @@ void conv2d_direct_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint
 // kernel's wide rows (valid pixels only are written), or with `pool` the 2x2/stride-2 max pool
 // (floor) of the PReLU output, written in layout *pool (fp32: not pairs) - the pool that would
 // follow, fused. Work items: (block of up to 32 tiles, chunk of output panels), counted for the
-// output asked for; each thread needs conv2d_wino_scratch_floats of scratch. Its rounding
+// output asked for; each thread needs conv_winograd_scratch_floats of scratch. Its rounding
 // differs from the direct kernel's (tested against the reference within 1e-4 relative).
-bool conv2d_wino_applicable(const ConvShape& s);
+bool conv_winograd_applicable(const ConvShape& s);
 // Applicable and at least 32 tiles, a full block: with fewer, the products run half-empty
 // vectors and lose to the direct kernel (bench/README.md; the paper's block 5 runs the
 // channel-vector variant below).
-bool conv2d_wino_preferred(const ConvShape& s);
-size_t conv2d_wino_packed_weight_floats(const ConvShape& s);
-void conv2d_wino_pack_weights(const ConvShape& s, const float* weight, float* packed);
-size_t conv2d_wino_scratch_floats(const ConvShape& s);
-int conv2d_wino_work_items(const ConvShape& s, bool pooled);
-// in_row, in_plane: the input's row and channel strides, conv2d_direct_geom's Wp and in_plane
+bool conv_winograd_preferred(const ConvShape& s);
+size_t conv_winograd_packed_weight_floats(const ConvShape& s);
+void conv_winograd_pack_weights(const ConvShape& s, const float* weight, float* packed);
+size_t conv_winograd_scratch_floats(const ConvShape& s);
+int conv_winograd_work_items(const ConvShape& s, bool pooled);
+// in_row, in_plane: the input's row and channel strides, conv_direct_geom's Wp and in_plane
 // for its own padded buffer, or larger (another layout read in place: the previous block's
 // wide rows); only the padded extent (Hp x Wp) is read.
-void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, int in_row, size_t in_plane, const float* packed,
+void conv_winograd_f32_avx512(const ConvShape& s, const float* x, int in_row, size_t in_plane, const float* packed,
                             const float* bias, const float* slope, float* y, const Strided* pool, float* scratch,
                             int item_begin, int item_end);
 
@@ -159,17 +164,17 @@ void conv2d_wino_f32_avx512(const ConvShape& s, const float* x, int in_row, size
 // channel-vector variant: output channels in chunks of 32 along the vector lanes and the tiles
 // broadcast, so the products are full vectors however few the tiles. Two steps, each split
 // over threads: the input transform of input channels [ci_begin, ci_end) into a shared V
-// (conv2d_wino_cv_v_floats), then the products and output transform of output-channel chunks
-// (work items; per-thread scratch conv2d_wino_cv_scratch_floats). Needs out_channels % 32 == 0.
-bool conv2d_wino_cv_applicable(const ConvShape& s);
-size_t conv2d_wino_cv_packed_weight_floats(const ConvShape& s);
-void conv2d_wino_cv_pack_weights(const ConvShape& s, const float* weight, float* packed);
-size_t conv2d_wino_cv_v_floats(const ConvShape& s);
-size_t conv2d_wino_cv_scratch_floats(const ConvShape& s);
-int conv2d_wino_cv_work_items(const ConvShape& s);
-void conv2d_wino_cv_input_f32_avx512(const ConvShape& s, const float* x, bool pooled, float* V, int ci_begin,
+// (conv_winograd_cv_v_floats), then the products and output transform of output-channel chunks
+// (work items; per-thread scratch conv_winograd_cv_scratch_floats). Needs out_channels % 32 == 0.
+bool conv_winograd_cv_applicable(const ConvShape& s);
+size_t conv_winograd_cv_packed_weight_floats(const ConvShape& s);
+void conv_winograd_cv_pack_weights(const ConvShape& s, const float* weight, float* packed);
+size_t conv_winograd_cv_v_floats(const ConvShape& s);
+size_t conv_winograd_cv_scratch_floats(const ConvShape& s);
+int conv_winograd_cv_work_items(const ConvShape& s);
+void conv_winograd_cv_input_f32_avx512(const ConvShape& s, const float* x, bool pooled, float* V, int ci_begin,
                                      int ci_end);
-void conv2d_wino_cv_f32_avx512(const ConvShape& s, const float* V, const float* packed, const float* bias,
+void conv_winograd_cv_f32_avx512(const ConvShape& s, const float* V, const float* packed, const float* bias,
                                const float* slope, float* y, const Strided* pool, float* scratch, int item_begin,
                                int item_end);
 
@@ -177,36 +182,36 @@ void conv2d_wino_cv_f32_avx512(const ConvShape& s, const float* V, const float* 
 // (the direct bf16 kernel's input), the transformed patches and weights rounded to bf16 pairs,
 // fp32 accumulation and output transform. y is float* except for a pooled output with
 // pool->pairs (uint32_t*, the next bf16 block's input). Same work items as fp32.
-size_t conv2d_wino_bf16_packed_weight_words(const ConvShape& s);
-void conv2d_wino_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
-size_t conv2d_wino_bf16_scratch_floats(const ConvShape& s);
-void conv2d_wino_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
+size_t conv_winograd_bf16_packed_weight_words(const ConvShape& s);
+void conv_winograd_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
+size_t conv_winograd_bf16_scratch_floats(const ConvShape& s);
+void conv_winograd_bf16_avx512(const ConvShape& s, const uint32_t* x, const uint32_t* packed, const float* bias,
                              const float* slope, void* y, const Strided* pool, float* scratch, int item_begin,
                              int item_end);
 
 // Its channel-vector variant (few tiles), input transform split over input-channel pairs into a
-// shared V (at most conv2d_wino_cv_v_floats floats' worth of words).
-size_t conv2d_wino_cv_bf16_packed_weight_words(const ConvShape& s);
-void conv2d_wino_cv_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
-void conv2d_wino_cv_input_bf16_avx512(const ConvShape& s, const uint32_t* x, bool pooled, uint32_t* V,
+// shared V (at most conv_winograd_cv_v_floats floats' worth of words).
+size_t conv_winograd_cv_bf16_packed_weight_words(const ConvShape& s);
+void conv_winograd_cv_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
+void conv_winograd_cv_input_bf16_avx512(const ConvShape& s, const uint32_t* x, bool pooled, uint32_t* V,
                                       int pair_begin, int pair_end);
-void conv2d_wino_cv_bf16_avx512(const ConvShape& s, const uint32_t* V, const uint32_t* packed, const float* bias,
+void conv_winograd_cv_bf16_avx512(const ConvShape& s, const uint32_t* V, const uint32_t* packed, const float* bias,
                                 const float* slope, void* y, const Strided* pool, float* scratch, int item_begin,
                                 int item_end);
 
 // ---------------------------------------------------------------- bf16 variants
 // Weights as bf16 pairs along K (one uint32 = elements k, k+1); activations rounded to bf16
 // before each dot product; fp32 accumulation, bias and PReLU. Same work items as fp32.
-size_t conv2d_bf16_packed_weight_words(const ConvShape& s);
-void conv2d_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
-size_t conv2d_bf16_scratch_floats(const ConvShape& s);  // per thread
-void conv2d_bf16_avx512(const ConvShape& s, const float* x, const uint32_t* packed, const float* bias,
+size_t conv_pixel_tiles_bf16_packed_weight_words(const ConvShape& s);
+void conv_pixel_tiles_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
+size_t conv_pixel_tiles_bf16_scratch_floats(const ConvShape& s);  // per thread
+void conv_pixel_tiles_bf16_avx512(const ConvShape& s, const float* x, const uint32_t* packed, const float* bias,
                         const float* slope, float* y, float* scratch, int item_begin, int item_end);
-size_t conv2d_cm_bf16_packed_weight_words(const ConvShape& s);
-void conv2d_cm_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
-size_t conv2d_cm_bf16_col_words(const ConvShape& s);
-void conv2d_cm_bf16_convert_col(const ConvShape& s, const float* col, uint32_t* colb);
-void conv2d_cm_bf16_avx512(const ConvShape& s, const uint32_t* colb, const uint32_t* packed, const float* bias,
+size_t conv_channel_major_bf16_packed_weight_words(const ConvShape& s);
+void conv_channel_major_bf16_pack_weights(const ConvShape& s, const float* weight, uint32_t* packed);
+size_t conv_channel_major_bf16_col_words(const ConvShape& s);
+void conv_channel_major_bf16_convert_col(const ConvShape& s, const float* col, uint32_t* colb);
+void conv_channel_major_bf16_avx512(const ConvShape& s, const uint32_t* colb, const uint32_t* packed, const float* bias,
                            const float* slope, float* y, int item_begin, int item_end);
 size_t matvec_bf16_row_words(int cols);
 void matvec_bf16_pack(const float* W, int rows, int cols, uint32_t* packed);

@@ -59,7 +59,7 @@ ConvData random_conv(const ConvShape& s, std::mt19937& g) {
 // (what the bf16 kernels must reproduce up to summation order).
 std::vector<float> reference_conv(const ConvShape& s, const ConvData& d, bool bf16 = false) {
   std::vector<float> y(size_t(s.out_channels) * s.P(), std::numeric_limits<float>::quiet_NaN());
-  (bf16 ? conv2d_bf16_ref : conv2d_f32_ref)(s, d.x.data(), d.w.data(), d.b.data(), d.sl.data(), y.data());
+  (bf16 ? conv_reference_bf16 : conv_reference_f32)(s, d.x.data(), d.w.data(), d.b.data(), d.sl.data(), y.data());
   return y;
 }
 
@@ -74,15 +74,15 @@ TEST(Kernels, ConvAvx512MatchesReference) {
     auto [x, w, b, sl] = random_conv(s, g);
     const size_t ny = size_t(s.out_channels) * s.P();
     std::vector<float> ref(ny, std::numeric_limits<float>::quiet_NaN()), opt = ref;
-    conv2d_f32_ref(s, x.data(), w.data(), b.data(), sl.data(), ref.data());
-    std::vector<float> packed(conv2d_packed_weight_floats(s));
-    conv2d_pack_weights(s, w.data(), packed.data());
-    std::vector<float> scratch(conv2d_f32_avx512_scratch_floats(s) + 16);
-    const int items = conv2d_f32_avx512_work_items(s);
+    conv_reference_f32(s, x.data(), w.data(), b.data(), sl.data(), ref.data());
+    std::vector<float> packed(conv_pixel_tiles_packed_weight_floats(s));
+    conv_pixel_tiles_pack_weights(s, w.data(), packed.data());
+    std::vector<float> scratch(conv_pixel_tiles_f32_avx512_scratch_floats(s) + 16);
+    const int items = conv_pixel_tiles_f32_avx512_work_items(s);
     // Split the work items in two, as two threads would.
-    conv2d_f32_avx512(s, x.data(), packed.data(), b.data(), sl.data(), opt.data(), scratch.data(), 0,
+    conv_pixel_tiles_f32_avx512(s, x.data(), packed.data(), b.data(), sl.data(), opt.data(), scratch.data(), 0,
                       items / 2);
-    conv2d_f32_avx512(s, x.data(), packed.data(), b.data(), sl.data(), opt.data(), scratch.data(),
+    conv_pixel_tiles_f32_avx512(s, x.data(), packed.data(), b.data(), sl.data(), opt.data(), scratch.data(),
                       items / 2, items);
     for (size_t i = 0; i < ny; ++i) {
       ASSERT_TRUE(std::isfinite(opt[i])) << "element " << i << " not written, case cin=" << c.cin
@@ -102,18 +102,18 @@ TEST(Kernels, ConvChannelMajorAvx512MatchesReference) {
   int covered = 0;
   for (const ConvCase& c : kConvCases) {
     const ConvShape s = shape_of(c);
-    if (!conv2d_cm_applicable(s)) continue;
+    if (!conv_channel_major_applicable(s)) continue;
     ++covered;
     auto [x, w, b, sl] = random_conv(s, g);
     const size_t ny = size_t(s.out_channels) * s.P();
     std::vector<float> ref(ny, NAN), opt(ny, NAN);
-    conv2d_f32_ref(s, x.data(), w.data(), b.data(), sl.data(), ref.data());
-    std::vector<float> packed(conv2d_cm_packed_weight_floats(s)), col(conv2d_cm_col_floats(s));
-    conv2d_cm_pack_weights(s, w.data(), packed.data());
-    conv2d_cm_im2col(s, x.data(), col.data());
-    const int items = conv2d_cm_f32_avx512_work_items(s);
-    conv2d_cm_f32_avx512(s, col.data(), packed.data(), b.data(), sl.data(), opt.data(), 0, items / 2);
-    conv2d_cm_f32_avx512(s, col.data(), packed.data(), b.data(), sl.data(), opt.data(), items / 2, items);
+    conv_reference_f32(s, x.data(), w.data(), b.data(), sl.data(), ref.data());
+    std::vector<float> packed(conv_channel_major_packed_weight_floats(s)), col(conv_channel_major_col_floats(s));
+    conv_channel_major_pack_weights(s, w.data(), packed.data());
+    conv_channel_major_im2col(s, x.data(), col.data());
+    const int items = conv_channel_major_f32_avx512_work_items(s);
+    conv_channel_major_f32_avx512(s, col.data(), packed.data(), b.data(), sl.data(), opt.data(), 0, items / 2);
+    conv_channel_major_f32_avx512(s, col.data(), packed.data(), b.data(), sl.data(), opt.data(), items / 2, items);
     for (size_t i = 0; i < ny; ++i)
       ASSERT_NEAR(opt[i], ref[i], 1e-4f * (1.f + std::fabs(ref[i])))
           << "first difference at element " << i << ", case cin=" << c.cin << " size=" << c.size << " cout=" << c.cout;
@@ -134,8 +134,8 @@ TEST(Kernels, ChannelMajorIm2colMatchesDefinition) {
   for (const ConvCase& c : cases) {
     const ConvShape s = shape_of(c);
     const auto x = randv(size_t(s.in_channels) * s.in_h * s.in_w, g);
-    std::vector<float> col(conv2d_cm_col_floats(s), NAN);
-    conv2d_cm_im2col(s, x.data(), col.data());
+    std::vector<float> col(conv_channel_major_col_floats(s), NAN);
+    conv_channel_major_im2col(s, x.data(), col.data());
     size_t i = 0;
     for (int oy = 0; oy < s.out_h; ++oy)
       for (int ox = 0; ox < s.out_w; ++ox)
@@ -157,7 +157,7 @@ TEST(Kernels, ConvReferenceKnownValues) {
   // 1 input channel 3x3 ones, 3x3 kernel of ones, pad 1: centre 9, corners 4, edges 6.
   ConvShape s = shape_of({1, 3, 1, 3, 1, 1, 1});
   std::vector<float> x(9, 1.f), w(9, 1.f), b{-5.f}, sl{0.5f}, y(9);
-  conv2d_f32_ref(s, x.data(), w.data(), b.data(), sl.data(), y.data());
+  conv_reference_f32(s, x.data(), w.data(), b.data(), sl.data(), y.data());
   EXPECT_FLOAT_EQ(y[4], 4.f);          // 9 - 5
   EXPECT_FLOAT_EQ(y[0], -0.5f);        // (4 - 5) * 0.5, PReLU on the negative side
   EXPECT_FLOAT_EQ(y[1], 1.f);          // 6 - 5
@@ -326,23 +326,23 @@ TEST(Kernels, Bf16ConvAndMatvecMatchRoundedReference) {
     const size_t ny = size_t(s.out_channels) * s.P();
     const std::vector<float> ref = reference_conv(s, d, true);
     std::vector<float> opt(ny, NAN);
-    std::vector<uint32_t> packed(conv2d_bf16_packed_weight_words(s));
-    conv2d_bf16_pack_weights(s, w.data(), packed.data());
-    std::vector<float> scratch(conv2d_bf16_scratch_floats(s));
-    const int items = conv2d_f32_avx512_work_items(s);
-    conv2d_bf16_avx512(s, x.data(), packed.data(), b.data(), sl.data(), opt.data(), scratch.data(), 0, items);
+    std::vector<uint32_t> packed(conv_pixel_tiles_bf16_packed_weight_words(s));
+    conv_pixel_tiles_bf16_pack_weights(s, w.data(), packed.data());
+    std::vector<float> scratch(conv_pixel_tiles_bf16_scratch_floats(s));
+    const int items = conv_pixel_tiles_f32_avx512_work_items(s);
+    conv_pixel_tiles_bf16_avx512(s, x.data(), packed.data(), b.data(), sl.data(), opt.data(), scratch.data(), 0, items);
     for (size_t i = 0; i < ny; ++i)
       ASSERT_NEAR(opt[i], ref[i], 1e-4f * (1.f + std::fabs(ref[i]))) << "pixel-tile bf16, element " << i
                                                                        << ", case cin=" << c.cin << " cout=" << c.cout;
-    if (!conv2d_cm_applicable(s)) continue;
+    if (!conv_channel_major_applicable(s)) continue;
     ++cm_cases;
-    std::vector<uint32_t> cmp(conv2d_cm_bf16_packed_weight_words(s)), colb(conv2d_cm_bf16_col_words(s));
-    std::vector<float> col(conv2d_cm_col_floats(s)), opt2(ny, NAN);
-    conv2d_cm_bf16_pack_weights(s, w.data(), cmp.data());
-    conv2d_cm_im2col(s, x.data(), col.data());
-    conv2d_cm_bf16_convert_col(s, col.data(), colb.data());
-    conv2d_cm_bf16_avx512(s, colb.data(), cmp.data(), b.data(), sl.data(), opt2.data(), 0,
-                          conv2d_cm_f32_avx512_work_items(s));
+    std::vector<uint32_t> cmp(conv_channel_major_bf16_packed_weight_words(s)), colb(conv_channel_major_bf16_col_words(s));
+    std::vector<float> col(conv_channel_major_col_floats(s)), opt2(ny, NAN);
+    conv_channel_major_bf16_pack_weights(s, w.data(), cmp.data());
+    conv_channel_major_im2col(s, x.data(), col.data());
+    conv_channel_major_bf16_convert_col(s, col.data(), colb.data());
+    conv_channel_major_bf16_avx512(s, colb.data(), cmp.data(), b.data(), sl.data(), opt2.data(), 0,
+                          conv_channel_major_f32_avx512_work_items(s));
     for (size_t i = 0; i < ny; ++i)
       ASSERT_NEAR(opt2[i], ref[i], 1e-4f * (1.f + std::fabs(ref[i]))) << "channel-major bf16, element " << i;
   }
@@ -369,14 +369,14 @@ namespace {
 std::vector<ConvCase> direct_cases() {
   std::vector<ConvCase> v;
   for (const ConvCase& c : kConvCases)
-    if (conv2d_direct_applicable(conv_case_shape(c))) v.push_back(c);
+    if (conv_direct_applicable(conv_case_shape(c))) v.push_back(c);
   return v;
 }
 
 // Zero-padded direct-kernel input built from a compact one with the reference relayout; the
 // slack after the last plane holds a large finite value that no valid output may see.
 std::vector<float> padded_input(const ConvShape& s, const std::vector<float>& x) {
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   std::vector<float> xp(size_t(s.in_channels) * g.in_plane + kConvDirectSlack, 0.f);
   for (size_t i = size_t(s.in_channels) * g.in_plane; i < xp.size(); ++i) xp[i] = 1e30f;
   Strided src{s.in_w, size_t(s.in_h) * s.in_w, 0, false};
@@ -387,7 +387,7 @@ std::vector<float> padded_input(const ConvShape& s, const std::vector<float>& x)
 
 // The same as bf16 channel pairs (the bf16 direct and Winograd kernels' input); zero slack.
 std::vector<uint32_t> padded_pairs_input(const ConvShape& s, const std::vector<float>& x) {
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   std::vector<uint32_t> xb(size_t((s.in_channels + 1) / 2) * g.in_plane + kConvDirectSlack, 0u);
   Strided src{s.in_w, size_t(s.in_h) * s.in_w, 0, false};
   Strided dst{g.Wp, g.in_plane, size_t(s.pad_top) * g.Wp + s.pad_left, true};
@@ -398,7 +398,7 @@ std::vector<uint32_t> padded_pairs_input(const ConvShape& s, const std::vector<f
 // Valid outputs of a wide result equal the reference; the plane tails are never written.
 void expect_wide_matches(const ConvShape& s, const std::vector<float>& wide, const std::vector<float>& ref,
                          const char* what) {
-  const DirectGeom g = conv2d_direct_geom(s);
+  const DirectGeom g = conv_direct_geom(s);
   for (int n = 0; n < s.out_channels; ++n) {
     for (int oy = 0; oy < s.out_h; ++oy)
       for (int ox = 0; ox < s.out_w; ++ox) {
@@ -425,17 +425,17 @@ TEST(Kernels, DirectConvMatchesReference) {
     const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
     std::vector<float> ref = reference_conv(s, d);
     const std::vector<float> xp = padded_input(s, x);
-    std::vector<float> packed(conv2d_packed_weight_floats(s));
-    conv2d_pack_weights(s, w.data(), packed.data());
-    const DirectGeom geom = conv2d_direct_geom(s);
+    std::vector<float> packed(conv_pixel_tiles_packed_weight_floats(s));
+    conv_pixel_tiles_pack_weights(s, w.data(), packed.data());
+    const DirectGeom geom = conv_direct_geom(s);
     std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
-    const int items = conv2d_direct_work_items(s);
-    conv2d_direct_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), 0, items / 3);
-    conv2d_direct_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), items / 3, items);
+    const int items = conv_direct_work_items(s);
+    conv_direct_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), 0, items / 3);
+    conv_direct_f32_avx512(s, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), items / 3, items);
     expect_wide_matches(s, wide, ref, "fp32 direct");
   }
   ConvShape strided = shape_of({8, 9, 13, 3, 2, 0, 2});
-  EXPECT_FALSE(conv2d_direct_applicable(strided));
+  EXPECT_FALSE(conv_direct_applicable(strided));
 }
 #endif
 
@@ -475,7 +475,7 @@ TEST(Kernels, WinogradConvMatchesReference) {
   const std::vector<ConvCase> all = direct_cases();
   for (const ConvCase& c : all) {
     const ConvShape s = shape_of(c);
-    if (!conv2d_wino_applicable(s)) {
+    if (!conv_winograd_applicable(s)) {
       EXPECT_NE(s.kernel, 3) << "a stride-1 3x3 case the Winograd kernel refuses";
       continue;
     }
@@ -485,7 +485,7 @@ TEST(Kernels, WinogradConvMatchesReference) {
     const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
     std::vector<float> ref = reference_conv(s, d);
     const std::vector<float> xp = padded_input(s, x);
-    const DirectGeom geom = conv2d_direct_geom(s);
+    const DirectGeom geom = conv_direct_geom(s);
     const int ph = s.out_h / 2, pw = s.out_w / 2;
     // pooled output: a padded layout (row 3 wider, one pixel of offset)
     const Strided pl{pw + 3, size_t(ph + 2) * size_t(pw + 3), size_t(pw + 3) + 1, false};
@@ -498,13 +498,13 @@ TEST(Kernels, WinogradConvMatchesReference) {
       }
     };
     {
-      std::vector<float> packed(conv2d_wino_packed_weight_floats(s));
-      conv2d_wino_pack_weights(s, w.data(), packed.data());
+      std::vector<float> packed(conv_winograd_packed_weight_floats(s));
+      conv_winograd_pack_weights(s, w.data(), packed.data());
       // Scratch pre-filled with NaN: no valid output may depend on a lane the kernel did not write.
-      std::vector<float> scratch(conv2d_wino_scratch_floats(s), NAN);
+      std::vector<float> scratch(conv_winograd_scratch_floats(s), NAN);
       std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
-      run(conv2d_wino_work_items(s, false), 3, [&](int i0, int i1) {
-        conv2d_wino_f32_avx512(s, xp.data(), geom.Wp, geom.in_plane, packed.data(), b.data(), sl.data(), wide.data(),
+      run(conv_winograd_work_items(s, false), 3, [&](int i0, int i1) {
+        conv_winograd_f32_avx512(s, xp.data(), geom.Wp, geom.in_plane, packed.data(), b.data(), sl.data(), wide.data(),
                                nullptr, scratch.data(), i0, i1);
       });
       expect_wide_matches(s, wide, ref, "fp32 winograd");
@@ -518,8 +518,8 @@ TEST(Kernels, WinogradConvMatchesReference) {
         for (int r = 0; r < geom.Hp; ++r)
           for (int q = 0; q < geom.Wp; ++q) x2[ci * plane2 + size_t(r) * row2 + q] = xp[ci * geom.in_plane + size_t(r) * geom.Wp + q];
       std::vector<float> wide2(wide.size(), NAN);
-      run(conv2d_wino_work_items(s, false), 2, [&](int i0, int i1) {
-        conv2d_wino_f32_avx512(s, x2.data(), row2, plane2, packed.data(), b.data(), sl.data(), wide2.data(), nullptr,
+      run(conv_winograd_work_items(s, false), 2, [&](int i0, int i1) {
+        conv_winograd_f32_avx512(s, x2.data(), row2, plane2, packed.data(), b.data(), sl.data(), wide2.data(), nullptr,
                                scratch.data(), i0, i1);
       });
       for (size_t i = 0; i < wide.size(); ++i)
@@ -528,27 +528,27 @@ TEST(Kernels, WinogradConvMatchesReference) {
         }
       if (ph > 0 && pw > 0) {
         std::vector<float> pooled(size_t(s.out_channels) * pl.plane + 64, NAN);
-        run(conv2d_wino_work_items(s, true), 2, [&](int i0, int i1) {
-          conv2d_wino_f32_avx512(s, xp.data(), geom.Wp, geom.in_plane, packed.data(), b.data(), sl.data(),
+        run(conv_winograd_work_items(s, true), 2, [&](int i0, int i1) {
+          conv_winograd_f32_avx512(s, xp.data(), geom.Wp, geom.in_plane, packed.data(), b.data(), sl.data(),
                                  pooled.data(), &pl, scratch.data(), i0, i1);
         });
         expect_pooled_matches(s, pooled, pl, ref, "fp32 winograd, fused pool");
       }
     }
-    if (!conv2d_wino_cv_applicable(s)) continue;
+    if (!conv_winograd_cv_applicable(s)) continue;
     ++cv_cases;
-    std::vector<float> packed(conv2d_wino_cv_packed_weight_floats(s));
-    conv2d_wino_cv_pack_weights(s, w.data(), packed.data());
-    std::vector<float> V(conv2d_wino_cv_v_floats(s), NAN), scratch(conv2d_wino_cv_scratch_floats(s), NAN);
+    std::vector<float> packed(conv_winograd_cv_packed_weight_floats(s));
+    conv_winograd_cv_pack_weights(s, w.data(), packed.data());
+    std::vector<float> V(conv_winograd_cv_v_floats(s), NAN), scratch(conv_winograd_cv_scratch_floats(s), NAN);
     for (const bool pooled_out : {false, true}) {
       if (pooled_out && (ph == 0 || pw == 0)) continue;
       run(s.in_channels, 2, [&](int c0, int c1) {
-        conv2d_wino_cv_input_f32_avx512(s, xp.data(), pooled_out, V.data(), c0, c1);
+        conv_winograd_cv_input_f32_avx512(s, xp.data(), pooled_out, V.data(), c0, c1);
       });
       std::vector<float> out(pooled_out ? size_t(s.out_channels) * pl.plane + 64 : size_t(s.out_channels) * geom.out_plane,
                              NAN);
-      run(conv2d_wino_cv_work_items(s), 1, [&](int i0, int i1) {
-        conv2d_wino_cv_f32_avx512(s, V.data(), packed.data(), b.data(), sl.data(), out.data(),
+      run(conv_winograd_cv_work_items(s), 1, [&](int i0, int i1) {
+        conv_winograd_cv_f32_avx512(s, V.data(), packed.data(), b.data(), sl.data(), out.data(),
                                   pooled_out ? &pl : nullptr, scratch.data(), i0, i1);
       });
       if (pooled_out)
@@ -559,16 +559,16 @@ TEST(Kernels, WinogradConvMatchesReference) {
   }
   EXPECT_GE(cases, 10);
   EXPECT_GE(cv_cases, 3);
-  EXPECT_FALSE(conv2d_wino_applicable(shape_of({8, 9, 13, 3, 2, 0, 2})));  // strided
-  EXPECT_FALSE(conv2d_wino_applicable(shape_of({5, 9, 7, 1, 1, 0, 0})));   // 1x1
+  EXPECT_FALSE(conv_winograd_applicable(shape_of({8, 9, 13, 3, 2, 0, 2})));  // strided
+  EXPECT_FALSE(conv_winograd_applicable(shape_of({5, 9, 7, 1, 1, 0, 0})));   // 1x1
 }
 #endif
 
-// The bf16 Winograd kernel's scalar model (conv2d_wino_bf16_ref, kernels/conv_ref.cpp), with
+// The bf16 Winograd kernel's scalar model (conv_winograd_bf16_ref, kernels/conv_reference.cpp), with
 // reference_conv's indexing (out_h x out_w planes).
 std::vector<float> wino_bf16_model(const ConvShape& s, const ConvData& d) {
-  std::vector<float> y(size_t(s.out_channels) * s.out_h * s.out_w), scratch(conv2d_wino_bf16_ref_scratch_floats(s));
-  conv2d_wino_bf16_ref(s, d.x.data(), d.w.data(), d.b.data(), d.sl.data(), y.data(), scratch.data());
+  std::vector<float> y(size_t(s.out_channels) * s.out_h * s.out_w), scratch(conv_winograd_bf16_ref_scratch_floats(s));
+  conv_winograd_bf16_ref(s, d.x.data(), d.w.data(), d.b.data(), d.sl.data(), y.data(), scratch.data());
   return y;
 }
 
@@ -582,23 +582,23 @@ TEST(Kernels, Bf16WinogradConvMatchesRoundedModel) {
   int cases = 0, cv_cases = 0;
   for (const ConvCase& c : all) {
     const ConvShape s = shape_of(c);
-    if (!conv2d_wino_applicable(s)) continue;
+    if (!conv_winograd_applicable(s)) continue;
     ++cases;
     const ConvData d = random_conv(s, g);
     // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
     const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
     const std::vector<float> model = wino_bf16_model(s, d), exact = reference_conv(s, d);
-    const DirectGeom geom = conv2d_direct_geom(s);
+    const DirectGeom geom = conv_direct_geom(s);
     const int C2 = (s.in_channels + 1) / 2;
     const std::vector<uint32_t> xb = padded_pairs_input(s, x);
-    std::vector<uint32_t> packed(conv2d_wino_bf16_packed_weight_words(s));
-    conv2d_wino_bf16_pack_weights(s, w.data(), packed.data());
-    std::vector<float> scratch(conv2d_wino_bf16_scratch_floats(s), NAN);
+    std::vector<uint32_t> packed(conv_winograd_bf16_packed_weight_words(s));
+    conv_winograd_bf16_pack_weights(s, w.data(), packed.data());
+    std::vector<float> scratch(conv_winograd_bf16_scratch_floats(s), NAN);
     std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
-    const int items = conv2d_wino_work_items(s, false);
-    conv2d_wino_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), wide.data(), nullptr, scratch.data(), 0,
+    const int items = conv_winograd_work_items(s, false);
+    conv_winograd_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), wide.data(), nullptr, scratch.data(), 0,
                             items / 2);
-    conv2d_wino_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), wide.data(), nullptr, scratch.data(),
+    conv_winograd_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), wide.data(), nullptr, scratch.data(),
                             items / 2, items);
     expect_wide_matches(s, wide, model, "bf16 winograd");
     for (int n = 0; n < s.out_channels; ++n)  // bf16 rounding of activations and weights: ~1 %
@@ -638,30 +638,30 @@ TEST(Kernels, Bf16WinogradConvMatchesRoundedModel) {
     };
     if (ph > 0 && pw > 0) {
       std::vector<uint32_t> pooled(size_t(P2) * pl.plane + 64, 0xFFFFFFFFu);
-      conv2d_wino_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), pooled.data(), &pl, scratch.data(), 0,
-                              conv2d_wino_work_items(s, true));
+      conv_winograd_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), pooled.data(), &pl, scratch.data(), 0,
+                              conv_winograd_work_items(s, true));
       expect_pairs(pooled, "bf16 winograd, fused pool");
     }
-    if (!conv2d_wino_cv_applicable(s)) continue;
+    if (!conv_winograd_cv_applicable(s)) continue;
     ++cv_cases;  // the channel-vector variant: the same rounding, so the same model
-    std::vector<uint32_t> cvw(conv2d_wino_cv_bf16_packed_weight_words(s)), V(conv2d_wino_cv_v_floats(s), 0u);
-    conv2d_wino_cv_bf16_pack_weights(s, w.data(), cvw.data());
-    std::vector<float> cvs(conv2d_wino_cv_scratch_floats(s), NAN);
+    std::vector<uint32_t> cvw(conv_winograd_cv_bf16_packed_weight_words(s)), V(conv_winograd_cv_v_floats(s), 0u);
+    conv_winograd_cv_bf16_pack_weights(s, w.data(), cvw.data());
+    std::vector<float> cvs(conv_winograd_cv_scratch_floats(s), NAN);
     for (const bool pooled_out : {false, true}) {
       if (pooled_out && (ph == 0 || pw == 0)) continue;
-      conv2d_wino_cv_input_bf16_avx512(s, xb.data(), pooled_out, V.data(), 0, C2 / 2);
-      conv2d_wino_cv_input_bf16_avx512(s, xb.data(), pooled_out, V.data(), C2 / 2, C2);
-      const int items = conv2d_wino_cv_work_items(s);
+      conv_winograd_cv_input_bf16_avx512(s, xb.data(), pooled_out, V.data(), 0, C2 / 2);
+      conv_winograd_cv_input_bf16_avx512(s, xb.data(), pooled_out, V.data(), C2 / 2, C2);
+      const int items = conv_winograd_cv_work_items(s);
       if (pooled_out) {
         std::vector<uint32_t> pooled(size_t(P2) * pl.plane + 64, 0xFFFFFFFFu);
-        conv2d_wino_cv_bf16_avx512(s, V.data(), cvw.data(), b.data(), sl.data(), pooled.data(), &pl, cvs.data(), 0,
+        conv_winograd_cv_bf16_avx512(s, V.data(), cvw.data(), b.data(), sl.data(), pooled.data(), &pl, cvs.data(), 0,
                                    items);
         expect_pairs(pooled, "bf16 winograd (channel vectors), fused pool");
       } else {
         std::vector<float> cwide(size_t(s.out_channels) * geom.out_plane, NAN);
-        conv2d_wino_cv_bf16_avx512(s, V.data(), cvw.data(), b.data(), sl.data(), cwide.data(), nullptr, cvs.data(), 0,
+        conv_winograd_cv_bf16_avx512(s, V.data(), cvw.data(), b.data(), sl.data(), cwide.data(), nullptr, cvs.data(), 0,
                                    items / 2);
-        conv2d_wino_cv_bf16_avx512(s, V.data(), cvw.data(), b.data(), sl.data(), cwide.data(), nullptr, cvs.data(),
+        conv_winograd_cv_bf16_avx512(s, V.data(), cvw.data(), b.data(), sl.data(), cwide.data(), nullptr, cvs.data(),
                                    items / 2, items);
         expect_wide_matches(s, cwide, model, "bf16 winograd (channel vectors)");
       }
@@ -682,14 +682,14 @@ TEST(Kernels, Bf16DirectConvMatchesRoundedReference) {
     // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
     const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
     const std::vector<float> ref = reference_conv(s, d, true);
-    const DirectGeom geom = conv2d_direct_geom(s);
+    const DirectGeom geom = conv_direct_geom(s);
     const std::vector<uint32_t> xb = padded_pairs_input(s, x);
-    std::vector<uint32_t> packed(conv2d_direct_bf16_packed_weight_words(s));
-    conv2d_direct_bf16_pack_weights(s, w.data(), packed.data());
+    std::vector<uint32_t> packed(conv_direct_bf16_packed_weight_words(s));
+    conv_direct_bf16_pack_weights(s, w.data(), packed.data());
     std::vector<float> wide(size_t(s.out_channels) * geom.out_plane, NAN);
-    const int items = conv2d_direct_work_items(s);
-    conv2d_direct_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), wide.data(), 0, items / 2);
-    conv2d_direct_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), wide.data(), items / 2, items);
+    const int items = conv_direct_work_items(s);
+    conv_direct_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), wide.data(), 0, items / 2);
+    conv_direct_bf16_avx512(s, xb.data(), packed.data(), b.data(), sl.data(), wide.data(), items / 2, items);
     expect_wide_matches(s, wide, ref, "bf16 direct");
   }
 }
@@ -747,30 +747,30 @@ TEST(Kernels, PhaseSplitConvMatchesStridedReference) {
     // (named references, not a structured binding: clang 14 cannot capture those in lambdas)
     const std::vector<float>&x = d.x, &w = d.w, &b = d.b, &sl = d.sl;
     std::vector<float> ref = reference_conv(s, d);
-    const ConvShape p = conv2d_phase_shape(s);
-    ASSERT_TRUE(conv2d_direct_applicable(p));
+    const ConvShape p = conv_phase_split_shape(s);
+    ASSERT_TRUE(conv_direct_applicable(p));
     std::vector<float> pw(size_t(p.out_channels) * p.K());
-    conv2d_phase_weights(s, w.data(), pw.data());
-    const DirectGeom geom = conv2d_direct_geom(p);
+    conv_phase_split_weights(s, w.data(), pw.data());
+    const DirectGeom geom = conv_direct_geom(p);
     ASSERT_EQ(geom.Wp, p.in_w);
     std::vector<float> xp(size_t(p.in_channels) * geom.in_plane + kConvDirectSlack, 0.f);
     Strided ys{geom.Wp, geom.in_plane, 0, false};
     space_to_depth_f32(s, x.data(), xp.data(), ys, 0, p.in_channels / 2);
     space_to_depth_f32(s, x.data(), xp.data(), ys, p.in_channels / 2, p.in_channels);
-    std::vector<float> packed(conv2d_packed_weight_floats(p));
-    conv2d_pack_weights(p, pw.data(), packed.data());
+    std::vector<float> packed(conv_pixel_tiles_packed_weight_floats(p));
+    conv_pixel_tiles_pack_weights(p, pw.data(), packed.data());
     std::vector<float> wide(size_t(p.out_channels) * geom.out_plane, NAN);
-    conv2d_direct_f32_avx512(p, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), 0,
-                             conv2d_direct_work_items(p));
+    conv_direct_f32_avx512(p, xp.data(), packed.data(), b.data(), sl.data(), wide.data(), 0,
+                             conv_direct_work_items(p));
     expect_wide_matches(p, wide, ref, "phase split fp32");
     if (!cpu_has_avx512_bf16()) continue;
     ref = reference_conv(s, d, true);
     std::vector<uint32_t> xb(size_t(p.in_channels + 1) / 2 * geom.in_plane + kConvDirectSlack, 0u);
     space_to_depth_f32(s, x.data(), xb.data(), Strided{geom.Wp, geom.in_plane, 0, true}, 0, p.in_channels);
-    std::vector<uint32_t> pb(conv2d_direct_bf16_packed_weight_words(p));
-    conv2d_direct_bf16_pack_weights(p, pw.data(), pb.data());
+    std::vector<uint32_t> pb(conv_direct_bf16_packed_weight_words(p));
+    conv_direct_bf16_pack_weights(p, pw.data(), pb.data());
     std::fill(wide.begin(), wide.end(), NAN);
-    conv2d_direct_bf16_avx512(p, xb.data(), pb.data(), b.data(), sl.data(), wide.data(), 0, conv2d_direct_work_items(p));
+    conv_direct_bf16_avx512(p, xb.data(), pb.data(), b.data(), sl.data(), wide.data(), 0, conv_direct_work_items(p));
     expect_wide_matches(p, wide, ref, "phase split bf16");
   }
 }
@@ -860,8 +860,8 @@ TEST(Kernels, SlicePreprocessMatchesReference) {
 // with direct_first, i.e. wherever it applies), through the same call the engine makes
 // (ConvKernelRun: the entry's input layout, packing, scratch, shared buffer, prepare and work
 // items split over two threads), against the reference with the same arithmetic: fp32 entries
-// against conv2d_f32_ref, bf16 ones against conv2d_bf16_ref (bf16-rounded inputs and weights) or,
-// for the Winograd family, conv2d_wino_bf16_ref; only the order of the sums may differ (1e-4
+// against conv_reference_f32, bf16 ones against conv_reference_bf16 (bf16-rounded inputs and weights) or,
+// for the Winograd family, conv_winograd_bf16_ref; only the order of the sums may differ (1e-4
 // relative). A new table entry is tested here without a line of its own.
 TEST(Kernels, EveryTableEntryMatchesReference) {
   std::mt19937 g(21);

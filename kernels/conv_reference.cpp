@@ -15,7 +15,7 @@ namespace {
 
 // The reference convolution; `Round` applied to every weight and input value.
 template <typename Round>
-void conv2d_ref_impl(const ConvShape& s, const float* x, const float* weight, const float* bias, const float* slope,
+void conv_reference_impl(const ConvShape& s, const float* x, const float* weight, const float* bias, const float* slope,
                      float* y, Round round) {
   const int k = s.kernel;
   for (int n = 0; n < s.out_channels; ++n) {
@@ -43,22 +43,22 @@ void conv2d_ref_impl(const ConvShape& s, const float* x, const float* weight, co
 
 }  // namespace
 
-void conv2d_f32_ref(const ConvShape& s, const float* x, const float* weight, const float* bias,
+void conv_reference_f32(const ConvShape& s, const float* x, const float* weight, const float* bias,
                     const float* slope, float* y) {
-  conv2d_ref_impl(s, x, weight, bias, slope, y, [](float v) { return v; });
+  conv_reference_impl(s, x, weight, bias, slope, y, [](float v) { return v; });
 }
 
-void conv2d_bf16_ref(const ConvShape& s, const float* x, const float* weight, const float* bias,
+void conv_reference_bf16(const ConvShape& s, const float* x, const float* weight, const float* bias,
                      const float* slope, float* y) {
-  conv2d_ref_impl(s, x, weight, bias, slope, y, round_to_bf16);
+  conv_reference_impl(s, x, weight, bias, slope, y, round_to_bf16);
 }
 
-size_t conv2d_wino_bf16_ref_scratch_floats(const ConvShape& s) {
+size_t conv_winograd_bf16_ref_scratch_floats(const ConvShape& s) {
   const size_t TH = size_t(s.out_h + 1) / 2, TW = size_t(s.out_w + 1) / 2;
   return size_t(s.out_channels) * s.in_channels * 16 + TH * TW * s.in_channels * 16;
 }
 
-void conv2d_wino_bf16_ref(const ConvShape& s, const float* x, const float* w, const float* b, const float* sl,
+void conv_winograd_bf16_ref(const ConvShape& s, const float* x, const float* w, const float* b, const float* sl,
                           float* y, float* scratch) {
   const double G[4][3] = {{1, 0, 0}, {0.5, 0.5, 0.5}, {0.5, -0.5, 0.5}, {0, 0, 1}};
   const int cin = s.in_channels, TH = (s.out_h + 1) / 2, TW = (s.out_w + 1) / 2;
