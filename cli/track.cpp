@@ -140,7 +140,7 @@ bool parse_options(int argc, char** argv, Options* o) {
       ->type_name("DEG")->check(CLI::Range(0.0f, 180.0f))->capture_default_str();
   app.add_option("--anchors", o->gate_anchors,
                  "the gate measures motion from each of the first N slices not lost from the reference on\n"
-                 "(each older than the slice measured) and takes the least")
+                 "(those older than the slice measured) and takes the mean")
       ->type_name("N")->check(CLI::Range(1, 8))->capture_default_str();
   app.add_option("--summary", o->summary, "write the run summary (JSON) to PATH; - for standard output (default: none)")
       ->type_name("PATH")->check(non_empty);

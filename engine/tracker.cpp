@@ -33,7 +33,7 @@ struct Tracker {
   int64_t reference = -1;
   double ref_rotation[3] = {0, 0, 0};
   // the gate's anchors: the reference and the slices not lost after it, up to gate_anchors; the
-  // gate's motion is the least from any anchor older than the slice it is measured on
+  // gate's motion is the mean motion from the anchors older than the slice it is measured on
   static constexpr int kMaxAnchors = 8;
   double anchors[kMaxAnchors][3] = {};
   int64_t anchor_index[kMaxAnchors] = {};
@@ -81,15 +81,19 @@ dpmt_status predicted_rotation(const Tracker& t, double rotation[3]) {
   return pose_to_world(t.last_frame, t.last_canvas, t.last_prediction, rotation, nullptr);
 }
 
-// The gate's motion of world rotation `rotation` (of slice `index`, or predicted for it): the least
-// rotation from any anchor older than that slice (the reference always counts).
+// The gate's motion of world rotation `rotation` (of slice `index`, or the one predicted after it):
+// the mean rotation from the anchors older than that slice (the reference always counts). One
+// anchor's own error then moves the mean by 1 / anchors of it.
 dpmt_status gate_motion(const Tracker& t, const double rotation[3], int64_t index, double* motion) {
-  dpmt_status st = rotation_between_deg(t.anchors[0], rotation, motion);
-  for (int k = 1; st == DPMT_OK && k < t.anchor_count && t.anchor_index[k] < index; ++k) {
+  double sum = 0.0;
+  int n = 0;
+  dpmt_status st = DPMT_OK;
+  for (int k = 0; st == DPMT_OK && k < t.anchor_count && (k == 0 || t.anchor_index[k] < index); ++k, ++n) {
     double m = 0.0;
     st = rotation_between_deg(t.anchors[k], rotation, &m);
-    *motion = std::fmin(*motion, m);
+    sum += m;
   }
+  *motion = n ? sum / n : 0.0;
   return st;
 }
 

@@ -396,8 +396,8 @@ typedef struct dpmt_tracker_config {
                        just beyond the gate, often the estimates' own error, moves the plane a little; 0: the whole
                        way (a hard gate). Degrees, 0..180 */
   int gate_anchors; /* the gate measures motion from each of the first gate_anchors slices not lost from the
-                       reference on (each older than the slice measured) and takes the least: one anchor's own
-                       error then does not steer. 1: from the reference only. 1..8 */
+                       reference on (those older than the slice measured) and takes the mean: one anchor's own
+                       error then moves it by a fraction. 1: from the reference only. 1..8 */
 } dpmt_tracker_config;
 
 /* The defaults (window 0, threads 1, fp32, the measured gate and persistence below, horizon 1,

@@ -178,7 +178,7 @@ def _angle_deg(a, b):
 
 @pytest.mark.parametrize("gate,ramp,anchors", [(2.0, 60.0, 2), (3.0, 0.0, 3), (1.0, 40.0, 1)])
 def test_soft_gate_and_anchors_by_hand(model, acquisition, gate, ramp, anchors):
-    """The gate's motion is the least from the first `gate_anchors` slices (each older than the slice
+    """The gate's motion is the mean from the first `gate_anchors` slices (those older than the slice
     measured); a prediction that moved m steers min(1, (m - gate) / ramp) of the way: the plane is
     prescribe(planned, reference, part way from the reference to the prediction, centre), all
     recomputed here from a plain session and the geometry calls."""
@@ -191,7 +191,7 @@ def test_soft_gate_and_anchors_by_hand(model, acquisition, gate, ramp, anchors):
             img, mask = slices[t]
             if t >= 1:
                 got = tracker.next_plane(planned[t])
-                moved = min(_angle_deg(a, pred) for k, a in enumerate(anchor_rot) if k == 0 or k < t - 1)
+                moved = np.mean([_angle_deg(a, pred) for k, a in enumerate(anchor_rot) if k == 0 or k < t - 1])
                 steer = beyond >= 1 and moved >= gate
                 w = min(1.0, (moved - gate) / ramp) if steer and ramp > 0 else 1.0
                 steer = steer and w > 0
@@ -208,7 +208,7 @@ def test_soft_gate_and_anchors_by_hand(model, acquisition, gate, ramp, anchors):
             rot = dpmt.pose_to_world(planned[t], centre, s.estimate)[0]
             if len(anchor_rot) < anchors:
                 anchor_rot.append(rot)
-            gated = min(_angle_deg(a, rot) for k, a in enumerate(anchor_rot) if k == 0 or k < t)
+            gated = np.mean([_angle_deg(a, rot) for k, a in enumerate(anchor_rot) if k == 0 or k < t])
             beyond = beyond + 1 if gated >= gate else 0
             assert r.beyond_gate == beyond, t
             pred = dpmt.pose_to_world(planned[t], centre, s.predictions[0])[0]
