@@ -69,7 +69,8 @@ class TrackerResult(C.Structure):
                 ("rotation_world", C.c_double * 3), ("brain_centre_mm", C.c_double * 3),
                 ("slice_centre_mm", C.c_double * 3),
                 ("reference_slice", C.c_int), ("motion_deg", C.c_double), ("beyond_gate", C.c_int),
-                ("canvas_centre_mm", C.c_float * 2), ("horizon", C.c_int), ("predictions", C.POINTER(C.c_float))]
+                ("canvas_centre_mm", C.c_float * 2), ("horizon", C.c_int), ("predictions", C.POINTER(C.c_float)),
+                ("gate_motion_deg", C.c_double)]
 
 
 class SelfTestResult(C.Structure):

@@ -39,6 +39,7 @@ class TrackerResult:
     beyond_gate: int
     canvas_centre_mm: np.ndarray = None   # (2,) mm from the slice centre along a, b
     predictions: np.ndarray = None        # (horizon, 4) in the frame the slice was acquired on
+    gate_motion_deg: float = 0.0          # what the gate measured: the mean rotation from the anchors
 
 
 class Tracker(_Handle):
@@ -83,7 +84,7 @@ class Tracker(_Handle):
                              np.array(r.rotation_world[:], np.float64), np.array(r.brain_centre_mm[:], np.float64),
                              np.array(r.slice_centre_mm[:], np.float64), int(r.reference_slice), float(r.motion_deg),
                              int(r.beyond_gate), np.array(r.canvas_centre_mm[:], np.float32),
-                             np.ctypeslib.as_array(r.predictions, (r.horizon, 4)).copy())
+                             np.ctypeslib.as_array(r.predictions, (r.horizon, 4)).copy(), float(r.gate_motion_deg))
 
     def next_plane(self, planned: SliceFrame) -> SliceFrame:
         """The plane to excite for the next acquisition, planned on ``planned``."""

@@ -91,7 +91,7 @@ const FieldLayout kFields[] = {
     DPMT_F(dpmt_tracker_result, reference_slice),
     DPMT_F(dpmt_tracker_result, motion_deg), DPMT_F(dpmt_tracker_result, beyond_gate),
     DPMT_F(dpmt_tracker_result, canvas_centre_mm), DPMT_F(dpmt_tracker_result, horizon),
-    DPMT_F(dpmt_tracker_result, predictions),
+    DPMT_F(dpmt_tracker_result, predictions), DPMT_F(dpmt_tracker_result, gate_motion_deg),
     DPMT_F(dpmt_self_test_result, window), DPMT_F(dpmt_self_test_result, horizon),
     DPMT_F(dpmt_self_test_result, max_abs_error_estimates), DPMT_F(dpmt_self_test_result, max_abs_error_predictions),
     DPMT_F(dpmt_self_test_result, tolerance), DPMT_F(dpmt_self_test_result, passed),

@@ -145,6 +145,7 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
     std::memcpy(out->canvas_centre_mm, s.newest_centre, sizeof out->canvas_centre_mm);
     out->horizon = r.horizon;
     out->predictions = r.predictions;
+    out->gate_motion_deg = gated;
   }
   return DPMT_OK;
 }

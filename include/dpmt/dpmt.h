@@ -426,6 +426,8 @@ typedef struct dpmt_tracker_result {
   int horizon;                /* the config's horizon */
   const float* predictions;   /* horizon x 4 poses predicted for the next slices, each in the frame this
                                  slice was acquired on; valid until the next push or destroy */
+  double gate_motion_deg;     /* what the gate measured on this estimate: its mean rotation from the anchors
+                                 older than it (gate_anchors; degrees; 0 without a reference or when lost) */
 } dpmt_tracker_result;
 
 /* config NULL: dpmt_tracker_default_config(). The model must outlive the tracker. */

@@ -211,6 +211,7 @@ def test_soft_gate_and_anchors_by_hand(model, acquisition, gate, ramp, anchors):
             gated = np.mean([_angle_deg(a, rot) for k, a in enumerate(anchor_rot) if k == 0 or k < t])
             beyond = beyond + 1 if gated >= gate else 0
             assert r.beyond_gate == beyond, t
+            assert abs(r.gate_motion_deg - gated) < 1e-9, t
             pred = dpmt.pose_to_world(planned[t], centre, s.predictions[0])[0]
             session.advance()
     assert steered_any, "the case steers somewhere (else it would prove little)"
