@@ -434,3 +434,27 @@ def test_track_stack_gives_what_dpmt_track_writes(canonical, tmp_path):
         dpmt.track_stack(model, acq / "stack.nii.gz", acq / "mask.nii.gz", order=[0, 0, 1])
     with pytest.raises(ValueError, match="give mask="):
         dpmt.track_stack(model, acq / "stack.nii.gz")
+
+
+@pytest.mark.skipif(not ATLAS_DIR.exists(), reason=f"fetal atlas not found at {ATLAS_DIR}")
+def test_gate_sweep_runs_the_grid_and_chooses_within_the_margin(tmp_path):
+    """dpmt_ref.gate_sweep: a never-steering gate costs nothing on either motion, an always-steering
+    one differs from the fixed plan; the choice is the lowest synthetic error within the margins,
+    and the held-out weeks are refused."""
+    from dpmt_ref import gate_sweep
+    traj = tmp_path / "slow.csv"
+    t = np.arange(60)
+    traj.write_text("t,rx,ry,rz\n" + "".join(f"{i},{0.02 * np.sin(i / 7):.6f},{0.01 * np.cos(i / 5):.6f},0\n" for i in t))
+    rows = gate_sweep.sweep(str(MODEL), str(traj), weeks=(24,), per_week=1, grid=((1, (-1.0, 0.0)), (2, (0.0,))),
+                            ramps=(0.0,), progress=False)
+    assert [(r["anchors"], r["gate_deg"]) for r in rows] == [(1, -1.0), (1, 0.0), (2, 0.0)]
+    never = rows[0]
+    assert never["recorded_minus_fixed_deg"] == 0 and never["synthetic_x_fixed"] == 1.0
+    assert rows[1]["synthetic_deg"] != never["synthetic_deg"]
+    best = gate_sweep.choose(rows, margin_deg=1e9, position_mm=1e9)
+    assert best["synthetic_x_fixed"] == min(r["synthetic_x_fixed"] for r in rows)
+    strict = gate_sweep.choose(rows, margin_deg=0.0, position_mm=0.0)  # the never-steering row qualifies
+    ok = [r for r in rows if r["recorded_minus_fixed_deg"] <= 0 and r["position_minus_fixed_mm"] <= 0]
+    assert strict in ok and strict["synthetic_x_fixed"] == min(r["synthetic_x_fixed"] for r in ok)
+    assert gate_sweep.main(["--model", str(MODEL), "--trajectory", str(traj), "--out", str(tmp_path / "o"),
+                            "--weeks", "26"]) == 1
