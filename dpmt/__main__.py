@@ -5,6 +5,7 @@
     python -m dpmt verify MODEL [--precision fp32|bf16w|bf16]
     python -m dpmt track --model M --input STACK.nii.gz [--mask MASK.nii.gz] --output POSES.csv
                          [--order stored|interleaved] [--horizon N] [--gate DEG] [--persistence N]
+                         [--ramp DEG] [--anchors N]
 
 `track` runs dpmt.track_stack and writes one row per acquisition: the estimate (t, slice, lost,
 rx, ry, rz, z), the world rotation (wrx, wry, wrz), the tracker's brain centre (cx, cy, cz) and
@@ -55,7 +56,7 @@ def _track(args) -> int:
     n = nib.load(args.input).shape[2]
     order = list(range(n)) if args.order == "stored" else list(range(0, n, 2)) + list(range(1, n, 2))
     t = dpmt.track_stack(m, args.input, args.mask, order=order, horizon=args.horizon, gate_deg=args.gate,
-                         persistence=args.persistence)
+                         persistence=args.persistence, ramp_deg=args.ramp, gate_anchors=args.anchors)
     with open(args.output, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["t", "slice", "lost", "rx", "ry", "rz", "z", "wrx", "wry", "wrz", "cx", "cy", "cz",
@@ -89,6 +90,8 @@ def main(argv=None) -> int:
     import dpmt
     p.add_argument("--gate", type=float, default=dpmt.DEFAULT_GATE_DEG, help="the tracker's gate (degrees)")
     p.add_argument("--persistence", type=int, default=dpmt.DEFAULT_PERSISTENCE)
+    p.add_argument("--ramp", type=float, default=dpmt.DEFAULT_RAMP_DEG, help="the soft gate's ramp (degrees)")
+    p.add_argument("--anchors", type=int, default=dpmt.DEFAULT_GATE_ANCHORS, help="the gate's anchors")
     args = ap.parse_args(argv)
     try:
         return {"info": _info, "verify": _verify, "track": _track}[args.command](args)

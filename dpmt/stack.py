@@ -8,7 +8,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .tracker import DEFAULT_GATE_DEG, DEFAULT_PERSISTENCE, Tracker
+from .tracker import DEFAULT_GATE_ANCHORS, DEFAULT_GATE_DEG, DEFAULT_PERSISTENCE, DEFAULT_RAMP_DEG, Tracker
 
 
 @dataclass
@@ -51,7 +51,8 @@ def _volume(x, what: str):
 
 def track_stack(model, stack, mask=None, *, order: Optional[Sequence[int]] = None, horizon: int = 10,
                 gate_deg: float = DEFAULT_GATE_DEG, persistence: int = DEFAULT_PERSISTENCE, window: int = 0,
-                threads: int = 1, precision: str = "fp32") -> StackTrack:
+                threads: int = 1, precision: str = "fp32", ramp_deg: float = DEFAULT_RAMP_DEG,
+                gate_anchors: int = DEFAULT_GATE_ANCHORS) -> StackTrack:
     """Tracks a stack (a NIfTI path or a nibabel image; slices on the third axis) with its brain
     mask (the same, on the same grid; required by mask-centred models) through a dpmt.Tracker,
     slice by slice in ``order`` (default: stored order), each slice turned to the model's
@@ -78,6 +79,7 @@ def track_stack(model, stack, mask=None, *, order: Optional[Sequence[int]] = Non
     rot, centre, lost = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros(N, bool)
     planes, steered, reference = [], np.zeros(max(N - 1, 0), bool), -1
     with Tracker(model, window=window, threads=threads, precision=precision, gate_deg=gate_deg,
+                 ramp_deg=ramp_deg, gate_anchors=gate_anchors,
                  persistence=persistence, horizon=max(1, horizon)) as tracker:
         for t, k in enumerate(order):
             px = layout.orient(np.asarray(data[:, :, k], np.float32))

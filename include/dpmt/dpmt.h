@@ -376,9 +376,11 @@ DPMT_API dpmt_status dpmt_model_preprocess(const dpmt_model* model, const dpmt_s
  * The reference is the first slice that is not lost: its estimated world rotation and brain
  * centre (the anatomy as the operator planned on it). next_plane returns the planned plane moved
  * by the predicted motion since the reference (dpmt_prescribe), or the planned plane itself
- * (`steered` 0) before a reference exists and while the estimated motion since the reference is
- * below the gate: the tracker's estimates carry errors of several degrees, so steering small
- * motion only adds them. Every call is allocation-free after create; one tracker is used by one
+ * (`steered` 0) before a reference exists and while the estimated motion is below the gate: the
+ * tracker's estimates carry errors of several degrees, so steering small motion only adds them.
+ * The gate measures the motion as the mean rotation from the first slices (`gate_anchors`), so
+ * that one bad estimate of the reference does not steer, and steers a motion just beyond it part
+ * of the way (`ramp_deg`). Every call is allocation-free after create; one tracker is used by one
  * thread at a time (as a session). */
 typedef struct dpmt_tracker dpmt_tracker;
 
@@ -387,11 +389,12 @@ typedef struct dpmt_tracker_config {
   int threads;      /* worker threads of the session (0 or 1: the calling thread only) */
   int precision;    /* dpmt_precision */
   float gate_deg;   /* steer only when the prediction and the latest `persistence` estimates have all
-                       moved at least this far from the reference (degrees; 0: always steer; < 0: never) */
+                       moved at least this far (the gate's motion: from the reference, or the mean from
+                       the anchors, gate_anchors below; degrees; 0: always steer; < 0: never) */
   int persistence;  /* estimates in a row beyond the gate (at least 1): one estimate's error alone does not steer */
   int horizon;      /* predictions per push in the result (0: 1); the next plane uses the first */
   int reference;    /* the reference is the first slice not lost at or after this index (-1 or 0: the first not lost) */
-  float ramp_deg;   /* a soft gate: a prediction that moved m >= gate_deg from the reference is steered a fraction
+  float ramp_deg;   /* a soft gate: a prediction whose gate motion m is at least gate_deg is steered a fraction
                        min(1, (m - gate_deg) / ramp_deg) of the way (along the shortest rotation), so a motion
                        just beyond the gate, often the estimates' own error, moves the plane a little; 0: the whole
                        way (a hard gate). Degrees, 0..180 */
@@ -400,12 +403,12 @@ typedef struct dpmt_tracker_config {
                        error then moves it by a fraction. 1: from the reference only. 1..8 */
 } dpmt_tracker_config;
 
-/* The defaults (window 0, threads 1, fp32, the measured gate and persistence below, horizon 1,
- * reference -1). */
-#define DPMT_TRACKER_DEFAULT_GATE_DEG 36.0f
+/* The defaults (window 0, threads 1, fp32, the gate below, horizon 1, reference -1). The gate's
+ * four were chosen on the validation weeks by dpmt_ref.gate_sweep (docs/DESIGN.md, section 5a). */
+#define DPMT_TRACKER_DEFAULT_GATE_DEG 20.0f
 #define DPMT_TRACKER_DEFAULT_PERSISTENCE 1
-#define DPMT_TRACKER_DEFAULT_RAMP_DEG 0.0f
-#define DPMT_TRACKER_DEFAULT_GATE_ANCHORS 1
+#define DPMT_TRACKER_DEFAULT_RAMP_DEG 10.0f
+#define DPMT_TRACKER_DEFAULT_GATE_ANCHORS 3
 DPMT_API dpmt_tracker_config dpmt_tracker_default_config(void);
 
 typedef struct dpmt_tracker_result {
