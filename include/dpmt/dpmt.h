@@ -407,8 +407,8 @@ typedef struct dpmt_tracker_config {
  * four were chosen on the validation weeks by dpmt_ref.gate_sweep (docs/DESIGN.md, section 5a). */
 #define DPMT_TRACKER_DEFAULT_GATE_DEG 20.0f
 #define DPMT_TRACKER_DEFAULT_PERSISTENCE 1
-#define DPMT_TRACKER_DEFAULT_RAMP_DEG 10.0f
-#define DPMT_TRACKER_DEFAULT_GATE_ANCHORS 3
+#define DPMT_TRACKER_DEFAULT_RAMP_DEG 0.0f
+#define DPMT_TRACKER_DEFAULT_GATE_ANCHORS 4
 DPMT_API dpmt_tracker_config dpmt_tracker_default_config(void);
 
 typedef struct dpmt_tracker_result {
