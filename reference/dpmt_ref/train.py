@@ -15,7 +15,6 @@ validation weeks (`train.val_weeks`) must not overlap the held-out test weeks 26
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import sys
@@ -25,6 +24,7 @@ import numpy as np
 import torch
 
 from .model import DpmtNet, ModelConfig
+from .weight_average import WeightAverage
 from .training_data import (MOTION_RANGE_DEG, _worker_batch, _worker_init, augment_intensity, curriculum,  # noqa: F401
                             make_batch, training_volumes)
 from .training_losses import (_phases, evaluate, lr_at, pose_loss, prefix_pose_loss, prefix_targets,  # noqa: F401
@@ -245,9 +245,11 @@ class Trainer:
               f"bf16 autocast {'on' if self.amp else 'off'}, aux loss {train['aux_loss_weight']}", flush=True)
         self.state = {"seen": 0, "elapsed_s": 0.0, "best_val": None, "history": []}
         self.rng = np.random.default_rng(train["seed"])
-        self.ema = None
+        self.ema = None  # WeightAverage with ema_decay
         self._resume()
-        self._init_ema()
+        if float(train["ema_decay"]) > 0 and self.ema is None:
+            self.ema = WeightAverage(self.net, train["ema_decay"])
+            print(f"[train] weight average (ema_decay {train['ema_decay']}) starts from the current weights", flush=True)
         vrng = np.random.default_rng(12345)
         self.val = make_batch(val_volumes, vrng, train["val_sequences"], self.size, train,
                               train["init_range_end_deg"], 8, self.centring)[:2]
@@ -287,34 +289,15 @@ class Trainer:
         self.state = ck["state"]
         self.rng.bit_generator.state = ck["rng"]
         if ck.get("ema_model") is not None and float(self.train["ema_decay"]) > 0:
-            self.ema = {k: v.to(self.device) for k, v in ck["ema_model"].items()}
+            self.ema = WeightAverage(self.net, self.train["ema_decay"],
+                                     {k: v.to(self.device) for k, v in ck["ema_model"].items()})
         print(f"[train] resumed at {self.state['seen']} sequences, {self.state['elapsed_s'] / 60:.1f} min "
               f"of training so far", flush=True)
-
-    def _init_ema(self):
-        """Start the weight average from the current weights (a fresh run, or a resumed one whose
-        checkpoint has none yet) when ema_decay is on."""
-        if float(self.train["ema_decay"]) <= 0:
-            return
-        if self.ema is None:
-            self.ema = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
-            print(f"[train] weight average (ema_decay {self.train['ema_decay']}) starts from the current weights",
-                  flush=True)
-        self.ema_net = copy.deepcopy(self.net)
-
-    @torch.no_grad()
-    def _update_ema(self):
-        d = float(self.train["ema_decay"])
-        for k, v in self.net.state_dict().items():
-            if v.dtype.is_floating_point:
-                self.ema[k].mul_(d).add_(v, alpha=1.0 - d)
-            else:  # BatchNorm's step counter
-                self.ema[k].copy_(v)
 
     def checkpoint(self, final=False):
         net, aux, state = self.net, self.aux, self.state
         ck = {"config": self.mcfg.to_dict(), "model": {k: v.cpu() for k, v in net.state_dict().items()},
-              "ema_model": ({k: v.cpu() for k, v in self.ema.items()} if self.ema is not None else None),
+              "ema_model": self.ema.cpu_state() if self.ema is not None else None,
               "optimizer": self.opt.state_dict(),
               "aux_head": ({k: v.cpu() for k, v in aux.state_dict().items()} if aux is not None else None),
               "state": state, "rng": self.rng.bit_generator.state,
@@ -384,7 +367,7 @@ class Trainer:
         torch.nn.utils.clip_grad_norm_(self.params, train["grad_clip"])
         self.opt.step()
         if self.ema is not None:
-            self._update_ema()
+            self.ema.update(self.net)
         return loss_e, loss_p, loss_a, rot_kind
 
     def log(self, logf, losses, init_range, speed_max, rate, data_share):
@@ -404,10 +387,8 @@ class Trainer:
 
     def validate(self, logf):
         train, state = self.train, self.state
-        net = self.net
-        if self.ema is not None:  # score the averaged weights: the ones the converter ships
-            self.ema_net.load_state_dict(self.ema)
-            net = self.ema_net
+        # the averaged weights, when there are: the ones the converter ships
+        net = self.ema.network() if self.ema is not None else self.net
         m = evaluate(net, self.val, train["n_pred"], self.device)
         if self.ema is not None:
             m["weights"] = "ema"
