@@ -20,10 +20,7 @@ namespace dpmt::cli {
 struct RunRecord {
   std::string model_path, input_path, output_path, mask_path;
   int window = 0, horizon = 0, threads = 1, precision = DPMT_PRECISION_FP32;
-  float gate_deg = 0.f;  // the tracker's gate, persistence, ramp and anchors
-  int persistence = 1;
-  float ramp_deg = 0.f;
-  int gate_anchors = 1;
+  dpmt_tracker_config tracker{};  // the tracker's config as created (its gate: the summary's `steering`)
   dpmt_model_info info{};
   const Acquisition* acq = nullptr;
   const Track* track = nullptr;

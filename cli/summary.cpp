@@ -85,8 +85,9 @@ json summary_json(const RunRecord& run, const std::vector<std::unique_ptr<Sink>>
     j["prescription_reference"] = nullptr;
   int steered = 0;
   for (const WorldPose& w : run.poses) steered += w.has_plane && w.steered;
-  j["steering"] = {{"gate_deg", run.gate_deg}, {"persistence", run.persistence}, {"ramp_deg", run.ramp_deg},
-                   {"gate_anchors", run.gate_anchors}, {"steered_acquisitions", steered}};
+  const dpmt_tracker_config& g = run.tracker;
+  j["steering"] = {{"gate_deg", g.gate_deg}, {"persistence", g.persistence}, {"ramp_deg", g.ramp_deg},
+                   {"gate_anchors", g.gate_anchors}, {"steered_acquisitions", steered}};
   j["warnings"] = run.warnings;
   j["push_latency_ms"] = latency_json(tr.push_ms);
   j["advance_latency_ms"] = latency_json(tr.advance_ms);

@@ -35,10 +35,8 @@ struct Options {
   int precision = DPMT_PRECISION_FP32;
   bool quiet = false;
   int reference = -1;  // acquisition whose estimate is the prescription's reference; -1: the first not lost
-  float gate_deg = DPMT_TRACKER_DEFAULT_GATE_DEG;
-  int persistence = DPMT_TRACKER_DEFAULT_PERSISTENCE;
-  float ramp_deg = DPMT_TRACKER_DEFAULT_RAMP_DEG;
-  int gate_anchors = DPMT_TRACKER_DEFAULT_GATE_ANCHORS;
+  // the tracker's gate (--gate, --persistence, --ramp, --anchors); open_tracker fills in the rest
+  dpmt_tracker_config tracker = dpmt_tracker_default_config();
   std::string ismrmrd_group = "dataset", ismrmrd_images;  // ISMRMRD input: dataset group, image variable
   std::string export_tfm, export_dof;  // reconstruction hand-off directories
 };
@@ -127,18 +125,18 @@ bool parse_options(int argc, char** argv, Options* o) {
                  "acquisition index whose estimate is the reference pose of the next-slice prescription\n"
                  "(px..uz columns; default: the first acquisition that is not lost)")
       ->check(CLI::NonNegativeNumber);
-  app.add_option("--gate", o->gate_deg,
+  app.add_option("--gate", o->tracker.gate_deg,
                  "the tracker's gate (degrees): it steers the next slice only when the prediction and the\n"
-                 "last --persistence estimates have all moved at least this far from the reference\n"
-                 "(0: always; negative: never)")
+                 "last --persistence estimates have all moved at least this far (the mean rotation from\n"
+                 "the first --anchors slices; 0: always; negative: never)")
       ->type_name("DEG")->check(CLI::Range(-1.0f, 180.0f))->capture_default_str();
-  app.add_option("--persistence", o->persistence, "estimates in a row beyond the gate before the tracker steers")
+  app.add_option("--persistence", o->tracker.persistence, "estimates in a row beyond the gate before the tracker steers")
       ->type_name("N")->check(CLI::Range(1, 64))->capture_default_str();
-  app.add_option("--ramp", o->ramp_deg,
+  app.add_option("--ramp", o->tracker.ramp_deg,
                  "a soft gate (degrees): a prediction that moved m >= --gate is steered min(1, (m - gate) /\n"
                  "ramp) of the way; 0: the whole way")
       ->type_name("DEG")->check(CLI::Range(0.0f, 180.0f))->capture_default_str();
-  app.add_option("--anchors", o->gate_anchors,
+  app.add_option("--anchors", o->tracker.gate_anchors,
                  "the gate measures motion from each of the first N slices not lost from the reference on\n"
                  "(those older than the slice measured) and takes the mean")
       ->type_name("N")->check(CLI::Range(1, 8))->capture_default_str();
@@ -243,21 +241,20 @@ std::vector<std::string> warnings_for(const Options& o, const RunRecord& run) {
   return w;
 }
 
-void open_tracker(const Options& o, dpmt_model* model, int window, TrackerHandle* tracker) {
-  dpmt_tracker_config cfg = dpmt_tracker_default_config();
-  cfg.window = window;
+// The tracker of the run: the options' gate with the run's window, threads, precision, horizon and
+// reference; its config is kept in the run record (the summary's `steering`).
+void open_tracker(const Options& o, dpmt_model* model, RunRecord* run, TrackerHandle* tracker) {
+  dpmt_tracker_config cfg = o.tracker;
+  cfg.window = run->window;
   cfg.threads = o.threads;
   cfg.precision = o.precision;
-  cfg.gate_deg = o.gate_deg;
-  cfg.persistence = o.persistence;
-  cfg.ramp_deg = o.ramp_deg;
-  cfg.gate_anchors = o.gate_anchors;
   cfg.horizon = o.horizon;  // 0: the tracker's one (its next plane), none of it written
   cfg.reference = o.reference;
   const dpmt_status st = dpmt_tracker_create(model, &cfg, &tracker->h);
   if (st)
-    fail(kExitUsage, "cannot create a tracker with --window %d, --horizon %d: %s", window, o.horizon,
+    fail(kExitUsage, "cannot create a tracker with --window %d, --horizon %d: %s", run->window, o.horizon,
          engine_error(st).c_str());
+  run->tracker = cfg;
 }
 
 int run(const Options& o) {
@@ -282,10 +279,8 @@ int run(const Options& o) {
   run.frames_vary = frames_vary(acq);
   run.warnings = warnings_for(o, run);
 
-  run.gate_deg = o.gate_deg, run.persistence = o.persistence;
-  run.ramp_deg = o.ramp_deg, run.gate_anchors = o.gate_anchors;
   TrackerHandle tracker;
-  open_tracker(o, model.h, run.window, &tracker);
+  open_tracker(o, model.h, &run, &tracker);
   Outputs outputs(output_paths(o));  // opened now: an unusable output fails before the work
 
   const Track track = track_acquisition(tracker.h, acq, o.input, o.horizon, o.quiet);

@@ -9,24 +9,15 @@
 #include <vector>
 
 #include "cli/acquisition.h"
-#include "dpmt/dpmt.h"
+#include "dpmt/dpmt.hpp"
 
 namespace dpmt::cli {
 
-// Owner of one C API handle, destroyed with its destroy function when it goes out of scope.
-template <typename T, dpmt_status (*Destroy)(T**)>
-struct Owned {
-  T* h = nullptr;
-  Owned() = default;
-  Owned(const Owned&) = delete;
-  Owned& operator=(const Owned&) = delete;
-  ~Owned() {
-    if (h) Destroy(&h);
-  }
-};
-using ModelHandle = Owned<dpmt_model, dpmt_model_destroy>;
-using SessionHandle = Owned<dpmt_session, dpmt_session_destroy>;
-using TrackerHandle = Owned<dpmt_tracker, dpmt_tracker_destroy>;
+// Owners of one C API handle each (dpmt.hpp's, the C++ wrapper's own), destroyed with its
+// destroy function when they go out of scope; `.h` is the handle.
+using ModelHandle = ::dpmt::detail::Owned<dpmt_model, dpmt_model_destroy>;
+using SessionHandle = ::dpmt::detail::Owned<dpmt_session, dpmt_session_destroy>;
+using TrackerHandle = ::dpmt::detail::Owned<dpmt_tracker, dpmt_tracker_destroy>;
 
 // What the engine returned for each acquisition t (in acquisition order).
 struct Track {

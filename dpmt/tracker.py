@@ -12,8 +12,8 @@ from . import _capi
 from . import PRECISIONS, Model, SliceFrame, _as_slice, _check, _check_centring, _check_config, _frame, _Handle, _lib
 
 _lib.dpmt_tracker_default_config.restype = _capi.TrackerConfig
-#: the tracker's default gate (degrees), persistence and ramp (degrees): DPMT_TRACKER_DEFAULT_GATE_DEG,
-#: _PERSISTENCE, _RAMP_DEG
+#: the tracker's default gate (degrees), persistence, ramp (degrees) and anchors:
+#: DPMT_TRACKER_DEFAULT_GATE_DEG, _PERSISTENCE, _RAMP_DEG, _GATE_ANCHORS
 DEFAULT_GATE_DEG = float(_lib.dpmt_tracker_default_config().gate_deg)
 DEFAULT_PERSISTENCE = int(_lib.dpmt_tracker_default_config().persistence)
 DEFAULT_RAMP_DEG = float(_lib.dpmt_tracker_default_config().ramp_deg)
@@ -48,9 +48,10 @@ class Tracker(_Handle):
     (not needed for t = 0), acquire slice t on ``plane``, ``tracker.push(pixels, spacing_mm,
     mask=..., frame=plane)``. ``next_plane`` returns the planned plane itself while steering would
     not help (no reference yet, or the prediction or one of the last ``persistence`` estimates
-    moved less than ``gate_deg`` from the reference); ``last_steered`` says which it was. With
-    ``ramp_deg`` > 0 the gate is soft: a prediction that moved m degrees is steered a fraction
-    min(1, (m - gate_deg) / ramp_deg) of the way."""
+    moved less than ``gate_deg``, each measured as its mean rotation from the first
+    ``gate_anchors`` slices); ``last_steered`` says which it was. With ``ramp_deg`` > 0 the gate
+    is soft: a prediction that moved m degrees is steered a fraction min(1, (m - gate_deg) /
+    ramp_deg) of the way."""
 
     _destroy = "dpmt_tracker_destroy"
 
@@ -64,7 +65,8 @@ class Tracker(_Handle):
         cfg = _capi.TrackerConfig(int(window), int(threads), PRECISIONS[precision], float(gate_deg), int(persistence),
                                   int(horizon), int(reference), float(ramp_deg), int(gate_anchors))
         _check(_lib.dpmt_tracker_create(model._h, C.byref(cfg), C.byref(self._h)))
-        self.gate_deg, self.persistence, self.ramp_deg = float(gate_deg), int(persistence), float(ramp_deg)
+        self.gate_deg, self.persistence = float(gate_deg), int(persistence)
+        self.ramp_deg, self.gate_anchors = float(ramp_deg), int(gate_anchors)
         self.last_steered = False
 
     def push(self, pixels, spacing_mm, mask=None, frame: SliceFrame = None) -> TrackerResult:

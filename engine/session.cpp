@@ -173,7 +173,8 @@ dpmt_status Session::run_window(const float* slices, int n, int horizon, float* 
   reset();
   dpmt_result r{};
   encoder.encode_many(slices, n, window.features_of(0), window.xproj_of(0));  // slots 0..n-1
-  for (int t = 0; t < n; ++t) push_canvas(nullptr, t == n - 1 ? horizon : 0, &r, true);
+  // only the last push publishes a result (the window's n estimates and the predictions)
+  for (int t = 0; t < n; ++t) push_canvas(nullptr, t == n - 1 ? horizon : 0, t == n - 1 ? &r : nullptr, true);
   std::memcpy(estimates, r.estimates, size_t(n) * DPMT_POSE_SIZE * sizeof(float));
   if (horizon > 0) std::memcpy(predictions, r.predictions, size_t(horizon) * DPMT_POSE_SIZE * sizeof(float));
   return DPMT_OK;

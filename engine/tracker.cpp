@@ -29,15 +29,15 @@ struct Tracker {
   dpmt_tracker_config config{};
   // (slices pushed and the prefix's state are the session's own: session->pushed(),
   // advance_prefix() returns at once when the prefix is up to date)
-  // the reference: the first slice not lost
-  int64_t reference = -1;
-  double ref_rotation[3] = {0, 0, 0};
-  // the gate's anchors: the reference and the slices not lost after it, up to gate_anchors; the
-  // gate's motion is the mean motion from the anchors older than the slice it is measured on
+  // The anchors: the reference (anchor 0, the first slice not lost at or after config.reference)
+  // and the slices not lost after it, up to gate_anchors, by world rotation and slice index; the
+  // gate's motion is the mean motion from the anchors older than the slice it is measured on.
   static constexpr int kMaxAnchors = 8;
   double anchors[kMaxAnchors][3] = {};
   int64_t anchor_index[kMaxAnchors] = {};
   int anchor_count = 0;
+  bool has_reference() const { return anchor_count > 0; }
+  const double* ref_rotation() const { return anchors[0]; }
   // The brain centre: the mean of the last `window` slices' own estimates (centroid of the
   // mask plus the estimated through-plane offset), each weighted by its mask's area. One
   // cross-section's centroid is off the centre by up to several mm, and differently for each
@@ -81,20 +81,22 @@ dpmt_status predicted_rotation(const Tracker& t, double rotation[3]) {
   return pose_to_world(t.last_frame, t.last_canvas, t.last_prediction, rotation, nullptr);
 }
 
-// The gate's motion of world rotation `rotation` (of slice `index`, or the one predicted after it):
-// the mean rotation from the anchors older than that slice (the reference always counts). One
-// anchor's own error then moves the mean by 1 / anchors of it.
-dpmt_status gate_motion(const Tracker& t, const double rotation[3], int64_t index, double* motion) {
-  double sum = 0.0;
-  int n = 0;
-  dpmt_status st = DPMT_OK;
-  for (int k = 0; st == DPMT_OK && k < t.anchor_count && (k == 0 || t.anchor_index[k] < index); ++k, ++n) {
+// The gate's motion of world rotation `rotation` (of slice `index`, or the one predicted after it)
+// whose rotation from the reference is `from_reference`: the mean rotation from the anchors older
+// than that slice (the reference always counts). One anchor's own error then moves the mean by
+// 1 / anchors of it.
+dpmt_status gate_motion(const Tracker& t, const double rotation[3], int64_t index, double from_reference,
+                        double* motion) {
+  double sum = from_reference;
+  int n = 1;
+  for (; n < t.anchor_count && t.anchor_index[n] < index; ++n) {
     double m = 0.0;
-    st = rotation_between_deg(t.anchors[k], rotation, &m);
+    const dpmt_status st = rotation_between_deg(t.anchors[n], rotation, &m);
+    if (st != DPMT_OK) return st;
     sum += m;
   }
-  *motion = n ? sum / n : 0.0;
-  return st;
+  *motion = sum / n;
+  return DPMT_OK;
 }
 
 dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& acquired, dpmt_tracker_result* out) {
@@ -116,19 +118,16 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
   else if (t.centre_count == 0)  // nothing seen yet: the acquired plane's centre
     std::memcpy(t.centre, acquired.centre_mm, sizeof t.centre);
   if (lost) std::memcpy(slice_centre, t.centre, sizeof slice_centre);
-  if (t.reference < 0 && !lost && index >= t.config.reference) {
-    t.reference = index;
-    std::memcpy(t.ref_rotation, rotation, sizeof rotation);
-  }
-  if (t.reference >= 0 && !lost && t.anchor_count < t.config.gate_anchors) {
+  // the first anchor is the reference; the next follow it
+  if (!lost && t.anchor_count < t.config.gate_anchors && (t.has_reference() || index >= t.config.reference)) {
     std::memcpy(t.anchors[t.anchor_count], rotation, sizeof rotation);
     t.anchor_index[t.anchor_count++] = index;
   }
   double motion = 0.0, gated = 0.0;
-  if (t.reference >= 0 && (st = rotation_between_deg(t.ref_rotation, rotation, &motion)) != DPMT_OK) return st;
-  if (t.reference >= 0 && !lost && (st = gate_motion(t, rotation, index, &gated)) != DPMT_OK) return st;
+  if (t.has_reference() && (st = rotation_between_deg(t.ref_rotation(), rotation, &motion)) != DPMT_OK) return st;
+  if (t.has_reference() && !lost && (st = gate_motion(t, rotation, index, motion, &gated)) != DPMT_OK) return st;
   // an estimate beyond the gate extends the run; a lost slice (no estimate) leaves it as it was
-  if (!lost) t.beyond = t.reference >= 0 && t.config.gate_deg >= 0.f && gated >= t.config.gate_deg ? t.beyond + 1 : 0;
+  if (!lost) t.beyond = t.has_reference() && t.config.gate_deg >= 0.f && gated >= t.config.gate_deg ? t.beyond + 1 : 0;
   t.last_frame = acquired;
   std::memcpy(t.last_canvas, s.newest_centre, sizeof t.last_canvas);
   std::memcpy(t.last_prediction, r.predictions, sizeof t.last_prediction);
@@ -139,7 +138,7 @@ dpmt_status push(Tracker& t, const dpmt_slice* slice, const dpmt_slice_frame& ac
     std::memcpy(out->rotation_world, rotation, sizeof rotation);
     std::memcpy(out->brain_centre_mm, t.centre, sizeof t.centre);
     std::memcpy(out->slice_centre_mm, slice_centre, sizeof slice_centre);
-    out->reference_slice = int(t.reference);
+    out->reference_slice = t.has_reference() ? int(t.anchor_index[0]) : -1;
     out->motion_deg = motion;
     out->beyond_gate = t.beyond;
     std::memcpy(out->canvas_centre_mm, s.newest_centre, sizeof out->canvas_centre_mm);
@@ -154,18 +153,20 @@ dpmt_status next_plane(Tracker& t, const dpmt_slice_frame& planned, dpmt_slice_f
   *excite = planned;
   bool steer = false;
   // a reference exists only after a push; the run of estimates beyond the gate is tested first
-  if (t.reference >= 0 && t.config.gate_deg >= 0.f && t.beyond >= t.config.persistence) {
-    double pred[3], moved = 0.0;
+  if (t.has_reference() && t.config.gate_deg >= 0.f && t.beyond >= t.config.persistence) {
+    double pred[3], from_reference = 0.0, moved = 0.0;
     dpmt_status st = predicted_rotation(t, pred);
-    if (st == DPMT_OK) st = gate_motion(t, pred, t.session->pushed() - 1, &moved);  // the anchors of the newest estimate
+    if (st == DPMT_OK) st = rotation_between_deg(t.ref_rotation(), pred, &from_reference);
+    // measured from the anchors of the newest estimate
+    if (st == DPMT_OK) st = gate_motion(t, pred, t.session->pushed() - 1, from_reference, &moved);
     if (st != DPMT_OK) return st;
     steer = moved >= t.config.gate_deg;
     if (steer && t.config.ramp_deg > 0.f) {  // the soft gate: part of the way just beyond it
       const double w = std::fmin(1.0, (moved - double(t.config.gate_deg)) / double(t.config.ramp_deg));
-      if (w < 1.0 && (st = rotation_part_way(t.ref_rotation, pred, w, pred)) != DPMT_OK) return st;
+      if (w < 1.0 && (st = rotation_part_way(t.ref_rotation(), pred, w, pred)) != DPMT_OK) return st;
       steer = w > 0.0;
     }
-    if (steer && (st = dpmt::engine::prescribe(planned, t.ref_rotation, pred, t.centre, excite)) != DPMT_OK)
+    if (steer && (st = dpmt::engine::prescribe(planned, t.ref_rotation(), pred, t.centre, excite)) != DPMT_OK)
       return st;
   }
   if (steered) *steered = steer ? 1 : 0;

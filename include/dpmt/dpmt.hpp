@@ -27,38 +27,48 @@ inline void check(dpmt_status s) {
   if (s != DPMT_OK) throw Error(s, std::string(dpmt_status_name(s)) + ": " + dpmt_last_error());
 }
 
+namespace detail {
+// One owned C handle: destroyed with its class, movable, never copied (the handle classes below
+// hold one, so each is movable and not copyable without saying so).
+template <typename T, dpmt_status (*Destroy)(T**)>
+struct Owned {
+  T* h = nullptr;
+  Owned() = default;
+  Owned(const Owned&) = delete;
+  Owned& operator=(const Owned&) = delete;
+  Owned(Owned&& o) noexcept : h(std::exchange(o.h, nullptr)) {}
+  ~Owned() {
+    if (h) Destroy(&h);
+  }
+};
+}  // namespace detail
+
 class Model {
  public:
-  explicit Model(const std::string& path) { check(dpmt_model_load_file(path.c_str(), &m_)); }
-  Model(const void* data, size_t size) { check(dpmt_model_load_buffer(data, size, &m_)); }
-  ~Model() {
-    if (m_) dpmt_model_destroy(&m_);
-  }
-  Model(const Model&) = delete;
-  Model& operator=(const Model&) = delete;
-  Model(Model&& o) noexcept : m_(std::exchange(o.m_, nullptr)) {}
+  explicit Model(const std::string& path) { check(dpmt_model_load_file(path.c_str(), &h_.h)); }
+  Model(const void* data, size_t size) { check(dpmt_model_load_buffer(data, size, &h_.h)); }
 
-  const dpmt_model* get() const { return m_; }
+  const dpmt_model* get() const { return h_.h; }
   dpmt_model_info info() const {
     dpmt_model_info i{};
-    check(dpmt_model_get_info(m_, &i));
+    check(dpmt_model_get_info(h_.h, &i));
     return i;
   }
   dpmt_block_info block(int index) const {
     dpmt_block_info b{};
-    check(dpmt_model_get_block(m_, index, &b));
+    check(dpmt_model_get_block(h_.h, index, &b));
     return b;
   }
   // The kernel this machine runs for the block (a dpmt_conv_kernel_name, "-phase" appended for a
   // phase split: "winograd", "direct-phase", "channel-major", ...).
   std::string block_kernel(int index) const {
-    const char* k = dpmt_model_block_kernel(m_, index);
+    const char* k = dpmt_model_block_kernel(h_.h, index);
     if (!k) check(DPMT_ERR_INVALID_ARGUMENT);
     return k;
   }
   std::string provenance(const char* key) const {
     const char* v = nullptr;
-    check(dpmt_model_get_provenance(m_, key, &v));
+    check(dpmt_model_get_provenance(h_.h, key, &v));
     return v;
   }
   size_t session_bytes(int window, int horizon, int threads = 1,
@@ -71,32 +81,32 @@ class Model {
   };
   Memory session_memory(const dpmt_session_config& config) const {
     Memory m;
-    check(dpmt_session_memory_size(m_, &config, &m.bytes, &m.alignment));
+    check(dpmt_session_memory_size(h_.h, &config, &m.bytes, &m.alignment));
     return m;
   }
   // The layout of a stack for this model (dpmt_stack_layout_from_affine; affine row-major 4 x 4).
   dpmt_stack_layout stack_layout(const double affine[16], dpmt_world_frame world, int size_i, int size_j) const {
     dpmt_stack_layout l{};
-    check(dpmt_stack_layout_from_affine(m_, affine, world, size_i, size_j, &l));
+    check(dpmt_stack_layout_from_affine(h_.h, affine, world, size_i, size_j, &l));
     return l;
   }
   // The engine's preprocessing of one slice into `canvas` (input_size^2 floats); true: lost.
   bool preprocess(const dpmt_slice& slice, float* canvas) const {
     int lost = 0;
-    check(dpmt_model_preprocess(m_, &slice, canvas, &lost));
+    check(dpmt_model_preprocess(h_.h, &slice, canvas, &lost));
     return lost != 0;
   }
   // Embedded self-test `index` in a session of `precision`; a failed comparison is a result with
   // passed == 0, not an exception.
   dpmt_self_test_result self_test(int index, dpmt_precision precision = DPMT_PRECISION_FP32) const {
     dpmt_self_test_result r{};
-    const dpmt_status st = dpmt_model_run_self_test_precision(m_, index, precision, &r);
+    const dpmt_status st = dpmt_model_run_self_test_precision(h_.h, index, precision, &r);
     if (st != DPMT_ERR_SELF_TEST) check(st);
     return r;
   }
 
  private:
-  dpmt_model* m_ = nullptr;
+  detail::Owned<dpmt_model, dpmt_model_destroy> h_;
 };
 
 class Session {
@@ -105,33 +115,27 @@ class Session {
   // bytes and the alignment; the memory must outlive the session.
   explicit Session(const Model& model, const dpmt_session_config& config, void* memory = nullptr,
                    size_t memory_size = 0) {
-    check(dpmt_session_create(model.get(), &config, memory, memory_size, &s_));
+    check(dpmt_session_create(model.get(), &config, memory, memory_size, &h_.h));
   }
   Session(const Model& model, int window, int horizon, int threads = 1, void* memory = nullptr,
           size_t memory_size = 0, dpmt_precision precision = DPMT_PRECISION_FP32)
       : Session(model, dpmt_session_config{window, horizon, threads, precision}, memory, memory_size) {}
-  ~Session() {
-    if (s_) dpmt_session_destroy(&s_);
-  }
-  Session(const Session&) = delete;
-  Session& operator=(const Session&) = delete;
-  Session(Session&& o) noexcept : s_(std::exchange(o.s_, nullptr)) {}
 
-  dpmt_session* get() { return s_; }
+  dpmt_session* get() { return h_.h; }
   dpmt_result push(const dpmt_slice& slice) {
     dpmt_result r{};
-    check(dpmt_session_push(s_, &slice, &r));
+    check(dpmt_session_push(h_.h, &slice, &r));
     return r;
   }
   dpmt_result push_lost() {
     dpmt_result r{};
-    check(dpmt_session_push_lost(s_, &r));
+    check(dpmt_session_push_lost(h_.h, &r));
     return r;
   }
-  void advance() { check(dpmt_session_advance(s_)); }
-  void reset() { check(dpmt_session_reset(s_)); }
+  void advance() { check(dpmt_session_advance(h_.h)); }
+  void reset() { check(dpmt_session_reset(h_.h)); }
   void run_window(const float* slices, int n, int horizon, float* estimates, float* predictions) {
-    check(dpmt_session_run_window(s_, slices, n, horizon, estimates, predictions));
+    check(dpmt_session_run_window(h_.h, slices, n, horizon, estimates, predictions));
   }
   // Where the last pushed slice's canvas was centred (mm from the slice centre along a, b), and
   // whether it was lost (dpmt_session_newest_canvas).
@@ -142,13 +146,13 @@ class Session {
   Canvas newest_canvas() {
     Canvas c;
     int lost = 0;
-    check(dpmt_session_newest_canvas(s_, c.centre_mm, &lost));
+    check(dpmt_session_newest_canvas(h_.h, c.centre_mm, &lost));
     c.lost = lost != 0;
     return c;
   }
 
  private:
-  dpmt_session* s_ = nullptr;
+  detail::Owned<dpmt_session, dpmt_session_destroy> h_;
 };
 
 // ------------------------------------------------------------------ geometry (dpmt.h)
@@ -192,25 +196,19 @@ inline RigidTransform slice_to_reference(const double reference_rotation[3], con
 class Tracker {
  public:
   explicit Tracker(const Model& model, const dpmt_tracker_config& config = dpmt_tracker_default_config()) {
-    check(dpmt_tracker_create(model.get(), &config, &t_));
+    check(dpmt_tracker_create(model.get(), &config, &h_.h));
   }
-  ~Tracker() {
-    if (t_) dpmt_tracker_destroy(&t_);
-  }
-  Tracker(const Tracker&) = delete;
-  Tracker& operator=(const Tracker&) = delete;
-  Tracker(Tracker&& o) noexcept : t_(std::exchange(o.t_, nullptr)) {}
 
-  dpmt_tracker* get() { return t_; }
+  dpmt_tracker* get() { return h_.h; }
   // The slice acquired on `acquired`; the result's predictions stay valid until the next push.
   dpmt_tracker_result push(const dpmt_slice& slice, const dpmt_slice_frame& acquired) {
     dpmt_tracker_result r{};
-    check(dpmt_tracker_push(t_, &slice, &acquired, &r));
+    check(dpmt_tracker_push(h_.h, &slice, &acquired, &r));
     return r;
   }
   dpmt_tracker_result push_lost(const dpmt_slice_frame& acquired) {
     dpmt_tracker_result r{};
-    check(dpmt_tracker_push(t_, nullptr, &acquired, &r));
+    check(dpmt_tracker_push(h_.h, nullptr, &acquired, &r));
     return r;
   }
   struct Plane {
@@ -220,13 +218,13 @@ class Tracker {
   Plane next_plane(const dpmt_slice_frame& planned) {
     Plane p;
     int steered = 0;
-    check(dpmt_tracker_next_plane(t_, &planned, &p.frame, &steered));
+    check(dpmt_tracker_next_plane(h_.h, &planned, &p.frame, &steered));
     p.steered = steered != 0;
     return p;
   }
 
  private:
-  dpmt_tracker* t_ = nullptr;
+  detail::Owned<dpmt_tracker, dpmt_tracker_destroy> h_;
 };
 
 }  // namespace dpmt

@@ -73,12 +73,13 @@ def plane_errors(R_true, plane_centre, normal, R_ref, planned_centre, planned_no
 
 
 def run_sequence(model, vol, rng, n_slices=10, pixel_mm=2.0, fov_mm=128.0, normal="coronal", trajectory=None,
-                 gates=(None,), lost=None, persistence=None, ramp=None, reference=None, anchors=None):
+                 gates=(None,), lost=None, policy=None):
     """Errors per slice 1..n-1 for each mode (and the open-loop prescription), and the motion
     from the reference. ``trajectory``: recorded motion (simulator.load_trajectory), drawn at
     a random start; None for the synthetic motion. ``gates``: the steered runs, one per gate
-    (None: the tracker's default gate and persistence; the others with ``persistence``, None:
-    the default; ``ramp``, None: the default); ``lost``: the index of a slice acquired as lost (all zero)."""
+    (None: the tracker's defaults; the others with ``policy``, dpmt.Tracker keyword arguments
+    such as persistence, ramp_deg, gate_anchors and reference, the defaults for the rest);
+    ``lost``: the index of a slice acquired as lost (all zero)."""
     dpmt = _dpmt()
     # The motion is drawn over 2 n timesteps and the first n acquired, as the model trains and is
     # evaluated (n_est + n_pred = 20): drawn over n alone its splines would run twice as fast.
@@ -114,10 +115,7 @@ def run_sequence(model, vol, rng, n_slices=10, pixel_mm=2.0, fov_mm=128.0, norma
     for gate in gates:
         key = steered_key(gate)
         out[key], out[key + "_fraction"] = [], []
-        kw = {} if gate is None else {"gate_deg": gate, **({} if persistence is None else {"persistence": persistence}),
-                                      **({} if ramp is None else {"ramp_deg": ramp}),
-                                      **({} if reference is None else {"reference": reference}),
-                                      **({} if anchors is None else {"gate_anchors": anchors})}
+        kw = {} if gate is None else {**(policy or {}), "gate_deg": gate}
         with dpmt.Tracker(model, **kw) as tracker:
             for t in range(n_slices):
                 frame = planned[t] if t == 0 else tracker.next_plane(planned[t])
@@ -141,8 +139,17 @@ def _summary(a) -> dict:
                             "p90": float(np.percentile(a[..., 1], 90)), "per_t": a[..., 1].mean(0).tolist()}}
 
 
+def _tracker_defaults(dpmt) -> dict:
+    return {"gate_deg": dpmt.DEFAULT_GATE_DEG, "persistence": dpmt.DEFAULT_PERSISTENCE,
+            "gate_anchors": dpmt.DEFAULT_GATE_ANCHORS, "ramp_deg": dpmt.DEFAULT_RAMP_DEG}
+
+
+def _words(kw: dict) -> str:
+    return ", ".join(f"{k} {v:g}" for k, v in kw.items())
+
+
 def evaluate(model_path, weeks=HELD_OUT, per_week=4, seed=0, n_slices=10, trajectory=None, gates=(None,), lost=None,
-             persistence=None, ramp=None, reference=None, anchors=None):
+             policy=None):
     dpmt = _dpmt()
     traj = sim.load_trajectory(trajectory) if trajectory else None
     model = dpmt.Model(model_path)
@@ -152,16 +159,14 @@ def evaluate(model_path, weeks=HELD_OUT, per_week=4, seed=0, n_slices=10, trajec
         vol = sim.atlas_volume(w)
         for _ in range(per_week):
             errs, mot = run_sequence(model, vol, rng, n_slices, trajectory=traj, gates=gates, lost=lost,
-                                     persistence=persistence, ramp=ramp, reference=reference, anchors=anchors)
+                                     policy=policy)
             for k, v in errs.items():
                 acc.setdefault(k, []).append(v)
             motion.append(mot)
     res = {"model": str(model_path), "weeks": list(weeks), "sequences": len(motion), "slices_per_sequence": n_slices,
            "seed": seed, "motion": str(trajectory) if trajectory else "synthetic", "lost_slice": lost,
-           "default_gate_deg": dpmt.DEFAULT_GATE_DEG, "default_persistence": dpmt.DEFAULT_PERSISTENCE,
-           "reference": reference, "gate_anchors": anchors,
-           "default_ramp_deg": dpmt.DEFAULT_RAMP_DEG, "ramp_deg": dpmt.DEFAULT_RAMP_DEG if ramp is None else ramp,
-           "persistence": dpmt.DEFAULT_PERSISTENCE if persistence is None else persistence, "gates": [dpmt.DEFAULT_GATE_DEG if g is None else g for g in gates],
+           "defaults": _tracker_defaults(dpmt), "policy": dict(policy or {}),
+           "gates": [dpmt.DEFAULT_GATE_DEG if g is None else g for g in gates],
            "modes": ["fixed"] + [steered_key(g) for g in gates] + ["oracle", OPEN_LOOP],
            "motion_from_reference_deg": {"mean": float(np.mean(motion)), "per_t": np.mean(motion, 0).tolist()}}
     for k, v in acc.items():
@@ -187,9 +192,8 @@ def report(res) -> str:
              + (f", slice {res['lost_slice']} lost" if res.get("lost_slice") is not None else "")
              + f". Motion of the anatomy from the reference pose: "
              f"{res['motion_from_reference_deg']['mean']:.1f} degrees mean over slices 1..9. Steered runs go "
-             f"through dpmt.Tracker (`steered`: the defaults, gate {res['default_gate_deg']:g} deg, persistence "
-             f"{res['default_persistence']} and ramp {res.get('default_ramp_deg', 0):g} deg; `steered_gate<G>`: gate G, "
-             f"persistence {res['persistence']}, ramp {res.get('ramp_deg', 0):g} deg).", "",
+             f"through dpmt.Tracker (`steered`: the defaults, {_words(res['defaults'])}; `steered_gate<G>`: gate G"
+             + (f", {_words(res['policy'])}" if res["policy"] else "") + ", the defaults otherwise).", "",
              "| acquisition | orientation error (deg) mean / median / p90 | x fixed | position error (mm) mean / "
              "median / p90 | steered slices |", "|---|---|---|---|---|"]
     for m in res["modes"]:
@@ -245,9 +249,10 @@ def main(argv=None) -> int:
         gates = (None,) + tuple(args.gates or ())
         if args.lost is not None and not 1 <= args.lost < 10:
             raise ValueError("--lost must be a slice index in 1..9")
+        policy = {k: v for k, v in (("persistence", args.persistence), ("ramp_deg", args.ramp),
+                                    ("gate_anchors", args.anchors), ("reference", args.reference)) if v is not None}
         res = evaluate(args.model, args.weeks, args.per_week, args.seed, trajectory=args.trajectory, gates=gates,
-                       lost=args.lost, persistence=args.persistence, ramp=args.ramp, reference=args.reference,
-                       anchors=args.anchors)
+                       lost=args.lost, policy=policy)
         res["seconds"] = round(time.time() - t0, 1)
     except Exception as e:  # noqa: BLE001 - one line for any failure
         print(f"{PROG}: error: {e}", file=sys.stderr)

@@ -37,7 +37,7 @@ def sweep(model, trajectory, weeks=VALIDATION, per_week=40, seed=1, grid=GRID, r
             res = {}
             for motion, traj in (("synthetic", None), ("recorded", trajectory)):
                 res[motion] = closed_loop.evaluate(model, weeks, per_week, seed, trajectory=traj, gates=tuple(gates),
-                                                   persistence=1, ramp=ramp, anchors=anchors)
+                                                   policy={"persistence": 1, "ramp_deg": ramp, "gate_anchors": anchors})
             for g in gates:
                 k = closed_loop.steered_key(g)
                 s, r = res["synthetic"], res["recorded"]

@@ -157,9 +157,9 @@ def _write_truth(seq, G, paths):
     G c); returns the world centre."""
     with open(paths["truth"], "w") as f:
         f.write("t,rx,ry,rz,z\n")
-        for t, (rx, ry, rz, z) in enumerate(seq.poses.astype(np.float64)):
-            # z as the engine publishes it: the plain offset (the simulator's is + Z_OFFSET_MM)
-            f.write(f"{t},{rx:.9g},{ry:.9g},{rz:.9g},{z - sim.Z_OFFSET_MM:.9g}\n")
+        # z as the engine publishes it: the plain offset s_t (the network's target is s_t + Z_OFFSET_MM)
+        for t, ((rx, ry, rz), s) in enumerate(zip(seq.poses[:, :3].astype(np.float64), seq.offsets)):
+            f.write(f"{t},{rx:.9g},{ry:.9g},{rz:.9g},{s:.9g}\n")
     from .geometry import matrix_to_rotvec
     world_rot = matrix_to_rotvec(G[None] @ seq.rotations)
     world_centre = G @ seq.centre

@@ -225,4 +225,4 @@ def test_soft_gate_and_anchor_arguments_are_checked(model):
         with pytest.raises(dpmt.InvalidArgument, match=word):
             dpmt.Tracker(model, **kw)
     with dpmt.Tracker(model) as t:
-        assert (t.ramp_deg, dpmt.DEFAULT_GATE_ANCHORS) == (dpmt.DEFAULT_RAMP_DEG, dpmt.DEFAULT_GATE_ANCHORS)
+        assert (t.ramp_deg, t.gate_anchors) == (dpmt.DEFAULT_RAMP_DEG, dpmt.DEFAULT_GATE_ANCHORS)

@@ -384,7 +384,7 @@ def test_closed_loop_oracle_is_exact_and_the_modes_run(phantom_volume):
     from dpmt_ref import closed_loop
     model = dpmt.Model(MODEL)
     errs, motion = closed_loop.run_sequence(model, phantom_volume, np.random.default_rng(2), gates=(None, 0.0, -1.0),
-                                            persistence=1)
+                                            policy={"persistence": 1})
     assert errs["oracle"].shape == (9, 2) and np.abs(errs["oracle"]).max() < 1e-5  # (arccos near 1: ~1e-6 deg of rounding)
     assert errs["fixed"][:, 0].mean() > 1.0 and motion.mean() > 1.0
     for m in ("steered", "steered_gate0", closed_loop.OPEN_LOOP):
