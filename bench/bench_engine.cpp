@@ -67,7 +67,7 @@ int input_size() {
 
 // An fp32 session on DPMT_BENCH_THREADS threads; exits with the reason if create fails.
 dpmt_session* bench_session(int window, int horizon) {
-  dpmt_session_config cfg{window, horizon, bench_threads(), DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{window, horizon, bench_threads(), DPMT_PRECISION_FP32, 0};
   dpmt_session* s = nullptr;
   if (dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s) != DPMT_OK) {
     std::fprintf(stderr, "dpmt_bench: %s\n", dpmt_last_error());

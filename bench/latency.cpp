@@ -128,7 +128,7 @@ int main(int argc, char** argv) {
   const double peak_start = sgemm_gflops(1024, 20);
 
   // Full window: network inputs, run_window (resets and recomputes everything).
-  dpmt_session_config cfg{window, horizon, threads, precision};
+  dpmt_session_config cfg{window, horizon, threads, precision, 0};
   dpmt_session* s = nullptr;
   if (dpmt_session_create(m, &cfg, nullptr, 0, &s) != DPMT_OK) {  // also refuses bf16 without AVX512-BF16
     std::fprintf(stderr, "dpmt_latency: %s\n", dpmt_last_error());

@@ -101,7 +101,7 @@ int main(int argc, char** argv) {
   dpmt_model_info info{};
   dpmt_model_get_info(m, &info);
   const bool masked = info.centring == DPMT_CENTRING_SLICE_MASK;
-  dpmt_session_config cfg{0, 10, threads, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{0, 10, threads, DPMT_PRECISION_FP32, 0};
   dpmt_session* s = nullptr;
   if (dpmt_session_create(m, &cfg, nullptr, 0, &s) != DPMT_OK) {
     std::fprintf(stderr, "dpmt_soak: %s\n", dpmt_last_error());

@@ -86,6 +86,12 @@ int info_main(int argc, char** argv) {
   std::printf("heads            %s\n", in.split_heads ? "split (rot xy, rot z, z)" : "single (rot, z)");
   std::printf("training window  %d\n", in.training_window);
   std::printf("decoder output   %s\n", in.decoder_residual ? "increments (previous pose + heads)" : "absolute poses");
+  if (in.correction_window > 0)
+    std::printf("predictions      corrected (a linear map of the window's estimates and the decoder's predictions,\n"
+                "                 fitted on validation acquisitions) for windows of 1..%d slices, predictions 1..%d\n",
+                in.correction_window, in.correction_horizon);
+  else
+    std::printf("predictions      the decoder's own (no prediction correction in this file)\n");
   std::printf("centring         %s\n", in.centring == DPMT_CENTRING_SLICE_MASK
                                           ? "slice_mask (each slice on its brain mask's centroid; push needs the mask)"
                                           : "brain_centre (slices centred on the brain centre)");
@@ -104,7 +110,7 @@ int info_main(int argc, char** argv) {
               double(per_window) / 1e9, window, horizon);
   std::printf("MACs per push    %" PRId64 " (critical path: 1 CNN pass, 1 encoder step, %d decoder steps)\n",
               per_push, horizon);
-  dpmt_session_config cfg{window, horizon, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{window, horizon, 1, DPMT_PRECISION_FP32, 0};
   size_t bytes = 0, align = 0;
   const dpmt_status st = dpmt_session_memory_size(m, &cfg, &bytes, &align);
   if (st) fail(kExitFailure, "memory plan: %s", engine_error(st).c_str());

@@ -24,11 +24,12 @@ class ModelInfo(C.Structure):
                 ("encoder_step_macs", C.c_int64), ("decoder_step_macs", C.c_int64),
                 ("kernels", C.c_char_p), ("bf16_available", C.c_int), ("centring", C.c_int),
                 ("decoder_residual", C.c_int), ("training_slice_normal", C.c_int),
-                ("training_gap_mm", C.c_float)]
+                ("training_gap_mm", C.c_float), ("correction_window", C.c_int), ("correction_horizon", C.c_int)]
 
 
 class SessionConfig(C.Structure):
-    _fields_ = [("window", C.c_int), ("horizon", C.c_int), ("threads", C.c_int), ("precision", C.c_int)]
+    _fields_ = [("window", C.c_int), ("horizon", C.c_int), ("threads", C.c_int), ("precision", C.c_int),
+                ("raw_predictions", C.c_int)]
 
 
 class Slice(C.Structure):

@@ -63,9 +63,11 @@ const FieldLayout kFields[] = {
     DPMT_F(dpmt_model_info, decoder_step_macs), DPMT_F(dpmt_model_info, kernels),
     DPMT_F(dpmt_model_info, bf16_available), DPMT_F(dpmt_model_info, centring),
     DPMT_F(dpmt_model_info, decoder_residual), DPMT_F(dpmt_model_info, training_slice_normal),
-    DPMT_F(dpmt_model_info, training_gap_mm),
+    DPMT_F(dpmt_model_info, training_gap_mm), DPMT_F(dpmt_model_info, correction_window),
+    DPMT_F(dpmt_model_info, correction_horizon),
     DPMT_F(dpmt_session_config, window), DPMT_F(dpmt_session_config, horizon),
     DPMT_F(dpmt_session_config, threads), DPMT_F(dpmt_session_config, precision),
+    DPMT_F(dpmt_session_config, raw_predictions),
     DPMT_F(dpmt_slice, pixels), DPMT_F(dpmt_slice, size_a), DPMT_F(dpmt_slice, size_b),
     DPMT_F(dpmt_slice, stride_a), DPMT_F(dpmt_slice, stride_b), DPMT_F(dpmt_slice, spacing_a_mm),
     DPMT_F(dpmt_slice, spacing_b_mm), DPMT_F(dpmt_slice, mask), DPMT_F(dpmt_slice, mask_stride_a),
@@ -187,6 +189,8 @@ dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info) 
   info->decoder_residual = m->decoder_residual ? 1 : 0;
   info->training_slice_normal = m->training_slice_normal;
   info->training_gap_mm = m->training_gap_mm;
+  info->correction_window = m->correction.window;
+  info->correction_horizon = m->correction.horizon;
   return DPMT_OK;
   });
 }

@@ -8,6 +8,8 @@
 
 #include <Eigen/Geometry>
 
+#include "engine/rotation.h"
+
 namespace dpmt::engine {
 namespace {
 
@@ -22,18 +24,6 @@ dpmt_status fail(const char* fmt, A... args) {
 Vector3d vec(const double v[3]) { return Vector3d(v[0], v[1], v[2]); }
 void put(const Vector3d& v, double out[3]) {
   for (int i = 0; i < 3; ++i) out[i] = v[i];
-}
-
-// Angle-axis vector of a rotation matrix, angle in [0, pi].
-Vector3d rotvec_of(const Matrix3d& R) {
-  const Eigen::AngleAxisd aa(R);
-  return aa.angle() * aa.axis();
-}
-
-Matrix3d rotation_of(const Vector3d& r) {
-  const double theta = r.norm();
-  if (theta == 0.0) return Matrix3d::Identity();
-  return Eigen::AngleAxisd(theta, r / theta).toRotationMatrix();
 }
 
 // F = [e_u, e_n, e_v] of a frame, checked: finite, orthonormal and right-handed.

@@ -3,6 +3,7 @@
 // runs the phases one way: preprocessing (preprocess.cpp), the spatial encoder
 // (spatial_encoder.cpp), the encoder window (window.cpp), the decoder (decoder.cpp).
 #include "engine/session.h"
+#include "engine/prediction_correction.h"
 #include "engine/status.h"
 
 #include <algorithm>
@@ -140,6 +141,7 @@ void Session::publish(int count, int horizon) {
   };
   copy(window.est, public_est, count);
   copy(decoder.pred, public_pred, horizon);
+  if (plan.correct) correct_predictions(model->correction, public_est, count, public_pred, horizon);
 }
 
 dpmt_status Session::push_slice(const dpmt_slice& slice, dpmt_result* result) {
@@ -194,7 +196,8 @@ dpmt_self_test_result run_self_test(const Model& model, int index, int precision
     throw Error(DPMT_ERR_INVALID_ARGUMENT, "self-test " + std::to_string(index) + " out of range [0, " +
                                                std::to_string(model.self_tests.size()) + ")");
   const SelfTestData& t = model.self_tests[size_t(index)];
-  const SessionPlan plan = plan_session(model, t.window, t.horizon, 1, precision);
+  SessionPlan plan = plan_session(model, t.window, t.horizon, 1, precision);
+  plan.correct = false;  // the recorded outputs are the network's own
   void* memory = Session::allocate(plan);
   if (!memory) throw std::bad_alloc();
   Session* s = nullptr;

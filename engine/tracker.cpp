@@ -211,7 +211,7 @@ dpmt_status dpmt_tracker_create(const dpmt_model* model, const dpmt_tracker_conf
   return entry([&]() -> dpmt_status {
     auto t = std::make_unique<Tracker>();
     t->config = cfg;
-    const dpmt_session_config sc{cfg.window, cfg.horizon == 0 ? 1 : cfg.horizon, cfg.threads, cfg.precision};
+    const dpmt_session_config sc{cfg.window, cfg.horizon == 0 ? 1 : cfg.horizon, cfg.threads, cfg.precision, 0};
     const dpmt_status st = dpmt_session_create(model, &sc, nullptr, 0, &t->handle);
     if (st != DPMT_OK) return st;
     t->session = object_in<Session>(live_slot(t->handle, HandleKind::session));

@@ -65,7 +65,7 @@ int main(int argc, char** argv) {
   dpmt_model_info info;
   dpmt_model_get_info(model, &info);
 
-  dpmt_session_config cfg = {info.training_window, 5, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg = {info.training_window, 5, 1, DPMT_PRECISION_FP32, 0};
   size_t bytes = 0, align = 0;
   st = dpmt_session_memory_size(model, &cfg, &bytes, &align);
   if (st != DPMT_OK) return fail("memory size", st);

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # SPDX-License-Identifier: Apache-2.0
-# Turns a training run into a shipped model: converts the checkpoint, evaluates it through the
+# Turns a training run into a shipped model: converts the checkpoint, fits its prediction
+# correction on the validation weeks (stored in the model file), evaluates it through the
 # engine on the held-out weeks (fp32; bf16 where the CPU has AVX512-BF16; physical slices at
 # 1 mm and 0.5 mm pixels resampled by the engine), writes the training log summary, and keeps
 # the checkpoint (model, optimiser, RNG, progress) so training can continue in a later session.
@@ -14,8 +15,15 @@ out=models/$name
 ./scripts/build.sh >/dev/null
 weeks=$(/usr/bin/python3 -c "import json,sys; c=json.load(open(sys.argv[1])); print(' '.join(map(str, c.get('train', {}).get('weeks', [29,30,31,32,33,34,35]))))" "$out/train_config.json")
 echo "ship_model: converting $run/checkpoint.pt (trained on atlas weeks $weeks)"
-/usr/bin/python3 weights_converter/dpmt_convert.py "$run/checkpoint.pt" -o "$out/$name.dpmt" \
-  --notes "trained on CRL fetal atlas weeks $weeks (Gholipour et al. 2017); see models/$name/README.md"
+notes="trained on CRL fetal atlas weeks $weeks (Gholipour et al. 2017); see models/$name/README.md"
+/usr/bin/python3 weights_converter/dpmt_convert.py "$run/checkpoint.pt" -o "$out/$name.dpmt" --notes "$notes"
+# the prediction correction: fitted on the engine's own outputs of validation weeks (never the
+# held-out ones), then stored in the model file beside the same weights
+echo "ship_model: fitting the prediction correction on the validation weeks"
+(cd reference && /usr/bin/python3 -m dpmt_ref.prediction_correction --model "../$out/$name.dpmt" \
+  --out "../$out/prediction_correction.json")
+/usr/bin/python3 weights_converter/dpmt_convert.py "$run/checkpoint.pt" -o "$out/$name.dpmt" --notes "$notes" \
+  --prediction-correction "$out/prediction_correction.json"
 ./build/dpmt verify "$out/$name.dpmt"
 cp "$run/checkpoint.pt" "$out/checkpoint.pt.tmp" && mv "$out/checkpoint.pt.tmp" "$out/checkpoint.pt"
 cp "$run/log.jsonl" "$out/training_log.jsonl"

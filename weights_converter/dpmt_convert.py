@@ -46,7 +46,8 @@ class ConversionError(Exception):
 def load_schema_module():
     """Generates the FlatBuffers Python code from schema/dpmt.fbs (never committed)."""
     out = os.environ.get("DPMT_FBS_PY_DIR") or tempfile.mkdtemp(prefix="dpmt_fbs_")
-    if not os.path.exists(os.path.join(out, "dpmtfb", "Model.py")):
+    model_py = os.path.join(out, "dpmtfb", "Model.py")
+    if not os.path.exists(model_py) or os.path.getmtime(model_py) < os.path.getmtime(SCHEMA):
         try:
             subprocess.run(["flatc", "--python", "-o", out, SCHEMA], check=True,
                            capture_output=True, text=True)
@@ -147,7 +148,33 @@ def _aligned_bytes(builder, data: bytes, alignment: int = 64) -> int:
     return builder.EndVector()
 
 
-def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests) -> bytes:
+def correction_size(window: int, horizon: int) -> int:
+    """Coefficients of a prediction correction (schema PredictionCorrection): n + k floats for
+    every window n = 1..window and prediction k = 0..horizon-1."""
+    return sum(n + k for n in range(1, window + 1) for k in range(horizon))
+
+
+def read_correction(path: str) -> dict:
+    """A prediction correction written by ``dpmt_ref.prediction_correction`` (JSON: window, horizon,
+    coefficients, fit), checked."""
+    try:
+        with open(path) as f:
+            c = json.load(f)
+        window, horizon, coef = int(c["window"]), int(c["horizon"]), np.asarray(c["coefficients"], np.float32)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConversionError(f"{path}: not a prediction correction ({e})")
+    if not (1 <= window <= 64 and 1 <= horizon <= 64):
+        raise ConversionError(f"{path}: window {window} and horizon {horizon} must be in [1, 64]")
+    if coef.ndim != 1 or coef.size != correction_size(window, horizon):
+        raise ConversionError(f"{path}: {coef.size} coefficients, window {window} and horizon {horizon} need "
+                              f"{correction_size(window, horizon)}")
+    if not np.all(np.abs(coef) <= 1000.0):
+        raise ConversionError(f"{path}: coefficients must be finite and within +-1000")
+    return {"window": window, "horizon": horizon, "coefficients": coef,
+            "fit": json.dumps(c.get("fit", {}), sort_keys=True)}
+
+
+def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests, correction: dict | None = None) -> bytes:
     import flatbuffers
     load_schema_module()
     from dpmtfb import (Architecture, Centring, ConvBlock, DType, GateActivation, HeadVariant, SchemaVersion,
@@ -255,12 +282,25 @@ def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests) -> bytes
     Provenance.AddNotes(b, strs["notes"])
     prov = Provenance.End(b)
 
+    corr = None
+    if correction is not None:
+        from dpmtfb import PredictionCorrection
+        coef_vec, fit = fvec(correction["coefficients"]), b.CreateString(correction["fit"])
+        PredictionCorrection.Start(b)
+        PredictionCorrection.AddWindow(b, correction["window"])
+        PredictionCorrection.AddHorizon(b, correction["horizon"])
+        PredictionCorrection.AddCoefficients(b, coef_vec)
+        PredictionCorrection.AddFit(b, fit)
+        corr = PredictionCorrection.End(b)
+
     Model.Start(b)
     Model.AddSchemaVersion(b, SchemaVersion.SchemaVersion.current)  # the schema's own number
     Model.AddArchitecture(b, arch)
     Model.AddTensors(b, tensors_vec)
     Model.AddProvenance(b, prov)
     Model.AddSelfTests(b, tests_vec)
+    if corr is not None:
+        Model.AddPredictionCorrection(b, corr)
     root = Model.End(b)
     b.FinishSizePrefixed(root, file_identifier=b"DPMT")
     return bytes(b.Output())
@@ -307,8 +347,9 @@ def read_checkpoint(path: str, config_path: str | None):
 
 
 def convert(checkpoint: str, output: str, config_path: str | None = None, seed: int = 1234,
-            tolerance: float = 1e-4, notes: str = "") -> dict:
+            tolerance: float = 1e-4, notes: str = "", correction_path: str | None = None) -> dict:
     cfg, state, training = read_checkpoint(checkpoint, config_path)
+    correction = read_correction(correction_path) if correction_path else None
     arrays = check_state_dict(state, cfg)
     net = DpmtNet(cfg)
     net.load_state_dict({k: torch.from_numpy(v) for k, v in arrays.items()}, strict=False)
@@ -322,7 +363,7 @@ def convert(checkpoint: str, output: str, config_path: str | None = None, seed: 
                                            sort_keys=True),
                 created_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
                 notes=notes)
-    data = build_file(cfg, arrays, prov, tests)
+    data = build_file(cfg, arrays, prov, tests, correction)
     tmp = output + ".tmp"
     with open(tmp, "wb") as f:
         f.write(data)
@@ -357,6 +398,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1234, help="seed for random init and self-tests")
     ap.add_argument("--tolerance", type=float, default=1e-4, help="self-test tolerance")
     ap.add_argument("--notes", default="", help="free text stored in the provenance")
+    ap.add_argument("--prediction-correction", metavar="JSON", default=None,
+                    help="store this prediction correction (written by python3 -m "
+                         "dpmt_ref.prediction_correction) in the model file")
     args = ap.parse_args(argv)
     torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
     try:
@@ -366,10 +410,11 @@ def main(argv=None) -> int:
             with tempfile.TemporaryDirectory() as d:
                 ck = os.path.join(d, f"random_{os.path.basename(args.random_init)}.pt")
                 random_checkpoint(args.random_init, args.seed, ck)
-                info = convert(ck, args.output, None, args.seed, args.tolerance, args.notes)
+                info = convert(ck, args.output, None, args.seed, args.tolerance, args.notes,
+                               args.prediction_correction)
         elif args.checkpoint:
             info = convert(args.checkpoint, args.output, args.config, args.seed, args.tolerance,
-                           args.notes)
+                           args.notes, args.prediction_correction)
         else:
             raise ConversionError("no checkpoint given (or use --random-init paper|small)")
     except (ConversionError, OSError) as e:

@@ -113,6 +113,12 @@ typedef struct dpmt_model_info {
   int decoder_residual;      /* 1 if each prediction is the previous pose plus an increment */
   int training_slice_normal; /* dpmt_slice_normal of the training slices */
   float training_gap_mm;     /* offset between consecutive training acquisitions, mm */
+  /* The prediction correction the file carries (a linear map fitted on validation
+   * acquisitions from the window's estimates and the decoder's predictions to better
+   * rotation predictions; docs/DESIGN.md): it applies to windows of 1..correction_window
+   * slices and predictions 0..correction_horizon-1. 0, 0: none. */
+  int correction_window;
+  int correction_horizon;
 } dpmt_model_info;
 
 /* Slice orientations, by their world frame (RAS+, x right, y anterior, z superior): coronal
@@ -196,6 +202,10 @@ typedef struct dpmt_session_config {
   int threads;   /* threads for one push (0..DPMT_MAX_THREADS); 0 or 1 = the calling thread only. More start
                     spin-waiting workers at create, each keeping a core busy. */
   int precision; /* dpmt_precision; 0 = fp32 */
+  /* 0: predictions through the model's prediction correction, when its file has one (see
+   * dpmt_model_info.correction_window); 1: the decoder's own predictions (what the PyTorch
+   * reference model computes, for cross-checks). */
+  int raw_predictions;
 } dpmt_session_config;
 
 /* Bytes and alignment of the memory a session needs (including the session itself). */

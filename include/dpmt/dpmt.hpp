@@ -73,7 +73,7 @@ class Model {
   }
   size_t session_bytes(int window, int horizon, int threads = 1,
                        dpmt_precision precision = DPMT_PRECISION_FP32) const {
-    return session_memory({window, horizon, threads, precision}).bytes;
+    return session_memory({window, horizon, threads, precision, 0}).bytes;
   }
   // What a session over caller memory needs: `bytes` starting at an address aligned to `alignment`.
   struct Memory {
@@ -119,7 +119,7 @@ class Session {
   }
   Session(const Model& model, int window, int horizon, int threads = 1, void* memory = nullptr,
           size_t memory_size = 0, dpmt_precision precision = DPMT_PRECISION_FP32)
-      : Session(model, dpmt_session_config{window, horizon, threads, precision}, memory, memory_size) {}
+      : Session(model, dpmt_session_config{window, horizon, threads, precision, 0}, memory, memory_size) {}
 
   dpmt_session* get() { return h_.h; }
   dpmt_result push(const dpmt_slice& slice) {

@@ -20,7 +20,7 @@ TEST(AllocCounter, CountsAllocations) {
 }
 
 TEST(NoAllocation, PushAdvanceRunWindow) {
-  for (const char* name : {"small", "paper", "paper-bf16"}) {
+  for (const char* name : {"small", "small_corrected", "paper", "paper-bf16"}) {
     const bool bf16 = std::string(name) == "paper-bf16";
     dpmt_model* m = load_test_model(bf16 ? "paper" : name);
     ASSERT_NE(m, nullptr);
@@ -31,7 +31,7 @@ TEST(NoAllocation, PushAdvanceRunWindow) {
       dpmt_model_destroy(&m);
       continue;
     }
-    dpmt_session_config cfg{10, 10, 1, bf16 ? DPMT_PRECISION_BF16 : DPMT_PRECISION_FP32};
+    dpmt_session_config cfg{10, 10, 1, bf16 ? DPMT_PRECISION_BF16 : DPMT_PRECISION_FP32, 0};
     size_t bytes = 0, align = 0;
     ASSERT_EQ(dpmt_session_memory_size(m, &cfg, &bytes, &align), DPMT_OK);
     std::vector<float> px(size_t(S) * S), window(size_t(10) * S * S, 0.5f), est(40), pred(40);
@@ -104,7 +104,7 @@ void expect_no_system_calls(Body body) {
 TEST(NoSystemCalls, PushUnderSeccompStrict) {
   dpmt_model* m = load_test_model("small");
   ASSERT_NE(m, nullptr);
-  dpmt_session_config cfg{10, 10, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{10, 10, 1, DPMT_PRECISION_FP32, 0};
   dpmt_session* s = nullptr;
   ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);
   std::vector<float> px(64 * 64);
@@ -132,7 +132,7 @@ TEST(NoSystemCalls, PushUnderSeccompStrict) {
 TEST(NoAllocation, MaskedPushOfAFineSlice) {
   dpmt_model* m = load_test_model("small_mask");
   ASSERT_NE(m, nullptr);
-  dpmt_session_config cfg{10, 10, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{10, 10, 1, DPMT_PRECISION_FP32, 0};
   dpmt_session* s = nullptr;
   ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);
   const int N = 256;  // 0.5 mm pixels: 4 x 4 samples per canvas pixel

@@ -34,7 +34,7 @@ dpmt_slice canvas_slice(const std::vector<float>& px, int S, float fov) {
 TEST(CppApi, SessionOverCallerMemoryWithTheAlignment) {
   dpmt::Model m(test_model_path("small"));
   const dpmt_model_info info = m.info();
-  const dpmt_session_config cfg{0, 2, 1, DPMT_PRECISION_FP32};
+  const dpmt_session_config cfg{0, 2, 1, DPMT_PRECISION_FP32, 0};
   const dpmt::Model::Memory need = m.session_memory(cfg);
   ASSERT_GT(need.bytes, 0u);
   ASSERT_GE(need.alignment, sizeof(void*));
@@ -59,7 +59,7 @@ TEST(CppApi, SessionOverCallerMemoryWithTheAlignment) {
   }
   std::free(memory);
   try {
-    dpmt::Session bad(m, dpmt_session_config{100000, 1, 1, DPMT_PRECISION_FP32});
+    dpmt::Session bad(m, dpmt_session_config{100000, 1, 1, DPMT_PRECISION_FP32, 0});
     ADD_FAILURE() << "a window of 100000 was accepted";
   } catch (const dpmt::Error& e) {
     EXPECT_EQ(e.status(), DPMT_ERR_INVALID_ARGUMENT);

@@ -54,7 +54,7 @@ std::vector<float> stream(dpmt_model* m, int threads, int rounding) {
   const int S = input_size(m);
   std::vector<std::vector<float>> slices;  // made under round-to-nearest: the same input
   for (int t = 0; t < 12; ++t) slices.push_back(noise_slice(S, 100 + unsigned(t)));
-  dpmt_session_config cfg{10, 5, threads, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{10, 5, threads, DPMT_PRECISION_FP32, 0};
   dpmt_session* s = nullptr;
   std::fesetround(rounding);
   EXPECT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
@@ -81,7 +81,7 @@ std::vector<float> stream(dpmt_model* m, int threads, int rounding) {
 TEST(Misuse, StaleAndCopiedSessionHandlesAreDetected) {
   dpmt_model* m = load_test_model("small");
   ASSERT_NE(m, nullptr);
-  dpmt_session_config cfg{10, 3, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{10, 3, 1, DPMT_PRECISION_FP32, 0};
   dpmt_session* s = nullptr;
   ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);  // the session owns its memory
   dpmt_session* copy = s;
@@ -114,7 +114,7 @@ TEST(Misuse, StaleAndCopiedModelHandlesAreDetected) {
   EXPECT_NE(dpmt_model_get_info(copy, &info), DPMT_OK);
   EXPECT_EQ(dpmt_model_destroy(&copy), DPMT_ERR_STATE);
   EXPECT_NE(std::string(dpmt_last_error()).find("not a live model"), std::string::npos) << dpmt_last_error();
-  dpmt_session_config cfg{10, 3, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{10, 3, 1, DPMT_PRECISION_FP32, 0};
   dpmt_session* s = nullptr;
   EXPECT_NE(dpmt_session_create(copy, &cfg, nullptr, 0, &s), DPMT_OK);
   EXPECT_EQ(s, nullptr);
@@ -132,7 +132,7 @@ TEST(Misuse, HandlesOfTheWrongKindOrMadeUpAreRefused) {
     dpmt_model_info info{};
     EXPECT_EQ(dpmt_model_get_info(reinterpret_cast<dpmt_model*>(v), &info), DPMT_ERR_INVALID_ARGUMENT) << v;
   }
-  dpmt_session_config cfg{10, 3, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{10, 3, 1, DPMT_PRECISION_FP32, 0};
   dpmt_session* s = nullptr;
   ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);
   dpmt_model* as_model = reinterpret_cast<dpmt_model*>(s);
@@ -150,7 +150,7 @@ TEST(Misuse, ACallOnABusySessionIsRefused) {
   dpmt_model* m = load_test_model("small");
   ASSERT_NE(m, nullptr);
   const int S = input_size(m);
-  dpmt_session_config cfg{10, 3, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{10, 3, 1, DPMT_PRECISION_FP32, 0};
   dpmt_session* s = nullptr;
   ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);
   const auto px = noise_slice(S, 7);
@@ -415,7 +415,7 @@ TEST(Geometry, BadArgumentsAreRefused) {
   const double r0[3] = {0, 0, 0}, big[3] = {4, 0, 0};
   EXPECT_EQ(dpmt_prescribe(&L.slice0, r0, big, c, &ex), DPMT_ERR_BAD_INPUT);
   EXPECT_EQ(dpmt_prescribe(&L.slice0, r0, r0, c, nullptr), DPMT_ERR_INVALID_ARGUMENT);
-  dpmt_session_config cfg{4, 1, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{4, 1, 1, DPMT_PRECISION_FP32, 0};
   dpmt_session* s = nullptr;
   ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);
   float cc[2];
@@ -444,7 +444,7 @@ TEST(Misuse, ASessionWhoseThreadsCannotStartIsRefusedNotAborted) {
   if (std::getenv("DPMT_UNDER_EMULATOR")) GTEST_SKIP() << "RLIMIT_AS does not bind threads under user-mode emulation";
   dpmt_model* m = load_test_model("small");
   ASSERT_NE(m, nullptr);
-  dpmt_session_config cfg{10, 10, DPMT_MAX_THREADS, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{10, 10, DPMT_MAX_THREADS, DPMT_PRECISION_FP32, 0};
   size_t bytes = 0, align = 0;
   ASSERT_EQ(dpmt_session_memory_size(m, &cfg, &bytes, &align), DPMT_OK);
   void* arena = std::aligned_alloc(align, (bytes + align - 1) / align * align);
@@ -483,7 +483,7 @@ TEST(Misuse, DestroyRacingCreateAndPreprocessNeverUsesAFreedModel) {
       while (!go.load()) {
       }
       for (int i = 0; i < 40; ++i) {
-        dpmt_session_config cfg{10, 2, 1, DPMT_PRECISION_FP32};
+        dpmt_session_config cfg{10, 2, 1, DPMT_PRECISION_FP32, 0};
         dpmt_session* s = nullptr;
         const dpmt_status st = dpmt_session_create(m, &cfg, nullptr, 0, &s);
         if (st == DPMT_OK) {

@@ -203,7 +203,7 @@ TEST(ModelApi, NullArgumentsAndDestroyWithSessions) {
   EXPECT_EQ(dpmt_model_get_info(nullptr, &info), DPMT_ERR_INVALID_ARGUMENT);
   m = load_test_model("small");
   ASSERT_NE(m, nullptr);
-  dpmt_session_config cfg{10, 5, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{10, 5, 1, DPMT_PRECISION_FP32, 0};
   dpmt_session* s = nullptr;
   ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
   EXPECT_EQ(dpmt_model_destroy(&m), DPMT_ERR_STATE);
@@ -346,7 +346,7 @@ TEST_F(ModelFiles, PublicZIsThePlainOffset) {
     std::mt19937 rng(3);
     std::normal_distribution<float> g;
     for (float& v : x) v = g(rng);
-    dpmt_session_config cfg{n, horizon, 1, 0};
+    dpmt_session_config cfg{n, horizon, 1, 0, 0};
     dpmt_session* s = nullptr;
     ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);
     est.assign(size_t(n) * 4, 0.f);
@@ -366,4 +366,97 @@ TEST_F(ModelFiles, PublicZIsThePlainOffset) {
                     "z offset");
   EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->z_offset_mm = 5000.f; }), DPMT_ERR_BAD_MODEL,
                     "z offset");
+}
+
+namespace {
+
+// A prediction correction for (window, horizon) whose map of prediction k keeps b_k = `own`
+// (the decoder's own prediction k) and zeroes everything else: own 1 is the identity, own 0
+// holds the newest estimate's rotation.
+std::unique_ptr<dpmt::fb::PredictionCorrectionT> correction(int window, int horizon, float own) {
+  auto c = std::make_unique<dpmt::fb::PredictionCorrectionT>();
+  c->window = window;
+  c->horizon = horizon;
+  for (int n = 1; n <= window; ++n)
+    for (int k = 0; k < horizon; ++k)
+      for (int i = 0; i < n + k; ++i) c->coefficients.push_back(i == n - 1 + k ? own : 0.f);
+  c->fit = "{\"test\": true}";
+  return c;
+}
+
+// run_window's outputs of 4 random canvases, horizon 3, in a session with raw_predictions `raw`.
+void run_four(const std::vector<uint8_t>& bytes, int raw, std::vector<float>& est, std::vector<float>& pred) {
+  dpmt_model* m = nullptr;
+  ASSERT_EQ(dpmt_model_load_buffer(bytes.data(), bytes.size(), &m), DPMT_OK) << dpmt_last_error();
+  dpmt_model_info info{};
+  ASSERT_EQ(dpmt_model_get_info(m, &info), DPMT_OK);
+  for (int i = 0; i < info.num_self_tests; ++i) {  // the self-tests compare the network's own outputs
+    dpmt_self_test_result r{};
+    ASSERT_EQ(dpmt_model_run_self_test(m, i, &r), DPMT_OK);
+    EXPECT_TRUE(r.passed) << "self-test " << i << ": " << r.max_abs_error_predictions;
+  }
+  const int S = info.input_size, n = 4, horizon = 3;
+  std::vector<float> x(size_t(n) * S * S);
+  std::mt19937 rng(5);
+  std::normal_distribution<float> g;
+  for (float& v : x) v = g(rng);
+  dpmt_session_config cfg{n, horizon, 1, 0, raw};
+  dpmt_session* s = nullptr;
+  ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
+  est.assign(size_t(n) * 4, 0.f);
+  pred.assign(size_t(horizon) * 4, 0.f);
+  ASSERT_EQ(dpmt_session_run_window(s, x.data(), n, horizon, est.data(), pred.data()), DPMT_OK);
+  dpmt_session_destroy(&s);
+  dpmt_model_destroy(&m);
+}
+
+}  // namespace
+
+// The correction is applied to published predictions only, in the chart of the newest
+// estimate: the identity map gives the decoder's predictions back, the zero map the newest
+// estimate's rotation (z untouched); windows and predictions beyond the correction's are left
+// alone; raw_predictions turns it off; model_info reports it.
+TEST_F(ModelFiles, PredictionCorrectionIsApplied) {
+  std::vector<float> e0, p0, e, p;
+  run_four(good_, 0, e0, p0);  // no correction in the file
+  run_four(mutate(good_, [](auto& m) { m.prediction_correction = correction(10, 10, 1.f); }), 0, e, p);
+  EXPECT_EQ(e, e0);
+  for (size_t i = 0; i < p.size(); ++i) EXPECT_NEAR(p[i], p0[i], 2e-6f) << i;
+  const auto hold = mutate(good_, [](auto& m) { m.prediction_correction = correction(10, 2, 0.f); });
+  run_four(hold, 0, e, p);
+  for (int k = 0; k < 3; ++k)
+    for (int d = 0; d < 4; ++d) {
+      const float want = k < 2 && d < 3 ? e0[3 * 4 + d] : p0[size_t(4 * k + d)];  // newest estimate / untouched
+      EXPECT_NEAR(p[size_t(4 * k + d)], want, 2e-6f) << "prediction " << k << " value " << d;
+    }
+  run_four(hold, 1, e, p);
+  EXPECT_EQ(p, p0);  // raw_predictions: the decoder's own, bit for bit
+  run_four(mutate(good_, [](auto& m) { m.prediction_correction = correction(3, 10, 0.f); }), 0, e, p);
+  EXPECT_EQ(p, p0);  // a window of 4 is beyond a correction for 1..3
+  dpmt_model* m = nullptr;
+  ASSERT_EQ(dpmt_model_load_buffer(hold.data(), hold.size(), &m), DPMT_OK);
+  dpmt_model_info info{};
+  ASSERT_EQ(dpmt_model_get_info(m, &info), DPMT_OK);
+  EXPECT_EQ(info.correction_window, 10);
+  EXPECT_EQ(info.correction_horizon, 2);
+  dpmt_session_config bad{4, 3, 1, 0, 2};
+  dpmt_session* s = nullptr;
+  EXPECT_EQ(dpmt_session_create(m, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
+  EXPECT_NE(std::string(dpmt_last_error()).find("raw_predictions"), std::string::npos) << dpmt_last_error();
+  dpmt_model_destroy(&m);
+}
+
+TEST_F(ModelFiles, BadPredictionCorrectionIsRefused) {
+  auto with = [&](auto&& edit) {
+    return mutate(good_, [&](auto& m) {
+      m.prediction_correction = correction(10, 10, 1.f);
+      edit(*m.prediction_correction);
+    });
+  };
+  EXPECT_LOAD_FAILS(with([](auto& c) { c.coefficients.pop_back(); }), DPMT_ERR_BAD_MODEL, "coefficients");
+  EXPECT_LOAD_FAILS(with([](auto& c) { c.coefficients[7] = NAN; }), DPMT_ERR_BAD_MODEL, "prediction correction");
+  EXPECT_LOAD_FAILS(with([](auto& c) { c.coefficients[7] = 1e6f; }), DPMT_ERR_BAD_MODEL, "prediction correction");
+  EXPECT_LOAD_FAILS(with([](auto& c) { c.window = 0; }), DPMT_ERR_BAD_MODEL, "window 0");
+  EXPECT_LOAD_FAILS(with([](auto& c) { c.horizon = 65; }), DPMT_ERR_BAD_MODEL, "horizon 65");
+  EXPECT_LOAD_FAILS(with([](auto& c) { c.coefficients.clear(); }), DPMT_ERR_BAD_MODEL, "0 coefficients");
 }

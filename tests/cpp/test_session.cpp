@@ -48,7 +48,7 @@ dpmt_slice as_slice(const std::vector<float>& px, int S, float spacing) {
 }
 
 dpmt_session* make_session(dpmt_model* m, int W, int H) {
-  dpmt_session_config cfg{W, H, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{W, H, 1, DPMT_PRECISION_FP32, 0};
   dpmt_session* s = nullptr;
   EXPECT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
   return s;
@@ -158,7 +158,7 @@ TEST(Session, ConcurrentSessionsEqualSequential) {
 TEST(Session, CallerProvidedMemory) {
   Fixture f;
   ASSERT_NE(f.model, nullptr);
-  dpmt_session_config cfg{10, 10, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config cfg{10, 10, 1, DPMT_PRECISION_FP32, 0};
   size_t bytes = 0, align = 0;
   ASSERT_EQ(dpmt_session_memory_size(f.model, &cfg, &bytes, &align), DPMT_OK);
   ASSERT_GT(bytes, 0u);
@@ -209,7 +209,7 @@ TEST(Session, CallsOutOfOrderReturnStatus) {
   EXPECT_EQ(s, nullptr);
   EXPECT_EQ(dpmt_session_push(s, &sl, &r), DPMT_ERR_STATE);  // push after destroy
   EXPECT_EQ(dpmt_session_destroy(&s), DPMT_ERR_INVALID_ARGUMENT);
-  dpmt_session_config bad{-1, 3, 1, DPMT_PRECISION_FP32};
+  dpmt_session_config bad{-1, 3, 1, DPMT_PRECISION_FP32, 0};
   EXPECT_EQ(dpmt_session_create(f.model, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
   EXPECT_NE(std::string(dpmt_last_error()).find("window"), std::string::npos);
   bad = {10, 5000, 1, DPMT_PRECISION_FP32};
@@ -340,7 +340,7 @@ TEST(Session, TwoThreadsBitIdenticalToOne) {
     auto slices = make_slices(f.S, 13, 21, {2});
     std::vector<float> out[2];
     for (int threads = 1; threads <= 2; ++threads) {
-      dpmt_session_config cfg{10, 10, threads, DPMT_PRECISION_FP32};
+      dpmt_session_config cfg{10, 10, threads, DPMT_PRECISION_FP32, 0};
       dpmt_session* s = nullptr;
       ASSERT_EQ(dpmt_session_create(f.model, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
       out[threads - 1] = run_stream(s, slices, f.S, threads == 2);
@@ -362,7 +362,7 @@ TEST(Session, ConcurrentTwoThreadSessions) {
   std::vector<std::thread> th;
   for (int i = 0; i < 3; ++i)
     th.emplace_back([&, i] {
-      dpmt_session_config cfg{10, 10, 2, DPMT_PRECISION_FP32};
+      dpmt_session_config cfg{10, 10, 2, DPMT_PRECISION_FP32, 0};
       dpmt_session* s = nullptr;
       if (dpmt_session_create(f.model, &cfg, nullptr, 0, &s) != DPMT_OK) return;
       got[size_t(i)] = run_stream(s, slices, f.S, true);
@@ -386,7 +386,7 @@ void expect_precision_exact_and_close(Fixture& f, int precision, const char* nam
   const int threads[3] = {1, 2, 1};
   const int prec[3] = {precision, precision, DPMT_PRECISION_FP32};
   for (int i = 0; i < 3; ++i) {
-    dpmt_session_config cfg{10, 10, threads[i], prec[i]};
+    dpmt_session_config cfg{10, 10, threads[i], prec[i], 0};
     ASSERT_EQ(dpmt_session_create(f.model, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
     out[i] = run_stream(s, slices, f.S, i == 1);
     dpmt_session_destroy(&s);
@@ -398,7 +398,7 @@ void expect_precision_exact_and_close(Fixture& f, int precision, const char* nam
   EXPECT_GT(worst, 0.f) << name << " gave exactly the fp32 results: it did not run";
   EXPECT_LT(worst, 0.5f) << name << " far from fp32 on the paper configuration";
   std::printf("paper config, random weights: max |%s - fp32| over all outputs %.4g\n", name, double(worst));
-  dpmt_session_config c1{10, 10, 1, precision}, c2{10, 10, 2, precision};
+  dpmt_session_config c1{10, 10, 1, precision, 0}, c2{10, 10, 2, precision};
   dpmt_session *st = nullptr, *fw = nullptr;
   ASSERT_EQ(dpmt_session_create(f.model, &c1, nullptr, 0, &st), DPMT_OK);
   ASSERT_EQ(dpmt_session_create(f.model, &c2, nullptr, 0, &fw), DPMT_OK);
@@ -424,11 +424,11 @@ TEST(Session, Bf16StreamingExactAndCloseToFp32) {
   ASSERT_NE(f.model, nullptr);
   dpmt_model_info info{};
   dpmt_model_get_info(f.model, &info);
-  dpmt_session_config bad{10, 10, 1, 7};
+  dpmt_session_config bad{10, 10, 1, 7, 0};
   dpmt_session* s = nullptr;
   EXPECT_EQ(dpmt_session_create(f.model, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
   if (!info.bf16_available) {
-    dpmt_session_config b{10, 10, 1, DPMT_PRECISION_BF16};
+    dpmt_session_config b{10, 10, 1, DPMT_PRECISION_BF16, 0};
     EXPECT_EQ(dpmt_session_create(f.model, &b, nullptr, 0, &s), DPMT_ERR_UNSUPPORTED);
     GTEST_SKIP() << "CPU has no AVX512-BF16: bf16 sessions are refused with DPMT_ERR_UNSUPPORTED";
   }
@@ -464,8 +464,8 @@ TEST(Session, MemoryBudget) {
   Fixture f("paper");
   ASSERT_NE(f.model, nullptr);
   size_t bytes[3] = {0, 0, 0};
-  const dpmt_session_config cfgs[3] = {{10, 10, 1, DPMT_PRECISION_FP32}, {10, 10, 2, DPMT_PRECISION_FP32},
-                                       {20, 10, 1, DPMT_PRECISION_FP32}};
+  const dpmt_session_config cfgs[3] = {{10, 10, 1, DPMT_PRECISION_FP32, 0}, {10, 10, 2, DPMT_PRECISION_FP32, 0},
+                                       {20, 10, 1, DPMT_PRECISION_FP32, 0}};
   for (int i = 0; i < 3; ++i) ASSERT_EQ(dpmt_session_memory_size(f.model, &cfgs[i], &bytes[i], nullptr), DPMT_OK);
   // 2.25 MB since the direct kernels (zero-padded inputs for blocks 2-5, block 1's phase images,
   // wide output rows), 3.3 MB with run_window's batch of the last block (up to 10 slices), 3.43 MB
