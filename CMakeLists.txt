@@ -115,7 +115,7 @@ endforeach()
 set(DPMT_ENGINE_SOURCES engine/model_file.cpp engine/prepare.cpp engine/plan.cpp engine/spatial_encoder.cpp
     engine/recurrent.cpp engine/window.cpp engine/decoder.cpp engine/preprocess.cpp engine/session.cpp engine/thread_pool.cpp engine/handles.cpp engine/geometry.cpp
     engine/c_api.cpp engine/c_api_session.cpp engine/status.cpp engine/stages.cpp engine/tracker.cpp
-    engine/prediction_correction.cpp)
+    engine/correction.cpp)
 add_library(dpmt SHARED ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)
 add_library(dpmt_static STATIC ${DPMT_ENGINE_SOURCES} $<TARGET_OBJECTS:dpmt_kernels>)
 foreach(t dpmt dpmt_static)

@@ -87,11 +87,12 @@ int info_main(int argc, char** argv) {
   std::printf("training window  %d\n", in.training_window);
   std::printf("decoder output   %s\n", in.decoder_residual ? "increments (previous pose + heads)" : "absolute poses");
   if (in.correction_window > 0)
-    std::printf("predictions      corrected (a linear map of the window's estimates and the decoder's predictions,\n"
-                "                 fitted on validation acquisitions) for windows of 1..%d slices, predictions 1..%d\n",
+    std::printf("output correction linear maps fitted on validation acquisitions (estimates from the window's\n"
+                "                 others, predictions from the estimates and earlier predictions) for windows\n"
+                "                 of 1..%d slices and predictions 1..%d\n",
                 in.correction_window, in.correction_horizon);
   else
-    std::printf("predictions      the decoder's own (no prediction correction in this file)\n");
+    std::printf("output correction none (the network's own estimates and predictions)\n");
   std::printf("centring         %s\n", in.centring == DPMT_CENTRING_SLICE_MASK
                                           ? "slice_mask (each slice on its brain mask's centroid; push needs the mask)"
                                           : "brain_centre (slices centred on the brain centre)");

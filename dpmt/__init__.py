@@ -334,22 +334,22 @@ class Model(_Handle):
                 "passed": bool(r.passed)}
 
     def session(self, window: int = 0, horizon: int = 10, threads: int = 1, precision: str = "fp32",
-                raw_predictions: bool = False) -> "Session":
+                raw_outputs: bool = False) -> "Session":
         """A streaming session: ``window`` slices kept (0 = the model's training window),
         ``horizon`` predictions per push, ``threads`` for one push, ``precision`` "fp32",
         "bf16w" (bf16-stored matrices, fp32 arithmetic, any CPU) or "bf16" (AVX512-BF16).
-        ``raw_predictions``: the decoder's own predictions, without the model's prediction
-        correction (``info["correction_window"]`` > 0 when the file has one)."""
+        ``raw_outputs``: the network's own estimates and predictions, without the model's
+        output correction (``info["correction_window"]`` > 0 when the file has one)."""
         return Session(self, window=window, horizon=horizon, threads=threads, precision=precision,
-                       raw_predictions=raw_predictions)
+                       raw_outputs=raw_outputs)
 
-    def run_window(self, slices, horizon: int = 10, precision: str = "fp32", raw_predictions: bool = False):
+    def run_window(self, slices, horizon: int = 10, precision: str = "fp32", raw_outputs: bool = False):
         """Network inputs ``slices`` (n, S, S) (already canvases) -> (estimates (n, 4),
         predictions (horizon, 4)), as one window from a fresh state."""
         s = np.ascontiguousarray(slices, dtype=np.float32)
         if s.ndim != 3 or s.shape[1:] != (self.input_size, self.input_size):
             raise ValueError(f"run_window takes (n, {self.input_size}, {self.input_size}) canvases, got {s.shape}")
-        with self.session(max(1, s.shape[0]), horizon, precision=precision, raw_predictions=raw_predictions) as sess:
+        with self.session(max(1, s.shape[0]), horizon, precision=precision, raw_outputs=raw_outputs) as sess:
             return sess.run_window(s, horizon)
 
     def stack_layout(self, affine, shape, world: str = "RAS") -> StackLayout:
@@ -409,12 +409,12 @@ class Session(_Handle):
     _destroy = "dpmt_session_destroy"
 
     def __init__(self, model: Model, window: int = 0, horizon: int = 10, threads: int = 1, precision: str = "fp32",
-                 raw_predictions: bool = False):
+                 raw_outputs: bool = False):
         _check_config(precision, window=window, horizon=horizon, threads=threads)
         self.model = model  # keeps the model alive
         self._h = C.c_void_p()
         cfg = _capi.SessionConfig(int(window), int(horizon), int(threads), PRECISIONS[precision],
-                                  int(bool(raw_predictions)))
+                                  int(bool(raw_outputs)))
         _check(_lib.dpmt_session_create(model._h, C.byref(cfg), None, 0, C.byref(self._h)))
         self.window = int(window) or model.training_window
         if self.window != model.training_window:

@@ -29,7 +29,7 @@ class ModelInfo(C.Structure):
 
 class SessionConfig(C.Structure):
     _fields_ = [("window", C.c_int), ("horizon", C.c_int), ("threads", C.c_int), ("precision", C.c_int),
-                ("raw_predictions", C.c_int)]
+                ("raw_outputs", C.c_int)]
 
 
 class Slice(C.Structure):

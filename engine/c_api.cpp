@@ -67,7 +67,7 @@ const FieldLayout kFields[] = {
     DPMT_F(dpmt_model_info, correction_horizon),
     DPMT_F(dpmt_session_config, window), DPMT_F(dpmt_session_config, horizon),
     DPMT_F(dpmt_session_config, threads), DPMT_F(dpmt_session_config, precision),
-    DPMT_F(dpmt_session_config, raw_predictions),
+    DPMT_F(dpmt_session_config, raw_outputs),
     DPMT_F(dpmt_slice, pixels), DPMT_F(dpmt_slice, size_a), DPMT_F(dpmt_slice, size_b),
     DPMT_F(dpmt_slice, stride_a), DPMT_F(dpmt_slice, stride_b), DPMT_F(dpmt_slice, spacing_a_mm),
     DPMT_F(dpmt_slice, spacing_b_mm), DPMT_F(dpmt_slice, mask), DPMT_F(dpmt_slice, mask_stride_a),

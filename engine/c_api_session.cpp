@@ -30,10 +30,10 @@ dpmt_status dpmt_session_create(const dpmt_model* model, const dpmt_session_conf
   *out = nullptr;
   if (!config) return fail_status(DPMT_ERR_INVALID_ARGUMENT, "config is null");
   return with_model(model, [&](const Model& m) -> dpmt_status {
-    if (config->raw_predictions != 0 && config->raw_predictions != 1)
-      return fail_status(DPMT_ERR_INVALID_ARGUMENT, "raw_predictions is %d, must be 0 or 1", config->raw_predictions);
+    if (config->raw_outputs != 0 && config->raw_outputs != 1)
+      return fail_status(DPMT_ERR_INVALID_ARGUMENT, "raw_outputs is %d, must be 0 or 1", config->raw_outputs);
     SessionPlan p = dpmt::engine::plan_session(m, config->window, config->horizon, config->threads, config->precision);
-    p.correct = config->raw_predictions == 0;
+    p.correct = config->raw_outputs == 0;
     void* owned = nullptr;
     if (memory) {
       if (memory_size < p.total_bytes)

@@ -99,19 +99,24 @@ struct SelfTestData {
   float tolerance;
 };
 
-// The linear correction of the decoder's rotation predictions (schema PredictionCorrection;
-// engine/prediction_correction.cpp). window 0: none.
-struct PredictionCorrectionW {
+// The output correction (schema Correction; engine/correction.cpp). window 0: none.
+struct CorrectionW {
   static constexpr int kMaxSize = 64;  // window and horizon of a correction at most this
   int window = 0, horizon = 0;
-  std::vector<float> coef;  // for n = 1..window, k = 0..horizon-1: n - 1 + k + 1 floats
+  std::vector<float> est;   // for n = 1..window, i = 0..n-1: n - 1 floats
+  std::vector<float> pred;  // for n = 1..window, k = 0..horizon-1: n - 1 + k + 1 floats
   std::string fit;          // JSON, as stored
-  // Where the map of prediction k in a window of n slices starts in coef.
-  size_t offset(int n, int k) const {
+  // Where the map of estimate i / prediction k in a window of n slices starts.
+  static size_t est_offset(int n, int i) {
+    const size_t a = size_t(n - 1);
+    return (a * (a + 1) * (2 * a + 1) / 6 - a * (a + 1) / 2) + size_t(i) * a;  // sum_{n' < n} n' (n' - 1)
+  }
+  size_t pred_offset(int n, int k) const {
     const size_t m = size_t(horizon), a = size_t(n - 1);
     return m * a * (a + 1) / 2 + a * m * (m - 1) / 2 + size_t(k) * size_t(n) + size_t(k) * size_t(k - 1) / 2;
   }
-  size_t size() const { return offset(window + 1, 0); }
+  size_t est_size() const { return est_offset(window + 1, 0); }
+  size_t pred_size() const { return pred_offset(window + 1, 0); }
 };
 
 struct Model {
@@ -128,7 +133,7 @@ struct Model {
   LstmW encoder, decoder;
   HeadsW enc_heads, dec_heads;
   std::vector<SelfTestData> self_tests;
-  PredictionCorrectionW correction;
+  CorrectionW correction;
   std::map<std::string, std::string> provenance;
   int64_t parameters = 0;
   const kernels::Ops* ops = nullptr;  // the operation set of the instruction set in use (engine/prepare.cpp)

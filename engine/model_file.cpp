@@ -3,7 +3,7 @@
 // then the tensors (batch norm folded into the convolutions). prepare_model (engine/prepare.cpp)
 // then chooses the kernels and packs the weights. Nothing here runs on the push path.
 #include "engine/model.h"
-#include "engine/prediction_correction.h"
+#include "engine/correction.h"
 
 #include <algorithm>
 #include <cmath>
@@ -392,7 +392,7 @@ std::unique_ptr<Model> Model::load(const uint8_t* data, size_t nbytes) {
   tt.check_all_used();
   read_provenance(m, *model);
   read_self_tests(m, *model);
-  read_prediction_correction(m, *model);
+  read_correction(m, *model);
   model->parameters = count_parameters(*model);
   prepare_model(*model);
   return model;

@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: Apache-2.0
 // Angle-axis vectors and rotation matrices (Eigen), shared by the world geometry
-// (engine/geometry.cpp) and the prediction correction (engine/prediction_correction.cpp).
+// (engine/geometry.cpp) and the output correction (engine/correction.cpp).
 #pragma once
 
 #include <Eigen/Geometry>

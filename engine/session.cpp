@@ -3,7 +3,7 @@
 // runs the phases one way: preprocessing (preprocess.cpp), the spatial encoder
 // (spatial_encoder.cpp), the encoder window (window.cpp), the decoder (decoder.cpp).
 #include "engine/session.h"
-#include "engine/prediction_correction.h"
+#include "engine/correction.h"
 #include "engine/status.h"
 
 #include <algorithm>
@@ -141,7 +141,7 @@ void Session::publish(int count, int horizon) {
   };
   copy(window.est, public_est, count);
   copy(decoder.pred, public_pred, horizon);
-  if (plan.correct) correct_predictions(model->correction, public_est, count, public_pred, horizon);
+  if (plan.correct) correct_outputs(model->correction, public_est, count, public_pred, horizon);
 }
 
 dpmt_status Session::push_slice(const dpmt_slice& slice, dpmt_result* result) {

@@ -53,7 +53,7 @@ struct SessionPlan {
   bool batch_last_block = false;
   bool bf16 = false;
   bool w16 = false;  // DPMT_PRECISION_BF16_WEIGHTS: bf16-stored matrices, fp32 arithmetic
-  bool correct = true;  // published predictions through the model's correction (dpmt_session_config.raw_predictions 0)
+  bool correct = true;  // published outputs through the model's correction (dpmt_session_config.raw_outputs 0)
   size_t scratch_per_thread = 0;  // floats of conv scratch per thread
   size_t header_bytes = 0;  // the Session object itself, rounded up
   size_t total_bytes = 0;   // header + buffers
@@ -285,7 +285,7 @@ struct Session {
   // The whole window from preprocessed canvases: estimates (n x 4) and predictions (horizon x 4).
   dpmt_status run_window(const float* slices, int n, int horizon, float* estimates, float* predictions);
   // Copies `count` estimates and `horizon` predictions to public_est/public_pred, z in plain mm,
-  // the predictions through the model's correction when the plan says so.
+  // both through the model's output correction when the plan says so.
   void publish(int count, int horizon);
   // The idle time between slices (dpmt_session_advance): the window's prefix.
   void advance_prefix() { window.advance_prefix(); }

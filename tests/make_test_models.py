@@ -31,13 +31,14 @@ for name, cfg in variants.items():
 for name, spec in jobs:
     target = os.path.join(out, name + ".dpmt")
     subprocess.run(conv + ["--random-init", spec, "-o", target, "--seed", "7"], check=True)
-# the small model with a prediction correction (window 10, horizon 10): each prediction's own
+# the small model with an output correction (window 10, horizon 10): each prediction's own
 # coefficient 0.9, every other 0.01, so every push runs the correction's whole path
 window = horizon = 10
-coef = [0.9 if i == n - 1 + k else 0.01 for n in range(1, window + 1) for k in range(horizon) for i in range(n + k)]
+est = [0.01] * sum(n * (n - 1) for n in range(1, window + 1))
+pred = [0.9 if i == n - 1 + k else 0.01 for n in range(1, window + 1) for k in range(horizon) for i in range(n + k)]
 corr = os.path.join(out, "small_corrected.correction.json")
 with open(corr, "w") as f:
-    json.dump({"window": window, "horizon": horizon, "coefficients": coef, "fit": {"test": True}}, f)
+    json.dump({"window": window, "horizon": horizon, "estimates": est, "predictions": pred, "fit": {"test": True}}, f)
 subprocess.run(conv + ["--random-init", os.path.join(out, "small.json"), "-o", os.path.join(out, "small_corrected.dpmt"),
-                       "--seed", "7", "--prediction-correction", corr], check=True)
+                       "--seed", "7", "--correction", corr], check=True)
 print("test models in", out)

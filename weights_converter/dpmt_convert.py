@@ -148,30 +148,32 @@ def _aligned_bytes(builder, data: bytes, alignment: int = 64) -> int:
     return builder.EndVector()
 
 
-def correction_size(window: int, horizon: int) -> int:
-    """Coefficients of a prediction correction (schema PredictionCorrection): n + k floats for
-    every window n = 1..window and prediction k = 0..horizon-1."""
-    return sum(n + k for n in range(1, window + 1) for k in range(horizon))
+def correction_sizes(window: int, horizon: int) -> tuple:
+    """Coefficients of an output correction (schema Correction): n (n - 1) estimate floats for
+    every window n = 1..window, and n + k prediction floats for every n and prediction k."""
+    return (sum(n * (n - 1) for n in range(1, window + 1)),
+            sum(n + k for n in range(1, window + 1) for k in range(horizon)))
 
 
 def read_correction(path: str) -> dict:
-    """A prediction correction written by ``dpmt_ref.prediction_correction`` (JSON: window, horizon,
-    coefficients, fit), checked."""
+    """An output correction written by ``dpmt_ref.correction`` (JSON: window, horizon, estimates,
+    predictions, fit), checked."""
     try:
         with open(path) as f:
             c = json.load(f)
-        window, horizon, coef = int(c["window"]), int(c["horizon"]), np.asarray(c["coefficients"], np.float32)
+        window, horizon = int(c["window"]), int(c["horizon"])
+        parts = {k: np.asarray(c[k], np.float32) for k in ("estimates", "predictions")}
     except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ConversionError(f"{path}: not a prediction correction ({e})")
+        raise ConversionError(f"{path}: not an output correction ({e})")
     if not (1 <= window <= 64 and 1 <= horizon <= 64):
         raise ConversionError(f"{path}: window {window} and horizon {horizon} must be in [1, 64]")
-    if coef.ndim != 1 or coef.size != correction_size(window, horizon):
-        raise ConversionError(f"{path}: {coef.size} coefficients, window {window} and horizon {horizon} need "
-                              f"{correction_size(window, horizon)}")
-    if not np.all(np.abs(coef) <= 1000.0):
-        raise ConversionError(f"{path}: coefficients must be finite and within +-1000")
-    return {"window": window, "horizon": horizon, "coefficients": coef,
-            "fit": json.dumps(c.get("fit", {}), sort_keys=True)}
+    for (key, a), want in zip(parts.items(), correction_sizes(window, horizon)):
+        if a.ndim != 1 or a.size != want:
+            raise ConversionError(f"{path}: {a.size} {key} coefficients, window {window} and horizon {horizon} "
+                                  f"need {want}")
+        if not np.all(np.abs(a) <= 1000.0):
+            raise ConversionError(f"{path}: {key} coefficients must be finite and within +-1000")
+    return {"window": window, "horizon": horizon, **parts, "fit": json.dumps(c.get("fit", {}), sort_keys=True)}
 
 
 def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests, correction: dict | None = None) -> bytes:
@@ -284,14 +286,16 @@ def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests, correcti
 
     corr = None
     if correction is not None:
-        from dpmtfb import PredictionCorrection
-        coef_vec, fit = fvec(correction["coefficients"]), b.CreateString(correction["fit"])
-        PredictionCorrection.Start(b)
-        PredictionCorrection.AddWindow(b, correction["window"])
-        PredictionCorrection.AddHorizon(b, correction["horizon"])
-        PredictionCorrection.AddCoefficients(b, coef_vec)
-        PredictionCorrection.AddFit(b, fit)
-        corr = PredictionCorrection.End(b)
+        from dpmtfb import Correction
+        est_vec, pred_vec = fvec(correction["estimates"]), fvec(correction["predictions"])
+        fit = b.CreateString(correction["fit"])
+        Correction.Start(b)
+        Correction.AddWindow(b, correction["window"])
+        Correction.AddHorizon(b, correction["horizon"])
+        Correction.AddEstimates(b, est_vec)
+        Correction.AddPredictions(b, pred_vec)
+        Correction.AddFit(b, fit)
+        corr = Correction.End(b)
 
     Model.Start(b)
     Model.AddSchemaVersion(b, SchemaVersion.SchemaVersion.current)  # the schema's own number
@@ -300,7 +304,7 @@ def build_file(cfg: ModelConfig, arrays: dict, provenance: dict, tests, correcti
     Model.AddProvenance(b, prov)
     Model.AddSelfTests(b, tests_vec)
     if corr is not None:
-        Model.AddPredictionCorrection(b, corr)
+        Model.AddCorrection(b, corr)
     root = Model.End(b)
     b.FinishSizePrefixed(root, file_identifier=b"DPMT")
     return bytes(b.Output())
@@ -398,9 +402,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1234, help="seed for random init and self-tests")
     ap.add_argument("--tolerance", type=float, default=1e-4, help="self-test tolerance")
     ap.add_argument("--notes", default="", help="free text stored in the provenance")
-    ap.add_argument("--prediction-correction", metavar="JSON", default=None,
-                    help="store this prediction correction (written by python3 -m "
-                         "dpmt_ref.prediction_correction) in the model file")
+    ap.add_argument("--correction", metavar="JSON", default=None,
+                    help="store this output correction (written by python3 -m dpmt_ref.correction) "
+                         "in the model file")
     args = ap.parse_args(argv)
     torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
     try:
@@ -411,10 +415,10 @@ def main(argv=None) -> int:
                 ck = os.path.join(d, f"random_{os.path.basename(args.random_init)}.pt")
                 random_checkpoint(args.random_init, args.seed, ck)
                 info = convert(ck, args.output, None, args.seed, args.tolerance, args.notes,
-                               args.prediction_correction)
+                               args.correction)
         elif args.checkpoint:
             info = convert(args.checkpoint, args.output, args.config, args.seed, args.tolerance,
-                           args.notes, args.prediction_correction)
+                           args.notes, args.correction)
         else:
             raise ConversionError("no checkpoint given (or use --random-init paper|small)")
     except (ConversionError, OSError) as e:

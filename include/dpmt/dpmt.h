@@ -30,7 +30,7 @@ extern "C" {
 /* The version, defined here only: CMake's project version and dpmt_version() are read from
  * these three lines. */
 #define DPMT_VERSION_MAJOR 0
-#define DPMT_VERSION_MINOR 3
+#define DPMT_VERSION_MINOR 4
 #define DPMT_VERSION_PATCH 0
 #define DPMT_POSE_SIZE 4
 /* Ranges of dpmt_session_config (the engine refuses values outside them). */
@@ -113,10 +113,11 @@ typedef struct dpmt_model_info {
   int decoder_residual;      /* 1 if each prediction is the previous pose plus an increment */
   int training_slice_normal; /* dpmt_slice_normal of the training slices */
   float training_gap_mm;     /* offset between consecutive training acquisitions, mm */
-  /* The prediction correction the file carries (a linear map fitted on validation
-   * acquisitions from the window's estimates and the decoder's predictions to better
-   * rotation predictions; docs/DESIGN.md): it applies to windows of 1..correction_window
-   * slices and predictions 0..correction_horizon-1. 0, 0: none. */
+  /* The output correction the file carries (linear maps, fitted on validation acquisitions,
+   * from the network's estimates and predictions of a window to better rotations: each
+   * estimate from the window's others, each prediction from the estimates and the predictions
+   * before it; docs/DESIGN.md): it applies to windows of 1..correction_window slices and
+   * predictions 0..correction_horizon-1. 0, 0: none. */
   int correction_window;
   int correction_horizon;
 } dpmt_model_info;
@@ -202,10 +203,10 @@ typedef struct dpmt_session_config {
   int threads;   /* threads for one push (0..DPMT_MAX_THREADS); 0 or 1 = the calling thread only. More start
                     spin-waiting workers at create, each keeping a core busy. */
   int precision; /* dpmt_precision; 0 = fp32 */
-  /* 0: predictions through the model's prediction correction, when its file has one (see
-   * dpmt_model_info.correction_window); 1: the decoder's own predictions (what the PyTorch
+  /* 0: estimates and predictions through the model's output correction, when its file has one
+   * (see dpmt_model_info.correction_window); 1: the network's own outputs (what the PyTorch
    * reference model computes, for cross-checks). */
-  int raw_predictions;
+  int raw_outputs;
 } dpmt_session_config;
 
 /* Bytes and alignment of the memory a session needs (including the session itself). */

@@ -52,7 +52,8 @@ def model_summary(geo, mse, zerr, n_est: int) -> dict:
     """Estimation, OSP and MSP of the model from per-timestep errors (N, n_est + n_pred)."""
     e, p = slice(0, n_est), slice(n_est, None)
     geo, mse, zerr = (np.asarray(a, np.float64) for a in (geo, mse, zerr))
-    return {"est_deg": mean(geo[:, e]), "osp_deg": mean(geo[:, n_est]), "msp_deg": mean(geo[:, p]),
+    return {"est_deg": mean(geo[:, e]), "est_newest_deg": mean(geo[:, n_est - 1]),
+            "osp_deg": mean(geo[:, n_est]), "msp_deg": mean(geo[:, p]),
             "est_mse_deg2": mean(mse[:, e]), "osp_mse_deg2": mean(mse[:, n_est]), "msp_mse_deg2": mean(mse[:, p]),
             "z_mae_mm": mean(zerr[:, e]), "z_pred_mae_mm": mean(zerr[:, p]), "n_sequences": int(geo.shape[0])}
 

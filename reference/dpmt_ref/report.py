@@ -66,6 +66,9 @@ def _targets_and_overall(m: dict) -> list:
           f"| component MSE (deg^2) | {_f(m['est_mse_deg2'], 1)} | {_f(m['osp_mse_deg2'], 1)} | "
           f"{_f(m['msp_mse_deg2'], 1)} |",
           f"| z MAE (mm) | {_f(m['z_mae_mm'])} | | {_f(m['z_pred_mae_mm'])} (predictions) |",
+          "", f"Estimation is the mean over the window's {m['config']['n_est']} estimates as the last push reports "
+              f"them (each from the whole window when the model carries an output correction); the newest "
+              f"slice's own estimate, what steering uses, is {_f(m.get('est_newest_deg'))} deg.",
           "", "Per-sequence spread (geodesic deg): " + "; ".join(
               f"{k.replace('_deg', '')} median {_f(v.get('median'))}, p90 {_f(v.get('p90'))}, "
               f"max {_f(v.get('max'))}" for k, v in m["distribution"].items()), ""]

@@ -370,21 +370,26 @@ TEST_F(ModelFiles, PublicZIsThePlainOffset) {
 
 namespace {
 
-// A prediction correction for (window, horizon) whose map of prediction k keeps b_k = `own`
-// (the decoder's own prediction k) and zeroes everything else: own 1 is the identity, own 0
-// holds the newest estimate's rotation.
-std::unique_ptr<dpmt::fb::PredictionCorrectionT> correction(int window, int horizon, float own) {
-  auto c = std::make_unique<dpmt::fb::PredictionCorrectionT>();
+// An output correction for (window, horizon) whose map of prediction k keeps c_k = `own` (the
+// network's own prediction k) and zeroes the rest (own 1: the identity; own 0: the newest
+// estimate's rotation). Estimates: with `pull`, each older estimate takes the newest's rotation
+// (a = 1 on the newest), else all zero (the identity).
+std::unique_ptr<dpmt::fb::CorrectionT> correction(int window, int horizon, float own, bool pull = false) {
+  auto c = std::make_unique<dpmt::fb::CorrectionT>();
   c->window = window;
   c->horizon = horizon;
-  for (int n = 1; n <= window; ++n)
+  for (int n = 1; n <= window; ++n) {
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; j < n; ++j)
+        if (j != i) c->estimates.push_back(pull && i != n - 1 && j == n - 1 ? 1.f : 0.f);
     for (int k = 0; k < horizon; ++k)
-      for (int i = 0; i < n + k; ++i) c->coefficients.push_back(i == n - 1 + k ? own : 0.f);
+      for (int f = 0; f < n + k; ++f) c->predictions.push_back(f == n - 1 + k ? own : 0.f);
+  }
   c->fit = "{\"test\": true}";
   return c;
 }
 
-// run_window's outputs of 4 random canvases, horizon 3, in a session with raw_predictions `raw`.
+// run_window's outputs of 4 random canvases, horizon 3, in a session with raw_outputs `raw`.
 void run_four(const std::vector<uint8_t>& bytes, int raw, std::vector<float>& est, std::vector<float>& pred) {
   dpmt_model* m = nullptr;
   ASSERT_EQ(dpmt_model_load_buffer(bytes.data(), bytes.size(), &m), DPMT_OK) << dpmt_last_error();
@@ -412,27 +417,34 @@ void run_four(const std::vector<uint8_t>& bytes, int raw, std::vector<float>& es
 
 }  // namespace
 
-// The correction is applied to published predictions only, in the chart of the newest
-// estimate: the identity map gives the decoder's predictions back, the zero map the newest
-// estimate's rotation (z untouched); windows and predictions beyond the correction's are left
-// alone; raw_predictions turns it off; model_info reports it.
-TEST_F(ModelFiles, PredictionCorrectionIsApplied) {
+// The correction is applied to published outputs only: the identity maps give the network's
+// outputs back; the hold map the newest estimate's rotation for every prediction within the
+// correction's horizon (z untouched, those beyond it untouched); the pull map the newest
+// estimate's rotation for every older estimate; windows beyond the correction's are left alone;
+// raw_outputs turns it off; model_info reports it.
+TEST_F(ModelFiles, OutputCorrectionIsApplied) {
   std::vector<float> e0, p0, e, p;
   run_four(good_, 0, e0, p0);  // no correction in the file
-  run_four(mutate(good_, [](auto& m) { m.prediction_correction = correction(10, 10, 1.f); }), 0, e, p);
-  EXPECT_EQ(e, e0);
+  run_four(mutate(good_, [](auto& m) { m.correction = correction(10, 10, 1.f); }), 0, e, p);
+  for (size_t i = 0; i < e.size(); ++i) EXPECT_NEAR(e[i], e0[i], 2e-6f) << i;
   for (size_t i = 0; i < p.size(); ++i) EXPECT_NEAR(p[i], p0[i], 2e-6f) << i;
-  const auto hold = mutate(good_, [](auto& m) { m.prediction_correction = correction(10, 2, 0.f); });
+  const auto hold = mutate(good_, [](auto& m) { m.correction = correction(10, 2, 0.f, true); });
   run_four(hold, 0, e, p);
+  const float* newest = &e0[3 * 4];
   for (int k = 0; k < 3; ++k)
     for (int d = 0; d < 4; ++d) {
-      const float want = k < 2 && d < 3 ? e0[3 * 4 + d] : p0[size_t(4 * k + d)];  // newest estimate / untouched
+      const float want = k < 2 && d < 3 ? newest[d] : p0[size_t(4 * k + d)];
       EXPECT_NEAR(p[size_t(4 * k + d)], want, 2e-6f) << "prediction " << k << " value " << d;
     }
+  for (int i = 0; i < 4; ++i)
+    for (int d = 0; d < 4; ++d)
+      EXPECT_NEAR(e[size_t(4 * i + d)], d < 3 ? newest[d] : e0[size_t(4 * i + d)], 2e-6f) << "estimate " << i << " value " << d;
   run_four(hold, 1, e, p);
-  EXPECT_EQ(p, p0);  // raw_predictions: the decoder's own, bit for bit
-  run_four(mutate(good_, [](auto& m) { m.prediction_correction = correction(3, 10, 0.f); }), 0, e, p);
-  EXPECT_EQ(p, p0);  // a window of 4 is beyond a correction for 1..3
+  EXPECT_EQ(e, e0);  // raw_outputs: the network's own, bit for bit
+  EXPECT_EQ(p, p0);
+  run_four(mutate(good_, [](auto& m) { m.correction = correction(3, 10, 0.f, true); }), 0, e, p);
+  EXPECT_EQ(e, e0);  // a window of 4 is beyond a correction for 1..3
+  EXPECT_EQ(p, p0);
   dpmt_model* m = nullptr;
   ASSERT_EQ(dpmt_model_load_buffer(hold.data(), hold.size(), &m), DPMT_OK);
   dpmt_model_info info{};
@@ -442,21 +454,22 @@ TEST_F(ModelFiles, PredictionCorrectionIsApplied) {
   dpmt_session_config bad{4, 3, 1, 0, 2};
   dpmt_session* s = nullptr;
   EXPECT_EQ(dpmt_session_create(m, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
-  EXPECT_NE(std::string(dpmt_last_error()).find("raw_predictions"), std::string::npos) << dpmt_last_error();
+  EXPECT_NE(std::string(dpmt_last_error()).find("raw_outputs"), std::string::npos) << dpmt_last_error();
   dpmt_model_destroy(&m);
 }
 
-TEST_F(ModelFiles, BadPredictionCorrectionIsRefused) {
+TEST_F(ModelFiles, BadOutputCorrectionIsRefused) {
   auto with = [&](auto&& edit) {
     return mutate(good_, [&](auto& m) {
-      m.prediction_correction = correction(10, 10, 1.f);
-      edit(*m.prediction_correction);
+      m.correction = correction(10, 10, 1.f);
+      edit(*m.correction);
     });
   };
-  EXPECT_LOAD_FAILS(with([](auto& c) { c.coefficients.pop_back(); }), DPMT_ERR_BAD_MODEL, "coefficients");
-  EXPECT_LOAD_FAILS(with([](auto& c) { c.coefficients[7] = NAN; }), DPMT_ERR_BAD_MODEL, "prediction correction");
-  EXPECT_LOAD_FAILS(with([](auto& c) { c.coefficients[7] = 1e6f; }), DPMT_ERR_BAD_MODEL, "prediction correction");
+  EXPECT_LOAD_FAILS(with([](auto& c) { c.predictions.pop_back(); }), DPMT_ERR_BAD_MODEL, "prediction coefficients");
+  EXPECT_LOAD_FAILS(with([](auto& c) { c.estimates.push_back(0.f); }), DPMT_ERR_BAD_MODEL, "estimate coefficients");
+  EXPECT_LOAD_FAILS(with([](auto& c) { c.predictions[7] = NAN; }), DPMT_ERR_BAD_MODEL, "output correction");
+  EXPECT_LOAD_FAILS(with([](auto& c) { c.estimates[7] = 1e6f; }), DPMT_ERR_BAD_MODEL, "output correction");
   EXPECT_LOAD_FAILS(with([](auto& c) { c.window = 0; }), DPMT_ERR_BAD_MODEL, "window 0");
   EXPECT_LOAD_FAILS(with([](auto& c) { c.horizon = 65; }), DPMT_ERR_BAD_MODEL, "horizon 65");
-  EXPECT_LOAD_FAILS(with([](auto& c) { c.coefficients.clear(); }), DPMT_ERR_BAD_MODEL, "0 coefficients");
+  EXPECT_LOAD_FAILS(with([](auto& c) { c.predictions.clear(); }), DPMT_ERR_BAD_MODEL, "0 prediction coefficients");
 }

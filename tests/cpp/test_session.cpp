@@ -212,7 +212,7 @@ TEST(Session, CallsOutOfOrderReturnStatus) {
   dpmt_session_config bad{-1, 3, 1, DPMT_PRECISION_FP32, 0};
   EXPECT_EQ(dpmt_session_create(f.model, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
   EXPECT_NE(std::string(dpmt_last_error()).find("window"), std::string::npos);
-  bad = {10, 5000, 1, DPMT_PRECISION_FP32};
+  bad = {10, 5000, 1, DPMT_PRECISION_FP32, 0};
   EXPECT_EQ(dpmt_session_create(f.model, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
   EXPECT_EQ(dpmt_session_create(nullptr, &bad, nullptr, 0, &s), DPMT_ERR_INVALID_ARGUMENT);
   s = make_session(f.model, 4, 3);
@@ -398,7 +398,7 @@ void expect_precision_exact_and_close(Fixture& f, int precision, const char* nam
   EXPECT_GT(worst, 0.f) << name << " gave exactly the fp32 results: it did not run";
   EXPECT_LT(worst, 0.5f) << name << " far from fp32 on the paper configuration";
   std::printf("paper config, random weights: max |%s - fp32| over all outputs %.4g\n", name, double(worst));
-  dpmt_session_config c1{10, 10, 1, precision, 0}, c2{10, 10, 2, precision};
+  dpmt_session_config c1{10, 10, 1, precision, 0}, c2{10, 10, 2, precision, 0};
   dpmt_session *st = nullptr, *fw = nullptr;
   ASSERT_EQ(dpmt_session_create(f.model, &c1, nullptr, 0, &st), DPMT_OK);
   ASSERT_EQ(dpmt_session_create(f.model, &c2, nullptr, 0, &fw), DPMT_OK);
