@@ -326,48 +326,6 @@ TEST_F(ModelFiles, AnEmptyShapeVectorIsABadModel) {
                     DPMT_ERR_BAD_MODEL, "has shape []");
 }
 
-// The trained heads' z convention stays inside the engine: public poses carry z less the model
-// file's z_offset_mm (64 for every shipped model). A file with another offset publishes z
-// shifted by the difference, its self-tests (recorded in the network's convention) still pass,
-// and a non-finite or absurd offset is a bad model.
-TEST_F(ModelFiles, PublicZIsThePlainOffset) {
-  auto run = [](const std::vector<uint8_t>& bytes, std::vector<float>& est, std::vector<float>& pred) {
-    dpmt_model* m = nullptr;
-    ASSERT_EQ(dpmt_model_load_buffer(bytes.data(), bytes.size(), &m), DPMT_OK) << dpmt_last_error();
-    dpmt_model_info info{};
-    ASSERT_EQ(dpmt_model_get_info(m, &info), DPMT_OK);
-    for (int i = 0; i < info.num_self_tests; ++i) {
-      dpmt_self_test_result r{};
-      ASSERT_EQ(dpmt_model_run_self_test(m, i, &r), DPMT_OK);
-      EXPECT_TRUE(r.passed) << "self-test " << i << ": " << r.max_abs_error_estimates;
-    }
-    const int S = info.input_size, n = 4, horizon = 3;
-    std::vector<float> x(size_t(n) * S * S);
-    std::mt19937 rng(3);
-    std::normal_distribution<float> g;
-    for (float& v : x) v = g(rng);
-    dpmt_session_config cfg{n, horizon, 1, 0, 0};
-    dpmt_session* s = nullptr;
-    ASSERT_EQ(dpmt_session_create(m, &cfg, nullptr, 0, &s), DPMT_OK);
-    est.assign(size_t(n) * 4, 0.f);
-    pred.assign(size_t(horizon) * 4, 0.f);
-    ASSERT_EQ(dpmt_session_run_window(s, x.data(), n, horizon, est.data(), pred.data()), DPMT_OK);
-    dpmt_session_destroy(&s);
-    dpmt_model_destroy(&m);
-  };
-  std::vector<float> e64, p64, e70, p70;
-  run(good_, e64, p64);
-  run(mutate(good_, [](auto& m) { m.architecture->z_offset_mm = 70.f; }), e70, p70);
-  for (size_t i = 0; i < e64.size(); ++i)
-    EXPECT_NEAR(e70[i], e64[i] - (i % 4 == 3 ? 6.f : 0.f), 1e-4f) << i;
-  for (size_t i = 0; i < p64.size(); ++i)
-    EXPECT_NEAR(p70[i], p64[i] - (i % 4 == 3 ? 6.f : 0.f), 1e-4f) << i;
-  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->z_offset_mm = NAN; }), DPMT_ERR_BAD_MODEL,
-                    "z offset");
-  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->z_offset_mm = 5000.f; }), DPMT_ERR_BAD_MODEL,
-                    "z offset");
-}
-
 namespace {
 
 // An output correction for (window, horizon) whose map of prediction k keeps c_k = `own` (the
@@ -416,6 +374,24 @@ void run_four(const std::vector<uint8_t>& bytes, int raw, std::vector<float>& es
 }
 
 }  // namespace
+
+// The trained heads' z convention stays inside the engine: public poses carry z less the model
+// file's z_offset_mm (64 for every shipped model). A file with another offset publishes z
+// shifted by the difference, its self-tests (recorded in the network's convention) still pass,
+// and a non-finite or absurd offset is a bad model.
+TEST_F(ModelFiles, PublicZIsThePlainOffset) {
+  std::vector<float> e64, p64, e70, p70;
+  run_four(good_, 0, e64, p64);
+  run_four(mutate(good_, [](auto& m) { m.architecture->z_offset_mm = 70.f; }), 0, e70, p70);
+  for (size_t i = 0; i < e64.size(); ++i)
+    EXPECT_NEAR(e70[i], e64[i] - (i % 4 == 3 ? 6.f : 0.f), 1e-4f) << i;
+  for (size_t i = 0; i < p64.size(); ++i)
+    EXPECT_NEAR(p70[i], p64[i] - (i % 4 == 3 ? 6.f : 0.f), 1e-4f) << i;
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->z_offset_mm = NAN; }), DPMT_ERR_BAD_MODEL,
+                    "z offset");
+  EXPECT_LOAD_FAILS(mutate(good_, [](auto& m) { m.architecture->z_offset_mm = 5000.f; }), DPMT_ERR_BAD_MODEL,
+                    "z offset");
+}
 
 // The correction is applied to published outputs only: the identity maps give the network's
 // outputs back; the hold map the newest estimate's rotation for every prediction within the
