@@ -49,6 +49,21 @@ void read_correction(const dpmtfb::Model* file, Model& model) {
   read_coefficients(fc->estimates(), c.est_size(), "estimate", c.est);
   read_coefficients(fc->predictions(), c.pred_size(), "prediction", c.pred);
   if (fc->fit()) c.fit = fc->fit()->str();
+  const int W = c.window, M = c.horizon;
+  c.est_identity.assign(size_t(W) * size_t(W), 0);
+  c.pred_identity.assign(size_t(W) * size_t(M), 0);
+  for (int n = 1; n <= W; ++n) {
+    for (int i = 0; i < n; ++i) {
+      const float* a = c.est.data() + CorrectionW::est_offset(n, i);
+      c.est_identity[size_t(n - 1) * W + i] = std::all_of(a, a + n - 1, [](float v) { return v == 0.f; });
+    }
+    for (int k = 0; k < M; ++k) {
+      const float* b = c.pred.data() + c.pred_offset(n, k);
+      bool id = true;
+      for (int f = 0; f < n + k; ++f) id = id && b[f] == (f == n - 1 + k ? 1.f : 0.f);
+      c.pred_identity[size_t(n - 1) * M + k] = id;
+    }
+  }
   model.correction = std::move(c);
 }
 
@@ -63,6 +78,7 @@ void correct_outputs(const CorrectionW& c, float* est, int n, float* pred, int h
   for (int i = 0; i + 1 < n; ++i) q[i] = rotvec_of(E[i] * R.transpose());
   for (int j = 0; j < m; ++j) p[j] = rotvec_of(rotation_of(rotvec(pred + 4 * j)) * R.transpose());
   for (int k = 0; k < m; ++k) {
+    if (c.pred_identity[size_t(n - 1) * c.horizon + k]) continue;  // the network's own, bit for bit
     const float* b = c.pred.data() + c.pred_offset(n, k);
     Vector3d v = Vector3d::Zero();
     for (int i = 0; i + 1 < n; ++i) v += double(b[i]) * q[i];
@@ -71,6 +87,7 @@ void correct_outputs(const CorrectionW& c, float* est, int n, float* pred, int h
   }
   // estimates: each in its own chart, from the others, log(E_j E_i^T)
   for (int i = 0; i < n; ++i) {
+    if (c.est_identity[size_t(n - 1) * c.window + i]) continue;
     const float* a = c.est.data() + CorrectionW::est_offset(n, i);
     Vector3d v = Vector3d::Zero();
     for (int j = 0, f = 0; j < n; ++j)

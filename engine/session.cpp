@@ -111,6 +111,7 @@ void Session::reset() {
 dpmt_status Session::push_canvas(const float* input, int horizon, dpmt_result* result, bool encoded) {
   // (the floating-point mode is set once, at the C boundary: engine/fp_mode.h)
   const int slot = window.next_slot();
+  if (!input && !encoded) window.last_lost = window.pushed;
   if (encoded) {
     // run_window encoded this slot already (encode_many)
   } else if (input) {
@@ -141,7 +142,9 @@ void Session::publish(int count, int horizon) {
   };
   copy(window.est, public_est, count);
   copy(decoder.pred, public_pred, horizon);
-  if (plan.correct) correct_outputs(model->correction, public_est, count, public_pred, horizon);
+  // the correction was fitted on windows without lost slices: a window with one keeps the
+  // network's own outputs
+  if (plan.correct && !window.holds_lost()) correct_outputs(model->correction, public_est, count, public_pred, horizon);
 }
 
 dpmt_status Session::push_slice(const dpmt_slice& slice, dpmt_result* result) {
@@ -173,6 +176,9 @@ dpmt_status Session::run_window(const float* slices, int n, int horizon, float* 
     if (!std::isfinite(slices[i]))
       return fail(DPMT_ERR_BAD_INPUT, "input slice %zu has a non-finite value", i / S2);
   reset();
+  for (int t = 0; t < n; ++t)  // an all-zero slice is a lost one (its index for the correction's rule)
+    if (std::all_of(slices + size_t(t) * S2, slices + size_t(t + 1) * S2, [](float v) { return v == 0.f; }))
+      window.last_lost = t;
   dpmt_result r{};
   encoder.encode_many(slices, n, window.features_of(0), window.xproj_of(0));  // slots 0..n-1
   // only the last push publishes a result (the window's n estimates and the predictions)

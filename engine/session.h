@@ -195,6 +195,7 @@ struct EncoderWindow : Compute {
   float* est = nullptr;  // the window's estimates, oldest first
   float *lost_features = nullptr, *lost_xproj = nullptr;  // the (constant) encoding of an all-zero slice
   int64_t pushed = 0;        // slices pushed since create/reset
+  int64_t last_lost = -1;    // the push index of the newest lost slice (-1: none since create/reset)
   bool prefix_ready = true;  // prefix_h/c/est describe the last min(pushed, W-1) slices
   bool rec_ready = false;    // prefix_rec = W_hh prefix_h (encoder), for the next push's step
   bool lost_cached = false;  // lost_features/lost_xproj hold the encoding of an all-zero slice
@@ -209,6 +210,8 @@ struct EncoderWindow : Compute {
   float* features_of(int slot) const { return features + size_t(slot) * size_t(model->feature_size); }
   float* xproj_of(int slot) const { return xproj + size_t(slot) * 4 * size_t(model->hidden()); }
   const float* newest() const { return est + size_t(count() - 1) * DPMT_POSE_SIZE; }  // after a push
+  // After a push: a slice of the window is lost (the output correction is fitted on whole windows).
+  bool holds_lost() const { return last_lost >= 0 && pushed - last_lost <= int64_t(count()); }
 
   void reset();
   // The next slot holds the all-zero slice's encoding (copied once it is cached); false when

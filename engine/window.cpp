@@ -11,6 +11,7 @@ namespace dpmt::engine {
 
 void EncoderWindow::reset() {
   pushed = 0;
+  last_lost = -1;
   prefix_ready = true;  // the empty prefix: zero state
   rec_ready = false;
   const size_t H = size_t(model->hidden());

@@ -35,7 +35,7 @@ import numpy as np
 from .baselines import RIDGE_LAMBDAS
 from .geometry import matrix_to_rotvec, rotvec_to_matrix
 from .metrics import rotvec_geodesic_deg
-from .protocol import DEFAULT_WEEKS as HELD_OUT_WEEKS, N_EST, N_PRED, RIDGE_FIT_PER_SPEED, RIDGE_FIT_WEEKS, SPEEDS, Protocol, _volumes
+from .protocol import DEFAULT_WEEKS as HELD_OUT_WEEKS, MOTION_RANGE_DEG, N_EST, N_PRED, RIDGE_FIT_PER_SPEED, RIDGE_FIT_WEEKS, SPEEDS, Protocol, _volumes
 
 PROG = "dpmt-correction"
 
@@ -58,7 +58,8 @@ def log_chart(rotvecs, R) -> np.ndarray:
 
 def apply(corr: dict, est, pred):
     """The corrected (estimates (n, 4), predictions (m, 4)) of a window's network outputs: the
-    engine's correct_outputs, in float64."""
+    engine's correct_outputs, in float64 (the engine leaves a window that holds a lost slice
+    as the network made it)."""
     est, pred = np.array(est, np.float64), np.array(pred, np.float64)
     n, W, M = len(est), int(corr["window"]), int(corr["horizon"])
     if not 1 <= n <= W:
@@ -79,34 +80,57 @@ def apply(corr: dict, est, pred):
 
 
 # ------------------------------------------------------------------ fitting
+#: slow motion like the trainer's (train.slow_motion_fraction: the spline's control values scaled by
+#: U(0, 1)), as four fixed fractions of the full range; a map is kept only where it helps both the
+#: full-range and the slow windows (a correction must not make slow motion worse)
+SLOW_FRACTIONS = (0.125, 0.375, 0.625, 0.875)
+SLOW_PER_SPEED = 16  # per fraction, speed and week: as many slow windows as full-range ones (640 each)
+
+
+def fitting_protocols(weeks, per_speed: int, slow_per_speed: int, seed: int, n_est: int, n_pred: int):
+    """The fitting windows: the evaluation ridge baseline's (the protocol's speeds at the full
+    motion range, seed rule mode 2) and, like the trainer's, slow ones (the same speeds with the
+    motion range scaled by SLOW_FRACTIONS, their own seed keys)."""
+    base = dict(weeks=weeks, probe_n=0, seed=seed, mode_tag=2, n_est=n_est, n_pred=n_pred)
+    out = [Protocol(per_speed=per_speed, groups=[(str(k), k, None, k) for k in SPEEDS], **base)]
+    for f, frac in enumerate(SLOW_FRACTIONS if slow_per_speed > 0 else ()):
+        out.append(Protocol(per_speed=slow_per_speed, motion_range_deg=MOTION_RANGE_DEG * frac,
+                            groups=[(f"slow{frac:g}-{k}", k, None, 100 * (f + 1) + k) for k in SPEEDS], **base))
+    return out
+
+
 def collect(model_path, weeks: Sequence[int] = RIDGE_FIT_WEEKS, per_speed: int = RIDGE_FIT_PER_SPEED,
-            seed: int = 7, n_est: int = N_EST, n_pred: int = N_PRED, atlas_dir=None, progress: bool = True):
-    """The engine's raw outputs of every prefix of the validation windows: ({n: (est (N, n, 4),
-    pred (N, m, 4))}, truth (N, n_est + n_pred, 4), week of each acquisition (N,))."""
+            slow_per_speed: int = SLOW_PER_SPEED, seed: int = 7, n_est: int = N_EST, n_pred: int = N_PRED,
+            atlas_dir=None, progress: bool = True):
+    """The engine's raw outputs of every prefix of the fitting windows: ({n: (est (N, n, 4),
+    pred (N, m, 4))}, truth (N, n_est + n_pred, 4), week of each acquisition (N,), its motion
+    regime (N,): 0 full range, 1 slow)."""
     from . import engine
     model = engine.Model(str(model_path))
-    proto = Protocol(weeks=weeks, per_speed=per_speed, probe_n=0, seed=seed,
-                     groups=[(str(k), k, None, k) for k in SPEEDS], mode_tag=2, n_est=n_est, n_pred=n_pred)
+    protocols = fitting_protocols(weeks, per_speed, slow_per_speed, seed, n_est, n_pred)
     volumes = _volumes(list(weeks), atlas_dir)
     out = {n: ([], []) for n in range(1, n_est + 1)}
-    truths, groups = [], []
-    t0, total = time.perf_counter(), len(weeks) * len(SPEEDS) * per_speed
+    truths, groups, regimes = [], [], []
+    t0 = time.perf_counter()
+    total = sum(len(weeks) * len(p.groups) * p.per_speed for p in protocols)
     with model.session(n_est, n_pred, raw_outputs=True) as session:
-        for vol, traj, specs in proto.batches(volumes):
-            inputs, truth = proto.inputs(model, vol, traj, specs)
-            for j, spec in enumerate(specs):
-                for n in range(1, n_est + 1):
-                    e, p = session.run_window(np.ascontiguousarray(inputs[j, :n]), n_pred)
-                    out[n][0].append(np.array(e))
-                    out[n][1].append(np.array(p))
-                truths.append(truth[j])
-                groups.append(spec.week)
-            if progress:
-                print(f"[{PROG}] {len(truths)}/{total} validation windows, {time.perf_counter() - t0:.0f} s",
-                      file=sys.stderr, flush=True)
+        for regime, proto in enumerate(protocols):
+            for vol, traj, specs in proto.batches(volumes):
+                inputs, truth = proto.inputs(model, vol, traj, specs)
+                for j, spec in enumerate(specs):
+                    for n in range(1, n_est + 1):
+                        e, p = session.run_window(np.ascontiguousarray(inputs[j, :n]), n_pred)
+                        out[n][0].append(np.array(e))
+                        out[n][1].append(np.array(p))
+                    truths.append(truth[j])
+                    groups.append(spec.week)
+                    regimes.append(min(regime, 1))
+                if progress:
+                    print(f"[{PROG}] {len(truths)}/{total} validation windows, {time.perf_counter() - t0:.0f} s",
+                          file=sys.stderr, flush=True)
     model.close()
     return ({n: (np.asarray(e), np.asarray(p)) for n, (e, p) in out.items()}, np.asarray(truths),
-            np.asarray(groups))
+            np.asarray(groups), np.asarray(regimes))
 
 
 def _ridge(X, Y, a0, lam):
@@ -116,21 +140,25 @@ def _ridge(X, Y, a0, lam):
     return np.linalg.solve(X.T @ X + L * np.eye(X.shape[1]), X.T @ Y + L * a0)
 
 
-def fit_map(X, Y, a0, folds, lambdas=RIDGE_LAMBDAS):
+def fit_map(X, Y, a0, folds, regimes=None, lambdas=RIDGE_LAMBDAS):
     """One map: X (N, 3, f) features, Y (N, 3) the true rotation in the same chart, a0 the
-    identity. Returns (coefficients, chosen lambda or None for the identity, per-fold errors
-    (identity, fitted) in degrees)."""
+    identity; `regimes` (N,) labels the motion regimes (None: one). Each fold is left out in
+    turn and scored per regime. Returns (coefficients, chosen lambda or None for the identity,
+    per (fold, regime) errors (identity, fitted) in degrees): the map is kept only where it
+    lowers the error in every left-out fold and every regime."""
     if X.shape[2] == 0:
         return a0, None, []
-    keys = np.unique(folds)
+    regimes = np.zeros(len(X), int) if regimes is None else np.asarray(regimes)
     best = None
     for lam in lambdas:
         errs = []
-        for g in keys:
-            tr, ho = folds != g, folds == g
+        for g in np.unique(folds):
+            tr = folds != g
             a = _ridge(X[tr].reshape(-1, X.shape[2]), Y[tr].reshape(-1), a0, lam)
-            errs.append((float(rotvec_geodesic_deg(X[ho] @ a0, Y[ho]).mean()),
-                         float(rotvec_geodesic_deg(X[ho] @ a, Y[ho]).mean())))
+            for r in np.unique(regimes):
+                ho = (folds == g) & (regimes == r)
+                errs.append((float(rotvec_geodesic_deg(X[ho] @ a0, Y[ho]).mean()),
+                             float(rotvec_geodesic_deg(X[ho] @ a, Y[ho]).mean())))
         score = float(np.mean([e[1] for e in errs]))
         if best is None or score < best[0]:
             best = (score, lam, errs)
@@ -146,7 +174,8 @@ def _folds(groups) -> np.ndarray:
     return groups if len(np.unique(groups)) > 1 else np.arange(len(groups)) % 5
 
 
-def fit(windows: dict, truth: np.ndarray, groups, horizon: int = N_PRED, lambdas=RIDGE_LAMBDAS) -> dict:
+def fit(windows: dict, truth: np.ndarray, groups, horizon: int = N_PRED, lambdas=RIDGE_LAMBDAS,
+        regimes=None) -> dict:
     """The correction (window, horizon, estimates, predictions, fit) from collect()'s outputs.
     The fit record holds, per window length, the left-out weeks' mean error of the network's
     outputs and of the kept maps, and which maps were kept."""
@@ -164,7 +193,7 @@ def fit(windows: dict, truth: np.ndarray, groups, horizon: int = N_PRED, lambdas
             others = [j for j in range(n) if j != i]
             X = rot(est[:, others, :3], E[:, i:i + 1]).transpose(0, 2, 1)            # (N, 3, n-1)
             Y = rot(truth[:, i, :3], E[:, i])                                          # (N, 3)
-            a, lam, errs = fit_map(X, Y, np.zeros(n - 1), folds, lambdas)
+            a, lam, errs = fit_map(X, Y, np.zeros(n - 1), folds, regimes, lambdas)
             est_c[est_offset(n, i):est_offset(n, i) + n - 1] = a
             row["estimates_kept"] += lam is not None
             e_id.append(np.mean([e[0] for e in errs]) if errs else np.nan)
@@ -178,7 +207,7 @@ def fit(windows: dict, truth: np.ndarray, groups, horizon: int = N_PRED, lambdas
             Y = rot(truth[:, n + k, :3], newest[:, 0])
             a0 = np.zeros(n + k)
             a0[n - 1 + k] = 1.0
-            a, lam, errs = fit_map(X, Y, a0, folds, lambdas)
+            a, lam, errs = fit_map(X, Y, a0, folds, regimes, lambdas)
             pred_c[pred_offset(n, k, horizon):pred_offset(n, k, horizon) + n + k] = a
             row["predictions_kept"] += lam is not None
             p_id.append(np.mean([e[0] for e in errs]))
@@ -207,22 +236,26 @@ def main(argv=None) -> int:
     ap.add_argument("--weeks", type=int, nargs="+", default=list(RIDGE_FIT_WEEKS),
                     help="validation atlas weeks (never the held-out ones)")
     ap.add_argument("--per-speed", type=int, default=RIDGE_FIT_PER_SPEED, help="acquisitions per speed and week")
+    ap.add_argument("--slow-per-speed", type=int, default=SLOW_PER_SPEED,
+                    help="slow acquisitions per motion fraction, speed and week (0: none)")
     ap.add_argument("--atlas-dir", default=None, help="CRL atlas directory (default $DPMT_ATLAS_DIR)")
     args = ap.parse_args(argv)
     if set(args.weeks) & set(HELD_OUT_WEEKS):
         print(f"{PROG}: error: weeks {sorted(set(args.weeks) & set(HELD_OUT_WEEKS))} are held out for evaluation",
               file=sys.stderr)
         return 2
-    if args.per_speed < 5:
-        print(f"{PROG}: error: --per-speed must be at least 5", file=sys.stderr)
+    if args.per_speed < 5 or args.slow_per_speed < 0:
+        print(f"{PROG}: error: --per-speed must be at least 5 and --slow-per-speed at least 0", file=sys.stderr)
         return 2
     try:
-        windows, truth, groups = collect(args.model, args.weeks, args.per_speed, atlas_dir=args.atlas_dir)
-        corr = fit(windows, truth, groups)
+        windows, truth, groups, regimes = collect(args.model, args.weeks, args.per_speed, args.slow_per_speed,
+                                                  atlas_dir=args.atlas_dir)
+        corr = fit(windows, truth, groups, regimes=regimes)
     except Exception as e:  # engine, atlas and fit errors all end the run with a message
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1
-    corr["fit"].update({"model": os.path.basename(args.model), "weeks": args.weeks, "per_speed": args.per_speed})
+    corr["fit"].update({"model": os.path.basename(args.model), "weeks": args.weeks, "per_speed": args.per_speed,
+                        "slow_per_speed": args.slow_per_speed, "slow_fractions": list(SLOW_FRACTIONS)})
     tmp = args.out + ".tmp"
     with open(tmp, "w") as f:
         json.dump(corr, f, indent=1)

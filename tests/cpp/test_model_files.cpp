@@ -394,7 +394,7 @@ TEST_F(ModelFiles, PublicZIsThePlainOffset) {
 }
 
 // The correction is applied to published outputs only: the identity maps give the network's
-// outputs back; the hold map the newest estimate's rotation for every prediction within the
+// outputs back bit for bit; the hold map the newest estimate's rotation for every prediction within the
 // correction's horizon (z untouched, those beyond it untouched); the pull map the newest
 // estimate's rotation for every older estimate; windows beyond the correction's are left alone;
 // raw_outputs turns it off; model_info reports it.
@@ -402,8 +402,8 @@ TEST_F(ModelFiles, OutputCorrectionIsApplied) {
   std::vector<float> e0, p0, e, p;
   run_four(good_, 0, e0, p0);  // no correction in the file
   run_four(mutate(good_, [](auto& m) { m.correction = correction(10, 10, 1.f); }), 0, e, p);
-  for (size_t i = 0; i < e.size(); ++i) EXPECT_NEAR(e[i], e0[i], 2e-6f) << i;
-  for (size_t i = 0; i < p.size(); ++i) EXPECT_NEAR(p[i], p0[i], 2e-6f) << i;
+  EXPECT_EQ(e, e0);  // identity maps are skipped: the network's outputs bit for bit
+  EXPECT_EQ(p, p0);
   const auto hold = mutate(good_, [](auto& m) { m.correction = correction(10, 2, 0.f, true); });
   run_four(hold, 0, e, p);
   const float* newest = &e0[3 * 4];
@@ -448,4 +448,57 @@ TEST_F(ModelFiles, BadOutputCorrectionIsRefused) {
   EXPECT_LOAD_FAILS(with([](auto& c) { c.window = 0; }), DPMT_ERR_BAD_MODEL, "window 0");
   EXPECT_LOAD_FAILS(with([](auto& c) { c.horizon = 65; }), DPMT_ERR_BAD_MODEL, "horizon 65");
   EXPECT_LOAD_FAILS(with([](auto& c) { c.predictions.clear(); }), DPMT_ERR_BAD_MODEL, "0 prediction coefficients");
+}
+
+// The correction was fitted on windows without lost slices: a window that holds one (pushed
+// lost, an empty slice, or all zero in run_window) keeps the network's outputs, and the
+// correction resumes once the lost slice has left the window.
+TEST_F(ModelFiles, OutputCorrectionSkipsWindowsWithALostSlice) {
+  const auto hold = mutate(good_, [](auto& m) { m.correction = correction(10, 10, 0.f, true); });
+  dpmt_model* m = nullptr;
+  ASSERT_EQ(dpmt_model_load_buffer(hold.data(), hold.size(), &m), DPMT_OK) << dpmt_last_error();
+  dpmt_model_info info{};
+  ASSERT_EQ(dpmt_model_get_info(m, &info), DPMT_OK);
+  const int S = info.input_size, W = 3, H = 2;
+  dpmt_session *corrected = nullptr, *raw = nullptr;
+  dpmt_session_config cc{W, H, 1, 0, 0}, rc{W, H, 1, 0, 1};
+  ASSERT_EQ(dpmt_session_create(m, &cc, nullptr, 0, &corrected), DPMT_OK);
+  ASSERT_EQ(dpmt_session_create(m, &rc, nullptr, 0, &raw), DPMT_OK);
+  std::mt19937 rng(9);
+  std::normal_distribution<float> g;
+  std::vector<float> px(size_t(S) * S);
+  for (int t = 0; t < 5; ++t) {
+    for (float& v : px) v = g(rng);
+    dpmt_slice sl{px.data(), S, S, S, 1, 128.f / S, 128.f / S, nullptr, 0, 0, 0.f, 0.f};
+    dpmt_result a{}, b{};
+    if (t == 1) {
+      ASSERT_EQ(dpmt_session_push_lost(corrected, &a), DPMT_OK);
+      ASSERT_EQ(dpmt_session_push_lost(raw, &b), DPMT_OK);
+    } else {
+      ASSERT_EQ(dpmt_session_push(corrected, &sl, &a), DPMT_OK) << dpmt_last_error();
+      ASSERT_EQ(dpmt_session_push(raw, &sl, &b), DPMT_OK);
+    }
+    const bool holds_lost = t >= 1 && t <= 1 + W - 1;  // pushes 1..3 have the lost slice in the window
+    const bool same = std::equal(a.predictions, a.predictions + 4 * H, b.predictions) &&
+                      std::equal(a.estimates, a.estimates + 4 * a.window_count, b.estimates);
+    EXPECT_EQ(same, holds_lost) << "push " << t;
+    if (!holds_lost) {
+      for (int k = 0; k < H; ++k) EXPECT_NEAR(a.predictions[4 * k], a.newest[0], 2e-6f) << "push " << t;
+    }
+  }
+  // run_window: an all-zero slice is lost
+  std::vector<float> x(size_t(W) * S * S), e1(4 * W), p1(4 * H), e2(4 * W), p2(4 * H);
+  for (float& v : x) v = g(rng);
+  std::fill(x.begin(), x.begin() + S * S, 0.f);
+  ASSERT_EQ(dpmt_session_run_window(corrected, x.data(), W, H, e1.data(), p1.data()), DPMT_OK);
+  ASSERT_EQ(dpmt_session_run_window(raw, x.data(), W, H, e2.data(), p2.data()), DPMT_OK);
+  EXPECT_EQ(e1, e2);
+  EXPECT_EQ(p1, p2);
+  x[0] = 0.5f;  // no longer all zero: corrected
+  ASSERT_EQ(dpmt_session_run_window(corrected, x.data(), W, H, e1.data(), p1.data()), DPMT_OK);
+  ASSERT_EQ(dpmt_session_run_window(raw, x.data(), W, H, e2.data(), p2.data()), DPMT_OK);
+  EXPECT_NE(p1, p2);
+  dpmt_session_destroy(&corrected);
+  dpmt_session_destroy(&raw);
+  dpmt_model_destroy(&m);
 }
