@@ -132,6 +132,29 @@ def test_fit_keeps_the_identity_where_nothing_helps():
         np.testing.assert_array_equal(got["estimates"][oc.est_offset(n, 0):oc.est_offset(n + 1, 0)], 0.0)
 
 
+def test_fit_keeps_the_identity_where_it_would_hurt_one_regime():
+    """Both weeks agree, but the slow regime's truths come from the opposite map: a map that
+    helps the full-range windows and hurts the slow ones stays the identity."""
+    W, M, N = 3, 2, 150
+    delta = random_correction(W, M, 5, scale=0.3)
+    ident_p = np.array([float(f == n - 1 + k) for n in range(1, W + 1) for k in range(M) for f in range(n + k)])
+    dp = np.asarray(delta["predictions"]) - 0.8 * ident_p
+    plus = dict(delta, predictions=list(ident_p + dp))
+    minus = dict(delta, estimates=list(-np.asarray(delta["estimates"])), predictions=list(ident_p - 0.5 * dp))
+    wp, tp = _generated(plus, 2 * N, 2)
+    wm, tm = _generated(minus, N, 3)
+    weeks = np.concatenate([np.repeat([24, 25], N), np.repeat([24, 25], N // 2)])
+    regimes = np.concatenate([np.zeros(2 * N, int), np.ones(N, int)])
+    n = W
+    windows = {m: tuple(np.concatenate([a, b]) for a, b in zip(wp[m], wm[m])) for m in range(1, n + 1)}
+    truth = np.concatenate([tp[n], tm[n]])
+    one = oc.fit(windows, truth, weeks, horizon=M)                       # regimes pooled: maps kept
+    both = oc.fit(windows, truth, weeks, horizon=M, regimes=regimes)     # per regime: dropped
+    r1, r2 = one["fit"]["left_out_weeks"][n - 1], both["fit"]["left_out_weeks"][n - 1]
+    assert r1["predictions_kept"] + r1["estimates_kept"] > 0, r1
+    assert r2["predictions_kept"] == 0 and r2["estimates_kept"] == 0, r2
+
+
 @pytest.mark.parametrize("edit, message", [
     (lambda c: c["predictions"].pop(), "predictions coefficients"),
     (lambda c: c["estimates"].append(0.0), "estimates coefficients"),
