@@ -34,8 +34,8 @@ figures="the errors in its eval/metrics.json"
 if [ -f "$held_out" ] && [ -x /usr/bin/python3 ]; then
   figures=$(/usr/bin/python3 -c 'import json, sys
 m = json.load(open(sys.argv[1]))
-print("%.1f degrees estimation and %.1f multi-step prediction error (zero velocity %.1f)"
-      % (m["est_deg"], m["msp_deg"], m["zero_velocity_msp_deg"]))' "$held_out" 2>/dev/null) \
+print("%.1f degrees estimation (the window as its last push reports it; %.1f for its newest slice alone) and %.1f multi-step prediction error (zero velocity %.1f)"
+      % (m["est_deg"], m.get("est_newest_deg", m["est_deg"]), m["msp_deg"], m["zero_velocity_msp_deg"]))' "$held_out" 2>/dev/null) \
     || figures="the errors in its eval/metrics.json"
 fi
 echo "[demo] What to expect: on held-out fetal atlas weeks the model reaches $figures ($held_out_shown). Colin27, the only brain on a fresh machine, is an adult anatomy (made fetal-sized and T2-like) that it does not track: its errors below are far larger and show the pipeline end to end, not the model's accuracy. For a case it handles, run this with the fetal atlas present (../shared/data/crl-fetal-atlas or \$DPMT_ATLAS_DIR): a held-out week is tracked too."

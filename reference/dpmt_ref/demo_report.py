@@ -60,7 +60,8 @@ def _print_errors(est, pred, truth, anatomy):
            for h in range(1, T - last) if (last, h) in pred]
     # zero velocity: hold the last estimate
     zv = [float(rotvec_geodesic_deg(est[last][:3], truth[last + h, :3])) for h in range(1, len(msp) + 1)]
-    print(f"\nsummary over {n} slices: estimation {np.mean(est_err):.2f} deg (mean geodesic), "
+    print(f"\nsummary over {n} slices: estimation {np.mean(est_err):.2f} deg (mean geodesic; each slice as "
+          f"estimated at its own push), "
           f"one-step prediction {np.mean(osp_err) if osp_err else float('nan'):.2f} deg")
     if msp:
         print(f"predictions after the last slice ({len(msp)} steps): mean {np.mean(msp):.2f} deg; "
@@ -85,8 +86,11 @@ def _print_held_out(path):
     try:
         with open(path) as f:
             h = json.load(f)
+        newest = h.get("est_newest_deg")
+        own = (f"estimation {h['est_deg']:.2f} deg (the window's estimates as its last push reports them; "
+               f"the newest slice alone {newest:.2f})" if newest is not None else f"estimation {h['est_deg']:.2f} deg")
         print(f"the same model on held-out fetal atlas weeks ({h.get('n_sequences')} sequences, "
-              f"{path}): estimation {h['est_deg']:.2f} deg, one-step {h['osp_deg']:.2f}, "
+              f"{path}): {own}, one-step {h['osp_deg']:.2f}, "
               f"multi-step {h['msp_deg']:.2f} (zero velocity {h['zero_velocity_msp_deg']:.2f})")
     except (OSError, ValueError, KeyError) as e:
         print(f"demo: warning: cannot read {path}: {e}", file=sys.stderr)

@@ -34,6 +34,7 @@ def prefix_errors(model_path: str, weeks=DEFAULT_WEEKS, per_speed: int = 32, see
     size, fov = int(model.input_size), float(model.info["field_of_view_mm"])
     err = np.zeros((0, n_est))
     zv = np.zeros((0, n_est))
+    at_push = np.zeros((0, n_est))
     t0 = time.perf_counter()
     with model.session(n_est, 1, precision=precision) as session:
         for w in weeks:
@@ -44,7 +45,7 @@ def prefix_errors(model_path: str, weeks=DEFAULT_WEEKS, per_speed: int = 32, see
                                         init_range_deg=INIT_RANGE_DEG, motion_range_deg=MOTION_RANGE_DEG,
                                         centring=model.centring)
                 x = whiten_stack(raw)
-                e_rows, z_rows = [], []
+                e_rows, z_rows, a_rows = [], [], []
                 for j in range(len(specs)):
                     pred, est = [], []
                     for t in range(n_est):
@@ -58,8 +59,10 @@ def prefix_errors(model_path: str, weeks=DEFAULT_WEEKS, per_speed: int = 32, see
                     nxt = truth[j, 1:n_est + 1]
                     e_rows.append(rotation_error_deg(pred, nxt))
                     z_rows.append(rotation_error_deg(est, nxt))
+                    a_rows.append(rotation_error_deg(est, truth[j, :n_est]))  # slice t as push t reports it
                 err = np.vstack([err, np.asarray(e_rows)])
                 zv = np.vstack([zv, np.asarray(z_rows)])
+                at_push = np.vstack([at_push, np.asarray(a_rows)])
             if progress:
                 print(f"[streaming_eval] week {w}: {err.shape[0]} sequences, {time.perf_counter() - t0:.0f} s",
                       file=sys.stderr, flush=True)
@@ -68,7 +71,9 @@ def prefix_errors(model_path: str, weeks=DEFAULT_WEEKS, per_speed: int = 32, see
             "n_sequences": int(err.shape[0]), "weeks": list(weeks),
             "osp_by_prefix_deg": [round(float(v), 2) for v in m],
             "zero_velocity_by_prefix_deg": [round(float(v), 2) for v in z],
-            "osp_prefix2_over_full": round(float(m[1] / m[-1]), 3)}
+            "osp_prefix2_over_full": round(float(m[1] / m[-1]), 3),
+            "est_at_push_by_slice_deg": [round(float(v), 2) for v in at_push.mean(axis=0)],
+            "est_at_push_deg": round(float(at_push.mean()), 3)}
 
 
 def table(results) -> str:
@@ -81,6 +86,11 @@ def table(results) -> str:
                     + f" | {r['osp_prefix2_over_full']:.2f} |")
     rows.append("| zero velocity (first model's estimates) | " +
                 " | ".join(f"{v:.1f}" for v in results[0]["zero_velocity_by_prefix_deg"]) + " | |")
+    rows.append("")
+    for r in results:
+        by_slice = " ".join(f"{v:.1f}" for v in r["est_at_push_by_slice_deg"])
+        rows.append(f"{r['model'].rsplit('/', 1)[-1]}: each slice's estimate as its own push reports it, "
+                    f"mean {r['est_at_push_deg']:.2f} deg (by slice: {by_slice})")
     return "\n".join(rows)
 
 
