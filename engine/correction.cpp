@@ -31,7 +31,8 @@ void read_coefficients(const flatbuffers::Vector<float>* v, size_t want, const c
     bad(std::to_string(have) + " " + what + " coefficients, its window and horizon need " + std::to_string(want));
   if (v) out.assign(v->begin(), v->end());
   for (float x : out)
-    if (!(std::fabs(x) <= kMaxCoefficient)) bad(std::string("an ") + what + " coefficient is not a finite number within +-1000");
+    if (!(std::fabs(x) <= kMaxCoefficient))
+      bad(std::string("an ") + what + " coefficient is not a finite number within +-1000");
 }
 
 }  // namespace

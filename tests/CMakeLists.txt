@@ -20,7 +20,7 @@ add_test(NAME make_test_models
 set_tests_properties(make_test_models PROPERTIES FIXTURES_SETUP test_models)
 
 add_executable(dpmt_tests
-  cpp/test_kernels.cpp cpp/test_misuse.cpp cpp/test_model_files.cpp cpp/test_session.cpp cpp/test_thread_pool.cpp
+  cpp/test_kernels.cpp cpp/test_misuse.cpp cpp/test_model_files.cpp cpp/test_correction.cpp cpp/test_session.cpp cpp/test_thread_pool.cpp
   cpp/test_cpp_api.cpp)
 target_link_libraries(dpmt_tests PRIVATE dpmt_static GTest::gtest_main Threads::Threads)
 target_include_directories(dpmt_tests PRIVATE ${CMAKE_SOURCE_DIR} ${DPMT_GEN_DIR})

@@ -25,7 +25,7 @@ from .preprocess import whiten_stack
 PROG = "dpmt-evaluate"
 DEFAULT_WEEKS = (26, 27, 28, 36, 37)
 RIDGE_FIT_WEEKS = (24, 25)  # the trainer's validation weeks: neither trained on nor held out
-RIDGE_FIT_PER_SPEED = 64  # 640 windows; the prediction correction is fitted on the same ones
+RIDGE_FIT_PER_SPEED = 64  # 640 windows; the output correction (dpmt_ref.correction) is fitted on the same ones, and as many slow ones
 SPEEDS = (4, 5, 6, 7, 8)
 N_EST = 10
 N_PRED = 10
