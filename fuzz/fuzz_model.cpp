@@ -25,7 +25,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       dpmt_self_test_result r{};
       dpmt_model_run_self_test(m, 0, &r);
     }
-    dpmt_session_config cfg{0, 3, 1, DPMT_PRECISION_FP32};
+    dpmt_session_config cfg{0, 3, 1, DPMT_PRECISION_FP32, 0};
     size_t bytes = 0, align = 0;
     dpmt_session* s = nullptr;
     if (info.input_size <= 64 && dpmt_session_memory_size(m, &cfg, &bytes, &align) == DPMT_OK &&

@@ -35,6 +35,17 @@ with tempfile.TemporaryDirectory() as tmp:
             json.dump(cfg, f)
         subprocess.run(conv + ["--random-init", spec, "-o", os.path.join(here, "corpus", "model", name + ".dpmt"),
                                "--seed", "3"], check=True, stdout=subprocess.DEVNULL)
+    # the tiny model with an output correction (window 10, horizon 3): every map slightly off the
+    # identity, so a push runs the whole correction
+    corr = os.path.join(tmp, "correction.json")
+    with open(corr, "w") as f:
+        json.dump({"window": 10, "horizon": 3,
+                   "estimates": [0.01] * sum(n * (n - 1) for n in range(1, 11)),
+                   "predictions": [0.9 if i == n - 1 + k else 0.01 for n in range(1, 11) for k in range(3)
+                                   for i in range(n + k)]}, f)
+    subprocess.run(conv + ["--random-init", os.path.join(tmp, "tiny.json"), "-o",
+                           os.path.join(here, "corpus", "model", "tiny_corrected.dpmt"), "--seed", "3",
+                           "--correction", corr], check=True, stdout=subprocess.DEVNULL)
 
 # NIfTI: single-file images (the in-memory reader takes no .hdr/.img pairs).
 rng = np.random.default_rng(1)
