@@ -21,6 +21,13 @@ void put(const Vector3d& r, float* pose) {
   for (int d = 0; d < 3; ++d) pose[d] = float(r[d]);
 }
 
+// A map that leaves its output as it is: coefficient `own` 1 (-1: none) and every other 0.
+bool is_identity(const float* a, int count, int own) {
+  for (int f = 0; f < count; ++f)
+    if (a[f] != (f == own ? 1.f : 0.f)) return false;
+  return true;
+}
+
 // Magnitude bound of a coefficient: a fitted map weighs rotations of at most a few radians, so
 // anything larger is a corrupt file, not a fit.
 constexpr float kMaxCoefficient = 1000.f;
@@ -50,46 +57,37 @@ void read_correction(const dpmtfb::Model* file, Model& model) {
   read_coefficients(fc->estimates(), c.est_size(), "estimate", c.est);
   read_coefficients(fc->predictions(), c.pred_size(), "prediction", c.pred);
   if (fc->fit()) c.fit = fc->fit()->str();
-  const int W = c.window, M = c.horizon;
-  c.est_identity.assign(size_t(W) * size_t(W), 0);
-  c.pred_identity.assign(size_t(W) * size_t(M), 0);
-  for (int n = 1; n <= W; ++n) {
-    for (int i = 0; i < n; ++i) {
-      const float* a = c.est.data() + CorrectionW::est_offset(n, i);
-      c.est_identity[size_t(n - 1) * W + i] = std::all_of(a, a + n - 1, [](float v) { return v == 0.f; });
-    }
-    for (int k = 0; k < M; ++k) {
-      const float* b = c.pred.data() + c.pred_offset(n, k);
-      bool id = true;
-      for (int f = 0; f < n + k; ++f) id = id && b[f] == (f == n - 1 + k ? 1.f : 0.f);
-      c.pred_identity[size_t(n - 1) * M + k] = id;
-    }
-  }
   model.correction = std::move(c);
 }
 
-void correct_outputs(const CorrectionW& c, float* est, int n, float* pred, int horizon) {
+void correct_outputs(const CorrectionW& c, const float* network_est, int n, int first, float* est, float* pred,
+                     int horizon) {
   if (n < 1 || n > c.window) return;
   const int m = std::min(horizon, c.horizon);
-  Matrix3d E[CorrectionW::kMaxSize];  // the network's estimates, read before any is rewritten
-  for (int i = 0; i < n; ++i) E[i] = rotation_of(rotvec(est + 4 * i));
-  // predictions: everything in the chart of the newest estimate, log(R R_newest^T)
+  Matrix3d E[CorrectionW::kMaxSize];  // the network's estimates: every map reads these
+  for (int i = 0; i < n; ++i) E[i] = rotation_of(rotvec(network_est + 4 * i));
+  // predictions: everything in the chart of the newest estimate, log(R R_newest^T); `pred` holds
+  // the network's until each is rewritten, and map k reads predictions 0..k only
   const Matrix3d& R = E[n - 1];
   Vector3d q[CorrectionW::kMaxSize], p[CorrectionW::kMaxSize];
-  for (int i = 0; i + 1 < n; ++i) q[i] = rotvec_of(E[i] * R.transpose());
-  for (int j = 0; j < m; ++j) p[j] = rotvec_of(rotation_of(rotvec(pred + 4 * j)) * R.transpose());
+  bool charted = false;
   for (int k = 0; k < m; ++k) {
-    if (c.pred_identity[size_t(n - 1) * c.horizon + k]) continue;  // the network's own, bit for bit
     const float* b = c.pred.data() + c.pred_offset(n, k);
+    if (is_identity(b, n + k, n - 1 + k)) continue;  // the network's own, bit for bit
+    if (!charted) {
+      for (int i = 0; i + 1 < n; ++i) q[i] = rotvec_of(E[i] * R.transpose());
+      for (int j = 0; j < m; ++j) p[j] = rotvec_of(rotation_of(rotvec(pred + 4 * j)) * R.transpose());
+      charted = true;
+    }
     Vector3d v = Vector3d::Zero();
     for (int i = 0; i + 1 < n; ++i) v += double(b[i]) * q[i];
     for (int j = 0; j <= k; ++j) v += double(b[n - 1 + j]) * p[j];
     put(rotvec_of(rotation_of(v) * R), pred + 4 * k);
   }
-  // estimates: each in its own chart, from the others, log(E_j E_i^T)
-  for (int i = 0; i < n; ++i) {
-    if (c.est_identity[size_t(n - 1) * c.window + i]) continue;
+  // estimates first..n-1: each in its own chart, from the others, log(E_j E_i^T)
+  for (int i = first; i < n; ++i) {
     const float* a = c.est.data() + CorrectionW::est_offset(n, i);
+    if (is_identity(a, n - 1, -1)) continue;
     Vector3d v = Vector3d::Zero();
     for (int j = 0, f = 0; j < n; ++j)
       if (j != i) v += double(a[f++]) * rotvec_of(E[j] * E[i].transpose());

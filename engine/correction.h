@@ -16,9 +16,12 @@ namespace dpmt::engine {
 // Throws Error (DPMT_ERR_BAD_MODEL).
 void read_correction(const dpmtfb::Model* file, Model& model);
 
-// Corrects, in place, the window's `n` estimates (oldest first) and predictions
-// [0, min(horizon, c.horizon)) (poses of 4: rotation vector, z; z is left alone), every map
-// reading the network's own outputs. Nothing when n is 0 or beyond c.window. No allocation.
-void correct_outputs(const CorrectionW& c, float* estimates, int n, float* predictions, int horizon);
+// Corrects the published outputs of a window of `n` slices from the network's own estimates
+// (`network_estimates`, oldest first): estimates [first, n) written to `estimates`, predictions
+// [0, min(horizon, c.horizon)) rewritten in place (they hold the network's; poses of 4: rotation
+// vector, z; z is left alone). Identity maps are skipped, so their outputs pass bit for bit.
+// Nothing when n is 0 or beyond c.window. No allocation.
+void correct_outputs(const CorrectionW& c, const float* network_estimates, int n, int first, float* estimates,
+                     float* predictions, int horizon);
 
 }  // namespace dpmt::engine

@@ -106,10 +106,6 @@ struct CorrectionW {
   std::vector<float> est;   // for n = 1..window, i = 0..n-1: n - 1 floats
   std::vector<float> pred;  // for n = 1..window, k = 0..horizon-1: n - 1 + k + 1 floats
   std::string fit;          // JSON, as stored
-  // Per map, 1 where it is the identity (all-zero a; c_k = 1 and the rest zero), which is
-  // skipped so the network's output passes bit for bit: est_identity[(n - 1) * window + i],
-  // pred_identity[(n - 1) * horizon + k].
-  std::vector<uint8_t> est_identity, pred_identity;
   // Where the map of estimate i / prediction k in a window of n slices starts.
   static size_t est_offset(int n, int i) {
     const size_t a = size_t(n - 1);

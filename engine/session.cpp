@@ -140,11 +140,14 @@ void Session::publish(int count, int horizon) {
     std::memcpy(to, from, size_t(poses) * DPMT_POSE_SIZE * sizeof(float));
     for (int i = 0; i < poses; ++i) to[size_t(i) * DPMT_POSE_SIZE + 3] -= z0;
   };
-  copy(window.est, public_est, count);
+  // a tracker's session publishes (and corrects) only the newest estimate: the one it reads
+  const int first = plan.newest_only ? count - 1 : 0;
+  copy(window.est + size_t(first) * DPMT_POSE_SIZE, public_est + size_t(first) * DPMT_POSE_SIZE, count - first);
   copy(decoder.pred, public_pred, horizon);
   // the correction was fitted on windows without lost slices: a window with one keeps the
   // network's own outputs
-  if (plan.correct && !window.holds_lost()) correct_outputs(model->correction, public_est, count, public_pred, horizon);
+  if (plan.correct && !window.holds_lost())
+    correct_outputs(model->correction, window.est, count, first, public_est, public_pred, horizon);
 }
 
 dpmt_status Session::push_slice(const dpmt_slice& slice, dpmt_result* result) {
@@ -172,13 +175,17 @@ dpmt_status Session::run_window(const float* slices, int n, int horizon, float* 
   if (horizon < 0 || horizon > plan.horizon)
     return fail(DPMT_ERR_INVALID_ARGUMENT, "horizon %d; this session predicts 0..%d", horizon, plan.horizon);
   const size_t S2 = size_t(model->input_size) * model->input_size;
-  for (size_t i = 0; i < size_t(n) * S2; ++i)
-    if (!std::isfinite(slices[i]))
-      return fail(DPMT_ERR_BAD_INPUT, "input slice %zu has a non-finite value", i / S2);
+  int last_lost = -1;  // an all-zero slice is a lost one (the correction's rule)
+  for (int t = 0; t < n; ++t) {
+    bool zero = true;
+    for (const float* x = slices + size_t(t) * S2; x != slices + size_t(t + 1) * S2; ++x) {
+      if (!std::isfinite(*x)) return fail(DPMT_ERR_BAD_INPUT, "input slice %d has a non-finite value", t);
+      zero = zero && *x == 0.f;
+    }
+    if (zero) last_lost = t;
+  }
   reset();
-  for (int t = 0; t < n; ++t)  // an all-zero slice is a lost one (its index for the correction's rule)
-    if (std::all_of(slices + size_t(t) * S2, slices + size_t(t + 1) * S2, [](float v) { return v == 0.f; }))
-      window.last_lost = t;
+  window.last_lost = last_lost;  // slot t is push t: run_window starts from reset
   dpmt_result r{};
   encoder.encode_many(slices, n, window.features_of(0), window.xproj_of(0));  // slots 0..n-1
   // only the last push publishes a result (the window's n estimates and the predictions)

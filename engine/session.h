@@ -54,6 +54,9 @@ struct SessionPlan {
   bool bf16 = false;
   bool w16 = false;  // DPMT_PRECISION_BF16_WEIGHTS: bf16-stored matrices, fp32 arithmetic
   bool correct = true;  // published outputs through the model's correction (dpmt_session_config.raw_outputs 0)
+  // Publish (and correct) only the newest estimate: a tracker's session, whose result's older
+  // estimates are never read (they are left as they were).
+  bool newest_only = false;
   size_t scratch_per_thread = 0;  // floats of conv scratch per thread
   size_t header_bytes = 0;  // the Session object itself, rounded up
   size_t total_bytes = 0;   // header + buffers

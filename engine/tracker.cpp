@@ -215,6 +215,7 @@ dpmt_status dpmt_tracker_create(const dpmt_model* model, const dpmt_tracker_conf
     const dpmt_status st = dpmt_session_create(model, &sc, nullptr, 0, &t->handle);
     if (st != DPMT_OK) return st;
     t->session = object_in<Session>(live_slot(t->handle, HandleKind::session));
+    t->session->plan.newest_only = true;  // a push reads only the newest estimate and the predictions
     t->centres.assign(size_t(t->session->plan.window) * 3, 0.0);
     t->weights.assign(size_t(t->session->plan.window), 0.0);
     const uintptr_t h = HandleTable::add(HandleKind::tracker, t.get(), nullptr, 0, nullptr);

@@ -148,13 +148,6 @@ def _aligned_bytes(builder, data: bytes, alignment: int = 64) -> int:
     return builder.EndVector()
 
 
-def correction_sizes(window: int, horizon: int) -> tuple:
-    """Coefficients of an output correction (schema Correction): n (n - 1) estimate floats for
-    every window n = 1..window, and n + k prediction floats for every n and prediction k."""
-    return (sum(n * (n - 1) for n in range(1, window + 1)),
-            sum(n + k for n in range(1, window + 1) for k in range(horizon)))
-
-
 def read_correction(path: str) -> dict:
     """An output correction written by ``dpmt_ref.correction`` (JSON: window, horizon, estimates,
     predictions, fit), checked."""
@@ -167,7 +160,8 @@ def read_correction(path: str) -> dict:
         raise ConversionError(f"{path}: not an output correction ({e})")
     if not (1 <= window <= 64 and 1 <= horizon <= 64):
         raise ConversionError(f"{path}: window {window} and horizon {horizon} must be in [1, 64]")
-    for (key, a), want in zip(parts.items(), correction_sizes(window, horizon)):
+    from dpmt_ref.correction import sizes
+    for (key, a), want in zip(parts.items(), sizes(window, horizon)):
         if a.ndim != 1 or a.size != want:
             raise ConversionError(f"{path}: {a.size} {key} coefficients, window {window} and horizon {horizon} "
                                   f"need {want}")

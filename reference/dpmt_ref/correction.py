@@ -50,10 +50,16 @@ def pred_offset(n: int, k: int, horizon: int) -> int:
     return sum(m + j for m in range(1, n) for j in range(horizon)) + sum(n + j for j in range(k))
 
 
+def sizes(window: int, horizon: int) -> tuple:
+    """Coefficients of a correction (schema Correction): (estimate floats, prediction floats)."""
+    return est_offset(window + 1, 0), pred_offset(window + 1, 0, horizon)
+
+
 def log_chart(rotvecs, R) -> np.ndarray:
-    """log(R_t R^T) of rotation vectors (..., 3) in the chart of the rotation matrix R."""
+    """log(R_t R^T) of rotation vectors (..., 3) in the chart of the rotation matrices R (3, 3)
+    or (..., 3, 3), broadcast; an empty input gives an empty output."""
     r = np.asarray(rotvecs, np.float64)
-    return matrix_to_rotvec(rotvec_to_matrix(r) @ R.T) if r.size else np.zeros(r.shape)
+    return matrix_to_rotvec(rotvec_to_matrix(r) @ np.swapaxes(R, -1, -2)) if r.size else np.zeros(r.shape)
 
 
 def apply(corr: dict, est, pred):
@@ -67,14 +73,14 @@ def apply(corr: dict, est, pred):
     a_all, b_all = np.asarray(corr["estimates"], np.float64), np.asarray(corr["predictions"], np.float64)
     E = rotvec_to_matrix(est[:, :3])
     out_e, out_p = est.copy(), pred.copy()
-    q, p = log_chart(est[:-1, :3], E[-1]).reshape(-1, 3), log_chart(pred[:, :3], E[-1])
+    q, p = log_chart(est[:-1, :3], E[-1]), log_chart(pred[:, :3], E[-1])
     for k in range(min(len(pred), M)):
         b = b_all[pred_offset(n, k, M):pred_offset(n, k, M) + n + k]
         out_p[k, :3] = matrix_to_rotvec(rotvec_to_matrix(b[:n - 1] @ q + b[n - 1:] @ p[:k + 1]) @ E[-1])
     for i in range(n):
         a = a_all[est_offset(n, i):est_offset(n, i) + n - 1]
         others = [j for j in range(n) if j != i]
-        v = a @ log_chart(est[others, :3], E[i]).reshape(-1, 3)
+        v = a @ log_chart(est[others, :3], E[i])
         out_e[i, :3] = matrix_to_rotvec(rotvec_to_matrix(v) @ E[i])
     return out_e, out_p
 
@@ -186,25 +192,24 @@ def fit(windows: dict, truth: np.ndarray, groups, horizon: int = N_PRED, lambdas
     for n in range(1, W + 1):
         est, pred = windows[n]
         E = rotvec_to_matrix(est[:, :, :3])                                           # (N, n, 3, 3)
-        rot = lambda v, R: matrix_to_rotvec(rotvec_to_matrix(v) @ np.swapaxes(R, -1, -2))  # noqa: E731
         row = {"window": n, "estimates_kept": 0, "predictions_kept": 0}
         e_id, e_fit = [], []
-        for i in range(n if n > 1 else 0):
+        for i in range(n if n > 1 else 0):   # a one-slice window has no other estimates to map
             others = [j for j in range(n) if j != i]
-            X = rot(est[:, others, :3], E[:, i:i + 1]).transpose(0, 2, 1)            # (N, 3, n-1)
-            Y = rot(truth[:, i, :3], E[:, i])                                          # (N, 3)
+            X = log_chart(est[:, others, :3], E[:, i:i + 1]).transpose(0, 2, 1)      # (N, 3, n-1)
+            Y = log_chart(truth[:, i, :3], E[:, i])                                    # (N, 3)
             a, lam, errs = fit_map(X, Y, np.zeros(n - 1), folds, regimes, lambdas)
             est_c[est_offset(n, i):est_offset(n, i) + n - 1] = a
             row["estimates_kept"] += lam is not None
-            e_id.append(np.mean([e[0] for e in errs]) if errs else np.nan)
-            e_fit.append(np.mean([e[1] if lam is not None else e[0] for e in errs]) if errs else np.nan)
+            e_id.append(np.mean([e[0] for e in errs]))
+            e_fit.append(np.mean([e[1] if lam is not None else e[0] for e in errs]))
         newest = E[:, n - 1:n]
-        q = rot(est[:, :n - 1, :3], newest) if n > 1 else np.zeros((len(est), 0, 3))  # (N, n-1, 3)
-        p = rot(pred[:, :, :3], newest)                                                # (N, m, 3)
+        q = log_chart(est[:, :n - 1, :3], newest)                                      # (N, n-1, 3)
+        p = log_chart(pred[:, :, :3], newest)                                          # (N, m, 3)
         p_id, p_fit = [], []
         for k in range(horizon):
             X = np.concatenate([q, p[:, :k + 1]], axis=1).transpose(0, 2, 1)         # (N, 3, n+k)
-            Y = rot(truth[:, n + k, :3], newest[:, 0])
+            Y = log_chart(truth[:, n + k, :3], newest[:, 0])
             a0 = np.zeros(n + k)
             a0[n - 1 + k] = 1.0
             a, lam, errs = fit_map(X, Y, a0, folds, regimes, lambdas)
@@ -212,8 +217,8 @@ def fit(windows: dict, truth: np.ndarray, groups, horizon: int = N_PRED, lambdas
             row["predictions_kept"] += lam is not None
             p_id.append(np.mean([e[0] for e in errs]))
             p_fit.append(np.mean([e[1] if lam is not None else e[0] for e in errs]))
-        row.update({"estimate_deg": _r(np.nanmean(e_id)) if n > 1 else None,
-                    "estimate_corrected_deg": _r(np.nanmean(e_fit)) if n > 1 else None,
+        row.update({"estimate_deg": _r(np.mean(e_id)) if e_id else None,
+                    "estimate_corrected_deg": _r(np.mean(e_fit)) if e_id else None,
                     "one_step_deg": _r(p_id[0]), "one_step_corrected_deg": _r(p_fit[0]),
                     "prediction_deg": _r(np.mean(p_id)), "prediction_corrected_deg": _r(np.mean(p_fit))})
         record.append(row)

@@ -47,10 +47,12 @@ def corrected(tmp_path_factory):
     return dpmt.Model(str(out)), corr
 
 
-def test_sizes_match_the_converter():
-    from dpmt_convert import correction_sizes
+def test_sizes_are_the_schemas():
+    """n (n - 1) estimate floats per window n, n + k prediction floats per n and prediction k (the
+    converter checks a file against these; the engine's own count: the C++ OutputCorrection tests)."""
     for w, m in [(1, 1), (3, 7), (10, 10), (64, 64)]:
-        assert correction_sizes(w, m) == (oc.est_offset(w + 1, 0), oc.pred_offset(w + 1, 0, m))
+        assert oc.sizes(w, m) == (sum(n * (n - 1) for n in range(1, w + 1)),
+                                  sum(n + k for n in range(1, w + 1) for k in range(m)))
         assert oc.est_offset(w + 1, 0) == sum(n * (n - 1) for n in range(1, w + 1))
 
 
