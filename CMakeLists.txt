@@ -85,7 +85,8 @@ if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64")
     kernels/lstm_avx512.cpp kernels/preprocess_avx512.cpp
     kernels/conv_pixel_tiles_8x32_avx512_bf16.cpp kernels/conv_channel_major_32_avx512_bf16.cpp
     kernels/conv_direct_8x32_avx512_bf16.cpp kernels/conv_winograd_2x2_3x3_avx512_bf16.cpp
-    kernels/relayout_avx512_bf16.cpp kernels/matvec_avx512_bf16.cpp kernels/matvec_w16_avx512.cpp)
+    kernels/relayout_avx512_bf16.cpp kernels/matvec_avx512_bf16.cpp kernels/matvec_w16_avx512.cpp
+    kernels/matvec_w8_avx512.cpp)
 else()
   set(DPMT_X86 OFF)
 endif()

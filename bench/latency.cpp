@@ -23,6 +23,7 @@
 #include <vector>
 
 #include "alloc_counter.h"
+#include "cli/precision.h"
 #include "dpmt/dpmt.h"
 
 namespace dpmt_bench {
@@ -79,11 +80,12 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--threads")) next(&threads);
     else if (!std::strcmp(argv[i], "--bf16")) precision = DPMT_PRECISION_BF16;
     else if (!std::strcmp(argv[i], "--bf16w")) precision = DPMT_PRECISION_BF16_WEIGHTS;
+    else if (!std::strcmp(argv[i], "--int8w")) precision = DPMT_PRECISION_INT8_WEIGHTS;
     else if (!std::strcmp(argv[i], "--no-probe")) probe = false;
     else if (!std::strcmp(argv[i], "--dump-stream") && i + 1 < argc) dump_path = argv[++i];
     else if (!std::strcmp(argv[i], "--steady-ratio") && i + 1 < argc) steady_ratio = std::atof(argv[++i]);
     else {
-      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W] [--threads T] [--bf16 | --bf16w] [--no-probe] [--dump-stream FILE] [--steady-ratio R]\n");
+      std::fprintf(stderr, "usage: dpmt_latency --model M [--pushes N] [--full-runs N] [--horizon M] [--window W] [--threads T] [--bf16 | --bf16w | --int8w] [--no-probe] [--dump-stream FILE] [--steady-ratio R]\n");
       return 2;
     }
   }
@@ -161,9 +163,11 @@ int main(int argc, char** argv) {
 
   // Memory term of the roofline and the probe's reads: every LSTM and head weight is read once
   // per step (encoder step with the input projection, then `horizon` decoder steps).
-  const double wbytes = precision == DPMT_PRECISION_FP32 ? 4.0 : 2.0;  // bf16 and bf16w store 2 bytes
-  const double step_bytes = wbytes * double(info.decoder_step_macs);
-  const double mat_bytes = wbytes * double(info.encoder_step_macs + int64_t(horizon) * info.decoder_step_macs);
+  // bf16 and bf16w store 2 bytes per weight; int8w the decoder's 1 (and a scale per row), the encoder's 2.
+  const double wbytes = precision == DPMT_PRECISION_FP32 ? 4.0 : 2.0;
+  const double dec_wbytes = precision == DPMT_PRECISION_INT8_WEIGHTS ? 1.0 : wbytes;
+  const double step_bytes = dec_wbytes * double(info.decoder_step_macs);
+  const double mat_bytes = wbytes * double(info.encoder_step_macs) + double(horizon) * step_bytes;
   // The probe's working set is the model's weights: all but one decoder step's matrices read
   // once, those read once per decoder step.
   const size_t probe_once = size_t(std::max(0.0, wbytes * double(info.parameters) - step_bytes));
@@ -244,7 +248,7 @@ int main(int argc, char** argv) {
   std::printf("{\n");
   std::printf("  \"engine_threads\": %d,\n  \"sgemm_threads\": %s,\n", threads, omp ? omp : "null");
   std::printf("  \"kernels\": \"%s\",\n  \"precision\": \"%s\",\n", info.kernels,
-              precision == DPMT_PRECISION_BF16 ? "bf16" : precision == DPMT_PRECISION_BF16_WEIGHTS ? "bf16w" : "fp32");
+              dpmt::cli::precision_name(precision));
   std::printf("  \"window\": %d, \"horizon\": %d,\n", window, horizon);
   std::printf("  \"engine_full_p50_ms\": %.4f,\n  \"engine_full_p99_ms\": %.4f,\n  \"engine_full_runs\": %zu,\n",
               pct(full, 50), pct(full, 99), full.size());

@@ -11,6 +11,7 @@
 
 #include "cli/command_line.h"
 #include "cli/error.h"
+#include "cli/precision.h"
 #include "cli/tracking.h"
 #include "dpmt/dpmt.h"
 
@@ -120,8 +121,11 @@ int info_main(int argc, char** argv) {
   std::printf("                 + %" PRId64 " bytes of weights shared by all sessions\n",
               in.parameters * int64_t(sizeof(float)));
   std::printf("kernels          %s (bf16 sessions %s)\n", in.kernels, in.bf16_available ? "available" : "not available on this CPU");
-  std::printf("precisions       fp32, bf16w%s  (session precision modes this CPU runs; bf16w: bf16-stored matrices)\n",
-              in.bf16_available ? ", bf16" : "");
+  std::string runs;  // the session precision modes this CPU runs
+  for (const dpmt::cli::Precision& p : dpmt::cli::kPrecisions)
+    if (p.value != DPMT_PRECISION_BF16 || in.bf16_available) runs += std::string(runs.empty() ? "" : ", ") + p.name;
+  std::printf("precisions       %s  (modes this CPU runs; bf16w, int8w: bf16- and int8-stored matrices)\n",
+              runs.c_str());
   std::printf("conv kernels    ");
   for (int i = 0; dpmt_conv_kernel_name(i); ++i) std::printf(" %s%s", i ? "> " : "", dpmt_conv_kernel_name(i));
   std::printf("  (best first: a block runs the first that suits it)\n");
@@ -135,13 +139,10 @@ int verify_main(int argc, char** argv) {
   std::string model, precision_name = "fp32";
   app.add_option("MODEL", model, "the .dpmt model file")->required()->type_name("PATH");
   app.add_option("--precision", precision_name,
-                 "session precision: fp32, bf16w (bf16-stored matrices, any CPU) or bf16 (AVX512-BF16); each is "
-                 "held to its own tolerance")
-      ->check(CLI::IsMember({"fp32", "bf16w", "bf16"}));
+                 "session precision: " + dpmt::cli::precision_help() + "; each is held to its own tolerance")
+      ->check(CLI::IsMember(dpmt::cli::precision_names()));
   if (!dpmt::cli::parse_command_line(app, argc, argv)) return kExitOk;
-  const int precision = precision_name == "bf16"    ? DPMT_PRECISION_BF16
-                        : precision_name == "bf16w" ? DPMT_PRECISION_BF16_WEIGHTS
-                                                    : DPMT_PRECISION_FP32;
+  const int precision = dpmt::cli::precision_value(precision_name);
   dpmt::cli::ModelHandle handle;
   load(model, &handle);
   dpmt_model* m = handle.h;

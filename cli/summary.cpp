@@ -5,15 +5,12 @@
 #include "cli/columns.h"
 #include "cli/latency.h"
 #include "cli/outputs.h"
+#include "cli/precision.h"
 
 namespace dpmt::cli {
 namespace {
 
 using json = nlohmann::ordered_json;
-
-const char* precision_name(int p) {
-  return p == DPMT_PRECISION_BF16 ? "bf16" : p == DPMT_PRECISION_BF16_WEIGHTS ? "bf16w" : "fp32";
-}
 
 json v3(const double* v) { return json{v[0], v[1], v[2]}; }
 

@@ -20,6 +20,7 @@
 #include "cli/command_line.h"
 #include "cli/error.h"
 #include "cli/outputs.h"
+#include "cli/precision.h"
 #include "cli/tracking.h"
 #include "dpmt/dpmt.h"
 
@@ -103,9 +104,8 @@ bool parse_options(int argc, char** argv, Options* o) {
   app.add_option("--threads", o->threads, "worker threads for one push")
       ->check(CLI::Range(1, DPMT_MAX_THREADS))->capture_default_str();
   std::string precision = "fp32";
-  app.add_option("--precision", precision,
-                 "fp32, bf16w (bf16-stored matrices, fp32 arithmetic, any CPU) or bf16 (needs AVX512-BF16)")
-      ->check(CLI::IsMember({"fp32", "bf16w", "bf16"}))->capture_default_str();
+  app.add_option("--precision", precision, precision_help())
+      ->check(CLI::IsMember(precision_names()))->capture_default_str();
   app.add_option("--ismrmrd-group", o->ismrmrd_group, "ISMRMRD input: the dataset group holding the images")
       ->type_name("NAME")->check(non_empty)->capture_default_str();
   app.add_option("--ismrmrd-images", o->ismrmrd_images,
@@ -152,9 +152,7 @@ bool parse_options(int argc, char** argv, Options* o) {
       return false;
     }
   if (!parse_command_line(app, argc, argv)) return false;
-  o->precision = precision == "bf16"    ? DPMT_PRECISION_BF16
-                 : precision == "bf16w" ? DPMT_PRECISION_BF16_WEIGHTS
-                                        : DPMT_PRECISION_FP32;
+  o->precision = precision_value(precision);
   return true;
 }
 

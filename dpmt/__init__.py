@@ -38,7 +38,8 @@ _lib = _capi.library()
 __version__ = _lib.dpmt_version().decode()
 library_path = _lib.path
 
-PRECISIONS = {"fp32": 0, "bf16": 1, "bf16w": 2}  # bf16w: bf16-stored matrices, fp32 arithmetic (any CPU)
+# bf16w, int8w: bf16- and int8-stored matrices (int8 with a scale per row), fp32 arithmetic (any CPU)
+PRECISIONS = {"fp32": 0, "bf16": 1, "bf16w": 2, "int8w": 3}
 CENTRINGS = {0: "brain_centre", 1: "slice_mask"}
 SLICE_NORMALS = {0: "coronal", 1: "axial", 2: "sagittal"}
 WORLD_FRAMES = {"RAS": 0, "LPS": 1}
@@ -337,7 +338,8 @@ class Model(_Handle):
                 raw_outputs: bool = False) -> "Session":
         """A streaming session: ``window`` slices kept (0 = the model's training window),
         ``horizon`` predictions per push, ``threads`` for one push, ``precision`` "fp32",
-        "bf16w" (bf16-stored matrices, fp32 arithmetic, any CPU) or "bf16" (AVX512-BF16).
+        "bf16w" (bf16-stored matrices, fp32 arithmetic, any CPU), "int8w" (int8-stored matrices
+        with a scale per row, fp32 arithmetic, any CPU) or "bf16" (AVX512-BF16).
         ``raw_outputs``: the network's own estimates and predictions, without the model's
         output correction (``info["correction_window"]`` > 0 when the file has one)."""
         return Session(self, window=window, horizon=horizon, threads=threads, precision=precision,

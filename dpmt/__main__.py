@@ -2,7 +2,7 @@
 """python -m dpmt: the command-line tool's three commands through the Python package.
 
     python -m dpmt info MODEL
-    python -m dpmt verify MODEL [--precision fp32|bf16w|bf16]
+    python -m dpmt verify MODEL [--precision fp32|bf16w|int8w|bf16]
     python -m dpmt track --model M --input STACK.nii.gz [--mask MASK.nii.gz] --output POSES.csv
                          [--order stored|interleaved] [--horizon N] [--gate DEG] [--persistence N]
                          [--ramp DEG] [--anchors N]
@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     p.add_argument("model")
     p = sub.add_parser("verify", help="run a model's embedded self-tests through the engine")
     p.add_argument("model")
-    p.add_argument("--precision", choices=["fp32", "bf16w", "bf16"], default="fp32")
+    p.add_argument("--precision", choices=["fp32", "bf16w", "int8w", "bf16"], default="fp32")
     p = sub.add_parser("track", help="track a NIfTI stack through the tracker")
     p.add_argument("--model", required=True)
     p.add_argument("--input", required=True, help="NIfTI stack, slices on the third axis")

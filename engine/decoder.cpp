@@ -27,13 +27,9 @@ void Decoder::decode(const float* h, const float* c, const float* x0, int horizo
     const int g_rows = k < horizon ? G : 0, h_rows = k > 0 ? HR : 0, rows = g_rows + h_rows;
     if (rows > 0) {
       // Both matrices multiply dec_h: one bf16 conversion serves the pass.
-      const bool b16g = g_rows > 0 && plan->bf16 && !L.w_hh_bf16.empty();
-      const bool b16h = h_rows > 0 && plan->bf16 && !hw.hidden_w_bf16.empty();
-      if (b16g || b16h) m.ops->bf16_convert_x(dec_h, H, xb);
-      const Product gate_p{L.w_hh.data(), b16g ? L.w_hh_bf16.data() : nullptr, H, dec_h, xb, nullptr,
-                           w16(L.w_hh_w16)};
-      const Product head_p{hw.hidden_w.data(), b16h ? hw.hidden_w_bf16.data() : nullptr, H, dec_h, xb,
-                           hw.hidden_b.data(), w16(hw.hidden_w_w16)};
+      const Product gate_p = stored(L.w_hh_s, L.w_hh.data(), H, dec_h, nullptr);
+      const Product head_p = stored(hw.hidden_w_s, hw.hidden_w.data(), H, dec_h, hw.hidden_b.data());
+      if ((g_rows > 0 && gate_p.Wb) || (h_rows > 0 && head_p.Wb)) m.ops->bf16_convert_x(dec_h, H, xb);
       const bool reverse = (k & 1) != 0;
       const int items = (rows + 15) / 16;
       const int64_t macs = int64_t(rows) * H;

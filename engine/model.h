@@ -66,6 +66,16 @@ struct ConvBlockW {
   int64_t macs() const { return int64_t(shape.K()) * shape.out_channels * shape.P(); }
 };
 
+// The reduced stored forms of one LSTM or head matrix (fp32 stays in its owner's vector), packed
+// at load (engine/prepare.cpp) for the session precisions that multiply with them. Matrices with
+// few inputs keep only fp32 (their forms are empty).
+struct StoredForms {
+  std::vector<uint32_t> bf16;   // bf16 pairs along each row (DPMT_PRECISION_BF16, where the CPU runs it)
+  std::vector<uint16_t> w16;    // bf16-stored, one per element (DPMT_PRECISION_BF16_WEIGHTS)
+  std::vector<int8_t> w8;       // int8-stored rows (DPMT_PRECISION_INT8_WEIGHTS; the decoder's only) ...
+  std::vector<float> w8_scale;  // ... and their scales (matvec_w8_pack)
+};
+
 struct LstmW {
   static constexpr int kSmallInput = 16;  // up to this many inputs w_ih_t is kept
   int input, hidden;
@@ -74,8 +84,7 @@ struct LstmW {
   std::vector<float> w_ih_t;  // [input][4H] (w_ih transposed; kept for the decoder's few inputs)
   std::vector<float> w_hh;  // [4H][H]
   std::vector<float> bias;  // b_ih + b_hh, [4H]
-  std::vector<uint32_t> w_ih_bf16, w_hh_bf16;  // bf16 pairs (w_ih only when input >= 64)
-  std::vector<uint16_t> w_ih_w16, w_hh_w16;    // bf16-stored (DPMT_PRECISION_BF16_WEIGHTS; w_ih when input >= 64)
+  StoredForms w_ih_s, w_hh_s;  // reduced forms (w_ih's only when input >= 64)
 };
 
 struct HeadsW {
@@ -86,8 +95,7 @@ struct HeadsW {
   std::vector<float> z_w, z_b;            // [1][H]
   std::vector<float> rot_w, rot_b;        // single variant: [3][H]
   std::vector<float> pos_w, pos_b;        // [1][H]
-  std::vector<uint32_t> hidden_w_bf16;    // bf16 pairs of hidden_w
-  std::vector<uint16_t> hidden_w_w16;     // bf16-stored hidden_w (DPMT_PRECISION_BF16_WEIGHTS)
+  StoredForms hidden_w_s;                 // reduced forms of hidden_w
   bool z_relu = true;                     // false for a residual decoder's increments
   int64_t macs(int H) const { return split ? int64_t(2) * H * H + 4 * H : int64_t(4) * H; }
 };

@@ -38,9 +38,11 @@ void check_arguments(const Model& model, int window, int horizon, int threads, i
   if (threads < 0 || threads > DPMT_MAX_THREADS)
     throw Error(DPMT_ERR_INVALID_ARGUMENT, "threads must be in [0, " + std::to_string(DPMT_MAX_THREADS) +
                                                "], got " + std::to_string(threads));
-  if (precision != DPMT_PRECISION_FP32 && precision != DPMT_PRECISION_BF16 && precision != DPMT_PRECISION_BF16_WEIGHTS)
-    throw Error(DPMT_ERR_INVALID_ARGUMENT, "precision must be DPMT_PRECISION_FP32 (0), DPMT_PRECISION_BF16 (1) or "
-                                           "DPMT_PRECISION_BF16_WEIGHTS (2), got " + std::to_string(precision));
+  if (precision != DPMT_PRECISION_FP32 && precision != DPMT_PRECISION_BF16 && precision != DPMT_PRECISION_BF16_WEIGHTS &&
+      precision != DPMT_PRECISION_INT8_WEIGHTS)
+    throw Error(DPMT_ERR_INVALID_ARGUMENT, "precision must be DPMT_PRECISION_FP32 (0), DPMT_PRECISION_BF16 (1), "
+                                           "DPMT_PRECISION_BF16_WEIGHTS (2) or DPMT_PRECISION_INT8_WEIGHTS (3), got " +
+                                               std::to_string(precision));
   if (precision == DPMT_PRECISION_BF16 && !model.bf16)
     throw Error(DPMT_ERR_UNSUPPORTED, "bf16 precision needs a CPU with AVX512-BF16 (and the optimised kernels)");
 }
@@ -125,6 +127,7 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   SessionPlan p;
   p.bf16 = precision == DPMT_PRECISION_BF16;
   p.w16 = precision == DPMT_PRECISION_BF16_WEIGHTS;
+  p.w8 = precision == DPMT_PRECISION_INT8_WEIGHTS;
   p.window = window;
   p.horizon = horizon;
   p.threads = threads < 1 ? 1 : threads;

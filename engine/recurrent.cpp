@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 // The arithmetic the phases share (engine/session.h, Compute): the products in the session's
 // precision, an LSTM step and the pose heads. Matrix-vector products go through Product (fp32
-// or bf16).
+// bf16, or fp32 arithmetic on bf16- or int8-stored weights).
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -18,11 +18,10 @@ Product fp32(const float* W, int cols, const float* x, const float* bias) { retu
 
 }  // namespace
 
-Product Compute::product(const std::vector<uint32_t>& Wb, const std::vector<uint16_t>& Wh, const float* W, int cols,
-                         const float* x, const float* bias) const {
-  const bool b16 = plan->bf16 && !Wb.empty();
-  if (b16) model->ops->bf16_convert_x(x, cols, xb);
-  return Product{W, b16 ? Wb.data() : nullptr, cols, x, xb, bias, w16(Wh)};
+Product Compute::product(const StoredForms& s, const float* W, int cols, const float* x, const float* bias) const {
+  const Product p = stored(s, W, cols, x, bias);
+  if (p.Wb) model->ops->bf16_convert_x(x, cols, xb);
+  return p;
 }
 
 void Compute::multiply(const Product& p, float* y, int rows) const {
@@ -33,7 +32,7 @@ void Compute::lstm_step(const LstmW& L, const float* base, float* h, float* c, c
   const Model& m = *model;
   const int H = L.hidden;
   Product hh{};  // with rec the product is known already: no pass over W_hh, no bf16 conversion of h
-  if (!rec) hh = product(L.w_hh_bf16, L.w_hh_w16, L.w_hh.data(), H, h, base);
+  if (!rec) hh = product(L.w_hh_s, L.w_hh.data(), H, h, base);
   auto run = [&](int u0, int u1, int) {
     const int j0 = u0 * 16, j1 = std::min(H, u1 * 16);
     for (int g = 0; g < 4; ++g) {
@@ -58,7 +57,7 @@ void Compute::heads(const HeadsW& w, const float* h, float* out) const {
   const int H = m.hidden();
   if (w.split) {
     // Both hidden layers in one pass, each thread applying tanh to its own rows.
-    const Product hid = product(w.hidden_w_bf16, w.hidden_w_w16, w.hidden_w.data(), H, h, w.hidden_b.data());
+    const Product hid = product(w.hidden_w_s, w.hidden_w.data(), H, h, w.hidden_b.data());
     parallel_macs(int64_t(2) * H * H, (2 * H + 15) / 16, [&](int u0, int u1, int) {
       const int r0 = u0 * 16, r1 = std::min(2 * H, u1 * 16);
       hid.rows(*m.ops, head_tmp, r0, r1);

@@ -200,6 +200,7 @@ float self_test_tolerance(const Model& model, int index, int precision) {
   // The recorded outputs are PyTorch's fp32: a reduced precision is held to the error its own
   // rounding makes (measured on the shipped and the random paper models: bench/README.md).
   if (precision == DPMT_PRECISION_BF16_WEIGHTS) return std::max(t, 0.01f);
+  if (precision == DPMT_PRECISION_INT8_WEIGHTS) return std::max(t, 0.02f);
   if (precision == DPMT_PRECISION_BF16) return std::max(t, 0.1f);
   return t;
 }

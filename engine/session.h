@@ -53,6 +53,7 @@ struct SessionPlan {
   bool batch_last_block = false;
   bool bf16 = false;
   bool w16 = false;  // DPMT_PRECISION_BF16_WEIGHTS: bf16-stored matrices, fp32 arithmetic
+  bool w8 = false;   // DPMT_PRECISION_INT8_WEIGHTS: int8-stored matrices, fp32 arithmetic
   bool correct = true;  // published outputs through the model's correction (dpmt_session_config.raw_outputs 0)
   // Publish (and correct) only the newest estimate: a tracker's session, whose result's older
   // estimates are never read (they are left as they were).
@@ -84,12 +85,16 @@ struct Product {
   const uint32_t* xb;
   const float* bias;
   const uint16_t* Wh = nullptr;  // bf16-stored W (DPMT_PRECISION_BF16_WEIGHTS), x in fp32
+  const int8_t* Wq = nullptr;    // int8-stored W (DPMT_PRECISION_INT8_WEIGHTS), x in fp32 ...
+  const float* q_scale = nullptr;  // ... and its rows' scales
   // Rows [r0, r1) of y (see matvec_*: `reverse` visits them from the last; same results).
   void rows(const kernels::Ops& ops, float* y, int r0, int r1, bool reverse = false) const {
     if (Wb)
       ops.matvec_bf16(Wb, cols, xb, bias, y, r0, r1, reverse);
     else if (Wh)
       ops.matvec_w16(Wh, cols, x, bias, y, r0, r1, reverse);
+    else if (Wq)
+      ops.matvec_w8(Wq, q_scale, cols, x, bias, y, r0, r1, reverse);
     else
       ops.matvec(W, cols, x, bias, y, r0, r1, reverse);
   }
@@ -109,11 +114,18 @@ struct Compute {
   float* head_tmp = nullptr;  // the split heads' hidden layers
 
   // The product W x + bias in this session's precision (see Product; converts x when bf16).
-  Product product(const std::vector<uint32_t>& Wb, const std::vector<uint16_t>& Wh, const float* W, int cols,
-                  const float* x, const float* bias) const;
-  // The bf16-stored form of a matrix when this session runs DPMT_PRECISION_BF16_WEIGHTS and the
-  // model packed one (matrices with few inputs have none), else null: fp32.
-  const uint16_t* w16(const std::vector<uint16_t>& Wh) const { return plan->w16 && !Wh.empty() ? Wh.data() : nullptr; }
+  Product product(const StoredForms& s, const float* W, int cols, const float* x, const float* bias) const;
+  // The same without the bf16 conversion of x (done by the caller): W's stored form in this
+  // session's precision where the model packed one (matrices with few inputs have none), else fp32.
+  // An int8w session takes the int8 form where there is one (the decoder's), else the bf16-stored.
+  Product stored(const StoredForms& s, const float* W, int cols, const float* x, const float* bias) const {
+    Product p{W, plan->bf16 && !s.bf16.empty() ? s.bf16.data() : nullptr, cols, x, xb, bias};
+    if (plan->w8 && !s.w8.empty())
+      p.Wq = s.w8.data(), p.q_scale = s.w8_scale.data();
+    else if ((plan->w16 || plan->w8) && !s.w16.empty())
+      p.Wh = s.w16.data();
+    return p;
+  }
   // All `rows` rows of a product, split across the pool's threads when it is worth it.
   void multiply(const Product& p, float* y, int rows) const;
   // One LSTM step split over the pool by hidden units: each thread computes the four gate rows

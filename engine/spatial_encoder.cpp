@@ -118,7 +118,7 @@ void SpatialEncoder::encode(const float* input, float* f, float* xp) {
   const size_t F = size_t(m.feature_size), H4 = 4 * size_t(m.hidden());
   run_blocks(input, int(m.blocks.size()), f);
   // The input projection depends on the slice alone: computed once, kept with the slice.
-  multiply(product(m.encoder.w_ih_bf16, m.encoder.w_ih_w16, m.encoder.w_ih.data(), int(F), f, m.encoder.bias.data()),
+  multiply(product(m.encoder.w_ih_s, m.encoder.w_ih.data(), int(F), f, m.encoder.bias.data()),
            xp, int(H4));
 }
 
@@ -156,18 +156,23 @@ void SpatialEncoder::encode_batch(const float* canvases, int n, float* features,
              compact(b.out_h, b.out_w));
   // Input projections of all n slices in one pass over W_ih.
   const LstmW& E = m.encoder;
-  if (plan->bf16 && !E.w_ih_bf16.empty()) {
+  const Product p = stored(E.w_ih_s, E.w_ih.data(), int(F), features, E.bias.data());
+  if (p.Wb) {
     const size_t ld = bf16_vector_words(F);
     for (int t = 0; t < n; ++t)
       m.ops->bf16_convert_x(features + size_t(t) * F, int(F), batch_xb + size_t(t) * ld);
     parallel(int(H4), [&](int r0, int r1, int) {
-      m.ops->matmat_bf16(E.w_ih_bf16.data(), int(F), batch_xb, ld, n, E.bias.data(), xproj, H4,
+      m.ops->matmat_bf16(p.Wb, int(F), batch_xb, ld, n, E.bias.data(), xproj, H4,
                          r0, r1);
     });
-  } else if (const uint16_t* Wh = w16(E.w_ih_w16)) {
+  } else if (p.Wh) {
     parallel(int(H4), [&](int r0, int r1, int) {
-      m.ops->matmat_w16(Wh, int(F), features, F, n, E.bias.data(),
+      m.ops->matmat_w16(p.Wh, int(F), features, F, n, E.bias.data(),
                         xproj, H4, r0, r1);
+    });
+  } else if (p.Wq) {
+    parallel(int(H4), [&](int r0, int r1, int) {
+      m.ops->matmat_w8(p.Wq, p.q_scale, int(F), features, F, n, E.bias.data(), xproj, H4, r0, r1);
     });
   } else {
     parallel(int(H4), [&](int r0, int r1, int) {

@@ -87,7 +87,7 @@ void EncoderWindow::advance_prefix() {
   }
   // The recurrent half of the next push's encoder step depends on the prefix alone.
   if (k > 0) {  // else the prefix is empty: zero state
-    const Product hh = product(E.w_hh_bf16, E.w_hh_w16, E.w_hh.data(), H, prefix_h, nullptr);
+    const Product hh = product(E.w_hh_s, E.w_hh.data(), H, prefix_h, nullptr);
     parallel_macs(int64_t(4) * H * H, (4 * H + 15) / 16, [&](int u0, int u1, int) {
       hh.rows(*model->ops, prefix_rec, u0 * 16, std::min(4 * H, u1 * 16));
     });

@@ -3,6 +3,8 @@
 // kernel's padded geometry and work items, the im2col pixel tile, the weight panels and the
 // channel-major kernel's shapes. Plain C++, compiled without instruction-set flags, so any
 // kernel table may call it on any CPU.
+#include <algorithm>
+#include <cmath>
 #include <cstring>
 
 #include "bf16_scalar.h"
@@ -119,6 +121,22 @@ void matvec_bf16_pack(const float* W, int rows, int cols, uint32_t* packed) {
 
 void matvec_w16_pack(const float* W, size_t n, uint16_t* packed) {
   for (size_t i = 0; i < n; ++i) packed[i] = float_to_bf16(W[i]);
+}
+
+void matvec_w8_pack(const float* W, int rows, int cols, int8_t* q, float* scale) {
+  for (int r = 0; r < rows; ++r) {
+    const float* w = W + size_t(r) * cols;
+    float m = 0.f;
+    for (int c = 0; c < cols; ++c) m = std::max(m, std::fabs(w[c]));
+    const float s = m / 127.f;
+    scale[r] = s;
+    int8_t* qr = q + size_t(r) * cols;
+    for (int c = 0; c < cols; ++c) {
+      // |w / s| <= 127 up to rounding; the clamp keeps a rounded 127.00001 in range
+      const double v = s > 0.f ? std::nearbyint(double(w[c]) / double(s)) : 0.0;
+      qr[c] = int8_t(std::max(-127.0, std::min(127.0, v)));
+    }
+  }
 }
 
 void conv_channel_major_im2col_ref(const ConvShape& s, const float* x, float* col) {

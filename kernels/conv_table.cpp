@@ -172,7 +172,9 @@ const Ops kOpsAvx512 = {"avx512",
                         matmat_bf16_avx512,
                         matvec_bf16_convert_x,
                         matvec_w16_avx512,
-                        matmat_w16_avx512};
+                        matmat_w16_avx512,
+                        matvec_w8_avx512,
+                        matmat_w8_avx512};
 
 }  // namespace
 
@@ -196,6 +198,14 @@ void matmat_w16_ref(const uint16_t* W, int cols, const float* X, size_t ldx, int
                     size_t ldy, int r0, int r1) {
   for (int j = 0; j < nx; ++j) matvec_w16_ref(W, cols, X + size_t(j) * ldx, bias, Y + size_t(j) * ldy, r0, r1);
 }
+void matvec_w8_ref_rows(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
+                        int r0, int r1, bool) {
+  matvec_w8_ref(W, scale, cols, x, bias, y, r0, r1);
+}
+void matmat_w8_ref(const int8_t* W, const float* scale, int cols, const float* X, size_t ldx, int nx,
+                   const float* bias, float* Y, size_t ldy, int r0, int r1) {
+  for (int j = 0; j < nx; ++j) matvec_w8_ref(W, scale, cols, X + size_t(j) * ldx, bias, Y + size_t(j) * ldy, r0, r1);
+}
 bool always_supported() { return true; }
 const ConvKernel* const kConvReferenceTable[] = {&kConvReference};
 }  // namespace
@@ -204,7 +214,8 @@ const Ops kOpsReference = {"reference",         matvec_ref,         lstm_pointwi
                            lstm_input_add_f32_ref, tanh_f32_ref,    relayout_f32_ref,
                            slice_copy_check_f32_ref, mean_sd_f64_ref, whiten_f32_ref, matmat_ref,
                            space_to_depth_f32,       nullptr,         nullptr,        nullptr,
-                           matvec_w16_ref_rows,      matmat_w16_ref};
+                           matvec_w16_ref_rows,      matmat_w16_ref,
+                           matvec_w8_ref_rows,       matmat_w8_ref};
 const Isa kIsaReference = {"reference", always_supported, &kOpsReference, kConvReferenceTable, 1, nullptr, 0, nullptr};
 
 // ---------------------------------------------------------------- the sets, best first

@@ -122,6 +122,11 @@ struct Ops {
                      int row_end, bool reverse);
   void (*matmat_w16)(const uint16_t* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
                      size_t ldy, int row_begin, int row_end);
+  // DPMT_PRECISION_INT8_WEIGHTS (every set): products on matvec_w8_pack's int8 rows and scales.
+  void (*matvec_w8)(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
+                    int row_begin, int row_end, bool reverse);
+  void (*matmat_w8)(const int8_t* W, const float* scale, int cols, const float* X, size_t ldx, int nx,
+                    const float* bias, float* Y, size_t ldy, int row_begin, int row_end);
 };
 extern const Ops kOpsReference;
 

@@ -49,5 +49,9 @@ void matvec_w16_hwy(const uint16_t* W, int cols, const float* x, const float* bi
                     int row_end, bool reverse);
 void matmat_w16_hwy(const uint16_t* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
                     size_t ldy, int row_begin, int row_end);
+void matvec_w8_hwy(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
+                   int row_begin, int row_end, bool reverse);
+void matmat_w8_hwy(const int8_t* W, const float* scale, int cols, const float* X, size_t ldx, int nx,
+                   const float* bias, float* Y, size_t ldy, int row_begin, int row_end);
 
 }  // namespace dpmt::kernels

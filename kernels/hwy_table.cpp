@@ -62,7 +62,8 @@ const Ops kOpsHwy = {
     matvec_f32_hwy,    lstm_pointwise_f32_hwy,   lstm_input_add_f32_hwy, tanh_f32_hwy,   relayout_f32_hwy,
     slice_copy_check_f32_hwy, mean_sd_f64_hwy, whiten_f32_hwy,         matmat_f32_hwy,
     space_to_depth_f32,       nullptr,         nullptr,                nullptr,  // no bf16 sessions
-    matvec_w16_hwy,           matmat_w16_hwy};
+    matvec_w16_hwy,           matmat_w16_hwy,
+    matvec_w8_hwy,            matmat_w8_hwy};
 
 }  // namespace
 

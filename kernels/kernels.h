@@ -254,6 +254,22 @@ void matvec_w16_avx512(const uint16_t* W, int cols, const float* x, const float*
 void matmat_w16_avx512(const uint16_t* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
                        size_t ldy, int row_begin, int row_end);
 
+// ---------------------------------------------------------------- int8-stored weights, fp32 arithmetic
+// DPMT_PRECISION_INT8_WEIGHTS: each row r of a matrix stored as int8 q[r][c] in [-127, 127] with
+// one fp32 scale s[r] = max_c |W[r][c]| / 127 (q = W / s rounded to nearest, ties to even; a zero
+// row has s = 0), widened to fp32 in registers, multiplied with an fp32 x and summed in fp32: a
+// quarter of the bytes of fp32 on any CPU. y[r] = (sum_c q[r][c] x[c]) * s[r] + bias[r], the
+// product by s[r] and the sum with bias[r] each rounded.
+void matvec_w8_pack(const float* W, int rows, int cols, int8_t* q, float* scale);
+void matvec_w8_ref(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
+                   int row_begin, int row_end);
+// As for w16: each optimised set agrees with matvec_w8_ref up to the order of the sums, its matmat
+// gives the same bits as its matvec, and `reverse` the same as forward.
+void matvec_w8_avx512(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
+                      int row_begin, int row_end, bool reverse);
+void matmat_w8_avx512(const int8_t* W, const float* scale, int cols, const float* X, size_t ldx, int nx,
+                      const float* bias, float* Y, size_t ldy, int row_begin, int row_end);
+
 // ---------------------------------------------------------------- LSTM pointwise
 // gates [4H] in order i, f, g, o (pre-activation). Updates c and h in place.
 enum class Gate { sigmoid, hard_sigmoid };

@@ -46,4 +46,15 @@ void matvec_w16_ref(const uint16_t* W, int cols, const float* x, const float* bi
   }
 }
 
+void matvec_w8_ref(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
+                   int row_begin, int row_end) {
+  for (int r = row_begin; r < row_end; ++r) {
+    const int8_t* w = W + static_cast<size_t>(r) * cols;
+    float acc = 0.f;
+    for (int c = 0; c < cols; ++c) acc += float(w[c]) * x[c];
+    acc *= scale[r];
+    y[r] = acc + (bias ? bias[r] : 0.f);
+  }
+}
+
 }  // namespace dpmt::kernels

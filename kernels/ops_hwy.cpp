@@ -90,6 +90,12 @@ inline V load_w(const uint16_t* p) {
   const hn::Rebind<uint16_t, D> d16;
   return hn::BitCast(d, hn::ShiftLeft<16>(hn::PromoteTo(du, hn::LoadU(d16, p))));
 }
+inline V load_w(const int8_t* p) {  // int8 (DPMT_PRECISION_INT8_WEIGHTS) sign-extended and converted, exact
+  const D d;
+  const hn::RebindToSigned<D> di;
+  const hn::Rebind<int8_t, D> d8;
+  return hn::ConvertTo(d, hn::PromoteTo(di, hn::LoadU(d8, p)));
+}
 template <typename T>
 inline V load_w_partial(const T* p, size_t n) {  // n < kL elements, zero past them
   alignas(64) T tmp[kL] = {};
@@ -109,11 +115,18 @@ inline float row_dot(const T* w, const float* x, int cols) {
   return sum_lanes(a);
 }
 
-// y = W x + bias over rows [row_begin, row_end), four rows at a time (prefetching the same
-// columns of the next group in this direction), for fp32 or bf16-stored W.
+// A row's sum to its output: times its scale (int8-stored rows), plus its bias (if any).
+inline float row_out(float sum, const float* scale, const float* bias, int r) {
+  if (scale) sum *= scale[r];
+  return sum + (bias ? bias[r] : 0.f);
+}
+
+// y = W x (times the rows' scales, for int8-stored W) + bias over rows [row_begin, row_end), four
+// rows at a time (prefetching the same columns of the next group in this direction), for fp32,
+// bf16-stored or int8-stored W.
 template <typename T>
-void matvec_rows(const T* W, int cols, const float* x, const float* bias, float* y, int row_begin, int row_end,
-                 bool reverse) {
+void matvec_rows(const T* W, const float* scale, int cols, const float* x, const float* bias, float* y, int row_begin,
+                 int row_end, bool reverse) {
   const D d;
   const size_t full = size_t(cols) / kL * kL;
   const ptrdiff_t pf = ptrdiff_t(row_group_prefetch_bytes(size_t(cols) * sizeof(T))) * (reverse ? -1 : 1);
@@ -145,21 +158,21 @@ void matvec_rows(const T* W, int cols, const float* x, const float* bias, float*
       a2 = hn::MulAdd(load_w_partial(w2 + full, t), xv, a2);
       a3 = hn::MulAdd(load_w_partial(w3 + full, t), xv, a3);
     }
-    y[r] = sum_lanes(a0) + (bias ? bias[r] : 0.f);
-    y[r + 1] = sum_lanes(a1) + (bias ? bias[r + 1] : 0.f);
-    y[r + 2] = sum_lanes(a2) + (bias ? bias[r + 2] : 0.f);
-    y[r + 3] = sum_lanes(a3) + (bias ? bias[r + 3] : 0.f);
+    y[r] = row_out(sum_lanes(a0), scale, bias, r);
+    y[r + 1] = row_out(sum_lanes(a1), scale, bias, r + 1);
+    y[r + 2] = row_out(sum_lanes(a2), scale, bias, r + 2);
+    y[r + 3] = row_out(sum_lanes(a3), scale, bias, r + 3);
   };
-  auto single = [&](int r) { y[r] = row_dot(W + size_t(r) * cols, x, cols) + (bias ? bias[r] : 0.f); };
+  auto single = [&](int r) { y[r] = row_out(row_dot(W + size_t(r) * cols, x, cols), scale, bias, r); };
   visit_rows(row_begin, row_end, reverse, group, single);
 }
 
 template <typename T>
-void matmat_rows(const T* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y, size_t ldy,
-                 int row_begin, int row_end) {
+void matmat_rows(const T* W, const float* scale, int cols, const float* X, size_t ldx, int nx, const float* bias,
+                 float* Y, size_t ldy, int row_begin, int row_end) {
   for (int r = row_begin; r < row_end; ++r) {
     const T* w = W + size_t(r) * cols;
-    for (int j = 0; j < nx; ++j) Y[size_t(j) * ldy + r] = row_dot(w, X + size_t(j) * ldx, cols) + (bias ? bias[r] : 0.f);
+    for (int j = 0; j < nx; ++j) Y[size_t(j) * ldy + r] = row_out(row_dot(w, X + size_t(j) * ldx, cols), scale, bias, r);
   }
 }
 
@@ -167,19 +180,28 @@ void matmat_rows(const T* W, int cols, const float* X, size_t ldx, int nx, const
 
 void matvec_f32_hwy(const float* W, int cols, const float* x, const float* bias, float* y, int row_begin,
                     int row_end, bool reverse) {
-  matvec_rows(W, cols, x, bias, y, row_begin, row_end, reverse);
+  matvec_rows(W, nullptr, cols, x, bias, y, row_begin, row_end, reverse);
 }
 void matmat_f32_hwy(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
                     size_t ldy, int row_begin, int row_end) {
-  matmat_rows(W, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
+  matmat_rows(W, nullptr, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
 }
 void matvec_w16_hwy(const uint16_t* W, int cols, const float* x, const float* bias, float* y, int row_begin,
                     int row_end, bool reverse) {
-  matvec_rows(W, cols, x, bias, y, row_begin, row_end, reverse);
+  matvec_rows(W, nullptr, cols, x, bias, y, row_begin, row_end, reverse);
 }
 void matmat_w16_hwy(const uint16_t* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
                     size_t ldy, int row_begin, int row_end) {
-  matmat_rows(W, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
+  matmat_rows(W, nullptr, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
+}
+
+void matvec_w8_hwy(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
+                   int row_begin, int row_end, bool reverse) {
+  matvec_rows(W, scale, cols, x, bias, y, row_begin, row_end, reverse);
+}
+void matmat_w8_hwy(const int8_t* W, const float* scale, int cols, const float* X, size_t ldx, int nx,
+                   const float* bias, float* Y, size_t ldy, int row_begin, int row_end) {
+  matmat_rows(W, scale, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
 }
 
 void lstm_pointwise_f32_hwy(int n, int stride, const float* gates, Gate gate, float* c, float* h) {

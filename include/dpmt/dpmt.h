@@ -31,7 +31,7 @@ extern "C" {
  * these three lines. */
 #define DPMT_VERSION_MAJOR 0
 #define DPMT_VERSION_MINOR 4
-#define DPMT_VERSION_PATCH 0
+#define DPMT_VERSION_PATCH 1
 #define DPMT_POSE_SIZE 4
 /* Ranges of dpmt_session_config (the engine refuses values outside them). */
 #define DPMT_MAX_WINDOW 4096
@@ -178,8 +178,9 @@ typedef struct dpmt_self_test_result {
 DPMT_API dpmt_status dpmt_model_run_self_test(const dpmt_model* model, int index,
                                               dpmt_self_test_result* result);
 /* The same in a session of `precision` (a dpmt_precision), held to that precision's tolerance:
- * the file's for fp32; at least 0.01 for DPMT_PRECISION_BF16_WEIGHTS and 0.1 for
- * DPMT_PRECISION_BF16 (radians and mm: the recorded outputs are PyTorch's fp32).
+ * the file's for fp32; at least 0.01 for DPMT_PRECISION_BF16_WEIGHTS, 0.02 for
+ * DPMT_PRECISION_INT8_WEIGHTS and 0.1 for DPMT_PRECISION_BF16 (radians and mm: the recorded
+ * outputs are PyTorch's fp32).
  * DPMT_ERR_UNSUPPORTED for a precision this CPU cannot run. */
 DPMT_API dpmt_status dpmt_model_run_self_test_precision(const dpmt_model* model, int index, int precision,
                                                         dpmt_self_test_result* result);
@@ -194,7 +195,12 @@ typedef enum dpmt_precision {
    * registers; convolutions and every sum in fp32. Any CPU (no AVX512-BF16 needed): half the
    * bytes a push reads from the matrices, so faster where the stream is memory bound; results
    * within the model's own bf16 rounding of fp32 (`dpmt verify --precision bf16w`). */
-  DPMT_PRECISION_BF16_WEIGHTS = 2
+  DPMT_PRECISION_BF16_WEIGHTS = 2,
+  /* The same matrices stored as int8 with one fp32 scale per row (max |w| / 127, round to
+   * nearest), widened to fp32 in registers; convolutions and every sum in fp32. Any CPU: a
+   * quarter of the bytes fp32 reads, so the decoder's matrices of the paper configuration fit
+   * the cores' L2; results within the model's own int8 rounding (`dpmt verify --precision int8w`). */
+  DPMT_PRECISION_INT8_WEIGHTS = 3
 } dpmt_precision;
 
 typedef struct dpmt_session_config {

@@ -97,8 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resample", choices=["engine", "plain"], default="engine",
                    help="with --input-pixel-mm: the engine's box-prefiltered resampling (default), "
                         "or plain bilinear without prefilter (the reference's, for comparison)")
-    p.add_argument("--precision", choices=["fp32", "bf16w", "bf16"], default="fp32",
-                   help="engine arithmetic (bf16w: bf16-stored matrices, any CPU; bf16 needs AVX512-BF16)")
+    p.add_argument("--precision", choices=["fp32", "bf16w", "int8w", "bf16"], default="fp32",
+                   help="engine arithmetic (bf16w, int8w: bf16- and int8-stored matrices, any CPU; "
+                        "bf16 needs AVX512-BF16)")
     p.add_argument("--ridge-weeks", type=int, nargs="*", default=list(RIDGE_FIT_WEEKS), metavar="W",
                    help="atlas weeks whose engine estimates fit the ridge predictor (none: no ridge baseline); "
                         "keep them out of the held-out weeks")

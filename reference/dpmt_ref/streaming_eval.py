@@ -10,7 +10,7 @@ streaming session holds it after push t), and the error of prediction t (geodesi
 per prefix length t + 1 = 1 .. n_est, beside zero velocity (the estimate of slice t held).
 
     python3 -m dpmt_ref.streaming_eval --model ../models/dpmt-fetal64m/dpmt-fetal64m.dpmt \\
-        [--model2 OTHER.dpmt] [--per-speed 32] [--precision fp32|bf16w|bf16] [--json out.json]
+        [--model2 OTHER.dpmt] [--per-speed 32] [--precision fp32|bf16w|int8w|bf16] [--json out.json]
 """
 from __future__ import annotations
 
@@ -99,7 +99,7 @@ def main(argv=None) -> int:
     ap.add_argument("--model", required=True, help=".dpmt model")
     ap.add_argument("--model2", default=None, help="a second model, on the same acquisitions")
     ap.add_argument("--per-speed", type=int, default=32, help="sequences per speed and week (default 32: 800)")
-    ap.add_argument("--precision", choices=["fp32", "bf16w", "bf16"], default="fp32")
+    ap.add_argument("--precision", choices=["fp32", "bf16w", "int8w", "bf16"], default="fp32")
     ap.add_argument("--json", default=None, help="write the figures here")
     args = ap.parse_args(argv)
     if args.per_speed < 1:

@@ -20,9 +20,15 @@ TEST(AllocCounter, CountsAllocations) {
 }
 
 TEST(NoAllocation, PushAdvanceRunWindow) {
-  for (const char* name : {"small", "small_corrected", "paper", "paper-bf16"}) {
-    const bool bf16 = std::string(name) == "paper-bf16";
-    dpmt_model* m = load_test_model(bf16 ? "paper" : name);
+  // paper-<mode>: the paper configuration in a reduced precision
+  for (const char* name : {"small", "small_corrected", "paper", "paper-bf16", "paper-bf16w", "paper-int8w"}) {
+    const std::string n = name;
+    const bool bf16 = n == "paper-bf16";
+    const int precision = bf16 ? DPMT_PRECISION_BF16
+                          : n == "paper-bf16w" ? DPMT_PRECISION_BF16_WEIGHTS
+                          : n == "paper-int8w" ? DPMT_PRECISION_INT8_WEIGHTS
+                                               : DPMT_PRECISION_FP32;
+    dpmt_model* m = load_test_model(n.rfind("paper", 0) == 0 ? "paper" : name);
     ASSERT_NE(m, nullptr);
     dpmt_model_info info{};
     dpmt_model_get_info(m, &info);
@@ -31,7 +37,7 @@ TEST(NoAllocation, PushAdvanceRunWindow) {
       dpmt_model_destroy(&m);
       continue;
     }
-    dpmt_session_config cfg{10, 10, 1, bf16 ? DPMT_PRECISION_BF16 : DPMT_PRECISION_FP32, 0};
+    dpmt_session_config cfg{10, 10, 1, precision, 0};
     size_t bytes = 0, align = 0;
     ASSERT_EQ(dpmt_session_memory_size(m, &cfg, &bytes, &align), DPMT_OK);
     std::vector<float> px(size_t(S) * S), window(size_t(10) * S * S, 0.5f), est(40), pred(40);

@@ -922,6 +922,10 @@ TEST(Kernels, KernelTablesAreComplete) {
     }
     for (const ConvCase& c : kConvCases)
       EXPECT_TRUE(isa.conv_f32[isa.conv_f32_count - 1]->suits(shape_of(c), false)) << isa.name;
+    const Ops& o = *isa.ops;  // the products every precision but bf16 needs, in every set
+    for (const void* f : {(const void*)o.matvec, (const void*)o.matmat, (const void*)o.matvec_w16,
+                          (const void*)o.matmat_w16, (const void*)o.matvec_w8, (const void*)o.matmat_w8})
+      EXPECT_NE(f, nullptr) << isa.name;
     if (isa.conv_bf16_count) {
       EXPECT_EQ(isa.conv_bf16_count, isa.conv_f32_count) << isa.name;
     }
@@ -929,6 +933,37 @@ TEST(Kernels, KernelTablesAreComplete) {
   EXPECT_EQ(select_isa("no-such-set"), nullptr);
   EXPECT_EQ(select_isa("reference"), &kIsaReference);
   EXPECT_TRUE(select_isa(nullptr)->supported());
+}
+
+// int8 rows: each row's scale is its largest magnitude over 127, every weight its nearest step
+// (the largest exactly +-127), a zero row all zero with scale 0, one outlier sets its row's scale alone.
+TEST(Kernels, Int8PackRoundsEachRowToItsScale) {
+  std::mt19937 g(5);
+  const int rows = 6, cols = 37;
+  auto W = randv(size_t(rows) * cols, g);
+  for (int c = 0; c < cols; ++c) W[size_t(2) * cols + c] = 0.f;   // a zero row
+  W[size_t(3) * cols + 5] = 40.f;                                  // an outlier
+  W[size_t(4) * cols + 7] = -3.f;                                  // a negative maximum
+  std::vector<int8_t> q(W.size(), 99);
+  std::vector<float> s(size_t(rows), NAN);
+  matvec_w8_pack(W.data(), rows, cols, q.data(), s.data());
+  for (int r = 0; r < rows; ++r) {
+    float m = 0.f;
+    for (int c = 0; c < cols; ++c) m = std::max(m, std::fabs(W[size_t(r) * cols + c]));
+    EXPECT_EQ(s[size_t(r)], m / 127.f) << "row " << r;
+    int qmax = 0;
+    for (int c = 0; c < cols; ++c) {
+      const int v = q[size_t(r) * cols + c];
+      ASSERT_GE(v, -127);
+      ASSERT_LE(v, 127);
+      qmax = std::max(qmax, std::abs(v));
+      EXPECT_LE(std::fabs(float(v) * s[size_t(r)] - W[size_t(r) * cols + c]), 0.5f * s[size_t(r)] * (1.f + 1e-5f))
+          << "row " << r << " col " << c;
+    }
+    EXPECT_EQ(qmax, r == 2 ? 0 : 127) << "row " << r;
+  }
+  EXPECT_EQ(q[size_t(4) * cols + 7], -127);
+  EXPECT_EQ(s[2], 0.f);
 }
 
 // ---------------------------------------------------------------- every operation set
@@ -985,6 +1020,32 @@ TEST(Kernels, EveryOperationSetMatchesReference) {
                        false);
         O.matmat_w16(Wh.data(), cols, X.data(), size_t(cols), nx, b.data(), many.data(), size_t(rows), 0, rows);
         ASSERT_EQ(0, std::memcmp(one.data(), many.data(), one.size() * sizeof(float))) << "w16 matmat " << rows << "x" << cols;
+        // int8-stored weights with per-row scales: the same checks, and the reference within the
+        // int8 rounding of fp32 (half a step of each row's scale per weight)
+        std::vector<int8_t> Wq(W.size());
+        std::vector<float> qs(static_cast<size_t>(rows));
+        matvec_w8_pack(W.data(), rows, cols, Wq.data(), qs.data());
+        std::vector<float> qr(size_t(rows), NAN), qf(size_t(rows), NAN), qv(size_t(rows), NAN);
+        matvec_w8_ref(Wq.data(), qs.data(), cols, x.data(), b.data(), qr.data(), 0, rows);
+        O.matvec_w8(Wq.data(), qs.data(), cols, x.data(), b.data(), qf.data(), 0, rows / 2, false);
+        O.matvec_w8(Wq.data(), qs.data(), cols, x.data(), b.data(), qf.data(), rows / 2, rows, false);
+        O.matvec_w8(Wq.data(), qs.data(), cols, x.data(), b.data(), qv.data(), 0, rows, true);
+        for (int r = 0; r < rows; ++r) {
+          ASSERT_NEAR(qf[r], qr[r], 1e-4f * (1.f + std::fabs(qr[r]))) << "w8 " << rows << "x" << cols << " row " << r;
+          ASSERT_EQ(0, std::memcmp(&qf[r], &qv[r], sizeof(float))) << "w8 reverse, " << rows << "x" << cols;
+          float xs = 0.f;
+          for (int c = 0; c < cols; ++c) xs += std::fabs(x[size_t(c)]);
+          ASSERT_NEAR(qr[r], ref[r], 0.5f * qs[size_t(r)] * xs * (1.f + 1e-5f) + 1e-5f)
+              << "w8 further from fp32 than int8 rounding allows";
+        }
+        std::fill(one.begin(), one.end(), NAN);
+        std::fill(many.begin(), many.end(), NAN);
+        for (int j = 0; j < nx; ++j)
+          O.matvec_w8(Wq.data(), qs.data(), cols, X.data() + size_t(j) * cols, b.data(), one.data() + size_t(j) * rows,
+                      0, rows, false);
+        O.matmat_w8(Wq.data(), qs.data(), cols, X.data(), size_t(cols), nx, b.data(), many.data(), size_t(rows), 0,
+                    rows);
+        ASSERT_EQ(0, std::memcmp(one.data(), many.data(), one.size() * sizeof(float))) << "w8 matmat " << rows << "x" << cols;
       }
     }
     // LSTM pointwise (both gates), tanh, the few-input term

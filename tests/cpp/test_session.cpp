@@ -442,6 +442,38 @@ TEST(Session, Bf16WeightsStreamingExactAndCloseToFp32) {
   expect_precision_exact_and_close(f, DPMT_PRECISION_BF16_WEIGHTS, "bf16w");
 }
 
+// int8-stored weights (the decoder's; the encoder's bf16-stored) likewise.
+TEST(Session, Int8WeightsStreamingExactAndCloseToFp32) {
+  Fixture f("paper");
+  ASSERT_NE(f.model, nullptr);
+  expect_precision_exact_and_close(f, DPMT_PRECISION_INT8_WEIGHTS, "int8w");
+}
+
+// int8w differs from bf16w in the predictions alone: the encoder's matrices are bf16-stored in
+// both, so every estimate is bit-identical, and the decoder's int8 rows change the predictions.
+TEST(Session, Int8WeightsChangeOnlyTheDecoder) {
+  Fixture f("paper");
+  ASSERT_NE(f.model, nullptr);
+  auto slices = make_slices(f.S, 12, 44, {3});
+  dpmt_result r[2] = {};
+  std::vector<float> est[2], pred[2];
+  const int prec[2] = {DPMT_PRECISION_BF16_WEIGHTS, DPMT_PRECISION_INT8_WEIGHTS};
+  for (int i = 0; i < 2; ++i) {
+    dpmt_session_config cfg{10, 10, 1, prec[i], 0};
+    dpmt_session* s = nullptr;
+    ASSERT_EQ(dpmt_session_create(f.model, &cfg, nullptr, 0, &s), DPMT_OK) << dpmt_last_error();
+    for (const auto& px : slices) {
+      dpmt_slice sl = as_slice(px, f.S, 128.f / f.S);
+      ASSERT_EQ(dpmt_session_push(s, &sl, &r[i]), DPMT_OK);
+    }
+    est[i].assign(r[i].estimates, r[i].estimates + 40);
+    pred[i].assign(r[i].predictions, r[i].predictions + 40);
+    dpmt_session_destroy(&s);
+  }
+  EXPECT_EQ(est[0], est[1]) << "int8w changed an estimate: the encoder's matrices are not bf16-stored";
+  EXPECT_NE(pred[0], pred[1]) << "int8w gave bf16w's predictions: the decoder's int8 rows did not run";
+}
+
 #if defined(__x86_64__)
 #include <immintrin.h>
 TEST(Session, CallerFloatingPointModeRestored) {

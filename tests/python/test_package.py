@@ -186,6 +186,9 @@ def test_bf16_stored_weights_run_everywhere_close_to_fp32(model_path):
     fp32, w16, again = run("fp32"), run("bf16w"), run("bf16w")
     assert np.array_equal(w16, again)
     assert not np.array_equal(w16, fp32) and np.max(np.abs(w16 - fp32)) < 0.05
+    w8, again8 = run("int8w"), run("int8w")  # int8-stored decoder matrices: likewise
+    assert np.array_equal(w8, again8)
+    assert not np.array_equal(w8, w16) and np.max(np.abs(w8 - fp32)) < 0.05
     with pytest.raises(ValueError, match="precision must be one of"):
         m.session(precision="int8")
 

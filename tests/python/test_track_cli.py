@@ -698,7 +698,7 @@ def test_dpmt_isa_caps_the_instruction_set_and_a_bad_value_is_refused(model):
     assert ref.returncode == 0, ref.stderr
     assert re.search(r"^kernels +reference ", ref.stdout, re.M), ref.stdout
     assert re.search(r"^conv kernels +reference ", ref.stdout, re.M)
-    assert re.search(r"^precisions +fp32, bf16w", ref.stdout, re.M)
+    assert re.search(r"^precisions +fp32, bf16w, int8w  \(", ref.stdout, re.M), ref.stdout  # no bf16 on the reference set
     best = info("")
     assert best.returncode == 0
     assert re.search(r"^kernels +(avx512|avx2|neon|reference) ", best.stdout, re.M)
