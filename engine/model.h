@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <map>
 #include <memory>
+#include <new>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -23,6 +24,29 @@ struct Error : std::runtime_error {
   dpmt_status status;
   Error(dpmt_status s, const std::string& msg) : std::runtime_error(msg), status(s) {}
 };
+
+// Weights live in 64-byte aligned storage (a cache line, one AVX-512 vector), so rows whose
+// length is a multiple of 64 bytes start on a line and a kernel's full-width loads never straddle
+// two, whatever the heap held before. Plain std::vector data is only 16-byte aligned, at an offset
+// that shifts with every earlier allocation: measured, the paper configuration's encoder steps at
+// 2 threads ran up to 13 % slower or faster between two builds that differed only in where the
+// heap placed the same matrices (docs/DESIGN.md, section 9, "Weight storage").
+template <typename T>
+struct CacheAligned {
+  using value_type = T;
+  static constexpr std::align_val_t kAlign{64};
+  CacheAligned() = default;
+  template <typename U>
+  CacheAligned(const CacheAligned<U>&) {}
+  T* allocate(size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), kAlign)); }
+  void deallocate(T* p, size_t) { ::operator delete(p, kAlign); }
+  template <typename U>
+  bool operator==(const CacheAligned<U>&) const { return true; }
+  template <typename U>
+  bool operator!=(const CacheAligned<U>&) const { return false; }
+};
+template <typename T>
+using Weights = std::vector<T, CacheAligned<T>>;
 
 // Limits that bound every size read from a file before anything is allocated.
 struct Limits {
@@ -44,7 +68,7 @@ struct ConvBlockW {
   bool pool;
   float bn_epsilon;
   int out_h, out_w;         // after the optional pool
-  std::vector<float> weight;  // folded, [out][in][k][k]
+  Weights<float> weight;  // folded, [out][in][k][k]
   // Chosen at load (engine/prepare.cpp): the kernel that runs the block in fp32 sessions and its
   // bf16 variant (null without AVX512-BF16), their packed weights, and whether the block runs
   // as a stride-1 convolution over the phase split of its input (space to depth).
@@ -53,16 +77,16 @@ struct ConvBlockW {
   bool phase = false;
   kernels::ConvShape run_shape{};  // the shape the kernel runs: shape (odd rows a pool skips
                                    // left out), or the phase split's
-  std::vector<float> packed;         // for `kernel`
-  std::vector<uint32_t> packed_bf16;  // for `kernel_bf16`
+  Weights<float> packed;         // for `kernel`
+  Weights<uint32_t> packed_bf16;  // for `kernel_bf16`
   const kernels::ConvKernel& kernel_for(bool bf16) const { return bf16 ? *kernel_bf16 : *kernel; }
   // The kernel's name, or its phase_name for a phase split (dpmt_model_block_kernel).
   const char* kernel_name() const { return phase ? kernel->phase_name : kernel->name; }
   const void* packed_for(bool bf16) const {
     return bf16 ? static_cast<const void*>(packed_bf16.data()) : static_cast<const void*>(packed.data());
   }
-  std::vector<float> bias;    // folded
-  std::vector<float> slope;   // PReLU
+  Weights<float> bias;    // folded
+  Weights<float> slope;   // PReLU
   int64_t macs() const { return int64_t(shape.K()) * shape.out_channels * shape.P(); }
 };
 
@@ -70,31 +94,31 @@ struct ConvBlockW {
 // at load (engine/prepare.cpp) for the session precisions that multiply with them. Matrices with
 // few inputs keep only fp32 (their forms are empty).
 struct StoredForms {
-  std::vector<uint32_t> bf16;   // bf16 pairs along each row (DPMT_PRECISION_BF16, where the CPU runs it)
-  std::vector<uint16_t> w16;    // bf16-stored, one per element (DPMT_PRECISION_BF16_WEIGHTS)
-  std::vector<int8_t> w8;       // int8-stored rows (DPMT_PRECISION_INT8_WEIGHTS; the decoder's only) ...
-  std::vector<float> w8_scale;  // ... and their scales (matvec_w8_pack)
+  Weights<uint32_t> bf16;   // bf16 pairs along each row (DPMT_PRECISION_BF16, where the CPU runs it)
+  Weights<uint16_t> w16;    // bf16-stored, one per element (DPMT_PRECISION_BF16_WEIGHTS)
+  Weights<int8_t> w8;       // int8-stored rows (DPMT_PRECISION_INT8_WEIGHTS; the decoder's only) ...
+  Weights<float> w8_scale;  // ... and their scales (matvec_w8_pack)
 };
 
 struct LstmW {
   static constexpr int kSmallInput = 16;  // up to this many inputs w_ih_t is kept
   int input, hidden;
   kernels::Gate gate;
-  std::vector<float> w_ih;  // [4H][input]
-  std::vector<float> w_ih_t;  // [input][4H] (w_ih transposed; kept for the decoder's few inputs)
-  std::vector<float> w_hh;  // [4H][H]
-  std::vector<float> bias;  // b_ih + b_hh, [4H]
+  Weights<float> w_ih;  // [4H][input]
+  Weights<float> w_ih_t;  // [input][4H] (w_ih transposed; kept for the decoder's few inputs)
+  Weights<float> w_hh;  // [4H][H]
+  Weights<float> bias;  // b_ih + b_hh, [4H]
   StoredForms w_ih_s, w_hh_s;  // reduced forms (w_ih's only when input >= 64)
 };
 
 struct HeadsW {
   bool split;
   // split: both hidden layers stacked, one matrix-vector pass: rows [0,H) rot_xy, [H,2H) rot_z
-  std::vector<float> hidden_w, hidden_b;  // [2H][H], [2H]
-  std::vector<float> xy_w, xy_b;          // [2][H]
-  std::vector<float> z_w, z_b;            // [1][H]
-  std::vector<float> rot_w, rot_b;        // single variant: [3][H]
-  std::vector<float> pos_w, pos_b;        // [1][H]
+  Weights<float> hidden_w, hidden_b;  // [2H][H], [2H]
+  Weights<float> xy_w, xy_b;          // [2][H]
+  Weights<float> z_w, z_b;            // [1][H]
+  Weights<float> rot_w, rot_b;        // single variant: [3][H]
+  Weights<float> pos_w, pos_b;        // [1][H]
   StoredForms hidden_w_s;                 // reduced forms of hidden_w
   bool z_relu = true;                     // false for a residual decoder's increments
   int64_t macs(int H) const { return split ? int64_t(2) * H * H + 4 * H : int64_t(4) * H; }

@@ -58,7 +58,7 @@ class TensorTable {
   }
 
   // Returns the tensor as float32 after checking its shape, dtype, size and values.
-  std::vector<float> get(const std::string& name, const std::vector<int64_t>& shape) {
+  Weights<float> get(const std::string& name, const std::vector<int64_t>& shape) {
     auto it = map_.find(name);
     if (it == map_.end()) bad("missing tensor '" + name + "' (expected shape " + shape_str(shape) + ")");
     const fb::Tensor* t = it->second;
@@ -87,7 +87,7 @@ class TensorTable {
       os << "tensor '" << name << "' holds " << bytes << " bytes, its shape needs " << n * 4;
       bad(os.str());
     }
-    std::vector<float> v(n);
+    Weights<float> v(n);
     if (n) std::memcpy(v.data(), t->data()->data(), bytes);
     for (size_t i = 0; i < n; ++i)
       if (!std::isfinite(v[i])) bad("tensor '" + name + "' contains NaN or infinite values");
@@ -120,8 +120,8 @@ LstmW read_lstm(TensorTable& tt, const std::string& prefix, int input, int hidde
   const int64_t H4 = 4 * int64_t(hidden);
   l.w_ih = tt.get(prefix + ".weight_ih", {H4, input});
   l.w_hh = tt.get(prefix + ".weight_hh", {H4, hidden});
-  std::vector<float> bih = tt.get(prefix + ".bias_ih", {H4});
-  std::vector<float> bhh = tt.get(prefix + ".bias_hh", {H4});
+  Weights<float> bih = tt.get(prefix + ".bias_ih", {H4});
+  Weights<float> bhh = tt.get(prefix + ".bias_hh", {H4});
   l.bias.resize(H4);
   for (int64_t i = 0; i < H4; ++i) l.bias[i] = bih[i] + bhh[i];
   if (input <= LstmW::kSmallInput) {  // vectorised over gate rows by lstm_input_add
@@ -136,10 +136,10 @@ HeadsW read_heads(TensorTable& tt, const std::string& p, bool split, int H) {
   HeadsW h;
   h.split = split;
   if (split) {
-    std::vector<float> w1 = tt.get(p + ".rot_xy_hidden.weight", {H, H});
-    std::vector<float> b1 = tt.get(p + ".rot_xy_hidden.bias", {H});
-    std::vector<float> w2 = tt.get(p + ".rot_z_hidden.weight", {H, H});
-    std::vector<float> b2 = tt.get(p + ".rot_z_hidden.bias", {H});
+    Weights<float> w1 = tt.get(p + ".rot_xy_hidden.weight", {H, H});
+    Weights<float> b1 = tt.get(p + ".rot_xy_hidden.bias", {H});
+    Weights<float> w2 = tt.get(p + ".rot_z_hidden.weight", {H, H});
+    Weights<float> b2 = tt.get(p + ".rot_z_hidden.bias", {H});
     h.hidden_w = w1;
     h.hidden_w.insert(h.hidden_w.end(), w2.begin(), w2.end());
     h.hidden_b = b1;
@@ -260,12 +260,12 @@ void read_blocks(const fb::Architecture* a, TensorTable& tt, Model& model) {
     if (w.out_h < 1) bad(where + "pooling leaves an empty output");
     w.bn_epsilon = b->bn_epsilon();
     const int O = w.shape.out_channels, k = w.shape.kernel;
-    std::vector<float> cw = tt.get(p + "conv.weight", {O, cin, k, k});
-    std::vector<float> cb = tt.get(p + "conv.bias", {O});
-    std::vector<float> g = tt.get(p + "bn.weight", {O});
-    std::vector<float> be = tt.get(p + "bn.bias", {O});
-    std::vector<float> mu = tt.get(p + "bn.running_mean", {O});
-    std::vector<float> var = tt.get(p + "bn.running_var", {O});
+    Weights<float> cw = tt.get(p + "conv.weight", {O, cin, k, k});
+    Weights<float> cb = tt.get(p + "conv.bias", {O});
+    Weights<float> g = tt.get(p + "bn.weight", {O});
+    Weights<float> be = tt.get(p + "bn.bias", {O});
+    Weights<float> mu = tt.get(p + "bn.running_mean", {O});
+    Weights<float> var = tt.get(p + "bn.running_var", {O});
     w.slope = tt.get(p + "prelu.weight", {O});
     // Fold batch norm (inference statistics) into the convolution, in double precision.
     const size_t K = size_t(w.shape.K());

@@ -62,8 +62,8 @@ const kernels::ConvKernel* choose(const kernels::Isa& isa, const KernelPolicy& p
 }
 
 template <typename T>
-void pack(const kernels::ConvKernel& k, const kernels::ConvShape& S, const std::vector<float>& W,
-          std::vector<T>& out) {
+void pack(const kernels::ConvKernel& k, const kernels::ConvShape& S, const Weights<float>& W,
+          Weights<T>& out) {
   out.resize(k.packed_words(S));
   k.pack(S, W.data(), out.data());
 }
@@ -110,7 +110,7 @@ void prepare_model(Model& model) {
     // depth) when the split wastes little (ceil(k/s)^2 s^2 taps against k^2: 64 against 49 for
     // the paper's 7x7/2 block 1) and a kernel that takes a split suits the split's shape;
     // otherwise it keeps its own shape and weights.
-    std::vector<float> phase_w;
+    Weights<float> phase_w;
     const kernels::ConvKernel* k = nullptr;
     if (b.shape.stride > 1) {
       const kernels::ConvShape P = kernels::conv_phase_split_shape(b.shape);
@@ -126,7 +126,7 @@ void prepare_model(Model& model) {
     if (!k) k = choose(isa, policy, b.run_shape, false);
     if (!k) throw Error(DPMT_ERR_INTERNAL, "no convolution kernel suits a block");  // the tables end with one that suits all
     b.kernel = k;
-    const std::vector<float>& W = b.phase ? phase_w : b.weight;
+    const Weights<float>& W = b.phase ? phase_w : b.weight;
     pack(*k, b.run_shape, W, b.packed);
     b.kernel_bf16 = model.bf16 ? kernels::conv_bf16_variant(isa, *k) : nullptr;
     if (b.kernel_bf16) pack(*b.kernel_bf16, b.run_shape, W, b.packed_bf16);
@@ -137,7 +137,7 @@ void prepare_model(Model& model) {
   // encoder's, read once per push, carry most of int8's error into every output (measured:
   // docs/DESIGN.md, "Stored weights") and stay bf16-stored in an int8w session.
   {
-    auto pack_stored = [](const std::vector<float>& W, int rows, int cols, bool int8, StoredForms& out) {
+    auto pack_stored = [](const Weights<float>& W, int rows, int cols, bool int8, StoredForms& out) {
       out.w16.resize(W.size());
       kernels::matvec_w16_pack(W.data(), W.size(), out.w16.data());
       if (!int8) return;
@@ -158,7 +158,7 @@ void prepare_model(Model& model) {
   for (const ConvBlockW& b : model.blocks)
     if (!b.kernel_bf16) model.bf16 = false;
   if (model.bf16) {
-    auto pack_mv = [](const std::vector<float>& W, int rows, int cols, std::vector<uint32_t>& out) {
+    auto pack_mv = [](const Weights<float>& W, int rows, int cols, Weights<uint32_t>& out) {
       out.resize(size_t(rows) * kernels::matvec_bf16_row_words(cols));
       kernels::matvec_bf16_pack(W.data(), rows, cols, out.data());
     };
