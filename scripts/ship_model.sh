@@ -2,8 +2,8 @@
 # SPDX-License-Identifier: Apache-2.0
 # Turns a training run into a shipped model: converts the checkpoint, fits its output
 # correction on the validation weeks (stored in the model file), evaluates it through the
-# engine on the held-out weeks (fp32; bf16 where the CPU has AVX512-BF16; physical slices at
-# 1 mm and 0.5 mm pixels resampled by the engine), writes the training log summary, and keeps
+# engine on the held-out weeks (fp32; int8w, the int8-stored decoder matrices; bf16 where the CPU
+# has AVX512-BF16; physical slices at 1 mm and 0.5 mm pixels resampled by the engine), writes the training log summary, and keeps
 # the checkpoint (model, optimiser, RNG, progress) so training can continue in a later session.
 #   scripts/ship_model.sh NAME   (run dir runs/NAME, output models/NAME)
 set -euo pipefail
@@ -38,6 +38,9 @@ ev --out "../$out/eval-0.5mm" --input-pixel-mm 0.5 --probe-per-speed 0
 traj=$(realpath -m out/trajectories)
 (cd reference && /usr/bin/python3 -m dpmt_ref.recorded_motion --out "$traj")
 ev --out "../$out/eval-recorded" --trajectories "$traj" --per-speed 160 --probe-per-speed 0
+# int8-stored decoder matrices (any CPU): its accuracy cost, synthetic and recorded
+ev --out "../$out/eval-int8w" --precision int8w --probe-per-speed 0
+ev --out "../$out/eval-int8w-recorded" --precision int8w --trajectories "$traj" --per-speed 160 --probe-per-speed 0
 if ./build/dpmt info "$out/$name.dpmt" | grep -q "bf16 sessions available"; then
   ev --out "../$out/eval-bf16" --precision bf16 --probe-per-speed 0
 fi
