@@ -7,56 +7,23 @@
 
 #include "avx512_inline.h"
 #include "kernels.h"
+#include "matvec_stored_avx512_inline.h"
 
 namespace dpmt::kernels {
 
+namespace {
+struct StoredF32 {
+  using T = float;
+  static __m512 widen(const float* p, __mmask16 m) { return _mm512_maskz_loadu_ps(m, p); }
+  static __m512 widen(const float* p) { return _mm512_loadu_ps(p); }
+};
+}  // namespace
+
+// Four rows at a time, prefetching the same columns of the next group in this direction
+// (matvec_stored_avx512_inline.h, shared with the bf16- and int8-stored products).
 void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bias, float* y,
                        int row_begin, int row_end, bool reverse) {
-  const int full = cols & ~15;
-  const __mmask16 tail = static_cast<__mmask16>((1u << (cols - full)) - 1);
-  const ptrdiff_t pf = ptrdiff_t(row_group_prefetch_bytes(size_t(cols) * sizeof(float))) * (reverse ? -1 : 1);
-  // Four rows r .. r + 3, prefetching the same columns of the next group in this direction.
-  auto group = [&](int r) {
-    const float* w0 = W + static_cast<size_t>(r) * cols;
-    const float* w1 = w0 + cols;
-    const float* w2 = w1 + cols;
-    const float* w3 = w2 + cols;
-    __m512 a0 = _mm512_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
-    for (int c = 0; c < full; c += 16) {
-      prefetch_ahead(w0 + c, pf);
-      prefetch_ahead(w1 + c, pf);
-      prefetch_ahead(w2 + c, pf);
-      prefetch_ahead(w3 + c, pf);
-      const __m512 xv = _mm512_loadu_ps(x + c);
-      a0 = _mm512_fmadd_ps(_mm512_loadu_ps(w0 + c), xv, a0);
-      a1 = _mm512_fmadd_ps(_mm512_loadu_ps(w1 + c), xv, a1);
-      a2 = _mm512_fmadd_ps(_mm512_loadu_ps(w2 + c), xv, a2);
-      a3 = _mm512_fmadd_ps(_mm512_loadu_ps(w3 + c), xv, a3);
-    }
-    if (tail) {
-      const __m512 xv = _mm512_maskz_loadu_ps(tail, x + full);
-      a0 = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, w0 + full), xv, a0);
-      a1 = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, w1 + full), xv, a1);
-      a2 = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, w2 + full), xv, a2);
-      a3 = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, w3 + full), xv, a3);
-    }
-    y[r] = _mm512_reduce_add_ps(a0) + (bias ? bias[r] : 0.f);
-    y[r + 1] = _mm512_reduce_add_ps(a1) + (bias ? bias[r + 1] : 0.f);
-    y[r + 2] = _mm512_reduce_add_ps(a2) + (bias ? bias[r + 2] : 0.f);
-    y[r + 3] = _mm512_reduce_add_ps(a3) + (bias ? bias[r + 3] : 0.f);
-  };
-  // One row, with the same arithmetic as a row of a group.
-  auto single = [&](int r) {
-    const float* w0 = W + static_cast<size_t>(r) * cols;
-    __m512 a0 = _mm512_setzero_ps();
-    for (int c = 0; c < full; c += 16)
-      a0 = _mm512_fmadd_ps(_mm512_loadu_ps(w0 + c), _mm512_loadu_ps(x + c), a0);
-    if (tail)
-      a0 = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, w0 + full),
-                           _mm512_maskz_loadu_ps(tail, x + full), a0);
-    y[r] = _mm512_reduce_add_ps(a0) + (bias ? bias[r] : 0.f);
-  };
-  visit_rows(row_begin, row_end, reverse, group, single);
+  stored_matvec<StoredF32>(W, nullptr, cols, x, bias, y, row_begin, row_end, reverse);
 }
 
 void matmat_f32_avx512(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,

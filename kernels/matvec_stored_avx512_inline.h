@@ -1,9 +1,10 @@
 // SPDX-License-Identifier: Apache-2.0
-// Matrix-vector and matrix-several-vectors products on narrow stored weights widened to fp32 in
-// registers (fp32 inputs, fp32 sums), the loops shared by the bf16-stored (matvec_w16_avx512.cpp)
-// and int8-stored (matvec_w8_avx512.cpp) kernels: the same four-row groups, row order and
-// prefetch as matvec_avx512.cpp's fp32 kernel. A `Stored` policy gives the element type and how
-// 16 of them become fp32 lanes. y[r] = sum_c widen(W[r][c]) x[c], times scale[r] when a scale is
+// The matrix-vector loops of every AVX-512 product with fp32 inputs and sums, on weights stored
+// as fp32 (matvec_avx512.cpp) or narrower and widened to fp32 in registers: bf16-stored
+// (matvec_w16_avx512.cpp) and int8-stored (matvec_w8_avx512.cpp). Four-row groups, one prefetch
+// per cache line of each row, the same row order; matmat for the narrow forms (fp32's own
+// matmat reads each row once for up to 8 vectors). A `Stored` policy gives the element type and
+// how 16 of them become fp32 lanes. y[r] = sum_c widen(W[r][c]) x[c], times scale[r] when a scale is
 // given, plus bias[r]. Include only from files compiled with AVX-512 flags.
 #pragma once
 
