@@ -118,8 +118,12 @@ int info_main(int argc, char** argv) {
   if (st) fail(kExitFailure, "memory plan: %s", engine_error(st).c_str());
   std::printf("memory plan      %zu bytes per session (window %d, horizon %d, %zu-byte aligned)\n", bytes,
               window, horizon, align);
-  std::printf("                 + %" PRId64 " bytes of weights shared by all sessions\n",
-              in.parameters * int64_t(sizeof(float)));
+  size_t weights = 0;
+  const dpmt_status wst = dpmt_model_weight_bytes(m, &weights);
+  if (wst) fail(kExitFailure, "weight bytes: %s", engine_error(wst).c_str());
+  std::printf("                 + %zu bytes of weights shared by all sessions (every stored form; fp32 alone %" PRId64
+              ")\n",
+              weights, in.parameters * int64_t(sizeof(float)));
   std::printf("kernels          %s (bf16 sessions %s)\n", in.kernels, in.bf16_available ? "available" : "not available on this CPU");
   std::string runs;  // the session precision modes this CPU runs
   for (const dpmt::cli::Precision& p : dpmt::cli::kPrecisions)

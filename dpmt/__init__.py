@@ -309,6 +309,9 @@ class Model(_Handle):
         self.path = str(path)
         self.info = {f: getattr(info, f) for f, _ in _capi.ModelInfo._fields_}
         self.info["kernels"] = self.info["kernels"].decode()
+        weight_bytes = C.c_size_t()
+        _check(_lib.dpmt_model_weight_bytes(self._h, C.byref(weight_bytes)))
+        self.info["weight_bytes"] = weight_bytes.value  # every stored form, shared by the sessions
         self.centring = CENTRINGS.get(info.centring, str(info.centring))
         self.info["centring"] = self.centring
         self.input_size = info.input_size

@@ -137,6 +137,7 @@ def library(path: str | None = None):
     lib.dpmt_model_load_file.argtypes = [S, C.POINTER(P)]
     lib.dpmt_model_destroy.argtypes = [C.POINTER(P)]
     lib.dpmt_model_get_info.argtypes = [P, C.POINTER(ModelInfo)]
+    lib.dpmt_model_weight_bytes.argtypes = [P, C.POINTER(C.c_size_t)]
     lib.dpmt_model_run_self_test_precision.argtypes = [P, I, I, C.POINTER(SelfTestResult)]
     lib.dpmt_session_create.argtypes = [P, C.POINTER(SessionConfig), P, C.c_size_t, C.POINTER(P)]
     lib.dpmt_session_destroy.argtypes = [C.POINTER(P)]
@@ -152,7 +153,8 @@ def library(path: str | None = None):
     lib.dpmt_pose_to_world.argtypes = [C.POINTER(SliceFrame), F, F, D, D]
     lib.dpmt_prescribe.argtypes = [C.POINTER(SliceFrame), D, D, D, C.POINTER(SliceFrame)]
     lib.dpmt_slice_to_reference.argtypes = [D, D, D, D, D]
-    for fn in ("dpmt_model_load_file", "dpmt_model_destroy", "dpmt_model_get_info", "dpmt_session_create",
+    for fn in ("dpmt_model_load_file", "dpmt_model_destroy", "dpmt_model_get_info", "dpmt_model_weight_bytes",
+               "dpmt_session_create",
                "dpmt_session_destroy", "dpmt_session_reset", "dpmt_session_push", "dpmt_session_push_lost",
                "dpmt_session_advance", "dpmt_session_run_window", "dpmt_model_preprocess",
                "dpmt_session_newest_canvas", "dpmt_stack_layout_from_affine", "dpmt_pose_to_world", "dpmt_prescribe",

@@ -195,6 +195,14 @@ dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info) 
   });
 }
 
+dpmt_status dpmt_model_weight_bytes(const dpmt_model* model, size_t* bytes) {
+  return with_model(model, [&](const Model& m) {
+    if (!bytes) return fail_status(DPMT_ERR_INVALID_ARGUMENT, "bytes is null");
+    *bytes = m.weight_bytes();
+    return DPMT_OK;
+  });
+}
+
 dpmt_status dpmt_model_get_block(const dpmt_model* model, int index, dpmt_block_info* info) {
   return with_model(model, [&](const Model& mm) {
   const Model* m = &mm;

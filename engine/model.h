@@ -180,6 +180,9 @@ struct Model {
   int64_t conv_macs() const;
   int64_t encoder_step_macs() const;
   int64_t decoder_step_macs() const;
+  // Bytes of the weights in every form the model keeps (fp32, folded and packed for the kernels,
+  // and the matrices' bf16-stored, int8-stored and bf16-pair forms), shared by its sessions.
+  size_t weight_bytes() const;
 };
 
 // Chooses the operation set and each block's kernel (DPMT_KERNELS may restrict the choice, for

@@ -136,6 +136,10 @@ typedef enum dpmt_centring {
   DPMT_CENTRING_SLICE_MASK = 1
 } dpmt_centring;
 DPMT_API dpmt_status dpmt_model_get_info(const dpmt_model* model, dpmt_model_info* info);
+/* Bytes the model's weights occupy in every form it keeps (fp32, packed for this CPU's kernels,
+ * and the stored forms of the reduced precisions), shared by all its sessions: with
+ * dpmt_session_memory_size, what a host budgets. */
+DPMT_API dpmt_status dpmt_model_weight_bytes(const dpmt_model* model, size_t* bytes);
 
 typedef struct dpmt_block_info {
   int kernel, stride;

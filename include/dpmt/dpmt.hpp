@@ -54,6 +54,12 @@ class Model {
     check(dpmt_model_get_info(h_.h, &i));
     return i;
   }
+  // Bytes the weights hold in every stored form, shared by the model's sessions.
+  size_t weight_bytes() const {
+    size_t n = 0;
+    check(dpmt_model_weight_bytes(h_.h, &n));
+    return n;
+  }
   dpmt_block_info block(int index) const {
     dpmt_block_info b{};
     check(dpmt_model_get_block(h_.h, index, &b));

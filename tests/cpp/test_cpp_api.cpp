@@ -37,6 +37,7 @@ TEST(CppApi, SessionOverCallerMemoryWithTheAlignment) {
   const dpmt_session_config cfg{0, 2, 1, DPMT_PRECISION_FP32, 0};
   const dpmt::Model::Memory need = m.session_memory(cfg);
   ASSERT_GT(need.bytes, 0u);
+  EXPECT_GT(m.weight_bytes(), size_t(info.parameters) * sizeof(float));  // fp32 plus the packed forms
   ASSERT_GE(need.alignment, sizeof(void*));
   EXPECT_EQ(need.bytes, m.session_bytes(0, 2));
   void* memory = std::aligned_alloc(need.alignment, (need.bytes + need.alignment - 1) / need.alignment * need.alignment);

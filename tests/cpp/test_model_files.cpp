@@ -157,6 +157,28 @@ TEST(ModelApi, NullArgumentsAndDestroyWithSessions) {
   EXPECT_EQ(m, nullptr);
 }
 
+// The weight bytes count every stored form: at least the fp32 parameters plus the matrices'
+// bf16-stored copies and the decoder's int8 ones, and not wildly more.
+TEST(ModelApi, WeightBytesCountEveryForm) {
+  size_t bytes = 0;
+  EXPECT_EQ(dpmt_model_weight_bytes(nullptr, &bytes), DPMT_ERR_INVALID_ARGUMENT);
+  dpmt_model* m = load_test_model("paper");
+  ASSERT_NE(m, nullptr);
+  EXPECT_EQ(dpmt_model_weight_bytes(m, nullptr), DPMT_ERR_INVALID_ARGUMENT);
+  ASSERT_EQ(dpmt_model_weight_bytes(m, &bytes), DPMT_OK) << dpmt_last_error();
+  dpmt_model_info info{};
+  ASSERT_EQ(dpmt_model_get_info(m, &info), DPMT_OK);
+  const size_t H = size_t(info.hidden_size), F = size_t(info.feature_size);
+  const size_t heads = info.split_heads ? 2 * H * H : 0;                     // each head's hidden layers
+  const size_t stored16 = 4 * H * (F + H) + 4 * H * H + 2 * heads;           // encoder w_ih, w_hh; decoder w_hh
+  const size_t stored8 = 4 * H * H + heads;                                  // the decoder's
+  const size_t lower = size_t(info.parameters) * 4 + 2 * stored16 + stored8;
+  EXPECT_GE(bytes, lower);
+  EXPECT_LT(bytes, 3 * lower);
+  std::printf("paper config: %zu weight bytes (fp32 parameters alone %zu)\n", bytes, size_t(info.parameters) * 4);
+  dpmt_model_destroy(&m);
+}
+
 TEST(ModelApi, SelfTestsPass) {
   for (const char* name : {"small", "small_hard_single", "paper"}) {
     dpmt_model* m = load_test_model(name);

@@ -320,3 +320,11 @@ def test_python_messages_name_python_arguments():
         assert "dpmt_slice" not in str(e.value)
     with dpmt.Tracker(mask_model) as t, pytest.raises(dpmt.InvalidArgument, match=r"mask="):
         t.push(np.ones((64, 64), np.float32), 2.0, frame=dpmt.SliceFrame([0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]))
+
+
+def test_weight_bytes_count_the_stored_forms(model_path):
+    """info["weight_bytes"] is the model's weights in every form it keeps (fp32, the kernels'
+    packing, bf16- and int8-stored matrices): more than the fp32 parameters alone."""
+    m = dpmt.Model(model_path)
+    fp32 = m.info["parameters"] * 4
+    assert fp32 < m.info["weight_bytes"] < 4 * fp32
