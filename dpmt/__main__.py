@@ -21,6 +21,8 @@ import sys
 
 import numpy as np
 
+from . import PRECISIONS
+
 PROG = "python -m dpmt"
 
 
@@ -79,7 +81,7 @@ def main(argv=None) -> int:
     p.add_argument("model")
     p = sub.add_parser("verify", help="run a model's embedded self-tests through the engine")
     p.add_argument("model")
-    p.add_argument("--precision", choices=["fp32", "bf16w", "int8w", "bf16"], default="fp32")
+    p.add_argument("--precision", choices=list(PRECISIONS), default="fp32")
     p = sub.add_parser("track", help="track a NIfTI stack through the tracker")
     p.add_argument("--model", required=True)
     p.add_argument("--input", required=True, help="NIfTI stack, slices on the third axis")

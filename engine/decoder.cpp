@@ -29,7 +29,8 @@ void Decoder::decode(const float* h, const float* c, const float* x0, int horizo
       // Both matrices multiply dec_h: one bf16 conversion serves the pass.
       const Product gate_p = stored(L.w_hh_s, L.w_hh.data(), H, dec_h, nullptr);
       const Product head_p = stored(hw.hidden_w_s, hw.hidden_w.data(), H, dec_h, hw.hidden_b.data());
-      if ((g_rows > 0 && gate_p.Wb) || (h_rows > 0 && head_p.Wb)) m.ops->bf16_convert_x(dec_h, H, xb);
+      const auto bf16 = Product::Form::bf16;
+      if ((g_rows > 0 && gate_p.form == bf16) || (h_rows > 0 && head_p.form == bf16)) m.ops->bf16_convert_x(dec_h, H, xb);
       const bool reverse = (k & 1) != 0;
       const int items = (rows + 15) / 16;
       const int64_t macs = int64_t(rows) * H;

@@ -185,6 +185,23 @@ struct Model {
   size_t weight_bytes() const;
 };
 
+// Calls f(W, rows, cols, decoder, forms) for each LSTM and head matrix large enough to have
+// reduced stored forms (engine/prepare.cpp packs them; Model::weight_bytes counts them): the
+// LSTMs' recurrent matrices, their input projections with at least 64 inputs, and the split
+// heads' hidden layers. `decoder`: the decoder's (read `horizon` times per push). M is Model or
+// const Model.
+template <typename M, typename F>
+void for_each_large_matrix(M& model, F&& f) {
+  for (auto* l : {&model.encoder, &model.decoder}) {
+    const bool dec = l == &model.decoder;
+    if (l->input >= 64) f(l->w_ih, 4 * l->hidden, l->input, dec, l->w_ih_s);
+    f(l->w_hh, 4 * l->hidden, l->hidden, dec, l->w_hh_s);
+  }
+  const int H = model.hidden();
+  for (auto* h : {&model.enc_heads, &model.dec_heads})
+    if (h->split) f(h->hidden_w, 2 * H, H, h == &model.dec_heads, h->hidden_w_s);
+}
+
 // Chooses the operation set and each block's kernel (DPMT_KERNELS may restrict the choice, for
 // A/B measurements) and packs the weights for them (engine/prepare.cpp). Throws Error.
 void prepare_model(Model& model);

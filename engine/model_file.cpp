@@ -432,26 +432,22 @@ std::unique_ptr<Model> Model::load_file(const char* path) {
 size_t Model::weight_bytes() const {
   size_t n = 0;
   auto add = [&n](const auto& v) { n += v.size() * sizeof(v[0]); };
-  auto add_forms = [&](const StoredForms& s) {
+  for (const ConvBlockW& b : blocks) {
+    for (const auto* v : {&b.weight, &b.packed, &b.bias, &b.slope}) add(*v);
+    add(b.packed_bf16);
+  }
+  for (const LstmW* l : {&encoder, &decoder})
+    for (const auto* v : {&l->w_ih, &l->w_ih_t, &l->w_hh, &l->bias}) add(*v);
+  for (const HeadsW* h : {&enc_heads, &dec_heads})
+    for (const auto* v : {&h->hidden_w, &h->hidden_b, &h->xy_w, &h->xy_b, &h->z_w, &h->z_b, &h->rot_w, &h->rot_b,
+                          &h->pos_w, &h->pos_b})
+      add(*v);
+  for_each_large_matrix(*this, [&](const Weights<float>&, int, int, bool, const StoredForms& s) {
     add(s.bf16);
     add(s.w16);
     add(s.w8);
     add(s.w8_scale);
-  };
-  for (const ConvBlockW& b : blocks)
-    for (const auto* v : {&b.weight, &b.packed, &b.bias, &b.slope}) add(*v);
-  for (const ConvBlockW& b : blocks) add(b.packed_bf16);
-  for (const LstmW* l : {&encoder, &decoder}) {
-    for (const auto* v : {&l->w_ih, &l->w_ih_t, &l->w_hh, &l->bias}) add(*v);
-    add_forms(l->w_ih_s);
-    add_forms(l->w_hh_s);
-  }
-  for (const HeadsW* h : {&enc_heads, &dec_heads}) {
-    for (const auto* v : {&h->hidden_w, &h->hidden_b, &h->xy_w, &h->xy_b, &h->z_w, &h->z_b, &h->rot_w, &h->rot_b,
-                          &h->pos_w, &h->pos_b})
-      add(*v);
-    add_forms(h->hidden_w_s);
-  }
+  });
   return n;
 }
 

@@ -57,7 +57,7 @@ size_t plan_block_layouts(const Model& model, SessionPlan& p) {
     const ConvBlockW& b = model.blocks[i];
     BlockPlan& bp = p.block[i];
     const auto& S = b.run_shape;  // a phase-split block reads its phase images
-    const kernels::ConvKernel& k = b.kernel_for(p.bf16);
+    const kernels::ConvKernel& k = b.kernel_for(p.bf16());
     bp.in = kernels::conv_input_layout(k, S);
     bp.out = kernels::conv_output_layout(k, S);
     act = std::max(act, size_t(S.out_channels) * bp.out.plane);
@@ -71,7 +71,7 @@ size_t plan_block_layouts(const Model& model, SessionPlan& p) {
     const ConvBlockW& b = model.blocks[i];
     const ConvBlockW& prev = model.blocks[i - 1];
     const auto& S = b.run_shape;
-    if (!b.kernel_for(p.bf16).any_input_stride || prev.kernel->input != kernels::ConvInput::padded || prev.pool)
+    if (!b.kernel_for(p.bf16()).any_input_stride || prev.kernel->input != kernels::ConvInput::padded || prev.pool)
       continue;
     const kernels::DirectGeom g = kernels::conv_direct_geom(S);
     if (S.pad_top == 0 && S.pad_left == 0 && g.Hp == S.in_h && g.Wp == S.in_w && p.block[i - 1].out.row >= g.Wp)
@@ -106,15 +106,15 @@ BatchSizes plan_batch(const Model& model, SessionPlan& p) {
   // compact inputs in batch_in, outputs in batch_out) and the input projection over the batch.
   const ConvBlockW& last = model.blocks.back();
   const int batch = std::min(p.window, SessionPlan::kWindowBatch);
-  p.batch_last_block = last.kernel_for(p.bf16).stacks_slices && last.kernel_for(p.bf16).input ==
+  p.batch_last_block = last.kernel_for(p.bf16()).stacks_slices && last.kernel_for(p.bf16()).input ==
                                                                       kernels::ConvInput::compact;
   BatchSizes b;
   if (p.batch_last_block) {
     const auto& S = last.run_shape;
-    b.shared = last.kernel_for(p.bf16).shared_floats(S, batch);
+    b.shared = last.kernel_for(p.bf16()).shared_floats(S, batch);
     b.in = size_t(batch) * S.in_channels * S.in_h * S.in_w;
     b.out = size_t(S.out_channels) * S.P() * batch;
-    b.xb = p.bf16 ? size_t(batch) * bf16_vector_words(size_t(model.feature_size)) : 0;
+    b.xb = p.bf16() ? size_t(batch) * bf16_vector_words(size_t(model.feature_size)) : 0;
   }
   return b;
 }
@@ -125,9 +125,7 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   if (window == 0) window = model.training_window;
   check_arguments(model, window, horizon, threads, precision);
   SessionPlan p;
-  p.bf16 = precision == DPMT_PRECISION_BF16;
-  p.w16 = precision == DPMT_PRECISION_BF16_WEIGHTS;
-  p.w8 = precision == DPMT_PRECISION_INT8_WEIGHTS;
+  p.precision = precision;
   p.window = window;
   p.horizon = horizon;
   p.threads = threads < 1 ? 1 : threads;
@@ -140,7 +138,7 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
   // share (an im2col, a transformed input): the largest any block's kernel asks for.
   size_t scratch = 0, shared = 0;
   for (const ConvBlockW& b : model.blocks) {
-    const kernels::ConvKernel& k = b.kernel_for(p.bf16);
+    const kernels::ConvKernel& k = b.kernel_for(p.bf16());
     scratch = std::max(scratch, k.scratch_floats(b.run_shape));
     shared = std::max(shared, k.shared_floats(b.run_shape, 1));
   }
@@ -154,7 +152,7 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
       p.scratch_per_thread * size_t(p.threads),  // scratch
       batch.in, batch.out, batch.xb,       // the batched last block
       shared,                              // shared
-      p.bf16 ? bf16_vector_words(std::max(F, 2 * H)) : 0,  // xb: one bf16 x
+      p.bf16() ? bf16_vector_words(std::max(F, 2 * H)) : 0,  // xb: one bf16 x
       size_t(window) * F,                  // features, per slot
       size_t(window) * 4 * H,              // xproj: input projections, per slot
       H, H, 4 * H,                         // enc_h, enc_c, gates

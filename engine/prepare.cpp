@@ -131,45 +131,28 @@ void prepare_model(Model& model) {
     b.kernel_bf16 = model.bf16 ? kernels::conv_bf16_variant(isa, *k) : nullptr;
     if (b.kernel_bf16) pack(*b.kernel_bf16, b.run_shape, W, b.packed_bf16);
   }
-  // bf16-stored and int8-stored matrices (DPMT_PRECISION_BF16_WEIGHTS and _INT8_WEIGHTS, any
-  // CPU): the same matrices as the bf16 pairs below. int8 for the decoder's alone: they are read
-  // `horizon` times per push (int8 makes the paper configuration's fit the cores' L2), while the
-  // encoder's, read once per push, carry most of int8's error into every output (measured:
-  // docs/DESIGN.md, "Stored weights") and stay bf16-stored in an int8w session.
-  {
-    auto pack_stored = [](const Weights<float>& W, int rows, int cols, bool int8, StoredForms& out) {
-      out.w16.resize(W.size());
-      kernels::matvec_w16_pack(W.data(), W.size(), out.w16.data());
-      if (!int8) return;
-      out.w8.resize(W.size());
-      out.w8_scale.resize(size_t(rows));
-      kernels::matvec_w8_pack(W.data(), rows, cols, out.w8.data(), out.w8_scale.data());
-    };
-    const int H = model.hidden();
-    for (LstmW* l : {&model.encoder, &model.decoder}) {
-      const bool int8 = l == &model.decoder;
-      if (l->input >= 64) pack_stored(l->w_ih, 4 * l->hidden, l->input, int8, l->w_ih_s);
-      pack_stored(l->w_hh, 4 * l->hidden, l->hidden, int8, l->w_hh_s);
-    }
-    for (HeadsW* h : {&model.enc_heads, &model.dec_heads})
-      if (h->split) pack_stored(h->hidden_w, 2 * H, H, h == &model.dec_heads, h->hidden_w_s);
-  }
   // A bf16 session needs every block's bf16 variant.
   for (const ConvBlockW& b : model.blocks)
     if (!b.kernel_bf16) model.bf16 = false;
-  if (model.bf16) {
-    auto pack_mv = [](const Weights<float>& W, int rows, int cols, Weights<uint32_t>& out) {
-      out.resize(size_t(rows) * kernels::matvec_bf16_row_words(cols));
-      kernels::matvec_bf16_pack(W.data(), rows, cols, out.data());
-    };
-    const int H = model.hidden();
-    for (LstmW* l : {&model.encoder, &model.decoder}) {
-      if (l->input >= 64) pack_mv(l->w_ih, 4 * l->hidden, l->input, l->w_ih_s.bf16);
-      pack_mv(l->w_hh, 4 * l->hidden, l->hidden, l->w_hh_s.bf16);
+  // The large matrices' reduced forms: bf16-stored (DPMT_PRECISION_BF16_WEIGHTS and the
+  // encoder's in _INT8_WEIGHTS, any CPU), int8-stored for the decoder's alone, and bf16 pairs
+  // where the CPU runs bf16 sessions. int8 for the decoder's alone: they are read `horizon` times
+  // per push (int8 makes the paper configuration's fit the cores' L2), while the encoder's, read
+  // once per push, carry most of int8's error into every output (measured: docs/DESIGN.md,
+  // "Stored weights").
+  for_each_large_matrix(model, [&](const Weights<float>& W, int rows, int cols, bool decoder, StoredForms& out) {
+    out.w16.resize(W.size());
+    kernels::matvec_w16_pack(W.data(), W.size(), out.w16.data());
+    if (decoder) {
+      out.w8.resize(W.size());
+      out.w8_scale.resize(size_t(rows));
+      kernels::matvec_w8_pack(W.data(), rows, cols, out.w8.data(), out.w8_scale.data());
     }
-    for (HeadsW* h : {&model.enc_heads, &model.dec_heads})
-      if (h->split) pack_mv(h->hidden_w, 2 * H, H, h->hidden_w_s.bf16);
-  }
+    if (model.bf16) {
+      out.bf16.resize(size_t(rows) * kernels::matvec_bf16_row_words(cols));
+      kernels::matvec_bf16_pack(W.data(), rows, cols, out.bf16.data());
+    }
+  });
 }
 
 }  // namespace dpmt::engine

@@ -14,13 +14,26 @@ namespace {
 
 constexpr float kPi = 3.14159265358979323846f;
 
-Product fp32(const float* W, int cols, const float* x, const float* bias) { return Product{W, nullptr, cols, x, nullptr, bias}; }
+Product fp32(const float* W, int cols, const float* x, const float* bias) {
+  return Product{Product::Form::fp32, W, nullptr, cols, x, nullptr, bias};
+}
 
 }  // namespace
 
+Product Compute::stored(const StoredForms& s, const float* W, int cols, const float* x, const float* bias) const {
+  using F = Product::Form;
+  const int precision = plan->precision;
+  if (precision == DPMT_PRECISION_BF16 && !s.bf16.empty()) return Product{F::bf16, s.bf16.data(), nullptr, cols, x, xb, bias};
+  if (precision == DPMT_PRECISION_INT8_WEIGHTS && !s.w8.empty())
+    return Product{F::w8, s.w8.data(), s.w8_scale.data(), cols, x, nullptr, bias};
+  if ((precision == DPMT_PRECISION_BF16_WEIGHTS || precision == DPMT_PRECISION_INT8_WEIGHTS) && !s.w16.empty())
+    return Product{F::w16, s.w16.data(), nullptr, cols, x, nullptr, bias};
+  return fp32(W, cols, x, bias);
+}
+
 Product Compute::product(const StoredForms& s, const float* W, int cols, const float* x, const float* bias) const {
   const Product p = stored(s, W, cols, x, bias);
-  if (p.Wb) model->ops->bf16_convert_x(x, cols, xb);
+  if (p.form == Product::Form::bf16) model->ops->bf16_convert_x(x, cols, xb);
   return p;
 }
 

@@ -25,7 +25,7 @@ void SpatialEncoder::init_calls() {
     c = kernels::ConvCall{};
     c.s = b.run_shape;
     c.in = plan->block[bi].in;
-    c.packed = b.packed_for(plan->bf16);
+    c.packed = b.packed_for(plan->bf16());
     c.bias = b.bias.data();
     c.slope = b.slope.data();
     c.scratch = scratch;

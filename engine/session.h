@@ -51,9 +51,9 @@ struct SessionPlan {
   // features.
   static constexpr int kWindowBatch = 10;  // slices per batch (bounds the batch buffers)
   bool batch_last_block = false;
-  bool bf16 = false;
-  bool w16 = false;  // DPMT_PRECISION_BF16_WEIGHTS: bf16-stored matrices, fp32 arithmetic
-  bool w8 = false;   // DPMT_PRECISION_INT8_WEIGHTS: int8-stored matrices, fp32 arithmetic
+  int precision = DPMT_PRECISION_FP32;  // the session's dpmt_precision
+  // bf16 convolutions and products (the blocks' bf16 kernels, the matrices' bf16 pairs)
+  bool bf16() const { return precision == DPMT_PRECISION_BF16; }
   bool correct = true;  // published outputs through the model's correction (dpmt_session_config.raw_outputs 0)
   // Publish (and correct) only the newest estimate: a tracker's session, whose result's older
   // estimates are never read (they are left as they were).
@@ -74,29 +74,38 @@ SessionPlan plan_session(const Model& model, int window, int horizon, int thread
 
 constexpr size_t kArenaAlignment = 64;
 
-// One matrix-vector product y = W x + bias in the session's precision: bf16 when the session
-// runs bf16 and the matrix has bf16 pairs (x converted into the session's xb once, by
-// Session::product), else fp32 through the model's operation set.
+// One matrix-vector product y = W x + bias in the session's precision, on the stored form of W
+// that Compute::stored picked: fp32, bf16 pairs (x converted into the session's xb once, by
+// Compute::product or the caller), or bf16- or int8-stored with fp32 arithmetic.
 struct Product {
-  const float* W;
-  const uint32_t* Wb;  // null: not bf16
-  int cols;
-  const float* x;
-  const uint32_t* xb;
-  const float* bias;
-  const uint16_t* Wh = nullptr;  // bf16-stored W (DPMT_PRECISION_BF16_WEIGHTS), x in fp32
-  const int8_t* Wq = nullptr;    // int8-stored W (DPMT_PRECISION_INT8_WEIGHTS), x in fp32 ...
-  const float* q_scale = nullptr;  // ... and its rows' scales
+  enum class Form { fp32, bf16, w16, w8 };
+  Form form = Form::fp32;
+  const void* W = nullptr;         // the matrix in `form`: float, uint32_t pairs, uint16_t or int8_t
+  const float* scale = nullptr;    // w8: its rows' scales
+  int cols = 0;
+  const float* x = nullptr;
+  const uint32_t* xb = nullptr;    // bf16: x converted
+  const float* bias = nullptr;
   // Rows [r0, r1) of y (see matvec_*: `reverse` visits them from the last; same results).
   void rows(const kernels::Ops& ops, float* y, int r0, int r1, bool reverse = false) const {
-    if (Wb)
-      ops.matvec_bf16(Wb, cols, xb, bias, y, r0, r1, reverse);
-    else if (Wh)
-      ops.matvec_w16(Wh, cols, x, bias, y, r0, r1, reverse);
-    else if (Wq)
-      ops.matvec_w8(Wq, q_scale, cols, x, bias, y, r0, r1, reverse);
-    else
-      ops.matvec(W, cols, x, bias, y, r0, r1, reverse);
+    switch (form) {
+      case Form::bf16: return ops.matvec_bf16(static_cast<const uint32_t*>(W), cols, xb, bias, y, r0, r1, reverse);
+      case Form::w16: return ops.matvec_w16(static_cast<const uint16_t*>(W), cols, x, bias, y, r0, r1, reverse);
+      case Form::w8: return ops.matvec_w8(static_cast<const int8_t*>(W), scale, cols, x, bias, y, r0, r1, reverse);
+      case Form::fp32: return ops.matvec(static_cast<const float*>(W), cols, x, bias, y, r0, r1, reverse);
+    }
+  }
+  // Rows [r0, r1) of nx products at once, W read once: Y[j] = W X[j] + bias, X[j] at X + j * ldx
+  // (bf16: converted at XB + j * ldxb words), Y[j] at Y + j * ldy; each bit-identical to rows().
+  void many(const kernels::Ops& ops, const float* X, size_t ldx, const uint32_t* XB, size_t ldxb, int nx, float* Y,
+            size_t ldy, int r0, int r1) const {
+    switch (form) {
+      case Form::bf16: return ops.matmat_bf16(static_cast<const uint32_t*>(W), cols, XB, ldxb, nx, bias, Y, ldy, r0, r1);
+      case Form::w16: return ops.matmat_w16(static_cast<const uint16_t*>(W), cols, X, ldx, nx, bias, Y, ldy, r0, r1);
+      case Form::w8:
+        return ops.matmat_w8(static_cast<const int8_t*>(W), scale, cols, X, ldx, nx, bias, Y, ldy, r0, r1);
+      case Form::fp32: return ops.matmat(static_cast<const float*>(W), cols, X, ldx, nx, bias, Y, ldy, r0, r1);
+    }
   }
 };
 
@@ -118,14 +127,7 @@ struct Compute {
   // The same without the bf16 conversion of x (done by the caller): W's stored form in this
   // session's precision where the model packed one (matrices with few inputs have none), else fp32.
   // An int8w session takes the int8 form where there is one (the decoder's), else the bf16-stored.
-  Product stored(const StoredForms& s, const float* W, int cols, const float* x, const float* bias) const {
-    Product p{W, plan->bf16 && !s.bf16.empty() ? s.bf16.data() : nullptr, cols, x, xb, bias};
-    if (plan->w8 && !s.w8.empty())
-      p.Wq = s.w8.data(), p.q_scale = s.w8_scale.data();
-    else if ((plan->w16 || plan->w8) && !s.w16.empty())
-      p.Wh = s.w16.data();
-    return p;
-  }
+  Product stored(const StoredForms& s, const float* W, int cols, const float* x, const float* bias) const;
   // All `rows` rows of a product, split across the pool's threads when it is worth it.
   void multiply(const Product& p, float* y, int rows) const;
   // One LSTM step split over the pool by hidden units: each thread computes the four gate rows
@@ -186,7 +188,7 @@ struct SpatialEncoder : Compute {
   // `out`, else the return value is block `count`'s input in its layout (compact, in an act buffer).
   const void* run_blocks(const float* input, int count, float* out);
   void* block_input(int bi) const;  // block bi's dedicated padded input buffer, or null
-  const kernels::ConvKernel& block_kernel(int bi) const { return model->blocks[size_t(bi)].kernel_for(plan->bf16); }
+  const kernels::ConvKernel& block_kernel(int bi) const { return model->blocks[size_t(bi)].kernel_for(plan->bf16()); }
   // conv + bias + PReLU of block `bi` through its kernel: input in plan.block[bi].in layout,
   // output in .out layout. With `pooled`, the block's 2x2 pool is fused into the convolution and
   // `out` receives the pooled output in that layout (only where fuses_pool(bi); bf16 channel

@@ -157,29 +157,10 @@ void SpatialEncoder::encode_batch(const float* canvases, int n, float* features,
   // Input projections of all n slices in one pass over W_ih.
   const LstmW& E = m.encoder;
   const Product p = stored(E.w_ih_s, E.w_ih.data(), int(F), features, E.bias.data());
-  if (p.Wb) {
-    const size_t ld = bf16_vector_words(F);
-    for (int t = 0; t < n; ++t)
-      m.ops->bf16_convert_x(features + size_t(t) * F, int(F), batch_xb + size_t(t) * ld);
-    parallel(int(H4), [&](int r0, int r1, int) {
-      m.ops->matmat_bf16(p.Wb, int(F), batch_xb, ld, n, E.bias.data(), xproj, H4,
-                         r0, r1);
-    });
-  } else if (p.Wh) {
-    parallel(int(H4), [&](int r0, int r1, int) {
-      m.ops->matmat_w16(p.Wh, int(F), features, F, n, E.bias.data(),
-                        xproj, H4, r0, r1);
-    });
-  } else if (p.Wq) {
-    parallel(int(H4), [&](int r0, int r1, int) {
-      m.ops->matmat_w8(p.Wq, p.q_scale, int(F), features, F, n, E.bias.data(), xproj, H4, r0, r1);
-    });
-  } else {
-    parallel(int(H4), [&](int r0, int r1, int) {
-      m.ops->matmat(E.w_ih.data(), int(F), features, F, n, E.bias.data(),
-                    xproj, H4, r0, r1);
-    });
-  }
+  const size_t ld = bf16_vector_words(F);  // words per converted feature vector (bf16)
+  if (p.form == Product::Form::bf16)
+    for (int t = 0; t < n; ++t) m.ops->bf16_convert_x(features + size_t(t) * F, int(F), batch_xb + size_t(t) * ld);
+  parallel(int(H4), [&](int r0, int r1, int) { p.many(*m.ops, features, F, batch_xb, ld, n, xproj, H4, r0, r1); });
 }
 
 }  // namespace dpmt::engine

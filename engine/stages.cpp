@@ -24,7 +24,7 @@ StageSession::StageSession(const Model& model, int window, int horizon, int thre
 
 StageSession::~StageSession() { s_->destroy(); }
 
-bool StageSession::bf16() const { return s_->plan.bf16; }
+bool StageSession::bf16() const { return s_->plan.bf16(); }
 
 void StageSession::conv_block(int bi) {
   SpatialEncoder& e = s_->encoder;
