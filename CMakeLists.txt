@@ -76,7 +76,8 @@ endif()
 # NEON on aarch64 (all dispatched at run time, kernels/conv_table.cpp).
 set(DPMT_KERNEL_SOURCES kernels/conv_table.cpp kernels/hwy_table.cpp kernels/cpu.cpp kernels/conv_phase_split.cpp
   kernels/conv_layouts.cpp kernels/conv_reference.cpp kernels/relayout_ref.cpp kernels/matvec_ref.cpp kernels/lstm_ref.cpp
-  kernels/preprocess_ref.cpp kernels/conv_hwy.cpp kernels/conv_winograd_2x2_3x3_hwy.cpp kernels/ops_hwy.cpp)
+  kernels/preprocess_ref.cpp kernels/conv_direct_8x32_hwy.cpp kernels/conv_pixel_tiles_8x32_hwy.cpp
+  kernels/conv_channel_major_32_hwy.cpp kernels/conv_winograd_2x2_3x3_hwy.cpp kernels/ops_hwy.cpp)
 if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64")
   set(DPMT_X86 ON)
   list(APPEND DPMT_KERNEL_SOURCES

@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "cli/precision.h"
 #include "dpmt/dpmt.h"
 #include "engine/model.h"
 #include "engine/stages.h"
@@ -65,9 +66,30 @@ int input_size() {
   return i.input_size;
 }
 
-// An fp32 session on DPMT_BENCH_THREADS threads; exits with the reason if create fails.
+// DPMT_BENCH_PRECISION=fp32|bf16w|int8w|bf16 (`dpmt track --precision`'s names) runs every
+// engine benchmark in that precision (default fp32); DPMT_BENCH_BF16=1 is the older spelling of
+// bf16. An unknown name exits with the list.
+int bench_precision() {
+  static const int p = [] {
+    const char* name = std::getenv("DPMT_BENCH_PRECISION");
+    if (!name || !*name) {
+      const char* bf16 = std::getenv("DPMT_BENCH_BF16");
+      return bf16 && *bf16 && std::strcmp(bf16, "0") != 0 ? int(DPMT_PRECISION_BF16) : int(DPMT_PRECISION_FP32);
+    }
+    for (const dpmt::cli::Precision& q : dpmt::cli::kPrecisions)
+      if (std::strcmp(name, q.name) == 0) return q.value;
+    std::string names;
+    for (const std::string& n : dpmt::cli::precision_names()) names += (names.empty() ? "" : ", ") + n;
+    std::fprintf(stderr, "dpmt_bench: DPMT_BENCH_PRECISION=%s is not one of %s\n", name, names.c_str());
+    std::exit(2);
+  }();
+  return p;
+}
+
+// A session in DPMT_BENCH_PRECISION on DPMT_BENCH_THREADS threads; exits with the reason if
+// create fails.
 dpmt_session* bench_session(int window, int horizon) {
-  dpmt_session_config cfg{window, horizon, bench_threads(), DPMT_PRECISION_FP32, 0};
+  dpmt_session_config cfg{window, horizon, bench_threads(), bench_precision(), 0};
   dpmt_session* s = nullptr;
   if (dpmt_session_create(shared_model(), &cfg, nullptr, 0, &s) != DPMT_OK) {
     std::fprintf(stderr, "dpmt_bench: %s\n", dpmt_last_error());
@@ -173,15 +195,11 @@ BENCHMARK(BM_PrefixAdvance)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 // Per-stage timings through the engine's internal stage interface (engine/stages.h).
 struct StageSession : dpmt::engine::StageSession {
-  static int precision() {
-    const char* bf16 = std::getenv("DPMT_BENCH_BF16");  // "1": bf16; unset, empty or "0": fp32
-    return bf16 && *bf16 && std::strcmp(bf16, "0") != 0 ? DPMT_PRECISION_BF16 : DPMT_PRECISION_FP32;
-  }
-  StageSession() : dpmt::engine::StageSession(internal_model(), 10, 10, bench_threads(), precision()) {}
+  StageSession() : dpmt::engine::StageSession(internal_model(), 10, 10, bench_threads(), bench_precision()) {}
 };
 
-// One conv block (+ its pool) through the session's kernel choice (`dpmt info`);
-// DPMT_BENCH_BF16=1 for the bf16 variants.
+// One conv block (+ its pool) through the session's kernel choice (`dpmt info`), in
+// DPMT_BENCH_PRECISION (bf16: the bf16 variants).
 void BM_ConvBlock(benchmark::State& st) {
   StageSession ss;
   const auto& M = internal_model();
@@ -263,10 +281,11 @@ BENCHMARK(BM_DecoderCold)->Unit(benchmark::kMicrosecond)->UseRealTime();
 // for the entries that suit the case (or, with direct_first, can run it). Arguments: case index.
 void register_kernel_benchmarks() {
   using namespace dpmt::kernels;
-  const Isa* isa = select_isa(std::getenv("DPMT_ISA"));  // the set the engine would run here
+  const IsaChoice choice = select_isa(std::getenv("DPMT_ISA"));  // what the engine would run here
+  const Isa* isa = choice.isa;
   if (!isa || isa == &kIsaReference) return;
   std::vector<const ConvKernel*> entries(isa->conv_f32, isa->conv_f32 + isa->conv_f32_count);
-  if (isa_runs_bf16(*isa)) entries.insert(entries.end(), isa->conv_bf16, isa->conv_bf16 + isa->conv_bf16_count);
+  if (choice.bf16) entries.insert(entries.end(), isa->conv_bf16, isa->conv_bf16 + isa->conv_bf16_count);
   for (const ConvKernel* k : entries)
     for (int ci = 0; ci < kBenchConvCases; ++ci) {
       const ConvShape s = conv_case_shape(kConvCases[ci]);
@@ -299,6 +318,8 @@ void register_kernel_benchmarks() {
 
 int main(int argc, char** argv) {
   register_kernel_benchmarks();
+  benchmark::AddCustomContext("dpmt_precision", dpmt::cli::precision_name(bench_precision()));
+  benchmark::AddCustomContext("dpmt_threads", std::to_string(bench_threads()));
   benchmark::Initialize(&argc, argv);
   if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
   benchmark::RunSpecifiedBenchmarks();

@@ -124,7 +124,10 @@ int info_main(int argc, char** argv) {
   std::printf("                 + %zu bytes of weights shared by all sessions (every stored form; fp32 alone %" PRId64
               ")\n",
               weights, in.parameters * int64_t(sizeof(float)));
-  std::printf("kernels          %s (bf16 sessions %s)\n", in.kernels, in.bf16_available ? "available" : "not available on this CPU");
+  const char* cap = std::getenv("DPMT_ISA");
+  const std::string no_bf16 = cap && *cap ? std::string("not available with DPMT_ISA=") + cap + " on this CPU"
+                                          : std::string("not available on this CPU");
+  std::printf("kernels          %s (bf16 sessions %s)\n", in.kernels, in.bf16_available ? "available" : no_bf16.c_str());
   std::string runs;  // the session precision modes this CPU runs
   for (const dpmt::cli::Precision& p : dpmt::cli::kPrecisions)
     if (p.value != DPMT_PRECISION_BF16 || in.bf16_available) runs += std::string(runs.empty() ? "" : ", ") + p.name;

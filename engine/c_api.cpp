@@ -244,8 +244,8 @@ const char* dpmt_model_block_kernel(const dpmt_model* model, int index) {
 
 const char* dpmt_conv_kernel_name(int index) {
   // The table of the instruction set a model loaded now would use (this CPU, DPMT_ISA), then the reference.
-  const dpmt::kernels::Isa* isa = dpmt::kernels::select_isa(std::getenv("DPMT_ISA"));
-  if (!isa) isa = dpmt::kernels::select_isa(nullptr);
+  const dpmt::kernels::Isa* isa = dpmt::kernels::select_isa(std::getenv("DPMT_ISA")).isa;
+  if (!isa) isa = dpmt::kernels::select_isa(nullptr).isa;
   const int n = isa == &dpmt::kernels::kIsaReference ? 0 : isa->conv_f32_count;
   if (index >= 0 && index < n) return isa->conv_f32[index]->name;
   if (index == n) return dpmt::kernels::kConvReference.name;

@@ -44,7 +44,8 @@ void check_arguments(const Model& model, int window, int horizon, int threads, i
                                            "DPMT_PRECISION_BF16_WEIGHTS (2) or DPMT_PRECISION_INT8_WEIGHTS (3), got " +
                                                std::to_string(precision));
   if (precision == DPMT_PRECISION_BF16 && !model.bf16)
-    throw Error(DPMT_ERR_UNSUPPORTED, "bf16 precision needs a CPU with AVX512-BF16 (and the optimised kernels)");
+    throw Error(DPMT_ERR_UNSUPPORTED, "bf16 precision needs a CPU with AVX512-BF16 and the optimised kernels, not capped below them "
+                "(DPMT_ISA=avx512 or lower, DPMT_KERNELS=reference)");
 }
 
 // Each block's input and output layout; returns the floats an activation buffer needs.

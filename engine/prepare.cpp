@@ -68,28 +68,27 @@ void pack(const kernels::ConvKernel& k, const kernels::ConvShape& S, const Weigh
   k.pack(S, W.data(), out.data());
 }
 
-// DPMT_ISA: the highest instruction set the engine may use (as on a CPU without the higher
-// ones); unset or empty: the best this CPU runs. DPMT_KERNELS=reference means the reference set.
-const kernels::Isa& instruction_set(const KernelPolicy& policy) {
-  if (policy.reference) return kernels::kIsaReference;
+// DPMT_ISA: the highest level the engine may use (as on a CPU without the higher ones: "avx512"
+// is AVX-512 without its bf16 variants); unset or empty: the best this CPU runs.
+// DPMT_KERNELS=reference means the reference set.
+kernels::IsaChoice instruction_set(const KernelPolicy& policy) {
+  if (policy.reference) return {&kernels::kIsaReference, false};
   const char* cap = std::getenv("DPMT_ISA");
-  const kernels::Isa* isa = kernels::select_isa(cap);
-  if (!isa) {
-    std::string names;
-    for (int i = 0; i < kernels::kIsaCount; ++i) names += std::string(i ? ", " : "") + kernels::kIsas[i]->name;
-    throw Error(DPMT_ERR_INVALID_ARGUMENT,
-                std::string("DPMT_ISA=") + cap + " is not one of " + names + " (unset it for the best this CPU runs)");
-  }
-  return *isa;
+  const kernels::IsaChoice c = kernels::select_isa(cap);
+  if (!c.isa)
+    throw Error(DPMT_ERR_INVALID_ARGUMENT, std::string("DPMT_ISA=") + cap + " is not one of " +
+                                               kernels::isa_level_names() + " (unset it for the best this CPU runs)");
+  return c;
 }
 
 }  // namespace
 
 void prepare_model(Model& model) {
   const KernelPolicy policy = kernel_policy();
-  const kernels::Isa& isa = instruction_set(policy);
+  const kernels::IsaChoice choice = instruction_set(policy);
+  const kernels::Isa& isa = *choice.isa;
   model.ops = isa.ops;
-  model.bf16 = kernels::isa_runs_bf16(isa);
+  model.bf16 = choice.bf16;
   for (ConvBlockW& b : model.blocks) {
     // A 2x2 pool (floor) never reads an odd last output row or column, so the convolution does
     // not compute them: the paper's block 6 computes 2 x 2 of its 3 x 3 outputs, block 5 6 x 6

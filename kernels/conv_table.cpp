@@ -234,16 +234,34 @@ const Isa* isa_named(const char* name) {
   return nullptr;
 }
 
-const Isa* select_isa(const char* cap) {
+namespace {
+constexpr char kBf16Suffix[] = "-bf16";
+bool has_bf16_variants(const Isa& isa) { return isa.conv_bf16_count > 0 && isa.bf16_supported; }
+}  // namespace
+
+IsaChoice select_isa(const char* cap) {
   int first = 0;
+  bool bf16_at_first = true;  // uncapped, or capped at "<name>-bf16"
   if (cap && *cap) {
-    const Isa* c = isa_named(cap);
-    if (!c) return nullptr;
+    const size_t n = std::strlen(cap), k = sizeof kBf16Suffix - 1;
+    const bool bf16 = n > k && std::strcmp(cap + n - k, kBf16Suffix) == 0;
+    const Isa* c = isa_named(bf16 ? std::string(cap, n - k).c_str() : cap);
+    if (!c || (bf16 && !has_bf16_variants(*c))) return {nullptr, false};
     while (kIsas[first] != c) ++first;
+    bf16_at_first = bf16;
   }
   for (int i = first; i < kIsaCount; ++i)
-    if (kIsas[i]->supported()) return kIsas[i];
-  return &kIsaReference;
+    if (kIsas[i]->supported()) return {kIsas[i], (i > first || bf16_at_first) && isa_runs_bf16(*kIsas[i])};
+  return {&kIsaReference, false};
+}
+
+std::string isa_level_names() {
+  std::string out;
+  for (int i = 0; i < kIsaCount; ++i) {
+    if (has_bf16_variants(*kIsas[i])) out += std::string(kIsas[i]->name) + kBf16Suffix + ", ";
+    out += std::string(kIsas[i]->name) + (i + 1 < kIsaCount ? ", " : "");
+  }
+  return out;
 }
 
 const ConvKernel* conv_bf16_variant(const Isa& isa, const ConvKernel& fp32) {

@@ -11,6 +11,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <string>
 
 #include "kernels/kernels.h"
 
@@ -149,9 +150,18 @@ extern const int kIsaCount;
 extern const Isa kIsaReference;
 // The set called `name`, or null.
 const Isa* isa_named(const char* name);
-// The best set this CPU supports, at most `cap` (a name from kIsas; null or empty: no cap), or
-// null when cap names no set.
-const Isa* select_isa(const char* cap);
+// What the engine runs here: a set, and whether its bf16 variants run (bf16 sessions).
+struct IsaChoice {
+  const Isa* isa;  // null: the cap names no level
+  bool bf16;       // the set's bf16 variants run: this CPU has them and the cap allows them
+};
+// The best this CPU runs, at most `cap` (DPMT_ISA; null or empty: no cap). The levels, best first:
+// for each set of kIsas that has bf16 variants, "<name>-bf16" (the set with them) and then
+// "<name>" (the set without them, as on a CPU without AVX512-BF16: "avx512" runs what an Ice
+// Lake runs); for every other set its name. isa is null when cap names no level.
+IsaChoice select_isa(const char* cap);
+// The level names, best first, comma separated (for error messages and docs).
+std::string isa_level_names();
 // Whether the bf16 variants of `isa` run here.
 inline bool isa_runs_bf16(const Isa& isa) { return isa.conv_bf16_count > 0 && isa.bf16_supported && isa.bf16_supported(); }
 // The bf16 entry of `isa` with the name of `fp32`, or null.

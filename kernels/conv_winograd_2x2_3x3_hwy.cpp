@@ -26,8 +26,7 @@ HWY_BEFORE_NAMESPACE();
 namespace dpmt::kernels {
 namespace {
 
-constexpr int kRows = 4;                // output channels per product step
-constexpr int kStep = 2 * int(kL);      // tiles per product step
+// A product step is the 4 x 2 tile of hwy_inline.h: kRows output channels x kStep tiles.
 static_assert(kWinoTiles % kStep == 0, "a 32-tile block must split into whole product steps");
 constexpr size_t kMPlane = size_t(kConvPanelRows) * kWinoTiles;  // M: [xi][8][32]
 

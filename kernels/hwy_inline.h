@@ -1,12 +1,13 @@
 // SPDX-License-Identifier: Apache-2.0
 // What the portable vector path's files (kernels/*_hwy.cpp) share: Highway's namespace, the
-// float vector of the build's static target and its lane count. Include only from *_hwy.cpp
+// float vector of the build's static target and its lane count, the 4 x 2 accumulator tile. Include only from *_hwy.cpp
 // files (their CMake flags select the target); internal linkage.
 #pragma once
 
 #include <hwy/highway.h>
 
 #include <cstddef>
+#include <cstring>
 
 HWY_BEFORE_NAMESPACE();
 namespace dpmt::kernels {
@@ -62,6 +63,30 @@ struct Acc4x2 {
     acc[2][0] = a20, acc[2][1] = a21, acc[3][0] = a30, acc[3][1] = a31;
   }
 };
+
+// The 4 x 2 tile of the direct and pixel-tile kernels (half a panel of kConvPanelRows output
+// channels x kStep pixels), and its store with bias + PReLU.
+constexpr int kRows = 4;                       // output channels per step (half a panel)
+constexpr int kVecs = 2;                       // pixel vectors per step (the steps below are written out for 4 x 2)
+constexpr int kStep = kVecs * int(kL);         // pixels per step: 16 on AVX2, 8 on NEON
+static_assert(32 % kStep == 0, "a 32-pixel direct tile must split into whole steps");
+
+// Stores rows [0, rows) of a kRows x kStep tile at y + r * row_stride, `valid` pixels of kStep.
+inline void store_tile(const V (&acc)[kRows][kVecs], int rows, const float* bias, const float* slope, float* y,
+                       size_t row_stride, int valid) {
+  const D d;
+  for (int r = 0; r < rows; ++r) {
+    const V b = hn::Set(d, bias[r]), sl = hn::Set(d, slope[r]);
+    float* yr = y + size_t(r) * row_stride;
+    if (valid >= kStep) {
+      for (int v = 0; v < kVecs; ++v) hn::StoreU(prelu_bias(acc[r][v], b, sl), d, yr + v * kL);
+    } else {
+      alignas(64) float tmp[kStep];
+      for (int v = 0; v < kVecs; ++v) hn::Store(prelu_bias(acc[r][v], b, sl), d, tmp + v * kL);
+      std::memcpy(yr, tmp, sizeof(float) * size_t(valid > 0 ? valid : 0));
+    }
+  }
+}
 
 }  // namespace
 }  // namespace dpmt::kernels

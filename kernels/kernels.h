@@ -6,8 +6,8 @@
 // table entry's ("pixel-tiles", "channel-major", "direct", "winograd", "winograd-cv", "reference"),
 // used for its file (conv_pixel_tiles_8x32_avx512.cpp: name, tile, set), its functions
 // (conv_pixel_tiles_f32_avx512, conv_pixel_tiles_pack_weights, ...) and its table constant
-// (kPixelTilesF32). A variant shares its family's file (winograd-cv: conv_winograd_2x2_3x3_*.cpp);
-// the Highway set's direct, pixel-tiles and channel-major kernels share conv_hwy.cpp.
+// (kPixelTilesF32). A variant shares its family's file (winograd-cv: conv_winograd_2x2_3x3_*.cpp).
+// The Highway set's kernels have the same file names with the set _hwy (conv_direct_8x32_hwy.cpp).
 #pragma once
 
 #include <cstddef>

@@ -3,8 +3,9 @@
 # Runs every test from a fresh clone: installs dependencies, builds, then
 #   1. GoogleTest through ctest (Release),
 #   2. pytest (reference model, simulator, converter, engine vs PyTorch, CLI, evaluation),
-#      then, for every lower instruction set this CPU runs (DPMT_ISA), ctest and the engine-level
-#      pytest again,
+#      then, for every lower level this CPU runs (DPMT_ISA: avx512 without BF16, avx2, neon,
+#      reference), ctest and the engine-level pytest again, and the C++ tests under qemu-x86_64
+#      as an AVX2-only and an SSE-only CPU (scripts/cross-test.sh x86-64),
 #   3. the C++ tests again under AddressSanitizer + UndefinedBehaviorSanitizer (clang 14, with
 #      float-cast-overflow, float-divide-by-zero, local-bounds and nullability),
 #   4. the concurrency tests under ThreadSanitizer,
@@ -22,17 +23,34 @@ echo "[test] 1/5 ctest (Release)"
 echo "[test] 2/5 pytest"
 $PYTHON -m pytest -q tests/python
 
-# Every lower instruction set this CPU runs (DPMT_ISA caps the engine as a CPU without the higher
-# sets would): the C++ tests and the engine-level Python tests again, so each path is tested on
-# whatever machine this runs on.
-best=$(./build/dpmt info build/test_models/small.dpmt | awk '$1 == "kernels" {print $2}')
-for isa in avx512 avx2 neon reference; do
-  got=$(DPMT_ISA=$isa ./build/dpmt info build/test_models/small.dpmt 2>/dev/null | awk '$1 == "kernels" {print $2}' || true)
-  if [ "$got" != "$isa" ] || [ "$isa" = "$best" ]; then continue; fi
-  echo "[test] 2b/5 DPMT_ISA=$isa: ctest and the engine-level pytest (the default run used $best)"
+# Every lower level this CPU runs (DPMT_ISA caps the engine as a CPU without the higher sets
+# would; "avx512" is AVX-512 without AVX512-BF16, what an Ice Lake runs): the C++ tests and the
+# engine-level Python tests again, so each path is tested on whatever machine this runs on. A
+# level is run when its set or its precision modes differ from every run before it.
+level() {  # the set and the precision modes `dpmt info` reports under DPMT_ISA=$1
+  DPMT_ISA=$1 ./build/dpmt info build/test_models/small.dpmt 2>/dev/null |
+    awk '$1 == "kernels" {k = $2} $1 == "precisions" {sub(/^precisions +/, ""); sub(/  \(.*/, ""); p = $0}
+         END {print k "|" p}' || true
+}
+ran=("$(level "")")
+for isa in avx512-bf16 avx512 avx2 neon reference; do
+  got=$(level "$isa")
+  case "$got" in "$isa|"*|"${isa%-bf16}|"*) ;; *) continue ;; esac  # this CPU does not run it
+  seen=0
+  for r in "${ran[@]}"; do [ "$r" = "$got" ] && seen=1; done
+  [ $seen = 1 ] && continue
+  ran+=("$got")
+  echo "[test] 2b/5 DPMT_ISA=$isa: ctest and the engine-level pytest (set ${got%%|*}; precisions ${got#*|})"
   (cd build && DPMT_ISA=$isa ctest --output-on-failure -j"$jobs")
   DPMT_ISA=$isa $PYTHON -m pytest -q tests/python/test_engine_vs_torch.py tests/python/test_preprocess.py
 done
+
+# The same binaries as older x86-64 CPUs (AVX2 only, SSE only) under qemu-x86_64: an AVX-512 or
+# AVX2 instruction reached without its CPU check stops the run there, as it would on such a CPU.
+if [ "$(uname -m)" = x86_64 ]; then
+  echo "[test] 2c/5 the C++ tests as an AVX2-only and an SSE-only x86-64 CPU (scripts/cross-test.sh x86-64)"
+  ./scripts/cross-test.sh x86-64
+fi
 
 echo "[test] 3/5 ctest under ASan + UBSan"
 CC=clang-14 CXX=clang++-14 cmake -S . -B build-asan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DDPMT_SANITIZE=ON \

@@ -106,7 +106,7 @@ typedef struct dpmt_model_info {
   int64_t encoder_step_macs; /* one LSTM step + estimation heads */
   int64_t decoder_step_macs; /* one decoder LSTM step + prediction heads */
   const char* kernels;       /* the instruction set in use: "avx512", "avx2", "neon" or "reference" (DPMT_ISA caps it) */
-  int bf16_available;        /* 1 if sessions may use DPMT_PRECISION_BF16 */
+  int bf16_available;        /* 1 if sessions may use DPMT_PRECISION_BF16 (AVX512-BF16, not capped by DPMT_ISA=avx512) */
   /* Canvas centring the model was trained for (see dpmt_slice): DPMT_CENTRING_SLICE_MASK
    * models need every slice's brain mask, DPMT_CENTRING_BRAIN_CENTRE models a known centre. */
   int centring;

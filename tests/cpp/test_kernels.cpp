@@ -32,7 +32,7 @@ ConvShape shape_of(const ConvCase& c) { return conv_case_shape(c); }
 // The instruction sets this CPU runs, from the one DPMT_ISA caps at (the best when unset) down to
 // the reference: what a CPU without the higher sets would run.
 std::vector<const Isa*> isas_under_test() {
-  const Isa* top = select_isa(std::getenv("DPMT_ISA"));
+  const Isa* top = select_isa(std::getenv("DPMT_ISA")).isa;
   std::vector<const Isa*> out;
   bool on = false;
   for (int i = 0; i < kIsaCount; ++i) {
@@ -40,6 +40,13 @@ std::vector<const Isa*> isas_under_test() {
     if (on && kIsas[i]->supported()) out.push_back(kIsas[i]);
   }
   return out;
+}
+
+// Whether `isa`'s bf16 variants are under test: they run here and DPMT_ISA allows them ("avx512"
+// caps below AVX512-BF16, as on an Ice Lake).
+bool bf16_under_test(const Isa* isa) {
+  const IsaChoice top = select_isa(std::getenv("DPMT_ISA"));
+  return isa == top.isa ? top.bf16 : isa_runs_bf16(*isa);
 }
 
 // Random input, weights, bias and PReLU slopes (some negative) for one layer.
@@ -870,7 +877,7 @@ TEST(Kernels, EveryTableEntryMatchesReference) {
   for (const Isa* isa : isas_under_test()) {
     if (isa == &kIsaReference) continue;
     entries.insert(entries.end(), isa->conv_f32, isa->conv_f32 + isa->conv_f32_count);
-    if (isa_runs_bf16(*isa)) entries.insert(entries.end(), isa->conv_bf16, isa->conv_bf16 + isa->conv_bf16_count);
+    if (bf16_under_test(isa)) entries.insert(entries.end(), isa->conv_bf16, isa->conv_bf16 + isa->conv_bf16_count);
   }
   if (entries.empty()) GTEST_SKIP() << "no vector instruction set runs here: only the reference table entry";
   entries.push_back(&kConvReference);
@@ -930,9 +937,31 @@ TEST(Kernels, KernelTablesAreComplete) {
       EXPECT_EQ(isa.conv_bf16_count, isa.conv_f32_count) << isa.name;
     }
   }
-  EXPECT_EQ(select_isa("no-such-set"), nullptr);
-  EXPECT_EQ(select_isa("reference"), &kIsaReference);
-  EXPECT_TRUE(select_isa(nullptr)->supported());
+  // The levels DPMT_ISA names: each set, and "<name>-bf16" above a set with bf16 variants.
+  EXPECT_EQ(select_isa("no-such-set").isa, nullptr);
+  EXPECT_EQ(select_isa("reference-bf16").isa, nullptr) << "the reference set has no bf16 variants";
+  EXPECT_EQ(select_isa("-bf16").isa, nullptr);
+  EXPECT_EQ(select_isa("reference").isa, &kIsaReference);
+  EXPECT_FALSE(select_isa("reference").bf16);
+  const IsaChoice best = select_isa(nullptr);
+  ASSERT_NE(best.isa, nullptr);
+  EXPECT_TRUE(best.isa->supported());
+  EXPECT_EQ(best.bf16, isa_runs_bf16(*best.isa)) << "uncapped, bf16 runs wherever the CPU has it";
+  const std::string levels = isa_level_names();
+  for (int n = 0; n < kIsaCount; ++n) {
+    const Isa& isa = *kIsas[n];
+    EXPECT_NE(levels.find(isa.name), std::string::npos) << levels;
+    if (!isa.supported()) continue;
+    const IsaChoice plain = select_isa(isa.name);
+    EXPECT_EQ(plain.isa, &isa);
+    EXPECT_FALSE(plain.bf16) << isa.name << " caps below its bf16 variants, as on a CPU without them";
+    if (isa.conv_bf16_count == 0) continue;
+    const std::string with = std::string(isa.name) + "-bf16";
+    EXPECT_NE(levels.find(with), std::string::npos) << levels;
+    const IsaChoice b = select_isa(with.c_str());
+    EXPECT_EQ(b.isa, &isa);
+    EXPECT_EQ(b.bf16, isa_runs_bf16(isa));
+  }
 }
 
 // int8 rows: each row's scale is its largest magnitude over 127, every weight its nearest step

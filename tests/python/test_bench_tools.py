@@ -89,3 +89,18 @@ def test_compare_writes_one_object_with_the_ratios(model, tmp_path):
     if "engine_stream_p99_bf16_ms" in d:  # only where the CPU has AVX512-BF16
         assert d["bf16_stream_p99_over_fp32"] == pytest.approx(d["engine_stream_p99_bf16_ms"] / d["engine_stream_p99_ms"])
         assert "machine_jitter_p50_bf16_ms" in d
+    # The README's Figures per CPU row, printed after the run and again from the file alone.
+    row = [l for l in r.stderr.splitlines() if l.startswith("| ")]
+    assert len(row) == 1, r.stderr
+    cells = [c.strip() for c in row[0].strip("|").split("|")]
+    assert len(cells) == 8 and cells[0].endswith(f"(`{d['kernels']}`)")
+    assert cells[2] == f"{d['engine_stream_p50_ms']:.2f} / {d['engine_stream_p99_ms']:.2f} ms"
+    assert cells[5] == f"{d['engine_stream_p50_int8w_ms']:.2f} / {d['engine_stream_p99_int8w_ms']:.2f} ms"
+    again = subprocess.run(["/usr/bin/python3", str(COMPARE), "--row-from", str(out)], capture_output=True, text=True,
+                           cwd=REPO, timeout=60)
+    assert again.returncode == 0, again.stderr
+    lines = again.stdout.splitlines()
+    assert lines[0].split("|")[3:] == row[0].split("|")[3:]  # all but the file's name as given
+    assert lines[1].startswith("stream p99 against the paper's 1.42 ms") and "int8w" in lines[1]
+    missing = subprocess.run(["/usr/bin/python3", str(COMPARE)], capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert missing.returncode != 0 and "--json is required" in missing.stderr

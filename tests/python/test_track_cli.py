@@ -702,9 +702,22 @@ def test_dpmt_isa_caps_the_instruction_set_and_a_bad_value_is_refused(model):
     best = info("")
     assert best.returncode == 0
     assert re.search(r"^kernels +(avx512|avx2|neon|reference) ", best.stdout, re.M)
+    # "avx512" caps below AVX512-BF16 (what an Ice Lake runs); "avx512-bf16" is the set with it.
+    def line(out, key):
+        return re.search(rf"^{key} +(.*)$", out, re.M).group(1)
+    if line(best.stdout, "kernels").startswith("avx512 "):
+        capped, full = info("avx512"), info("avx512-bf16")
+        assert capped.returncode == 0 and full.returncode == 0, capped.stderr + full.stderr
+        assert line(capped.stdout, "kernels").startswith("avx512 (bf16 sessions not available")
+        assert re.search(r"^precisions +fp32, bf16w, int8w  \(", capped.stdout, re.M), capped.stdout
+        assert line(full.stdout, "precisions") == line(best.stdout, "precisions")
+        assert line(full.stdout, "kernels") == line(best.stdout, "kernels")
     bad = info("sse9")
     assert bad.returncode != 0
     assert "DPMT_ISA=sse9 is not one of" in bad.stderr and "reference" in bad.stderr
+    assert "avx512-bf16, avx512" in bad.stderr or "avx512" not in line(best.stdout, "kernels")
+    refused = info("reference-bf16")  # a set without bf16 variants has no "-bf16" level
+    assert refused.returncode != 0 and "DPMT_ISA=reference-bf16 is not one of" in refused.stderr
 
 
 def test_every_command_reports_a_bad_model_the_same_way(tmp_path):
