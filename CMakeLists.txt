@@ -71,7 +71,7 @@ if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
 endif()
 # Kernels, one file per operation, instruction set and tile (kernels/conv_table.h ranks the
 # convolutions and lists the instruction sets): plain references and layouts, *_avx512.cpp
-# compiled for AVX-512F and *_avx512_bf16.cpp for AVX512-BF16 (x86-64 only), and *_hwy.cpp, the
+# compiled for AVX-512F, *_avx512_bf16.cpp for AVX512-BF16 and *_avx512_vnni.cpp for AVX512-VNNI (x86-64 only), and *_hwy.cpp, the
 # portable vector path written with Google Highway, compiled for AVX2 + FMA on x86-64 and for
 # NEON on aarch64 (all dispatched at run time, kernels/conv_table.cpp).
 set(DPMT_KERNEL_SOURCES kernels/conv_table.cpp kernels/hwy_table.cpp kernels/cpu.cpp kernels/conv_phase_split.cpp
@@ -87,7 +87,7 @@ if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64")
     kernels/conv_pixel_tiles_8x32_avx512_bf16.cpp kernels/conv_channel_major_32_avx512_bf16.cpp
     kernels/conv_direct_8x32_avx512_bf16.cpp kernels/conv_winograd_2x2_3x3_avx512_bf16.cpp
     kernels/relayout_avx512_bf16.cpp kernels/matvec_avx512_bf16.cpp kernels/matvec_w16_avx512.cpp
-    kernels/matvec_w8_avx512.cpp)
+    kernels/matvec_w8_avx512.cpp kernels/matvec_w8_avx512_vnni.cpp)
 else()
   set(DPMT_X86 OFF)
 endif()
@@ -96,7 +96,10 @@ add_library(dpmt_kernels OBJECT ${DPMT_KERNEL_SOURCES})
 target_include_directories(dpmt_kernels PUBLIC ${CMAKE_SOURCE_DIR} ${CMAKE_SOURCE_DIR}/include)
 target_include_directories(dpmt_kernels PRIVATE ${DPMT_HWY_INCLUDE})
 foreach(f ${DPMT_KERNEL_SOURCES})
-  if(f MATCHES "_avx512_bf16\\.cpp$")
+  if(f MATCHES "_avx512_vnni\\.cpp$")
+    set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS
+      "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx512vnni;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
+  elseif(f MATCHES "_avx512_bf16\\.cpp$")
     set_source_files_properties(${f} PROPERTIES COMPILE_OPTIONS
       "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx512bf16;-mfma;-mavx2;${DPMT_NO_MAYBE_UNINIT}")
   elseif(f MATCHES "_avx512\\.cpp$")

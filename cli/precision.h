@@ -17,7 +17,7 @@ struct Precision {
 inline constexpr Precision kPrecisions[] = {
     {"fp32", DPMT_PRECISION_FP32, "fp32 throughout"},
     {"bf16w", DPMT_PRECISION_BF16_WEIGHTS, "bf16-stored matrices, fp32 arithmetic, any CPU"},
-    {"int8w", DPMT_PRECISION_INT8_WEIGHTS, "int8-stored decoder and bf16-stored encoder matrices, fp32 arithmetic, any CPU"},
+    {"int8w", DPMT_PRECISION_INT8_WEIGHTS, "int8-stored decoder matrices with integer sums, bf16-stored encoder matrices, any CPU"},
     {"bf16", DPMT_PRECISION_BF16, "bf16 convolutions and products, needs AVX512-BF16"},
 };
 

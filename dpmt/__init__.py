@@ -38,7 +38,7 @@ _lib = _capi.library()
 __version__ = _lib.dpmt_version().decode()
 library_path = _lib.path
 
-# bf16w, int8w: bf16- and int8-stored matrices (int8 with a scale per row), fp32 arithmetic (any CPU)
+# bf16w, int8w: bf16- and int8-stored matrices (int8 with a scale per row and integer sums), any CPU
 PRECISIONS = {"fp32": 0, "bf16": 1, "bf16w": 2, "int8w": 3}
 CENTRINGS = {0: "brain_centre", 1: "slice_mask"}
 SLICE_NORMALS = {0: "coronal", 1: "axial", 2: "sagittal"}

@@ -143,6 +143,7 @@ void prepare_model(Model& model) {
     out.w16.resize(W.size());
     kernels::matvec_w16_pack(W.data(), W.size(), out.w16.data());
     if (decoder) {
+      static_assert(Limits::kMaxHidden <= kernels::kMatvecW8MaxCols, "the int8 products' x buffer must hold a row");
       out.w8.resize(W.size());
       out.w8_scale.resize(size_t(rows));
       kernels::matvec_w8_pack(W.data(), rows, cols, out.w8.data(), out.w8_scale.data());

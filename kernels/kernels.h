@@ -254,21 +254,39 @@ void matvec_w16_avx512(const uint16_t* W, int cols, const float* x, const float*
 void matmat_w16_avx512(const uint16_t* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
                        size_t ldy, int row_begin, int row_end);
 
-// ---------------------------------------------------------------- int8-stored weights, fp32 arithmetic
+// ---------------------------------------------------------------- int8-stored weights, integer sums
 // DPMT_PRECISION_INT8_WEIGHTS: each row r of a matrix stored as int8 q[r][c] in [-127, 127] with
 // one fp32 scale s[r] = max_c |W[r][c]| / 127 (q = W / s rounded to nearest, ties to even; a zero
-// row has s = 0), widened to fp32 in registers, multiplied with an fp32 x and summed in fp32: a
-// quarter of the bytes of fp32 on any CPU. y[r] = (sum_c q[r][c] x[c]) * s[r] + bias[r], the
-// product by s[r] and the sum with bias[r] each rounded.
+// row has s = 0): a quarter of the bytes of fp32 on any CPU. The vector x is quantised once per
+// product to int16 (matvec_w8_quantize_x), and each row's sum of q x is an exact int32, so every
+// set gives the same bits in any order and any split of the rows:
+//   y[r] = (float(sum_c q[r][c] xq[c]) * sx) * s[r] + bias[r], each product and the sum rounded.
+// (x's own rounding, at most half of max|x| / X, is below a hundredth of the weights'.)
+constexpr int kMatvecW8MaxCols = 4096;  // the products' widest rows (the engine's largest hidden size)
+// The largest |xq|: 32767, or less where 127 X cols would not fit an int32 (cols > 516).
+inline int matvec_w8_x_range(int cols) {
+  const int fit = int(2147483647 / (127 * int64_t(cols > 0 ? cols : 1)));
+  return fit < 32767 ? fit : 32767;
+}
+// xq[c] = x[c] * (X / m) rounded to nearest, ties to even (m = max_c |x[c]|, X =
+// matvec_w8_x_range(cols)); xq zero past cols up to a multiple of 32. Returns sx = m / X: 0 when
+// x is all zero, NaN (and xq all zero) when x holds a non-finite value, so the outputs are NaN.
+// The rule every set follows bit for bit.
+float matvec_w8_quantize_x(const float* x, int cols, int16_t* xq);
 void matvec_w8_pack(const float* W, int rows, int cols, int8_t* q, float* scale);
 void matvec_w8_ref(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
                    int row_begin, int row_end);
-// As for w16: each optimised set agrees with matvec_w8_ref up to the order of the sums, its matmat
-// gives the same bits as its matvec, and `reverse` the same as forward.
+// Each set gives matvec_w8_ref's bits, forward or `reverse`, and its matmat its matvec's.
+// matvec_w8_avx512 sums with AVX512-VNNI's vpdpwssd where the CPU has it (matvec_w8_avx512_vnni.cpp),
+// else with AVX512-BW's vpmaddwd (matvec_w8_avx512_bw, kept callable for the tests).
 void matvec_w8_avx512(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
                       int row_begin, int row_end, bool reverse);
 void matmat_w8_avx512(const int8_t* W, const float* scale, int cols, const float* X, size_t ldx, int nx,
                       const float* bias, float* Y, size_t ldy, int row_begin, int row_end);
+void matvec_w8_avx512_bw(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
+                         int row_begin, int row_end, bool reverse);
+void matvec_w8_avx512_vnni(const int8_t* W, const float* scale, int cols, const float* x, const float* bias,
+                           float* y, int row_begin, int row_end, bool reverse);
 
 // ---------------------------------------------------------------- LSTM pointwise
 // gates [4H] in order i, f, g, o (pre-activation). Updates c and h in place.
@@ -313,5 +331,6 @@ bool cpu_has_avx512();
 // AVX2 + FMA (+ F16C, BMI1/2, LZCNT, AES, PCLMUL: Highway's AVX2 target) on x86-64: the Highway path's target; always true on aarch64 (NEON).
 bool cpu_has_avx2();
 bool cpu_has_avx512_bf16();
+bool cpu_has_avx512_vnni();
 
 }  // namespace dpmt::kernels

@@ -23,7 +23,7 @@ struct StoredF32 {
 // (matvec_stored_avx512_inline.h, shared with the bf16- and int8-stored products).
 void matvec_f32_avx512(const float* W, int cols, const float* x, const float* bias, float* y,
                        int row_begin, int row_end, bool reverse) {
-  stored_matvec<StoredF32>(W, nullptr, cols, x, bias, y, row_begin, row_end, reverse);
+  stored_matvec<StoredF32>(W, cols, x, bias, y, row_begin, row_end, reverse);
 }
 
 void matmat_f32_avx512(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <limits>
 
 #include "bf16_scalar.h"
 #include "kernels.h"
@@ -46,14 +47,41 @@ void matvec_w16_ref(const uint16_t* W, int cols, const float* x, const float* bi
   }
 }
 
+float matvec_w8_quantize_x(const float* x, int cols, int16_t* xq) {
+  const int padded = (cols + 31) / 32 * 32;
+  float m = 0.f;
+  bool finite = true;
+  for (int c = 0; c < cols; ++c) {
+    if (!std::isfinite(x[c])) finite = false;
+    else m = std::max(m, std::fabs(x[c]));
+  }
+  if (!finite || m == 0.f) {
+    std::fill(xq, xq + padded, int16_t(0));
+    return finite ? 0.f : std::numeric_limits<float>::quiet_NaN();
+  }
+  const int X = matvec_w8_x_range(cols);
+  const float inv = float(X) / m;
+  for (int c = 0; c < cols; ++c) {
+    const long q = std::lrint(x[c] * inv);  // nearest, ties to even (the default rounding mode)
+    xq[c] = int16_t(std::min<long>(X, std::max<long>(-X, q)));
+  }
+  std::fill(xq + cols, xq + padded, int16_t(0));
+  return m / float(X);
+}
+
 void matvec_w8_ref(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
                    int row_begin, int row_end) {
+  if (cols > kMatvecW8MaxCols) {  // wider than the quantised x's buffer: refused loudly (NaN), never overrun
+    for (int r = row_begin; r < row_end; ++r) y[r] = std::numeric_limits<float>::quiet_NaN();
+    return;
+  }
+  int16_t xq[kMatvecW8MaxCols + 32];
+  const float sx = matvec_w8_quantize_x(x, cols, xq);
   for (int r = row_begin; r < row_end; ++r) {
     const int8_t* w = W + static_cast<size_t>(r) * cols;
-    float acc = 0.f;
-    for (int c = 0; c < cols; ++c) acc += float(w[c]) * x[c];
-    acc *= scale[r];
-    y[r] = acc + (bias ? bias[r] : 0.f);
+    int32_t acc = 0;  // exact: |acc| <= 127 X cols < 2^31 (matvec_w8_x_range)
+    for (int c = 0; c < cols; ++c) acc += int32_t(w[c]) * xq[c];
+    y[r] = float(acc) * sx * scale[r] + (bias ? bias[r] : 0.f);
   }
 }
 

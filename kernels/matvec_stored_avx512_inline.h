@@ -1,11 +1,11 @@
 // SPDX-License-Identifier: Apache-2.0
 // The matrix-vector loops of every AVX-512 product with fp32 inputs and sums, on weights stored
-// as fp32 (matvec_avx512.cpp) or narrower and widened to fp32 in registers: bf16-stored
-// (matvec_w16_avx512.cpp) and int8-stored (matvec_w8_avx512.cpp). Four-row groups, one prefetch
-// per cache line of each row, the same row order; matmat for the narrow forms (fp32's own
-// matmat reads each row once for up to 8 vectors). A `Stored` policy gives the element type and
-// how 16 of them become fp32 lanes. y[r] = sum_c widen(W[r][c]) x[c], times scale[r] when a scale is
-// given, plus bias[r]. Include only from files compiled with AVX-512 flags.
+// as fp32 (matvec_avx512.cpp) or as bf16 widened to fp32 in registers (matvec_w16_avx512.cpp;
+// the int8-stored products sum in integers: matvec_w8_avx512_inline.h). Four-row groups, one
+// prefetch per cache line of each row, the same row order; matmat for the narrow form (fp32's
+// own matmat reads each row once for up to 8 vectors). A `Stored` policy gives the element type
+// and how 16 of them become fp32 lanes. y[r] = sum_c widen(W[r][c]) x[c] + bias[r]. Include only
+// from files compiled with AVX-512 flags.
 #pragma once
 
 #include <immintrin.h>
@@ -27,15 +27,11 @@ inline float stored_row_dot(const typename Stored::T* w, const float* x, int ful
   return _mm512_reduce_add_ps(a);
 }
 
-// A row's sum to its output: times its scale (if any), plus its bias (if any), each rounded on its
-// own as matvec_w8_ref does (the builtin multiply is never fused with the add).
-inline float stored_out(float sum, const float* scale, const float* bias, int r) {
-  if (scale) sum = _mm_cvtss_f32(_mm_mul_ss(_mm_set_ss(sum), _mm_set_ss(scale[r])));
-  return sum + (bias ? bias[r] : 0.f);
-}
+// A row's sum to its output: plus its bias (if any).
+inline float stored_out(float sum, const float* bias, int r) { return sum + (bias ? bias[r] : 0.f); }
 
 template <typename Stored>
-void stored_matvec(const typename Stored::T* W, const float* scale, int cols, const float* x, const float* bias,
+void stored_matvec(const typename Stored::T* W, int cols, const float* x, const float* bias,
                    float* y, int row_begin, int row_end, bool reverse) {
   using T = typename Stored::T;
   const int full = cols & ~15;
@@ -68,26 +64,26 @@ void stored_matvec(const typename Stored::T* W, const float* scale, int cols, co
       a2 = _mm512_fmadd_ps(Stored::widen(w2 + full, tail), xv, a2);
       a3 = _mm512_fmadd_ps(Stored::widen(w3 + full, tail), xv, a3);
     }
-    y[r] = stored_out(_mm512_reduce_add_ps(a0), scale, bias, r);
-    y[r + 1] = stored_out(_mm512_reduce_add_ps(a1), scale, bias, r + 1);
-    y[r + 2] = stored_out(_mm512_reduce_add_ps(a2), scale, bias, r + 2);
-    y[r + 3] = stored_out(_mm512_reduce_add_ps(a3), scale, bias, r + 3);
+    y[r] = stored_out(_mm512_reduce_add_ps(a0), bias, r);
+    y[r + 1] = stored_out(_mm512_reduce_add_ps(a1), bias, r + 1);
+    y[r + 2] = stored_out(_mm512_reduce_add_ps(a2), bias, r + 2);
+    y[r + 3] = stored_out(_mm512_reduce_add_ps(a3), bias, r + 3);
   };
   auto single = [&](int r) {
-    y[r] = stored_out(stored_row_dot<Stored>(W + static_cast<size_t>(r) * cols, x, full, tail), scale, bias, r);
+    y[r] = stored_out(stored_row_dot<Stored>(W + static_cast<size_t>(r) * cols, x, full, tail), bias, r);
   };
   visit_rows(row_begin, row_end, reverse, group, single);
 }
 
 template <typename Stored>
-void stored_matmat(const typename Stored::T* W, const float* scale, int cols, const float* X, size_t ldx, int nx,
+void stored_matmat(const typename Stored::T* W, int cols, const float* X, size_t ldx, int nx,
                    const float* bias, float* Y, size_t ldy, int row_begin, int row_end) {
   const int full = cols & ~15;
   const __mmask16 tail = static_cast<__mmask16>((1u << (cols - full)) - 1);
   for (int r = row_begin; r < row_end; ++r)
     for (int j = 0; j < nx; ++j)
       Y[size_t(j) * ldy + r] = stored_out(
-          stored_row_dot<Stored>(W + static_cast<size_t>(r) * cols, X + size_t(j) * ldx, full, tail), scale, bias, r);
+          stored_row_dot<Stored>(W + static_cast<size_t>(r) * cols, X + size_t(j) * ldx, full, tail), bias, r);
 }
 
 }  // namespace

@@ -24,12 +24,12 @@ struct StoredBf16 {
 
 void matvec_w16_avx512(const uint16_t* W, int cols, const float* x, const float* bias, float* y, int row_begin,
                        int row_end, bool reverse) {
-  stored_matvec<StoredBf16>(W, nullptr, cols, x, bias, y, row_begin, row_end, reverse);
+  stored_matvec<StoredBf16>(W, cols, x, bias, y, row_begin, row_end, reverse);
 }
 
 void matmat_w16_avx512(const uint16_t* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
                        size_t ldy, int row_begin, int row_end) {
-  stored_matmat<StoredBf16>(W, nullptr, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
+  stored_matmat<StoredBf16>(W, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
 }
 
 }  // namespace dpmt::kernels

@@ -9,8 +9,10 @@
 #include <hwy/cache_control.h>
 #include <hwy/highway.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <limits>
 
 #include "conv_layout_inline.h"
 #include "kernels.h"
@@ -90,12 +92,6 @@ inline V load_w(const uint16_t* p) {
   const hn::Rebind<uint16_t, D> d16;
   return hn::BitCast(d, hn::ShiftLeft<16>(hn::PromoteTo(du, hn::LoadU(d16, p))));
 }
-inline V load_w(const int8_t* p) {  // int8 (DPMT_PRECISION_INT8_WEIGHTS) sign-extended and converted, exact
-  const D d;
-  const hn::RebindToSigned<D> di;
-  const hn::Rebind<int8_t, D> d8;
-  return hn::ConvertTo(d, hn::PromoteTo(di, hn::LoadU(d8, p)));
-}
 template <typename T>
 inline V load_w_partial(const T* p, size_t n) {  // n < kL elements, zero past them
   alignas(64) T tmp[kL] = {};
@@ -115,17 +111,13 @@ inline float row_dot(const T* w, const float* x, int cols) {
   return sum_lanes(a);
 }
 
-// A row's sum to its output: times its scale (int8-stored rows), plus its bias (if any).
-inline float row_out(float sum, const float* scale, const float* bias, int r) {
-  if (scale) sum *= scale[r];
-  return sum + (bias ? bias[r] : 0.f);
-}
+// A row's sum to its output: plus its bias (if any).
+inline float row_out(float sum, const float* bias, int r) { return sum + (bias ? bias[r] : 0.f); }
 
-// y = W x (times the rows' scales, for int8-stored W) + bias over rows [row_begin, row_end), four
-// rows at a time (prefetching the same columns of the next group in this direction), for fp32,
-// bf16-stored or int8-stored W.
+// y = W x + bias over rows [row_begin, row_end), four rows at a time (prefetching the same
+// columns of the next group in this direction), for fp32 or bf16-stored W.
 template <typename T>
-void matvec_rows(const T* W, const float* scale, int cols, const float* x, const float* bias, float* y, int row_begin,
+void matvec_rows(const T* W, int cols, const float* x, const float* bias, float* y, int row_begin,
                  int row_end, bool reverse) {
   const D d;
   const size_t full = size_t(cols) / kL * kL;
@@ -158,21 +150,112 @@ void matvec_rows(const T* W, const float* scale, int cols, const float* x, const
       a2 = hn::MulAdd(load_w_partial(w2 + full, t), xv, a2);
       a3 = hn::MulAdd(load_w_partial(w3 + full, t), xv, a3);
     }
-    y[r] = row_out(sum_lanes(a0), scale, bias, r);
-    y[r + 1] = row_out(sum_lanes(a1), scale, bias, r + 1);
-    y[r + 2] = row_out(sum_lanes(a2), scale, bias, r + 2);
-    y[r + 3] = row_out(sum_lanes(a3), scale, bias, r + 3);
+    y[r] = row_out(sum_lanes(a0), bias, r);
+    y[r + 1] = row_out(sum_lanes(a1), bias, r + 1);
+    y[r + 2] = row_out(sum_lanes(a2), bias, r + 2);
+    y[r + 3] = row_out(sum_lanes(a3), bias, r + 3);
   };
-  auto single = [&](int r) { y[r] = row_out(row_dot(W + size_t(r) * cols, x, cols), scale, bias, r); };
+  auto single = [&](int r) { y[r] = row_out(row_dot(W + size_t(r) * cols, x, cols), bias, r); };
   visit_rows(row_begin, row_end, reverse, group, single);
 }
 
 template <typename T>
-void matmat_rows(const T* W, const float* scale, int cols, const float* X, size_t ldx, int nx, const float* bias,
+void matmat_rows(const T* W, int cols, const float* X, size_t ldx, int nx, const float* bias,
                  float* Y, size_t ldy, int row_begin, int row_end) {
   for (int r = row_begin; r < row_end; ++r) {
     const T* w = W + size_t(r) * cols;
-    for (int j = 0; j < nx; ++j) Y[size_t(j) * ldy + r] = row_out(row_dot(w, X + size_t(j) * ldx, cols), scale, bias, r);
+    for (int j = 0; j < nx; ++j) Y[size_t(j) * ldy + r] = row_out(row_dot(w, X + size_t(j) * ldx, cols), bias, r);
+  }
+}
+
+// ---- int8-stored products (kernels.h): x as int16, exact int32 sums, matvec_w8_ref's bits.
+using D16 = hn::ScalableTag<int16_t>;
+using D32 = hn::Repartition<int32_t, D16>;
+using D8 = hn::Rebind<int8_t, D16>;
+
+// matvec_w8_quantize_x's rule, kL lanes at a time (the same products and conversions).
+inline float w8_quantize_x(const float* x, int cols, int16_t* xq) {
+  const D d;
+  const hn::RebindToSigned<D> di;
+  const hn::Rebind<int16_t, D> dh;
+  const size_t full = size_t(cols) / kL * kL, padded = (size_t(cols) + 31) / 32 * 32;
+  V m = hn::Zero(d), bad = hn::Zero(d);  // bad: the sum of x * 0, NaN iff some x is not finite
+  for (size_t c = 0; c < full; c += kL) {
+    const V v = hn::LoadU(d, x + c);
+    m = hn::Max(m, hn::Abs(v));
+    bad = hn::Add(bad, hn::Mul(v, hn::Zero(d)));
+  }
+  float mx = hn::GetLane(hn::MaxOfLanes(d, m));
+  bool finite = !std::isnan(sum_lanes(bad));
+  for (size_t c = full; c < size_t(cols); ++c) {
+    if (!std::isfinite(x[c])) finite = false;
+    else mx = std::max(mx, std::fabs(x[c]));
+  }
+  if (!finite || mx == 0.f) {
+    std::memset(xq, 0, padded * sizeof(int16_t));
+    return finite ? 0.f : std::numeric_limits<float>::quiet_NaN();
+  }
+  const int X = matvec_w8_x_range(cols);
+  const float inv = float(X) / mx;
+  const V iv = hn::Set(d, inv);
+  const auto hi = hn::Set(di, X), lo = hn::Set(di, -X);
+  for (size_t c = 0; c < full; c += kL)
+    hn::StoreU(hn::DemoteTo(dh, hn::Min(hi, hn::Max(lo, hn::NearestInt(hn::Mul(hn::LoadU(d, x + c), iv))))), dh,
+               xq + c);
+  for (size_t c = full; c < size_t(cols); ++c)
+    xq[c] = int16_t(std::min<long>(X, std::max<long>(-X, std::lrint(x[c] * inv))));
+  std::memset(xq + cols, 0, (padded - size_t(cols)) * sizeof(int16_t));
+  return mx / float(X);
+}
+
+// (sum * sx) * s[r] + bias[r], each step rounded (this file is compiled without contraction).
+inline float w8_out(int32_t sum, float sx, const float* scale, const float* bias, int r) {
+  return float(sum) * sx * scale[r] + (bias ? bias[r] : 0.f);
+}
+
+inline int32_t w8_lanes(hn::Vec<D32> a, hn::Vec<D32> b) { return hn::GetLane(hn::SumOfLanes(D32(), hn::Add(a, b))); }
+
+// One row's exact sum of q x (xq zero-padded to a multiple of 32).
+inline int32_t w8_dot(const int8_t* w, int cols, const int16_t* xq) {
+  const D16 d16;
+  const D32 d32;
+  const D8 d8;
+  const size_t n = hn::Lanes(d16), full = size_t(cols) / n * n;
+  auto a = hn::Zero(d32), b = a;
+  for (size_t c = 0; c < full; c += n)
+    a = hn::ReorderWidenMulAccumulate(d32, hn::PromoteTo(d16, hn::LoadU(d8, w + c)), hn::LoadU(d16, xq + c), a, b);
+  int32_t s = w8_lanes(a, b);
+  for (size_t c = full; c < size_t(cols); ++c) s += int32_t(w[c]) * xq[c];
+  return s;
+}
+
+// Four consecutive rows from w0 at once (one prefetch per cache line of each, pf bytes ahead).
+inline void w8_dot4(const int8_t* w0, int cols, const int16_t* xq, ptrdiff_t pf, int32_t (&out)[4]) {
+  const D16 d16;
+  const D32 d32;
+  const D8 d8;
+  const int8_t* w1 = w0 + cols;
+  const int8_t* w2 = w1 + cols;
+  const int8_t* w3 = w2 + cols;
+  const size_t n = hn::Lanes(d16), full = size_t(cols) / n * n;
+  auto a0 = hn::Zero(d32), b0 = a0, a1 = a0, b1 = a0, a2 = a0, b2 = a0, a3 = a0, b3 = a0;
+  for (size_t c = 0; c < full; c += n) {
+    if (c % 64 == 0) {
+      hwy::Prefetch(reinterpret_cast<const char*>(w0 + c) + pf);
+      hwy::Prefetch(reinterpret_cast<const char*>(w1 + c) + pf);
+      hwy::Prefetch(reinterpret_cast<const char*>(w2 + c) + pf);
+      hwy::Prefetch(reinterpret_cast<const char*>(w3 + c) + pf);
+    }
+    const auto xv = hn::LoadU(d16, xq + c);
+    a0 = hn::ReorderWidenMulAccumulate(d32, hn::PromoteTo(d16, hn::LoadU(d8, w0 + c)), xv, a0, b0);
+    a1 = hn::ReorderWidenMulAccumulate(d32, hn::PromoteTo(d16, hn::LoadU(d8, w1 + c)), xv, a1, b1);
+    a2 = hn::ReorderWidenMulAccumulate(d32, hn::PromoteTo(d16, hn::LoadU(d8, w2 + c)), xv, a2, b2);
+    a3 = hn::ReorderWidenMulAccumulate(d32, hn::PromoteTo(d16, hn::LoadU(d8, w3 + c)), xv, a3, b3);
+  }
+  out[0] = w8_lanes(a0, b0), out[1] = w8_lanes(a1, b1), out[2] = w8_lanes(a2, b2), out[3] = w8_lanes(a3, b3);
+  for (size_t c = full; c < size_t(cols); ++c) {
+    out[0] += int32_t(w0[c]) * xq[c], out[1] += int32_t(w1[c]) * xq[c];
+    out[2] += int32_t(w2[c]) * xq[c], out[3] += int32_t(w3[c]) * xq[c];
   }
 }
 
@@ -180,28 +263,44 @@ void matmat_rows(const T* W, const float* scale, int cols, const float* X, size_
 
 void matvec_f32_hwy(const float* W, int cols, const float* x, const float* bias, float* y, int row_begin,
                     int row_end, bool reverse) {
-  matvec_rows(W, nullptr, cols, x, bias, y, row_begin, row_end, reverse);
+  matvec_rows(W, cols, x, bias, y, row_begin, row_end, reverse);
 }
 void matmat_f32_hwy(const float* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
                     size_t ldy, int row_begin, int row_end) {
-  matmat_rows(W, nullptr, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
+  matmat_rows(W, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
 }
 void matvec_w16_hwy(const uint16_t* W, int cols, const float* x, const float* bias, float* y, int row_begin,
                     int row_end, bool reverse) {
-  matvec_rows(W, nullptr, cols, x, bias, y, row_begin, row_end, reverse);
+  matvec_rows(W, cols, x, bias, y, row_begin, row_end, reverse);
 }
 void matmat_w16_hwy(const uint16_t* W, int cols, const float* X, size_t ldx, int nx, const float* bias, float* Y,
                     size_t ldy, int row_begin, int row_end) {
-  matmat_rows(W, nullptr, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
+  matmat_rows(W, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
 }
 
 void matvec_w8_hwy(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
                    int row_begin, int row_end, bool reverse) {
-  matvec_rows(W, scale, cols, x, bias, y, row_begin, row_end, reverse);
+  if (cols > kMatvecW8MaxCols) {  // wider than the quantised x's buffer: refused loudly (NaN), never overrun
+    for (int r = row_begin; r < row_end; ++r) y[r] = std::numeric_limits<float>::quiet_NaN();
+    return;
+  }
+  alignas(64) int16_t xq[kMatvecW8MaxCols + 32];
+  const float sx = w8_quantize_x(x, cols, xq);
+  const ptrdiff_t pf = ptrdiff_t(row_group_prefetch_bytes(size_t(cols))) * (reverse ? -1 : 1);
+  auto group = [&](int r) {
+    const int8_t* w0 = W + size_t(r) * cols;
+    int32_t s4[4];
+    w8_dot4(w0, cols, xq, pf, s4);
+    for (int i = 0; i < 4; ++i) y[r + i] = w8_out(s4[i], sx, scale, bias, r + i);
+  };
+  auto single = [&](int r) { y[r] = w8_out(w8_dot(W + size_t(r) * cols, cols, xq), sx, scale, bias, r); };
+  visit_rows(row_begin, row_end, reverse, group, single);
 }
+// Each vector on its own through matvec_w8_hwy (so each column gives the matvec's bits).
 void matmat_w8_hwy(const int8_t* W, const float* scale, int cols, const float* X, size_t ldx, int nx,
                    const float* bias, float* Y, size_t ldy, int row_begin, int row_end) {
-  matmat_rows(W, scale, cols, X, ldx, nx, bias, Y, ldy, row_begin, row_end);
+  for (int j = 0; j < nx; ++j)
+    matvec_w8_hwy(W, scale, cols, X + size_t(j) * ldx, bias, Y + size_t(j) * ldy, row_begin, row_end, false);
 }
 
 void lstm_pointwise_f32_hwy(int n, int stride, const float* gates, Gate gate, float* c, float* h) {

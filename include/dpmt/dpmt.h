@@ -31,7 +31,7 @@ extern "C" {
  * these three lines. */
 #define DPMT_VERSION_MAJOR 0
 #define DPMT_VERSION_MINOR 4
-#define DPMT_VERSION_PATCH 1
+#define DPMT_VERSION_PATCH 2
 #define DPMT_POSE_SIZE 4
 /* Ranges of dpmt_session_config (the engine refuses values outside them). */
 #define DPMT_MAX_WINDOW 4096
@@ -200,10 +200,12 @@ typedef enum dpmt_precision {
    * bytes a push reads from the matrices, so faster where the stream is memory bound; results
    * within the model's own bf16 rounding of fp32 (`dpmt verify --precision bf16w`). */
   DPMT_PRECISION_BF16_WEIGHTS = 2,
-  /* The same matrices stored as int8 with one fp32 scale per row (max |w| / 127, round to
-   * nearest), widened to fp32 in registers; convolutions and every sum in fp32. Any CPU: a
-   * quarter of the bytes fp32 reads, so the decoder's matrices of the paper configuration fit
-   * the cores' L2; results within the model's own int8 rounding (`dpmt verify --precision int8w`). */
+  /* The decoder's matrices stored as int8 with one fp32 scale per row (max |w| / 127, round to
+   * nearest), multiplied with the vector quantised to int16 and summed exactly in int32 (AVX512-
+   * VNNI where the CPU has it), the same bits on every instruction set; the encoder's matrices
+   * bf16-stored as in BF16_WEIGHTS; convolutions fp32. Any CPU: a quarter of the bytes fp32 reads
+   * for the decoder, whose matrices of the paper configuration then fit the cores' L2; results
+   * within the model's own int8 rounding (`dpmt verify --precision int8w`). */
   DPMT_PRECISION_INT8_WEIGHTS = 3
 } dpmt_precision;
 

@@ -995,6 +995,69 @@ TEST(Kernels, Int8PackRoundsEachRowToItsScale) {
   EXPECT_EQ(s[2], 0.f);
 }
 
+// The int8-stored products' x (kernels.h: matvec_w8_quantize_x): the range X by width (no int32
+// sum can overflow), the largest |x| exactly at +-X, nearest with ties to even, zero and
+// non-finite x, and the widest rows at full scale: every set this CPU runs gives the
+// reference's bits, and wider rows than the buffer give NaN rather than an overrun.
+TEST(Kernels, Int8ProductsQuantiseXByTheRule) {
+  EXPECT_EQ(matvec_w8_x_range(512), 32767);
+  EXPECT_EQ(matvec_w8_x_range(516), 32767);
+  EXPECT_LT(matvec_w8_x_range(517), 32767);
+  EXPECT_EQ(matvec_w8_x_range(kMatvecW8MaxCols), 4128);
+  EXPECT_LE(int64_t(127) * matvec_w8_x_range(kMatvecW8MaxCols) * kMatvecW8MaxCols, int64_t(2147483647));
+  std::vector<int16_t> xq(64, 7);
+  // m = 3: x * (32767 / 3) rounded, the extremes exactly +-32767
+  const float x3[5] = {-3.f, 1.5f, 0.75f, 1e-9f, 3.f};
+  const float sx = matvec_w8_quantize_x(x3, 5, xq.data());
+  EXPECT_EQ(sx, 3.f / 32767.f);
+  EXPECT_EQ(xq[0], -32767);
+  EXPECT_EQ(xq[4], 32767);
+  for (int c = 0; c < 5; ++c) EXPECT_EQ(xq[size_t(c)], int16_t(std::nearbyint(x3[c] * (32767.f / 3.f)))) << c;
+  for (int c = 5; c < 32; ++c) EXPECT_EQ(xq[size_t(c)], 0) << "padding " << c;
+  const float ties[3] = {32767.f, 0.5f, 1.5f};  // inv = 1: 0.5 -> 0, 1.5 -> 2 (ties to even)
+  EXPECT_EQ(matvec_w8_quantize_x(ties, 3, xq.data()), 1.f);
+  EXPECT_EQ(xq[1], 0);
+  EXPECT_EQ(xq[2], 2);
+  const float zeros[3] = {0.f, -0.f, 0.f};
+  EXPECT_EQ(matvec_w8_quantize_x(zeros, 3, xq.data()), 0.f);
+  const float bad[3] = {1.f, INFINITY, 2.f};
+  EXPECT_TRUE(std::isnan(matvec_w8_quantize_x(bad, 3, xq.data())));
+  const float nan[3] = {1.f, 2.f, NAN};
+  EXPECT_TRUE(std::isnan(matvec_w8_quantize_x(nan, 3, xq.data())));
+
+  for (const Isa* isa : isas_under_test()) {
+    const Ops& O = *isa->ops;
+    SCOPED_TRACE(isa->name);
+    // the widest rows at full scale (every q = +-127, every |x| the maximum): the largest sums
+    const int cols = kMatvecW8MaxCols, rows = 5;
+    std::vector<int8_t> Wq(size_t(rows) * cols, int8_t(127));
+    for (int c = 0; c < cols; ++c) Wq[size_t(1) * cols + c] = int8_t(-127);
+    for (int c = 0; c < cols; c += 2) Wq[size_t(2) * cols + c] = int8_t(-127);
+    std::vector<float> sc(size_t(rows), 0.01f), xw(size_t(cols), 2.5f), b(size_t(rows), 1.f);
+    std::vector<float> yr(size_t(rows), NAN), yo(size_t(rows), NAN);
+    matvec_w8_ref(Wq.data(), sc.data(), cols, xw.data(), b.data(), yr.data(), 0, rows);
+    O.matvec_w8(Wq.data(), sc.data(), cols, xw.data(), b.data(), yo.data(), 0, rows, false);
+    EXPECT_EQ(0, std::memcmp(yr.data(), yo.data(), yr.size() * sizeof(float)));
+    EXPECT_NEAR(yr[0], 127 * 0.01f * 2.5f * cols + 1.f, 1e-3f * yr[0]);
+    EXPECT_NEAR(yr[1], -127 * 0.01f * 2.5f * cols + 1.f, 1e-3f * -yr[1]);
+    EXPECT_NEAR(yr[2], 1.f, 1e-3f);
+    // a zero x gives the bias; a non-finite one NaN everywhere (never silent numbers)
+    std::fill(xw.begin(), xw.end(), 0.f);
+    O.matvec_w8(Wq.data(), sc.data(), cols, xw.data(), b.data(), yo.data(), 0, rows, false);
+    for (float v : yo) EXPECT_EQ(v, 1.f);
+    xw[17] = NAN;
+    O.matvec_w8(Wq.data(), sc.data(), cols, xw.data(), b.data(), yo.data(), 0, rows, true);
+    for (float v : yo) EXPECT_TRUE(std::isnan(v));
+    // wider than the quantised x's buffer: NaN, no write outside the rows
+    std::vector<int8_t> Wwide(size_t(2) * (cols + 1), int8_t(1));
+    std::vector<float> xwide(size_t(cols + 1), 1.f), yw(4, 5.f), sw(2, 1.f);
+    O.matvec_w8(Wwide.data(), sw.data(), cols + 1, xwide.data(), nullptr, yw.data() + 1, 0, 2, false);
+    EXPECT_EQ(yw[0], 5.f);
+    EXPECT_TRUE(std::isnan(yw[1]) && std::isnan(yw[2]));
+    EXPECT_EQ(yw[3], 5.f);
+  }
+}
+
 // ---------------------------------------------------------------- every operation set
 // Each instruction set's operations (kernels/conv_table.h Ops) against the reference set, for every
 // set this CPU runs (at most DPMT_ISA): the products within rounding, and bit for bit where the
@@ -1059,14 +1122,31 @@ TEST(Kernels, EveryOperationSetMatchesReference) {
         O.matvec_w8(Wq.data(), qs.data(), cols, x.data(), b.data(), qf.data(), 0, rows / 2, false);
         O.matvec_w8(Wq.data(), qs.data(), cols, x.data(), b.data(), qf.data(), rows / 2, rows, false);
         O.matvec_w8(Wq.data(), qs.data(), cols, x.data(), b.data(), qv.data(), 0, rows, true);
+        float xm = 0.f, xs = 0.f;
+        for (int c = 0; c < cols; ++c) xm = std::max(xm, std::fabs(x[size_t(c)])), xs += std::fabs(x[size_t(c)]);
         for (int r = 0; r < rows; ++r) {
-          ASSERT_NEAR(qf[r], qr[r], 1e-4f * (1.f + std::fabs(qr[r]))) << "w8 " << rows << "x" << cols << " row " << r;
+          // exact integer sums: every set gives the reference's bits, in any split and order
+          ASSERT_EQ(0, std::memcmp(&qf[r], &qr[r], sizeof(float))) << "w8 " << rows << "x" << cols << " row " << r;
           ASSERT_EQ(0, std::memcmp(&qf[r], &qv[r], sizeof(float))) << "w8 reverse, " << rows << "x" << cols;
-          float xs = 0.f;
-          for (int c = 0; c < cols; ++c) xs += std::fabs(x[size_t(c)]);
-          ASSERT_NEAR(qr[r], ref[r], 0.5f * qs[size_t(r)] * xs * (1.f + 1e-5f) + 1e-5f)
-              << "w8 further from fp32 than int8 rounding allows";
+          // within the rounding of the weights (half a step of the row's scale each) and of x (half
+          // of max|x| / X each) of fp32
+          float qa = 0.f;
+          for (int c = 0; c < cols; ++c) qa += std::fabs(float(Wq[size_t(r) * cols + c]));
+          const float x_step = xm / float(matvec_w8_x_range(cols));
+          ASSERT_NEAR(qr[r], ref[r], (0.5f * qs[size_t(r)] * xs + 0.5f * x_step * qa * qs[size_t(r)]) * (1.f + 1e-5f) + 1e-5f)
+              << "w8 further from fp32 than int8 weights and int16 x allow";
         }
+#if defined(__x86_64__)
+        if (isa->ops == kIsas[0]->ops && cpu_has_avx512()) {  // both AVX-512 sums, whichever this CPU runs
+          std::vector<float> qb(size_t(rows), NAN), qn(size_t(rows), NAN);
+          matvec_w8_avx512_bw(Wq.data(), qs.data(), cols, x.data(), b.data(), qb.data(), 0, rows, false);
+          ASSERT_EQ(0, std::memcmp(qb.data(), qr.data(), qr.size() * sizeof(float))) << "w8 AVX512-BW";
+          if (cpu_has_avx512_vnni()) {
+            matvec_w8_avx512_vnni(Wq.data(), qs.data(), cols, x.data(), b.data(), qn.data(), 0, rows, true);
+            ASSERT_EQ(0, std::memcmp(qn.data(), qr.data(), qr.size() * sizeof(float))) << "w8 AVX512-VNNI";
+          }
+        }
+#endif
         std::fill(one.begin(), one.end(), NAN);
         std::fill(many.begin(), many.end(), NAN);
         for (int j = 0; j < nx; ++j)

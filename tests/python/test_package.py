@@ -171,7 +171,7 @@ def test_the_readme_example_tracks_a_nifti_stack(tmp_path):
 
 
 def test_bf16_stored_weights_run_everywhere_close_to_fp32(model_path):
-    """precision="bf16w" (bf16-stored matrices, fp32 arithmetic) runs on any CPU, differs from fp32
+    """precision="bf16w" (bf16-stored matrices, fp32 sums) runs on any CPU, differs from fp32
     only by the weights' bf16 rounding, and gives the same bits run to run."""
     m = dpmt.Model(model_path)
     rng = np.random.default_rng(3)
