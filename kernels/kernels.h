@@ -12,6 +12,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <limits>
 
 namespace dpmt::kernels {
 
@@ -273,6 +274,13 @@ inline int matvec_w8_x_range(int cols) {
 // x is all zero, NaN (and xq all zero) when x holds a non-finite value, so the outputs are NaN.
 // The rule every set follows bit for bit.
 float matvec_w8_quantize_x(const float* x, int cols, int16_t* xq);
+// Rows wider than kMatvecW8MaxCols (more than the quantised x's buffer holds): every product sets
+// its outputs to NaN and returns, never overrunning it. True when cols is too wide.
+inline bool matvec_w8_too_wide(int cols, float* y, int row_begin, int row_end) {
+  if (cols <= kMatvecW8MaxCols) return false;
+  for (int r = row_begin; r < row_end; ++r) y[r] = std::numeric_limits<float>::quiet_NaN();
+  return true;
+}
 void matvec_w8_pack(const float* W, int rows, int cols, int8_t* q, float* scale);
 void matvec_w8_ref(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
                    int row_begin, int row_end);

@@ -71,10 +71,7 @@ float matvec_w8_quantize_x(const float* x, int cols, int16_t* xq) {
 
 void matvec_w8_ref(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
                    int row_begin, int row_end) {
-  if (cols > kMatvecW8MaxCols) {  // wider than the quantised x's buffer: refused loudly (NaN), never overrun
-    for (int r = row_begin; r < row_end; ++r) y[r] = std::numeric_limits<float>::quiet_NaN();
-    return;
-  }
+  if (matvec_w8_too_wide(cols, y, row_begin, row_end)) return;
   int16_t xq[kMatvecW8MaxCols + 32];
   const float sx = matvec_w8_quantize_x(x, cols, xq);
   for (int r = row_begin; r < row_end; ++r) {

@@ -280,10 +280,7 @@ void matmat_w16_hwy(const uint16_t* W, int cols, const float* X, size_t ldx, int
 
 void matvec_w8_hwy(const int8_t* W, const float* scale, int cols, const float* x, const float* bias, float* y,
                    int row_begin, int row_end, bool reverse) {
-  if (cols > kMatvecW8MaxCols) {  // wider than the quantised x's buffer: refused loudly (NaN), never overrun
-    for (int r = row_begin; r < row_end; ++r) y[r] = std::numeric_limits<float>::quiet_NaN();
-    return;
-  }
+  if (matvec_w8_too_wide(cols, y, row_begin, row_end)) return;
   alignas(64) int16_t xq[kMatvecW8MaxCols + 32];
   const float sx = w8_quantize_x(x, cols, xq);
   const ptrdiff_t pf = ptrdiff_t(row_group_prefetch_bytes(size_t(cols))) * (reverse ? -1 : 1);
