@@ -270,8 +270,10 @@ inline int matvec_w8_x_range(int cols) {
   return fit < 32767 ? fit : 32767;
 }
 // xq[c] = x[c] * (X / m) rounded to nearest, ties to even (m = max_c |x[c]|, X =
-// matvec_w8_x_range(cols)); xq zero past cols up to a multiple of 32. Returns sx = m / X: 0 when
-// x is all zero, NaN (and xq all zero) when x holds a non-finite value, so the outputs are NaN.
+// matvec_w8_x_range(cols)); xq zero past cols up to a multiple of 32. Returns sx = m / X: 0 (and xq
+// all zero) when m is below the smallest normal float (x zero or denormal, which the engine's
+// denormals-are-zero mode would turn into an infinite X / m), NaN (and xq all zero) when x holds
+// a non-finite value, so the outputs are NaN.
 // The rule every set follows bit for bit.
 float matvec_w8_quantize_x(const float* x, int cols, int16_t* xq);
 // Rows wider than kMatvecW8MaxCols (more than the quantised x's buffer holds): every product sets

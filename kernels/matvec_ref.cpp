@@ -55,7 +55,7 @@ float matvec_w8_quantize_x(const float* x, int cols, int16_t* xq) {
     if (!std::isfinite(x[c])) finite = false;
     else m = std::max(m, std::fabs(x[c]));
   }
-  if (!finite || m == 0.f) {
+  if (!finite || !(m >= std::numeric_limits<float>::min())) {  // zero, or denormal: as zero
     std::fill(xq, xq + padded, int16_t(0));
     return finite ? 0.f : std::numeric_limits<float>::quiet_NaN();
   }

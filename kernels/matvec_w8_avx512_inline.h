@@ -41,7 +41,7 @@ inline float w8_quantize_x(const float* x, int cols, int16_t* xq) {
   }
   const float mx = _mm512_reduce_max_ps(m);
   const bool finite = !std::isnan(_mm512_reduce_add_ps(bad));
-  if (!finite || mx == 0.f) {
+  if (!finite || !(mx >= std::numeric_limits<float>::min())) {  // zero, or denormal: as zero
     for (int c = 0; c < padded; c += 32) _mm512_store_si512(xq + c, _mm512_setzero_si512());
     return finite ? 0.f : std::numeric_limits<float>::quiet_NaN();
   }

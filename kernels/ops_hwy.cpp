@@ -191,7 +191,7 @@ inline float w8_quantize_x(const float* x, int cols, int16_t* xq) {
     if (!std::isfinite(x[c])) finite = false;
     else mx = std::max(mx, std::fabs(x[c]));
   }
-  if (!finite || mx == 0.f) {
+  if (!finite || !(mx >= std::numeric_limits<float>::min())) {  // zero, or denormal: as zero
     std::memset(xq, 0, padded * sizeof(int16_t));
     return finite ? 0.f : std::numeric_limits<float>::quiet_NaN();
   }

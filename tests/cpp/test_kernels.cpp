@@ -1020,6 +1020,10 @@ TEST(Kernels, Int8ProductsQuantiseXByTheRule) {
   EXPECT_EQ(xq[2], 2);
   const float zeros[3] = {0.f, -0.f, 0.f};
   EXPECT_EQ(matvec_w8_quantize_x(zeros, 3, xq.data()), 0.f);
+  const float tiny[3] = {1e-39f, -2e-39f, 0.f};  // denormal: as zero (the engine runs with DAZ)
+  xq[0] = 9;
+  EXPECT_EQ(matvec_w8_quantize_x(tiny, 3, xq.data()), 0.f);
+  EXPECT_EQ(xq[0], 0);
   const float bad[3] = {1.f, INFINITY, 2.f};
   EXPECT_TRUE(std::isnan(matvec_w8_quantize_x(bad, 3, xq.data())));
   const float nan[3] = {1.f, 2.f, NAN};
@@ -1041,8 +1045,11 @@ TEST(Kernels, Int8ProductsQuantiseXByTheRule) {
     EXPECT_NEAR(yr[0], 127 * 0.01f * 2.5f * cols + 1.f, 1e-3f * yr[0]);
     EXPECT_NEAR(yr[1], -127 * 0.01f * 2.5f * cols + 1.f, 1e-3f * -yr[1]);
     EXPECT_NEAR(yr[2], 1.f, 1e-3f);
-    // a zero x gives the bias; a non-finite one NaN everywhere (never silent numbers)
+    // a zero or denormal x gives the bias; a non-finite one NaN everywhere (never silent numbers)
     std::fill(xw.begin(), xw.end(), 0.f);
+    O.matvec_w8(Wq.data(), sc.data(), cols, xw.data(), b.data(), yo.data(), 0, rows, false);
+    for (float v : yo) EXPECT_EQ(v, 1.f);
+    xw[3] = -3e-39f;
     O.matvec_w8(Wq.data(), sc.data(), cols, xw.data(), b.data(), yo.data(), 0, rows, false);
     for (float v : yo) EXPECT_EQ(v, 1.f);
     xw[17] = NAN;
