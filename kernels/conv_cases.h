@@ -56,6 +56,7 @@ inline constexpr ConvCase kConvCases[] = {
     {3, 17, 13, 3, 1, 2, 0},    // odd size, asymmetric padding, odd channels (half-empty pairs)
     {5, 6, 32, 3, 1, 1, 1},     // 3 x 3 tiles, one channel chunk (channel vectors)
     {3, 9, 64, 3, 1, 0, 1},     // 8 x 8 outputs, 16 tiles, two chunks (channel vectors)
+    {8, 2, 12, 3, 1, 1, 1},     // 4 pixels, less than half a panel of channels (few-pixel tiles)
     {2, 10, 32, 3, 1, 1, 2},    // 11 x 11 outputs: 36 tiles, 25 under the pool
 };
 inline constexpr int kBenchConvCases = 7;

@@ -75,7 +75,9 @@ if [ "$arch" = x86-64 ]; then
     fi
     echo "[cross-test] C++ tests under qemu-x86_64 -cpu $cpu (kernels $got)"
     run_shards "$cpu" build/tests/dpmt_tests
-    run_shards "$cpu" build/tests/dpmt_alloc_tests
+    # The allocation and seccomp tests once (as Haswell): under emulation the reference set's
+    # run of them takes minutes and adds no instruction the kernel tests have not run.
+    [ "$want" = reference ] || run_shards "$cpu" build/tests/dpmt_alloc_tests
     for p in fp32 bf16w int8w; do
       echo "[cross-test]   dpmt verify --precision $p $model"
       qemu-x86_64 -cpu "$cpu" build/dpmt verify --precision "$p" "$model" 2>&1 | quiet | sed 's/^/    /'
